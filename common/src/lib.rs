@@ -1,0 +1,57 @@
+//! Shared pieces of swarmloc: the motion and sensor models with their Jacobians, the
+//! scenario, the seeded random streams and the belief layout. No I/O happens here.
+
+pub mod belief;
+pub mod models;
+pub mod rng;
+pub mod scenario;
+
+pub use belief::{Belief, BeliefLayout, BeliefView};
+pub use models::{MotionModel, Pose, SensorModel};
+pub use scenario::Scenario;
+
+/// Which filter a trial runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The factored filter with P = level · P0 inside the filter (the paper's method).
+    Proposed,
+    /// Hoffmann & Tomlin: the same filter with P = 0, i.e. trusting dead reckoning.
+    PfOnly,
+}
+
+impl Method {
+    pub const ALL: [Method; 2] = [Method::Proposed, Method::PfOnly];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Method::Proposed => "proposed",
+            Method::PfOnly => "pf-only",
+        }
+    }
+
+    /// The motion noise covariance the filter and the planner assume.
+    pub fn filter_process_noise(self, scenario: &Scenario) -> nalgebra::Matrix3<f64> {
+        match self {
+            Method::Proposed => scenario.motion_noise_cov(),
+            Method::PfOnly => nalgebra::Matrix3::zeros(),
+        }
+    }
+}
+
+impl std::fmt::Display for Method {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Method {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "proposed" => Ok(Method::Proposed),
+            "pf-only" => Ok(Method::PfOnly),
+            _ => Err(format!("unknown method {s:?} (expected proposed or pf-only)")),
+        }
+    }
+}

@@ -1,0 +1,287 @@
+//! The fixed-wing motion model f [eq:motion] and the SNR sensor model h
+//! [eq:sensor_model], each with its analytic Jacobian with respect to the agent state.
+//!
+//! Agent state x = (x, y, ψ) in metres and radians. The heading is not wrapped in the
+//! state (it grows with every turn); the bearing φ used by h is wrapped to [−π, π).
+
+use nalgebra::{Matrix3, RowVector3, Vector2, Vector3};
+use std::f64::consts::PI;
+
+/// Agent pose (x_m, y_m, psi_rad).
+pub type Pose = Vector3<f64>;
+
+/// Wraps an angle to [−π, π).
+#[inline]
+pub fn wrap_angle(a: f64) -> f64 {
+    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
+    // rem_euclid can return exactly 2π for tiny negative inputs after rounding.
+    if w >= PI { w - 2.0 * PI } else { w }
+}
+
+/// The fixed-wing kinematic model at constant speed and altitude [eq:motion].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionModel {
+    /// Airspeed V.
+    pub speed_mps: f64,
+    /// Gravity g.
+    pub gravity_mps2: f64,
+    /// Tick length.
+    pub dt_s: f64,
+}
+
+impl MotionModel {
+    /// f(x, u) = x + (V cos ψ, V sin ψ, (g/V) tan u)·dt.
+    #[inline]
+    pub fn f(&self, x: &Pose, bank_rad: f64) -> Pose {
+        self.f_and_jacobian(x, self.turn_rad(bank_rad)).0
+    }
+
+    /// The heading change of one tick at bank angle u: (g/V) tan u · dt.
+    #[inline]
+    pub fn turn_rad(&self, bank_rad: f64) -> f64 {
+        self.heading_rate(bank_rad) * self.dt_s
+    }
+
+    /// f and F = ∇ₓ f for a heading change `turn_rad` (from [`Self::turn_rad`]),
+    /// sharing one sin/cos; what the filter's hot loop calls.
+    #[inline]
+    pub fn f_and_jacobian(&self, x: &Pose, turn_rad: f64) -> (Pose, Matrix3<f64>) {
+        let (s, c) = x.z.sin_cos();
+        let (vc, vs) = (self.speed_mps * c * self.dt_s, self.speed_mps * s * self.dt_s);
+        let f = Pose::new(x.x + vc, x.y + vs, x.z + turn_rad);
+        (f, Matrix3::new(1.0, 0.0, -vs, 0.0, 1.0, vc, 0.0, 0.0, 1.0))
+    }
+
+    /// (g/V) tan u: the coordinated-turn heading rate for bank angle u.
+    #[inline]
+    pub fn heading_rate(&self, bank_rad: f64) -> f64 {
+        self.gravity_mps2 / self.speed_mps * bank_rad.tan()
+    }
+
+    /// F = ∇ₓ f(x, u). It does not depend on u.
+    #[inline]
+    pub fn jacobian(&self, x: &Pose) -> Matrix3<f64> {
+        self.f_and_jacobian(x, 0.0).1
+    }
+
+    /// u_max = atan(V² / (g r_min)): the bank angle of the tightest allowed turn.
+    pub fn max_bank_rad(&self, r_min_m: f64) -> f64 {
+        (self.speed_mps * self.speed_mps / (self.gravity_mps2 * r_min_m)).atan()
+    }
+}
+
+/// Below this squared range (m²) the bearing to the target is undefined: h uses
+/// atan2(0, 0) = 0 and the bearing terms of its Jacobian are set to zero.
+pub const MIN_RANGE_SQ_M2: f64 = 1e-12;
+
+/// The SNR sensor with a boresight along the heading [eq:sensor_model].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SensorModel {
+    pub alpha: f64,
+    pub beta: f64,
+    pub gamma: f64,
+    /// Measurement noise variance R.
+    pub noise_var: f64,
+}
+
+/// The action-independent geometry between one agent position and one target: what
+/// h and its Jacobian share across headings.
+#[derive(Debug, Clone, Copy)]
+pub struct Geometry {
+    /// atan2(θy − y, θx − x).
+    pub bearing_rad: f64,
+    /// ‖θ − Lx‖² + β.
+    pub range_sq_beta: f64,
+    /// ∂bearing/∂(x, y): (dy/d², −dx/d²); zero below [`MIN_RANGE_SQ_M2`].
+    pub dbearing_dxy: Vector2<f64>,
+    /// −∂ln(d² + β)/∂(x, y) = (2dx, 2dy)/(d² + β).
+    pub dlnrange_dxy: Vector2<f64>,
+}
+
+impl SensorModel {
+    /// The geometry of agent position (x, y) relative to target θ.
+    #[inline]
+    pub fn geometry(&self, x_m: f64, y_m: f64, theta: &Vector2<f64>) -> Geometry {
+        let dx = theta.x - x_m;
+        let dy = theta.y - y_m;
+        let d2 = dx * dx + dy * dy;
+        let range_sq_beta = d2 + self.beta;
+        let dbearing_dxy = if d2 < MIN_RANGE_SQ_M2 {
+            Vector2::zeros()
+        } else {
+            Vector2::new(dy / d2, -dx / d2)
+        };
+        Geometry {
+            bearing_rad: dy.atan2(dx),
+            range_sq_beta,
+            dbearing_dxy,
+            dlnrange_dxy: Vector2::new(2.0 * dx / range_sq_beta, 2.0 * dy / range_sq_beta),
+        }
+    }
+
+    /// φ = wrap(bearing − ψ): the target's angle off the boresight.
+    #[inline]
+    pub fn off_boresight(&self, g: &Geometry, psi_rad: f64) -> f64 {
+        wrap_angle(g.bearing_rad - psi_rad)
+    }
+
+    /// h from a precomputed geometry and the off-boresight angle φ.
+    #[inline]
+    pub fn h_from(&self, g: &Geometry, phi: f64) -> f64 {
+        self.alpha * (-(phi * phi) * self.gamma.ln()).exp() / g.range_sq_beta
+    }
+
+    /// H = ∇ₓ h from a precomputed geometry, φ and h:
+    /// H = h · (−2φ ln γ · ∇φ − ∇ ln(d² + β)), with ∇φ = (∂bearing/∂x, ∂bearing/∂y, −1).
+    #[inline]
+    pub fn jacobian_from(&self, g: &Geometry, phi: f64, h: f64) -> RowVector3<f64> {
+        let c = -2.0 * phi * self.gamma.ln();
+        RowVector3::new(
+            h * (c * g.dbearing_dxy.x + g.dlnrange_dxy.x),
+            h * (c * g.dbearing_dxy.y + g.dlnrange_dxy.y),
+            h * (-c),
+        )
+    }
+
+    /// h(x, θ) = α γ^(−φ²) / (‖θ − Lx‖² + β).
+    #[inline]
+    pub fn h(&self, x: &Pose, theta: &Vector2<f64>) -> f64 {
+        let g = self.geometry(x.x, x.y, theta);
+        self.h_from(&g, self.off_boresight(&g, x.z))
+    }
+
+    /// h(x, θ) and H = ∇ₓ h(x, θ).
+    #[inline]
+    pub fn h_and_jacobian(&self, x: &Pose, theta: &Vector2<f64>) -> (f64, RowVector3<f64>) {
+        let g = self.geometry(x.x, x.y, theta);
+        let phi = self.off_boresight(&g, x.z);
+        let h = self.h_from(&g, phi);
+        (h, self.jacobian_from(&g, phi, h))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+    use proptest::prelude::*;
+
+    fn paper_motion() -> MotionModel {
+        MotionModel {
+            speed_mps: 1.0,
+            gravity_mps2: 9.81,
+            dt_s: 1.0,
+        }
+    }
+    fn paper_sensor() -> SensorModel {
+        SensorModel {
+            alpha: 1000.0,
+            beta: 100.0,
+            gamma: 3.375,
+            noise_var: 2.0,
+        }
+    }
+
+    #[test]
+    fn wrap_angle_lands_in_half_open_interval() {
+        for a in [-10.0, -PI, -1.0, 0.0, 1.0, PI, 7.0, 100.0] {
+            let w = wrap_angle(a);
+            assert!((-PI..PI).contains(&w), "{a} -> {w}");
+            assert_relative_eq!(
+                (a - w)
+                    .rem_euclid(2.0 * PI)
+                    .min(2.0 * PI - (a - w).rem_euclid(2.0 * PI)),
+                0.0,
+                epsilon = 1e-9
+            );
+        }
+    }
+
+    #[test]
+    fn max_bank_gives_the_minimum_turn_radius() {
+        let m = paper_motion();
+        let u_max = m.max_bank_rad(3.0);
+        // One tick at u_max turns by V/r_min radians.
+        assert_relative_eq!(m.heading_rate(u_max) * m.dt_s, 1.0 / 3.0, epsilon = 1e-12);
+    }
+
+    #[test]
+    fn h_is_finite_when_the_agent_is_over_the_target() {
+        let s = paper_sensor();
+        let x = Pose::new(3.0, -2.0, 0.7);
+        let (h, jac) = s.h_and_jacobian(&x, &Vector2::new(3.0, -2.0));
+        assert!(h.is_finite() && jac.iter().all(|v| v.is_finite()));
+        assert!(h > 0.0);
+    }
+
+    #[test]
+    fn h_peaks_on_boresight_at_alpha_over_beta() {
+        let s = paper_sensor();
+        // Target straight ahead along the heading, at range 0+: h → α/β.
+        let x = Pose::new(0.0, 0.0, 0.0);
+        assert_relative_eq!(s.h(&x, &Vector2::new(1e-9, 0.0)), 10.0, epsilon = 1e-9);
+    }
+
+    fn central_difference<F: Fn(&Pose) -> Vector3<f64>>(f: F, x: &Pose, eps: f64) -> Matrix3<f64> {
+        let mut j = Matrix3::zeros();
+        for c in 0..3 {
+            let mut xp = *x;
+            let mut xm = *x;
+            xp[c] += eps;
+            xm[c] -= eps;
+            j.set_column(c, &((f(&xp) - f(&xm)) / (2.0 * eps)));
+        }
+        j
+    }
+
+    proptest! {
+        #[test]
+        fn motion_jacobian_matches_central_differences(
+            x in -30.0..30.0f64, y in -30.0..30.0f64, psi in -20.0..20.0f64, u in -0.05..0.05f64,
+        ) {
+            let m = paper_motion();
+            let p = Pose::new(x, y, psi);
+            let fd = central_difference(|q| m.f(q, u), &p, 1e-6);
+            let an = m.jacobian(&p);
+            prop_assert!((fd - an).abs().max() < 1e-7, "fd {fd} analytic {an}");
+        }
+
+        #[test]
+        fn sensor_jacobian_matches_central_differences(
+            x in -25.0..25.0f64, y in -25.0..25.0f64, psi in -20.0..20.0f64,
+            tx in -20.0..20.0f64, ty in -20.0..20.0f64,
+        ) {
+            let s = paper_sensor();
+            let p = Pose::new(x, y, psi);
+            let theta = Vector2::new(tx, ty);
+            let g = s.geometry(x, y, &theta);
+            let phi = s.off_boresight(&g, psi);
+            let d2 = (tx - x).powi(2) + (ty - y).powi(2);
+            // h has a kink where the target is directly behind (φ = ±π) and the
+            // bearing is undefined over the target: finite differences need room.
+            prop_assume!(PI - phi.abs() > 1e-3 && d2 > 1e-2);
+            let eps = 1e-6;
+            let (_, an) = s.h_and_jacobian(&p, &theta);
+            for c in 0..3 {
+                let mut xp = p;
+                let mut xm = p;
+                xp[c] += eps;
+                xm[c] -= eps;
+                let fd = (s.h(&xp, &theta) - s.h(&xm, &theta)) / (2.0 * eps);
+                prop_assert!((fd - an[c]).abs() <= 1e-6 * (1.0 + an[c].abs()),
+                    "component {c}: fd {fd} analytic {}", an[c]);
+            }
+        }
+
+        #[test]
+        fn h_depends_on_heading_only_modulo_two_pi(
+            x in -25.0..25.0f64, y in -25.0..25.0f64, psi in -4.0..4.0f64, k in -3i32..3,
+        ) {
+            let s = paper_sensor();
+            let theta = Vector2::new(1.0, 2.0);
+            let a = s.h(&Pose::new(x, y, psi), &theta);
+            let b = s.h(&Pose::new(x, y, psi + f64::from(k) * 2.0 * PI), &theta);
+            prop_assert!((a - b).abs() <= 1e-9 * a.abs());
+        }
+    }
+}

@@ -1,0 +1,366 @@
+//! The scenario: every parameter of a trial, read from TOML and validated.
+//!
+//! [`Scenario::default_paper`] is the embedded default, the paper's setup
+//! (`common/scenarios/default.toml`).
+
+use crate::models::{MotionModel, Pose, SensorModel};
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+/// The embedded default scenario, as TOML.
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../scenarios/default.toml");
+
+/// The most agents any scenario may have (the wire types have fixed-size arrays).
+pub const MAX_AGENTS: usize = 64;
+
+/// Errors reading or validating a scenario.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    /// Occurs when the TOML does not parse or has an unknown, missing or mistyped key.
+    #[error("scenario{origin}: {message}")]
+    Parse { origin: String, message: String },
+    /// Occurs when a field holds a value outside its domain.
+    #[error("scenario: `{field}` {requirement}, got {got}")]
+    Invalid {
+        field: &'static str,
+        requirement: &'static str,
+        got: String,
+    },
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Region {
+    pub x_min_m: f64,
+    pub x_max_m: f64,
+    pub y_min_m: f64,
+    pub y_max_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Agents {
+    pub count: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Motion {
+    pub speed_mps: f64,
+    pub gravity_mps2: f64,
+    pub dt_s: f64,
+    pub r_min_m: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Sensor {
+    pub alpha: f64,
+    pub beta: f64,
+    pub gamma: f64,
+    pub noise_var: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Noise {
+    /// (σx, σy, σψ) of P0, in m, m, rad.
+    pub p0_sigma: [f64; 3],
+    /// P = level · P0.
+    pub level: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Filter {
+    pub particles: usize,
+    pub resample_ratio: f64,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Planner {
+    pub actions: usize,
+    pub max_joint_actions: u64,
+}
+
+/// Every parameter of one trial.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub ticks: u32,
+    pub seed: u64,
+    pub region: Region,
+    pub agents: Agents,
+    pub motion: Motion,
+    pub sensor: Sensor,
+    pub noise: Noise,
+    pub filter: Filter,
+    pub planner: Planner,
+}
+
+fn invalid(field: &'static str, requirement: &'static str, got: impl ToString) -> ScenarioError {
+    ScenarioError::Invalid {
+        field,
+        requirement,
+        got: got.to_string(),
+    }
+}
+
+fn positive(field: &'static str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, "must be finite and > 0", v))
+    }
+}
+
+impl Scenario {
+    /// The paper's setup (the embedded default).
+    pub fn default_paper() -> Self {
+        Self::from_toml(DEFAULT_SCENARIO_TOML, "<embedded default>")
+            .expect("the embedded default scenario is valid")
+    }
+
+    /// Parses and validates a scenario; `origin` names the source in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        let s: Scenario = toml::from_str(text).map_err(|e| {
+            let at = e
+                .span()
+                .map(|sp| {
+                    let line = text[..sp.start.min(text.len())].matches('\n').count() + 1;
+                    format!(" (line {line})")
+                })
+                .unwrap_or_default();
+            ScenarioError::Parse {
+                origin: format!(" {origin}{at}"),
+                message: e.message().trim().replace('\n', " "),
+            }
+        })?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// The scenario as TOML (what a run records next to its results).
+    pub fn to_toml(&self) -> String {
+        toml::to_string(self).expect("a scenario always serializes")
+    }
+
+    /// Checks every field's domain; the error names the first bad field.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        if self.ticks == 0 {
+            return Err(invalid("ticks", "must be > 0", self.ticks));
+        }
+        let r = &self.region;
+        for (f, v) in [
+            ("region.x_min_m", r.x_min_m),
+            ("region.x_max_m", r.x_max_m),
+            ("region.y_min_m", r.y_min_m),
+            ("region.y_max_m", r.y_max_m),
+        ] {
+            if !v.is_finite() {
+                return Err(invalid(f, "must be finite", v));
+            }
+        }
+        if r.x_max_m <= r.x_min_m {
+            return Err(invalid("region.x_max_m", "must be > region.x_min_m", r.x_max_m));
+        }
+        if r.y_max_m <= r.y_min_m {
+            return Err(invalid("region.y_max_m", "must be > region.y_min_m", r.y_max_m));
+        }
+        if self.agents.count == 0 || self.agents.count > MAX_AGENTS {
+            return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
+        }
+        positive("motion.speed_mps", self.motion.speed_mps)?;
+        positive("motion.gravity_mps2", self.motion.gravity_mps2)?;
+        positive("motion.dt_s", self.motion.dt_s)?;
+        positive("motion.r_min_m", self.motion.r_min_m)?;
+        positive("sensor.alpha", self.sensor.alpha)?;
+        positive("sensor.beta", self.sensor.beta)?;
+        positive("sensor.noise_var", self.sensor.noise_var)?;
+        if !(self.sensor.gamma.is_finite() && self.sensor.gamma >= 1.0) {
+            return Err(invalid(
+                "sensor.gamma",
+                "must be finite and >= 1",
+                self.sensor.gamma,
+            ));
+        }
+        for (f, v) in ["noise.p0_sigma[0]", "noise.p0_sigma[1]", "noise.p0_sigma[2]"]
+            .into_iter()
+            .zip(self.noise.p0_sigma)
+        {
+            if !(v.is_finite() && v >= 0.0) {
+                return Err(invalid(f, "must be finite and >= 0", v));
+            }
+        }
+        if !(self.noise.level.is_finite() && self.noise.level >= 0.0) {
+            return Err(invalid(
+                "noise.level",
+                "must be finite and >= 0",
+                self.noise.level,
+            ));
+        }
+        if self.filter.particles == 0 {
+            return Err(invalid("filter.particles", "must be > 0", self.filter.particles));
+        }
+        if !(self.filter.resample_ratio.is_finite() && (0.0..=1.0).contains(&self.filter.resample_ratio)) {
+            return Err(invalid(
+                "filter.resample_ratio",
+                "must be in [0, 1]",
+                self.filter.resample_ratio,
+            ));
+        }
+        if self.planner.actions == 0 {
+            return Err(invalid("planner.actions", "must be > 0", self.planner.actions));
+        }
+        if self.planner.max_joint_actions == 0 {
+            return Err(invalid(
+                "planner.max_joint_actions",
+                "must be > 0",
+                self.planner.max_joint_actions,
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn n_agents(&self) -> usize {
+        self.agents.count
+    }
+
+    pub fn motion_model(&self) -> MotionModel {
+        MotionModel {
+            speed_mps: self.motion.speed_mps,
+            gravity_mps2: self.motion.gravity_mps2,
+            dt_s: self.motion.dt_s,
+        }
+    }
+
+    pub fn sensor_model(&self) -> SensorModel {
+        SensorModel {
+            alpha: self.sensor.alpha,
+            beta: self.sensor.beta,
+            gamma: self.sensor.gamma,
+            noise_var: self.sensor.noise_var,
+        }
+    }
+
+    /// u_max = atan(V² / (g r_min)).
+    pub fn max_bank_rad(&self) -> f64 {
+        self.motion_model().max_bank_rad(self.motion.r_min_m)
+    }
+
+    /// The bank-angle action set: `planner.actions` angles evenly spaced over
+    /// [−u_max, u_max], ascending (one action: straight flight).
+    pub fn action_set(&self) -> Vec<f64> {
+        let n = self.planner.actions;
+        let u_max = self.max_bank_rad();
+        if n == 1 {
+            return vec![0.0];
+        }
+        (0..n)
+            .map(|j| -u_max + 2.0 * u_max * j as f64 / (n - 1) as f64)
+            .collect()
+    }
+
+    /// P0 = diag(σx², σy², σψ²).
+    pub fn p0(&self) -> Matrix3<f64> {
+        let [sx, sy, sp] = self.noise.p0_sigma;
+        Matrix3::from_diagonal(&Vector3::new(sx * sx, sy * sy, sp * sp))
+    }
+
+    /// The true motion noise covariance P = level · P0.
+    pub fn motion_noise_cov(&self) -> Matrix3<f64> {
+        self.p0() * self.noise.level
+    }
+
+    /// Standard deviations of the true motion noise, √(level · P0ᵢᵢ).
+    pub fn motion_noise_std(&self) -> Vector3<f64> {
+        self.motion_noise_cov().diagonal().map(f64::sqrt)
+    }
+
+    /// Initial poses: evenly spaced along the region's boundary, counter-clockwise
+    /// from (x_min, y_min), each heading to the centre.
+    pub fn initial_poses(&self) -> Vec<Pose> {
+        let r = &self.region;
+        let (w, h) = (r.x_max_m - r.x_min_m, r.y_max_m - r.y_min_m);
+        let perimeter = 2.0 * (w + h);
+        let (cx, cy) = ((r.x_min_m + r.x_max_m) / 2.0, (r.y_min_m + r.y_max_m) / 2.0);
+        (0..self.n_agents())
+            .map(|i| {
+                let s = perimeter * i as f64 / self.n_agents() as f64;
+                let (x, y) = if s < w {
+                    (r.x_min_m + s, r.y_min_m)
+                } else if s < w + h {
+                    (r.x_max_m, r.y_min_m + (s - w))
+                } else if s < 2.0 * w + h {
+                    (r.x_max_m - (s - w - h), r.y_max_m)
+                } else {
+                    (r.x_min_m, r.y_max_m - (s - 2.0 * w - h))
+                };
+                Pose::new(x, y, (cy - y).atan2(cx - x))
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use approx::assert_relative_eq;
+
+    #[test]
+    fn embedded_default_is_the_papers_setup() {
+        let s = Scenario::default_paper();
+        assert_eq!(
+            (s.ticks, s.n_agents(), s.filter.particles, s.planner.actions),
+            (100, 4, 2000, 5)
+        );
+        assert_relative_eq!(s.max_bank_rad(), (1.0f64 / (9.81 * 3.0)).atan());
+        let a = s.action_set();
+        assert_eq!(a.len(), 5);
+        assert_relative_eq!(a[0], -s.max_bank_rad());
+        assert_eq!(a[2], 0.0);
+        assert!(a.windows(2).all(|w| w[0] < w[1]));
+        assert_relative_eq!(s.motion_noise_cov()[(2, 2)], 2.0 * 0.0436 * 0.0436);
+    }
+
+    #[test]
+    fn four_agents_start_at_the_corners_heading_to_the_centre() {
+        let s = Scenario::default_paper();
+        let p = s.initial_poses();
+        let expect = [(-20.0, -20.0), (20.0, -20.0), (20.0, 20.0), (-20.0, 20.0)];
+        for (pose, (x, y)) in p.iter().zip(expect) {
+            assert_relative_eq!(pose.x, x);
+            assert_relative_eq!(pose.y, y);
+            // Heading points at the origin.
+            assert_relative_eq!(pose.z, (-y).atan2(-x), epsilon = 1e-12);
+        }
+    }
+
+    #[test]
+    fn unknown_key_is_named_in_a_one_line_error() {
+        let text = DEFAULT_SCENARIO_TOML.replace("[filter]", "[filter]\nparticels = 3");
+        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("particels") && !e.contains('\n'), "{e}");
+    }
+
+    #[test]
+    fn out_of_domain_values_name_their_field() {
+        for (from, to, field) in [
+            ("particles = 2000", "particles = 0", "filter.particles"),
+            ("dt_s = 1.0", "dt_s = -1.0", "motion.dt_s"),
+            ("r_min_m = 3.0", "r_min_m = 0.0", "motion.r_min_m"),
+            ("count = 4", "count = 65", "agents.count"),
+        ] {
+            let text = DEFAULT_SCENARIO_TOML.replace(from, to);
+            let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+            assert!(e.contains(field), "{e}");
+        }
+    }
+
+    #[test]
+    fn scenario_round_trips_through_toml() {
+        let s = Scenario::default_paper();
+        assert_eq!(Scenario::from_toml(&s.to_toml(), "rt").unwrap(), s);
+    }
+}

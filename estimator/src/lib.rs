@@ -1,0 +1,302 @@
+//! The factored filter of the paper: a particle filter over the stationary target and,
+//! for every particle and every agent, an EKF over the agent's pose (FastSLAM style).
+//! The PF-only baseline of Hoffmann & Tomlin is the same filter with P = 0.
+//!
+//! The filter's state is a [`Belief`] (one flat `[f64]` in structure-of-arrays layout,
+//! see `swarmloc_common::belief`) updated in place; resampling copies into a second
+//! buffer of the same size and swaps. After construction no update allocates.
+
+use nalgebra::{Matrix3, Vector2, Vector3};
+use rand::{Rng, RngExt};
+use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS};
+use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
+
+/// ln(2π).
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
+
+/// What the filter assumes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FilterConfig {
+    pub motion: MotionModel,
+    pub sensor: SensorModel,
+    /// The motion noise covariance P inside the filter (zero for PF-only).
+    pub process_noise: Matrix3<f64>,
+    /// Resample when N_eff < resample_ratio · n_p.
+    pub resample_ratio: f64,
+}
+
+impl FilterConfig {
+    pub fn new(scenario: &Scenario, method: Method) -> Self {
+        Self {
+            motion: scenario.motion_model(),
+            sensor: scenario.sensor_model(),
+            process_noise: method.filter_process_noise(scenario),
+            resample_ratio: scenario.filter.resample_ratio,
+        }
+    }
+}
+
+/// What one update did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct UpdateReport {
+    /// N_eff = 1 / Σ w² after the weight update, before any resampling.
+    pub n_eff: f64,
+    pub resampled: bool,
+}
+
+/// The factored filter.
+#[derive(Debug, Clone)]
+pub struct Filter {
+    cfg: FilterConfig,
+    belief: Belief,
+    /// Resampling target; swapped with `belief.data`.
+    scratch: Vec<f64>,
+    /// Per-particle log-likelihood of the current tick.
+    loglik: Vec<f64>,
+    /// Per-particle ancestor index of the current resampling.
+    ancestors: Vec<usize>,
+}
+
+impl Filter {
+    /// The prior: `n_particles` target hypotheses uniform over `region` (drawn from
+    /// `rng`, x then y per particle), equal weights, every agent's EKF at its known
+    /// initial pose with Σ = 0.
+    pub fn new<R: Rng + ?Sized>(
+        cfg: FilterConfig,
+        n_particles: usize,
+        initial_poses: &[Pose],
+        region: &swarmloc_common::scenario::Region,
+        rng: &mut R,
+    ) -> Self {
+        let layout = BeliefLayout::new(n_particles, initial_poses.len());
+        let mut belief = Belief::zeros(layout);
+        let w0 = 1.0 / n_particles as f64;
+        for k in 0..n_particles {
+            belief.data[k] = region.x_min_m + (region.x_max_m - region.x_min_m) * rng.random::<f64>();
+            belief.data[n_particles + k] =
+                region.y_min_m + (region.y_max_m - region.y_min_m) * rng.random::<f64>();
+            belief.data[2 * n_particles + k] = w0;
+            for (i, pose) in initial_poses.iter().enumerate() {
+                belief.set_agent(i, k, pose, &Matrix3::zeros());
+            }
+        }
+        Self::from_belief(cfg, belief)
+    }
+
+    /// A filter that starts from a given belief.
+    pub fn from_belief(cfg: FilterConfig, belief: Belief) -> Self {
+        let n_p = belief.layout.n_particles;
+        Self {
+            cfg,
+            scratch: vec![0.0; belief.data.len()],
+            loglik: vec![0.0; n_p],
+            ancestors: vec![0; n_p],
+            belief,
+        }
+    }
+
+    pub fn config(&self) -> &FilterConfig {
+        &self.cfg
+    }
+
+    pub fn belief(&self) -> BeliefView<'_> {
+        self.belief.view()
+    }
+
+    pub fn layout(&self) -> BeliefLayout {
+        self.belief.layout
+    }
+
+    /// One tick: every agent's EKF predicts with its applied bank angle `controls[i]`;
+    /// where `samples[i]` holds an SNR, the particle's weight is multiplied by the
+    /// predictive likelihood N(z; h(μ̄, θ), HΣ̄Hᵀ + R) [eq:pf_update] and the EKF is
+    /// corrected [eq:EKFposterior]; an agent without a sample only predicts. Then the
+    /// weights are normalized (log-sum-exp) and, if N_eff < ratio · n_p, resampled.
+    ///
+    /// Panics if the slices are not one entry per agent; the process loops validate
+    /// what arrives from outside before calling this.
+    pub fn update<R: Rng + ?Sized>(
+        &mut self,
+        controls: &[f64],
+        samples: &[Option<f64>],
+        rng: &mut R,
+    ) -> UpdateReport {
+        let layout = self.belief.layout;
+        let (n_p, n_v) = (layout.n_particles, layout.n_agents);
+        assert_eq!(controls.len(), n_v, "one control per agent");
+        assert_eq!(samples.len(), n_v, "one sample slot per agent");
+        self.loglik.fill(0.0);
+        let (target, agents) = self.belief.data.split_at_mut(TARGET_BLOCKS * n_p);
+        let (theta_x, theta_y) = (&target[..n_p], &target[n_p..2 * n_p]);
+        for (i, agent) in agents.chunks_exact_mut(AGENT_BLOCKS * n_p).enumerate() {
+            let turn = self.cfg.motion.turn_rad(controls[i]);
+            ekf_step_agent(
+                &self.cfg,
+                agent,
+                n_p,
+                turn,
+                samples[i],
+                theta_x,
+                theta_y,
+                &mut self.loglik,
+            );
+        }
+        let n_eff = self.reweight();
+        let resampled = n_eff < self.cfg.resample_ratio * n_p as f64;
+        if resampled {
+            self.resample(rng);
+        }
+        UpdateReport { n_eff, resampled }
+    }
+
+    /// w ← w · exp(loglik), normalized in the log domain; returns N_eff.
+    fn reweight(&mut self) -> f64 {
+        let n_p = self.belief.layout.n_particles;
+        let w = &mut self.belief.data[2 * n_p..3 * n_p];
+        let mut max = f64::NEG_INFINITY;
+        for (lw, wk) in self.loglik.iter_mut().zip(w.iter()) {
+            // log w_k + log p(z | θ_k): the unnormalized log posterior weight.
+            *lw += wk.ln();
+            max = max.max(*lw);
+        }
+        if !max.is_finite() {
+            // No particle can explain the data (only reachable with non-finite input):
+            // keep the prior weights rather than produce NaN.
+            return 1.0 / w.iter().map(|v| v * v).sum::<f64>();
+        }
+        let mut sum = 0.0;
+        for (wk, lw) in w.iter_mut().zip(&self.loglik) {
+            *wk = (lw - max).exp();
+            sum += *wk;
+        }
+        let mut sq = 0.0;
+        for wk in w.iter_mut() {
+            *wk /= sum;
+            sq += *wk * *wk;
+        }
+        1.0 / sq
+    }
+
+    /// Low-variance (systematic) resampling [Thrun et al., Table 4.4]: one uniform
+    /// draw, n_p evenly spaced pointers into the weight CDF (its last entry clamped to
+    /// 1). Every block of the belief, the agents' EKFs included, follows its particle.
+    fn resample<R: Rng + ?Sized>(&mut self, rng: &mut R) {
+        let n_p = self.belief.layout.n_particles;
+        let step = 1.0 / n_p as f64;
+        let r0 = rng.random::<f64>() * step;
+        {
+            let w = &self.belief.data[2 * n_p..3 * n_p];
+            let mut j = 0;
+            let mut cdf = w[0];
+            for (m, anc) in self.ancestors.iter_mut().enumerate() {
+                let u = r0 + m as f64 * step;
+                while u > cdf && j < n_p - 1 {
+                    j += 1;
+                    cdf += w[j];
+                }
+                *anc = j;
+            }
+        }
+        for (dst, src) in self
+            .scratch
+            .chunks_exact_mut(n_p)
+            .zip(self.belief.data.chunks_exact(n_p))
+        {
+            for (d, &a) in dst.iter_mut().zip(&self.ancestors) {
+                *d = src[a];
+            }
+        }
+        std::mem::swap(&mut self.scratch, &mut self.belief.data);
+        self.belief.data[2 * n_p..3 * n_p].fill(step);
+    }
+}
+
+#[inline]
+fn load_sigma(agent: &[f64], n_p: usize, k: usize) -> Matrix3<f64> {
+    let s = |c: usize| agent[(3 + c) * n_p + k];
+    Matrix3::new(s(0), s(1), s(2), s(1), s(3), s(4), s(2), s(4), s(5))
+}
+
+/// The result of one EKF measurement update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Correction {
+    pub mu: Pose,
+    pub sigma: Matrix3<f64>,
+    /// log N(z; μ̃, Σ̃): the log predictive likelihood of the measurement.
+    pub loglik: f64,
+}
+
+/// [eq:EKFposterior] for a scalar measurement with prediction `mu_tilde` = h(μ̄) and
+/// Jacobian `h_x`: Σ̃ = HΣ̄Hᵀ + R, K = Σ̄Hᵀ/Σ̃, μ = μ̄ + K(z − μ̃), and the Joseph form
+/// Σ = (I − KH)Σ̄(I − KH)ᵀ + K R Kᵀ, which stays symmetric positive semi-definite.
+#[inline]
+pub fn ekf_correct(
+    mu_bar: &Pose,
+    sigma_bar: &Matrix3<f64>,
+    mu_tilde: f64,
+    h_x: &nalgebra::RowVector3<f64>,
+    r: f64,
+    z: f64,
+) -> Correction {
+    let sigma_h = sigma_bar * h_x.transpose();
+    let s = (h_x * sigma_h).x + r;
+    let innov = z - mu_tilde;
+    let k_gain: Vector3<f64> = sigma_h / s;
+    let i_kh = Matrix3::identity() - k_gain * h_x;
+    Correction {
+        mu: mu_bar + k_gain * innov,
+        sigma: i_kh * sigma_bar * i_kh.transpose() + k_gain * k_gain.transpose() * r,
+        // [eq:pf_update] one factor of the particle's likelihood
+        loglik: -0.5 * (LN_2PI + s.ln() + innov * innov / s),
+    }
+}
+
+/// EKF predict and correct of one agent under every particle; adds each particle's
+/// log predictive likelihood to `loglik`.
+#[allow(clippy::too_many_arguments)]
+fn ekf_step_agent(
+    cfg: &FilterConfig,
+    agent: &mut [f64],
+    n_p: usize,
+    turn_rad: f64,
+    z: Option<f64>,
+    theta_x: &[f64],
+    theta_y: &[f64],
+    loglik: &mut [f64],
+) {
+    let r = cfg.sensor.noise_var;
+    for k in 0..n_p {
+        let mu = Pose::new(agent[k], agent[n_p + k], agent[2 * n_p + k]);
+        let sigma = load_sigma(agent, n_p, k);
+        // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P
+        let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
+        let sigma_bar = f_x * sigma * f_x.transpose() + cfg.process_noise;
+        let (mu_new, sigma_new) = match z {
+            None => (mu_bar, sigma_bar),
+            Some(z) => {
+                let theta = Vector2::new(theta_x[k], theta_y[k]);
+                let (mu_tilde, h_x) = cfg.sensor.h_and_jacobian(&mu_bar, &theta);
+                let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
+                loglik[k] += c.loglik;
+                (c.mu, c.sigma)
+            }
+        };
+        let vals = [
+            mu_new.x,
+            mu_new.y,
+            mu_new.z,
+            sigma_new[(0, 0)],
+            sigma_new[(0, 1)],
+            sigma_new[(0, 2)],
+            sigma_new[(1, 1)],
+            sigma_new[(1, 2)],
+            sigma_new[(2, 2)],
+        ];
+        for (c, v) in vals.into_iter().enumerate() {
+            agent[c * n_p + k] = v;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,251 @@
+use super::*;
+use nalgebra::{Matrix3, RowVector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha20Rng;
+use swarmloc_common::Scenario;
+
+fn rng(seed: u64) -> ChaCha20Rng {
+    ChaCha20Rng::seed_from_u64(seed)
+}
+
+fn small_scenario(particles: usize) -> Scenario {
+    let mut s = Scenario::default_paper();
+    s.filter.particles = particles;
+    s
+}
+
+fn filter(s: &Scenario, method: Method, seed: u64) -> Filter {
+    Filter::new(
+        FilterConfig::new(s, method),
+        s.filter.particles,
+        &s.initial_poses(),
+        &s.region,
+        &mut rng(seed),
+    )
+}
+
+/// Closed-form Kalman filter in information form, independent of the EKF's
+/// covariance form: Σ⁻¹ = Σ̄⁻¹ + HᵀR⁻¹H, μ = Σ(Σ̄⁻¹μ̄ + HᵀR⁻¹z).
+#[test]
+fn ekf_equals_the_closed_form_kalman_filter_on_a_linear_gaussian_model() {
+    let a = Matrix3::new(1.0, 0.1, 0.0, 0.0, 1.0, 0.2, 0.05, 0.0, 0.9);
+    let b = Vector3::new(0.3, -0.1, 0.05);
+    let p = Matrix3::from_diagonal(&Vector3::new(0.01, 0.02, 0.005));
+    let h = RowVector3::new(0.7, -0.4, 1.3);
+    let d = 0.5;
+    let r = 0.3;
+    let mut mu = Vector3::new(1.0, 2.0, -1.0);
+    let mut sigma = Matrix3::identity() * 0.5;
+    let (mut mu_kf, mut sigma_kf) = (mu, sigma);
+    for t in 0..50 {
+        let z = (t as f64 * 0.37).sin() * 3.0;
+        // EKF path: f(x) = A x + b, h(x) = H x + d.
+        let mu_bar = a * mu + b;
+        let sigma_bar = a * sigma * a.transpose() + p;
+        let c = ekf_correct(&mu_bar, &sigma_bar, (h * mu_bar).x + d, &h, r, z);
+        mu = c.mu;
+        sigma = c.sigma;
+        // Closed form.
+        let mu_bar_kf = a * mu_kf + b;
+        let info_bar = (a * sigma_kf * a.transpose() + p).try_inverse().unwrap();
+        let info = info_bar + h.transpose() * h / r;
+        sigma_kf = info.try_inverse().unwrap();
+        mu_kf = sigma_kf * (info_bar * mu_bar_kf + h.transpose() * (z - d) / r);
+        assert!((mu - mu_kf).abs().max() < 1e-10, "tick {t}: {mu} vs {mu_kf}");
+        assert!((sigma - sigma_kf).abs().max() < 1e-10, "tick {t}");
+    }
+}
+
+#[test]
+fn ekf_log_likelihood_is_the_predictive_gaussian_density() {
+    let sigma_bar = Matrix3::new(0.2, 0.01, 0.0, 0.01, 0.3, 0.02, 0.0, 0.02, 0.1);
+    let h = RowVector3::new(0.5, 1.0, -2.0);
+    let c = ekf_correct(&Pose::zeros(), &sigma_bar, 3.0, &h, 2.0, 4.0);
+    let s = (h * sigma_bar * h.transpose()).x + 2.0;
+    let density = (-(1.0f64).powi(2) / (2.0 * s)).exp() / (2.0 * std::f64::consts::PI * s).sqrt();
+    assert!((c.loglik - density.ln()).abs() < 1e-12);
+}
+
+#[test]
+fn weights_stay_finite_and_normalized_when_every_likelihood_underflows() {
+    let s = small_scenario(500);
+    let mut f = filter(&s, Method::Proposed, 1);
+    let mut r = rng(2);
+    for _ in 0..3 {
+        let rep = f.update(&[0.0; 4], &[Some(1e6); 4], &mut r);
+        assert!(rep.n_eff.is_finite() && rep.n_eff >= 1.0);
+        let w = f.belief().weights();
+        assert!(w.iter().all(|v| v.is_finite() && *v >= 0.0));
+        assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        assert!(f.belief().data.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn resampling_keeps_particle_count_and_carries_each_particles_ekfs() {
+    let s = small_scenario(200);
+    let mut f = filter(&s, Method::Proposed, 3);
+    // Tag each particle's agent-1 EKF with its own target hypothesis.
+    let mut b = f.belief.clone();
+    for k in 0..200 {
+        let mu = Pose::new(b.data[k], b.data[200 + k], 0.0);
+        let sig = Matrix3::identity() * b.data[k].abs();
+        b.set_agent(1, k, &mu, &sig);
+        b.data[400 + k] = if k % 7 == 0 { 1.0 } else { 0.0 };
+    }
+    let total: f64 = b.data[400..600].iter().sum();
+    b.data[400..600].iter_mut().for_each(|w| *w /= total);
+    f.belief = b;
+    f.resample(&mut rng(4));
+    let v = f.belief();
+    assert_eq!(v.layout.n_particles, 200);
+    assert_eq!(v.data.len(), v.layout.len());
+    for k in 0..200 {
+        assert_eq!(v.mu(1, k).x, v.theta_x()[k]);
+        assert_eq!(v.mu(1, k).y, v.theta_y()[k]);
+        assert_eq!(v.sigma(1, k)[(0, 0)], v.theta_x()[k].abs());
+        assert_eq!(v.weights()[k], 1.0 / 200.0);
+    }
+    // Only the particles that had weight survive.
+    let survivors: Vec<f64> = (0..200).filter(|k| k % 7 == 0).map(|k| f.scratch[k]).collect();
+    assert!(v.theta_x().iter().all(|x| survivors.contains(x)));
+}
+
+/// Systematic resampling gives particle k between ⌊n w_k⌋ and ⌈n w_k⌉ copies, n w_k in
+/// expectation. Over 4000 seeded repetitions the mean count has a standard error below
+/// 0.5/√4000 ≈ 0.008; the tolerance 0.04 is five of those.
+#[test]
+fn resampling_is_unbiased() {
+    let n = 10;
+    let weights = [0.01, 0.04, 0.05, 0.1, 0.2, 0.003, 0.297, 0.15, 0.1, 0.05];
+    let s = small_scenario(n);
+    let mut r = rng(5);
+    let mut counts = [0.0f64; 10];
+    let reps = 4000;
+    for _ in 0..reps {
+        let mut f = filter(&s, Method::Proposed, 6);
+        f.belief.data[..n]
+            .iter_mut()
+            .enumerate()
+            .for_each(|(k, x)| *x = k as f64);
+        f.belief.data[2 * n..3 * n].copy_from_slice(&weights);
+        f.resample(&mut r);
+        for &x in f.belief().theta_x() {
+            counts[x as usize] += 1.0;
+        }
+    }
+    for k in 0..n {
+        let mean = counts[k] / reps as f64;
+        let expect = n as f64 * weights[k];
+        assert!(
+            (mean - expect).abs() < 0.04,
+            "particle {k}: mean copies {mean}, expected {expect}"
+        );
+        assert!(mean >= expect.floor() - 1e-12 && mean <= expect.ceil() + 1e-12);
+    }
+}
+
+fn drive(f: &mut Filter, ticks: usize, seed: u64) -> Vec<UpdateReport> {
+    let mut r = rng(seed);
+    let mut z_rng = rng(seed + 100);
+    (0..ticks)
+        .map(|t| {
+            let controls = [0.02, -0.03, 0.0, 0.033];
+            let z: Vec<Option<f64>> = (0..4)
+                .map(|i| Some(2.0 + 3.0 * z_rng.random::<f64>() + (t * i) as f64 * 0.01))
+                .collect();
+            f.update(&controls, &z, &mut r)
+        })
+        .collect()
+}
+
+#[test]
+fn pf_only_is_the_proposed_filter_with_zero_process_noise() {
+    let s = small_scenario(300);
+    let mut pf = filter(&s, Method::PfOnly, 7);
+    let mut cfg = FilterConfig::new(&s, Method::Proposed);
+    cfg.process_noise = Matrix3::zeros();
+    let mut prop0 = Filter::new(cfg, 300, &s.initial_poses(), &s.region, &mut rng(7));
+    assert_eq!(drive(&mut pf, 40, 8), drive(&mut prop0, 40, 8));
+    assert_eq!(pf.belief().data, prop0.belief().data);
+}
+
+/// PF-only trusts dead reckoning: every EKF mean is the commanded trajectory, Σ stays
+/// 0, and the weights are those of a plain bootstrap filter with likelihood
+/// N(z; h(x_dr, θ), R), bit for bit.
+#[test]
+fn pf_only_agent_beliefs_are_dead_reckoning() {
+    let mut s = small_scenario(100);
+    s.filter.resample_ratio = 0.0;
+    let mut pf = filter(&s, Method::PfOnly, 9);
+    let mut w: Vec<f64> = pf.belief().weights().to_vec();
+    let theta: Vec<Vector2<f64>> = (0..100).map(|k| pf.belief().theta(k)).collect();
+    let (m, sensor) = (s.motion_model(), s.sensor_model());
+    let mut dr = s.initial_poses();
+    let controls = [0.02, -0.03, 0.0, 0.033];
+    let mut r = rng(10);
+    for t in 0..5 {
+        let z = [5.0, 4.0 + t as f64, 3.0, 6.0];
+        let rep = pf.update(&controls, &z.map(Some), &mut r);
+        assert!(!rep.resampled, "keep the comparison free of resampling");
+        for i in 0..4 {
+            dr[i] = m.f(&dr[i], controls[i]);
+        }
+        let lw: Vec<f64> = (0..100)
+            .map(|k| {
+                let ll: f64 = (0..4)
+                    .map(|i| {
+                        let innov = z[i] - sensor.h(&dr[i], &theta[k]);
+                        -0.5 * (LN_2PI + sensor.noise_var.ln() + innov * innov / sensor.noise_var)
+                    })
+                    .fold(0.0, |a, b| a + b);
+                ll + w[k].ln()
+            })
+            .collect();
+        let max = lw.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let e: Vec<f64> = lw.iter().map(|v| (v - max).exp()).collect();
+        let sum: f64 = e.iter().sum();
+        w = e.iter().map(|v| v / sum).collect();
+        assert_eq!(pf.belief().weights(), &w[..]);
+        for i in 0..4 {
+            for k in 0..100 {
+                assert_eq!(pf.belief().mu(i, k), dr[i]);
+                assert_eq!(pf.belief().sigma(i, k), Matrix3::zeros());
+            }
+        }
+    }
+}
+
+#[test]
+fn covariances_stay_symmetric_positive_semidefinite_over_many_updates() {
+    let s = small_scenario(50);
+    let mut f = filter(&s, Method::Proposed, 11);
+    drive(&mut f, 2000, 12);
+    let v = f.belief();
+    for i in 0..4 {
+        for k in 0..50 {
+            let sig = v.sigma(i, k);
+            let eig = sig.symmetric_eigenvalues();
+            assert!(
+                eig.iter().all(|e| *e >= -1e-12 * (1.0 + sig.abs().max())),
+                "agent {i} particle {k}: {eig}"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_missing_sample_only_predicts() {
+    let s = small_scenario(20);
+    let mut f = filter(&s, Method::Proposed, 13);
+    let before = f.belief.clone();
+    f.update(&[0.0; 4], &[None, Some(3.0), None, None], &mut rng(14));
+    let p = s.motion_noise_cov();
+    let m = s.motion_model();
+    for k in 0..20 {
+        let (mu_bar, fx) = m.f_and_jacobian(&before.view().mu(0, k), 0.0);
+        assert_eq!(f.belief().mu(0, k), mu_bar);
+        let sb = fx * before.view().sigma(0, k) * fx.transpose() + p;
+        assert!((f.belief().sigma(0, k) - sb).abs().max() < 1e-15);
+    }
+}
