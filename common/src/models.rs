@@ -10,12 +10,29 @@ use std::f64::consts::PI;
 /// Agent pose (x_m, y_m, psi_rad).
 pub type Pose = Vector3<f64>;
 
-/// Wraps an angle to [−π, π).
+/// Wraps an angle to [−π, π). An angle already in range is returned unchanged; one
+/// within a turn of the range takes one addition (the planner's hot loop lives there).
 #[inline]
 pub fn wrap_angle(a: f64) -> f64 {
-    let w = (a + PI).rem_euclid(2.0 * PI) - PI;
-    // rem_euclid can return exactly 2π for tiny negative inputs after rounding.
-    if w >= PI { w - 2.0 * PI } else { w }
+    const TAU: f64 = 2.0 * PI;
+    if (-PI..PI).contains(&a) {
+        return a;
+    }
+    let w = if (PI..3.0 * PI).contains(&a) {
+        a - TAU
+    } else if (-3.0 * PI..-PI).contains(&a) {
+        a + TAU
+    } else {
+        (a + PI).rem_euclid(TAU) - PI
+    };
+    // Rounding can land exactly on π (or just below −π).
+    if w >= PI {
+        w - TAU
+    } else if w < -PI {
+        w + TAU
+    } else {
+        w
+    }
 }
 
 /// The fixed-wing kinematic model at constant speed and altitude [eq:motion].

@@ -1,1 +1,231 @@
+//! The informative planner: the joint bank-angle command that maximizes the
+//! Gaussian-approximated mutual information [eq:optimization_approx]
+//!
+//!   score(a) = log|Σ̂(a)| − Σ_k w_k Σ_i log Σ̃_ik(a_i)
+//!
+//! with m_ik = h(μ̄_ik(a_i), θ_k), Σ̃_ik = H Σ̄_ik Hᵀ + R, μ̂_i = Σ_k w_k m_ik,
+//! Σ̂_ii = Σ_k w_k (Σ̃_ik + m_ik²) − μ̂_i², Σ̂_ij = Σ_k w_k (m_ik − μ̂_i)(m_jk − μ̂_j)
+//! [eq:gaussian_approx]. Natural logarithms, no ½ and no constants, as in the paper.
+//!
+//! Two evaluators that agree to rounding: [`Evaluator::Reference`], the loops of
+//! Algorithm 1 as written (one full prediction per joint action, agent and particle),
+//! and [`Evaluator::Fast`], which uses that everything per agent depends only on that
+//! agent's own action (see `fast.rs`). The choice among joint actions is
+//! [`select_argmax`]: the smallest index within 1e-9·(1 + |max|) of the maximum.
 
+mod fast;
+mod reference;
+
+use nalgebra::Matrix3;
+use swarmloc_common::{BeliefView, Method, MotionModel, Scenario, SensorModel};
+
+pub use fast::FastEvaluator;
+
+/// What the planner assumes.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannerConfig {
+    pub motion: MotionModel,
+    pub sensor: SensorModel,
+    /// The motion noise covariance P in Σ̄ = F Σ Fᵀ + P (zero for PF-only).
+    pub process_noise: Matrix3<f64>,
+    /// Bank angles (rad) each agent may command, ascending.
+    pub actions: Vec<f64>,
+    /// Exhaustive search while |A|^n_v is at most this; coordinate ascent beyond.
+    pub max_joint_actions: u64,
+}
+
+impl PlannerConfig {
+    pub fn new(scenario: &Scenario, method: Method) -> Self {
+        Self {
+            motion: scenario.motion_model(),
+            sensor: scenario.sensor_model(),
+            process_noise: method.filter_process_noise(scenario),
+            actions: scenario.action_set(),
+            max_joint_actions: scenario.planner.max_joint_actions,
+        }
+    }
+
+    /// |A|^n_v, or `None` when it does not fit in a u64.
+    pub fn n_joint(&self, n_agents: usize) -> Option<u64> {
+        (self.actions.len() as u64).checked_pow(u32::try_from(n_agents).ok()?)
+    }
+}
+
+/// Which implementation of the objective.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Evaluator {
+    /// Per-agent, per-action sums and pairwise cross moments; one Cholesky per joint action.
+    Fast,
+    /// Algorithm 1 as written: a full prediction for every joint action.
+    Reference,
+}
+
+/// How a plan was searched.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Search {
+    Exhaustive,
+    /// Sweeps of single-agent improvements, used when |A|^n_v exceeds the limit.
+    CoordinateAscent,
+}
+
+/// Errors of the planner.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum PlanError {
+    /// Occurs when every joint action is requested but there are too many to list.
+    #[error("{n_actions}^{n_agents} joint actions exceed the limit of {limit}")]
+    TooManyJointActions {
+        n_actions: usize,
+        n_agents: usize,
+        limit: u64,
+    },
+}
+
+/// One planning decision.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Plan {
+    /// Action index per agent.
+    pub action_idx: Vec<usize>,
+    /// Bank angle per agent (rad).
+    pub controls: Vec<f64>,
+    pub score: f64,
+    pub search: Search,
+}
+
+/// The digits of joint action `index`, agent 0's varying slowest.
+pub fn joint_action(mut index: u64, n_actions: usize, n_agents: usize) -> Vec<usize> {
+    let mut digits = vec![0; n_agents];
+    for d in digits.iter_mut().rev() {
+        *d = (index % n_actions as u64) as usize;
+        index /= n_actions as u64;
+    }
+    digits
+}
+
+/// Relative tolerance of the tie rule.
+pub const TIE_TOLERANCE: f64 = 1e-9;
+
+/// The smallest index whose score is within 1e-9·(1 + |max|) of the maximum (0 if no
+/// score is finite). Non-finite scores never win.
+pub fn select_argmax(scores: &[f64]) -> usize {
+    let max = scores
+        .iter()
+        .copied()
+        .filter(|s| s.is_finite())
+        .fold(f64::NEG_INFINITY, f64::max);
+    if !max.is_finite() {
+        return 0;
+    }
+    let threshold = max - TIE_TOLERANCE * (1.0 + max.abs());
+    scores.iter().position(|&s| s >= threshold).unwrap_or(0)
+}
+
+/// log|A| of a symmetric n×n matrix (row-major, overwritten) by Cholesky; `None` when
+/// it is not numerically positive definite.
+pub(crate) fn cholesky_logdet(a: &mut [f64], n: usize) -> Option<f64> {
+    let mut logdet = 0.0;
+    for j in 0..n {
+        let mut d = a[j * n + j];
+        for p in 0..j {
+            d -= a[j * n + p] * a[j * n + p];
+        }
+        if !(d > 0.0 && d.is_finite()) {
+            return None;
+        }
+        logdet += d.ln();
+        let l = d.sqrt();
+        a[j * n + j] = l;
+        for i in j + 1..n {
+            let mut v = a[i * n + j];
+            for p in 0..j {
+                v -= a[i * n + p] * a[j * n + p];
+            }
+            a[i * n + j] = v / l;
+        }
+    }
+    Some(logdet)
+}
+
+/// The planner: owns its scratch memory, reused from tick to tick.
+#[derive(Debug, Clone)]
+pub struct Planner {
+    cfg: PlannerConfig,
+    fast: FastEvaluator,
+    scores: Vec<f64>,
+}
+
+impl Planner {
+    pub fn new(cfg: PlannerConfig) -> Self {
+        Self {
+            fast: FastEvaluator::new(&cfg),
+            cfg,
+            scores: Vec::new(),
+        }
+    }
+
+    pub fn config(&self) -> &PlannerConfig {
+        &self.cfg
+    }
+
+    /// The score of every joint action, in index order (agent 0's action slowest).
+    pub fn score_all(&mut self, belief: &BeliefView<'_>, evaluator: Evaluator) -> Result<&[f64], PlanError> {
+        let n_v = belief.layout.n_agents;
+        let n_joint = self
+            .cfg
+            .n_joint(n_v)
+            .filter(|&n| n <= self.cfg.max_joint_actions)
+            .ok_or(PlanError::TooManyJointActions {
+                n_actions: self.cfg.actions.len(),
+                n_agents: n_v,
+                limit: self.cfg.max_joint_actions,
+            })?;
+        match evaluator {
+            Evaluator::Fast => {
+                self.fast.prepare(&self.cfg, belief);
+                self.scores.clear();
+                self.scores.extend((0..n_joint).map(|_| 0.0));
+                self.fast.score_exhaustive(&mut self.scores);
+            }
+            Evaluator::Reference => {
+                self.scores = reference::score_all(&self.cfg, belief, n_joint);
+            }
+        }
+        Ok(&self.scores)
+    }
+
+    /// The plan for the next tick from `belief`, with the fast evaluator: exhaustive
+    /// when |A|^n_v ≤ `max_joint_actions`, coordinate ascent otherwise.
+    pub fn plan(&mut self, belief: &BeliefView<'_>) -> Plan {
+        let n_v = belief.layout.n_agents;
+        let exhaustive = self
+            .cfg
+            .n_joint(n_v)
+            .is_some_and(|n| n <= self.cfg.max_joint_actions);
+        let (action_idx, score, search) = if exhaustive {
+            let scores = self
+                .score_all(belief, Evaluator::Fast)
+                .expect("checked: the joint set fits");
+            let best = select_argmax(scores);
+            let score = scores[best];
+            (
+                joint_action(best as u64, self.cfg.actions.len(), n_v),
+                score,
+                Search::Exhaustive,
+            )
+        } else {
+            self.fast.prepare(&self.cfg, belief);
+            let (a, s) = self.fast.coordinate_ascent();
+            (a, s, Search::CoordinateAscent)
+        };
+        let controls = action_idx.iter().map(|&a| self.cfg.actions[a]).collect();
+        Plan {
+            action_idx,
+            controls,
+            score,
+            search,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,234 @@
+//! The factored evaluation of [eq:optimization_approx].
+//!
+//! Everything about agent i depends only on its own action a_i, so the per-particle
+//! work is done once per (agent, action) rather than once per joint action:
+//! m_ik(a), Σ̃_ik(a) and the weighted sums Σw m, Σw (Σ̃ + m²), Σw log Σ̃. The coupling
+//! Σ_k w_k m_ik(a) m_jk(b) is one dot product per agent pair and action pair. Each
+//! joint action is then an n_v×n_v matrix and one Cholesky log-determinant.
+//!
+//! With this motion model the predicted position, F and Σ̄ do not depend on the action
+//! (the bank angle changes only the next heading), and H = h·(c ∇φ + q) with
+//! c = −2φ ln γ, ∇φ = (∂bearing/∂x, ∂bearing/∂y, −1) and q = −∇ln(d² + β) both
+//! action-independent. So per (agent, particle) the three quadratic forms
+//! A = ∇φᵀΣ̄∇φ, B = ∇φᵀΣ̄q, C = qᵀΣ̄q are computed once, and per action
+//! Σ̃ = h²(c²A + 2cB + C) + R costs one exp and a few flops.
+
+use crate::{PlannerConfig, TIE_TOLERANCE, cholesky_logdet};
+use nalgebra::Vector3;
+use swarmloc_common::BeliefView;
+use swarmloc_common::models::wrap_angle;
+
+/// Scratch memory and per-(agent, action) moments of one belief.
+#[derive(Debug, Clone, Default)]
+pub struct FastEvaluator {
+    n_p: usize,
+    n_v: usize,
+    n_a: usize,
+    /// Heading change per action, (g/V) tan u · dt.
+    turns: Vec<f64>,
+    /// m_ik(a) at [(i·n_a + a)·n_p + k].
+    m: Vec<f64>,
+    /// w_k m_ik(a), same layout.
+    wm: Vec<f64>,
+    /// μ̂_i(a) = Σ w m, at [i·n_a + a].
+    s1: Vec<f64>,
+    /// Σ w (Σ̃ + m²).
+    s2: Vec<f64>,
+    /// Σ w log Σ̃.
+    lsum: Vec<f64>,
+    /// Σ_k w_k m_ik(a) m_jk(b) for i < j, at [((i·n_v + j)·n_a + a)·n_a + b].
+    cross: Vec<f64>,
+    /// n_v × n_v scratch for Σ̂.
+    mat: Vec<f64>,
+}
+
+/// Σ x_k y_k with four running sums in a fixed order: deterministic, and fast.
+#[inline]
+fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let xs = x.chunks_exact(4);
+    let ys = y.chunks_exact(4);
+    let tail: f64 = xs
+        .remainder()
+        .iter()
+        .zip(ys.remainder())
+        .map(|(a, b)| a * b)
+        .sum();
+    for (a, b) in xs.zip(ys) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+impl FastEvaluator {
+    pub fn new(cfg: &PlannerConfig) -> Self {
+        Self {
+            turns: cfg.actions.iter().map(|&u| cfg.motion.turn_rad(u)).collect(),
+            n_a: cfg.actions.len(),
+            ..Self::default()
+        }
+    }
+
+    fn resize(&mut self, n_p: usize, n_v: usize) {
+        if (n_p, n_v) == (self.n_p, self.n_v) {
+            return;
+        }
+        let n_a = self.n_a;
+        (self.n_p, self.n_v) = (n_p, n_v);
+        self.m = vec![0.0; n_v * n_a * n_p];
+        self.wm = vec![0.0; n_v * n_a * n_p];
+        self.s1 = vec![0.0; n_v * n_a];
+        self.s2 = vec![0.0; n_v * n_a];
+        self.lsum = vec![0.0; n_v * n_a];
+        self.cross = vec![0.0; n_v * n_v * n_a * n_a];
+        self.mat = vec![0.0; n_v * n_v];
+    }
+
+    /// Computes every per-(agent, action) moment and every cross moment of `belief`.
+    pub fn prepare(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>) {
+        let (n_p, n_v) = (belief.layout.n_particles, belief.layout.n_agents);
+        self.resize(n_p, n_v);
+        let n_a = self.n_a;
+        let w = belief.weights();
+        let (tx, ty) = (belief.theta_x(), belief.theta_y());
+        let ln_gamma = cfg.sensor.gamma.ln();
+        let r = cfg.sensor.noise_var;
+        self.s1.fill(0.0);
+        self.s2.fill(0.0);
+        self.lsum.fill(0.0);
+        for i in 0..n_v {
+            let acc = i * n_a..(i + 1) * n_a;
+            let (s1, s2, lsum) = (
+                &mut self.s1[acc.clone()],
+                &mut self.s2[acc.clone()],
+                &mut self.lsum[acc],
+            );
+            for k in 0..n_p {
+                let mu = belief.mu(i, k);
+                let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
+                // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
+                let sigma_bar = f_x * belief.sigma(i, k) * f_x.transpose() + cfg.process_noise;
+                let g = cfg
+                    .sensor
+                    .geometry(mu_bar.x, mu_bar.y, &nalgebra::Vector2::new(tx[k], ty[k]));
+                let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
+                let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
+                let sg = sigma_bar * grad_phi;
+                let (qa, qb, qc) = (grad_phi.dot(&sg), q.dot(&sg), q.dot(&(sigma_bar * q)));
+                let psi = wrap_angle(mu.z);
+                for a in 0..n_a {
+                    let phi = wrap_angle(g.bearing_rad - (psi + self.turns[a]));
+                    let h = cfg.sensor.h_from(&g, phi);
+                    let c = -2.0 * phi * ln_gamma;
+                    // Σ̃ = H Σ̄ Hᵀ + R with H = h (c ∇φ + q)
+                    let s = h * h * (c * c * qa + 2.0 * c * qb + qc) + r;
+                    let idx = (i * n_a + a) * n_p + k;
+                    self.m[idx] = h;
+                    self.wm[idx] = w[k] * h;
+                    s1[a] += w[k] * h;
+                    s2[a] += w[k] * (s + h * h);
+                    lsum[a] += w[k] * s.ln();
+                }
+            }
+        }
+        for i in 0..n_v {
+            for j in i + 1..n_v {
+                for a in 0..n_a {
+                    let x = &self.wm[(i * n_a + a) * n_p..(i * n_a + a + 1) * n_p];
+                    for b in 0..n_a {
+                        let y = &self.m[(j * n_a + b) * n_p..(j * n_a + b + 1) * n_p];
+                        self.cross[((i * n_v + j) * n_a + a) * n_a + b] = dot(x, y);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The score of one joint action (action index per agent).
+    pub fn score(&mut self, a: &[usize]) -> f64 {
+        let (n_v, n_a) = (self.n_v, self.n_a);
+        let mut cond = 0.0;
+        for i in 0..n_v {
+            let ii = i * n_a + a[i];
+            // [eq:gaussian_approx] Σ̂_ii = Σw(Σ̃ + m²) − μ̂²
+            self.mat[i * n_v + i] = self.s2[ii] - self.s1[ii] * self.s1[ii];
+            cond += self.lsum[ii];
+            for j in i + 1..n_v {
+                let jj = j * n_a + a[j];
+                // Σ̂_ij = Σw m_i m_j − μ̂_i μ̂_j
+                let c = self.cross[((i * n_v + j) * n_a + a[i]) * n_a + a[j]] - self.s1[ii] * self.s1[jj];
+                self.mat[i * n_v + j] = c;
+                self.mat[j * n_v + i] = c;
+            }
+        }
+        match cholesky_logdet(&mut self.mat, n_v) {
+            Some(logdet) => logdet - cond,
+            None => f64::NEG_INFINITY,
+        }
+    }
+
+    /// Scores every joint action into `out` (length |A|^n_v), agent 0's action slowest.
+    pub fn score_exhaustive(&mut self, out: &mut [f64]) {
+        let mut digits = vec![0usize; self.n_v];
+        for slot in out.iter_mut() {
+            *slot = self.score(&digits);
+            for d in digits.iter_mut().rev() {
+                *d += 1;
+                if *d < self.n_a {
+                    break;
+                }
+                *d = 0;
+            }
+        }
+    }
+
+    /// Coordinate ascent over agents: start each agent at its own best action, then
+    /// sweep agents in order, moving one agent to its best action given the others
+    /// (ties to the smallest index) only when that beats the current score beyond the
+    /// tie tolerance. Stops when a sweep changes nothing; returns actions and score.
+    pub fn coordinate_ascent(&mut self) -> (Vec<usize>, f64) {
+        let (n_v, n_a) = (self.n_v, self.n_a);
+        let mut a: Vec<usize> = (0..n_v)
+            .map(|i| {
+                let marginal: Vec<f64> = (0..n_a)
+                    .map(|b| {
+                        let ii = i * n_a + b;
+                        (self.s2[ii] - self.s1[ii] * self.s1[ii]).ln() - self.lsum[ii]
+                    })
+                    .collect();
+                crate::select_argmax(&marginal)
+            })
+            .collect();
+        let mut best = self.score(&a);
+        let mut candidates = vec![0.0; n_a];
+        for _sweep in 0..100 {
+            let mut changed = false;
+            for i in 0..n_v {
+                let keep = a[i];
+                for (b, c) in candidates.iter_mut().enumerate() {
+                    a[i] = b;
+                    *c = self.score(&a);
+                }
+                let pick = crate::select_argmax(&candidates);
+                let improves = if best.is_finite() {
+                    candidates[pick] > best + TIE_TOLERANCE * (1.0 + best.abs())
+                } else {
+                    candidates[pick].is_finite()
+                };
+                if improves {
+                    a[i] = pick;
+                    best = candidates[pick];
+                    changed = true;
+                } else {
+                    a[i] = keep;
+                }
+            }
+            if !changed {
+                break;
+            }
+        }
+        (a, best)
+    }
+}
