@@ -1,0 +1,196 @@
+//! `swarmloc run`: one trial in one process.
+
+use crate::cli::{InputError, ScenarioArgs};
+use crate::output;
+use crate::trial::{self, MethodRun, Observer};
+use anyhow::Result;
+use clap::{Args, ValueEnum};
+use serde::Serialize;
+use std::path::PathBuf;
+use std::time::Instant;
+use swarmloc_agent::SimAgent;
+use swarmloc_common::belief::BeliefJson;
+use swarmloc_common::{BeliefView, Method, Scenario};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum MethodChoice {
+    Proposed,
+    PfOnly,
+    Both,
+}
+
+impl MethodChoice {
+    pub fn methods(self) -> Vec<Method> {
+        match self {
+            MethodChoice::Proposed => vec![Method::Proposed],
+            MethodChoice::PfOnly => vec![Method::PfOnly],
+            MethodChoice::Both => Method::ALL.to_vec(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Which filter and planner to run.
+    #[arg(long, value_enum, default_value_t = MethodChoice::Both)]
+    pub method: MethodChoice,
+    /// Output directory (default: runs/<UTC timestamp>/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Also write the belief after this tick (0 = the prior) as belief-<method>-t<TICK>.json.
+    #[arg(long, value_name = "TICK")]
+    pub dump_belief: Option<u32>,
+}
+
+/// Captures the belief file at one tick.
+struct BeliefDump {
+    tick: u32,
+    json: Option<String>,
+}
+
+impl Observer for BeliefDump {
+    fn observe(&mut self, tick: u32, belief: &BeliefView<'_>, _: &[SimAgent]) {
+        if tick == self.tick {
+            let j = BeliefJson::from_belief(belief, u64::from(tick));
+            self.json = Some(serde_json::to_string(&j).expect("a belief always serializes"));
+        }
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub struct MethodSummary {
+    pub method: Method,
+    pub final_target_err_m: f64,
+    pub final_agent_err_m: f64,
+    pub mean_target_err_m: f64,
+    pub mean_agent_err_m: f64,
+    pub resamples: u32,
+    pub elapsed_ms: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub swarmloc_version: &'static str,
+    pub scenario_origin: String,
+    pub seed: u64,
+    pub ticks: u32,
+    pub n_particles: usize,
+    pub n_agents: usize,
+    pub noise_level: f64,
+    pub true_target: [f64; 2],
+    pub methods: Vec<MethodSummary>,
+}
+
+impl MethodSummary {
+    pub fn of(run: &MethodRun, elapsed_ms: f64) -> Self {
+        let last = run.records.last().expect("a run has at least the prior");
+        let n = (run.records.len() - 1).max(1) as f64;
+        let after_prior = &run.records[1..];
+        Self {
+            method: run.method,
+            final_target_err_m: last.target_err_m,
+            final_agent_err_m: last.agent_err_m,
+            mean_target_err_m: after_prior.iter().map(|r| r.target_err_m).sum::<f64>() / n,
+            mean_agent_err_m: after_prior.iter().map(|r| r.agent_err_m).sum::<f64>() / n,
+            resamples: run.resamples,
+            elapsed_ms,
+        }
+    }
+}
+
+/// Runs each method on its own thread (they share nothing) and returns them in order.
+pub fn run_methods(
+    scenario: &Scenario,
+    methods: &[Method],
+    dump_tick: Option<u32>,
+) -> Vec<(MethodRun, f64, Option<String>)> {
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = methods
+            .iter()
+            .map(|&m| {
+                scope.spawn(move || {
+                    let start = Instant::now();
+                    let mut dump = BeliefDump {
+                        tick: dump_tick.unwrap_or(u32::MAX),
+                        json: None,
+                    };
+                    let run = trial::run_method(scenario, m, &mut dump);
+                    (run, start.elapsed().as_secs_f64() * 1e3, dump.json)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a trial thread panicked"))
+            .collect()
+    })
+}
+
+pub fn run(args: &RunArgs) -> Result<()> {
+    let scenario = args.scenario.load()?;
+    if let Some(t) = args.dump_belief.filter(|&t| t > scenario.ticks) {
+        return Err(InputError(format!(
+            "`--dump-belief` must be <= ticks ({}), got {t}",
+            scenario.ticks
+        ))
+        .into());
+    }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), ""));
+    let methods = args.method.methods();
+    let results = run_methods(&scenario, &methods, args.dump_belief);
+    let runs: Vec<MethodRun> = results.iter().map(|(r, _, _)| r.clone()).collect();
+    output::write_file(&out, "trace.csv", &output::trace_csv(&runs))?;
+    output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
+    for ((run, _, dump), tick) in results.iter().zip(std::iter::repeat(args.dump_belief)) {
+        if let (Some(json), Some(t)) = (dump, tick) {
+            output::write_file(&out, &format!("belief-{}-t{t}.json", run.method), json)?;
+        }
+    }
+    let summary = Summary {
+        swarmloc_version: env!("CARGO_PKG_VERSION"),
+        scenario_origin: args.scenario.origin(),
+        seed: scenario.seed,
+        ticks: scenario.ticks,
+        n_particles: scenario.filter.particles,
+        n_agents: scenario.n_agents(),
+        noise_level: scenario.noise.level,
+        true_target: runs[0].target.into(),
+        methods: results
+            .iter()
+            .map(|(r, ms, _)| MethodSummary::of(r, *ms))
+            .collect(),
+    };
+    output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    println!(
+        "swarmloc run: seed {}, noise {} x P0, {} particles, {} agents, {} ticks",
+        scenario.seed,
+        scenario.noise.level,
+        scenario.filter.particles,
+        scenario.n_agents(),
+        scenario.ticks
+    );
+    println!(
+        "  {:<10} {:>16} {:>16} {:>10}",
+        "method", "target err (m)", "agent err (m)", "time (s)"
+    );
+    for m in &summary.methods {
+        println!(
+            "  {:<10} {:>16.3} {:>16.3} {:>10.2}",
+            m.method.name(),
+            m.final_target_err_m,
+            m.final_agent_err_m,
+            m.elapsed_ms / 1e3
+        );
+    }
+    println!(
+        "  (errors at t = {}; agent error is the mean over agents)",
+        scenario.ticks
+    );
+    println!("output: {}", out.display());
+    Ok(())
+}

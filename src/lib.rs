@@ -1,0 +1,9 @@
+//! The `swarmloc` binary's library: command-line handling, the in-process trial loop
+//! and what runs write. The filter, the planner and the models live in the member
+//! crates; this crate only wires them together and does the I/O.
+
+pub mod cli;
+pub mod cmd_run;
+pub mod cmd_score;
+pub mod output;
+pub mod trial;
