@@ -46,7 +46,7 @@ impl SimAgent {
     /// new pose: x ← f(x, u) + ν, z = h(x, θ) + n.
     pub fn step(&mut self, bank_rad: f64, target: &Vector2<f64>) -> f64 {
         let nu = Vector3::from_fn(|c, _| self.motion_std[c] * self.rng.sample::<f64, _>(StandardNormal));
-        let n: f64 = self.sensor.noise_var.sqrt() * self.rng.sample::<f64, _>(StandardNormal);
+        let n: f64 = self.sensor.noise_var().sqrt() * self.rng.sample::<f64, _>(StandardNormal);
         self.pose = self.motion.f(&self.pose, bank_rad) + nu;
         self.sensor.h(&self.pose, target) + n
     }

@@ -81,6 +81,28 @@ impl MotionModel {
         self.f_and_jacobian(x, 0.0).1
     }
 
+    /// Σ̄ = F Σ Fᵀ + P [eq:EKFprior] for the F of pose `x`, using F's sparsity
+    /// (F = I except F₀₂ = −V sin ψ dt, F₁₂ = V cos ψ dt); equals the dense product up
+    /// to rounding and is what the filter's hot loop calls.
+    #[inline]
+    pub fn predict_cov(&self, f_x: &Matrix3<f64>, sigma: &Matrix3<f64>, p: &Matrix3<f64>) -> Matrix3<f64> {
+        let (a, b) = (f_x[(0, 2)], f_x[(1, 2)]);
+        let (s00, s01, s02, s11, s12, s22) = (
+            sigma[(0, 0)],
+            sigma[(0, 1)],
+            sigma[(0, 2)],
+            sigma[(1, 1)],
+            sigma[(1, 2)],
+            sigma[(2, 2)],
+        );
+        let r02 = s02 + a * s22;
+        let r12 = s12 + b * s22;
+        let q00 = s00 + a * s02 + a * r02;
+        let q01 = s01 + a * s12 + b * r02;
+        let q11 = s11 + b * s12 + b * r12;
+        Matrix3::new(q00, q01, r02, q01, q11, r12, r02, r12, s22) + p
+    }
+
     /// u_max = atan(V² / (g r_min)): the bank angle of the tightest allowed turn.
     pub fn max_bank_rad(&self, r_min_m: f64) -> f64 {
         (self.speed_mps * self.speed_mps / (self.gravity_mps2 * r_min_m)).atan()
@@ -94,11 +116,12 @@ pub const MIN_RANGE_SQ_M2: f64 = 1e-12;
 /// The SNR sensor with a boresight along the heading [eq:sensor_model].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct SensorModel {
-    pub alpha: f64,
-    pub beta: f64,
-    pub gamma: f64,
-    /// Measurement noise variance R.
-    pub noise_var: f64,
+    alpha: f64,
+    beta: f64,
+    gamma: f64,
+    noise_var: f64,
+    /// ln γ, cached: h and H use it for every particle.
+    ln_gamma: f64,
 }
 
 /// The action-independent geometry between one agent position and one target: what
@@ -116,6 +139,34 @@ pub struct Geometry {
 }
 
 impl SensorModel {
+    /// h = α γ^(−φ²) / (d² + β) with measurement noise variance R = `noise_var`.
+    pub fn new(alpha: f64, beta: f64, gamma: f64, noise_var: f64) -> Self {
+        Self {
+            alpha,
+            beta,
+            gamma,
+            noise_var,
+            ln_gamma: gamma.ln(),
+        }
+    }
+
+    pub fn alpha(&self) -> f64 {
+        self.alpha
+    }
+    pub fn beta(&self) -> f64 {
+        self.beta
+    }
+    pub fn gamma(&self) -> f64 {
+        self.gamma
+    }
+    pub fn ln_gamma(&self) -> f64 {
+        self.ln_gamma
+    }
+    /// The measurement noise variance R.
+    pub fn noise_var(&self) -> f64 {
+        self.noise_var
+    }
+
     /// The geometry of agent position (x, y) relative to target θ.
     #[inline]
     pub fn geometry(&self, x_m: f64, y_m: f64, theta: &Vector2<f64>) -> Geometry {
@@ -126,13 +177,15 @@ impl SensorModel {
         let dbearing_dxy = if d2 < MIN_RANGE_SQ_M2 {
             Vector2::zeros()
         } else {
-            Vector2::new(dy / d2, -dx / d2)
+            let inv_d2 = 1.0 / d2;
+            Vector2::new(dy * inv_d2, -dx * inv_d2)
         };
+        let two_inv = 2.0 / range_sq_beta;
         Geometry {
             bearing_rad: dy.atan2(dx),
             range_sq_beta,
             dbearing_dxy,
-            dlnrange_dxy: Vector2::new(2.0 * dx / range_sq_beta, 2.0 * dy / range_sq_beta),
+            dlnrange_dxy: Vector2::new(dx * two_inv, dy * two_inv),
         }
     }
 
@@ -145,14 +198,14 @@ impl SensorModel {
     /// h from a precomputed geometry and the off-boresight angle φ.
     #[inline]
     pub fn h_from(&self, g: &Geometry, phi: f64) -> f64 {
-        self.alpha * (-(phi * phi) * self.gamma.ln()).exp() / g.range_sq_beta
+        self.alpha * (-(phi * phi) * self.ln_gamma).exp() / g.range_sq_beta
     }
 
     /// H = ∇ₓ h from a precomputed geometry, φ and h:
     /// H = h · (−2φ ln γ · ∇φ − ∇ ln(d² + β)), with ∇φ = (∂bearing/∂x, ∂bearing/∂y, −1).
     #[inline]
     pub fn jacobian_from(&self, g: &Geometry, phi: f64, h: f64) -> RowVector3<f64> {
-        let c = -2.0 * phi * self.gamma.ln();
+        let c = -2.0 * phi * self.ln_gamma;
         RowVector3::new(
             h * (c * g.dbearing_dxy.x + g.dlnrange_dxy.x),
             h * (c * g.dbearing_dxy.y + g.dlnrange_dxy.y),
@@ -191,12 +244,7 @@ mod tests {
         }
     }
     fn paper_sensor() -> SensorModel {
-        SensorModel {
-            alpha: 1000.0,
-            beta: 100.0,
-            gamma: 3.375,
-            noise_var: 2.0,
-        }
+        SensorModel::new(1000.0, 100.0, 3.375, 2.0)
     }
 
     #[test]
@@ -252,6 +300,21 @@ mod tests {
     }
 
     proptest! {
+        #[test]
+        fn sparse_covariance_prediction_equals_the_dense_product(
+            psi in -20.0..20.0f64, v in prop::collection::vec(-1.0..1.0f64, 9),
+        ) {
+            let m = paper_motion();
+            let l = Matrix3::from_row_slice(&v);
+            let sigma = l * l.transpose();
+            let p = Matrix3::from_diagonal(&Vector3::new(0.01, 0.02, 0.003));
+            let f_x = m.jacobian(&Pose::new(1.0, 2.0, psi));
+            let dense = f_x * sigma * f_x.transpose() + p;
+            let sparse = m.predict_cov(&f_x, &sigma, &p);
+            prop_assert!((dense - sparse).abs().max() <= 1e-14 * (1.0 + dense.abs().max()));
+            prop_assert_eq!(sparse, sparse.transpose());
+        }
+
         #[test]
         fn motion_jacobian_matches_central_differences(
             x in -30.0..30.0f64, y in -30.0..30.0f64, psi in -20.0..20.0f64, u in -0.05..0.05f64,

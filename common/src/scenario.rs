@@ -236,12 +236,8 @@ impl Scenario {
     }
 
     pub fn sensor_model(&self) -> SensorModel {
-        SensorModel {
-            alpha: self.sensor.alpha,
-            beta: self.sensor.beta,
-            gamma: self.sensor.gamma,
-            noise_var: self.sensor.noise_var,
-        }
+        let c = &self.sensor;
+        SensorModel::new(c.alpha, c.beta, c.gamma, c.noise_var)
     }
 
     /// u_max = atan(V² / (g r_min)).

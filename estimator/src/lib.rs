@@ -211,12 +211,6 @@ impl Filter {
     }
 }
 
-#[inline]
-fn load_sigma(agent: &[f64], n_p: usize, k: usize) -> Matrix3<f64> {
-    let s = |c: usize| agent[(3 + c) * n_p + k];
-    Matrix3::new(s(0), s(1), s(2), s(1), s(3), s(4), s(2), s(4), s(5))
-}
-
 /// The result of one EKF measurement update.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Correction {
@@ -241,18 +235,29 @@ pub fn ekf_correct(
     let sigma_h = sigma_bar * h_x.transpose();
     let s = (h_x * sigma_h).x + r;
     let innov = z - mu_tilde;
-    let k_gain: Vector3<f64> = sigma_h / s;
-    let i_kh = Matrix3::identity() - k_gain * h_x;
+    let inv_s = 1.0 / s;
+    let k_gain: Vector3<f64> = sigma_h * inv_s;
+    // Joseph form, associated to use the structure of I − KH:
+    // A = (I − KH)Σ̄ = Σ̄ − K(Σ̄Hᵀ)ᵀ, then A(I − KH)ᵀ + R K Kᵀ = A + (R K − A Hᵀ) Kᵀ.
+    let a = sigma_bar - k_gain * sigma_h.transpose();
+    let joseph = a + (k_gain * r - a * h_x.transpose()) * k_gain.transpose();
     Correction {
         mu: mu_bar + k_gain * innov,
-        sigma: i_kh * sigma_bar * i_kh.transpose() + k_gain * k_gain.transpose() * r,
+        // Symmetrize what rounding left: the belief stores the upper triangle only.
+        sigma: (joseph + joseph.transpose()) * 0.5,
         // [eq:pf_update] one factor of the particle's likelihood
-        loglik: -0.5 * (LN_2PI + s.ln() + innov * innov / s),
+        loglik: -0.5 * (LN_2PI + s.ln() + innov * innov * inv_s),
     }
 }
 
 /// EKF predict and correct of one agent under every particle; adds each particle's
 /// log predictive likelihood to `loglik`.
+///
+/// Systematic resampling leaves the copies of a particle next to each other, and
+/// the update is a pure function of (θ, μ, Σ) and the tick's input, so copies stay
+/// bit-identical forever. A particle whose inputs equal its predecessor's takes the
+/// predecessor's result instead of recomputing it: exact, and most particles are
+/// copies once the filter has resampled a few times.
 #[allow(clippy::too_many_arguments)]
 fn ekf_step_agent(
     cfg: &FilterConfig,
@@ -264,35 +269,53 @@ fn ekf_step_agent(
     theta_y: &[f64],
     loglik: &mut [f64],
 ) {
-    let r = cfg.sensor.noise_var;
+    let r = cfg.sensor.noise_var();
+    // (θx, θy, μ, Σ upper triangle) of the previous particle, and its result.
+    let mut prev_in = [f64::NAN; 2 + AGENT_BLOCKS];
+    let mut prev_out = [0.0; AGENT_BLOCKS];
+    let mut prev_ll = 0.0;
     for k in 0..n_p {
-        let mu = Pose::new(agent[k], agent[n_p + k], agent[2 * n_p + k]);
-        let sigma = load_sigma(agent, n_p, k);
-        // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P
-        let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
-        let sigma_bar = f_x * sigma * f_x.transpose() + cfg.process_noise;
-        let (mu_new, sigma_new) = match z {
-            None => (mu_bar, sigma_bar),
-            Some(z) => {
-                let theta = Vector2::new(theta_x[k], theta_y[k]);
-                let (mu_tilde, h_x) = cfg.sensor.h_and_jacobian(&mu_bar, &theta);
-                let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
-                loglik[k] += c.loglik;
-                (c.mu, c.sigma)
-            }
-        };
-        let vals = [
-            mu_new.x,
-            mu_new.y,
-            mu_new.z,
-            sigma_new[(0, 0)],
-            sigma_new[(0, 1)],
-            sigma_new[(0, 2)],
-            sigma_new[(1, 1)],
-            sigma_new[(1, 2)],
-            sigma_new[(2, 2)],
-        ];
-        for (c, v) in vals.into_iter().enumerate() {
+        let mut input = [0.0; 2 + AGENT_BLOCKS];
+        input[0] = theta_x[k];
+        input[1] = theta_y[k];
+        for c in 0..AGENT_BLOCKS {
+            input[2 + c] = agent[c * n_p + k];
+        }
+        if input != prev_in {
+            let mu = Pose::new(input[2], input[3], input[4]);
+            let sigma = Matrix3::new(
+                input[5], input[6], input[7], input[6], input[8], input[9], input[7], input[9], input[10],
+            );
+            // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P
+            let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
+            let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
+            let (mu_new, sigma_new, ll) = match z {
+                None => (mu_bar, sigma_bar, 0.0),
+                Some(z) => {
+                    let theta = Vector2::new(input[0], input[1]);
+                    let (mu_tilde, h_x) = cfg.sensor.h_and_jacobian(&mu_bar, &theta);
+                    let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
+                    (c.mu, c.sigma, c.loglik)
+                }
+            };
+            prev_out = [
+                mu_new.x,
+                mu_new.y,
+                mu_new.z,
+                sigma_new[(0, 0)],
+                sigma_new[(0, 1)],
+                sigma_new[(0, 2)],
+                sigma_new[(1, 1)],
+                sigma_new[(1, 2)],
+                sigma_new[(2, 2)],
+            ];
+            prev_ll = ll;
+            prev_in = input;
+        }
+        if z.is_some() {
+            loglik[k] += prev_ll;
+        }
+        for (c, v) in prev_out.into_iter().enumerate() {
             agent[c * n_p + k] = v;
         }
     }

@@ -196,7 +196,7 @@ fn pf_only_agent_beliefs_are_dead_reckoning() {
                 let ll: f64 = (0..4)
                     .map(|i| {
                         let innov = z[i] - sensor.h(&dr[i], &theta[k]);
-                        -0.5 * (LN_2PI + sensor.noise_var.ln() + innov * innov / sensor.noise_var)
+                        -0.5 * (LN_2PI + sensor.noise_var().ln() + innov * innov / sensor.noise_var())
                     })
                     .fold(0.0, |a, b| a + b);
                 ll + w[k].ln()
@@ -248,4 +248,50 @@ fn a_missing_sample_only_predicts() {
         let sb = fx * before.view().sigma(0, k) * fx.transpose() + p;
         assert!((f.belief().sigma(0, k) - sb).abs().max() < 1e-15);
     }
+}
+
+/// Copies of a particle are updated once and the result reused; that must equal
+/// updating each copy in full (here: a copy that is not adjacent to its original).
+#[test]
+fn adjacent_copies_get_exactly_the_result_of_a_full_update() {
+    let s = small_scenario(3);
+    let base = filter(&s, Method::Proposed, 15);
+    let mut r0 = rng(16);
+    let mut warm = base.clone();
+    for _ in 0..3 {
+        warm.update(
+            &[0.01, 0.0, -0.02, 0.03],
+            &[Some(4.0), Some(5.0), Some(3.5), Some(6.0)],
+            &mut r0,
+        );
+    }
+    let v = warm.belief();
+    let copy = |order: [usize; 3]| {
+        let mut b = Belief::zeros(v.layout);
+        for (dst, &src) in order.iter().enumerate() {
+            for blk in 0..v.layout.len() / 3 {
+                b.data[blk * 3 + dst] = v.data[blk * 3 + src];
+            }
+        }
+        let total: f64 = b.data[6..9].iter().sum();
+        b.data[6..9].iter_mut().for_each(|w| *w /= total);
+        Filter::from_belief(FilterConfig::new(&s, Method::Proposed), b)
+    };
+    // Particle 0 twice: adjacent (deduplicated) and apart (computed in full).
+    let (mut adjacent, mut apart) = (copy([0, 0, 1]), copy([0, 1, 0]));
+    let controls = [0.02, -0.01, 0.0, 0.01];
+    let z = [Some(4.5), Some(2.0), Some(7.0), Some(3.0)];
+    let mut cfg = FilterConfig::new(&s, Method::Proposed);
+    cfg.resample_ratio = 0.0;
+    adjacent.cfg = cfg.clone();
+    apart.cfg = cfg;
+    adjacent.update(&controls, &z, &mut rng(17));
+    apart.update(&controls, &z, &mut rng(17));
+    let (a, b) = (adjacent.belief(), apart.belief());
+    for i in 0..4 {
+        assert_eq!(a.mu(i, 0), b.mu(i, 0));
+        assert_eq!(a.mu(i, 1), b.mu(i, 2));
+        assert_eq!(a.sigma(i, 1), b.sigma(i, 2));
+    }
+    assert_eq!(a.weights()[1], b.weights()[2]);
 }

@@ -40,6 +40,24 @@ pub struct FastEvaluator {
     cross: Vec<f64>,
     /// n_v × n_v scratch for Σ̂.
     mat: Vec<f64>,
+    /// h, Σ̃ and ln Σ̃ per action of the (agent, particle) at hand.
+    pred_h: Vec<f64>,
+    pred_s: Vec<f64>,
+    pred_ln_s: Vec<f64>,
+}
+
+/// (θx, θy, μ, Σ upper triangle) of agent i under particle k.
+#[inline]
+fn particle_input(belief: &BeliefView<'_>, i: usize, k: usize) -> [f64; 11] {
+    let n_p = belief.layout.n_particles;
+    let base = belief.layout.agent_base(i);
+    let mut v = [0.0; 11];
+    v[0] = belief.theta_x()[k];
+    v[1] = belief.theta_y()[k];
+    for c in 0..9 {
+        v[2 + c] = belief.data[(base + c) * n_p + k];
+    }
+    v
 }
 
 /// Σ x_k y_k with four running sums in a fixed order: deterministic, and fast.
@@ -64,9 +82,13 @@ fn dot(x: &[f64], y: &[f64]) -> f64 {
 
 impl FastEvaluator {
     pub fn new(cfg: &PlannerConfig) -> Self {
+        let n_a = cfg.actions.len();
         Self {
             turns: cfg.actions.iter().map(|&u| cfg.motion.turn_rad(u)).collect(),
-            n_a: cfg.actions.len(),
+            n_a,
+            pred_h: vec![0.0; n_a],
+            pred_s: vec![0.0; n_a],
+            pred_ln_s: vec![0.0; n_a],
             ..Self::default()
         }
     }
@@ -86,50 +108,62 @@ impl FastEvaluator {
         self.mat = vec![0.0; n_v * n_v];
     }
 
+    /// m = h and Σ̃ for every action of one (agent, particle), into `pred_*`.
+    fn predict(&mut self, cfg: &PlannerConfig, input: &[f64; 11]) {
+        let theta = nalgebra::Vector2::new(input[0], input[1]);
+        let mu = swarmloc_common::Pose::new(input[2], input[3], input[4]);
+        let sigma = nalgebra::Matrix3::new(
+            input[5], input[6], input[7], input[6], input[8], input[9], input[7], input[9], input[10],
+        );
+        let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
+        // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
+        let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
+        let g = cfg.sensor.geometry(mu_bar.x, mu_bar.y, &theta);
+        let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
+        let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
+        let sg = sigma_bar * grad_phi;
+        let (qa, qb, qc) = (grad_phi.dot(&sg), q.dot(&sg), q.dot(&(sigma_bar * q)));
+        let psi = wrap_angle(mu.z);
+        let (ln_gamma, r) = (cfg.sensor.ln_gamma(), cfg.sensor.noise_var());
+        for a in 0..self.n_a {
+            let phi = wrap_angle(g.bearing_rad - (psi + self.turns[a]));
+            let h = cfg.sensor.h_from(&g, phi);
+            let c = -2.0 * phi * ln_gamma;
+            // Σ̃ = H Σ̄ Hᵀ + R with H = h (c ∇φ + q)
+            let s = h * h * (c * c * qa + 2.0 * c * qb + qc) + r;
+            self.pred_h[a] = h;
+            self.pred_s[a] = s;
+            self.pred_ln_s[a] = s.ln();
+        }
+    }
+
     /// Computes every per-(agent, action) moment and every cross moment of `belief`.
     pub fn prepare(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>) {
         let (n_p, n_v) = (belief.layout.n_particles, belief.layout.n_agents);
         self.resize(n_p, n_v);
         let n_a = self.n_a;
         let w = belief.weights();
-        let (tx, ty) = (belief.theta_x(), belief.theta_y());
-        let ln_gamma = cfg.sensor.gamma.ln();
-        let r = cfg.sensor.noise_var;
         self.s1.fill(0.0);
         self.s2.fill(0.0);
         self.lsum.fill(0.0);
         for i in 0..n_v {
-            let acc = i * n_a..(i + 1) * n_a;
-            let (s1, s2, lsum) = (
-                &mut self.s1[acc.clone()],
-                &mut self.s2[acc.clone()],
-                &mut self.lsum[acc],
-            );
-            for k in 0..n_p {
-                let mu = belief.mu(i, k);
-                let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
-                // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
-                let sigma_bar = f_x * belief.sigma(i, k) * f_x.transpose() + cfg.process_noise;
-                let g = cfg
-                    .sensor
-                    .geometry(mu_bar.x, mu_bar.y, &nalgebra::Vector2::new(tx[k], ty[k]));
-                let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
-                let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
-                let sg = sigma_bar * grad_phi;
-                let (qa, qb, qc) = (grad_phi.dot(&sg), q.dot(&sg), q.dot(&(sigma_bar * q)));
-                let psi = wrap_angle(mu.z);
+            let mut prev_in = [f64::NAN; 11];
+            for (k, &wk) in w.iter().enumerate() {
+                // A resampled copy of the previous particle (same θ, μ, Σ) has the same
+                // predictions: reuse them (exact; see the estimator's ekf_step_agent).
+                let input = particle_input(belief, i, k);
+                if input != prev_in {
+                    prev_in = input;
+                    self.predict(cfg, &input);
+                }
                 for a in 0..n_a {
-                    let phi = wrap_angle(g.bearing_rad - (psi + self.turns[a]));
-                    let h = cfg.sensor.h_from(&g, phi);
-                    let c = -2.0 * phi * ln_gamma;
-                    // Σ̃ = H Σ̄ Hᵀ + R with H = h (c ∇φ + q)
-                    let s = h * h * (c * c * qa + 2.0 * c * qb + qc) + r;
+                    let (h, s, ln_s) = (self.pred_h[a], self.pred_s[a], self.pred_ln_s[a]);
                     let idx = (i * n_a + a) * n_p + k;
                     self.m[idx] = h;
-                    self.wm[idx] = w[k] * h;
-                    s1[a] += w[k] * h;
-                    s2[a] += w[k] * (s + h * h);
-                    lsum[a] += w[k] * s.ln();
+                    self.wm[idx] = wk * h;
+                    self.s1[i * n_a + a] += wk * h;
+                    self.s2[i * n_a + a] += wk * (s + h * h);
+                    self.lsum[i * n_a + a] += wk * ln_s;
                 }
             }
         }

@@ -10,7 +10,7 @@ use swarmloc_common::BeliefView;
 pub(crate) fn score_all(cfg: &PlannerConfig, belief: &BeliefView<'_>, n_joint: u64) -> Vec<f64> {
     let (n_p, n_v) = (belief.layout.n_particles, belief.layout.n_agents);
     let w = belief.weights();
-    let r = cfg.sensor.noise_var;
+    let r = cfg.sensor.noise_var();
     let mut m = vec![0.0; n_v * n_p];
     let mut s = vec![0.0; n_v * n_p];
     (0..n_joint)

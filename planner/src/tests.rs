@@ -44,9 +44,20 @@ proptest! {
     #[test]
     fn fast_equals_reference_and_picks_the_same_action(
         n_p in 1usize..25, n_v in 1usize..4, n_a in prop::sample::select(vec![1usize, 2, 3, 5]),
-        proposed in any::<bool>(), u in prop::collection::vec(0.0..1.0f64, 64..256),
+        proposed in any::<bool>(), dup in any::<bool>(), u in prop::collection::vec(0.0..1.0f64, 64..256),
     ) {
-        let b = belief_from(n_p, n_v, &u);
+        let mut b = belief_from(n_p, n_v, &u);
+        if dup {
+            // Resampled copies sit next to their original: copy every even particle
+            // over its successor (weights too), then renormalize.
+            for k in (0..n_p.saturating_sub(1)).step_by(2) {
+                for blk in 0..b.data.len() / n_p {
+                    b.data[blk * n_p + k + 1] = b.data[blk * n_p + k];
+                }
+            }
+            let total: f64 = b.data[2 * n_p..3 * n_p].iter().sum();
+            b.data[2 * n_p..3 * n_p].iter_mut().for_each(|w| *w /= total);
+        }
         let mut p = Planner::new(config(n_a, proposed));
         let fast = p.score_all(&b.view(), Evaluator::Fast).unwrap().to_vec();
         let reference = p.score_all(&b.view(), Evaluator::Reference).unwrap().to_vec();

@@ -1,0 +1,70 @@
+//! One planning step (4 agents, 5 actions: 625 joint actions, exhaustive) on two
+//! fixed beliefs: `prior` (every particle distinct, the worst case) and `tick10` (the
+//! closed loop's belief after 10 ticks). `fast` at 1 000, 10 000 and 100 000
+//! particles; `reference` (Algorithm 1 as written) at 1 000.
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use std::hint::black_box;
+use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_common::rng::{Role, stream};
+use swarmloc_common::{Method, Scenario};
+use swarmloc_estimator::{Filter, FilterConfig};
+use swarmloc_planner::{Evaluator, Planner, PlannerConfig};
+
+fn warmed(n_p: usize, ticks: usize) -> (Filter, Planner) {
+    let mut s = Scenario::default_paper();
+    s.filter.particles = n_p;
+    let target = true_target(&s, 1);
+    let mut agents: Vec<SimAgent> = (0..4).map(|i| SimAgent::new(&s, i, 1)).collect();
+    let mut rng = stream(1, Role::Estimator);
+    let mut f = Filter::new(
+        FilterConfig::new(&s, Method::Proposed),
+        n_p,
+        &s.initial_poses(),
+        &s.region,
+        &mut rng,
+    );
+    let mut planner = Planner::new(PlannerConfig::new(&s, Method::Proposed));
+    for _ in 0..ticks {
+        let plan = planner.plan(&f.belief());
+        let z: Vec<Option<f64>> = agents
+            .iter_mut()
+            .zip(&plan.controls)
+            .map(|(a, &u)| Some(a.step(u, &target)))
+            .collect();
+        f.update(&plan.controls, &z, &mut rng);
+    }
+    (f, planner)
+}
+
+fn bench(c: &mut Criterion) {
+    for (name, ticks) in [("plan_fast_prior", 0), ("plan_fast_tick10", 10)] {
+        let mut group = c.benchmark_group(name);
+        group.sample_size(20);
+        for n_p in [1_000usize, 10_000, 100_000] {
+            let (f, mut planner) = warmed(n_p, ticks);
+            group.bench_with_input(BenchmarkId::from_parameter(n_p), &n_p, |b, _| {
+                b.iter(|| black_box(planner.plan(black_box(&f.belief()))))
+            });
+        }
+        group.finish();
+    }
+    let mut group = c.benchmark_group("plan_reference");
+    group.sample_size(10);
+    for (name, ticks) in [("prior", 0), ("tick10", 10)] {
+        let (f, mut planner) = warmed(1_000, ticks);
+        group.bench_function(BenchmarkId::new(name, 1_000), |b| {
+            b.iter(|| {
+                black_box(
+                    planner
+                        .score_all(black_box(&f.belief()), Evaluator::Reference)
+                        .unwrap()[0],
+                )
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
