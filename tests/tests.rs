@@ -1,1 +1,7 @@
+//! Integration tests of the `swarmloc` binary.
 
+mod util;
+
+mod bad_input;
+mod run;
+mod score;

@@ -207,9 +207,9 @@ fn pf_only_agent_beliefs_are_dead_reckoning() {
         let sum: f64 = e.iter().sum();
         w = e.iter().map(|v| v / sum).collect();
         assert_eq!(pf.belief().weights(), &w[..]);
-        for i in 0..4 {
+        for (i, dr_i) in dr.iter().enumerate() {
             for k in 0..100 {
-                assert_eq!(pf.belief().mu(i, k), dr[i]);
+                assert_eq!(pf.belief().mu(i, k), *dr_i);
                 assert_eq!(pf.belief().sigma(i, k), Matrix3::zeros());
             }
         }
