@@ -25,6 +25,15 @@ pub enum Command {
     Run(crate::cmd_run::RunArgs),
     /// Score every joint action of a belief file with the MI objective.
     Score(crate::cmd_score::ScoreArgs),
+    /// Start a swarm of processes (estimator, planner, one per agent) over iceoryx2 and
+    /// record its trial.
+    Launch(crate::cmd_launch::LaunchArgs),
+    /// Process role: one simulated UAV (started by `launch`).
+    Agent(crate::roles::agent::AgentArgs),
+    /// Process role: the filter (started by `launch`).
+    Estimator(crate::roles::RoleArgs),
+    /// Process role: the MI planner (started by `launch`).
+    Planner(crate::roles::RoleArgs),
 }
 
 /// The scenario options every command shares.
@@ -87,6 +96,27 @@ impl ScenarioArgs {
         Ok(s)
     }
 
+    /// These options as command-line arguments, for the processes `launch` starts.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        if let Some(p) = &self.scenario {
+            a.push("--scenario".to_string());
+            a.push(p.display().to_string());
+        }
+        let mut opt = |name: &str, v: Option<String>| {
+            if let Some(v) = v {
+                a.push(name.to_string());
+                a.push(v);
+            }
+        };
+        opt("--seed", self.seed.map(|v| v.to_string()));
+        opt("--noise", self.noise.map(|v| v.to_string()));
+        opt("--particles", self.particles.map(|v| v.to_string()));
+        opt("--agents", self.agents.map(|v| v.to_string()));
+        opt("--ticks", self.ticks.map(|v| v.to_string()));
+        a
+    }
+
     /// How a command line names this scenario, for reproduction hints.
     pub fn origin(&self) -> String {
         self.scenario
@@ -99,6 +129,10 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run(a) => crate::cmd_run::run(&a),
         Command::Score(a) => crate::cmd_score::run(&a),
+        Command::Launch(a) => crate::cmd_launch::run(&a),
+        Command::Agent(a) => crate::roles::agent::run(&a),
+        Command::Estimator(a) => crate::roles::estimator::run(&a),
+        Command::Planner(a) => crate::roles::planner::run(&a),
     }
 }
 

@@ -3,7 +3,9 @@
 //! crates; this crate only wires them together and does the I/O.
 
 pub mod cli;
+pub mod cmd_launch;
 pub mod cmd_run;
 pub mod cmd_score;
 pub mod output;
+pub mod roles;
 pub mod trial;

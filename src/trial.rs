@@ -49,6 +49,51 @@ impl Observer for () {
     fn observe(&mut self, _: u32, _: &BeliefView<'_>, _: &[SimAgent]) {}
 }
 
+/// The one place a [`TickRecord`] is built: `swarmloc run` calls it with the filter's
+/// belief and the simulated agents, the launcher's recorder with what arrived on the
+/// wire. Both pass the same f64 values, so both write the same bytes.
+#[allow(clippy::too_many_arguments)]
+pub fn tick_record(
+    tick: u32,
+    method: Method,
+    target_est: Vector2<f64>,
+    agent_est: Vec<Vector2<f64>>,
+    agent_true: Vec<Vector2<f64>>,
+    target: &Vector2<f64>,
+    controls: &[f64],
+    n_eff: f64,
+    resampled: bool,
+) -> TickRecord {
+    let agent_err_m = agent_est
+        .iter()
+        .zip(&agent_true)
+        .map(|(e, t)| (e - t).norm())
+        .sum::<f64>()
+        / agent_true.len() as f64;
+    TickRecord {
+        tick,
+        method,
+        target_err_m: (target_est - target).norm(),
+        agent_err_m,
+        target_est,
+        n_eff,
+        resampled,
+        controls: controls.to_vec(),
+        agent_est,
+        agent_true,
+    }
+}
+
+/// The estimates a trace row reads from a belief: θ̂ and every agent's mixture-mean
+/// position. The estimator process ships exactly these values.
+pub fn belief_estimates(b: &BeliefView<'_>) -> (Vector2<f64>, Vec<Vector2<f64>>) {
+    let target_est = b.target_mean();
+    let agent_est = (0..b.layout.n_agents)
+        .map(|i| b.agent_moments(i).0.xy())
+        .collect();
+    (target_est, agent_est)
+}
+
 /// Builds the record of the current state.
 fn record(
     tick: u32,
@@ -59,28 +104,19 @@ fn record(
     controls: &[f64],
     rep: UpdateReport,
 ) -> TickRecord {
-    let b = filter.belief();
-    let target_est = b.target_mean();
-    let agent_est: Vec<Vector2<f64>> = (0..agents.len()).map(|i| b.agent_moments(i).0.xy()).collect();
+    let (target_est, agent_est) = belief_estimates(&filter.belief());
     let agent_true: Vec<Vector2<f64>> = agents.iter().map(|a| a.pose.xy()).collect();
-    let agent_err_m = agent_est
-        .iter()
-        .zip(&agent_true)
-        .map(|(e, t)| (e - t).norm())
-        .sum::<f64>()
-        / agents.len() as f64;
-    TickRecord {
+    tick_record(
         tick,
         method,
-        target_err_m: (target_est - target).norm(),
-        agent_err_m,
         target_est,
-        n_eff: rep.n_eff,
-        resampled: rep.resampled,
-        controls: controls.to_vec(),
         agent_est,
         agent_true,
-    }
+        target,
+        controls,
+        rep.n_eff,
+        rep.resampled,
+    )
 }
 
 /// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.

@@ -1,10 +1,12 @@
 //! Shared pieces of swarmloc: the motion and sensor models with their Jacobians, the
-//! scenario, the seeded random streams and the belief layout. No I/O happens here.
+//! scenario, the seeded random streams, the belief layout and the wire types of the multi-process
+//! runtime. No I/O happens here.
 
 pub mod belief;
 pub mod models;
 pub mod rng;
 pub mod scenario;
+pub mod wire;
 
 pub use belief::{Belief, BeliefLayout, BeliefView};
 pub use models::{MotionModel, Pose, SensorModel};

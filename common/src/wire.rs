@@ -1,0 +1,449 @@
+//! The wire protocol of the multi-process runtime: the payload types every process
+//! exchanges over iceoryx2, and the names of the services they travel on.
+//!
+//! Every payload is `#[repr(C)]`, fixed-size, free of pointers and padding (reserved
+//! fields fill what alignment would leave), and names its type explicitly, so a peer
+//! built from another crate or language opens the same service. Every payload starts
+//! with `version`, which a receiver checks ([`PROTOCOL_VERSION`]) before it reads
+//! anything else; `validate` methods check the rest (tick, agent index, finiteness) and
+//! say what is wrong. Nothing here panics on what arrives.
+//!
+//! Stamps (`stamp_ns`) are nanoseconds since the Unix epoch taken just before sending;
+//! every process on one host reads the same clock, so a receiver can measure a hop.
+//!
+//! The belief travels as one `[f64]` slice in the layout documented in
+//! [`crate::belief`] (structure of arrays, `n_p · (3 + 9 n_v)` values) behind a
+//! [`BeliefHeader`]; the estimator fills the loaned slice and the planner reads it in
+//! place through [`crate::BeliefView::new`].
+
+use crate::Method;
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Bumped on any change of a payload's layout or meaning.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// The most agents a message can carry (the fixed array lengths).
+pub const MAX_AGENTS: usize = 64;
+
+/// Why a received message was rejected.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WireError {
+    /// Occurs when the sender speaks another protocol version.
+    #[error("protocol version {got}, expected {PROTOCOL_VERSION}")]
+    Version { got: u32 },
+    /// Occurs when a message belongs to another tick than the one being assembled.
+    #[error("tick {got}, expected {expected}")]
+    Tick { got: u32, expected: u32 },
+    /// Occurs when an agent index or agent count does not fit the scenario.
+    #[error("{what} {got} does not fit {n_agents} agents")]
+    Agent {
+        what: &'static str,
+        got: u64,
+        n_agents: usize,
+    },
+    /// Occurs when a field that must be a finite number is not.
+    #[error("`{field}` is not finite")]
+    NotFinite { field: &'static str },
+    /// Occurs when a belief header or slice does not match the expected layout.
+    #[error("belief layout: {0}")]
+    Layout(String),
+}
+
+fn check_version(version: u32) -> Result<(), WireError> {
+    if version == PROTOCOL_VERSION {
+        Ok(())
+    } else {
+        Err(WireError::Version { got: version })
+    }
+}
+
+fn check_tick(got: u32, expected: u32) -> Result<(), WireError> {
+    if got == expected {
+        Ok(())
+    } else {
+        Err(WireError::Tick { got, expected })
+    }
+}
+
+fn check_finite(field: &'static str, values: &[f64]) -> Result<(), WireError> {
+    if values.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(WireError::NotFinite { field })
+    }
+}
+
+fn check_agent(what: &'static str, got: u32, n_agents: usize) -> Result<usize, WireError> {
+    let i = got as usize;
+    if i < n_agents {
+        Ok(i)
+    } else {
+        Err(WireError::Agent {
+            what,
+            got: u64::from(got),
+            n_agents,
+        })
+    }
+}
+
+/// Agent → estimator: what agent `agent_idx` applied and measured at `tick`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("swarmloc::AgentSample")]
+pub struct AgentSample {
+    pub version: u32,
+    pub tick: u32,
+    pub agent_idx: u32,
+    pub reserved: u32,
+    /// The bank angle the agent applied during this tick (rad).
+    pub bank_rad: f64,
+    /// The SNR measured at the pose reached at the end of the tick.
+    pub snr: f64,
+    pub stamp_ns: u64,
+}
+
+impl AgentSample {
+    pub fn new(tick: u32, agent_idx: usize, bank_rad: f64, snr: f64, stamp_ns: u64) -> Self {
+        Self {
+            version: PROTOCOL_VERSION,
+            tick,
+            agent_idx: agent_idx as u32,
+            reserved: 0,
+            bank_rad,
+            snr,
+            stamp_ns,
+        }
+    }
+
+    /// Checks a sample expected from agent `agent_idx` for `tick`.
+    pub fn validate(&self, tick: u32, agent_idx: usize, n_agents: usize) -> Result<(), WireError> {
+        check_version(self.version)?;
+        check_tick(self.tick, tick)?;
+        let i = check_agent("agent index", self.agent_idx, n_agents)?;
+        if i != agent_idx {
+            return Err(WireError::Agent {
+                what: "agent index (on another agent's service)",
+                got: u64::from(self.agent_idx),
+                n_agents,
+            });
+        }
+        check_finite("bank_rad", &[self.bank_rad])?;
+        check_finite("snr", &[self.snr])
+    }
+}
+
+/// Planner → agents (and estimator, recorder): the bank angle of every agent for `tick`.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("swarmloc::Control")]
+pub struct Control {
+    pub version: u32,
+    pub tick: u32,
+    pub n_agents: u32,
+    pub reserved: u32,
+    pub stamp_ns: u64,
+    /// Entries `0..n_agents` are used (rad); the rest are 0.
+    pub bank_rad: [f64; MAX_AGENTS],
+}
+
+impl Control {
+    /// `None` when there are more controls than [`MAX_AGENTS`].
+    pub fn new(tick: u32, controls: &[f64], stamp_ns: u64) -> Option<Self> {
+        if controls.len() > MAX_AGENTS {
+            return None;
+        }
+        let mut bank_rad = [0.0; MAX_AGENTS];
+        bank_rad[..controls.len()].copy_from_slice(controls);
+        Some(Self {
+            version: PROTOCOL_VERSION,
+            tick,
+            n_agents: controls.len() as u32,
+            reserved: 0,
+            stamp_ns,
+            bank_rad,
+        })
+    }
+
+    /// The used entries (at most [`MAX_AGENTS`], whatever `n_agents` claims).
+    pub fn controls(&self) -> &[f64] {
+        &self.bank_rad[..(self.n_agents as usize).min(MAX_AGENTS)]
+    }
+
+    pub fn validate(&self, tick: u32, n_agents: usize) -> Result<(), WireError> {
+        check_version(self.version)?;
+        check_tick(self.tick, tick)?;
+        if self.n_agents as usize != n_agents {
+            return Err(WireError::Agent {
+                what: "agent count",
+                got: u64::from(self.n_agents),
+                n_agents,
+            });
+        }
+        check_finite("bank_rad", self.controls())
+    }
+}
+
+/// Agent → recorder: the true pose of agent `agent_idx` at the end of `tick`. Read only
+/// by the recorder and metrics, never by the estimator.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("swarmloc::Truth")]
+pub struct Truth {
+    pub version: u32,
+    pub tick: u32,
+    pub agent_idx: u32,
+    pub reserved: u32,
+    pub stamp_ns: u64,
+    /// x (m), y (m), ψ (rad).
+    pub pose: [f64; 3],
+}
+
+impl Truth {
+    pub fn new(tick: u32, agent_idx: usize, pose: [f64; 3], stamp_ns: u64) -> Self {
+        Self {
+            version: PROTOCOL_VERSION,
+            tick,
+            agent_idx: agent_idx as u32,
+            reserved: 0,
+            stamp_ns,
+            pose,
+        }
+    }
+
+    /// Checks the version, the agent index and the pose; returns the agent index. The
+    /// tick is checked by the caller, which may buffer several.
+    pub fn validate(&self, n_agents: usize) -> Result<usize, WireError> {
+        check_version(self.version)?;
+        let i = check_agent("agent index", self.agent_idx, n_agents)?;
+        check_finite("pose", &self.pose)?;
+        Ok(i)
+    }
+}
+
+/// Estimator → recorder: what the belief after `tick` says, enough to rebuild a trace
+/// row without shipping the particles.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("swarmloc::EstimateSummary")]
+pub struct EstimateSummary {
+    pub version: u32,
+    pub tick: u32,
+    pub n_agents: u32,
+    /// 1 when this tick resampled, else 0.
+    pub resampled: u32,
+    pub stamp_ns: u64,
+    /// N_eff after the weight update, before resampling.
+    pub n_eff: f64,
+    /// θ̂ = Σ w θ (m).
+    pub target_mean: [f64; 2],
+    /// The weighted covariance of θ, row-major 2×2 (m²).
+    pub target_cov: [f64; 4],
+    /// Agent i's mixture-mean position at `2i`, `2i + 1` (m), for `i < n_agents`.
+    pub agent_mean: [f64; 2 * MAX_AGENTS],
+}
+
+impl EstimateSummary {
+    pub fn validate(&self, n_agents: usize) -> Result<(), WireError> {
+        check_version(self.version)?;
+        if self.n_agents as usize != n_agents {
+            return Err(WireError::Agent {
+                what: "agent count",
+                got: u64::from(self.n_agents),
+                n_agents,
+            });
+        }
+        if self.resampled > 1 {
+            return Err(WireError::NotFinite { field: "resampled" });
+        }
+        check_finite("n_eff", &[self.n_eff])?;
+        check_finite("target_mean", &self.target_mean)?;
+        check_finite("target_cov", &self.target_cov)?;
+        check_finite("agent_mean", &self.agent_mean[..2 * n_agents])
+    }
+}
+
+/// Method codes on the wire.
+pub fn method_code(m: Method) -> u32 {
+    match m {
+        Method::Proposed => 0,
+        Method::PfOnly => 1,
+    }
+}
+
+/// The user header of the belief slice service.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("swarmloc::BeliefHeader")]
+pub struct BeliefHeader {
+    pub version: u32,
+    pub tick: u32,
+    pub n_agents: u32,
+    /// [`method_code`] of the filter that wrote it.
+    pub method: u32,
+    pub n_particles: u64,
+    pub stamp_ns: u64,
+}
+
+impl BeliefHeader {
+    /// Checks a header and its slice against the expected layout, method and tick.
+    pub fn validate(
+        &self,
+        tick: u32,
+        layout: crate::BeliefLayout,
+        method: Method,
+        slice_len: usize,
+    ) -> Result<(), WireError> {
+        check_version(self.version)?;
+        check_tick(self.tick, tick)?;
+        if self.n_particles != layout.n_particles as u64 || self.n_agents as usize != layout.n_agents {
+            return Err(WireError::Layout(format!(
+                "{} particles and {} agents, expected {} and {}",
+                self.n_particles, self.n_agents, layout.n_particles, layout.n_agents
+            )));
+        }
+        if self.method != method_code(method) {
+            return Err(WireError::Layout(format!(
+                "method code {}, expected {}",
+                self.method,
+                method_code(method)
+            )));
+        }
+        if slice_len != layout.len() {
+            return Err(WireError::Layout(format!(
+                "slice of {slice_len} values, expected {}",
+                layout.len()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Lifecycle event ids the launcher sends on [`names::lifecycle`].
+pub mod lifecycle {
+    /// Every process has joined: begin tick 0.
+    pub const START: usize = 1;
+    /// Stop now and exit.
+    pub const STOP: usize = 2;
+}
+
+/// The event id a process sends on [`names::ready`] once its ports exist.
+pub mod ready_id {
+    pub const ESTIMATOR: usize = 0;
+    pub const PLANNER: usize = 1;
+    /// Agent i sends `AGENT_BASE + i`.
+    pub const AGENT_BASE: usize = 2;
+}
+
+/// Run ids: 1 to 40 ASCII letters, digits or `-`, so they fit service and file names.
+pub fn valid_run_id(run_id: &str) -> bool {
+    !run_id.is_empty() && run_id.len() <= 40 && run_id.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'-')
+}
+
+/// The iceoryx2 `global.prefix` of a run: every shared-memory and management file of
+/// the run starts with it, so runs are isolated and their files can be found.
+pub fn iceoryx2_prefix(run_id: &str) -> String {
+    format!("swl_{run_id}_")
+}
+
+/// The service names of a run, all under `swarmloc/<run-id>/`.
+pub mod names {
+    fn n(run_id: &str, tail: &str) -> String {
+        format!("swarmloc/{run_id}/{tail}")
+    }
+    /// Event: launcher → every process ([`super::lifecycle`] ids).
+    pub fn lifecycle(run_id: &str) -> String {
+        n(run_id, "lifecycle")
+    }
+    /// Event: every process → launcher ([`super::ready_id`] ids).
+    pub fn ready(run_id: &str) -> String {
+        n(run_id, "ready")
+    }
+    /// Pub-sub [`super::Control`]: planner → agents, estimator, recorder.
+    pub fn control(run_id: &str) -> String {
+        n(run_id, "control")
+    }
+    /// Event paired with [`control`].
+    pub fn control_event(run_id: &str) -> String {
+        n(run_id, "control/event")
+    }
+    /// Pub-sub [`super::AgentSample`] of agent `i`: agent i → estimator.
+    pub fn sample(run_id: &str, i: usize) -> String {
+        n(run_id, &format!("agent/{i}/sample"))
+    }
+    /// Pub-sub [`super::Truth`] of agent `i`: agent i → recorder.
+    pub fn truth(run_id: &str, i: usize) -> String {
+        n(run_id, &format!("agent/{i}/truth"))
+    }
+    /// Event paired with every agent's [`sample`] and [`truth`]: agents → estimator, recorder.
+    pub fn agents_event(run_id: &str) -> String {
+        n(run_id, "agents/event")
+    }
+    /// Pub-sub `[f64]` with a [`super::BeliefHeader`]: estimator → planner.
+    pub fn belief(run_id: &str) -> String {
+        n(run_id, "belief")
+    }
+    /// Event paired with [`belief`].
+    pub fn belief_event(run_id: &str) -> String {
+        n(run_id, "belief/event")
+    }
+    /// Pub-sub [`super::EstimateSummary`]: estimator → recorder.
+    pub fn estimate(run_id: &str) -> String {
+        n(run_id, "estimate")
+    }
+    /// Event paired with [`estimate`].
+    pub fn estimate_event(run_id: &str) -> String {
+        n(run_id, "estimate/event")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn payload_sizes_are_fixed() {
+        // A failure here means a protocol change: bump PROTOCOL_VERSION.
+        assert_eq!(std::mem::size_of::<AgentSample>(), 40);
+        assert_eq!(std::mem::size_of::<Control>(), 24 + 8 * MAX_AGENTS);
+        assert_eq!(std::mem::size_of::<Truth>(), 48);
+        assert_eq!(
+            std::mem::size_of::<EstimateSummary>(),
+            24 + 8 * (1 + 2 + 4 + 2 * MAX_AGENTS)
+        );
+        assert_eq!(std::mem::size_of::<BeliefHeader>(), 32);
+    }
+
+    #[test]
+    fn validation_rejects_what_it_should() {
+        let s = AgentSample::new(3, 1, 0.1, 2.0, 0);
+        assert!(s.validate(3, 1, 4).is_ok());
+        assert_eq!(s.validate(4, 1, 4), Err(WireError::Tick { got: 3, expected: 4 }));
+        assert!(s.validate(3, 2, 4).is_err());
+        assert!(s.validate(3, 1, 1).is_err());
+        let bad = AgentSample { version: 9, ..s };
+        assert_eq!(bad.validate(3, 1, 4), Err(WireError::Version { got: 9 }));
+        let nan = AgentSample { snr: f64::NAN, ..s };
+        assert!(matches!(nan.validate(3, 1, 4), Err(WireError::NotFinite { .. })));
+        let c = Control::new(2, &[0.1, -0.1], 0).unwrap();
+        assert_eq!(c.controls(), &[0.1, -0.1]);
+        assert!(c.validate(2, 2).is_ok());
+        assert!(c.validate(2, 3).is_err());
+        assert!(Control::new(0, &[0.0; MAX_AGENTS + 1], 0).is_none());
+        let lying = Control { n_agents: 1000, ..c };
+        assert_eq!(lying.controls().len(), MAX_AGENTS);
+        let t = Truth::new(0, 5, [0.0, 1.0, f64::INFINITY], 0);
+        assert!(t.validate(8).is_err());
+        assert!(Truth { pose: [0.0; 3], ..t }.validate(8).is_ok());
+        assert!(Truth { pose: [0.0; 3], ..t }.validate(5).is_err());
+    }
+
+    #[test]
+    fn run_ids_and_names() {
+        assert!(valid_run_id("p123-abc"));
+        assert!(!valid_run_id(""));
+        assert!(!valid_run_id("a/b"));
+        assert!(!valid_run_id(&"x".repeat(41)));
+        assert_eq!(names::sample("r1", 3), "swarmloc/r1/agent/3/sample");
+        assert_eq!(iceoryx2_prefix("r1"), "swl_r1_");
+    }
+}

@@ -1,0 +1,592 @@
+//! `swarmloc launch`: starts a swarm (estimator, planner, one process per agent) from
+//! this binary, waits until every process has joined, starts the ticks, records the
+//! trial from the wire (the recorder is this process), stops everything and removes
+//! every iceoryx2 file of the run.
+
+use crate::cli::{InputError, ScenarioArgs};
+use crate::cmd_run::{MethodSummary, Summary};
+use crate::output;
+use crate::roles::{self, Ipc, IxContext, MethodArg, Pace, RoleArgs, Sub, Woke, drain, wait};
+use crate::trial::{MethodRun, TickRecord, tick_record};
+use anyhow::{Context, Result, anyhow, bail};
+use clap::Args;
+use iceoryx2::prelude::*;
+use nalgebra::Vector2;
+use std::collections::BTreeMap;
+use std::io::Write as _;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use swarmloc_agent::true_target;
+use swarmloc_common::Scenario;
+use swarmloc_common::wire::{self, Control, EstimateSummary, Truth};
+
+#[derive(Debug, Clone, Args)]
+pub struct LaunchArgs {
+    #[command(flatten)]
+    pub scenario: ScenarioArgs,
+    /// Which filter and planner the swarm runs.
+    #[arg(long, value_enum, default_value_t = MethodArg::Proposed)]
+    pub method: MethodArg,
+    /// `asap`: each tick as soon as the last finished; `realtime`: one tick per dt.
+    #[arg(long, value_enum, default_value_t = Pace::Asap)]
+    pub pace: Pace,
+    /// With `--pace realtime`: wall-clock speed-up (2 = two ticks per dt).
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Output directory (default: runs/launch-<UTC timestamp>/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Run id (default: a fresh one from this process's id and the clock).
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// How long every process has to join before the launch gives up (s).
+    #[arg(long, default_value_t = 30.0)]
+    pub join_timeout_s: f64,
+    /// Every process polls instead of blocking (burns the cores; latency experiments).
+    #[arg(long)]
+    pub spin: bool,
+}
+
+/// A started process of the swarm.
+struct Proc {
+    role: String,
+    child: Child,
+    status: Option<std::process::ExitStatus>,
+}
+
+impl Proc {
+    fn poll(&mut self) -> Result<Option<std::process::ExitStatus>> {
+        if self.status.is_none() {
+            self.status = self
+                .child
+                .try_wait()
+                .with_context(|| format!("failed to poll {}", self.role))?;
+        }
+        Ok(self.status)
+    }
+}
+
+/// A fresh run id: this process's id (so a later launch can tell whether the run's
+/// launcher is still alive) and the clock.
+fn fresh_run_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    format!("{}-{:x}", std::process::id(), nanos & 0xffff_ffff_ffff)
+}
+
+/// The iceoryx2 file locations: shared memory and the root path (configs, nodes).
+fn iceoryx2_dirs() -> Vec<PathBuf> {
+    vec![PathBuf::from("/dev/shm"), PathBuf::from("/tmp/iceoryx2")]
+}
+
+/// Every file or directory under the iceoryx2 locations whose name starts with `prefix`.
+pub fn files_with_prefix(prefix: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, depth: u32, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = std::fs::read_dir(dir) else { return };
+        for e in rd.flatten() {
+            let p = e.path();
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            if name.starts_with(prefix) {
+                out.push(p);
+            } else if depth < 4 && e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&p, prefix, depth + 1, out);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for d in iceoryx2_dirs() {
+        walk(&d, prefix, 0, &mut out);
+    }
+    out
+}
+
+fn remove_paths(paths: &[PathBuf]) -> usize {
+    let mut n = 0;
+    for p in paths {
+        let r = if p.is_dir() {
+            std::fs::remove_dir_all(p)
+        } else {
+            std::fs::remove_file(p)
+        };
+        n += usize::from(r.is_ok());
+    }
+    n
+}
+
+/// Removes what runs whose launcher is dead left behind (a launcher killed with
+/// SIGKILL cleans nothing). Only names of the form `swl_<pid>-<hex>_…` are considered.
+fn remove_stale_runs() -> usize {
+    let mut stale = Vec::new();
+    for p in files_with_prefix("swl_") {
+        let name = p
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let Some(pid) = name
+            .strip_prefix("swl_")
+            .and_then(|r| r.split('-').next())
+            .and_then(|pid| pid.parse::<u32>().ok())
+        else {
+            continue;
+        };
+        if !Path::new(&format!("/proc/{pid}")).exists() {
+            stale.push(p);
+        }
+    }
+    remove_paths(&stale)
+}
+
+/// The last lines of a log, for error messages.
+fn log_tail(path: &Path) -> String {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(5)..].join("\n    ")
+}
+
+/// What the recorder has of one tick so far.
+#[derive(Default)]
+struct Pending {
+    control: Option<Vec<f64>>,
+    truth: BTreeMap<usize, [f64; 3]>,
+    estimate: Option<EstimateSummary>,
+}
+
+/// The recorder: assembles rows from controls, truth and estimates, in tick order,
+/// and appends each finished row to `trace.csv` (flushed, so a stopped run leaves
+/// every finished tick).
+struct Recorder {
+    scenario: Scenario,
+    method: swarmloc_common::Method,
+    target: Vector2<f64>,
+    pending: BTreeMap<u32, Pending>,
+    next: u32,
+    records: Vec<TickRecord>,
+    trace: std::io::BufWriter<std::fs::File>,
+}
+
+impl Recorder {
+    fn new(scenario: &Scenario, method: swarmloc_common::Method, trace_path: &Path) -> Result<Self> {
+        let file = std::fs::File::create(trace_path)
+            .with_context(|| format!("failed to create {}", trace_path.display()))?;
+        let mut trace = std::io::BufWriter::new(file);
+        writeln!(trace, "{}", output::trace_header(scenario.n_agents()))?;
+        trace.flush()?;
+        Ok(Self {
+            scenario: scenario.clone(),
+            method,
+            target: true_target(scenario, scenario.seed),
+            pending: BTreeMap::new(),
+            next: 0,
+            records: Vec::new(),
+            trace,
+        })
+    }
+
+    fn n_agents(&self) -> usize {
+        self.scenario.n_agents()
+    }
+
+    /// Whether `tick` is one the recorder still waits for; logs why not.
+    fn wanted(&self, tick: u32, what: &str) -> bool {
+        if tick < self.next || tick > self.scenario.ticks {
+            eprintln!(
+                "recorder: rejected {what} of tick {tick} (next {}, last {})",
+                self.next, self.scenario.ticks
+            );
+            false
+        } else {
+            true
+        }
+    }
+
+    fn control(&mut self, c: &Control) {
+        if let Err(e) = c.validate(c.tick, self.n_agents()) {
+            eprintln!("recorder: rejected a control: {e}");
+        } else if c.tick == 0 {
+            eprintln!("recorder: rejected a control for tick 0");
+        } else if self.wanted(c.tick, "a control") {
+            self.pending.entry(c.tick).or_default().control = Some(c.controls().to_vec());
+        }
+    }
+
+    fn truth(&mut self, t: &Truth) {
+        match t.validate(self.n_agents()) {
+            Err(e) => eprintln!("recorder: rejected a true pose: {e}"),
+            Ok(i) => {
+                if self.wanted(t.tick, "a true pose") {
+                    self.pending.entry(t.tick).or_default().truth.insert(i, t.pose);
+                }
+            }
+        }
+    }
+
+    fn estimate(&mut self, e: &EstimateSummary) {
+        if let Err(err) = e.validate(self.n_agents()) {
+            eprintln!("recorder: rejected an estimate: {err}");
+        } else if self.wanted(e.tick, "an estimate") {
+            self.pending.entry(e.tick).or_default().estimate = Some(*e);
+        }
+    }
+
+    /// Writes every row that is complete, in order; true once the last one is written.
+    fn flush_ready(&mut self) -> Result<bool> {
+        let n_v = self.n_agents();
+        while self.next <= self.scenario.ticks {
+            let t = self.next;
+            let Some(p) = self.pending.get(&t) else { break };
+            let complete = p.estimate.is_some() && p.truth.len() == n_v && (t == 0 || p.control.is_some());
+            if !complete {
+                // Lockstep: a later tick complete means this one lost a message.
+                if self
+                    .pending
+                    .range(t + 1..)
+                    .any(|(_, q)| q.estimate.is_some() && q.truth.len() == n_v)
+                {
+                    bail!(
+                        "the recorder lost a message of tick {t} (it fell more than {} ticks behind)",
+                        roles::RECORDER_BUFFER
+                    );
+                }
+                break;
+            }
+            let p = self.pending.remove(&t).expect("present");
+            let e = p.estimate.expect("complete");
+            let controls = p.control.unwrap_or_else(|| vec![0.0; n_v]);
+            let agent_est = (0..n_v)
+                .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
+                .collect();
+            let agent_true = (0..n_v)
+                .map(|i| Vector2::new(p.truth[&i][0], p.truth[&i][1]))
+                .collect();
+            let rec = tick_record(
+                t,
+                self.method,
+                Vector2::new(e.target_mean[0], e.target_mean[1]),
+                agent_est,
+                agent_true,
+                &self.target,
+                &controls,
+                e.n_eff,
+                e.resampled == 1,
+            );
+            writeln!(self.trace, "{}", output::trace_row(&rec))?;
+            self.trace.flush()?;
+            self.records.push(rec);
+            self.next += 1;
+        }
+        Ok(self.next > self.scenario.ticks)
+    }
+}
+
+/// How the swarm's run ended.
+enum Outcome {
+    Complete,
+    Interrupted,
+    Failed(anyhow::Error),
+}
+
+pub fn run(args: &LaunchArgs) -> Result<()> {
+    let run_id = args.run_id.clone().unwrap_or_else(fresh_run_id);
+    let role = RoleArgs {
+        run_id: run_id.clone(),
+        scenario: args.scenario.clone(),
+        method: args.method,
+        pace: args.pace,
+        time_scale: args.time_scale,
+        spin: args.spin,
+    };
+    let scenario = role.load()?;
+    if !(args.join_timeout_s.is_finite() && args.join_timeout_s > 0.0) {
+        return Err(InputError(format!(
+            "`--join-timeout-s` must be > 0, got {}",
+            args.join_timeout_s
+        ))
+        .into());
+    }
+    let prefix = wire::iceoryx2_prefix(&run_id);
+    if !files_with_prefix(&prefix).is_empty() {
+        return Err(InputError(format!(
+            "run id {run_id} is in use (iceoryx2 files with prefix {prefix} exist)"
+        ))
+        .into());
+    }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "launch-"));
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs).with_context(|| format!("failed to create {}", logs.display()))?;
+    output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
+    let removed = remove_stale_runs();
+    if removed > 0 {
+        eprintln!("swarmloc launch: removed {removed} iceoryx2 files of dead runs");
+    }
+
+    let started = Instant::now();
+    let (outcome, records, statuses) = run_swarm(args, &role, &scenario, &out, &logs)?;
+    let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
+    // Every port and node of the run is dropped now; the library leaves its
+    // management files behind, so remove everything with the run's prefix.
+    remove_paths(&files_with_prefix(&prefix));
+
+    let mut failed_children: Vec<String> = statuses
+        .iter()
+        .filter(|(_, s)| !s.is_some_and(|s| s.success()))
+        .map(|(r, s)| match s {
+            Some(s) => format!("{r} ({s}, see {})", logs.join(format!("{r}.log")).display()),
+            None => format!("{r} (killed after it did not stop)"),
+        })
+        .collect();
+    failed_children.sort();
+    match outcome {
+        Outcome::Complete => {}
+        Outcome::Interrupted => bail!(
+            "interrupted: the swarm was stopped after tick {} (trace.csv holds every finished tick)",
+            records.len().saturating_sub(1)
+        ),
+        Outcome::Failed(e) => return Err(e.context(format!("the swarm failed; logs in {}", logs.display()))),
+    }
+    if !failed_children.is_empty() {
+        bail!(
+            "these processes did not exit cleanly: {}",
+            failed_children.join(", ")
+        );
+    }
+
+    let method = args.method.method();
+    let mrun = MethodRun {
+        method,
+        target: true_target(&scenario, scenario.seed),
+        resamples: records.iter().skip(1).map(|r| u32::from(r.resampled)).sum(),
+        records,
+    };
+    let summary = Summary {
+        swarmloc_version: env!("CARGO_PKG_VERSION"),
+        scenario_origin: args.scenario.origin(),
+        seed: scenario.seed,
+        ticks: scenario.ticks,
+        n_particles: scenario.filter.particles,
+        n_agents: scenario.n_agents(),
+        noise_level: scenario.noise.level,
+        true_target: mrun.target.into(),
+        methods: vec![MethodSummary::of(&mrun, elapsed_ms)],
+    };
+    output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    let m = &summary.methods[0];
+    println!(
+        "swarmloc launch: run {run_id}, {} agents, {} particles, {} ticks, method {}",
+        scenario.n_agents(),
+        scenario.filter.particles,
+        scenario.ticks,
+        method
+    );
+    println!(
+        "  target err {:.3} m, agent err {:.3} m at t = {}; {:.2} s wall",
+        m.final_target_err_m,
+        m.final_agent_err_m,
+        scenario.ticks,
+        elapsed_ms / 1e3
+    );
+    println!("output: {}", out.display());
+    Ok(())
+}
+
+type Statuses = Vec<(String, Option<std::process::ExitStatus>)>;
+
+/// Everything that holds iceoryx2 resources lives in here, so all of it is dropped
+/// when it returns.
+fn run_swarm(
+    args: &LaunchArgs,
+    role: &RoleArgs,
+    scenario: &Scenario,
+    out: &Path,
+    logs: &Path,
+) -> Result<(Outcome, Vec<TickRecord>, Statuses)> {
+    let n_v = scenario.n_agents();
+    let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
+    let lifecycle = ipc.lifecycle_notifier()?;
+    let ready = ipc.ready_listener()?;
+    let (control_sub, control_listener) = ipc.control_subscriber(roles::RECORDER_BUFFER)?;
+    let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
+    let agents_listener = ipc.agents_listener()?;
+    let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .ix("failed to create a waitset")?;
+    let _g = [&ready, &control_listener, &agents_listener, &estimate_listener]
+        .into_iter()
+        .map(|l| waitset.attach_notification(l).ix("failed to attach"))
+        .collect::<Result<Vec<_>>>()?;
+    // The first wait installs iceoryx2's SIGINT/SIGTERM handler: do it before any child
+    // exists, so a signal from now on stops the swarm instead of killing the launcher.
+    if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
+        return Ok((Outcome::Interrupted, Vec::new(), Vec::new()));
+    }
+    let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
+
+    let mut procs = Vec::with_capacity(n_v + 2);
+    let spawn_result = spawn_all(role, n_v, logs, &mut procs);
+    let outcome = match spawn_result {
+        Err(e) => Outcome::Failed(e),
+        Ok(()) => drive(args, &waitset, &lifecycle, &ready, &mut procs, logs, || {
+            drain(&control_listener)?;
+            drain(&agents_listener)?;
+            drain(&estimate_listener)?;
+            while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
+                recorder.control(s.payload());
+            }
+            for sub in &truth_subs {
+                while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
+                    recorder.truth(s.payload());
+                }
+            }
+            while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
+                recorder.estimate(s.payload());
+            }
+            recorder.flush_ready()
+        }),
+    };
+    // Stop: tell everyone, give them a moment, then kill whoever is left.
+    let _ = lifecycle.notify_with_custom_event_id(EventId::new(wire::lifecycle::STOP));
+    let deadline = Instant::now() + Duration::from_secs(5);
+    loop {
+        let mut all = true;
+        for p in procs.iter_mut() {
+            all &= p.poll()?.is_some();
+        }
+        if all || Instant::now() >= deadline {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let mut statuses = Vec::new();
+    for mut p in procs {
+        if p.poll()?.is_none() {
+            let _ = p.child.kill();
+            let _ = p.child.wait();
+            statuses.push((p.role, None));
+        } else {
+            statuses.push((p.role, p.status));
+        }
+    }
+    let records = std::mem::take(&mut recorder.records);
+    Ok((outcome, records, statuses))
+}
+
+fn spawn_all(role: &RoleArgs, n_v: usize, logs: &Path, procs: &mut Vec<Proc>) -> Result<()> {
+    let exe = std::env::current_exe().context("failed to find this executable")?;
+    let mut common = vec![
+        "--run-id".to_string(),
+        role.run_id.clone(),
+        "--method".into(),
+        role.method.name().into(),
+        "--pace".into(),
+        match role.pace {
+            Pace::Asap => "asap".into(),
+            Pace::Realtime => "realtime".into(),
+        },
+        "--time-scale".into(),
+        role.time_scale.to_string(),
+    ];
+    common.extend(role.scenario.to_args());
+    if role.spin {
+        common.push("--spin".into());
+    }
+    let mut list: Vec<(String, Vec<String>)> = vec![
+        ("estimator".into(), vec!["estimator".into()]),
+        ("planner".into(), vec!["planner".into()]),
+    ];
+    for i in 0..n_v {
+        list.push((
+            format!("agent-{i}"),
+            vec!["agent".into(), "--id".into(), i.to_string()],
+        ));
+    }
+    let mut pids = String::new();
+    for (name, mut argv) in list {
+        argv.extend(common.iter().cloned());
+        let log_path = logs.join(format!("{name}.log"));
+        let log = std::fs::File::create(&log_path)
+            .with_context(|| format!("failed to create {}", log_path.display()))?;
+        let child = Command::new(&exe)
+            .args(&argv)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("failed to start the {name} process"))?;
+        pids.push_str(&format!("{} {name}\n", child.id()));
+        procs.push(Proc {
+            role: name,
+            child,
+            status: None,
+        });
+    }
+    output::write_file(logs, "pids.txt", &pids)?;
+    Ok(())
+}
+
+/// The barrier, the start and the recording loop.
+fn drive(
+    args: &LaunchArgs,
+    waitset: &WaitSet<ipc::Service>,
+    lifecycle: &iceoryx2::port::notifier::Notifier<ipc::Service>,
+    ready: &iceoryx2::port::listener::Listener<ipc::Service>,
+    procs: &mut [Proc],
+    logs: &Path,
+    mut record: impl FnMut() -> Result<bool>,
+) -> Outcome {
+    let r = (|| -> Result<Outcome> {
+        let n_v = procs.len() - 2;
+        let mut joined = vec![false; n_v + 2];
+        let join_deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
+        let mut started = false;
+        loop {
+            if wait(waitset, roles::WAKE_PERIOD, false)? == Woke::Terminate {
+                return Ok(Outcome::Interrupted);
+            }
+            for p in procs.iter_mut() {
+                if let Some(s) = p.poll()? {
+                    return Err(anyhow!(
+                        "the {} process exited early ({s}):\n    {}",
+                        p.role,
+                        log_tail(&logs.join(format!("{}.log", p.role)))
+                    ));
+                }
+            }
+            if !started {
+                for id in drain(ready)? {
+                    if let Some(j) = joined.get_mut(id) {
+                        *j = true;
+                    }
+                }
+                if joined.iter().all(|&j| j) {
+                    lifecycle
+                        .notify_with_custom_event_id(EventId::new(wire::lifecycle::START))
+                        .ix("failed to start the swarm")?;
+                    started = true;
+                } else if Instant::now() >= join_deadline {
+                    let missing: Vec<&str> = procs
+                        .iter()
+                        .zip(&joined)
+                        .filter(|(_, j)| !**j)
+                        .map(|(p, _)| p.role.as_str())
+                        .collect();
+                    bail!(
+                        "not every process joined within {} s; missing: {}",
+                        args.join_timeout_s,
+                        missing.join(", ")
+                    );
+                }
+                continue;
+            }
+            if record()? {
+                return Ok(Outcome::Complete);
+            }
+        }
+    })();
+    r.unwrap_or_else(Outcome::Failed)
+}

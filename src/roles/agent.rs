@@ -1,0 +1,93 @@
+//! `swarmloc agent --id I`: one simulated UAV. Per tick: receive its control for tick
+//! t, step (true dynamics plus noise, then the SNR at the new pose), publish its true
+//! pose and its sample {t, I, applied bank angle, SNR}, notify.
+
+use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
+use anyhow::{Result, bail};
+use clap::Args;
+use iceoryx2::prelude::*;
+use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_common::wire::{self, AgentSample, Truth};
+
+#[derive(Debug, Clone, Args)]
+pub struct AgentArgs {
+    /// This agent's index (0-based).
+    #[arg(long)]
+    pub id: usize,
+    #[command(flatten)]
+    pub role: RoleArgs,
+}
+
+pub fn run(args: &AgentArgs) -> Result<()> {
+    let scenario = args.role.load()?;
+    let n_v = scenario.n_agents();
+    let i = args.id;
+    if i >= n_v {
+        return Err(crate::cli::InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
+    }
+    let name = format!("agent-{i}");
+    let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
+    let life = Lifecycle::new(&mut ipc)?;
+    let (control_sub, control_listener) = ipc.control_subscriber(4)?;
+    let sample_pub = ipc.sample_publisher(i)?;
+    let truth_pub = ipc.truth_publisher(i)?;
+    let notifier = ipc.agents_notifier()?;
+
+    let target = true_target(&scenario, scenario.seed);
+    let mut agent = SimAgent::new(&scenario, i, scenario.seed);
+    let publish_truth = |tick: u32, agent: &SimAgent| -> Result<()> {
+        let p = agent.pose;
+        truth_pub
+            .send_copy(Truth::new(tick, i, [p.x, p.y, p.z], now_ns()))
+            .ix("failed to publish the true pose")?;
+        Ok(())
+    };
+
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .ix("failed to create a waitset")?;
+    let _g1 = waitset
+        .attach_notification(&life.listener)
+        .ix("failed to attach")?;
+    let _g2 = waitset
+        .attach_notification(&control_listener)
+        .ix("failed to attach")?;
+    life.announce(wire::ready_id::AGENT_BASE + i)?;
+
+    let mut tick = 0u32;
+    let ending = loop {
+        if wait(&waitset, super::WAKE_PERIOD, args.role.spin)? == Woke::Terminate {
+            break Ending::Terminated;
+        }
+        let was_started = life.started();
+        life.poll()?;
+        if life.stopped() {
+            break Ending::Stopped;
+        }
+        if life.started() && !was_started {
+            publish_truth(0, &agent)?;
+            notifier.notify().ix("failed to notify")?;
+        }
+        drain(&control_listener)?;
+        while let Some(sample) = control_sub.receive().ix("failed to receive a control")? {
+            let c = sample.payload();
+            if let Err(e) = c.validate(tick + 1, n_v) {
+                eprintln!("{name}: rejected a control: {e}");
+                continue;
+            }
+            if !life.started() {
+                bail!("a control arrived before the start");
+            }
+            let bank = c.bank_rad[i];
+            let snr = agent.step(bank, &target);
+            tick += 1;
+            publish_truth(tick, &agent)?;
+            sample_pub
+                .send_copy(AgentSample::new(tick, i, bank, snr, now_ns()))
+                .ix("failed to publish the sample")?;
+            notifier.notify().ix("failed to notify")?;
+        }
+    };
+    report(&name, ending, tick);
+    Ok(())
+}
