@@ -103,6 +103,8 @@ pub fn files_with_prefix(prefix: &str) -> Vec<PathBuf> {
     out
 }
 
+/// Removes `paths`; a directory of the root path that this leaves empty (iceoryx2
+/// keeps a node's files in a directory named by the node id, not the prefix) goes too.
 fn remove_paths(paths: &[PathBuf]) -> usize {
     let mut n = 0;
     for p in paths {
@@ -112,6 +114,12 @@ fn remove_paths(paths: &[PathBuf]) -> usize {
             std::fs::remove_file(p)
         };
         n += usize::from(r.is_ok());
+        if let Some(parent) = p.parent()
+            && parent.parent() == Some(Path::new("/tmp/iceoryx2/nodes"))
+        {
+            // Fails, harmlessly, while the directory holds anything else.
+            let _ = std::fs::remove_dir(parent);
+        }
     }
     n
 }
@@ -320,6 +328,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("failed to create {}", logs.display()))?;
     output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
+    output::write_file(&out, "run-id", &format!("{run_id}\n"))?;
     let removed = remove_stale_runs();
     if removed > 0 {
         eprintln!("swarmloc launch: removed {removed} iceoryx2 files of dead runs");

@@ -3,5 +3,6 @@
 mod util;
 
 mod bad_input;
+mod launch;
 mod run;
 mod score;

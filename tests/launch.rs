@@ -1,0 +1,293 @@
+//! `swarmloc launch`: the multi-process swarm against the in-process trial, many
+//! agents, concurrent swarms, and stopping (SIGINT, SIGKILL). Every launch makes its
+//! own run id (from its process id), so these tests run in parallel.
+
+use crate::util::*;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// Every iceoryx2 file (shared memory, root path) of a run.
+fn iceoryx2_files(run_id: &str) -> Vec<PathBuf> {
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = std::fs::read_dir(dir) else { return };
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(e.path());
+            } else if e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&e.path(), prefix, out);
+            }
+        }
+    }
+    let prefix = swarmloc_common::wire::iceoryx2_prefix(run_id);
+    let mut out = Vec::new();
+    walk(Path::new("/dev/shm"), &prefix, &mut out);
+    walk(Path::new("/tmp/iceoryx2"), &prefix, &mut out);
+    out
+}
+
+fn run_id_of(dir: &Path) -> String {
+    read(&dir.join("run-id")).trim().to_string()
+}
+
+/// The pids the launcher started, from `logs/pids.txt`.
+fn child_pids(dir: &Path) -> Vec<u32> {
+    read(&dir.join("logs/pids.txt"))
+        .lines()
+        .map(|l| l.split(' ').next().unwrap().parse().unwrap())
+        .collect()
+}
+
+fn alive(pid: u32) -> bool {
+    // A zombie has exited; only its entry is left for its parent to reap.
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .is_ok_and(|st| st.rsplit(')').next().and_then(|r| r.split_whitespace().next()) != Some("Z"))
+}
+
+fn signal(pid: u32, sig: &str) {
+    let st = Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success(), "kill {sig} {pid}");
+}
+
+/// A finished launch: its trace, after checking it cleaned up.
+fn launch_ok(args: &[&str], dir: &Path) -> String {
+    let mut a = vec!["launch", "--out"];
+    let d = s(dir);
+    a.push(&d);
+    a.extend_from_slice(args);
+    swarmloc_ok(&a);
+    let run_id = run_id_of(dir);
+    assert_eq!(
+        iceoryx2_files(&run_id),
+        Vec::<PathBuf>::new(),
+        "files of run {run_id} left"
+    );
+    for pid in child_pids(dir) {
+        assert!(!alive(pid), "process {pid} still alive");
+    }
+    read(&dir.join("trace.csv"))
+}
+
+fn run_trace(args: &[&str], dir: &Path) -> String {
+    let mut a = vec!["run", "--out"];
+    let d = s(dir);
+    a.push(&d);
+    a.extend_from_slice(args);
+    swarmloc_ok(&a);
+    read(&dir.join("trace.csv"))
+}
+
+fn spawn_launch(args: &[&str], dir: &Path) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .arg("launch")
+        .arg("--out")
+        .arg(dir)
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits until `trace.csv` holds at least `rows` rows besides the header.
+fn wait_for_rows(dir: &Path, rows: usize, child: &mut Child) {
+    let start = Instant::now();
+    loop {
+        let n = std::fs::read_to_string(dir.join("trace.csv")).map_or(0, |t| t.lines().count());
+        if n > rows {
+            return;
+        }
+        if let Some(st) = child.try_wait().unwrap() {
+            panic!("the launch ended early: {st}");
+        }
+        // A guard against a hang, not a timing assertion.
+        assert!(start.elapsed() < Duration::from_secs(120), "no progress");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn equivalence(method: &str) {
+    let (l, r) = (tempdir(), tempdir());
+    let launched = launch_ok(&["--seed", "5", "--method", method], l.path());
+    let ran = run_trace(&["--seed", "5", "--method", method], r.path());
+    // The default scenario: 100 ticks plus the prior, and the header.
+    assert_eq!(launched.lines().count(), 102);
+    assert_eq!(launched, ran);
+    let summary: serde_json::Value = serde_json::from_str(&read(&l.path().join("summary.json"))).unwrap();
+    let solo: serde_json::Value = serde_json::from_str(&read(&r.path().join("summary.json"))).unwrap();
+    for key in [
+        "final_target_err_m",
+        "final_agent_err_m",
+        "mean_agent_err_m",
+        "resamples",
+    ] {
+        assert_eq!(summary["methods"][0][key], solo["methods"][0][key], "{key}");
+    }
+}
+
+#[test]
+fn launch_and_run_write_byte_identical_traces_for_the_proposed_method() {
+    equivalence("proposed");
+}
+
+#[test]
+fn launch_and_run_write_byte_identical_traces_for_pf_only() {
+    equivalence("pf-only");
+}
+
+#[test]
+fn a_sixteen_agent_swarm_launches_and_completes_twenty_ticks() {
+    let d = tempdir();
+    let args = ["--agents", "16", "--particles", "300", "--ticks", "20"];
+    let trace = launch_ok(&args, d.path());
+    assert_eq!(trace.lines().count(), 1 + 21);
+    assert!(trace.lines().next().unwrap().ends_with("true_y_15"));
+    for i in 0..16 {
+        assert!(read(&d.path().join(format!("logs/agent-{i}.log"))).contains("stopped after tick 20"));
+    }
+    let r = tempdir();
+    let mut run_args = args.to_vec();
+    run_args.extend(["--method", "proposed"]);
+    assert_eq!(trace, run_trace(&run_args, r.path()));
+}
+
+#[test]
+fn two_swarms_at_once_each_give_their_solo_result() {
+    let (a, b) = (tempdir(), tempdir());
+    let common = ["--particles", "500", "--ticks", "30"];
+    let args = |seed: &'static str| {
+        let mut v = common.to_vec();
+        v.extend(["--seed", seed]);
+        v
+    };
+    let mut ca = spawn_launch(&args("21"), a.path());
+    let mut cb = spawn_launch(&args("22"), b.path());
+    for c in [&mut ca, &mut cb] {
+        let out = c.wait().unwrap();
+        assert!(out.success());
+    }
+    let (ta, tb) = (
+        read(&a.path().join("trace.csv")),
+        read(&b.path().join("trace.csv")),
+    );
+    assert_ne!(ta, tb);
+    for (trace, seed, dir) in [(&ta, "21", &a), (&tb, "22", &b)] {
+        let r = tempdir();
+        let mut v = args(seed);
+        v.extend(["--method", "proposed"]);
+        assert_eq!(trace, &run_trace(&v, r.path()));
+        assert!(iceoryx2_files(&run_id_of(dir.path())).is_empty());
+    }
+}
+
+/// Realtime pace (5 ticks per second of wall time) keeps a long run going while the
+/// test interrupts it.
+const SLOW: [&str; 8] = [
+    "--pace",
+    "realtime",
+    "--time-scale",
+    "5",
+    "--ticks",
+    "1000",
+    "--particles",
+    "500",
+];
+
+#[test]
+fn sigint_stops_the_whole_swarm_and_leaves_a_complete_partial_trace() {
+    let d = tempdir();
+    let mut child = spawn_launch(&SLOW, d.path());
+    wait_for_rows(d.path(), 4, &mut child);
+    let pids = child_pids(d.path());
+    let run_id = run_id_of(d.path());
+    signal(child.id(), "-INT");
+    let out = child.wait_with_output().unwrap();
+    assert!(!out.status.success(), "an interrupted launch reports failure");
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("interrupted"),
+        "{}",
+        stderr(&out)
+    );
+    for pid in &pids {
+        assert!(!alive(*pid), "process {pid} outlived the launcher");
+    }
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+    // Every row written is a whole row, ticks 0..k in order, each equal to the
+    // in-process trial's.
+    let trace = read(&d.path().join("trace.csv"));
+    assert!(trace.ends_with('\n'));
+    let rows: Vec<&str> = trace.lines().collect();
+    assert!(rows.len() >= 5);
+    let r = tempdir();
+    let solo = run_trace(
+        &[
+            "--method",
+            "proposed",
+            "--particles",
+            "500",
+            "--ticks",
+            &(rows.len() - 2).to_string(),
+        ],
+        r.path(),
+    );
+    assert_eq!(trace, solo);
+}
+
+#[test]
+fn after_a_swarm_killed_with_sigkill_the_next_launch_starts_and_cleans_up() {
+    let d = tempdir();
+    let mut child = spawn_launch(&SLOW, d.path());
+    wait_for_rows(d.path(), 2, &mut child);
+    let run_id = run_id_of(d.path());
+    let pids = child_pids(d.path());
+    signal(child.id(), "-KILL");
+    for pid in &pids {
+        signal(*pid, "-KILL");
+    }
+    child.wait().unwrap();
+    let start = Instant::now();
+    while pids.iter().any(|p| alive(*p)) {
+        assert!(start.elapsed() < Duration::from_secs(30));
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let files = iceoryx2_files(&run_id);
+    assert!(!files.is_empty(), "a killed swarm leaves its files");
+    // The library keeps a node's files in a directory named by the node id.
+    let node_dirs: Vec<PathBuf> = files
+        .iter()
+        .filter_map(|f| f.parent())
+        .filter(|p| p.parent() == Some(Path::new("/tmp/iceoryx2/nodes")))
+        .map(Path::to_path_buf)
+        .collect();
+    let next = tempdir();
+    let trace = launch_ok(&["--particles", "200", "--ticks", "3"], next.path());
+    assert_eq!(trace.lines().count(), 1 + 4);
+    assert_eq!(
+        iceoryx2_files(&run_id),
+        Vec::<PathBuf>::new(),
+        "the next launch removed them"
+    );
+    for dir in node_dirs {
+        assert!(!dir.exists(), "{} left", dir.display());
+    }
+}
+
+#[test]
+fn roles_reject_bad_input_with_exit_code_two() {
+    for args in [
+        &["agent", "--id", "9", "--run-id", "x1"][..],
+        &["estimator", "--run-id", "a/b"],
+        &["launch", "--agents", "65"],
+        &["launch", "--pace", "realtime", "--time-scale", "0"],
+    ] {
+        let out = swarmloc(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+    }
+}
