@@ -19,7 +19,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
-use swarmloc_common::wire::{self, Control, EstimateSummary, Truth};
+use swarmloc_common::wire::{self, AgentSample, EstimateSummary, Truth};
 
 #[derive(Debug, Clone, Args)]
 pub struct LaunchArgs {
@@ -157,12 +157,14 @@ fn log_tail(path: &Path) -> String {
 /// What the recorder has of one tick so far.
 #[derive(Default)]
 struct Pending {
-    control: Option<Vec<f64>>,
+    /// Applied bank angle per agent, from the agents' samples.
+    applied: BTreeMap<usize, f64>,
     truth: BTreeMap<usize, [f64; 3]>,
     estimate: Option<EstimateSummary>,
 }
 
-/// The recorder: assembles rows from controls, truth and estimates, in tick order,
+/// The recorder: assembles rows from samples (the applied bank angles), truth and
+/// estimates, in tick order,
 /// and appends each finished row to `trace.csv` (flushed, so a stopped run leaves
 /// every finished tick).
 struct Recorder {
@@ -210,13 +212,19 @@ impl Recorder {
         }
     }
 
-    fn control(&mut self, c: &Control) {
-        if let Err(e) = c.validate(c.tick, self.n_agents()) {
-            eprintln!("recorder: rejected a control: {e}");
-        } else if c.tick == 0 {
-            eprintln!("recorder: rejected a control for tick 0");
-        } else if self.wanted(c.tick, "a control") {
-            self.pending.entry(c.tick).or_default().control = Some(c.controls().to_vec());
+    fn sample(&mut self, agent_idx: usize, a: &AgentSample) {
+        match a.validate(a.tick, agent_idx, self.n_agents()) {
+            Err(e) => eprintln!("recorder: rejected a sample of agent {agent_idx}: {e}"),
+            Ok(()) if a.tick == 0 => eprintln!("recorder: rejected a sample for tick 0"),
+            Ok(()) => {
+                if self.wanted(a.tick, "a sample") {
+                    self.pending
+                        .entry(a.tick)
+                        .or_default()
+                        .applied
+                        .insert(agent_idx, a.bank_rad);
+                }
+            }
         }
     }
 
@@ -245,7 +253,7 @@ impl Recorder {
         while self.next <= self.scenario.ticks {
             let t = self.next;
             let Some(p) = self.pending.get(&t) else { break };
-            let complete = p.estimate.is_some() && p.truth.len() == n_v && (t == 0 || p.control.is_some());
+            let complete = p.estimate.is_some() && p.truth.len() == n_v && (t == 0 || p.applied.len() == n_v);
             if !complete {
                 // Lockstep: a later tick complete means this one lost a message.
                 if self
@@ -262,7 +270,10 @@ impl Recorder {
             }
             let p = self.pending.remove(&t).expect("present");
             let e = p.estimate.expect("complete");
-            let controls = p.control.unwrap_or_else(|| vec![0.0; n_v]);
+            // Tick 0 is the prior, before any command.
+            let controls: Vec<f64> = (0..n_v)
+                .map(|i| p.applied.get(&i).copied().unwrap_or(0.0))
+                .collect();
             let agent_est = (0..n_v)
                 .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
                 .collect();
@@ -418,14 +429,16 @@ fn run_swarm(
     let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
     let lifecycle = ipc.lifecycle_notifier()?;
     let ready = ipc.ready_listener()?;
-    let (control_sub, control_listener) = ipc.control_subscriber(roles::RECORDER_BUFFER)?;
+    let sample_subs: Vec<Sub<AgentSample>> = (0..n_v)
+        .map(|i| ipc.sample_subscriber(i, roles::RECORDER_BUFFER))
+        .collect::<Result<_>>()?;
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
     let agents_listener = ipc.agents_listener()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .ix("failed to create a waitset")?;
-    let _g = [&ready, &control_listener, &agents_listener, &estimate_listener]
+    let _g = [&ready, &agents_listener, &estimate_listener]
         .into_iter()
         .map(|l| waitset.attach_notification(l).ix("failed to attach"))
         .collect::<Result<Vec<_>>>()?;
@@ -441,19 +454,22 @@ fn run_swarm(
     let outcome = match spawn_result {
         Err(e) => Outcome::Failed(e),
         Ok(()) => drive(args, &waitset, &lifecycle, &ready, &mut procs, logs, || {
-            drain(&control_listener)?;
+            // Estimates first, then truth, then samples: whatever completes a row was
+            // sent after the rest of that row, so one pass sees all of it.
             drain(&agents_listener)?;
             drain(&estimate_listener)?;
-            while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
-                recorder.control(s.payload());
+            while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
+                recorder.estimate(s.payload());
             }
             for sub in &truth_subs {
                 while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
                     recorder.truth(s.payload());
                 }
             }
-            while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
-                recorder.estimate(s.payload());
+            for (i, sub) in sample_subs.iter().enumerate() {
+                while let Some(s) = sub.receive().ix("failed to receive a sample")? {
+                    recorder.sample(i, s.payload());
+                }
             }
             recorder.flush_ready()
         }),
@@ -559,6 +575,11 @@ fn drive(
             }
             for p in procs.iter_mut() {
                 if let Some(s) = p.poll()? {
+                    // Ctrl-C in a terminal reaches the whole process group: a child
+                    // may exit on it before this process sees its own signal.
+                    if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
+                        return Ok(Outcome::Interrupted);
+                    }
                     return Err(anyhow!(
                         "the {} process exited early ({s}):\n    {}",
                         p.role,

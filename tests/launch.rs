@@ -291,3 +291,39 @@ fn roles_reject_bad_input_with_exit_code_two() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
     }
 }
+
+/// Under `--pace realtime` a sample that misses its tick's deadline counts as missing:
+/// at 10 µs per tick no agent can answer in time, and the run still completes.
+#[test]
+fn realtime_samples_that_miss_the_deadline_count_as_missing() {
+    let d = tempdir();
+    let trace = launch_ok(
+        &[
+            "--pace",
+            "realtime",
+            "--time-scale",
+            "100000",
+            "--ticks",
+            "5",
+            "--particles",
+            "200",
+        ],
+        d.path(),
+    );
+    assert_eq!(trace.lines().count(), 1 + 6);
+    assert!(read(&d.path().join("logs/estimator.log")).contains("by the deadline"));
+}
+
+/// The filter, planner and agent libraries stay free of IPC.
+#[test]
+fn only_common_and_the_binary_depend_on_iceoryx2() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    for krate in ["estimator", "planner", "agent"] {
+        let manifest = read(&root.join(krate).join("Cargo.toml"));
+        assert!(!manifest.contains("iceoryx2"), "{krate} depends on iceoryx2");
+        for f in std::fs::read_dir(root.join(krate).join("src")).unwrap() {
+            let text = read(&f.unwrap().path());
+            assert!(!text.contains("iceoryx2"), "{krate} mentions iceoryx2");
+        }
+    }
+}

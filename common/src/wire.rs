@@ -34,6 +34,9 @@ pub enum WireError {
     /// Occurs when a message belongs to another tick than the one being assembled.
     #[error("tick {got}, expected {expected}")]
     Tick { got: u32, expected: u32 },
+    /// Occurs when a message is older than the oldest tick still wanted.
+    #[error("tick {got} is stale (wanted {min} or later)")]
+    Stale { got: u32, min: u32 },
     /// Occurs when an agent index or agent count does not fit the scenario.
     #[error("{what} {got} does not fit {n_agents} agents")]
     Agent {
@@ -65,6 +68,14 @@ fn check_tick(got: u32, expected: u32) -> Result<(), WireError> {
     }
 }
 
+fn check_tick_from(got: u32, min: u32) -> Result<(), WireError> {
+    if got >= min {
+        Ok(())
+    } else {
+        Err(WireError::Stale { got, min })
+    }
+}
+
 fn check_finite(field: &'static str, values: &[f64]) -> Result<(), WireError> {
     if values.iter().all(|v| v.is_finite()) {
         Ok(())
@@ -86,7 +97,7 @@ fn check_agent(what: &'static str, got: u32, n_agents: usize) -> Result<usize, W
     }
 }
 
-/// Agent → estimator: what agent `agent_idx` applied and measured at `tick`.
+/// Agent → estimator (and recorder): what agent `agent_idx` applied and measured at `tick`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("swarmloc::AgentSample")]
@@ -132,7 +143,7 @@ impl AgentSample {
     }
 }
 
-/// Planner → agents (and estimator, recorder): the bank angle of every agent for `tick`.
+/// Planner → agents (and the estimator): the bank angle of every agent for `tick`.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("swarmloc::Control")]
@@ -169,9 +180,11 @@ impl Control {
         &self.bank_rad[..(self.n_agents as usize).min(MAX_AGENTS)]
     }
 
-    pub fn validate(&self, tick: u32, n_agents: usize) -> Result<(), WireError> {
+    /// Checks a control of tick `tick` or later (under `--pace realtime` a planner
+    /// that fell behind skips ticks).
+    pub fn validate(&self, min_tick: u32, n_agents: usize) -> Result<(), WireError> {
         check_version(self.version)?;
-        check_tick(self.tick, tick)?;
+        check_tick_from(self.tick, min_tick)?;
         if self.n_agents as usize != n_agents {
             return Err(WireError::Agent {
                 what: "agent count",
@@ -285,16 +298,17 @@ pub struct BeliefHeader {
 }
 
 impl BeliefHeader {
-    /// Checks a header and its slice against the expected layout, method and tick.
+    /// Checks a header and its slice against the expected layout and method, and its
+    /// tick against the oldest one still wanted.
     pub fn validate(
         &self,
-        tick: u32,
+        min_tick: u32,
         layout: crate::BeliefLayout,
         method: Method,
         slice_len: usize,
     ) -> Result<(), WireError> {
         check_version(self.version)?;
-        check_tick(self.tick, tick)?;
+        check_tick_from(self.tick, min_tick)?;
         if self.n_particles != layout.n_particles as u64 || self.n_agents as usize != layout.n_agents {
             return Err(WireError::Layout(format!(
                 "{} particles and {} agents, expected {} and {}",
@@ -358,7 +372,7 @@ pub mod names {
     pub fn ready(run_id: &str) -> String {
         n(run_id, "ready")
     }
-    /// Pub-sub [`super::Control`]: planner → agents, estimator, recorder.
+    /// Pub-sub [`super::Control`]: planner → agents, estimator.
     pub fn control(run_id: &str) -> String {
         n(run_id, "control")
     }
@@ -366,7 +380,7 @@ pub mod names {
     pub fn control_event(run_id: &str) -> String {
         n(run_id, "control/event")
     }
-    /// Pub-sub [`super::AgentSample`] of agent `i`: agent i → estimator.
+    /// Pub-sub [`super::AgentSample`] of agent `i`: agent i → estimator, recorder.
     pub fn sample(run_id: &str, i: usize) -> String {
         n(run_id, &format!("agent/{i}/sample"))
     }
@@ -414,6 +428,54 @@ mod tests {
     }
 
     #[test]
+    fn field_offsets_are_the_documented_layout() {
+        // A failure here means a protocol change: bump PROTOCOL_VERSION and update
+        // ARCHITECTURE.md, do not just update the numbers.
+        use std::mem::offset_of;
+        assert_eq!(
+            [
+                offset_of!(AgentSample, tick),
+                offset_of!(AgentSample, agent_idx),
+                offset_of!(AgentSample, bank_rad),
+                offset_of!(AgentSample, snr),
+                offset_of!(AgentSample, stamp_ns)
+            ],
+            [4, 8, 16, 24, 32]
+        );
+        assert_eq!(
+            [
+                offset_of!(Control, n_agents),
+                offset_of!(Control, stamp_ns),
+                offset_of!(Control, bank_rad)
+            ],
+            [8, 16, 24]
+        );
+        assert_eq!([offset_of!(Truth, stamp_ns), offset_of!(Truth, pose)], [16, 24]);
+        assert_eq!(
+            [
+                offset_of!(EstimateSummary, resampled),
+                offset_of!(EstimateSummary, stamp_ns),
+                offset_of!(EstimateSummary, n_eff),
+                offset_of!(EstimateSummary, target_mean),
+                offset_of!(EstimateSummary, target_cov),
+                offset_of!(EstimateSummary, agent_mean)
+            ],
+            [12, 16, 24, 32, 48, 80]
+        );
+        assert_eq!(
+            [
+                offset_of!(BeliefHeader, n_agents),
+                offset_of!(BeliefHeader, method),
+                offset_of!(BeliefHeader, n_particles),
+                offset_of!(BeliefHeader, stamp_ns)
+            ],
+            [8, 12, 16, 24]
+        );
+        assert_eq!(offset_of!(AgentSample, version), 0);
+        assert_eq!(offset_of!(BeliefHeader, version), 0);
+    }
+
+    #[test]
     fn validation_rejects_what_it_should() {
         let s = AgentSample::new(3, 1, 0.1, 2.0, 0);
         assert!(s.validate(3, 1, 4).is_ok());
@@ -427,6 +489,8 @@ mod tests {
         let c = Control::new(2, &[0.1, -0.1], 0).unwrap();
         assert_eq!(c.controls(), &[0.1, -0.1]);
         assert!(c.validate(2, 2).is_ok());
+        assert!(c.validate(1, 2).is_ok());
+        assert_eq!(c.validate(3, 2), Err(WireError::Stale { got: 2, min: 3 }));
         assert!(c.validate(2, 3).is_err());
         assert!(Control::new(0, &[0.0; MAX_AGENTS + 1], 0).is_none());
         let lying = Control { n_agents: 1000, ..c };

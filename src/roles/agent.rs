@@ -1,6 +1,8 @@
 //! `swarmloc agent --id I`: one simulated UAV. Per tick: receive its control for tick
 //! t, step (true dynamics plus noise, then the SNR at the new pose), publish its true
-//! pose and its sample {t, I, applied bank angle, SNR}, notify.
+//! pose and its sample {t, I, applied bank angle, SNR}, notify. A control that skips
+//! ticks (a planner behind under `--pace realtime`) is preceded by steps that hold the
+//! last command, so the true world still moves one step per tick.
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::{Result, bail};
@@ -55,6 +57,8 @@ pub fn run(args: &AgentArgs) -> Result<()> {
     life.announce(wire::ready_id::AGENT_BASE + i)?;
 
     let mut tick = 0u32;
+    // The bank angle applied last (0 before the first control).
+    let mut held = 0.0;
     let ending = loop {
         if wait(&waitset, super::WAKE_PERIOD, args.role.spin)? == Woke::Terminate {
             break Ending::Terminated;
@@ -78,13 +82,25 @@ pub fn run(args: &AgentArgs) -> Result<()> {
             if !life.started() {
                 bail!("a control arrived before the start");
             }
-            let bank = c.bank_rad[i];
-            let snr = agent.step(bank, &target);
-            tick += 1;
-            publish_truth(tick, &agent)?;
-            sample_pub
-                .send_copy(AgentSample::new(tick, i, bank, snr, now_ns()))
-                .ix("failed to publish the sample")?;
+            if c.tick > scenario.ticks {
+                eprintln!(
+                    "{name}: rejected a control for tick {} (the last is {})",
+                    c.tick, scenario.ticks
+                );
+                continue;
+            }
+            // Ticks the planner skipped (it fell behind under `--pace realtime`) are
+            // flown with the command held from before, one step per tick.
+            while tick < c.tick {
+                let bank = if tick + 1 == c.tick { c.bank_rad[i] } else { held };
+                let snr = agent.step(bank, &target);
+                tick += 1;
+                held = bank;
+                publish_truth(tick, &agent)?;
+                sample_pub
+                    .send_copy(AgentSample::new(tick, i, bank, snr, now_ns()))
+                    .ix("failed to publish the sample")?;
+            }
             notifier.notify().ix("failed to notify")?;
         }
     };

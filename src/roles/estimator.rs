@@ -30,7 +30,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
     let sample_subs = (0..n_v)
-        .map(|i| ipc.sample_subscriber(i))
+        .map(|i| ipc.sample_subscriber(i, 8))
         .collect::<Result<Vec<_>>>()?;
     let agents_listener = ipc.agents_listener()?;
     let (control_sub, control_listener) = ipc.control_subscriber(4)?;
@@ -127,7 +127,10 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         drain(&control_listener)?;
         while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
             match c.payload().validate(tick + 1, n_v) {
-                Ok(()) => commanded = Some(c.payload().controls().to_vec()),
+                Ok(()) if c.payload().tick == tick + 1 => {
+                    commanded = Some(c.payload().controls().to_vec());
+                }
+                Ok(()) => eprintln!("estimator: ignored a control for tick {}", c.payload().tick),
                 Err(e) => eprintln!("estimator: rejected a control: {e}"),
             }
         }
@@ -165,8 +168,10 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                     samples[i] = Some(snr);
                 }
                 None => {
-                    // A missed deadline: predict with the commanded control, no update.
-                    controls[i] = commanded.as_ref().map_or(0.0, |c| c[i]);
+                    // A missed deadline: predict with the commanded control (or, when
+                    // none came either, the one used last, which the agent holds),
+                    // and no measurement update.
+                    controls[i] = commanded.as_ref().map_or(controls[i], |c| c[i]);
                     samples[i] = None;
                     eprintln!(
                         "estimator: tick {}: no sample from agent {i} by the deadline",

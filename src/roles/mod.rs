@@ -269,10 +269,10 @@ impl Ipc {
         self.notifier(&names::ready(&self.run_id.clone()), n, 1)
     }
 
-    /// Subscribers: every agent, the estimator and the recorder.
+    /// Subscribers: every agent and the estimator.
     fn control_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::Control, ()>> {
-        let subs = self.n_agents + 2;
-        self.pubsub(&names::control(&self.run_id.clone()), subs, RECORDER_BUFFER)
+        let subs = self.n_agents + 1;
+        self.pubsub(&names::control(&self.run_id.clone()), subs, 4)
     }
     pub fn control_publisher(&mut self) -> Result<(Pub<wire::Control>, Notifier<ipc::Service>)> {
         let p = self
@@ -280,7 +280,7 @@ impl Ipc {
             .publisher_builder()
             .create()
             .ix("failed to create the control publisher")?;
-        let n = self.n_agents + 2;
+        let n = self.n_agents + 1;
         Ok((
             p,
             self.notifier(&names::control_event(&self.run_id.clone()), 1, n)?,
@@ -296,16 +296,16 @@ impl Ipc {
             .buffer_size(buffer)
             .create()
             .ix("failed to create the control subscriber")?;
-        let n = self.n_agents + 2;
+        let n = self.n_agents + 1;
         Ok((
             s,
             self.listener(&names::control_event(&self.run_id.clone()), 1, n)?,
         ))
     }
 
-    /// Agent i's samples: subscribed by the estimator only.
+    /// Agent i's samples: subscribed by the estimator and the recorder.
     fn sample_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::AgentSample, ()>> {
-        self.pubsub(&names::sample(&self.run_id.clone(), i), 1, 4)
+        self.pubsub(&names::sample(&self.run_id.clone(), i), 2, RECORDER_BUFFER)
     }
     /// Agent i's true pose: subscribed by the recorder only.
     fn truth_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::Truth, ()>> {
@@ -317,9 +317,10 @@ impl Ipc {
             .create()
             .ix("failed to create a sample publisher")
     }
-    pub fn sample_subscriber(&mut self, i: usize) -> Result<Sub<wire::AgentSample>> {
+    pub fn sample_subscriber(&mut self, i: usize, buffer: usize) -> Result<Sub<wire::AgentSample>> {
         self.sample_service(i)?
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .ix("failed to create a sample subscriber")
     }

@@ -1,6 +1,7 @@
 //! `swarmloc planner`: per tick, receive belief t, plan on it in place (the iceoryx2
 //! sample's read-only mapping is wrapped as a `BeliefView`, no copy), release it, and
-//! publish the controls of tick t+1.
+//! publish the controls of tick t+1. Under `--pace realtime` a planner that fell
+//! behind skips to the newest belief.
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::{Result, anyhow};
@@ -31,7 +32,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         .ix("failed to attach")?;
     life.announce(wire::ready_id::PLANNER)?;
 
-    // The tick of the next belief to plan on.
+    // The oldest tick of a belief still to plan on.
     let mut tick = 0u32;
     let ending = loop {
         if wait(&waitset, super::WAKE_PERIOD, args.spin)? == Woke::Terminate {
@@ -44,14 +45,27 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         drain(&belief_listener)?;
         while let Some(sample) = belief_sub.receive().ix("failed to receive a belief")? {
             let data = sample.payload();
-            if let Err(e) = sample.user_header().validate(tick, layout, method, data.len()) {
+            let header = sample.user_header();
+            if let Err(e) = header.validate(tick, layout, method, data.len()) {
                 eprintln!("planner: rejected a belief: {e}");
                 continue;
             }
-            if !data.iter().all(|v| v.is_finite()) {
-                eprintln!("planner: rejected the belief of tick {tick}: a value is not finite");
+            if belief_sub.has_samples().ix("failed to look for beliefs")? {
+                // Behind (only under `--pace realtime`): plan on the newest belief.
+                eprintln!(
+                    "planner: skipped the belief of tick {}: a newer one is waiting",
+                    header.tick
+                );
                 continue;
             }
+            if !data.iter().all(|v| v.is_finite()) {
+                eprintln!(
+                    "planner: rejected the belief of tick {}: a value is not finite",
+                    header.tick
+                );
+                continue;
+            }
+            tick = header.tick;
             let view = BeliefView::new(layout, data).ok_or_else(|| anyhow!("belief length checked above"))?;
             let plan = planner.plan(&view);
             drop(sample);
