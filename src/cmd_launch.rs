@@ -175,6 +175,9 @@ struct Recorder {
     next: u32,
     records: Vec<TickRecord>,
     trace: std::io::BufWriter<std::fs::File>,
+    /// When the rows of tick 0 and of the last tick were written.
+    first_row: Option<Instant>,
+    last_row: Option<Instant>,
 }
 
 impl Recorder {
@@ -192,6 +195,8 @@ impl Recorder {
             next: 0,
             records: Vec::new(),
             trace,
+            first_row: None,
+            last_row: None,
         })
     }
 
@@ -294,6 +299,9 @@ impl Recorder {
             writeln!(self.trace, "{}", output::trace_row(&rec))?;
             self.trace.flush()?;
             self.records.push(rec);
+            let now = Instant::now();
+            self.first_row.get_or_insert(now);
+            self.last_row = Some(now);
             self.next += 1;
         }
         Ok(self.next > self.scenario.ticks)
@@ -346,8 +354,8 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let started = Instant::now();
-    let (outcome, records, statuses) = run_swarm(args, &role, &scenario, &out, &logs)?;
-    let elapsed_ms = started.elapsed().as_secs_f64() * 1e3;
+    let (outcome, records, statuses, ticks_ms) = run_swarm(args, &role, &scenario, &out, &logs)?;
+    let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its
     // management files behind, so remove everything with the run's prefix.
     remove_paths(&files_with_prefix(&prefix));
@@ -392,7 +400,8 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         n_agents: scenario.n_agents(),
         noise_level: scenario.noise.level,
         true_target: mrun.target.into(),
-        methods: vec![MethodSummary::of(&mrun, elapsed_ms)],
+        // The ticks alone (from the row of tick 0 to the last), as `run` times its trial.
+        methods: vec![MethodSummary::of(&mrun, ticks_ms)],
     };
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
     let m = &summary.methods[0];
@@ -404,11 +413,14 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         method
     );
     println!(
-        "  target err {:.3} m, agent err {:.3} m at t = {}; {:.2} s wall",
-        m.final_target_err_m,
-        m.final_agent_err_m,
-        scenario.ticks,
-        elapsed_ms / 1e3
+        "  target err {:.3} m, agent err {:.3} m at t = {}",
+        m.final_target_err_m, m.final_agent_err_m, scenario.ticks
+    );
+    println!(
+        "  {:.2} s wall: {:.3} ms per tick over {} ticks, the rest start-up and shutdown",
+        wall_ms / 1e3,
+        ticks_ms / f64::from(scenario.ticks.max(1)),
+        scenario.ticks
     );
     println!("output: {}", out.display());
     Ok(())
@@ -424,7 +436,7 @@ fn run_swarm(
     scenario: &Scenario,
     out: &Path,
     logs: &Path,
-) -> Result<(Outcome, Vec<TickRecord>, Statuses)> {
+) -> Result<(Outcome, Vec<TickRecord>, Statuses, f64)> {
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
     let lifecycle = ipc.lifecycle_notifier()?;
@@ -445,7 +457,7 @@ fn run_swarm(
     // The first wait installs iceoryx2's SIGINT/SIGTERM handler: do it before any child
     // exists, so a signal from now on stops the swarm instead of killing the launcher.
     if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
-        return Ok((Outcome::Interrupted, Vec::new(), Vec::new()));
+        return Ok((Outcome::Interrupted, Vec::new(), Vec::new(), 0.0));
     }
     let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
 
@@ -498,7 +510,11 @@ fn run_swarm(
         }
     }
     let records = std::mem::take(&mut recorder.records);
-    Ok((outcome, records, statuses))
+    let ticks_ms = match (recorder.first_row, recorder.last_row) {
+        (Some(a), Some(b)) => (b - a).as_secs_f64() * 1e3,
+        _ => 0.0,
+    };
+    Ok((outcome, records, statuses, ticks_ms))
 }
 
 fn spawn_all(role: &RoleArgs, n_v: usize, logs: &Path, procs: &mut Vec<Proc>) -> Result<()> {

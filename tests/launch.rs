@@ -257,8 +257,9 @@ fn after_a_swarm_killed_with_sigkill_the_next_launch_starts_and_cleans_up() {
         assert!(start.elapsed() < Duration::from_secs(30));
         std::thread::sleep(Duration::from_millis(10));
     }
+    // A killed swarm leaves its files (unless a launch of a concurrent test already
+    // removed them, so this is not asserted).
     let files = iceoryx2_files(&run_id);
-    assert!(!files.is_empty(), "a killed swarm leaves its files");
     // The library keeps a node's files in a directory named by the node id.
     let node_dirs: Vec<PathBuf> = files
         .iter()

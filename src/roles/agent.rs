@@ -5,7 +5,7 @@
 //! last command, so the true world still moves one step per tick.
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::Args;
 use iceoryx2::prelude::*;
 use swarmloc_agent::{SimAgent, true_target};
@@ -59,18 +59,20 @@ pub fn run(args: &AgentArgs) -> Result<()> {
     let mut tick = 0u32;
     // The bank angle applied last (0 before the first control).
     let mut held = 0.0;
+    // Whether the true pose of tick 0 is out.
+    let mut prior_sent = false;
     let ending = loop {
         if wait(&waitset, super::WAKE_PERIOD, args.role.spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
-        let was_started = life.started();
         life.poll()?;
         if life.stopped() {
             break Ending::Stopped;
         }
-        if life.started() && !was_started {
+        if life.started() && !prior_sent {
             publish_truth(0, &agent)?;
             notifier.notify().ix("failed to notify")?;
+            prior_sent = true;
         }
         drain(&control_listener)?;
         while let Some(sample) = control_sub.receive().ix("failed to receive a control")? {
@@ -79,8 +81,11 @@ pub fn run(args: &AgentArgs) -> Result<()> {
                 eprintln!("{name}: rejected a control: {e}");
                 continue;
             }
-            if !life.started() {
-                bail!("a control arrived before the start");
+            if !prior_sent {
+                // The launcher notifies one process after another: the start can reach
+                // this agent after the first control, which implies it.
+                publish_truth(0, &agent)?;
+                prior_sent = true;
             }
             if c.tick > scenario.ticks {
                 eprintln!(

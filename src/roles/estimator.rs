@@ -108,6 +108,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut controls = vec![0.0; n_v];
     let mut samples = vec![None; n_v];
     let mut timeout = super::WAKE_PERIOD;
+    let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
     let ending = loop {
         if wait(&waitset, timeout, args.spin)? == Woke::Terminate {
             break Ending::Terminated;
@@ -180,13 +181,23 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 }
             }
         }
+        let t_update = Instant::now();
         let rep = filter.update(&controls, &samples, &mut est_rng);
+        let t_publish = Instant::now();
+        update_time += t_publish - t_update;
         tick += 1;
         slots.fill(None);
         commanded = None;
         publish(tick, &filter, rep, tick == scenario.ticks)?;
+        publish_time += t_publish.elapsed();
         timeout = super::WAKE_PERIOD;
     };
     report("estimator", ending, tick);
+    let per_tick = |d: Duration| d.as_secs_f64() * 1e3 / f64::from(tick.max(1));
+    eprintln!(
+        "estimator: per tick {:.3} ms filter update, {:.3} ms estimates and publishing",
+        per_tick(update_time),
+        per_tick(publish_time)
+    );
     Ok(())
 }

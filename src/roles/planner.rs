@@ -6,6 +6,7 @@
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::{Result, anyhow};
 use iceoryx2::prelude::*;
+use std::time::{Duration, Instant};
 use swarmloc_common::wire::{self, Control};
 use swarmloc_common::{BeliefLayout, BeliefView};
 use swarmloc_planner::{Planner, PlannerConfig};
@@ -34,6 +35,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
 
     // The oldest tick of a belief still to plan on.
     let mut tick = 0u32;
+    let (mut check_time, mut plan_time, mut planned) = (Duration::ZERO, Duration::ZERO, 0u32);
     let ending = loop {
         if wait(&waitset, super::WAKE_PERIOD, args.spin)? == Woke::Terminate {
             break Ending::Terminated;
@@ -58,7 +60,10 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 );
                 continue;
             }
-            if !data.iter().all(|v| v.is_finite()) {
+            let t_check = Instant::now();
+            let finite = all_finite(data);
+            check_time += t_check.elapsed();
+            if !finite {
                 eprintln!(
                     "planner: rejected the belief of tick {}: a value is not finite",
                     header.tick
@@ -67,7 +72,10 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             }
             tick = header.tick;
             let view = BeliefView::new(layout, data).ok_or_else(|| anyhow!("belief length checked above"))?;
+            let t_plan = Instant::now();
             let plan = planner.plan(&view);
+            plan_time += t_plan.elapsed();
+            planned += 1;
             drop(sample);
             let control = Control::new(tick + 1, &plan.controls, now_ns())
                 .ok_or_else(|| anyhow!("more controls than the wire carries"))?;
@@ -79,5 +87,45 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         }
     };
     report("planner", ending, tick);
+    let per_tick = |d: Duration| d.as_secs_f64() * 1e3 / f64::from(planned.max(1));
+    eprintln!(
+        "planner: per plan {:.3} ms checking the belief, {:.3} ms planning",
+        per_tick(check_time),
+        per_tick(plan_time)
+    );
     Ok(())
+}
+
+/// Whether every value is finite: x · 0 is ±0 for a finite x and NaN otherwise, and
+/// eight independent sums of those let the compiler vectorize the scan (an early-exit
+/// `all(is_finite)` does not), which matters at millions of values per tick.
+fn all_finite(data: &[f64]) -> bool {
+    let mut acc = [0.0f64; 8];
+    let chunks = data.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v * 0.0;
+        }
+    }
+    acc.iter().all(|a| *a == 0.0) && rest.iter().all(|v| v.is_finite())
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn all_finite_finds_any_non_finite_value() {
+        let mut d = vec![1.5; 37];
+        assert!(super::all_finite(&d));
+        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            for k in [0, 7, 8, 35, 36] {
+                let keep = d[k];
+                d[k] = bad;
+                assert!(!super::all_finite(&d), "{bad} at {k}");
+                d[k] = keep;
+            }
+        }
+        assert!(super::all_finite(&[]));
+        assert!(super::all_finite(&[-0.0, f64::MAX, f64::MIN_POSITIVE]));
+    }
 }
