@@ -636,3 +636,100 @@ fn drive(
     })();
     r.unwrap_or_else(Outcome::Failed)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(tick: u32, i: usize) -> AgentSample {
+        AgentSample::new(tick, i, 0.1, 1.0, 0)
+    }
+
+    fn estimate(tick: u32, n_agents: usize) -> EstimateSummary {
+        EstimateSummary {
+            version: wire::PROTOCOL_VERSION,
+            tick,
+            n_agents: n_agents as u32,
+            resampled: 0,
+            stamp_ns: 0,
+            n_eff: 10.0,
+            target_mean: [1.0, 2.0],
+            target_cov: [1.0, 0.0, 0.0, 1.0],
+            agent_mean: [0.0; 2 * wire::MAX_AGENTS],
+        }
+    }
+
+    fn recorder(ticks: u32) -> (Recorder, tempfile::TempDir) {
+        let mut s = Scenario::default_paper();
+        s.agents.count = 2;
+        s.ticks = ticks;
+        let d = tempfile::tempdir().unwrap();
+        let r = Recorder::new(&s, swarmloc_common::Method::Proposed, &d.path().join("trace.csv")).unwrap();
+        (r, d)
+    }
+
+    fn feed(r: &mut Recorder, tick: u32) {
+        for i in 0..2 {
+            r.truth(&Truth::new(tick, i, [0.0, 0.0, 0.0], 0));
+            if tick > 0 {
+                r.sample(i, &sample(tick, i));
+            }
+        }
+        r.estimate(&estimate(tick, 2));
+    }
+
+    #[test]
+    fn rows_are_written_in_tick_order_once_complete() {
+        let (mut r, d) = recorder(2);
+        feed(&mut r, 0);
+        // Tick 1 lacks agent 1's sample: nothing past tick 0 yet.
+        r.truth(&Truth::new(1, 0, [0.0; 3], 0));
+        r.truth(&Truth::new(1, 1, [0.0; 3], 0));
+        r.sample(0, &sample(1, 0));
+        r.estimate(&estimate(1, 2));
+        assert!(!r.flush_ready().unwrap());
+        assert_eq!(r.records.len(), 1);
+        r.sample(1, &sample(1, 1));
+        feed(&mut r, 2);
+        assert!(r.flush_ready().unwrap());
+        let trace = std::fs::read_to_string(d.path().join("trace.csv")).unwrap();
+        let ticks: Vec<&str> = trace
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').next().unwrap())
+            .collect();
+        assert_eq!(ticks, ["0", "1", "2"]);
+        assert_eq!(r.records[1].controls, [0.1, 0.1]);
+    }
+
+    #[test]
+    fn a_hole_in_the_record_fails_loudly() {
+        let (mut r, _d) = recorder(3);
+        feed(&mut r, 0);
+        // Tick 1's estimate never comes, tick 2 is complete: a lost message.
+        for i in 0..2 {
+            r.truth(&Truth::new(1, i, [0.0; 3], 0));
+            r.sample(i, &sample(1, i));
+        }
+        feed(&mut r, 2);
+        assert!(r.flush_ready().unwrap_err().to_string().contains("tick 1"));
+    }
+
+    #[test]
+    fn bad_messages_are_dropped_not_recorded() {
+        let (mut r, _d) = recorder(1);
+        r.truth(&Truth::new(0, 5, [0.0; 3], 0));
+        r.truth(&Truth::new(0, 0, [f64::NAN, 0.0, 0.0], 0));
+        r.estimate(&EstimateSummary {
+            version: 99,
+            ..estimate(0, 2)
+        });
+        r.estimate(&estimate(7, 2));
+        r.sample(1, &sample(1, 0));
+        assert!(
+            r.pending
+                .values()
+                .all(|p| p.truth.is_empty() && p.estimate.is_none() && p.applied.is_empty())
+        );
+    }
+}

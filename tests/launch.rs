@@ -202,12 +202,21 @@ const SLOW: [&str; 8] = [
 
 #[test]
 fn sigint_stops_the_whole_swarm_and_leaves_a_complete_partial_trace() {
+    stop_with("-INT");
+}
+
+#[test]
+fn sigterm_stops_the_whole_swarm_and_leaves_a_complete_partial_trace() {
+    stop_with("-TERM");
+}
+
+fn stop_with(sig: &str) {
     let d = tempdir();
     let mut child = spawn_launch(&SLOW, d.path());
     wait_for_rows(d.path(), 4, &mut child);
     let pids = child_pids(d.path());
     let run_id = run_id_of(d.path());
-    signal(child.id(), "-INT");
+    signal(child.id(), sig);
     let out = child.wait_with_output().unwrap();
     assert!(!out.status.success(), "an interrupted launch reports failure");
     assert!(
