@@ -210,13 +210,41 @@ fn sigterm_stops_the_whole_swarm_and_leaves_a_complete_partial_trace() {
     stop_with("-TERM");
 }
 
+/// Ctrl-C in a terminal: SIGINT to the launcher's whole process group at once.
+#[test]
+fn sigint_to_the_process_group_stops_the_swarm_cleanly() {
+    stop_with("group");
+}
+
 fn stop_with(sig: &str) {
     let d = tempdir();
-    let mut child = spawn_launch(&SLOW, d.path());
+    let mut child = if sig == "group" {
+        use std::os::unix::process::CommandExt;
+        Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+            .arg("launch")
+            .arg("--out")
+            .arg(d.path())
+            .args(SLOW)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .process_group(0)
+            .spawn()
+            .unwrap()
+    } else {
+        spawn_launch(&SLOW, d.path())
+    };
     wait_for_rows(d.path(), 4, &mut child);
     let pids = child_pids(d.path());
     let run_id = run_id_of(d.path());
-    signal(child.id(), sig);
+    if sig == "group" {
+        let st = Command::new("kill")
+            .args(["-INT", "--", &format!("-{}", child.id())])
+            .status()
+            .unwrap();
+        assert!(st.success());
+    } else {
+        signal(child.id(), sig);
+    }
     let out = child.wait_with_output().unwrap();
     assert!(!out.status.success(), "an interrupted launch reports failure");
     assert!(
