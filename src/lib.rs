@@ -7,5 +7,6 @@ pub mod cmd_launch;
 pub mod cmd_run;
 pub mod cmd_score;
 pub mod output;
+pub mod recorder;
 pub mod roles;
 pub mod trial;
