@@ -25,6 +25,10 @@ pub enum Command {
     Run(crate::cmd_run::RunArgs),
     /// Score every joint action of a belief file with the MI objective.
     Score(crate::cmd_score::ScoreArgs),
+    /// The paper's Monte Carlo study: Table 1, error curves and snapshots.
+    Montecarlo(crate::cmd_montecarlo::MonteCarloArgs),
+    /// Redraw a study's figures from its CSV files.
+    Plot(crate::cmd_plot::PlotArgs),
 }
 
 /// The scenario options every command shares.
@@ -99,6 +103,8 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run(a) => crate::cmd_run::run(&a),
         Command::Score(a) => crate::cmd_score::run(&a),
+        Command::Montecarlo(a) => crate::cmd_montecarlo::run(&a),
+        Command::Plot(a) => crate::cmd_plot::run(&a),
     }
 }
 

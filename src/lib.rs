@@ -3,7 +3,12 @@
 //! crates; this crate only wires them together and does the I/O.
 
 pub mod cli;
+pub mod cmd_montecarlo;
+pub mod cmd_plot;
 pub mod cmd_run;
 pub mod cmd_score;
 pub mod output;
+pub mod plot;
+pub mod report;
+pub mod study;
 pub mod trial;

@@ -3,5 +3,6 @@
 mod util;
 
 mod bad_input;
+mod montecarlo;
 mod run;
 mod score;

@@ -1,0 +1,378 @@
+//! The study's tables: aggregation, CSV and Markdown writers, and the CSV readers that
+//! `swarmloc plot` redraws from.
+
+use crate::study::{SnapshotRun, StudyPlan, TrialResult, mean_se, quartiles};
+use anyhow::{Context, Result, bail};
+use std::fmt::Write as _;
+use std::path::Path;
+use swarmloc_common::Method;
+
+/// Q1, mean, Q3 of the target and agent errors across trials.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Stats {
+    pub noise: f64,
+    pub method: Method,
+    pub trials: usize,
+    pub target: [f64; 3],
+    pub agent: [f64; 3],
+}
+
+/// One point of the error curves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CurvePoint {
+    pub tick: u32,
+    pub stats: Stats,
+}
+
+fn results_of(results: &[TrialResult], l: usize, m: Method) -> impl Iterator<Item = &TrialResult> {
+    results.iter().filter(move |r| r.level_idx == l && r.method == m)
+}
+
+fn stats_at(plan: &StudyPlan, results: &[TrialResult], l: usize, m: Method, tick: usize) -> Option<Stats> {
+    let (t, a): (Vec<f64>, Vec<f64>) = results_of(results, l, m)
+        .map(|r| (r.target_err_m[tick], r.agent_err_m[tick]))
+        .unzip();
+    Some(Stats {
+        noise: plan.levels[l],
+        method: m,
+        trials: t.len(),
+        target: quartiles(&t)?,
+        agent: quartiles(&a)?,
+    })
+}
+
+/// Table 1: the errors at the last tick, per level and method.
+pub fn table1(plan: &StudyPlan, results: &[TrialResult]) -> Vec<Stats> {
+    let last = plan.scenario.ticks as usize;
+    (0..plan.levels.len())
+        .flat_map(|l| {
+            plan.methods
+                .iter()
+                .filter_map(move |&m| stats_at(plan, results, l, m, last))
+        })
+        .collect()
+}
+
+/// The error curves: every tick, level and method.
+pub fn curves(plan: &StudyPlan, results: &[TrialResult]) -> Vec<CurvePoint> {
+    let mut out = Vec::new();
+    for l in 0..plan.levels.len() {
+        for &m in &plan.methods {
+            for tick in 0..=plan.scenario.ticks {
+                if let Some(stats) = stats_at(plan, results, l, m, tick as usize) {
+                    out.push(CurvePoint { tick, stats });
+                }
+            }
+        }
+    }
+    out
+}
+
+const STATS_COLUMNS: &str = "target_q1_m,target_mean_m,target_q3_m,agent_q1_m,agent_mean_m,agent_q3_m";
+
+fn stats_fields(s: &Stats) -> String {
+    let [t1, tm, t3] = s.target;
+    let [a1, am, a3] = s.agent;
+    format!("{t1},{tm},{t3},{a1},{am},{a3}")
+}
+
+pub fn table1_csv(rows: &[Stats]) -> String {
+    let mut out = format!("noise,method,trials,{STATS_COLUMNS}\n");
+    for s in rows {
+        writeln!(out, "{},{},{},{}", s.noise, s.method, s.trials, stats_fields(s)).unwrap();
+    }
+    out
+}
+
+pub fn errors_csv(points: &[CurvePoint]) -> String {
+    let mut out = format!("tick,noise,method,trials,{STATS_COLUMNS}\n");
+    for p in points {
+        let s = &p.stats;
+        writeln!(
+            out,
+            "{},{},{},{},{}",
+            p.tick,
+            s.noise,
+            s.method,
+            s.trials,
+            stats_fields(s)
+        )
+        .unwrap();
+    }
+    out
+}
+
+pub fn trials_csv(plan: &StudyPlan, results: &[TrialResult]) -> String {
+    let mut out = String::from("noise,trial,seed,method,target_err_m,agent_err_m\n");
+    for r in results {
+        let last = r.target_err_m.len() - 1;
+        writeln!(
+            out,
+            "{},{},{},{},{},{}",
+            plan.levels[r.level_idx],
+            r.trial,
+            plan.seed_of(r.trial),
+            r.method,
+            r.target_err_m[last],
+            r.agent_err_m[last]
+        )
+        .unwrap();
+    }
+    out
+}
+
+/// The paper's Table 1 means (target, agent) per noise level and method.
+pub fn paper_means(noise: f64, method: Method) -> Option<(f64, f64)> {
+    const ROWS: [(f64, [f64; 4]); 6] = [
+        (0.0, [0.4479, 0.0, 0.4097, 0.0]),
+        (0.5, [2.0351, 3.1485, 1.4601, 1.7751]),
+        (1.0, [2.4706, 4.5308, 2.1369, 2.6057]),
+        (2.0, [4.3329, 6.5438, 3.0980, 3.7702]),
+        (4.0, [5.1430, 8.9025, 4.0769, 5.2704]),
+        (6.0, [6.5862, 11.115, 5.4246, 6.7993]),
+    ];
+    let (_, v) = ROWS.iter().find(|(n, _)| *n == noise)?;
+    Some(match method {
+        Method::PfOnly => (v[0], v[1]),
+        Method::Proposed => (v[2], v[3]),
+    })
+}
+
+fn fmt_or_dash(v: Option<f64>) -> String {
+    v.map_or_else(|| "–".to_string(), |x| format!("{x:.2}"))
+}
+
+/// `table1.md`: the paper's layout with its published means beside ours, then the
+/// paired differences.
+pub fn table1_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult]) -> String {
+    let s = &plan.scenario;
+    let mut out = String::new();
+    writeln!(out, "# Table 1: estimation errors [m] at t = {}\n", s.ticks).unwrap();
+    writeln!(
+        out,
+        "{} trials per level (seeds {}..{}), {} particles, {} agents; Q1 / mean / Q3 across trials; \
+         (paper) is the mean published in Table 1 of Min, Park & Choi.\n",
+        plan.trials,
+        plan.base_seed,
+        plan.seed_of(plan.trials.saturating_sub(1)),
+        s.filter.particles,
+        s.n_agents()
+    )
+    .unwrap();
+    out.push_str("| noise [×P0] | method | trials | target Q1 | target mean | (paper) | target Q3 | agent Q1 | agent mean | (paper) | agent Q3 |\n");
+    out.push_str("|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    for r in rows {
+        let paper = paper_means(r.noise, r.method);
+        writeln!(
+            out,
+            "| {} | {} | {} | {:.2} | **{:.2}** | {} | {:.2} | {:.2} | **{:.2}** | {} | {:.2} |",
+            r.noise,
+            r.method,
+            r.trials,
+            r.target[0],
+            r.target[1],
+            fmt_or_dash(paper.map(|p| p.0)),
+            r.target[2],
+            r.agent[0],
+            r.agent[1],
+            fmt_or_dash(paper.map(|p| p.1)),
+            r.agent[2]
+        )
+        .unwrap();
+    }
+    if plan.methods.contains(&Method::Proposed) && plan.methods.contains(&Method::PfOnly) {
+        out.push_str("\n## Paired difference, PF-only − proposed (same target, same noise)\n\n");
+        out.push_str("Mean ± standard error over the trials both methods finished; *wins*: the share of trials in which the proposed method's error is lower.\n\n");
+        out.push_str(
+            "| noise [×P0] | pairs | target diff [m] | target wins | agent diff [m] | agent wins |\n",
+        );
+        out.push_str("|---:|---:|---:|---:|---:|---:|\n");
+        for (l, &noise) in plan.levels.iter().enumerate() {
+            let last = s.ticks as usize;
+            let mut dt = Vec::new();
+            let mut da = Vec::new();
+            for j in 0..plan.trials {
+                let find = |m| results_of(results, l, m).find(|r| r.trial == j);
+                if let (Some(p), Some(q)) = (find(Method::PfOnly), find(Method::Proposed)) {
+                    dt.push(p.target_err_m[last] - q.target_err_m[last]);
+                    da.push(p.agent_err_m[last] - q.agent_err_m[last]);
+                }
+            }
+            let (Some((mt, st, n)), Some((ma, sa, _))) = (mean_se(&dt), mean_se(&da)) else {
+                continue;
+            };
+            let wins = |d: &[f64]| 100.0 * d.iter().filter(|x| **x > 0.0).count() as f64 / d.len() as f64;
+            writeln!(
+                out,
+                "| {noise} | {n} | {mt:+.2} ± {st:.2} | {:.0} % | {ma:+.2} ± {sa:.2} | {:.0} % |",
+                wins(&dt),
+                wins(&da)
+            )
+            .unwrap();
+        }
+    }
+    out
+}
+
+/// The snapshot trial as CSV: (name, contents) of `snapshot_particles.csv`,
+/// `snapshot_agents.csv` (every tick up to the last snapshot: trails),
+/// `snapshot_ellipses.csv` and `snapshot_target.csv`.
+pub fn snapshot_csvs(runs: &[SnapshotRun]) -> Vec<(&'static str, String)> {
+    let mut particles = String::from("method,tick,x,y,w\n");
+    let mut agents = String::from("method,tick,agent,true_x,true_y,est_x,est_y\n");
+    let mut ellipses = String::from("method,tick,agent,est_x,est_y,cov_xx,cov_xy,cov_yy\n");
+    let mut target = String::from("method,tick,noise,seed,true_x,true_y,est_x,est_y\n");
+    for sr in runs {
+        let m = sr.run.method;
+        let last = sr.snapshots.iter().map(|s| s.tick).max().unwrap_or(0);
+        for r in sr.run.records.iter().take_while(|r| r.tick <= last) {
+            for (i, (t, e)) in r.agent_true.iter().zip(&r.agent_est).enumerate() {
+                writeln!(agents, "{m},{},{i},{},{},{},{}", r.tick, t.x, t.y, e.x, e.y).unwrap();
+            }
+        }
+        for s in &sr.snapshots {
+            for p in &s.particles {
+                writeln!(particles, "{m},{},{},{},{}", s.tick, p[0], p[1], p[2]).unwrap();
+            }
+            for (i, a) in s.agent_est.iter().enumerate() {
+                writeln!(
+                    ellipses,
+                    "{m},{},{i},{},{},{},{},{}",
+                    s.tick, a[0], a[1], a[2], a[3], a[4]
+                )
+                .unwrap();
+            }
+            let est = sr.run.records[s.tick as usize].target_est;
+            let (t, n, seed) = (sr.run.target, sr.noise, sr.seed);
+            writeln!(
+                target,
+                "{m},{},{n},{seed},{},{},{},{}",
+                s.tick, t.x, t.y, est.x, est.y
+            )
+            .unwrap();
+        }
+    }
+    vec![
+        ("snapshot_particles.csv", particles),
+        ("snapshot_agents.csv", agents),
+        ("snapshot_ellipses.csv", ellipses),
+        ("snapshot_target.csv", target),
+    ]
+}
+
+/// A CSV file read back: its header and rows, with column lookup by name.
+pub struct Csv {
+    pub path: String,
+    header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines();
+        let header: Vec<String> = lines
+            .next()
+            .unwrap_or("")
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows: Vec<Vec<String>> = lines
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect();
+        let p = path.display().to_string();
+        if let Some((i, _)) = rows.iter().enumerate().find(|(_, r)| r.len() != header.len()) {
+            bail!(
+                "{p}: line {} has a different number of fields than the header",
+                i + 2
+            );
+        }
+        Ok(Self {
+            path: p,
+            header,
+            rows,
+        })
+    }
+
+    pub fn col(&self, name: &str) -> Result<usize> {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .with_context(|| format!("{}: no column `{name}`", self.path))
+    }
+
+    pub fn f64(&self, row: usize, col: usize) -> Result<f64> {
+        self.rows[row][col].parse().with_context(|| {
+            format!(
+                "{}: line {}: `{}` is not a number",
+                self.path,
+                row + 2,
+                self.rows[row][col]
+            )
+        })
+    }
+
+    pub fn method(&self, row: usize, col: usize) -> Result<Method> {
+        self.rows[row][col]
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!("{}: line {}: {e}", self.path, row + 2))
+    }
+}
+
+/// Reads `errors.csv` back into curve points.
+pub fn read_errors(path: &Path) -> Result<Vec<CurvePoint>> {
+    let csv = Csv::read(path)?;
+    let cols: Vec<usize> = ["tick", "noise", "method", "trials"]
+        .into_iter()
+        .chain(STATS_COLUMNS.split(','))
+        .map(|c| csv.col(c))
+        .collect::<Result<_>>()?;
+    (0..csv.rows.len())
+        .map(|r| {
+            let v = |i: usize| csv.f64(r, cols[i]);
+            Ok(CurvePoint {
+                tick: v(0)? as u32,
+                stats: Stats {
+                    noise: v(1)?,
+                    method: csv.method(r, cols[2])?,
+                    trials: v(3)? as usize,
+                    target: [v(4)?, v(5)?, v(6)?],
+                    agent: [v(7)?, v(8)?, v(9)?],
+                },
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn errors_csv_round_trips() {
+        let p = CurvePoint {
+            tick: 7,
+            stats: Stats {
+                noise: 0.5,
+                method: Method::PfOnly,
+                trials: 3,
+                target: [0.1, 0.2, 0.3],
+                agent: [1.0, 2.0, 3.5],
+            },
+        };
+        let d = tempfile::tempdir().unwrap();
+        let path = d.path().join("errors.csv");
+        std::fs::write(&path, errors_csv(std::slice::from_ref(&p))).unwrap();
+        assert_eq!(read_errors(&path).unwrap(), vec![p]);
+    }
+
+    #[test]
+    fn paper_means_cover_the_six_levels() {
+        for n in [0.0, 0.5, 1.0, 2.0, 4.0, 6.0] {
+            assert!(paper_means(n, Method::Proposed).is_some());
+        }
+        assert_eq!(paper_means(3.0, Method::PfOnly), None);
+        assert_eq!(paper_means(2.0, Method::PfOnly), Some((4.3329, 6.5438)));
+    }
+}

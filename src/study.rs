@@ -1,0 +1,227 @@
+//! The Monte Carlo study of the paper: noise levels × trials × methods, in parallel
+//! across trials, and the statistics of Table 1 and the error curves. No I/O.
+
+use crate::trial::{self, MethodRun, Observer};
+use rayon::prelude::*;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use swarmloc_agent::SimAgent;
+use swarmloc_common::{BeliefView, Method, Scenario};
+
+/// What a study runs.
+#[derive(Debug, Clone)]
+pub struct StudyPlan {
+    /// The base scenario; each trial overrides its noise level and seed.
+    pub scenario: Scenario,
+    pub levels: Vec<f64>,
+    pub methods: Vec<Method>,
+    pub trials: usize,
+    /// Trial j uses seed `base_seed + j` at every level and for every method.
+    pub base_seed: u64,
+    /// Ticks at which the snapshot trial keeps its belief.
+    pub snapshot_ticks: Vec<u32>,
+}
+
+impl StudyPlan {
+    pub fn seed_of(&self, trial: usize) -> u64 {
+        self.base_seed.wrapping_add(trial as u64)
+    }
+
+    /// The scenario of one trial.
+    pub fn scenario_of(&self, level: f64, trial: usize) -> Scenario {
+        let mut s = self.scenario.clone();
+        s.noise.level = level;
+        s.seed = self.seed_of(trial);
+        s
+    }
+
+    /// The level whose trial 0 is snapshotted: 2 × P0 as in the paper, else the nearest.
+    pub fn snapshot_level(&self) -> f64 {
+        self.levels.iter().copied().fold(f64::NAN, |best, l| {
+            if best.is_nan() || (l - 2.0).abs() < (best - 2.0).abs() {
+                l
+            } else {
+                best
+            }
+        })
+    }
+}
+
+/// One finished (level, trial, method).
+#[derive(Debug, Clone)]
+pub struct TrialResult {
+    pub level_idx: usize,
+    pub trial: usize,
+    pub method: Method,
+    /// Errors per tick, 0..=ticks.
+    pub target_err_m: Vec<f64>,
+    pub agent_err_m: Vec<f64>,
+}
+
+/// The belief of the snapshot trial at one tick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Snapshot {
+    pub method: Method,
+    pub tick: u32,
+    /// (x, y, w) per particle.
+    pub particles: Vec<[f64; 3]>,
+    /// Per agent: estimated (x, y) and the position covariance (xx, xy, yy).
+    pub agent_est: Vec<[f64; 5]>,
+}
+
+/// The snapshot trial of one method: its whole run (for trails) and its snapshots.
+#[derive(Debug, Clone)]
+pub struct SnapshotRun {
+    pub noise: f64,
+    pub seed: u64,
+    pub run: MethodRun,
+    pub snapshots: Vec<Snapshot>,
+}
+
+struct SnapshotObserver<'a> {
+    method: Method,
+    ticks: &'a [u32],
+    out: Vec<Snapshot>,
+}
+
+impl Observer for SnapshotObserver<'_> {
+    fn observe(&mut self, tick: u32, b: &BeliefView<'_>, _: &[SimAgent]) {
+        if !self.ticks.contains(&tick) {
+            return;
+        }
+        let w = b.weights();
+        let particles = (0..w.len())
+            .map(|k| [b.theta_x()[k], b.theta_y()[k], w[k]])
+            .collect();
+        let agent_est = (0..b.layout.n_agents)
+            .map(|i| {
+                let (m, c) = b.agent_moments(i);
+                [m.x, m.y, c[(0, 0)], c[(0, 1)], c[(1, 1)]]
+            })
+            .collect();
+        self.out.push(Snapshot {
+            method: self.method,
+            tick,
+            particles,
+            agent_est,
+        });
+    }
+}
+
+/// Runs the snapshot trial (trial 0 at the snapshot level) of every method.
+pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
+    let scenario = plan.scenario_of(plan.snapshot_level(), 0);
+    let ticks: Vec<u32> = plan
+        .snapshot_ticks
+        .iter()
+        .copied()
+        .filter(|&t| t <= scenario.ticks)
+        .collect();
+    plan.methods
+        .par_iter()
+        .map(|&method| {
+            let mut obs = SnapshotObserver {
+                method,
+                ticks: &ticks,
+                out: Vec::new(),
+            };
+            let run = trial::run_method(&scenario, method, &mut obs);
+            SnapshotRun {
+                noise: scenario.noise.level,
+                seed: scenario.seed,
+                run,
+                snapshots: obs.out,
+            }
+        })
+        .collect()
+}
+
+/// Runs every (level, trial, method) on the current rayon pool, in parallel. Stops
+/// starting new trials once `stop` is set; `done` counts finished ones. Results come
+/// back in (level, trial, method) order, whatever order they finished in.
+pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &AtomicUsize) -> Vec<TrialResult> {
+    let jobs: Vec<(usize, usize, Method)> = (0..plan.levels.len())
+        .flat_map(|l| (0..plan.trials).flat_map(move |j| plan.methods.iter().map(move |&m| (l, j, m))))
+        .collect();
+    jobs.par_iter()
+        .filter_map(|&(l, j, method)| {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
+            let run = trial::run_method(&plan.scenario_of(plan.levels[l], j), method, &mut ());
+            done.fetch_add(1, Ordering::Relaxed);
+            Some(TrialResult {
+                level_idx: l,
+                trial: j,
+                method,
+                target_err_m: run.records.iter().map(|r| r.target_err_m).collect(),
+                agent_err_m: run.records.iter().map(|r| r.agent_err_m).collect(),
+            })
+        })
+        .collect()
+}
+
+/// Q1, mean and Q3 of a sample. Quartiles interpolate linearly between order
+/// statistics (type 7 of Hyndman & Fan, numpy's default). `None` for an empty sample.
+pub fn quartiles(values: &[f64]) -> Option<[f64; 3]> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| {
+        let h = (v.len() - 1) as f64 * p;
+        let lo = h.floor() as usize;
+        let hi = h.ceil() as usize;
+        v[lo] + (h - lo as f64) * (v[hi] - v[lo])
+    };
+    Some([q(0.25), v.iter().sum::<f64>() / v.len() as f64, q(0.75)])
+}
+
+/// Mean, standard error and count of a sample of paired differences.
+pub fn mean_se(d: &[f64]) -> Option<(f64, f64, usize)> {
+    let n = d.len();
+    if n == 0 {
+        return None;
+    }
+    let mean = d.iter().sum::<f64>() / n as f64;
+    let se = if n > 1 {
+        (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64 / n as f64).sqrt()
+    } else {
+        f64::NAN
+    };
+    Some((mean, se, n))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn quartiles_interpolate_like_numpy() {
+        assert_eq!(quartiles(&[4.0, 1.0, 3.0, 2.0]), Some([1.75, 2.5, 3.25]));
+        assert_eq!(quartiles(&[5.0]), Some([5.0, 5.0, 5.0]));
+        assert_eq!(quartiles(&[]), None);
+    }
+
+    #[test]
+    fn standard_error_of_a_known_sample() {
+        let (m, se, n) = mean_se(&[1.0, 2.0, 3.0, 4.0]).unwrap();
+        assert_eq!((m, n), (2.5, 4));
+        assert!((se - (1.666_666_666_666_666_7f64 / 4.0).sqrt()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn snapshot_level_prefers_two() {
+        let mut plan = StudyPlan {
+            scenario: Scenario::default_paper(),
+            levels: vec![0.0, 1.0, 4.0],
+            methods: Method::ALL.to_vec(),
+            trials: 1,
+            base_seed: 0,
+            snapshot_ticks: vec![3],
+        };
+        assert_eq!(plan.snapshot_level(), 1.0);
+        plan.levels.push(2.0);
+        assert_eq!(plan.snapshot_level(), 2.0);
+    }
+}
