@@ -102,6 +102,7 @@ pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Obser
     let prior = UpdateReport {
         n_eff: scenario.filter.particles as f64,
         resampled: false,
+        non_finite_samples: 0,
     };
     records.push(record(
         0,

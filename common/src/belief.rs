@@ -380,6 +380,27 @@ mod tests {
         assert!(e.starts_with("belief:") && !e.contains('\n'), "{e}");
     }
 
+    proptest::proptest! {
+        /// Arbitrary bytes are an error or a belief, never a panic.
+        #[test]
+        fn arbitrary_bytes_never_panic(bytes in proptest::collection::vec(proptest::num::u8::ANY, 0..300)) {
+            let _ = BeliefJson::parse(&String::from_utf8_lossy(&bytes));
+        }
+
+        /// A valid file with one character changed is an error or a belief, never a panic.
+        #[test]
+        fn a_corrupted_belief_file_never_panics(pos in 0usize..2000, c in proptest::char::any()) {
+            let text = serde_json::to_string(&BeliefJson::from_belief(&sample_belief().view(), 1)).unwrap();
+            let mut chars: Vec<char> = text.chars().collect();
+            let i = pos % chars.len();
+            chars[i] = c;
+            let corrupted: String = chars.into_iter().collect();
+            if let Err(e) = BeliefJson::parse(&corrupted) {
+                proptest::prop_assert!(!e.to_string().contains('\n'));
+            }
+        }
+    }
+
     #[test]
     fn agent_moments_mix_means_and_covariances() {
         let b = sample_belief();

@@ -12,6 +12,10 @@ pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../scenarios/default.toml"
 
 /// The most agents any scenario may have (the wire types have fixed-size arrays).
 pub const MAX_AGENTS: usize = 64;
+/// The most particles a filter may have (a 4-agent belief of this size is 3 GB).
+pub const MAX_PARTICLES: usize = 10_000_000;
+/// The most bank angles in the action set.
+pub const MAX_ACTIONS: usize = 64;
 
 /// Errors reading or validating a scenario.
 #[derive(Debug, thiserror::Error)]
@@ -162,6 +166,13 @@ impl Scenario {
                 return Err(invalid(f, "must be finite", v));
             }
         }
+        if !((r.x_max_m - r.x_min_m).is_finite() && (r.y_max_m - r.y_min_m).is_finite()) {
+            return Err(invalid(
+                "region",
+                "must have a finite width and height",
+                "an overflowing span",
+            ));
+        }
         if r.x_max_m <= r.x_min_m {
             return Err(invalid("region.x_max_m", "must be > region.x_min_m", r.x_max_m));
         }
@@ -200,8 +211,12 @@ impl Scenario {
                 self.noise.level,
             ));
         }
-        if self.filter.particles == 0 {
-            return Err(invalid("filter.particles", "must be > 0", self.filter.particles));
+        if self.filter.particles == 0 || self.filter.particles > MAX_PARTICLES {
+            return Err(invalid(
+                "filter.particles",
+                "must be in 1..=10000000",
+                self.filter.particles,
+            ));
         }
         if !(self.filter.resample_ratio.is_finite() && (0.0..=1.0).contains(&self.filter.resample_ratio)) {
             return Err(invalid(
@@ -210,8 +225,12 @@ impl Scenario {
                 self.filter.resample_ratio,
             ));
         }
-        if self.planner.actions == 0 {
-            return Err(invalid("planner.actions", "must be > 0", self.planner.actions));
+        if self.planner.actions == 0 || self.planner.actions > MAX_ACTIONS {
+            return Err(invalid(
+                "planner.actions",
+                "must be in 1..=64",
+                self.planner.actions,
+            ));
         }
         if self.planner.max_joint_actions == 0 {
             return Err(invalid(
@@ -303,6 +322,7 @@ impl Scenario {
 mod tests {
     use super::*;
     use approx::assert_relative_eq;
+    use proptest::strategy::Strategy;
 
     #[test]
     fn embedded_default_is_the_papers_setup() {
@@ -351,6 +371,42 @@ mod tests {
             let text = DEFAULT_SCENARIO_TOML.replace(from, to);
             let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
             assert!(e.contains(field), "{e}");
+        }
+    }
+
+    proptest::proptest! {
+        /// Arbitrary text is an error or a valid scenario, never a panic.
+        #[test]
+        fn arbitrary_text_never_panics(text in ".{0,400}") {
+            let _ = Scenario::from_toml(&text, "fuzz");
+        }
+
+        /// The default with one number replaced by anything (negative, huge, NaN, a
+        /// string) parses to a valid scenario or fails with a one-line message.
+        #[test]
+        fn any_single_value_replacement_is_handled(
+            idx in 0usize..40,
+            value in proptest::prop_oneof![
+                proptest::num::f64::ANY.prop_map(|v| v.to_string()),
+                proptest::num::i64::ANY.prop_map(|v| v.to_string()),
+                proptest::strategy::Just("nan".to_string()),
+                proptest::strategy::Just("-inf".to_string()),
+                proptest::strategy::Just("\"x\"".to_string()),
+            ],
+        ) {
+            let lines: Vec<&str> = DEFAULT_SCENARIO_TOML.lines().collect();
+            let value_lines: Vec<usize> = (0..lines.len()).filter(|&i| lines[i].contains(" = ")).collect();
+            let target = value_lines[idx % value_lines.len()];
+            let key = lines[target].split(" = ").next().unwrap();
+            let text: String = lines
+                .iter()
+                .enumerate()
+                .map(|(i, l)| if i == target { format!("{key} = {value}\n") } else { format!("{l}\n") })
+                .collect();
+            match Scenario::from_toml(&text, "fuzz") {
+                Ok(s) => proptest::prop_assert!(s.validate().is_ok()),
+                Err(e) => proptest::prop_assert!(!e.to_string().contains('\n'), "{e}"),
+            }
         }
     }
 

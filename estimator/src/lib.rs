@@ -42,6 +42,8 @@ pub struct UpdateReport {
     /// N_eff = 1 / Σ w² after the weight update, before any resampling.
     pub n_eff: f64,
     pub resampled: bool,
+    /// Samples that were present but not finite, and were used as missing.
+    pub non_finite_samples: u32,
 }
 
 /// The factored filter.
@@ -113,8 +115,9 @@ impl Filter {
     /// corrected [eq:EKFposterior]; an agent without a sample only predicts. Then the
     /// weights are normalized (log-sum-exp) and, if N_eff < ratio · n_p, resampled.
     ///
-    /// Panics if the slices are not one entry per agent; the process loops validate
-    /// what arrives from outside before calling this.
+    /// A sample that is NaN or infinite is used as missing and counted in the report
+    /// (the process loops reject such samples before they get here). Panics if the
+    /// slices are not one entry per agent, a caller's bug.
     pub fn update<R: Rng + ?Sized>(
         &mut self,
         controls: &[f64],
@@ -128,25 +131,27 @@ impl Filter {
         self.loglik.fill(0.0);
         let (target, agents) = self.belief.data.split_at_mut(TARGET_BLOCKS * n_p);
         let (theta_x, theta_y) = (&target[..n_p], &target[n_p..2 * n_p]);
+        let mut non_finite_samples = 0;
         for (i, agent) in agents.chunks_exact_mut(AGENT_BLOCKS * n_p).enumerate() {
-            let turn = self.cfg.motion.turn_rad(controls[i]);
-            ekf_step_agent(
-                &self.cfg,
-                agent,
-                n_p,
-                turn,
-                samples[i],
-                theta_x,
-                theta_y,
-                &mut self.loglik,
-            );
+            let z = samples[i].filter(|z| z.is_finite());
+            non_finite_samples += u32::from(samples[i].is_some() && z.is_none());
+            // A non-finite bank angle cannot have been applied: predict straight flight.
+            let turn = self
+                .cfg
+                .motion
+                .turn_rad(if controls[i].is_finite() { controls[i] } else { 0.0 });
+            ekf_step_agent(&self.cfg, agent, n_p, turn, z, theta_x, theta_y, &mut self.loglik);
         }
         let n_eff = self.reweight();
         let resampled = n_eff < self.cfg.resample_ratio * n_p as f64;
         if resampled {
             self.resample(rng);
         }
-        UpdateReport { n_eff, resampled }
+        UpdateReport {
+            n_eff,
+            resampled,
+            non_finite_samples,
+        }
     }
 
     /// w ← w · exp(loglik), normalized in the log domain; returns N_eff.

@@ -295,3 +295,94 @@ fn adjacent_copies_get_exactly_the_result_of_a_full_update() {
     }
     assert_eq!(a.weights()[1], b.weights()[2]);
 }
+
+fn assert_valid(f: &Filter) {
+    let v = f.belief();
+    assert!(
+        v.data.iter().all(|x| x.is_finite()),
+        "no NaN or infinity anywhere in the belief"
+    );
+    let w = v.weights();
+    assert!(w.iter().all(|x| *x >= 0.0));
+    assert!((w.iter().sum::<f64>() - 1.0).abs() < 1e-9);
+}
+
+#[test]
+fn non_finite_samples_are_used_as_missing_and_counted() {
+    let s = small_scenario(50);
+    let mut with_bad = filter(&s, Method::Proposed, 18);
+    let mut without = with_bad.clone();
+    let rep = with_bad.update(
+        &[0.0; 4],
+        &[Some(f64::NAN), Some(3.0), Some(f64::INFINITY), None],
+        &mut rng(19),
+    );
+    let clean = without.update(&[0.0; 4], &[None, Some(3.0), None, None], &mut rng(19));
+    assert_eq!(rep.non_finite_samples, 2);
+    assert_eq!(clean.non_finite_samples, 0);
+    assert_eq!(with_bad.belief().data, without.belief().data);
+    assert_valid(&with_bad);
+}
+
+#[test]
+fn an_agent_exactly_over_a_particle_or_the_target_stays_finite() {
+    let s = small_scenario(30);
+    let mut f = filter(&s, Method::Proposed, 20);
+    // Put agent 0's predicted position exactly on particle 5's target hypothesis, and
+    // agent 1's on particle 6's (straight flight for one tick moves by V dt along ψ).
+    let mut b = f.belief.clone();
+    for (i, k) in [(0usize, 5usize), (1, 6)] {
+        let theta = b.view().theta(k);
+        for kk in 0..30 {
+            let psi: f64 = 0.3;
+            let mu = Pose::new(theta.x - psi.cos(), theta.y - psi.sin(), psi);
+            b.set_agent(i, kk, &mu, &(Matrix3::identity() * 0.01));
+        }
+    }
+    f.belief = b;
+    for _ in 0..5 {
+        f.update(
+            &[0.0; 4],
+            &[Some(10.0), Some(9.0), Some(4.0), Some(2.0)],
+            &mut rng(21),
+        );
+        assert_valid(&f);
+    }
+}
+
+#[test]
+fn ten_thousand_ticks_keep_covariances_symmetric_psd_and_the_belief_valid() {
+    let s = small_scenario(20);
+    let mut f = filter(&s, Method::Proposed, 22);
+    drive(&mut f, 10_000, 23);
+    assert_valid(&f);
+    let v = f.belief();
+    for i in 0..4 {
+        for k in 0..20 {
+            let sig = v.sigma(i, k);
+            assert_eq!(sig, sig.transpose());
+            let eig = sig.symmetric_eigenvalues();
+            assert!(
+                eig.iter().all(|e| *e >= -1e-9 * (1.0 + sig.abs().max())),
+                "agent {i} particle {k}: {eig}"
+            );
+        }
+    }
+}
+
+#[test]
+fn all_weight_on_one_particle_resamples_to_copies_of_it() {
+    let s = small_scenario(40);
+    let mut f = filter(&s, Method::Proposed, 24);
+    let n = 40;
+    f.belief.data[2 * n..3 * n].fill(0.0);
+    f.belief.data[2 * n + 17] = 1.0;
+    let theta17 = f.belief().theta(17);
+    let rep = f.update(&[0.0; 4], &[Some(3.0); 4], &mut rng(25));
+    assert!(rep.resampled && (rep.n_eff - 1.0).abs() < 1e-12);
+    assert_valid(&f);
+    assert!((0..n).all(|k| f.belief().theta(k) == theta17));
+    // And it goes on: further updates keep a valid belief.
+    drive(&mut f, 20, 26);
+    assert_valid(&f);
+}
