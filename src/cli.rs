@@ -3,7 +3,7 @@
 //! Exit codes: 0 success; 2 bad input (arguments, scenario or belief files), reported
 //! before any work starts; 1 any other failure.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 use swarmloc_common::Scenario;
@@ -29,6 +29,8 @@ pub enum Command {
     Montecarlo(crate::cmd_montecarlo::MonteCarloArgs),
     /// Redraw a study's figures from its CSV files.
     Plot(crate::cmd_plot::PlotArgs),
+    /// Re-run the estimator and planner on a run's recorded inputs and compare.
+    Replay(crate::cmd_replay::ReplayArgs),
 }
 
 /// The scenario options every command shares.
@@ -105,13 +107,14 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Score(a) => crate::cmd_score::run(&a),
         Command::Montecarlo(a) => crate::cmd_montecarlo::run(&a),
         Command::Plot(a) => crate::cmd_plot::run(&a),
+        Command::Replay(a) => crate::cmd_replay::run(&a),
     }
 }
 
 /// Parses the command line, runs it and maps the outcome to an exit code.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match run(cli).context("swarmloc failed") {
+    match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             let input = e.chain().any(|c| c.is::<InputError>());

@@ -1,6 +1,7 @@
 //! `swarmloc run`: one trial in one process.
 
 use crate::cli::{InputError, ScenarioArgs};
+use crate::inputlog::{self, Record, TickInputs};
 use crate::output;
 use crate::trial::{self, MethodRun, Observer};
 use anyhow::Result;
@@ -128,6 +129,44 @@ pub fn run_methods(
     })
 }
 
+/// The input log of in-process runs: a header per method, then per tick (as in the
+/// trace) the commanded controls and every agent's sample; a simulated agent applies
+/// exactly its command.
+fn write_input_log(dir: &std::path::Path, scenario: &Scenario, runs: &[MethodRun]) -> Result<()> {
+    let mut log = inputlog::LogWriter::create(dir)?;
+    for run in runs {
+        let n_agents = scenario.n_agents() as u32;
+        log.write(&Record::Header {
+            format: inputlog::FORMAT,
+            method: run.method,
+            seed: scenario.seed,
+            n_agents,
+        })?;
+    }
+    let ticks = runs.first().map_or(0, |r| r.records.len());
+    for t in 1..ticks {
+        for run in runs {
+            let r = &run.records[t];
+            let samples = (0..r.controls.len())
+                .filter_map(|i| {
+                    r.samples[i].map(|snr| inputlog::Sample {
+                        agent: i as u32,
+                        bank_rad: r.controls[i],
+                        snr,
+                    })
+                })
+                .collect();
+            log.write(&Record::Tick(TickInputs {
+                method: run.method,
+                tick: r.tick,
+                controls: r.controls.clone(),
+                samples,
+            }))?;
+        }
+    }
+    Ok(())
+}
+
 pub fn run(args: &RunArgs) -> Result<()> {
     let scenario = args.scenario.load()?;
     if let Some(t) = args.dump_belief.filter(|&t| t > scenario.ticks) {
@@ -145,6 +184,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
     let results = run_methods(&scenario, &methods, args.dump_belief);
     let runs: Vec<MethodRun> = results.iter().map(|(r, _, _)| r.clone()).collect();
     output::write_file(&out, "trace.csv", &output::trace_csv(&runs))?;
+    write_input_log(&out, &scenario, &runs)?;
     output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
     for ((run, _, dump), tick) in results.iter().zip(std::iter::repeat(args.dump_belief)) {
         if let (Some(json), Some(t)) = (dump, tick) {

@@ -5,8 +5,10 @@
 pub mod cli;
 pub mod cmd_montecarlo;
 pub mod cmd_plot;
+pub mod cmd_replay;
 pub mod cmd_run;
 pub mod cmd_score;
+pub mod inputlog;
 pub mod output;
 pub mod plot;
 pub mod report;

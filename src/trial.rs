@@ -23,6 +23,8 @@ pub struct TickRecord {
     pub resampled: bool,
     /// Bank angle applied this tick, per agent (0 at tick 0).
     pub controls: Vec<f64>,
+    /// The SNR each agent measured this tick (`None` at tick 0 or when missing).
+    pub samples: Vec<Option<f64>>,
     /// Mixture-mean position estimate per agent.
     pub agent_est: Vec<Vector2<f64>>,
     /// True position per agent.
@@ -78,6 +80,7 @@ fn record(
         n_eff: rep.n_eff,
         resampled: rep.resampled,
         controls: controls.to_vec(),
+        samples: vec![None; agents.len()],
         agent_est,
         agent_true,
     }
@@ -123,15 +126,9 @@ pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Obser
         }
         let rep = filter.update(&plan.controls, &samples, &mut est_rng);
         resamples += u32::from(rep.resampled);
-        records.push(record(
-            tick,
-            method,
-            &filter,
-            &target,
-            &agents,
-            &plan.controls,
-            rep,
-        ));
+        let mut r = record(tick, method, &filter, &target, &agents, &plan.controls, rep);
+        r.samples.clone_from(&samples);
+        records.push(r);
         observer.observe(tick, &filter.belief(), &agents);
     }
     MethodRun {

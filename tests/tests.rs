@@ -4,5 +4,6 @@ mod util;
 
 mod bad_input;
 mod montecarlo;
+mod replay;
 mod run;
 mod score;

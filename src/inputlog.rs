@@ -1,0 +1,195 @@
+//! The input log of a run: every control and every agent sample, per tick, which is
+//! all the estimator and the planner consumed. Two forms in the run directory:
+//! `inputs.bin` (a sequence of bincode-2 records: a header per method, then one
+//! record per tick, appended as they happen) and `inputs.csv` (the same, readable).
+//!
+//! bincode is named in this module only (`codec` below), so the codec can be swapped.
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::Path;
+use swarmloc_common::Method;
+
+/// Version of the record layout below.
+pub const FORMAT: u32 = 1;
+pub const BIN_NAME: &str = "inputs.bin";
+pub const CSV_NAME: &str = "inputs.csv";
+
+/// One agent's sample: the bank angle it applied and the SNR it measured.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    pub agent: u32,
+    pub bank_rad: f64,
+    pub snr: f64,
+}
+
+/// What one tick of one method consumed: the commanded controls and the samples that
+/// arrived (a missing sample is absent).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TickInputs {
+    pub method: Method,
+    pub tick: u32,
+    pub controls: Vec<f64>,
+    pub samples: Vec<Sample>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Record {
+    Header {
+        format: u32,
+        method: Method,
+        seed: u64,
+        n_agents: u32,
+    },
+    Tick(TickInputs),
+}
+
+mod codec {
+    use super::Record;
+
+    /// No record of a sane run is near this; it bounds what a corrupted file can
+    /// make the decoder allocate.
+    const MAX_RECORD_BYTES: usize = 1 << 20;
+
+    fn config() -> impl bincode::config::Config {
+        bincode::config::standard().with_limit::<MAX_RECORD_BYTES>()
+    }
+
+    pub fn encode(r: &Record) -> Vec<u8> {
+        bincode::serde::encode_to_vec(r, config()).expect("a record always encodes")
+    }
+
+    /// Decodes one record from the front of `bytes`: the record and its length.
+    pub fn decode(bytes: &[u8]) -> Result<(Record, usize), String> {
+        bincode::serde::decode_from_slice(bytes, config()).map_err(|e| e.to_string())
+    }
+}
+
+/// Appends records to `inputs.bin` and `inputs.csv`, flushing both after each tick.
+pub struct LogWriter {
+    bin: std::io::BufWriter<std::fs::File>,
+    csv: std::io::BufWriter<std::fs::File>,
+}
+
+impl LogWriter {
+    pub fn create(dir: &Path) -> Result<Self> {
+        let open = |name: &str| -> Result<std::io::BufWriter<std::fs::File>> {
+            let p = dir.join(name);
+            Ok(std::io::BufWriter::new(
+                std::fs::File::create(&p).with_context(|| format!("failed to create {}", p.display()))?,
+            ))
+        };
+        let mut w = Self {
+            bin: open(BIN_NAME)?,
+            csv: open(CSV_NAME)?,
+        };
+        writeln!(w.csv, "method,tick,kind,agent,bank_rad,snr")?;
+        Ok(w)
+    }
+
+    pub fn write(&mut self, r: &Record) -> Result<()> {
+        self.bin
+            .write_all(&codec::encode(r))
+            .context("failed to write inputs.bin")?;
+        if let Record::Tick(t) = r {
+            for (i, u) in t.controls.iter().enumerate() {
+                writeln!(self.csv, "{},{},control,{i},{u},", t.method, t.tick)?;
+            }
+            for s in &t.samples {
+                writeln!(
+                    self.csv,
+                    "{},{},sample,{},{},{}",
+                    t.method, t.tick, s.agent, s.bank_rad, s.snr
+                )?;
+            }
+            self.bin.flush().context("failed to flush inputs.bin")?;
+            self.csv.flush().context("failed to flush inputs.csv")?;
+        }
+        Ok(())
+    }
+}
+
+/// Every record of `bytes`; an error names the byte offset where decoding failed.
+pub fn decode_all(bytes: &[u8]) -> Result<Vec<Record>> {
+    let mut out = Vec::new();
+    let mut at = 0;
+    while at < bytes.len() {
+        let (r, n) = codec::decode(&bytes[at..])
+            .map_err(|e| anyhow::anyhow!("inputs.bin: bad record at byte {at}: {e}"))?;
+        if let Record::Header { format, .. } = &r
+            && *format != FORMAT
+        {
+            bail!("inputs.bin: format {format} at byte {at}, this swarmloc reads format {FORMAT}");
+        }
+        out.push(r);
+        at += n;
+    }
+    Ok(out)
+}
+
+/// Reads `inputs.bin` of a run directory.
+pub fn read(dir: &Path) -> Result<Vec<Record>> {
+    let p = dir.join(BIN_NAME);
+    let bytes = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    decode_all(&bytes)
+}
+
+/// The encoded bytes of records, for tests and tools.
+pub fn encode_all(records: &[Record]) -> Vec<u8> {
+    records.iter().flat_map(codec::encode).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn sample_records() -> Vec<Record> {
+        vec![
+            Record::Header {
+                format: FORMAT,
+                method: Method::Proposed,
+                seed: 7,
+                n_agents: 2,
+            },
+            Record::Tick(TickInputs {
+                method: Method::Proposed,
+                tick: 1,
+                controls: vec![0.01, -0.03],
+                samples: vec![
+                    Sample {
+                        agent: 0,
+                        bank_rad: 0.01,
+                        snr: 4.5,
+                    },
+                    Sample {
+                        agent: 1,
+                        bank_rad: -0.03,
+                        snr: 2.25,
+                    },
+                ],
+            }),
+        ]
+    }
+
+    #[test]
+    fn records_round_trip_through_the_binary_form() {
+        let r = sample_records();
+        assert_eq!(decode_all(&encode_all(&r)).unwrap(), r);
+    }
+
+    #[test]
+    fn a_truncated_log_is_an_error_naming_the_offset() {
+        let bytes = encode_all(&sample_records());
+        let e = decode_all(&bytes[..bytes.len() - 3]).unwrap_err().to_string();
+        assert!(e.contains("bad record at byte"), "{e}");
+    }
+
+    proptest! {
+        #[test]
+        fn arbitrary_bytes_are_an_error_or_records_never_a_panic(bytes in prop::collection::vec(any::<u8>(), 0..512)) {
+            let _ = decode_all(&bytes);
+        }
+    }
+}
