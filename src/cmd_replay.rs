@@ -9,9 +9,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use swarmloc_common::rng::{self, Role};
 use swarmloc_common::{Method, Scenario};
-use swarmloc_estimator::{Filter, FilterConfig};
 use swarmloc_planner::{Planner, PlannerConfig};
 
 #[derive(Debug, Clone, Args)]
@@ -109,14 +107,7 @@ pub fn replay_method(
     recorded: &BTreeMap<u32, Vec<(String, String)>>,
 ) -> MethodReplay {
     let n_v = scenario.n_agents();
-    let mut est_rng = rng::stream(scenario.seed, Role::Estimator);
-    let mut filter = Filter::new(
-        FilterConfig::new(scenario, method),
-        scenario.filter.particles,
-        &scenario.initial_poses(),
-        &scenario.region,
-        &mut est_rng,
-    );
+    let (mut filter, mut est_rng) = crate::trial::new_filter(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
     let mismatch = |tick, what: String| MethodReplay {
         method,

@@ -86,20 +86,27 @@ fn record(
     }
 }
 
-/// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.
-pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Observer) -> MethodRun {
-    let seed = scenario.seed;
-    let n_v = scenario.n_agents();
-    let target = true_target(scenario, seed);
-    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(scenario, i, seed)).collect();
-    let mut est_rng = rng::stream(seed, Role::Estimator);
-    let mut filter = Filter::new(
+/// The filter's prior for `scenario` and the estimator stream it continues to draw
+/// from: what every process that runs the estimator starts with.
+pub fn new_filter(scenario: &Scenario, method: Method) -> (Filter, rng::StreamRng) {
+    let mut est_rng = rng::stream(scenario.seed, Role::Estimator);
+    let filter = Filter::new(
         FilterConfig::new(scenario, method),
         scenario.filter.particles,
         &scenario.initial_poses(),
         &scenario.region,
         &mut est_rng,
     );
+    (filter, est_rng)
+}
+
+/// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.
+pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Observer) -> MethodRun {
+    let seed = scenario.seed;
+    let n_v = scenario.n_agents();
+    let target = true_target(scenario, seed);
+    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(scenario, i, seed)).collect();
+    let (mut filter, mut est_rng) = new_filter(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
     let mut records = Vec::with_capacity(scenario.ticks as usize + 1);
     let prior = UpdateReport {

@@ -67,6 +67,31 @@ fn sym(s: [f64; 6]) -> Matrix3<f64> {
     Matrix3::new(s[0], s[1], s[2], s[1], s[3], s[4], s[2], s[4], s[5])
 }
 
+/// One agent's EKF state as its nine blocks store it: μ, then Σ's upper triangle.
+#[inline]
+pub fn pack_agent(mu: &Pose, sigma: &Matrix3<f64>) -> [f64; AGENT_BLOCKS] {
+    [
+        mu.x,
+        mu.y,
+        mu.z,
+        sigma[(0, 0)],
+        sigma[(0, 1)],
+        sigma[(0, 2)],
+        sigma[(1, 1)],
+        sigma[(1, 2)],
+        sigma[(2, 2)],
+    ]
+}
+
+/// The inverse of [`pack_agent`].
+#[inline]
+pub fn unpack_agent(v: &[f64; AGENT_BLOCKS]) -> (Pose, Matrix3<f64>) {
+    (
+        Pose::new(v[0], v[1], v[2]),
+        sym([v[3], v[4], v[5], v[6], v[7], v[8]]),
+    )
+}
+
 /// A read-only view of a belief slice.
 #[derive(Debug, Clone, Copy)]
 pub struct BeliefView<'a> {
@@ -180,18 +205,7 @@ impl Belief {
     pub fn set_agent(&mut self, i: usize, k: usize, mu: &Pose, sigma: &Matrix3<f64>) {
         let b = self.layout.agent_base(i);
         let n = self.layout.n_particles;
-        let vals = [
-            mu.x,
-            mu.y,
-            mu.z,
-            sigma[(0, 0)],
-            sigma[(0, 1)],
-            sigma[(0, 2)],
-            sigma[(1, 1)],
-            sigma[(1, 2)],
-            sigma[(2, 2)],
-        ];
-        for (c, v) in vals.into_iter().enumerate() {
+        for (c, v) in pack_agent(mu, sigma).into_iter().enumerate() {
             self.data[(b + c) * n + k] = v;
         }
     }

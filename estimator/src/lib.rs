@@ -8,7 +8,7 @@
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::{Rng, RngExt};
-use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS};
+use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
 
 /// ln(2π).
@@ -287,10 +287,7 @@ fn ekf_step_agent(
             input[2 + c] = agent[c * n_p + k];
         }
         if input != prev_in {
-            let mu = Pose::new(input[2], input[3], input[4]);
-            let sigma = Matrix3::new(
-                input[5], input[6], input[7], input[6], input[8], input[9], input[7], input[9], input[10],
-            );
+            let (mu, sigma) = unpack_agent(input[2..].try_into().expect("nine agent values"));
             // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P
             let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
             let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
@@ -303,17 +300,7 @@ fn ekf_step_agent(
                     (c.mu, c.sigma, c.loglik)
                 }
             };
-            prev_out = [
-                mu_new.x,
-                mu_new.y,
-                mu_new.z,
-                sigma_new[(0, 0)],
-                sigma_new[(0, 1)],
-                sigma_new[(0, 2)],
-                sigma_new[(1, 1)],
-                sigma_new[(1, 2)],
-                sigma_new[(2, 2)],
-            ];
+            prev_out = pack_agent(&mu_new, &sigma_new);
             prev_ll = ll;
             prev_in = input;
         }

@@ -111,10 +111,8 @@ impl FastEvaluator {
     /// m = h and Σ̃ for every action of one (agent, particle), into `pred_*`.
     fn predict(&mut self, cfg: &PlannerConfig, input: &[f64; 11]) {
         let theta = nalgebra::Vector2::new(input[0], input[1]);
-        let mu = swarmloc_common::Pose::new(input[2], input[3], input[4]);
-        let sigma = nalgebra::Matrix3::new(
-            input[5], input[6], input[7], input[6], input[8], input[9], input[7], input[9], input[10],
-        );
+        let (mu, sigma) =
+            swarmloc_common::belief::unpack_agent(input[2..].try_into().expect("nine agent values"));
         let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
         // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
         let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
