@@ -110,12 +110,16 @@ impl Observer for SnapshotObserver<'_> {
 /// Runs the snapshot trial (trial 0 at the snapshot level) of every method.
 pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
     let scenario = plan.scenario_of(plan.snapshot_level(), 0);
-    let ticks: Vec<u32> = plan
+    let mut ticks: Vec<u32> = plan
         .snapshot_ticks
         .iter()
         .copied()
         .filter(|&t| t <= scenario.ticks)
         .collect();
+    if ticks.is_empty() {
+        // A study shorter than the first snapshot time still gets one: its last tick.
+        ticks.push(scenario.ticks);
+    }
     plan.methods
         .par_iter()
         .map(|&method| {

@@ -201,3 +201,28 @@ fn bad_study_options_are_input_errors() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
     }
 }
+
+#[test]
+fn a_study_shorter_than_the_snapshot_times_snapshots_its_last_tick() {
+    let d = tempdir();
+    let out = d.path().display().to_string();
+    swarmloc_ok(&[
+        "montecarlo",
+        "--trials",
+        "2",
+        "--noise",
+        "1",
+        "--particles",
+        "100",
+        "--ticks",
+        "2",
+        "--out",
+        &out,
+    ]);
+    let rows = csv_rows(&d.path().join("snapshot_target.csv"));
+    assert!(
+        rows.len() > 1 && rows[1..].iter().all(|r| r[1] == "2"),
+        "{rows:?}"
+    );
+    assert_figure(d.path(), "snapshots");
+}
