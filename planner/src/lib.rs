@@ -61,8 +61,7 @@ pub enum Evaluator {
 }
 
 /// How a plan was searched.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Search {
     Exhaustive,
     /// Sweeps of single-agent improvements, used when |A|^n_v exceeds the limit.
