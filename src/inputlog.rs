@@ -3,7 +3,7 @@
 //! `inputs.bin` (a sequence of bincode-2 records: a header per method, then one
 //! record per tick, appended as they happen) and `inputs.csv` (the same, readable).
 //!
-//! bincode is named in this module only (`codec` below), so the codec can be swapped.
+//! The binary form goes through `crate::codec`, the one module that names bincode.
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -52,17 +52,13 @@ mod codec {
     /// make the decoder allocate.
     const MAX_RECORD_BYTES: usize = 1 << 20;
 
-    fn config() -> impl bincode::config::Config {
-        bincode::config::standard().with_limit::<MAX_RECORD_BYTES>()
-    }
-
     pub fn encode(r: &Record) -> Vec<u8> {
-        bincode::serde::encode_to_vec(r, config()).expect("a record always encodes")
+        crate::codec::encode(r)
     }
 
     /// Decodes one record from the front of `bytes`: the record and its length.
     pub fn decode(bytes: &[u8]) -> Result<(Record, usize), String> {
-        bincode::serde::decode_from_slice(bytes, config()).map_err(|e| e.to_string())
+        crate::codec::decode::<Record, MAX_RECORD_BYTES>(bytes)
     }
 }
 
