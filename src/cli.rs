@@ -31,6 +31,18 @@ pub enum Command {
     Plot(crate::cmd_plot::PlotArgs),
     /// Re-run the estimator and planner on a run's recorded inputs and compare.
     Replay(crate::cmd_replay::ReplayArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Ping-pong between two processes over iceoryx2 against a Unix socket with bincode.
+    Ipc(crate::bench_ipc::IpcArgs),
+    /// The echo side of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcEcho(crate::bench_ipc::EchoArgs),
 }
 
 /// The scenario options every command shares.
@@ -108,6 +120,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Montecarlo(a) => crate::cmd_montecarlo::run(&a),
         Command::Plot(a) => crate::cmd_plot::run(&a),
         Command::Replay(a) => crate::cmd_replay::run(&a),
+        Command::Bench(BenchCommand::Ipc(a)) => crate::bench_ipc::run(&a),
+        Command::Bench(BenchCommand::IpcEcho(a)) => crate::bench_ipc::echo(&a),
     }
 }
 

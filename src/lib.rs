@@ -2,6 +2,7 @@
 //! and what runs write. The filter, the planner and the models live in the member
 //! crates; this crate only wires them together and does the I/O.
 
+pub mod bench_ipc;
 pub mod cli;
 pub mod cmd_montecarlo;
 pub mod cmd_plot;

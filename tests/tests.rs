@@ -3,6 +3,7 @@
 mod util;
 
 mod bad_input;
+mod bench;
 mod montecarlo;
 mod replay;
 mod run;

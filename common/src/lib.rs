@@ -2,6 +2,7 @@
 //! scenario, the seeded random streams and the belief layout. No I/O happens here.
 
 pub mod belief;
+pub mod bench_wire;
 pub mod models;
 pub mod rng;
 pub mod scenario;

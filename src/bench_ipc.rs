@@ -1,0 +1,548 @@
+//! `swarmloc bench ipc`: what zero-copy buys. A ping-pong between this process and an
+//! echo process (`swarmloc bench ipc-echo`, started from `current_exe()`) over
+//! iceoryx2 and over a Unix domain socket carrying the same payload encoded and
+//! decoded by bincode, for payloads from 64 B to a 100 000-particle belief.
+//!
+//! Method, after iceoryx2's `benchmarks/publish-subscribe`: warm-up round trips first,
+//! then timed round trips, latency = round trip / 2. Where this differs from it:
+//! - two processes instead of two threads, because that is how swarmloc uses it;
+//! - a `[f64]` slice payload (the belief's type) that both sides write in place before
+//!   each send; that write is the producer's own work, not the transport's, so the
+//!   echo reports its turnaround (receive → send) and the round trip excludes it. The
+//!   socket's turnaround is just as excluded, but its encode, write, read and decode
+//!   are the transport and are timed;
+//! - wake-ups through iceoryx2 events by default (`--spin`: busy polling of the
+//!   subscriber); the socket always blocks in `read`;
+//! - sizes are interleaved (iceoryx2 then socket, per size) in one run, so the
+//!   machine's drift cancels in the ratio.
+
+use crate::cli::InputError;
+use crate::{codec, output};
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, ValueEnum};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::io::{Read, Write};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use swarmloc_common::bench_wire::{PingHeader, STOP};
+
+/// 100 000 particles × (3 + 9 · 4 agents) f64.
+pub const BELIEF_100K_BYTES: usize = 100_000 * 39 * 8;
+/// The most bytes a socket frame may claim.
+const MAX_FRAME: usize = 64 << 20;
+/// How long a wait blocks before it looks again (a dead peer is then noticed).
+const WAKE: Duration = Duration::from_millis(100);
+/// How long the peer may take to answer before the benchmark gives up.
+const PEER_TIMEOUT: Duration = Duration::from_secs(20);
+
+#[derive(Debug, Clone, Args)]
+pub struct IpcArgs {
+    /// Payload sizes in bytes (rounded up to whole f64 values).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "64,1024,16384,262144,4194304,31200000"
+    )]
+    pub sizes: Vec<usize>,
+    /// Timed round trips per size (a tenth of that, at least 20, above 1 MiB); a tenth
+    /// as many warm-up round trips come first.
+    #[arg(long, default_value_t = 1000)]
+    pub iterations: usize,
+    /// Busy-poll iceoryx2 subscribers instead of waiting on events.
+    #[arg(long)]
+    pub spin: bool,
+    /// Print the JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Output directory (default: runs/bench-ipc-<UTC timestamp>/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum Transport {
+    Iceoryx2,
+    Socket,
+}
+
+/// The echo process (started by `bench ipc`, not meant to be run by hand).
+#[derive(Debug, Clone, Args)]
+pub struct EchoArgs {
+    #[arg(long, value_enum)]
+    pub transport: Transport,
+    /// The iceoryx2 prefix, or the socket path.
+    #[arg(long)]
+    pub name: String,
+    /// The largest payload, in f64 values.
+    #[arg(long)]
+    pub max_len: usize,
+    #[arg(long)]
+    pub spin: bool,
+}
+
+/// One transport at one size: one-way latencies in microseconds.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Latency {
+    pub count: usize,
+    pub min_us: f64,
+    pub p50_us: f64,
+    pub p99_us: f64,
+    pub max_us: f64,
+}
+
+impl Latency {
+    fn of(mut v: Vec<f64>) -> Self {
+        v.sort_by(f64::total_cmp);
+        let rank = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Latency {
+            count: v.len(),
+            min_us: v[0],
+            p50_us: rank(0.5),
+            p99_us: rank(0.99),
+            max_us: v[v.len() - 1],
+        }
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct SizeResult {
+    pub bytes: usize,
+    pub iceoryx2: Latency,
+    pub socket: Latency,
+    /// socket p50 / iceoryx2 p50.
+    pub ratio_p50: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct IpcReport {
+    pub wakeup: String,
+    pub iterations: usize,
+    pub sizes: Vec<SizeResult>,
+}
+
+type Ping = (Publisher<ipc::Service, [f64], PingHeader>, Notifier<ipc::Service>);
+type Pong = (
+    Subscriber<ipc::Service, [f64], PingHeader>,
+    Listener<ipc::Service>,
+);
+
+fn ix<T, E: std::fmt::Debug>(r: std::result::Result<T, E>, what: &str) -> Result<T> {
+    r.map_err(|e| anyhow!("{what}: {e:?}"))
+}
+
+/// The two pub-sub services and their events, opened with the same sizes by both
+/// sides: one publisher, one subscriber, a buffer of one, no history.
+struct IxPorts {
+    _node: Node<ipc::Service>,
+    tx: Ping,
+    rx: Pong,
+}
+
+fn ix_ports(prefix: &str, max_len: usize, parent: bool) -> Result<IxPorts> {
+    set_log_level(LogLevel::Error);
+    let mut config = Config::default();
+    config.global.prefix = ix(FileName::new(prefix.as_bytes()), "invalid iceoryx2 prefix")?;
+    let node = ix(
+        NodeBuilder::new().config(&config).create::<ipc::Service>(),
+        "failed to create a node",
+    )?;
+    let (out_name, in_name) = if parent {
+        ("ping", "pong")
+    } else {
+        ("pong", "ping")
+    };
+    let pubsub = |name: &str| {
+        ix(
+            node.service_builder(&ix(ServiceName::new(name), "service name")?)
+                .publish_subscribe::<[f64]>()
+                .user_header::<PingHeader>()
+                .max_publishers(1)
+                .max_subscribers(1)
+                .history_size(0)
+                .subscriber_max_buffer_size(1)
+                .subscriber_max_borrowed_samples(1)
+                .open_or_create(),
+            &format!("failed to open the service {name}"),
+        )
+    };
+    let event = |name: &str| {
+        ix(
+            node.service_builder(&ix(ServiceName::new(&format!("{name}-event")), "service name")?)
+                .event()
+                .open_or_create(),
+            &format!("failed to open the event service {name}"),
+        )
+    };
+    let publisher = ix(
+        pubsub(out_name)?
+            .publisher_builder()
+            .initial_max_slice_len(max_len)
+            .max_loaned_samples(1)
+            .create(),
+        "failed to create a publisher",
+    )?;
+    let notifier = ix(
+        event(out_name)?.notifier_builder().create(),
+        "failed to create a notifier",
+    )?;
+    let subscriber = ix(
+        pubsub(in_name)?.subscriber_builder().create(),
+        "failed to create a subscriber",
+    )?;
+    let listener = ix(
+        event(in_name)?.listener_builder().create(),
+        "failed to create a listener",
+    )?;
+    Ok(IxPorts {
+        _node: node,
+        tx: (publisher, notifier),
+        rx: (subscriber, listener),
+    })
+}
+
+/// Sends `len` values with `header`, written in place; returns the instant just
+/// before `send`, after the write.
+fn ix_send(tx: &Ping, len: usize, header: PingHeader, spin: bool) -> Result<Instant> {
+    let mut s = ix(tx.0.loan_slice_uninit(len), "failed to loan")?;
+    *s.user_header_mut() = header;
+    let s = s.write_from_fn(|i| i as f64);
+    let t = Instant::now();
+    ix(s.send(), "failed to send")?;
+    if !spin {
+        ix(tx.1.notify(), "failed to notify")?;
+    }
+    Ok(t)
+}
+
+/// Waits for the next message; returns its header and length and the instant it was
+/// in hand.
+fn ix_receive(
+    rx: &Pong,
+    spin: bool,
+    alive: &mut dyn FnMut() -> Result<()>,
+) -> Result<(PingHeader, usize, Instant)> {
+    let start = Instant::now();
+    loop {
+        if let Some(s) = ix(rx.0.receive(), "failed to receive")? {
+            let t = Instant::now();
+            return Ok((*s.user_header(), s.payload().len(), t));
+        }
+        if !spin {
+            ix(rx.1.timed_wait(|_| {}, WAKE), "waiting failed")?;
+        }
+        if start.elapsed() > PEER_TIMEOUT {
+            bail!("the echo process did not answer within {PEER_TIMEOUT:?}");
+        }
+        alive()?;
+    }
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Frame {
+    seq: u64,
+    turnaround_ns: u64,
+    payload: Vec<f64>,
+}
+
+fn write_frame(stream: &mut UnixStream, buf: &mut Vec<u8>, frame: &Frame) -> Result<()> {
+    buf.clear();
+    codec::encode_into(frame, buf);
+    stream.write_all(&(buf.len() as u64).to_le_bytes())?;
+    stream.write_all(buf)?;
+    Ok(())
+}
+
+fn read_frame(stream: &mut UnixStream, buf: &mut Vec<u8>) -> Result<Frame> {
+    let mut len = [0u8; 8];
+    stream.read_exact(&mut len)?;
+    let len = u64::from_le_bytes(len) as usize;
+    if len > MAX_FRAME {
+        bail!("a socket frame claims {len} bytes");
+    }
+    buf.resize(len, 0);
+    stream.read_exact(buf)?;
+    let (frame, _) = codec::decode::<Frame, MAX_FRAME>(buf).map_err(|e| anyhow!("bad socket frame: {e}"))?;
+    Ok(frame)
+}
+
+/// The echo process: answers every ping with a payload of the same length.
+pub fn echo(args: &EchoArgs) -> Result<()> {
+    match args.transport {
+        Transport::Iceoryx2 => {
+            let p = ix_ports(&args.name, args.max_len, false)?;
+            // Say "my subscriber exists" (seq 0): a ping sent earlier would be lost.
+            ix_send(&p.tx, 1, PingHeader::default(), args.spin)?;
+            loop {
+                let (h, len, got) = ix_receive(&p.rx, args.spin, &mut || Ok(()))?;
+                if h.seq == STOP {
+                    return Ok(());
+                }
+                let mut s = ix(p.tx.0.loan_slice_uninit(len), "failed to loan")?;
+                *s.user_header_mut() = h;
+                let mut s = s.write_from_fn(|i| i as f64);
+                s.user_header_mut().turnaround_ns = got.elapsed().as_nanos() as u64;
+                ix(s.send(), "failed to send")?;
+                if !args.spin {
+                    ix(p.tx.1.notify(), "failed to notify")?;
+                }
+            }
+        }
+        Transport::Socket => {
+            let mut stream =
+                UnixStream::connect(&args.name).context("failed to connect to the benchmark's socket")?;
+            let mut buf = Vec::new();
+            loop {
+                let mut f = read_frame(&mut stream, &mut buf)?;
+                let got = Instant::now();
+                if f.seq == STOP {
+                    return Ok(());
+                }
+                f.turnaround_ns = got.elapsed().as_nanos() as u64;
+                write_frame(&mut stream, &mut Vec::new(), &f)?;
+            }
+        }
+    }
+}
+
+struct EchoChild(Child);
+
+impl EchoChild {
+    fn spawn(transport: Transport, name: &str, max_len: usize, spin: bool) -> Result<Self> {
+        let exe = std::env::current_exe().context("cannot find the swarmloc executable")?;
+        let mut cmd = Command::new(exe);
+        cmd.args([
+            "bench",
+            "ipc-echo",
+            "--name",
+            name,
+            "--max-len",
+            &max_len.to_string(),
+        ]);
+        cmd.args([
+            "--transport",
+            if transport == Transport::Iceoryx2 {
+                "iceoryx2"
+            } else {
+                "socket"
+            },
+        ]);
+        if spin {
+            cmd.arg("--spin");
+        }
+        Ok(Self(
+            cmd.stdin(Stdio::null())
+                .spawn()
+                .context("failed to start the echo process")?,
+        ))
+    }
+
+    fn alive(&mut self) -> Result<()> {
+        match self.0.try_wait()? {
+            Some(status) => bail!("the echo process exited early ({status})"),
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for EchoChild {
+    fn drop(&mut self) {
+        if matches!(self.0.try_wait(), Ok(None)) {
+            let _ = self.0.kill();
+        }
+        let _ = self.0.wait();
+    }
+}
+
+/// Removes what iceoryx2 leaves behind for `prefix` (it keeps one management file
+/// per prefix, and a crash leaves more).
+fn remove_prefix_files(prefix: &str) {
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            continue;
+        };
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+    let _ = std::fs::remove_dir_all(format!("/tmp/iceoryx2/{prefix}"));
+}
+
+fn iterations_for(bytes: usize, iterations: usize) -> (usize, usize) {
+    let n = if bytes > 1 << 20 {
+        (iterations / 10).max(20)
+    } else {
+        iterations
+    };
+    ((n / 10).max(5), n)
+}
+
+pub fn run(args: &IpcArgs) -> Result<()> {
+    if args.sizes.is_empty() || args.sizes.contains(&0) || args.sizes.iter().any(|&s| s > 32 << 20) {
+        return Err(InputError("`--sizes` must list sizes from 1 byte to 32 MiB".into()).into());
+    }
+    if args.iterations == 0 {
+        return Err(InputError("`--iterations` must be > 0".into()).into());
+    }
+    let lens: Vec<usize> = args.sizes.iter().map(|b| b.div_ceil(8)).collect();
+    let max_len = *lens.iter().max().expect("sizes are not empty");
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    let id = format!("swarmloc-ipcbench-{}-{nanos}", std::process::id());
+    let prefix = format!("{id}-");
+    let socket_path = std::env::temp_dir().join(format!("{id}.sock"));
+    let result = (|| -> Result<IpcReport> {
+        let ports = ix_ports(&prefix, max_len, true)?;
+        let mut ix_child = EchoChild::spawn(Transport::Iceoryx2, &prefix, max_len, args.spin)?;
+        let (ready, _, _) = ix_receive(&ports.rx, args.spin, &mut || ix_child.alive())?;
+        if ready.seq != 0 {
+            bail!("the iceoryx2 echo started with seq {}, expected 0", ready.seq);
+        }
+        let listener = UnixListener::bind(&socket_path).context("failed to bind the benchmark's socket")?;
+        let mut sock_child = EchoChild::spawn(
+            Transport::Socket,
+            &socket_path.display().to_string(),
+            max_len,
+            false,
+        )?;
+        let (mut stream, _) = listener.accept().context("the socket echo did not connect")?;
+        stream.set_read_timeout(Some(PEER_TIMEOUT))?;
+        let mut buf = Vec::new();
+        let mut sizes = Vec::new();
+        let mut seq = 0u64;
+        for (&bytes, &len) in args.sizes.iter().zip(&lens) {
+            let (warm, timed) = iterations_for(bytes, args.iterations);
+            let mut ix_us = Vec::with_capacity(timed);
+            for k in 0..warm + timed {
+                seq += 1;
+                let t0 = ix_send(
+                    &ports.tx,
+                    len,
+                    PingHeader {
+                        seq,
+                        turnaround_ns: 0,
+                    },
+                    args.spin,
+                )?;
+                let (h, got_len, t1) = ix_receive(&ports.rx, args.spin, &mut || ix_child.alive())?;
+                if h.seq != seq || got_len != len {
+                    bail!(
+                        "iceoryx2 echo answered seq {} with {got_len} values, expected {seq} with {len}",
+                        h.seq
+                    );
+                }
+                if k >= warm {
+                    let rtt = (t1 - t0).as_nanos() as f64 - h.turnaround_ns as f64;
+                    ix_us.push(rtt / 2.0 / 1e3);
+                }
+            }
+            let mut sock_us = Vec::with_capacity(timed);
+            let mut frame = Frame {
+                seq: 0,
+                turnaround_ns: 0,
+                payload: (0..len).map(|i| i as f64).collect(),
+            };
+            for k in 0..warm + timed {
+                seq += 1;
+                frame.seq = seq;
+                let t0 = Instant::now();
+                write_frame(&mut stream, &mut buf, &frame)?;
+                let back = read_frame(&mut stream, &mut buf).context("the socket echo did not answer")?;
+                let t1 = Instant::now();
+                sock_child.alive()?;
+                if back.seq != seq || back.payload.len() != len {
+                    bail!(
+                        "socket echo answered seq {} with {} values",
+                        back.seq,
+                        back.payload.len()
+                    );
+                }
+                if k >= warm {
+                    let rtt = (t1 - t0).as_nanos() as f64 - back.turnaround_ns as f64;
+                    sock_us.push(rtt / 2.0 / 1e3);
+                }
+            }
+            let (iceoryx2, socket) = (Latency::of(ix_us), Latency::of(sock_us));
+            let ratio_p50 = socket.p50_us / iceoryx2.p50_us;
+            sizes.push(SizeResult {
+                bytes: len * 8,
+                iceoryx2,
+                socket,
+                ratio_p50,
+            });
+        }
+        ix_send(
+            &ports.tx,
+            1,
+            PingHeader {
+                seq: STOP,
+                turnaround_ns: 0,
+            },
+            args.spin,
+        )?;
+        write_frame(
+            &mut stream,
+            &mut buf,
+            &Frame {
+                seq: STOP,
+                turnaround_ns: 0,
+                payload: vec![],
+            },
+        )?;
+        for c in [&mut ix_child, &mut sock_child] {
+            let deadline = Instant::now() + Duration::from_secs(5);
+            while c.0.try_wait()?.is_none() && Instant::now() < deadline {
+                std::thread::sleep(Duration::from_millis(10));
+            }
+        }
+        Ok(IpcReport {
+            wakeup: if args.spin {
+                "busy polling".into()
+            } else {
+                "iceoryx2 events".into()
+            },
+            iterations: args.iterations,
+            sizes,
+        })
+    })();
+    let _ = std::fs::remove_file(&socket_path);
+    remove_prefix_files(&prefix);
+    let report = result?;
+
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), "bench-ipc-"));
+    let json = serde_json::to_string_pretty(&report)?;
+    output::write_file(&out, "ipc.json", &json)?;
+    crate::plot::plot_ipc(&out, &report)?;
+    if args.json {
+        println!("{json}");
+    } else {
+        println!(
+            "one-way latency (round trip / 2), {}; socket = Unix domain socket + bincode",
+            report.wakeup
+        );
+        println!(
+            "{:>12} {:>14} {:>14} {:>14} {:>14} {:>10}",
+            "bytes", "iceoryx2 p50", "iceoryx2 p99", "socket p50", "socket p99", "socket/ix"
+        );
+        for s in &report.sizes {
+            println!(
+                "{:>12} {:>11.1} µs {:>11.1} µs {:>11.1} µs {:>11.1} µs {:>9.1}x",
+                s.bytes, s.iceoryx2.p50_us, s.iceoryx2.p99_us, s.socket.p50_us, s.socket.p99_us, s.ratio_p50
+            );
+        }
+        println!("output: {}", out.display());
+    }
+    Ok(())
+}

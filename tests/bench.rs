@@ -1,0 +1,80 @@
+//! `swarmloc bench ipc` in a quick mode: the JSON is complete and consistent, and no
+//! shared-memory file is left behind.
+
+use crate::util::*;
+use std::process::{Command, Stdio};
+
+#[test]
+fn bench_ipc_quick_mode_reports_every_size_with_ordered_percentiles() {
+    let d = tempdir();
+    let out = d.path().display().to_string();
+    let child = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args([
+            "bench",
+            "ipc",
+            "--sizes",
+            "64,65536,2000000",
+            "--iterations",
+            "30",
+            "--json",
+            "--out",
+            &out,
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let pid = child.id();
+    let output = child.wait_with_output().unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let printed: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let written: serde_json::Value = serde_json::from_str(&read(&d.path().join("ipc.json"))).unwrap();
+    assert_eq!(printed, written);
+    let sizes = written["sizes"].as_array().unwrap();
+    let bytes: Vec<u64> = sizes.iter().map(|s| s["bytes"].as_u64().unwrap()).collect();
+    assert_eq!(bytes, vec![64, 65536, 2000000]);
+    for s in sizes {
+        // Above 1 MiB: a tenth of the iterations, at least 20.
+        let expect = if s["bytes"].as_u64().unwrap() > 1 << 20 {
+            20
+        } else {
+            30
+        };
+        for t in ["iceoryx2", "socket"] {
+            let l = &s[t];
+            assert_eq!(l["count"].as_u64().unwrap(), expect, "{t} at {}", s["bytes"]);
+            let v: Vec<f64> = ["min_us", "p50_us", "p99_us", "max_us"]
+                .iter()
+                .map(|k| l[k].as_f64().unwrap())
+                .collect();
+            assert!(v[0] > 0.0 && v.windows(2).all(|w| w[0] <= w[1]), "{t}: {v:?}");
+        }
+        assert!(s["ratio_p50"].as_f64().unwrap() > 0.0);
+    }
+    for f in ["ipc.png", "ipc.svg"] {
+        assert!(std::fs::metadata(d.path().join(f)).unwrap().len() > 10_000, "{f}");
+    }
+    // Its iceoryx2 prefix names the bench process: nothing of it may remain.
+    let prefix = format!("swarmloc-ipcbench-{pid}-");
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            assert!(!name.starts_with(&prefix), "{dir}/{name} was left behind");
+        }
+    }
+}
+
+#[test]
+fn bench_ipc_rejects_bad_sizes() {
+    for args in [
+        vec!["bench", "ipc", "--sizes", "0"],
+        vec!["bench", "ipc", "--iterations", "0"],
+    ] {
+        let out = swarmloc(&args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
+    }
+}
