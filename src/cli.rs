@@ -3,7 +3,7 @@
 //! Exit codes: 0 success; 2 bad input (arguments, scenario or belief files), reported
 //! before any work starts; 1 any other failure.
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 use std::path::PathBuf;
 use swarmloc_common::Scenario;
@@ -34,6 +34,24 @@ pub enum Command {
     Estimator(crate::roles::RoleArgs),
     /// Process role: the MI planner (started by `launch`).
     Planner(crate::roles::RoleArgs),
+    /// The paper's Monte Carlo study: Table 1, error curves and snapshots.
+    Montecarlo(crate::cmd_montecarlo::MonteCarloArgs),
+    /// Redraw a study's figures from its CSV files.
+    Plot(crate::cmd_plot::PlotArgs),
+    /// Re-run the estimator and planner on a run's recorded inputs and compare.
+    Replay(crate::cmd_replay::ReplayArgs),
+    /// Benchmarks.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Ping-pong between two processes over iceoryx2 against a Unix socket with bincode.
+    Ipc(crate::bench_ipc::IpcArgs),
+    /// The echo side of `bench ipc` (started by it).
+    #[command(hide = true)]
+    IpcEcho(crate::bench_ipc::EchoArgs),
 }
 
 /// The scenario options every command shares.
@@ -133,13 +151,18 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Agent(a) => crate::roles::agent::run(&a),
         Command::Estimator(a) => crate::roles::estimator::run(&a),
         Command::Planner(a) => crate::roles::planner::run(&a),
+        Command::Montecarlo(a) => crate::cmd_montecarlo::run(&a),
+        Command::Plot(a) => crate::cmd_plot::run(&a),
+        Command::Replay(a) => crate::cmd_replay::run(&a),
+        Command::Bench(BenchCommand::Ipc(a)) => crate::bench_ipc::run(&a),
+        Command::Bench(BenchCommand::IpcEcho(a)) => crate::bench_ipc::echo(&a),
     }
 }
 
 /// Parses the command line, runs it and maps the outcome to an exit code.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
-    match run(cli).context("swarmloc failed") {
+    match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             let input = e.chain().any(|c| c.is::<InputError>());

@@ -19,8 +19,8 @@ use swarmloc_common::wire::{AgentSample, EstimateSummary, Truth};
 /// What the recorder has of one tick so far.
 #[derive(Default)]
 pub struct Pending {
-    /// Applied bank angle per agent, from the agents' samples.
-    applied: BTreeMap<usize, f64>,
+    /// (applied bank angle, SNR) per agent, from the agents' samples.
+    applied: BTreeMap<usize, (f64, f64)>,
     truth: BTreeMap<usize, [f64; 3]>,
     estimate: Option<EstimateSummary>,
 }
@@ -89,7 +89,7 @@ impl Recorder {
                         .entry(a.tick)
                         .or_default()
                         .applied
-                        .insert(agent_idx, a.bank_rad);
+                        .insert(agent_idx, (a.bank_rad, a.snr));
                 }
             }
         }
@@ -138,16 +138,14 @@ impl Recorder {
             let p = self.pending.remove(&t).expect("present");
             let e = p.estimate.expect("complete");
             // Tick 0 is the prior, before any command.
-            let controls: Vec<f64> = (0..n_v)
-                .map(|i| p.applied.get(&i).copied().unwrap_or(0.0))
-                .collect();
+            let controls: Vec<f64> = (0..n_v).map(|i| p.applied.get(&i).map_or(0.0, |a| a.0)).collect();
             let agent_est = (0..n_v)
                 .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
                 .collect();
             let agent_true = (0..n_v)
                 .map(|i| Vector2::new(p.truth[&i][0], p.truth[&i][1]))
                 .collect();
-            let rec = tick_record(
+            let mut rec = tick_record(
                 t,
                 self.method,
                 Vector2::new(e.target_mean[0], e.target_mean[1]),
@@ -158,6 +156,9 @@ impl Recorder {
                 e.n_eff,
                 e.resampled == 1,
             );
+            // What the agents measured (under `--pace realtime` the estimator may have
+            // treated a late one as missing; its log says which).
+            rec.samples = (0..n_v).map(|i| p.applied.get(&i).map(|a| a.1)).collect();
             writeln!(self.trace, "{}", output::trace_row(&rec))?;
             self.trace.flush()?;
             self.records.push(rec);

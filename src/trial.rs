@@ -23,6 +23,8 @@ pub struct TickRecord {
     pub resampled: bool,
     /// Bank angle applied this tick, per agent (0 at tick 0).
     pub controls: Vec<f64>,
+    /// The SNR each agent measured this tick (`None` at tick 0 or when missing).
+    pub samples: Vec<Option<f64>>,
     /// Mixture-mean position estimate per agent.
     pub agent_est: Vec<Vector2<f64>>,
     /// True position per agent.
@@ -79,6 +81,7 @@ pub fn tick_record(
         n_eff,
         resampled,
         controls: controls.to_vec(),
+        samples: vec![None; agent_true.len()],
         agent_est,
         agent_true,
     }
@@ -119,25 +122,33 @@ fn record(
     )
 }
 
-/// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.
-pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Observer) -> MethodRun {
-    let seed = scenario.seed;
-    let n_v = scenario.n_agents();
-    let target = true_target(scenario, seed);
-    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(scenario, i, seed)).collect();
-    let mut est_rng = rng::stream(seed, Role::Estimator);
-    let mut filter = Filter::new(
+/// The filter's prior for `scenario` and the estimator stream it continues to draw
+/// from: what every process that runs the estimator starts with.
+pub fn new_filter(scenario: &Scenario, method: Method) -> (Filter, rng::StreamRng) {
+    let mut est_rng = rng::stream(scenario.seed, Role::Estimator);
+    let filter = Filter::new(
         FilterConfig::new(scenario, method),
         scenario.filter.particles,
         &scenario.initial_poses(),
         &scenario.region,
         &mut est_rng,
     );
+    (filter, est_rng)
+}
+
+/// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.
+pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Observer) -> MethodRun {
+    let seed = scenario.seed;
+    let n_v = scenario.n_agents();
+    let target = true_target(scenario, seed);
+    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(scenario, i, seed)).collect();
+    let (mut filter, mut est_rng) = new_filter(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
     let mut records = Vec::with_capacity(scenario.ticks as usize + 1);
     let prior = UpdateReport {
         n_eff: scenario.filter.particles as f64,
         resampled: false,
+        non_finite_samples: 0,
     };
     records.push(record(
         0,
@@ -158,15 +169,9 @@ pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Obser
         }
         let rep = filter.update(&plan.controls, &samples, &mut est_rng);
         resamples += u32::from(rep.resampled);
-        records.push(record(
-            tick,
-            method,
-            &filter,
-            &target,
-            &agents,
-            &plan.controls,
-            rep,
-        ));
+        let mut r = record(tick, method, &filter, &target, &agents, &plan.controls, rep);
+        r.samples.clone_from(&samples);
+        records.push(r);
         observer.observe(tick, &filter.belief(), &agents);
     }
     MethodRun {

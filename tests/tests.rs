@@ -3,6 +3,9 @@
 mod util;
 
 mod bad_input;
+mod bench;
 mod launch;
+mod montecarlo;
+mod replay;
 mod run;
 mod score;

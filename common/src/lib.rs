@@ -3,6 +3,7 @@
 //! runtime. No I/O happens here.
 
 pub mod belief;
+pub mod bench_wire;
 pub mod models;
 pub mod rng;
 pub mod scenario;

@@ -8,9 +8,8 @@ use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, re
 use anyhow::Result;
 use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
-use swarmloc_common::rng::{self, Role};
 use swarmloc_common::wire::{self, BeliefHeader, EstimateSummary, MAX_AGENTS, PROTOCOL_VERSION};
-use swarmloc_estimator::{Filter, FilterConfig, UpdateReport};
+use swarmloc_estimator::{Filter, UpdateReport};
 
 pub fn run(args: &RoleArgs) -> Result<()> {
     let scenario = args.load()?;
@@ -18,14 +17,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&args.run_id, n_v, "estimator")?;
     let life = Lifecycle::new(&mut ipc)?;
-    let mut est_rng = rng::stream(scenario.seed, Role::Estimator);
-    let mut filter = Filter::new(
-        FilterConfig::new(&scenario, method),
-        scenario.filter.particles,
-        &scenario.initial_poses(),
-        &scenario.region,
-        &mut est_rng,
-    );
+    // The same prior and estimator stream as `swarmloc run`.
+    let (mut filter, mut est_rng) = crate::trial::new_filter(&scenario, method);
     let layout = filter.layout();
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
@@ -122,6 +115,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             let prior = UpdateReport {
                 n_eff: scenario.filter.particles as f64,
                 resampled: false,
+                non_finite_samples: 0,
             };
             publish(0, &filter, prior, scenario.ticks == 0)?;
         }
