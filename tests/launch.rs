@@ -365,3 +365,56 @@ fn only_common_and_the_binary_depend_on_iceoryx2() {
         }
     }
 }
+
+/// A crashed estimator or planner: the launcher stops the swarm, fails naming the
+/// process and how it ended, and leaves a consistent run directory: no process and no
+/// shared-memory file of the run, and a trace whose rows are the in-process trial's.
+fn crash(role: &str) {
+    let d = tempdir();
+    let mut child = spawn_launch(&SLOW, d.path());
+    wait_for_rows(d.path(), 4, &mut child);
+    let run_id = run_id_of(d.path());
+    let pids = child_pids(d.path());
+    let victim = read(&d.path().join("logs/pids.txt"))
+        .lines()
+        .find_map(|l| {
+            l.strip_suffix(&format!(" {role}"))
+                .map(|p| p.parse::<u32>().unwrap())
+        })
+        .unwrap_or_else(|| panic!("no {role} in pids.txt"));
+    signal(victim, "-KILL");
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        !out.status.success(),
+        "a launch that lost its {role} reports failure"
+    );
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!("the {role} process exited early")) && err.contains("SIGKILL"),
+        "{err}"
+    );
+    for pid in &pids {
+        assert!(!alive(*pid), "process {pid} outlived the launcher");
+    }
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+    let trace = read(&d.path().join("trace.csv"));
+    assert!(trace.ends_with('\n'));
+    let rows = trace.lines().count();
+    let r = tempdir();
+    let ticks = (rows - 2).to_string();
+    let solo = run_trace(
+        &["--method", "proposed", "--particles", "500", "--ticks", &ticks],
+        r.path(),
+    );
+    assert_eq!(trace, solo);
+}
+
+#[test]
+fn a_crashed_planner_stops_the_swarm_and_leaves_a_consistent_run_directory() {
+    crash("planner");
+}
+
+#[test]
+fn a_crashed_estimator_stops_the_swarm_and_leaves_a_consistent_run_directory() {
+    crash("estimator");
+}
