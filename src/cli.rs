@@ -49,6 +49,8 @@ pub enum Command {
 pub enum BenchCommand {
     /// Ping-pong between two processes over iceoryx2 against a Unix socket with bincode.
     Ipc(crate::bench_ipc::IpcArgs),
+    /// Launch a swarm (pace asap) and report per-hop and per-stage latency.
+    Latency(crate::bench_latency::LatencyArgs),
     /// The echo side of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcEcho(crate::bench_ipc::EchoArgs),
@@ -155,6 +157,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Plot(a) => crate::cmd_plot::run(&a),
         Command::Replay(a) => crate::cmd_replay::run(&a),
         Command::Bench(BenchCommand::Ipc(a)) => crate::bench_ipc::run(&a),
+        Command::Bench(BenchCommand::Latency(a)) => crate::bench_latency::run(&a),
         Command::Bench(BenchCommand::IpcEcho(a)) => crate::bench_ipc::echo(&a),
     }
 }

@@ -161,13 +161,14 @@ enum Outcome {
 
 pub fn run(args: &LaunchArgs) -> Result<()> {
     let run_id = args.run_id.clone().unwrap_or_else(fresh_run_id);
-    let role = RoleArgs {
+    let mut role = RoleArgs {
         run_id: run_id.clone(),
         scenario: args.scenario.clone(),
         method: args.method,
         pace: args.pace,
         time_scale: args.time_scale,
         spin: args.spin,
+        latency_dir: None,
     };
     let scenario = role.load()?;
     if !(args.join_timeout_s.is_finite() && args.join_timeout_s > 0.0) {
@@ -192,6 +193,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     std::fs::create_dir_all(&logs).with_context(|| format!("failed to create {}", logs.display()))?;
     output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
     output::write_file(&out, "run-id", &format!("{run_id}\n"))?;
+    role.latency_dir = Some(out.join("latency"));
     let removed = remove_stale_runs();
     if removed > 0 {
         eprintln!("swarmloc launch: removed {removed} iceoryx2 files of dead runs");
@@ -304,6 +306,7 @@ fn run_swarm(
         return Ok((Outcome::Interrupted, Vec::new(), Vec::new(), 0.0));
     }
     let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
+    let mut estimate_stamps = std::collections::BTreeMap::new();
 
     let mut procs = Vec::with_capacity(n_v + 2);
     let spawn_result = spawn_all(role, n_v, logs, &mut procs);
@@ -316,6 +319,7 @@ fn run_swarm(
             drain(&estimate_listener)?;
             while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
                 recorder.estimate(s.payload());
+                estimate_stamps.insert(s.payload().tick, s.payload().stamp_ns);
             }
             for sub in &truth_subs {
                 while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
@@ -353,6 +357,14 @@ fn run_swarm(
             statuses.push((p.role, p.status));
         }
     }
+    let mut outcome = outcome;
+    // Every process wrote its histograms on its way out: merge them.
+    if matches!(outcome, Outcome::Complete)
+        && statuses.iter().all(|(_, s)| s.is_some_and(|s| s.success()))
+        && let Err(e) = crate::latency::write_json(out, scenario, &estimate_stamps)
+    {
+        outcome = Outcome::Failed(e);
+    }
     let records = std::mem::take(&mut recorder.records);
     let ticks_ms = match (recorder.first_row, recorder.last_row) {
         (Some(a), Some(b)) => (b - a).as_secs_f64() * 1e3,
@@ -379,6 +391,9 @@ fn spawn_all(role: &RoleArgs, n_v: usize, logs: &Path, procs: &mut Vec<Proc>) ->
     common.extend(role.scenario.to_args());
     if role.spin {
         common.push("--spin".into());
+    }
+    if let Some(d) = &role.latency_dir {
+        common.extend(["--latency-dir".into(), d.display().to_string()]);
     }
     let mut list: Vec<(String, Vec<String>)> = vec![
         ("estimator".into(), vec!["estimator".into()]),

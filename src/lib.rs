@@ -3,6 +3,7 @@
 //! crates; this crate only wires them together and does the I/O.
 
 pub mod bench_ipc;
+pub mod bench_latency;
 pub mod cli;
 pub mod cmd_launch;
 pub mod cmd_montecarlo;
@@ -12,6 +13,7 @@ pub mod cmd_run;
 pub mod cmd_score;
 pub mod codec;
 pub mod inputlog;
+pub mod latency;
 pub mod output;
 pub mod plot;
 pub mod recorder;

@@ -11,7 +11,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use swarmloc_common::Method;
 
-const FONT: &str = "sans-serif";
+pub(crate) const FONT: &str = "sans-serif";
 static FONT_BYTES: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
 
 fn register_font() {
@@ -29,11 +29,11 @@ fn color(m: Method) -> RGBColor {
     }
 }
 
-type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
+pub(crate) type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
 
 /// Writes `<stem>.png` and `<stem>.svg`; the caller passes the same drawing code twice
 /// (once per backend type).
-fn both_formats(
+pub(crate) fn both_formats(
     dir: &Path,
     stem: &str,
     size: (u32, u32),

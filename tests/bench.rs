@@ -78,3 +78,72 @@ fn bench_ipc_rejects_bad_sizes() {
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
     }
 }
+
+/// `swarmloc bench latency` in a quick mode: every hop and stage is in latency.json
+/// with the exact count of messages or ticks, and ordered, positive percentiles.
+#[test]
+fn bench_latency_quick_mode_counts_every_message_of_every_hop() {
+    let d = tempdir();
+    let out = d.path().join("run");
+    let out_s = out.display().to_string();
+    let (agents, ticks) = (4u64, 60u64);
+    let output = swarmloc_ok(&[
+        "bench",
+        "latency",
+        "--agents",
+        "4",
+        "--particles",
+        "300",
+        "--ticks",
+        "60",
+        "--json",
+        "--out",
+        &out_s,
+    ]);
+    let printed: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let written: serde_json::Value = serde_json::from_str(&read(&out.join("latency.json"))).unwrap();
+    assert_eq!(printed, written);
+    // Samples of ticks 1..=T from every agent; beliefs of ticks 0..T-1 (nobody plans on
+    // the last one, so it is not sent); controls of ticks 1..=T, each read by every
+    // agent; one filter update, planning step, period and overhead per tick.
+    let expect = [
+        ("hops", "sample", ticks * agents),
+        ("hops", "belief", ticks),
+        ("hops", "control", ticks * agents),
+        ("compute", "filter_update", ticks),
+        ("compute", "planning_step", ticks),
+        ("tick", "period", ticks),
+        ("tick", "runtime_overhead", ticks),
+    ];
+    for (group, name, count) in expect {
+        let s = &written[group][name];
+        assert_eq!(s["count"].as_u64(), Some(count), "{group}.{name}: {s}");
+        let v: Vec<f64> = ["min_us", "p50_us", "p90_us", "p99_us", "p999_us", "max_us"]
+            .iter()
+            .map(|k| s[k].as_f64().unwrap())
+            .collect();
+        assert!(
+            v[0] > 0.0 && v.windows(2).all(|w| w[0] <= w[1]),
+            "{group}.{name}: {v:?}"
+        );
+    }
+    assert_eq!(written["future_stamps"].as_u64(), Some(0));
+    for f in ["latency.png", "latency.svg"] {
+        assert!(std::fs::metadata(out.join(f)).unwrap().len() > 10_000, "{f}");
+    }
+    // The launcher removed its iceoryx2 files.
+    let run_id = read(&out.join("run-id"));
+    let prefix = swarmloc_common::wire::iceoryx2_prefix(run_id.trim());
+    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            assert!(!name.starts_with(&prefix), "{dir}/{name} was left behind");
+        }
+    }
+}
+
+#[test]
+fn bench_latency_rejects_zero_agents() {
+    let out = swarmloc(&["bench", "latency", "--agents", "0"]);
+    assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+}

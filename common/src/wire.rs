@@ -8,8 +8,8 @@
 //! anything else; `validate` methods check the rest (tick, agent index, finiteness) and
 //! say what is wrong. Nothing here panics on what arrives.
 //!
-//! Stamps (`stamp_ns`) are nanoseconds since the Unix epoch taken just before sending;
-//! every process on one host reads the same clock, so a receiver can measure a hop.
+//! Stamps (`stamp_ns`) are nanoseconds of CLOCK_MONOTONIC taken just before sending;
+//! the clock is system-wide on Linux, so a receiver on the same host can measure a hop.
 //!
 //! The belief travels as one `[f64]` slice in the layout documented in
 //! [`crate::belief`] (structure of arrays, `n_p · (3 + 9 n_v)` values) behind a

@@ -61,6 +61,7 @@ pub fn run(args: &AgentArgs) -> Result<()> {
     let mut held = 0.0;
     // Whether the true pose of tick 0 is out.
     let mut prior_sent = false;
+    let mut probe = crate::latency::Probe::new(args.role.latency_dir.as_deref(), &name);
     let ending = loop {
         if wait(&waitset, super::WAKE_PERIOD, args.role.spin)? == Woke::Terminate {
             break Ending::Terminated;
@@ -77,6 +78,7 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         drain(&control_listener)?;
         while let Some(sample) = control_sub.receive().ix("failed to receive a control")? {
             let c = sample.payload();
+            probe.hop("control", c.stamp_ns);
             if let Err(e) = c.validate(tick + 1, n_v) {
                 eprintln!("{name}: rejected a control: {e}");
                 continue;
@@ -110,5 +112,6 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         }
     };
     report(&name, ending, tick);
+    probe.write()?;
     Ok(())
 }

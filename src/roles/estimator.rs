@@ -102,6 +102,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut samples = vec![None; n_v];
     let mut timeout = super::WAKE_PERIOD;
     let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
+    let mut probe = crate::latency::Probe::new(args.latency_dir.as_deref(), "estimator");
     let ending = loop {
         if wait(&waitset, timeout, args.spin)? == Woke::Terminate {
             break Ending::Terminated;
@@ -132,6 +133,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         drain(&agents_listener)?;
         for (i, sub) in sample_subs.iter().enumerate() {
             while let Some(s) = sub.receive().ix("failed to receive a sample")? {
+                probe.hop("sample", s.payload().stamp_ns);
                 match s.payload().validate(tick + 1, i, n_v) {
                     Ok(()) => slots[i] = Some((s.payload().bank_rad, s.payload().snr)),
                     Err(e) => eprintln!("estimator: rejected a sample of agent {i}: {e}"),
@@ -180,6 +182,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         let t_publish = Instant::now();
         update_time += t_publish - t_update;
         tick += 1;
+        probe.compute("filter_update", tick, t_publish - t_update);
         slots.fill(None);
         commanded = None;
         publish(tick, &filter, rep, tick == scenario.ticks)?;
@@ -187,6 +190,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         timeout = super::WAKE_PERIOD;
     };
     report("estimator", ending, tick);
+    probe.write()?;
     let per_tick = |d: Duration| d.as_secs_f64() * 1e3 / f64::from(tick.max(1));
     eprintln!(
         "estimator: per tick {:.3} ms filter update, {:.3} ms estimates and publishing",

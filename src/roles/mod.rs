@@ -75,6 +75,10 @@ pub struct RoleArgs {
     /// Poll instead of blocking (burns a core; for latency experiments).
     #[arg(long)]
     pub spin: bool,
+    /// Where to write this process's latency histograms at its end (the launcher's
+    /// run directory `latency/`).
+    #[arg(long, value_name = "DIR")]
+    pub latency_dir: Option<std::path::PathBuf>,
 }
 
 impl RoleArgs {
@@ -126,11 +130,9 @@ impl<T, E: Debug> IxContext<T> for std::result::Result<T, E> {
     }
 }
 
-/// Nanoseconds since the Unix epoch: the stamp every message carries.
+/// Nanoseconds of CLOCK_MONOTONIC: the stamp every message carries.
 pub fn now_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos() as u64)
+    crate::latency::mono_ns()
 }
 
 /// Keeps iceoryx2 quiet: only errors (no "no config file was loaded" warning).

@@ -36,6 +36,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     // The oldest tick of a belief still to plan on.
     let mut tick = 0u32;
     let (mut check_time, mut plan_time, mut planned) = (Duration::ZERO, Duration::ZERO, 0u32);
+    let mut probe = crate::latency::Probe::new(args.latency_dir.as_deref(), "planner");
     let ending = loop {
         if wait(&waitset, super::WAKE_PERIOD, args.spin)? == Woke::Terminate {
             break Ending::Terminated;
@@ -52,6 +53,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 eprintln!("planner: rejected a belief: {e}");
                 continue;
             }
+            probe.hop("belief", header.stamp_ns);
             if belief_sub.has_samples().ix("failed to look for beliefs")? {
                 // Behind (only under `--pace realtime`): plan on the newest belief.
                 eprintln!(
@@ -74,7 +76,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             let view = BeliefView::new(layout, data).ok_or_else(|| anyhow!("belief length checked above"))?;
             let t_plan = Instant::now();
             let plan = planner.plan(&view);
-            plan_time += t_plan.elapsed();
+            let d_plan = t_plan.elapsed();
+            plan_time += d_plan;
+            probe.compute("planning_step", tick, d_plan);
             planned += 1;
             drop(sample);
             let control = Control::new(tick + 1, &plan.controls, now_ns())
@@ -87,6 +91,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         }
     };
     report("planner", ending, tick);
+    probe.write()?;
     let per_tick = |d: Duration| d.as_secs_f64() * 1e3 / f64::from(planned.max(1));
     eprintln!(
         "planner: per plan {:.3} ms checking the belief, {:.3} ms planning",

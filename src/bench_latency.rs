@@ -1,0 +1,183 @@
+//! `swarmloc bench latency`: launches a swarm (`swarmloc launch --pace asap`, started
+//! from `current_exe()`, so it is the launch code path itself), then prints the
+//! per-hop and per-stage table of the `latency.json` the launcher wrote and draws
+//! `latency.png`/`.svg`: the percentiles of each hop and stage on log axes.
+
+use crate::cli::InputError;
+use crate::latency::{self, LatencyReport, Stats};
+use crate::output;
+use crate::plot::{DrawResult, FONT, both_formats};
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+#[derive(Debug, Clone, Args)]
+pub struct LatencyArgs {
+    #[arg(long, default_value_t = 4)]
+    pub agents: usize,
+    #[arg(long, default_value_t = 2000)]
+    pub particles: usize,
+    #[arg(long, default_value_t = 5000)]
+    pub ticks: u32,
+    /// Every process polls instead of blocking (burns the cores).
+    #[arg(long)]
+    pub spin: bool,
+    /// Print the JSON instead of the table.
+    #[arg(long)]
+    pub json: bool,
+    /// Output directory (default: runs/bench-latency-<UTC timestamp>/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+pub fn run(args: &LatencyArgs) -> Result<()> {
+    if args.agents == 0 || args.particles == 0 || args.ticks == 0 {
+        return Err(InputError("`--agents`, `--particles` and `--ticks` must be > 0".into()).into());
+    }
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "bench-latency-"));
+    let exe = std::env::current_exe().context("cannot find the swarmloc executable")?;
+    let mut cmd = Command::new(exe);
+    cmd.args(["launch", "--pace", "asap", "--out"])
+        .arg(&out)
+        .args(["--agents", &args.agents.to_string()])
+        .args(["--particles", &args.particles.to_string()])
+        .args(["--ticks", &args.ticks.to_string()]);
+    if args.spin {
+        cmd.arg("--spin");
+    }
+    let launched = cmd
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .output()
+        .context("failed to start `swarmloc launch`")?;
+    if !launched.status.success() {
+        // Bad input to launch is bad input to this command.
+        if launched.status.code() == Some(2) {
+            return Err(InputError("`swarmloc launch` rejected the settings (see above)".into()).into());
+        }
+        bail!("`swarmloc launch` failed ({})", launched.status);
+    }
+    let path = out.join("latency.json");
+    let text =
+        std::fs::read_to_string(&path).with_context(|| format!("failed to read {}", path.display()))?;
+    let report: LatencyReport =
+        serde_json::from_str(&text).with_context(|| format!("bad {}", path.display()))?;
+    plot(&out, &report).context("failed to draw latency.png")?;
+    if args.json {
+        println!("{text}");
+    } else {
+        print!("{}", String::from_utf8_lossy(&launched.stdout));
+        print!("{}", latency::table(&report));
+        println!("output: {}", out.display());
+    }
+    Ok(())
+}
+
+fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &LatencyReport) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let series: Vec<(String, &Stats, RGBColor)> = [
+        (
+            "hop sample (agent → estimator)",
+            &r.hops,
+            "sample",
+            RGBColor(31, 119, 180),
+        ),
+        (
+            "hop belief (estimator → planner)",
+            &r.hops,
+            "belief",
+            RGBColor(214, 39, 40),
+        ),
+        (
+            "hop control (planner → agent)",
+            &r.hops,
+            "control",
+            RGBColor(44, 160, 44),
+        ),
+        (
+            "filter update",
+            &r.compute,
+            "filter_update",
+            RGBColor(148, 103, 189),
+        ),
+        (
+            "planning step",
+            &r.compute,
+            "planning_step",
+            RGBColor(140, 86, 75),
+        ),
+        (
+            "runtime overhead per tick",
+            &r.tick,
+            "runtime_overhead",
+            RGBColor(255, 127, 14),
+        ),
+        ("tick period", &r.tick, "period", RGBColor(80, 80, 80)),
+    ]
+    .into_iter()
+    .filter_map(|(l, m, k, c)| m.get(k).filter(|s| s.count > 0).map(|s| (l.to_string(), s, c)))
+    .collect();
+    let ys = series.iter().flat_map(|(_, s, _)| s.curve().map(|p| p.1));
+    let (y0, y1) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+    let (y0, y1) = if y0.is_finite() {
+        (y0.max(0.01), y1.max(0.02))
+    } else {
+        (0.01, 1.0)
+    };
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!(
+                "Latency percentiles: {} agents, {} particles, {} ticks",
+                r.n_agents, r.n_particles, r.ticks
+            ),
+            (FONT, 24),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d((1.5..15000.0).log_scale(), (y0 / 1.5..y1 * 1.5).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("percentile")
+        .y_desc("latency [µs]")
+        .x_label_formatter(&|v| match *v {
+            v if v >= 5000.0 => "max".to_string(),
+            v => format!("p{}", 100.0 - 100.0 / v),
+        })
+        .y_label_formatter(&|v| format!("{v}"))
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .draw()?;
+    for (label, s, c) in series {
+        let pts = s.curve().to_vec();
+        chart
+            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))?
+            .label(label)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .label_font((FONT, 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(RGBColor(180, 180, 180))
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// `latency.png` and `latency.svg`.
+pub fn plot(dir: &Path, r: &LatencyReport) -> Result<()> {
+    both_formats(dir, "latency", (1200, 800), |a| draw(a, r), |a| draw(a, r))
+}

@@ -1,0 +1,393 @@
+//! Latency measurement of the running swarm.
+//!
+//! Every process role keeps a [`Probe`]: the hop latency of each message it receives
+//! (CLOCK_MONOTONIC now minus the message's `stamp_ns`) and its own compute time per
+//! tick, in HDR histograms of nanoseconds. At its end it writes them into the run's
+//! `latency/` directory: `<role>.<stage>.hdr` (hdrhistogram's V2 format) and, for the
+//! compute stages, `<role>.<stage>.csv` (`tick,ns` per tick, so the launcher can pair
+//! the stages of one tick). The launcher then [`merge`]s them, with the tick period it
+//! takes from the estimate summaries' stamps, into `latency.json`.
+//!
+//! A stamp from the future (a clock the sender does not share) is counted, never
+//! recorded and never a panic.
+
+use crate::output;
+use anyhow::{Context, Result, anyhow};
+use hdrhistogram::Histogram;
+use hdrhistogram::serialization::{Deserializer, Serializer, V2Serializer};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// Nanoseconds of CLOCK_MONOTONIC: system-wide on Linux, so stamps taken in one process
+/// can be compared in another (`std::time::Instant` reads the same clock but does not
+/// expose its value).
+pub fn mono_ns() -> u64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    let s = u64::try_from(t.tv_sec).unwrap_or(0);
+    let ns = u64::try_from(t.tv_nsec).unwrap_or(0);
+    s.saturating_mul(1_000_000_000).saturating_add(ns)
+}
+
+/// A histogram of nanoseconds from 1 ns to 60 s with 3 significant digits (a longer
+/// value is recorded as 60 s).
+fn new_hist() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
+}
+
+/// What one process measures.
+pub struct Probe {
+    dir: Option<PathBuf>,
+    role: String,
+    hists: BTreeMap<&'static str, Histogram<u64>>,
+    per_tick: BTreeMap<&'static str, Vec<(u32, u64)>>,
+    future_stamps: u64,
+}
+
+impl Probe {
+    /// A probe that writes into `dir` at the end (nothing without a directory).
+    pub fn new(dir: Option<&Path>, role: &str) -> Self {
+        Self {
+            dir: dir.map(Path::to_path_buf),
+            role: role.to_string(),
+            hists: BTreeMap::new(),
+            per_tick: BTreeMap::new(),
+            future_stamps: 0,
+        }
+    }
+
+    fn record(&mut self, stage: &'static str, ns: u64) {
+        self.hists
+            .entry(stage)
+            .or_insert_with(new_hist)
+            .saturating_record(ns);
+    }
+
+    /// A message of kind `hop` stamped `stamp_ns` arrived now.
+    pub fn hop(&mut self, hop: &'static str, stamp_ns: u64) {
+        match mono_ns().checked_sub(stamp_ns) {
+            Some(d) => self.record(hop, d),
+            None => self.future_stamps += 1,
+        }
+    }
+
+    /// The compute stage `stage` of tick `tick` took `d`.
+    pub fn compute(&mut self, stage: &'static str, tick: u32, d: Duration) {
+        let ns = u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
+        self.record(stage, ns);
+        self.per_tick.entry(stage).or_default().push((tick, ns));
+    }
+
+    /// Writes the histograms and per-tick times into the directory, if any.
+    pub fn write(&self) -> Result<()> {
+        let Some(dir) = &self.dir else { return Ok(()) };
+        std::fs::create_dir_all(dir).with_context(|| format!("failed to create {}", dir.display()))?;
+        for (stage, h) in &self.hists {
+            let mut buf = Vec::new();
+            V2Serializer::new()
+                .serialize(h, &mut buf)
+                .map_err(|e| anyhow!("failed to serialize the {stage} histogram: {e:?}"))?;
+            let path = dir.join(format!("{}.{stage}.hdr", self.role));
+            std::fs::write(&path, buf).with_context(|| format!("failed to write {}", path.display()))?;
+        }
+        for (stage, v) in &self.per_tick {
+            let mut text = String::from("tick,ns\n");
+            for (t, ns) in v {
+                text.push_str(&format!("{t},{ns}\n"));
+            }
+            output::write_file(dir, &format!("{}.{stage}.csv", self.role), &text)?;
+        }
+        if self.future_stamps > 0 {
+            eprintln!(
+                "{}: {} messages carried a stamp from the future (not recorded)",
+                self.role, self.future_stamps
+            );
+            output::write_file(
+                dir,
+                &format!("{}.future_stamps", self.role),
+                &format!("{}\n", self.future_stamps),
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// The hops, who receives them, and the compute stages.
+pub const HOPS: [&str; 3] = ["sample", "belief", "control"];
+pub const STAGES: [&str; 2] = ["filter_update", "planning_step"];
+
+/// One histogram in microseconds.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Stats {
+    pub count: u64,
+    pub min_us: f64,
+    pub p50_us: f64,
+    pub p90_us: f64,
+    pub p99_us: f64,
+    pub p999_us: f64,
+    pub max_us: f64,
+}
+
+impl Stats {
+    pub fn of(h: &Histogram<u64>) -> Self {
+        let us = |ns: u64| ns as f64 / 1e3;
+        if h.is_empty() {
+            return Stats {
+                count: 0,
+                min_us: 0.0,
+                p50_us: 0.0,
+                p90_us: 0.0,
+                p99_us: 0.0,
+                p999_us: 0.0,
+                max_us: 0.0,
+            };
+        }
+        Stats {
+            count: h.len(),
+            min_us: us(h.min()),
+            p50_us: us(h.value_at_quantile(0.5)),
+            p90_us: us(h.value_at_quantile(0.9)),
+            p99_us: us(h.value_at_quantile(0.99)),
+            p999_us: us(h.value_at_quantile(0.999)),
+            max_us: us(h.max()),
+        }
+    }
+
+    /// The percentile points of a plot: (1 / (1 − q), µs), max at 10⁴.
+    pub fn curve(&self) -> [(f64, f64); 5] {
+        [
+            (2.0, self.p50_us),
+            (10.0, self.p90_us),
+            (100.0, self.p99_us),
+            (1000.0, self.p999_us),
+            (10000.0, self.max_us),
+        ]
+    }
+}
+
+/// `latency.json`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct LatencyReport {
+    pub clock: String,
+    pub n_agents: usize,
+    pub n_particles: usize,
+    pub ticks: u32,
+    /// Message hops (sample: agent → estimator, every agent; belief: estimator →
+    /// planner; control: planner → agent, every agent), stamp to receipt.
+    pub hops: BTreeMap<String, Stats>,
+    /// The estimator's filter update and the planner's planning step, per tick.
+    pub compute: BTreeMap<String, Stats>,
+    /// `period`: between the stamps of consecutive estimate summaries (ticks 1..=T);
+    /// `runtime_overhead`: per tick, period − filter update − planning step.
+    pub tick: BTreeMap<String, Stats>,
+    /// How `runtime_overhead` is computed.
+    pub overhead_method: String,
+    /// Messages whose stamp was later than their receipt (not in the histograms).
+    pub future_stamps: u64,
+}
+
+fn read_hist(path: &Path) -> Result<Histogram<u64>> {
+    let bytes = std::fs::read(path).with_context(|| format!("failed to read {}", path.display()))?;
+    Deserializer::new()
+        .deserialize(&mut bytes.as_slice())
+        .map_err(|e| anyhow!("{} is not a V2 histogram: {e:?}", path.display()))
+}
+
+fn read_per_tick(path: &Path) -> Result<BTreeMap<u32, u64>> {
+    let text = std::fs::read_to_string(path).with_context(|| format!("failed to read {}", path.display()))?;
+    let mut m = BTreeMap::new();
+    for line in text.lines().skip(1) {
+        let parse = || -> Option<(u32, u64)> {
+            let (t, ns) = line.split_once(',')?;
+            Some((t.parse().ok()?, ns.parse().ok()?))
+        };
+        let (t, ns) = parse().ok_or_else(|| anyhow!("bad line {line:?} in {}", path.display()))?;
+        m.insert(t, ns);
+    }
+    Ok(m)
+}
+
+/// Merges every `<role>.<stage>.hdr` of `dir` by stage (the agents' control hops into
+/// one histogram) and pairs the stages per tick with `estimate_stamps` (tick → stamp
+/// of the estimate summary). A stage nobody recorded is an empty entry.
+pub fn merge(
+    dir: &Path,
+    n_agents: usize,
+    n_particles: usize,
+    ticks: u32,
+    estimate_stamps: &BTreeMap<u32, u64>,
+) -> Result<LatencyReport> {
+    let mut merged: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
+    let mut future_stamps = 0;
+    let entries = std::fs::read_dir(dir).with_context(|| format!("failed to read {}", dir.display()))?;
+    for e in entries {
+        let path = e?.path();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        if let Some(stem) = name.strip_suffix(".hdr")
+            && let Some((_, stage)) = stem.rsplit_once('.')
+        {
+            let h = read_hist(&path)?;
+            merged
+                .entry(stage.to_string())
+                .or_insert_with(new_hist)
+                .add(&h)
+                .map_err(|e| anyhow!("failed to merge {}: {e:?}", path.display()))?;
+        } else if name.ends_with(".future_stamps") {
+            let text = std::fs::read_to_string(&path)?;
+            future_stamps += text.trim().parse::<u64>().unwrap_or(0);
+        }
+    }
+    let stats = |names: &[&str]| -> BTreeMap<String, Stats> {
+        names
+            .iter()
+            .map(|n| {
+                (
+                    n.to_string(),
+                    merged.get(*n).map_or_else(|| Stats::of(&new_hist()), Stats::of),
+                )
+            })
+            .collect()
+    };
+    let hops = stats(&HOPS);
+    let compute = stats(&STAGES);
+
+    // Tick t runs from the estimate of t − 1 to the estimate of t: the planning step on
+    // belief t − 1, the agents' step and the filter update of t fall in it.
+    let update = read_per_tick(&dir.join("estimator.filter_update.csv")).unwrap_or_default();
+    let plan = read_per_tick(&dir.join("planner.planning_step.csv")).unwrap_or_default();
+    let (mut period, mut overhead) = (new_hist(), new_hist());
+    let mut unpaired = 0;
+    for t in 1..=ticks {
+        let (Some(&a), Some(&b)) = (estimate_stamps.get(&(t - 1)), estimate_stamps.get(&t)) else {
+            continue;
+        };
+        let p = b.saturating_sub(a);
+        period.saturating_record(p);
+        match (update.get(&t), plan.get(&(t - 1))) {
+            (Some(&u), Some(&s)) => overhead.saturating_record(p.saturating_sub(u + s)),
+            _ => unpaired += 1,
+        }
+    }
+    let mut tick = BTreeMap::new();
+    tick.insert("period".to_string(), Stats::of(&period));
+    tick.insert("runtime_overhead".to_string(), Stats::of(&overhead));
+    let mut overhead_method =
+        "paired per tick: period(t) − filter_update(t) − planning_step(belief t − 1)".to_string();
+    if unpaired > 0 {
+        overhead_method.push_str(&format!(
+            " ({unpaired} ticks could not be paired and are left out)"
+        ));
+    }
+    Ok(LatencyReport {
+        clock: "CLOCK_MONOTONIC".into(),
+        n_agents,
+        n_particles,
+        ticks,
+        hops,
+        compute,
+        tick,
+        overhead_method,
+        future_stamps,
+    })
+}
+
+/// The launcher's end of a complete run: merges `<out>/latency/` into
+/// `<out>/latency.json`.
+pub fn write_json(
+    out: &Path,
+    scenario: &swarmloc_common::Scenario,
+    estimate_stamps: &BTreeMap<u32, u64>,
+) -> Result<LatencyReport> {
+    let r = merge(
+        &out.join("latency"),
+        scenario.n_agents(),
+        scenario.filter.particles,
+        scenario.ticks,
+        estimate_stamps,
+    )?;
+    output::write_file(out, "latency.json", &serde_json::to_string_pretty(&r)?)?;
+    Ok(r)
+}
+
+/// The table `bench latency` prints.
+pub fn table(r: &LatencyReport) -> String {
+    let mut s = format!(
+        "latency of {} agents, {} particles, {} ticks (µs; {})\n",
+        r.n_agents, r.n_particles, r.ticks, r.clock
+    );
+    s.push_str(&format!(
+        "{:<26} {:>7} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9}\n",
+        "", "count", "min", "p50", "p90", "p99", "p99.9", "max"
+    ));
+    let rows = [
+        ("hop sample (agent→est)", &r.hops, "sample"),
+        ("hop belief (est→planner)", &r.hops, "belief"),
+        ("hop control (planner→agent)", &r.hops, "control"),
+        ("filter update", &r.compute, "filter_update"),
+        ("planning step", &r.compute, "planning_step"),
+        ("tick period", &r.tick, "period"),
+        ("runtime overhead", &r.tick, "runtime_overhead"),
+    ];
+    for (label, m, key) in rows {
+        if let Some(x) = m.get(key) {
+            s.push_str(&format!(
+                "{label:<26} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}\n",
+                x.count, x.min_us, x.p50_us, x.p90_us, x.p99_us, x.p999_us, x.max_us
+            ));
+        }
+    }
+    s.push_str(&format!("runtime overhead: {}\n", r.overhead_method));
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_stamp_from_the_future_is_counted_not_recorded() {
+        let mut p = Probe::new(None, "x");
+        p.hop("sample", u64::MAX);
+        p.hop("sample", 0);
+        assert_eq!(p.future_stamps, 1);
+        assert_eq!(p.hists["sample"].len(), 1);
+    }
+
+    #[test]
+    fn merge_sums_senders_and_pairs_stages_per_tick() {
+        let d = tempfile::tempdir().unwrap();
+        for (role, us) in [("agent-0", 10), ("agent-1", 20)] {
+            let mut p = Probe::new(Some(d.path()), role);
+            for _ in 0..3 {
+                p.record("control", us * 1000);
+            }
+            p.write().unwrap();
+        }
+        let mut e = Probe::new(Some(d.path()), "estimator");
+        let mut pl = Probe::new(Some(d.path()), "planner");
+        for t in 1..=3 {
+            e.compute("filter_update", t, Duration::from_micros(100));
+            pl.compute("planning_step", t - 1, Duration::from_micros(200));
+        }
+        e.write().unwrap();
+        pl.write().unwrap();
+        let stamps: BTreeMap<u32, u64> = (0..=3).map(|t| (t, 1_000_000 + u64::from(t) * 500_000)).collect();
+        let r = merge(d.path(), 2, 10, 3, &stamps).unwrap();
+        assert_eq!(r.hops["control"].count, 6);
+        assert_eq!(r.hops["sample"].count, 0);
+        assert_eq!(r.tick["period"].count, 3);
+        let o = &r.tick["runtime_overhead"];
+        assert_eq!(o.count, 3);
+        assert!((o.p50_us - 200.0).abs() < 1.0, "{o:?}");
+    }
+
+    #[test]
+    fn mono_ns_does_not_go_back() {
+        let a = mono_ns();
+        assert!(mono_ns() >= a && a > 0);
+    }
+}
