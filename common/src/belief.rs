@@ -262,7 +262,8 @@ impl BeliefJson {
 
     /// Parses and checks a belief file; returns the tick and the belief.
     pub fn parse(text: &str) -> Result<(u64, Belief), BeliefJsonError> {
-        let j: BeliefJson = serde_json::from_str(text).map_err(|e| BeliefJsonError::Json(e.to_string()))?;
+        let j: BeliefJson = serde_json::from_str(text)
+            .map_err(|e| BeliefJsonError::Json(e.to_string().replace('\n', "\\n").replace('\r', "\\r")))?;
         j.into_belief()
     }
 
