@@ -291,10 +291,11 @@ fn run_swarm(
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
     let agents_listener = ipc.agents_listener()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
+    let (control_sub, control_listener) = ipc.control_subscriber(roles::RECORDER_BUFFER)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .ix("failed to create a waitset")?;
-    let _g = [&ready, &agents_listener, &estimate_listener]
+    let _g = [&ready, &agents_listener, &estimate_listener, &control_listener]
         .into_iter()
         .map(|l| waitset.attach_notification(l).ix("failed to attach"))
         .collect::<Result<Vec<_>>>()?;
@@ -304,6 +305,7 @@ fn run_swarm(
         return Ok((Outcome::Interrupted, Vec::new(), Vec::new(), 0.0));
     }
     let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
+    recorder.log_inputs(out)?;
 
     let mut procs = Vec::with_capacity(n_v + 2);
     let spawn_result = spawn_all(role, n_v, logs, &mut procs);
@@ -314,8 +316,13 @@ fn run_swarm(
             // sent after the rest of that row, so one pass sees all of it.
             drain(&agents_listener)?;
             drain(&estimate_listener)?;
+            drain(&control_listener)?;
             while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
                 recorder.estimate(s.payload());
+            }
+            // A tick's control was sent before its samples and its estimate.
+            while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
+                recorder.control(s.payload());
             }
             for sub in &truth_subs {
                 while let Some(s) = sub.receive().ix("failed to receive a true pose")? {

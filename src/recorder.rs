@@ -1,8 +1,12 @@
 //! The launcher's recorder: it assembles trace rows from what arrives on the wire
 //! (the agents' samples for the applied bank angles, their true poses, the estimate
 //! summaries), in tick order, with the same `tick_record` as `swarmloc run`, and
-//! appends each finished row to `trace.csv`.
+//! appends each finished row to `trace.csv`. With [`Recorder::log_inputs`] it also
+//! appends each finished tick's inputs (the planner's controls and every agent's
+//! applied bank angle and SNR, as received) to `inputs.bin` and `inputs.csv`, the log
+//! `swarmloc replay` reads.
 
+use crate::inputlog::{self, LogWriter, Record, TickInputs};
 use crate::output;
 use crate::roles;
 use crate::trial::{TickRecord, tick_record};
@@ -14,7 +18,7 @@ use std::path::Path;
 use std::time::Instant;
 use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
-use swarmloc_common::wire::{AgentSample, EstimateSummary, Truth};
+use swarmloc_common::wire::{AgentSample, Control, EstimateSummary, Truth};
 
 /// What the recorder has of one tick so far.
 #[derive(Default)]
@@ -23,6 +27,9 @@ pub struct Pending {
     applied: BTreeMap<usize, (f64, f64)>,
     truth: BTreeMap<usize, [f64; 3]>,
     estimate: Option<EstimateSummary>,
+    /// The planner's controls for this tick (none under `--pace realtime` when the
+    /// planner skipped the tick).
+    commanded: Option<Vec<f64>>,
 }
 
 /// The recorder: assembles rows from samples (the applied bank angles), truth and
@@ -37,6 +44,7 @@ pub struct Recorder {
     next: u32,
     pub records: Vec<TickRecord>,
     trace: std::io::BufWriter<std::fs::File>,
+    inputs: Option<LogWriter>,
     /// When the rows of tick 0 and of the last tick were written.
     pub first_row: Option<Instant>,
     pub last_row: Option<Instant>,
@@ -57,9 +65,24 @@ impl Recorder {
             next: 0,
             records: Vec::new(),
             trace,
+            inputs: None,
             first_row: None,
             last_row: None,
         })
+    }
+
+    /// Also writes the input log (`inputs.bin`, `inputs.csv`) into `dir`: its header
+    /// now, then one record per finished tick.
+    pub fn log_inputs(&mut self, dir: &Path) -> Result<()> {
+        let mut log = LogWriter::create(dir)?;
+        log.write(&Record::Header {
+            format: inputlog::FORMAT,
+            method: self.method,
+            seed: self.scenario.seed,
+            n_agents: self.n_agents() as u32,
+        })?;
+        self.inputs = Some(log);
+        Ok(())
     }
 
     fn n_agents(&self) -> usize {
@@ -90,6 +113,17 @@ impl Recorder {
                         .or_default()
                         .applied
                         .insert(agent_idx, (a.bank_rad, a.snr));
+                }
+            }
+        }
+    }
+
+    pub fn control(&mut self, c: &Control) {
+        match c.validate(1, self.n_agents()) {
+            Err(e) => eprintln!("recorder: rejected a control: {e}"),
+            Ok(()) => {
+                if self.wanted(c.tick, "a control") {
+                    self.pending.entry(c.tick).or_default().commanded = Some(c.controls().to_vec());
                 }
             }
         }
@@ -161,6 +195,26 @@ impl Recorder {
             rec.samples = (0..n_v).map(|i| p.applied.get(&i).map(|a| a.1)).collect();
             writeln!(self.trace, "{}", output::trace_row(&rec))?;
             self.trace.flush()?;
+            if let Some(log) = &mut self.inputs
+                && t > 0
+            {
+                log.write(&Record::Tick(TickInputs {
+                    method: self.method,
+                    tick: t,
+                    // A skipped tick (realtime pace) had no command: the agents held
+                    // the previous one, which is what they report as applied.
+                    controls: p.commanded.clone().unwrap_or_else(|| controls.clone()),
+                    samples: p
+                        .applied
+                        .iter()
+                        .map(|(&i, &(bank_rad, snr))| inputlog::Sample {
+                            agent: i as u32,
+                            bank_rad,
+                            snr,
+                        })
+                        .collect(),
+                }))?;
+            }
             self.records.push(rec);
             let now = Instant::now();
             self.first_row.get_or_insert(now);

@@ -9,3 +9,4 @@ mod montecarlo;
 mod replay;
 mod run;
 mod score;
+mod shim;

@@ -269,10 +269,11 @@ impl Ipc {
         self.notifier(&names::ready(&self.run_id.clone()), n, 1)
     }
 
-    /// Subscribers: every agent and the estimator.
+    /// Subscribers: every agent, the estimator and the recorder (which may fall
+    /// [`RECORDER_BUFFER`] ticks behind).
     fn control_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::Control, ()>> {
-        let subs = self.n_agents + 1;
-        self.pubsub(&names::control(&self.run_id.clone()), subs, 4)
+        let subs = self.n_agents + 2;
+        self.pubsub(&names::control(&self.run_id.clone()), subs, RECORDER_BUFFER)
     }
     pub fn control_publisher(&mut self) -> Result<(Pub<wire::Control>, Notifier<ipc::Service>)> {
         let p = self
@@ -280,7 +281,7 @@ impl Ipc {
             .publisher_builder()
             .create()
             .ix("failed to create the control publisher")?;
-        let n = self.n_agents + 1;
+        let n = self.n_agents + 2;
         Ok((
             p,
             self.notifier(&names::control_event(&self.run_id.clone()), 1, n)?,
@@ -296,7 +297,7 @@ impl Ipc {
             .buffer_size(buffer)
             .create()
             .ix("failed to create the control subscriber")?;
-        let n = self.n_agents + 1;
+        let n = self.n_agents + 2;
         Ok((
             s,
             self.listener(&names::control_event(&self.run_id.clone()), 1, n)?,
