@@ -44,6 +44,11 @@ pub struct LaunchArgs {
     /// Every process polls instead of blocking (burns the cores; latency experiments).
     #[arg(long)]
     pub spin: bool,
+    /// Do not start agent I: an external process (a shim, a vehicle's driver) speaks
+    /// for it. The launcher prints what it must open and waits for it to join.
+    /// Repeatable.
+    #[arg(long, value_name = "I")]
+    pub external_agent: Vec<usize>,
 }
 
 /// A started process of the swarm.
@@ -177,6 +182,16 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         ))
         .into());
     }
+    let mut external = args.external_agent.clone();
+    external.sort_unstable();
+    external.dedup();
+    if let Some(&i) = external.iter().find(|&&i| i >= scenario.n_agents()) {
+        return Err(InputError(format!(
+            "`--external-agent` must be < {} agents, got {i}",
+            scenario.n_agents()
+        ))
+        .into());
+    }
     let prefix = wire::iceoryx2_prefix(&run_id);
     if !files_with_prefix(&prefix).is_empty() {
         return Err(InputError(format!(
@@ -198,7 +213,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let started = Instant::now();
-    let (outcome, records, statuses, ticks_ms) = run_swarm(args, &role, &scenario, &out, &logs)?;
+    let (outcome, records, statuses, ticks_ms) = run_swarm(args, &role, &scenario, &external, &out, &logs)?;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its
     // management files behind, so remove everything with the run's prefix.
@@ -278,6 +293,7 @@ fn run_swarm(
     args: &LaunchArgs,
     role: &RoleArgs,
     scenario: &Scenario,
+    external: &[usize],
     out: &Path,
     logs: &Path,
 ) -> Result<(Outcome, Vec<TickRecord>, Statuses, f64)> {
@@ -307,35 +323,61 @@ fn run_swarm(
     let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
     recorder.log_inputs(out)?;
 
+    for &i in external {
+        println!("{}", crate::external::instructions(role, i, args.join_timeout_s));
+    }
+    std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")?;
+    let mut members: Vec<(usize, String)> = vec![
+        (wire::ready_id::ESTIMATOR, "estimator".into()),
+        (wire::ready_id::PLANNER, "planner".into()),
+    ];
+    for i in 0..n_v {
+        let name = if external.contains(&i) {
+            crate::external::waited_for(&role.run_id, i)
+        } else {
+            format!("agent-{i}")
+        };
+        members.push((wire::ready_id::AGENT_BASE + i, name));
+    }
+
     let mut procs = Vec::with_capacity(n_v + 2);
-    let spawn_result = spawn_all(role, n_v, logs, &mut procs);
+    let spawn_result = spawn_all(role, n_v, external, logs, &mut procs);
     let outcome = match spawn_result {
         Err(e) => Outcome::Failed(e),
-        Ok(()) => drive(args, &waitset, &lifecycle, &ready, &mut procs, logs, || {
-            // Estimates first, then truth, then samples: whatever completes a row was
-            // sent after the rest of that row, so one pass sees all of it.
-            drain(&agents_listener)?;
-            drain(&estimate_listener)?;
-            drain(&control_listener)?;
-            while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
-                recorder.estimate(s.payload());
-            }
-            // A tick's control was sent before its samples and its estimate.
-            while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
-                recorder.control(s.payload());
-            }
-            for sub in &truth_subs {
-                while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
-                    recorder.truth(s.payload());
+        Ok(()) => drive(
+            args,
+            &members,
+            &waitset,
+            &lifecycle,
+            &ready,
+            &mut procs,
+            logs,
+            || {
+                // Estimates first, then truth, then samples: whatever completes a row was
+                // sent after the rest of that row, so one pass sees all of it.
+                drain(&agents_listener)?;
+                drain(&estimate_listener)?;
+                drain(&control_listener)?;
+                while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
+                    recorder.estimate(s.payload());
                 }
-            }
-            for (i, sub) in sample_subs.iter().enumerate() {
-                while let Some(s) = sub.receive().ix("failed to receive a sample")? {
-                    recorder.sample(i, s.payload());
+                // A tick's control was sent before its samples and its estimate.
+                while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
+                    recorder.control(s.payload());
                 }
-            }
-            recorder.flush_ready()
-        }),
+                for sub in &truth_subs {
+                    while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
+                        recorder.truth(s.payload());
+                    }
+                }
+                for (i, sub) in sample_subs.iter().enumerate() {
+                    while let Some(s) = sub.receive().ix("failed to receive a sample")? {
+                        recorder.sample(i, s.payload());
+                    }
+                }
+                recorder.flush_ready()
+            },
+        ),
     };
     // Stop: tell everyone, give them a moment, then kill whoever is left.
     let _ = lifecycle.notify_with_custom_event_id(EventId::new(wire::lifecycle::STOP));
@@ -368,7 +410,13 @@ fn run_swarm(
     Ok((outcome, records, statuses, ticks_ms))
 }
 
-fn spawn_all(role: &RoleArgs, n_v: usize, logs: &Path, procs: &mut Vec<Proc>) -> Result<()> {
+fn spawn_all(
+    role: &RoleArgs,
+    n_v: usize,
+    external: &[usize],
+    logs: &Path,
+    procs: &mut Vec<Proc>,
+) -> Result<()> {
     let exe = std::env::current_exe().context("failed to find this executable")?;
     let mut common = vec![
         "--run-id".to_string(),
@@ -391,7 +439,7 @@ fn spawn_all(role: &RoleArgs, n_v: usize, logs: &Path, procs: &mut Vec<Proc>) ->
         ("estimator".into(), vec!["estimator".into()]),
         ("planner".into(), vec!["planner".into()]),
     ];
-    for i in 0..n_v {
+    for i in (0..n_v).filter(|i| !external.contains(i)) {
         list.push((
             format!("agent-{i}"),
             vec!["agent".into(), "--id".into(), i.to_string()],
@@ -421,9 +469,12 @@ fn spawn_all(role: &RoleArgs, n_v: usize, logs: &Path, procs: &mut Vec<Proc>) ->
     Ok(())
 }
 
-/// The barrier, the start and the recording loop.
+/// The barrier, the start and the recording loop. `members` are the ready ids the
+/// barrier waits for, with how to name each one that is missing.
+#[allow(clippy::too_many_arguments)]
 fn drive(
     args: &LaunchArgs,
+    members: &[(usize, String)],
     waitset: &WaitSet<ipc::Service>,
     lifecycle: &iceoryx2::port::notifier::Notifier<ipc::Service>,
     ready: &iceoryx2::port::listener::Listener<ipc::Service>,
@@ -432,8 +483,7 @@ fn drive(
     mut record: impl FnMut() -> Result<bool>,
 ) -> Outcome {
     let r = (|| -> Result<Outcome> {
-        let n_v = procs.len() - 2;
-        let mut joined = vec![false; n_v + 2];
+        let mut joined = vec![false; members.len()];
         let join_deadline = Instant::now() + Duration::from_secs_f64(args.join_timeout_s);
         let mut started = false;
         loop {
@@ -456,8 +506,8 @@ fn drive(
             }
             if !started {
                 for id in drain(ready)? {
-                    if let Some(j) = joined.get_mut(id) {
-                        *j = true;
+                    if let Some(k) = members.iter().position(|m| m.0 == id) {
+                        joined[k] = true;
                     }
                 }
                 if joined.iter().all(|&j| j) {
@@ -466,11 +516,11 @@ fn drive(
                         .ix("failed to start the swarm")?;
                     started = true;
                 } else if Instant::now() >= join_deadline {
-                    let missing: Vec<&str> = procs
+                    let missing: Vec<&str> = members
                         .iter()
                         .zip(&joined)
                         .filter(|(_, j)| !**j)
-                        .map(|(p, _)| p.role.as_str())
+                        .map(|(m, _)| m.1.as_str())
                         .collect();
                     bail!(
                         "not every process joined within {} s; missing: {}",

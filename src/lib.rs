@@ -11,6 +11,7 @@ pub mod cmd_replay;
 pub mod cmd_run;
 pub mod cmd_score;
 pub mod codec;
+pub mod external;
 pub mod inputlog;
 pub mod output;
 pub mod plot;

@@ -59,3 +59,58 @@ fn a_launch_run_records_the_input_log_that_replay_matches() {
     let text = String::from_utf8(out.stdout).unwrap();
     assert!(text.contains("proposed: first difference at tick 11:"), "{text}");
 }
+
+#[test]
+fn an_external_agent_that_never_joins_fails_the_launch_naming_it() {
+    let d = tempdir();
+    let run_id = format!("shim-nojoin-{}", std::process::id());
+    let out = launch_small(
+        d.path(),
+        &[
+            "--external-agent",
+            "1",
+            "--run-id",
+            &run_id,
+            "--join-timeout-s",
+            "0.3",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    // What the external process must open, printed before the wait.
+    let printed = String::from_utf8_lossy(&out.stdout).into_owned();
+    for want in [
+        format!("external agent 1: join run {run_id}"),
+        format!("config.global.prefix = \"swl_{run_id}_\""),
+        format!("swarmloc/{run_id}/control: pub-sub swarmloc::Control (536 B)"),
+        format!("swarmloc/{run_id}/agent/1/sample: pub-sub swarmloc::AgentSample (40 B)"),
+        format!("swarmloc/{run_id}/agent/1/truth: pub-sub swarmloc::Truth (48 B)"),
+        format!("swarmloc/{run_id}/ready: event id 3"),
+    ] {
+        assert!(printed.contains(&want), "no {want:?} in\n{printed}");
+    }
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!(
+            "missing: external agent 1 (no ready event 3 on swarmloc/{run_id}/ready)"
+        )),
+        "{err}"
+    );
+    let prefix = format!("swl_{run_id}_");
+    let left: Vec<_> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+    // The simulated agents were started, the external one was not.
+    let pids = read(&d.path().join("logs/pids.txt"));
+    assert!(pids.contains("agent-0") && pids.contains("agent-2") && !pids.contains("agent-1"));
+}
+
+#[test]
+fn an_external_agent_index_outside_the_swarm_is_an_input_error() {
+    let d = tempdir();
+    let out = launch_small(d.path(), &["--external-agent", "9"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(stderr(&out).contains("`--external-agent` must be < 4 agents, got 9"));
+}

@@ -332,6 +332,17 @@ impl BeliefHeader {
     }
 }
 
+/// The type names iceoryx2 checks when a process opens a service: the
+/// `#[type_name]` of each payload above (kept equal by hand; a peer in another
+/// language declares the same name).
+pub mod type_names {
+    pub const AGENT_SAMPLE: &str = "swarmloc::AgentSample";
+    pub const CONTROL: &str = "swarmloc::Control";
+    pub const TRUTH: &str = "swarmloc::Truth";
+    pub const ESTIMATE_SUMMARY: &str = "swarmloc::EstimateSummary";
+    pub const BELIEF_HEADER: &str = "swarmloc::BeliefHeader";
+}
+
 /// Lifecycle event ids the launcher sends on [`names::lifecycle`].
 pub mod lifecycle {
     /// Every process has joined: begin tick 0.

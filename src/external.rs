@@ -1,0 +1,70 @@
+//! What `swarmloc launch --external-agent I` tells the process that speaks for agent
+//! I: everything it must open, from [`swarmloc_common::wire`], so it can join the run
+//! and be indistinguishable from a simulated agent. The contract is `docs/wire.md`.
+
+use crate::roles::RoleArgs;
+use swarmloc_common::wire::{self, AgentSample, Control, Truth, names, type_names};
+
+/// How the barrier names an external agent that has not joined: the agent and the
+/// event it waits for.
+pub fn waited_for(run_id: &str, i: usize) -> String {
+    format!(
+        "external agent {i} (no ready event {} on {})",
+        wire::ready_id::AGENT_BASE + i,
+        names::ready(run_id)
+    )
+}
+
+/// The instructions printed for external agent `i`.
+pub fn instructions(role: &RoleArgs, i: usize, join_timeout_s: f64) -> String {
+    let run_id = &role.run_id;
+    let mut s = String::new();
+    let mut line = |l: String| {
+        s.push_str(&l);
+        s.push('\n');
+    };
+    line(format!(
+        "external agent {i}: join run {run_id} within {join_timeout_s} s (protocol version {})",
+        wire::PROTOCOL_VERSION
+    ));
+    line(format!(
+        "  iceoryx2 config.global.prefix = {:?}",
+        wire::iceoryx2_prefix(run_id)
+    ));
+    line(format!(
+        "  subscribe {}: pub-sub {} ({} B)",
+        names::control(run_id),
+        type_names::CONTROL,
+        std::mem::size_of::<Control>()
+    ));
+    line(format!("  listen    {}: event", names::control_event(run_id)));
+    line(format!(
+        "  listen    {}: event (id {} start, {} stop)",
+        names::lifecycle(run_id),
+        wire::lifecycle::START,
+        wire::lifecycle::STOP
+    ));
+    line(format!(
+        "  publish   {}: pub-sub {} ({} B), agent_idx {i}",
+        names::sample(run_id, i),
+        type_names::AGENT_SAMPLE,
+        std::mem::size_of::<AgentSample>()
+    ));
+    line(format!(
+        "  publish   {}: pub-sub {} ({} B), agent_idx {i}",
+        names::truth(run_id, i),
+        type_names::TRUTH,
+        std::mem::size_of::<Truth>()
+    ));
+    line(format!(
+        "  notify    {}: event, after each tick's sample and true pose",
+        names::agents_event(run_id)
+    ));
+    line(format!(
+        "  notify    {}: event id {} once every port above exists",
+        names::ready(run_id),
+        wire::ready_id::AGENT_BASE + i
+    ));
+    line("  layouts, sizes and the tick sequence: docs/wire.md".to_string());
+    s.trim_end().to_string()
+}
