@@ -65,6 +65,12 @@ pub fn instructions(role: &RoleArgs, i: usize, join_timeout_s: f64) -> String {
         names::ready(run_id),
         wire::ready_id::AGENT_BASE + i
     ));
+    let mut cmd = format!("swarmloc agent --id {i} --shim stdio --run-id {run_id}");
+    for a in role.scenario.to_args() {
+        cmd.push(' ');
+        cmd.push_str(&a);
+    }
+    line(format!("  or, for a driver behind a pipe: {cmd}"));
     line("  layouts, sizes and the tick sequence: docs/wire.md".to_string());
     s.trim_end().to_string()
 }

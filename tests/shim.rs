@@ -2,7 +2,10 @@
 //! (`--external-agent`, the stdio shim) stand in for simulated ones.
 
 use crate::util::*;
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
+use std::process::{Command, Stdio};
 use swarmloc::inputlog::{self, Record};
 
 fn s(p: &Path) -> String {
@@ -113,4 +116,177 @@ fn an_external_agent_index_outside_the_swarm_is_an_input_error() {
     let out = launch_small(d.path(), &["--external-agent", "9"]);
     assert_eq!(out.status.code(), Some(2));
     assert!(stderr(&out).contains("`--external-agent` must be < 4 agents, got 9"));
+}
+
+/// Agent 2's recorded samples (tick → (bank_rad, snr)) and true positions (tick → x, y)
+/// of an all-simulated run.
+/// Per tick, two numbers as recorded (text, so they pass through unchanged).
+type ByTick = BTreeMap<u32, (String, String)>;
+
+fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
+    let mut samples = BTreeMap::new();
+    for l in read(&dir.join("inputs.csv"))
+        .lines()
+        .filter(|l| l.contains(",sample,2,"))
+    {
+        let f: Vec<&str> = l.split(',').collect();
+        samples.insert(f[1].parse().unwrap(), (f[4].to_string(), f[5].to_string()));
+    }
+    let trace = read(&dir.join("trace.csv"));
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (x, y) = (col("true_x_2"), col("true_y_2"));
+    let poses = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), (f[x].to_string(), f[y].to_string()))
+        })
+        .collect();
+    (samples, poses)
+}
+
+#[test]
+fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte() {
+    let (sim, shimmed) = (tempdir(), tempdir());
+    let d = s(sim.path());
+    let mut a = vec!["run", "--method", "proposed", "--out", &d];
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    let (samples, poses) = agent2_recording(sim.path());
+
+    let run_id = format!("shim-stdio-{}", std::process::id());
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args([
+            "launch",
+            "--out",
+            &s(shimmed.path()),
+            "--external-agent",
+            "2",
+            "--run-id",
+            &run_id,
+        ])
+        .args(SMALL)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Start the shim once the launcher has said what to open.
+    let mut printed = BufReader::new(launcher.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("docs/wire.md") {
+        line.clear();
+        assert!(
+            printed.read_line(&mut line).unwrap() > 0,
+            "the launcher printed no instructions"
+        );
+    }
+    let mut shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
+        .args(SMALL)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut to_shim = shim.stdin.take().unwrap();
+    let from_shim = BufReader::new(shim.stdout.take().unwrap());
+    let mut asked = Vec::new();
+    for req in from_shim.lines() {
+        let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
+        let t = req["tick"].as_u64().unwrap() as u32;
+        asked.push(t);
+        // ψ is not recorded: 0 (the recorder uses x and y only).
+        let (x, y) = &poses[&t];
+        let answer = match samples.get(&t) {
+            None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
+            Some((u, z)) => {
+                assert_eq!(req["bank_rad"].as_f64().unwrap().to_string(), *u, "tick {t}");
+                format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}")
+            }
+        };
+        // A malformed line first: rejected, not sent.
+        if t == 5 {
+            writeln!(to_shim, "{{\"tick\":5,\"bank_rad\":\"fast\"}}").unwrap();
+        }
+        writeln!(to_shim, "{answer}").unwrap();
+    }
+    let shim_out = shim.wait_with_output().unwrap();
+    let shim_err = String::from_utf8_lossy(&shim_out.stderr).into_owned();
+    assert!(shim_out.status.success(), "{shim_err}");
+    assert!(
+        shim_err.contains("agent-2: rejected a driver line:"),
+        "{shim_err}"
+    );
+    assert_eq!(asked, (0..=20).collect::<Vec<u32>>());
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        read(&shimmed.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    swarmloc_ok(&["replay", &s(shimmed.path())]);
+}
+
+#[test]
+fn without_true_poses_the_recorder_writes_nan_for_the_shimmed_agent() {
+    let (sim, shimmed) = (tempdir(), tempdir());
+    let d = s(sim.path());
+    let mut a = vec!["run", "--method", "proposed", "--out", &d];
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    let (samples, _) = agent2_recording(sim.path());
+    let run_id = format!("shim-nopose-{}", std::process::id());
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args([
+            "launch",
+            "--out",
+            &s(shimmed.path()),
+            "--external-agent",
+            "2",
+            "--run-id",
+            &run_id,
+        ])
+        .args(SMALL)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut printed = BufReader::new(launcher.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("docs/wire.md") {
+        line.clear();
+        assert!(printed.read_line(&mut line).unwrap() > 0);
+    }
+    let mut shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
+        .args(SMALL)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut to_shim = shim.stdin.take().unwrap();
+    for req in BufReader::new(shim.stdout.take().unwrap()).lines() {
+        let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
+        let t = req["tick"].as_u64().unwrap() as u32;
+        match samples.get(&t) {
+            None => writeln!(to_shim, "{{\"tick\":{t}}}"),
+            Some((u, z)) => writeln!(to_shim, "{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z}}}"),
+        }
+        .unwrap();
+    }
+    assert!(shim.wait().unwrap().success());
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    let trace = read(&shimmed.path().join("trace.csv"));
+    let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+    let x = header.iter().position(|h| *h == "true_x_2").unwrap();
+    let err = header.iter().position(|h| *h == "agent_err_m").unwrap();
+    for l in trace.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        assert_eq!((f[x], f[err]), ("NaN", "NaN"), "{l}");
+    }
+    // The estimates do not depend on the truth: they match the simulated run.
+    swarmloc_ok(&["replay", &s(shimmed.path())]);
 }

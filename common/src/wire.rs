@@ -223,12 +223,26 @@ impl Truth {
         }
     }
 
-    /// Checks the version, the agent index and the pose; returns the agent index. The
-    /// tick is checked by the caller, which may buffer several.
+    /// The pose of an agent whose true pose nobody knows (an external agent whose
+    /// driver does not report one): all NaN.
+    pub fn unknown(tick: u32, agent_idx: usize, stamp_ns: u64) -> Self {
+        Self::new(tick, agent_idx, [f64::NAN; 3], stamp_ns)
+    }
+
+    /// Whether this is [`Truth::unknown`].
+    pub fn is_unknown(&self) -> bool {
+        self.pose.iter().all(|v| v.is_nan())
+    }
+
+    /// Checks the version, the agent index and the pose (all finite, or all NaN for
+    /// unknown); returns the agent index. The tick is checked by the caller, which may
+    /// buffer several.
     pub fn validate(&self, n_agents: usize) -> Result<usize, WireError> {
         check_version(self.version)?;
         let i = check_agent("agent index", self.agent_idx, n_agents)?;
-        check_finite("pose", &self.pose)?;
+        if !self.is_unknown() {
+            check_finite("pose", &self.pose)?;
+        }
         Ok(i)
     }
 }
@@ -510,6 +524,15 @@ mod tests {
         assert!(t.validate(8).is_err());
         assert!(Truth { pose: [0.0; 3], ..t }.validate(8).is_ok());
         assert!(Truth { pose: [0.0; 3], ..t }.validate(5).is_err());
+        assert_eq!(Truth::unknown(0, 5, 0).validate(8), Ok(5));
+        assert!(
+            Truth {
+                pose: [f64::NAN, 0.0, 0.0],
+                ..t
+            }
+            .validate(8)
+            .is_err()
+        );
     }
 
     #[test]

@@ -16,11 +16,18 @@ pub struct AgentArgs {
     /// This agent's index (0-based).
     #[arg(long)]
     pub id: usize,
+    /// Speak for the agent through a driver instead of simulating it (see
+    /// `roles::shim`).
+    #[arg(long, value_enum)]
+    pub shim: Option<super::shim::ShimKind>,
     #[command(flatten)]
     pub role: RoleArgs,
 }
 
 pub fn run(args: &AgentArgs) -> Result<()> {
+    if args.shim.is_some() {
+        return super::shim::run(args);
+    }
     let scenario = args.role.load()?;
     let n_v = scenario.n_agents();
     let i = args.id;

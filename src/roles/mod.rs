@@ -9,6 +9,7 @@
 pub mod agent;
 pub mod estimator;
 pub mod planner;
+pub mod shim;
 
 use crate::cli::{InputError, ScenarioArgs};
 use anyhow::{Result, anyhow};

@@ -1,0 +1,250 @@
+//! `swarmloc agent --id I --shim stdio`: agent I spoken for by a driver behind a pipe
+//! (a vehicle, a hardware-in-the-loop rig, a replay), one JSON object per line. On the
+//! wire the process is indistinguishable from a simulated agent.
+//!
+//! Per tick t ≥ 1 this process writes the control on stdout,
+//! `{"tick":t,"bank_rad":u}`, and reads the driver's answer from stdin,
+//! `{"tick":t,"bank_rad":applied,"snr":z}` with optionally `"true_pose":[x,y,psi]`,
+//! then publishes the sample (and the true pose) and notifies. At the start it writes
+//! `{"tick":0}`, and the driver answers `{"tick":0}` or `{"tick":0,"true_pose":[…]}`
+//! (the pose before any command). A true pose the driver does not give is published
+//! as unknown (all NaN): the recorder writes NaN for that agent's true position and
+//! errors. A malformed answer, or one for another tick, gets a one-line error on
+//! stderr and is not sent; the process keeps reading for a valid one. A closed stdin
+//! ends the process with an error.
+
+use super::agent::AgentArgs;
+use super::{Ending, Ipc, IxContext, Lifecycle, Woke, drain, now_ns, report, wait};
+use anyhow::{Context, Result, bail};
+use clap::ValueEnum;
+use iceoryx2::prelude::*;
+use serde::Deserialize;
+use std::io::{BufRead, Write};
+use swarmloc_common::wire::{self, AgentSample, Truth};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ShimKind {
+    /// JSON lines on stdin/stdout.
+    Stdio,
+}
+
+/// The longest answer line read (a valid one is under 200 bytes).
+const MAX_LINE: u64 = 4096;
+
+/// The driver's answer for one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Answer {
+    pub tick: u32,
+    pub bank_rad: Option<f64>,
+    pub snr: Option<f64>,
+    pub true_pose: Option<[f64; 3]>,
+}
+
+/// Parses and checks an answer line for `tick`: at t ≥ 1 `bank_rad` and `snr` are
+/// required; every number must be finite.
+pub fn parse_answer(line: &str, tick: u32) -> Result<Answer, String> {
+    let a: Answer = serde_json::from_str(line.trim()).map_err(|e| e.to_string().replace('\n', " "))?;
+    if a.tick != tick {
+        return Err(format!("answer for tick {}, expected {tick}", a.tick));
+    }
+    if tick > 0 {
+        for (name, v) in [("bank_rad", a.bank_rad), ("snr", a.snr)] {
+            match v {
+                None => return Err(format!("`{name}` is missing")),
+                Some(v) if !v.is_finite() => return Err(format!("`{name}` is not finite")),
+                Some(_) => {}
+            }
+        }
+    }
+    if a.true_pose.is_some_and(|p| !p.iter().all(|v| v.is_finite())) {
+        return Err("`true_pose` is not finite".into());
+    }
+    Ok(a)
+}
+
+/// The driver end of the pipe.
+struct Driver<R, W> {
+    input: R,
+    output: W,
+    name: String,
+}
+
+impl<R: BufRead, W: Write> Driver<R, W> {
+    /// Sends the request of `tick` and reads lines until a valid answer comes.
+    fn ask(&mut self, tick: u32, bank_rad: Option<f64>) -> Result<Answer> {
+        match bank_rad {
+            Some(u) => writeln!(self.output, "{{\"tick\":{tick},\"bank_rad\":{u}}}"),
+            None => writeln!(self.output, "{{\"tick\":{tick}}}"),
+        }
+        .and_then(|()| self.output.flush())
+        .context("failed to write to the driver (stdout)")?;
+        loop {
+            let mut buf = Vec::new();
+            let n = <&mut R as std::io::Read>::take(&mut self.input, MAX_LINE)
+                .read_until(b'\n', &mut buf)
+                .context("failed to read from the driver (stdin)")?;
+            if n == 0 {
+                bail!("the driver closed stdin while tick {tick} was awaited");
+            }
+            if buf.last() != Some(&b'\n') && n as u64 == MAX_LINE {
+                eprintln!(
+                    "{}: rejected a driver line: longer than {MAX_LINE} bytes",
+                    self.name
+                );
+                // Skip the rest of the long line.
+                let mut rest = Vec::new();
+                self.input.read_until(b'\n', &mut rest)?;
+                continue;
+            }
+            let line = String::from_utf8_lossy(&buf);
+            if line.trim().is_empty() {
+                continue;
+            }
+            match parse_answer(&line, tick) {
+                Ok(a) => return Ok(a),
+                Err(e) => eprintln!("{}: rejected a driver line: {e}", self.name),
+            }
+        }
+    }
+}
+
+pub fn run(args: &AgentArgs) -> Result<()> {
+    let scenario = args.role.load()?;
+    let n_v = scenario.n_agents();
+    let i = args.id;
+    if i >= n_v {
+        return Err(crate::cli::InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
+    }
+    let name = format!("agent-{i}");
+    let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
+    let life = Lifecycle::new(&mut ipc)?;
+    let (control_sub, control_listener) = ipc.control_subscriber(4)?;
+    let sample_pub = ipc.sample_publisher(i)?;
+    let truth_pub = ipc.truth_publisher(i)?;
+    let notifier = ipc.agents_notifier()?;
+    let mut driver = Driver {
+        input: std::io::stdin().lock(),
+        output: std::io::stdout().lock(),
+        name: name.clone(),
+    };
+    let publish_truth = |tick: u32, a: &Answer| -> Result<()> {
+        let t = match a.true_pose {
+            Some(p) => Truth::new(tick, i, p, now_ns()),
+            None => Truth::unknown(tick, i, now_ns()),
+        };
+        truth_pub.send_copy(t).ix("failed to publish the true pose")?;
+        Ok(())
+    };
+
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .ix("failed to create a waitset")?;
+    let _g1 = waitset
+        .attach_notification(&life.listener)
+        .ix("failed to attach")?;
+    let _g2 = waitset
+        .attach_notification(&control_listener)
+        .ix("failed to attach")?;
+    life.announce(wire::ready_id::AGENT_BASE + i)?;
+
+    let mut tick = 0u32;
+    let mut held = 0.0;
+    let mut prior_sent = false;
+    let ending = loop {
+        if wait(&waitset, super::WAKE_PERIOD, args.role.spin)? == Woke::Terminate {
+            break Ending::Terminated;
+        }
+        life.poll()?;
+        if life.stopped() {
+            break Ending::Stopped;
+        }
+        if life.started() && !prior_sent {
+            let a = driver.ask(0, None)?;
+            publish_truth(0, &a)?;
+            notifier.notify().ix("failed to notify")?;
+            prior_sent = true;
+        }
+        drain(&control_listener)?;
+        while let Some(sample) = control_sub.receive().ix("failed to receive a control")? {
+            let c = sample.payload();
+            if let Err(e) = c.validate(tick + 1, n_v) {
+                eprintln!("{name}: rejected a control: {e}");
+                continue;
+            }
+            if c.tick > scenario.ticks {
+                eprintln!(
+                    "{name}: rejected a control for tick {} (the last is {})",
+                    c.tick, scenario.ticks
+                );
+                continue;
+            }
+            if !prior_sent {
+                let a = driver.ask(0, None)?;
+                publish_truth(0, &a)?;
+                prior_sent = true;
+            }
+            // Skipped ticks (`--pace realtime`) are asked with the command held.
+            while tick < c.tick {
+                let bank = if tick + 1 == c.tick { c.bank_rad[i] } else { held };
+                let a = driver.ask(tick + 1, Some(bank))?;
+                tick += 1;
+                held = bank;
+                publish_truth(tick, &a)?;
+                let (applied, snr) = (a.bank_rad.unwrap_or(bank), a.snr.unwrap_or(f64::NAN));
+                sample_pub
+                    .send_copy(AgentSample::new(tick, i, applied, snr, now_ns()))
+                    .ix("failed to publish the sample")?;
+            }
+            notifier.notify().ix("failed to notify")?;
+        }
+    };
+    report(&name, ending, tick);
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn answers_are_checked_before_anything_is_sent() {
+        let a = parse_answer(r#"{"tick":3,"bank_rad":0.1,"snr":2.5}"#, 3).unwrap();
+        assert_eq!((a.bank_rad, a.snr, a.true_pose), (Some(0.1), Some(2.5), None));
+        let p = parse_answer(r#"{"tick":0,"true_pose":[1,2,0.5]}"#, 0).unwrap();
+        assert_eq!(p.true_pose, Some([1.0, 2.0, 0.5]));
+        for (line, want) in [
+            (r#"{"tick":4,"bank_rad":0.1,"snr":2.5}"#, "expected 3"),
+            (r#"{"tick":3,"snr":2.5}"#, "`bank_rad` is missing"),
+            (r#"{"tick":3,"bank_rad":0.1,"snr":2.5,"x":1}"#, "unknown field"),
+            (r#"{"tick":3,"bank_rad":0.1,"snr":1e999}"#, ""),
+            ("not json", ""),
+            (r#"{"tick":3,"bank_rad":0.1,"snr":2.5,"true_pose":[1,2]}"#, ""),
+        ] {
+            let e = parse_answer(line, 3).unwrap_err();
+            assert!(e.contains(want) && !e.contains('\n'), "{line}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_driver_skips_bad_lines_and_fails_on_a_closed_pipe() {
+        let input = b"garbage\n\n{\"tick\":1,\"bank_rad\":0.2,\"snr\":3}\n" as &[u8];
+        let mut d = Driver {
+            input,
+            output: Vec::new(),
+            name: "agent-0".into(),
+        };
+        let a = d.ask(1, Some(0.25)).unwrap();
+        assert_eq!(a.bank_rad, Some(0.2));
+        assert_eq!(
+            String::from_utf8(d.output.clone()).unwrap(),
+            "{\"tick\":1,\"bank_rad\":0.25}\n"
+        );
+        assert!(
+            d.ask(2, Some(0.0))
+                .unwrap_err()
+                .to_string()
+                .contains("closed stdin")
+        );
+    }
+}
