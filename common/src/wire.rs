@@ -98,7 +98,7 @@ fn check_agent(what: &'static str, got: u32, n_agents: usize) -> Result<usize, W
 }
 
 /// Agent → estimator (and recorder): what agent `agent_idx` applied and measured at `tick`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::AgentSample")]
 pub struct AgentSample {
@@ -144,7 +144,7 @@ impl AgentSample {
 }
 
 /// Planner → agents (and the estimator): the bank angle of every agent for `tick`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::Control")]
 pub struct Control {
@@ -198,7 +198,7 @@ impl Control {
 
 /// Agent → recorder: the true pose of agent `agent_idx` at the end of `tick`. Read only
 /// by the recorder and metrics, never by the estimator.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::Truth")]
 pub struct Truth {
@@ -249,7 +249,7 @@ impl Truth {
 
 /// Estimator → recorder: what the belief after `tick` says, enough to rebuild a trace
 /// row without shipping the particles.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::EstimateSummary")]
 pub struct EstimateSummary {
@@ -298,7 +298,7 @@ pub fn method_code(m: Method) -> u32 {
 }
 
 /// The user header of the belief slice service.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::BeliefHeader")]
 pub struct BeliefHeader {
@@ -532,6 +532,89 @@ mod tests {
             }
             .validate(8)
             .is_err()
+        );
+    }
+
+    /// The bytes of a payload: `head` (hex) and then zeros up to `size`.
+    fn assert_golden(bytes: &[u8], size: usize, head: &str) {
+        // A failure here is a protocol change: bump PROTOCOL_VERSION and update
+        // docs/wire.md (and scripts/shim), do not just update the literal.
+        assert_eq!(bytes.len(), size);
+        let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(&hex[..head.len()], head);
+        assert!(bytes[head.len() / 2..].iter().all(|&b| b == 0), "{hex}");
+    }
+
+    const STAMP: u64 = 0x0102_0304_0506_0708;
+
+    #[test]
+    fn agent_sample_golden_bytes() {
+        let v = AgentSample::new(7, 2, 0.25, -1.5, STAMP);
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            40,
+            "01000000070000000200000000000000000000000000d03f000000000000f8bf0807060504030201",
+        );
+    }
+
+    #[test]
+    fn truth_golden_bytes() {
+        let v = Truth::new(7, 2, [1.0, -2.0, 0.5], STAMP);
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            48,
+            "010000000700000002000000000000000807060504030201000000000000f03f00000000000000c0000000000000e03f",
+        );
+    }
+
+    #[test]
+    fn belief_header_golden_bytes() {
+        let v = BeliefHeader {
+            version: PROTOCOL_VERSION,
+            tick: 7,
+            n_agents: 4,
+            method: method_code(Method::PfOnly),
+            n_particles: 1000,
+            stamp_ns: STAMP,
+        };
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            32,
+            "01000000070000000400000001000000e8030000000000000807060504030201",
+        );
+    }
+
+    #[test]
+    fn control_golden_bytes() {
+        let v = Control::new(7, &[0.25, -0.125], STAMP).unwrap();
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            536,
+            "010000000700000002000000000000000807060504030201000000000000d03f000000000000c0bf",
+        );
+    }
+
+    #[test]
+    fn estimate_summary_golden_bytes() {
+        let mut agent_mean = [0.0; 2 * MAX_AGENTS];
+        agent_mean[..4].copy_from_slice(&[1.0, 2.0, 3.0, 4.0]);
+        let v = EstimateSummary {
+            version: PROTOCOL_VERSION,
+            tick: 7,
+            n_agents: 2,
+            resampled: 1,
+            stamp_ns: STAMP,
+            n_eff: 123.5,
+            target_mean: [10.0, -20.0],
+            target_cov: [4.0, 0.5, 0.5, 9.0],
+            agent_mean,
+        };
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            1104,
+            "0100000007000000020000000100000008070605040302010000000000e05e40000000000000244000000000000034c0\
+             0000000000001040000000000000e03f000000000000e03f0000000000002240000000000000f03f0000000000000040\
+             00000000000008400000000000001040",
         );
     }
 
