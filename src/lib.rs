@@ -12,6 +12,7 @@ pub mod cmd_replay;
 pub mod cmd_run;
 pub mod cmd_score;
 pub mod codec;
+pub mod external;
 pub mod inputlog;
 pub mod latency;
 pub mod output;

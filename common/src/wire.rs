@@ -98,7 +98,7 @@ fn check_agent(what: &'static str, got: u32, n_agents: usize) -> Result<usize, W
 }
 
 /// Agent → estimator (and recorder): what agent `agent_idx` applied and measured at `tick`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::AgentSample")]
 pub struct AgentSample {
@@ -144,7 +144,7 @@ impl AgentSample {
 }
 
 /// Planner → agents (and the estimator): the bank angle of every agent for `tick`.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::Control")]
 pub struct Control {
@@ -198,7 +198,7 @@ impl Control {
 
 /// Agent → recorder: the true pose of agent `agent_idx` at the end of `tick`. Read only
 /// by the recorder and metrics, never by the estimator.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::Truth")]
 pub struct Truth {
@@ -223,19 +223,33 @@ impl Truth {
         }
     }
 
-    /// Checks the version, the agent index and the pose; returns the agent index. The
-    /// tick is checked by the caller, which may buffer several.
+    /// The pose of an agent whose true pose nobody knows (an external agent whose
+    /// driver does not report one): all NaN.
+    pub fn unknown(tick: u32, agent_idx: usize, stamp_ns: u64) -> Self {
+        Self::new(tick, agent_idx, [f64::NAN; 3], stamp_ns)
+    }
+
+    /// Whether this is [`Truth::unknown`].
+    pub fn is_unknown(&self) -> bool {
+        self.pose.iter().all(|v| v.is_nan())
+    }
+
+    /// Checks the version, the agent index and the pose (all finite, or all NaN for
+    /// unknown); returns the agent index. The tick is checked by the caller, which may
+    /// buffer several.
     pub fn validate(&self, n_agents: usize) -> Result<usize, WireError> {
         check_version(self.version)?;
         let i = check_agent("agent index", self.agent_idx, n_agents)?;
-        check_finite("pose", &self.pose)?;
+        if !self.is_unknown() {
+            check_finite("pose", &self.pose)?;
+        }
         Ok(i)
     }
 }
 
 /// Estimator → recorder: what the belief after `tick` says, enough to rebuild a trace
 /// row without shipping the particles.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::EstimateSummary")]
 pub struct EstimateSummary {
@@ -284,7 +298,7 @@ pub fn method_code(m: Method) -> u32 {
 }
 
 /// The user header of the belief slice service.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::BeliefHeader")]
 pub struct BeliefHeader {
@@ -330,6 +344,17 @@ impl BeliefHeader {
         }
         Ok(())
     }
+}
+
+/// The type names iceoryx2 checks when a process opens a service: the
+/// `#[type_name]` of each payload above (kept equal by hand; a peer in another
+/// language declares the same name).
+pub mod type_names {
+    pub const AGENT_SAMPLE: &str = "swarmloc::AgentSample";
+    pub const CONTROL: &str = "swarmloc::Control";
+    pub const TRUTH: &str = "swarmloc::Truth";
+    pub const ESTIMATE_SUMMARY: &str = "swarmloc::EstimateSummary";
+    pub const BELIEF_HEADER: &str = "swarmloc::BeliefHeader";
 }
 
 /// Lifecycle event ids the launcher sends on [`names::lifecycle`].
@@ -499,6 +524,98 @@ mod tests {
         assert!(t.validate(8).is_err());
         assert!(Truth { pose: [0.0; 3], ..t }.validate(8).is_ok());
         assert!(Truth { pose: [0.0; 3], ..t }.validate(5).is_err());
+        assert_eq!(Truth::unknown(0, 5, 0).validate(8), Ok(5));
+        assert!(
+            Truth {
+                pose: [f64::NAN, 0.0, 0.0],
+                ..t
+            }
+            .validate(8)
+            .is_err()
+        );
+    }
+
+    /// The bytes of a payload: `head` (hex) and then zeros up to `size`.
+    fn assert_golden(bytes: &[u8], size: usize, head: &str) {
+        // A failure here is a protocol change: bump PROTOCOL_VERSION and update
+        // docs/wire.md (and scripts/shim), do not just update the literal.
+        assert_eq!(bytes.len(), size);
+        let hex: String = bytes.iter().map(|b| format!("{b:02x}")).collect();
+        assert_eq!(&hex[..head.len()], head);
+        assert!(bytes[head.len() / 2..].iter().all(|&b| b == 0), "{hex}");
+    }
+
+    const STAMP: u64 = 0x0102_0304_0506_0708;
+
+    #[test]
+    fn agent_sample_golden_bytes() {
+        let v = AgentSample::new(7, 2, 0.25, -1.5, STAMP);
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            40,
+            "01000000070000000200000000000000000000000000d03f000000000000f8bf0807060504030201",
+        );
+    }
+
+    #[test]
+    fn truth_golden_bytes() {
+        let v = Truth::new(7, 2, [1.0, -2.0, 0.5], STAMP);
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            48,
+            "010000000700000002000000000000000807060504030201000000000000f03f00000000000000c0000000000000e03f",
+        );
+    }
+
+    #[test]
+    fn belief_header_golden_bytes() {
+        let v = BeliefHeader {
+            version: PROTOCOL_VERSION,
+            tick: 7,
+            n_agents: 4,
+            method: method_code(Method::PfOnly),
+            n_particles: 1000,
+            stamp_ns: STAMP,
+        };
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            32,
+            "01000000070000000400000001000000e8030000000000000807060504030201",
+        );
+    }
+
+    #[test]
+    fn control_golden_bytes() {
+        let v = Control::new(7, &[0.25, -0.125], STAMP).unwrap();
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            536,
+            "010000000700000002000000000000000807060504030201000000000000d03f000000000000c0bf",
+        );
+    }
+
+    #[test]
+    fn estimate_summary_golden_bytes() {
+        let mut agent_mean = [0.0; 2 * MAX_AGENTS];
+        agent_mean[..4].copy_from_slice(&[1.0, 2.0, 3.0, 4.0]);
+        let v = EstimateSummary {
+            version: PROTOCOL_VERSION,
+            tick: 7,
+            n_agents: 2,
+            resampled: 1,
+            stamp_ns: STAMP,
+            n_eff: 123.5,
+            target_mean: [10.0, -20.0],
+            target_cov: [4.0, 0.5, 0.5, 9.0],
+            agent_mean,
+        };
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            1104,
+            "0100000007000000020000000100000008070605040302010000000000e05e40000000000000244000000000000034c0\
+             0000000000001040000000000000e03f000000000000e03f0000000000002240000000000000f03f0000000000000040\
+             00000000000008400000000000001040",
+        );
     }
 
     #[test]
