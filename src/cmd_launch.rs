@@ -4,11 +4,10 @@
 //! every iceoryx2 file of the run.
 
 use crate::cli::{InputError, ScenarioArgs};
-use crate::cmd_run::{MethodSummary, Summary};
+use crate::cmd_run::Summary;
 use crate::output;
 use crate::recorder::Recorder;
 use crate::roles::{self, Ipc, IxContext, MethodArg, Pace, RoleArgs, Sub, Woke, drain, wait};
-use crate::trial::{MethodRun, TickRecord};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use iceoryx2::prelude::*;
@@ -215,7 +214,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let started = Instant::now();
-    let (outcome, records, statuses, ticks_ms) = run_swarm(args, &role, &scenario, &external, &out, &logs)?;
+    let (outcome, acc, statuses, ticks_ms) = run_swarm(args, &role, &scenario, &external, &out, &logs)?;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its
     // management files behind, so remove everything with the run's prefix.
@@ -234,7 +233,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         Outcome::Complete => {}
         Outcome::Interrupted => bail!(
             "interrupted: the swarm was stopped after tick {} (trace.csv holds every finished tick)",
-            records.len().saturating_sub(1)
+            acc.rows.saturating_sub(1)
         ),
         Outcome::Failed(e) => return Err(e.context(format!("the swarm failed; logs in {}", logs.display()))),
     }
@@ -246,12 +245,6 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let method = args.method.method();
-    let mrun = MethodRun {
-        method,
-        target: true_target(&scenario, scenario.seed),
-        resamples: records.iter().skip(1).map(|r| u32::from(r.resampled)).sum(),
-        records,
-    };
     let summary = Summary {
         swarmloc_version: env!("CARGO_PKG_VERSION"),
         scenario_origin: args.scenario.origin(),
@@ -260,9 +253,9 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         n_particles: scenario.filter.particles,
         n_agents: scenario.n_agents(),
         noise_level: scenario.noise.level,
-        true_target: mrun.target.into(),
+        true_target: true_target(&scenario, scenario.seed).into(),
         // The ticks alone (from the row of tick 0 to the last), as `run` times its trial.
-        methods: vec![MethodSummary::of(&mrun, ticks_ms)],
+        methods: vec![acc.summary(method, ticks_ms)],
     };
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
     let m = &summary.methods[0];
@@ -298,7 +291,7 @@ fn run_swarm(
     external: &[usize],
     out: &Path,
     logs: &Path,
-) -> Result<(Outcome, Vec<TickRecord>, Statuses, f64)> {
+) -> Result<(Outcome, crate::cmd_run::SummaryAcc, Statuses, f64)> {
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
     let lifecycle = ipc.lifecycle_notifier()?;
@@ -320,7 +313,7 @@ fn run_swarm(
     // The first wait installs iceoryx2's SIGINT/SIGTERM handler: do it before any child
     // exists, so a signal from now on stops the swarm instead of killing the launcher.
     if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
-        return Ok((Outcome::Interrupted, Vec::new(), Vec::new(), 0.0));
+        return Ok((Outcome::Interrupted, Default::default(), Vec::new(), 0.0));
     }
     let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
     let mut estimate_stamps = std::collections::BTreeMap::new();
@@ -414,12 +407,12 @@ fn run_swarm(
     {
         outcome = Outcome::Failed(e);
     }
-    let records = std::mem::take(&mut recorder.records);
+    let acc = std::mem::take(&mut recorder.summary);
     let ticks_ms = match (recorder.first_row, recorder.last_row) {
         (Some(a), Some(b)) => (b - a).as_secs_f64() * 1e3,
         _ => 0.0,
     };
-    Ok((outcome, records, statuses, ticks_ms))
+    Ok((outcome, acc, statuses, ticks_ms))
 }
 
 fn spawn_all(

@@ -3,7 +3,7 @@
 use crate::cli::{InputError, ScenarioArgs};
 use crate::inputlog::{self, Record, TickInputs};
 use crate::output;
-use crate::trial::{self, MethodRun, Observer};
+use crate::trial::{self, MethodRun, Observer, TickRecord};
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -84,20 +84,48 @@ pub struct Summary {
     pub methods: Vec<MethodSummary>,
 }
 
-impl MethodSummary {
-    pub fn of(run: &MethodRun, elapsed_ms: f64) -> Self {
-        let last = run.records.last().expect("a run has at least the prior");
-        let n = (run.records.len() - 1).max(1) as f64;
-        let after_prior = &run.records[1..];
-        Self {
-            method: run.method,
-            final_target_err_m: last.target_err_m,
-            final_agent_err_m: last.agent_err_m,
-            mean_target_err_m: after_prior.iter().map(|r| r.target_err_m).sum::<f64>() / n,
-            mean_agent_err_m: after_prior.iter().map(|r| r.agent_err_m).sum::<f64>() / n,
-            resamples: run.resamples,
+/// Running sums over a method's trace rows, so a summary of any length of run takes
+/// constant memory; rows are added in tick order, as `run` and the recorder write them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SummaryAcc {
+    /// Rows added, the prior (tick 0) included.
+    pub rows: usize,
+    sum_target_err_m: f64,
+    sum_agent_err_m: f64,
+    resamples: u32,
+    last: (f64, f64),
+}
+
+impl SummaryAcc {
+    pub fn add(&mut self, r: &TickRecord) {
+        self.rows += 1;
+        self.last = (r.target_err_m, r.agent_err_m);
+        if r.tick > 0 {
+            self.sum_target_err_m += r.target_err_m;
+            self.sum_agent_err_m += r.agent_err_m;
+            self.resamples += u32::from(r.resampled);
+        }
+    }
+
+    pub fn summary(&self, method: Method, elapsed_ms: f64) -> MethodSummary {
+        let n = self.rows.saturating_sub(1).max(1) as f64;
+        MethodSummary {
+            method,
+            final_target_err_m: self.last.0,
+            final_agent_err_m: self.last.1,
+            mean_target_err_m: self.sum_target_err_m / n,
+            mean_agent_err_m: self.sum_agent_err_m / n,
+            resamples: self.resamples,
             elapsed_ms,
         }
+    }
+}
+
+impl MethodSummary {
+    pub fn of(run: &MethodRun, elapsed_ms: f64) -> Self {
+        let mut acc = SummaryAcc::default();
+        run.records.iter().for_each(|r| acc.add(r));
+        acc.summary(run.method, elapsed_ms)
     }
 }
 

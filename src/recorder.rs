@@ -9,7 +9,7 @@
 use crate::inputlog::{self, LogWriter, Record, TickInputs};
 use crate::output;
 use crate::roles;
-use crate::trial::{TickRecord, tick_record};
+use crate::trial::tick_record;
 use anyhow::{Context, Result, bail};
 use nalgebra::Vector2;
 use std::collections::BTreeMap;
@@ -42,7 +42,8 @@ pub struct Recorder {
     target: Vector2<f64>,
     pending: BTreeMap<u32, Pending>,
     next: u32,
-    pub records: Vec<TickRecord>,
+    /// The summary of the rows written so far (the rows themselves are on disk only).
+    pub summary: crate::cmd_run::SummaryAcc,
     trace: std::io::BufWriter<std::fs::File>,
     inputs: Option<LogWriter>,
     /// When the rows of tick 0 and of the last tick were written.
@@ -63,7 +64,7 @@ impl Recorder {
             target: true_target(scenario, scenario.seed),
             pending: BTreeMap::new(),
             next: 0,
-            records: Vec::new(),
+            summary: Default::default(),
             trace,
             inputs: None,
             first_row: None,
@@ -215,7 +216,7 @@ impl Recorder {
                         .collect(),
                 }))?;
             }
-            self.records.push(rec);
+            self.summary.add(&rec);
             let now = Instant::now();
             self.first_row.get_or_insert(now);
             self.last_row = Some(now);
@@ -277,7 +278,7 @@ mod tests {
         r.sample(0, &sample(1, 0));
         r.estimate(&estimate(1, 2));
         assert!(!r.flush_ready().unwrap());
-        assert_eq!(r.records.len(), 1);
+        assert_eq!(r.summary.rows, 1);
         r.sample(1, &sample(1, 1));
         feed(&mut r, 2);
         assert!(r.flush_ready().unwrap());
@@ -288,7 +289,9 @@ mod tests {
             .map(|l| l.split(',').next().unwrap())
             .collect();
         assert_eq!(ticks, ["0", "1", "2"]);
-        assert_eq!(r.records[1].controls, [0.1, 0.1]);
+        // Tick 1's applied bank angles, u_0 and u_1.
+        let row1: Vec<&str> = trace.lines().nth(2).unwrap().split(',').collect();
+        assert_eq!((row1[8], row1[13]), ("0.1", "0.1"));
     }
 
     #[test]
