@@ -7,7 +7,6 @@
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::Result;
 use clap::Args;
-use iceoryx2::prelude::*;
 use swarmloc_agent::{SimAgent, true_target};
 use swarmloc_common::wire::{self, AgentSample, Truth};
 
@@ -52,15 +51,8 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         Ok(())
     };
 
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .ix("failed to create a waitset")?;
-    let _g1 = waitset
-        .attach_notification(&life.listener)
-        .ix("failed to attach")?;
-    let _g2 = waitset
-        .attach_notification(&control_listener)
-        .ix("failed to attach")?;
+    let waitset = super::waitset()?;
+    let _guards = super::attach_all(&waitset, &[&life.listener, &control_listener])?;
     life.announce(wire::ready_id::AGENT_BASE + i)?;
 
     let mut tick = 0u32;

@@ -6,7 +6,6 @@
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::Result;
-use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 use swarmloc_common::wire::{self, BeliefHeader, EstimateSummary, MAX_AGENTS, PROTOCOL_VERSION};
 use swarmloc_estimator::{Filter, UpdateReport};
@@ -78,18 +77,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         Ok(())
     };
 
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .ix("failed to create a waitset")?;
-    let _g1 = waitset
-        .attach_notification(&life.listener)
-        .ix("failed to attach")?;
-    let _g2 = waitset
-        .attach_notification(&agents_listener)
-        .ix("failed to attach")?;
-    let _g3 = waitset
-        .attach_notification(&control_listener)
-        .ix("failed to attach")?;
+    let waitset = super::waitset()?;
+    let _guards = super::attach_all(&waitset, &[&life.listener, &agents_listener, &control_listener])?;
     life.announce(wire::ready_id::ESTIMATOR)?;
 
     let period = args.tick_period(&scenario);

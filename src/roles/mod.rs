@@ -442,6 +442,24 @@ pub enum Woke {
     Terminate,
 }
 
+/// A waitset for this process's listeners (see [`attach_all`]).
+pub fn waitset() -> Result<WaitSet<ipc::Service>> {
+    WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .ix("failed to create a waitset")
+}
+
+/// Attaches every listener to `waitset`; the guards keep them attached.
+pub fn attach_all<'ws, 'l>(
+    waitset: &'ws WaitSet<ipc::Service>,
+    listeners: &[&'l Listener<ipc::Service>],
+) -> Result<Vec<iceoryx2::waitset::WaitSetGuard<'ws, 'l, ipc::Service>>> {
+    listeners
+        .iter()
+        .map(|l| waitset.attach_notification(*l).ix("failed to attach"))
+        .collect()
+}
+
 /// Blocks on `waitset` for at most `timeout` (not at all with `spin`).
 pub fn wait(waitset: &WaitSet<ipc::Service>, timeout: Duration, spin: bool) -> Result<Woke> {
     let t = if spin {

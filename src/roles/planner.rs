@@ -5,7 +5,6 @@
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::{Result, anyhow};
-use iceoryx2::prelude::*;
 use std::time::{Duration, Instant};
 use swarmloc_common::wire::{self, Control};
 use swarmloc_common::{BeliefLayout, BeliefView};
@@ -22,15 +21,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let (control_pub, control_notifier) = ipc.control_publisher()?;
     let mut planner = Planner::new(PlannerConfig::new(&scenario, method));
 
-    let waitset = WaitSetBuilder::new()
-        .create::<ipc::Service>()
-        .ix("failed to create a waitset")?;
-    let _g1 = waitset
-        .attach_notification(&life.listener)
-        .ix("failed to attach")?;
-    let _g2 = waitset
-        .attach_notification(&belief_listener)
-        .ix("failed to attach")?;
+    let waitset = super::waitset()?;
+    let _guards = super::attach_all(&waitset, &[&life.listener, &belief_listener])?;
     life.announce(wire::ready_id::PLANNER)?;
 
     // The oldest tick of a belief still to plan on.
