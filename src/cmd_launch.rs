@@ -505,11 +505,13 @@ fn drive(
                     if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
                         return Ok(Outcome::Interrupted);
                     }
-                    return Err(anyhow!(
-                        "the {} process exited early ({s}):\n    {}",
-                        p.role,
-                        log_tail(&logs.join(format!("{}.log", p.role)))
-                    ));
+                    let tail = log_tail(&logs.join(format!("{}.log", p.role)));
+                    let tail = if tail.is_empty() {
+                        String::new()
+                    } else {
+                        format!(":\n    {tail}")
+                    };
+                    return Err(anyhow!("the {} process exited early ({s}){tail}", p.role));
                 }
             }
             if !started {
