@@ -14,7 +14,6 @@ use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
-use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
 use swarmloc_common::wire::{self, AgentSample, Truth};
 
@@ -245,18 +244,12 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let method = args.method.method();
-    let summary = Summary {
-        swarmloc_version: env!("CARGO_PKG_VERSION"),
-        scenario_origin: args.scenario.origin(),
-        seed: scenario.seed,
-        ticks: scenario.ticks,
-        n_particles: scenario.filter.particles,
-        n_agents: scenario.n_agents(),
-        noise_level: scenario.noise.level,
-        true_target: true_target(&scenario, scenario.seed).into(),
-        // The ticks alone (from the row of tick 0 to the last), as `run` times its trial.
-        methods: vec![acc.summary(method, ticks_ms)],
-    };
+    // The ticks alone (from the row of tick 0 to the last), as `run` times its trial.
+    let summary = Summary::new(
+        &scenario,
+        args.scenario.origin(),
+        vec![acc.summary(method, ticks_ms)],
+    );
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
     let m = &summary.methods[0];
     println!(

@@ -84,6 +84,23 @@ pub struct Summary {
     pub methods: Vec<MethodSummary>,
 }
 
+impl Summary {
+    /// The summary of a trial of `scenario`, named as the command line named it.
+    pub fn new(scenario: &Scenario, scenario_origin: String, methods: Vec<MethodSummary>) -> Self {
+        Self {
+            swarmloc_version: env!("CARGO_PKG_VERSION"),
+            scenario_origin,
+            seed: scenario.seed,
+            ticks: scenario.ticks,
+            n_particles: scenario.filter.particles,
+            n_agents: scenario.n_agents(),
+            noise_level: scenario.noise.level,
+            true_target: swarmloc_agent::true_target(scenario, scenario.seed).into(),
+            methods,
+        }
+    }
+}
+
 /// Running sums over a method's trace rows, so a summary of any length of run takes
 /// constant memory; rows are added in tick order, as `run` and the recorder write them.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -219,20 +236,14 @@ pub fn run(args: &RunArgs) -> Result<()> {
             output::write_file(&out, &format!("belief-{}-t{t}.json", run.method), json)?;
         }
     }
-    let summary = Summary {
-        swarmloc_version: env!("CARGO_PKG_VERSION"),
-        scenario_origin: args.scenario.origin(),
-        seed: scenario.seed,
-        ticks: scenario.ticks,
-        n_particles: scenario.filter.particles,
-        n_agents: scenario.n_agents(),
-        noise_level: scenario.noise.level,
-        true_target: runs[0].target.into(),
-        methods: results
+    let summary = Summary::new(
+        &scenario,
+        args.scenario.origin(),
+        results
             .iter()
             .map(|(r, ms, _)| MethodSummary::of(r, *ms))
             .collect(),
-    };
+    );
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
     println!(
         "swarmloc run: seed {}, noise {} x P0, {} particles, {} agents, {} ticks",
