@@ -23,23 +23,69 @@ pub struct AgentArgs {
     pub role: RoleArgs,
 }
 
+/// What every agent process opens, simulated or a shim: the same ports with the same
+/// sizes, so the estimator cannot tell them apart.
+pub(super) struct AgentPorts {
+    pub scenario: swarmloc_common::Scenario,
+    pub i: usize,
+    pub name: String,
+    /// Keeps the node alive as long as its ports.
+    pub _ipc: Ipc,
+    pub life: Lifecycle,
+    pub control_sub: super::Sub<wire::Control>,
+    pub control_listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
+    pub sample_pub: super::Pub<AgentSample>,
+    pub truth_pub: super::Pub<Truth>,
+    pub notifier: iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+}
+
+impl AgentPorts {
+    pub fn open(args: &AgentArgs) -> Result<Self> {
+        let scenario = args.role.load()?;
+        let n_v = scenario.n_agents();
+        let i = args.id;
+        if i >= n_v {
+            return Err(crate::cli::InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
+        }
+        let name = format!("agent-{i}");
+        let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
+        let life = Lifecycle::new(&mut ipc)?;
+        let (control_sub, control_listener) = ipc.control_subscriber(4)?;
+        let sample_pub = ipc.sample_publisher(i)?;
+        let truth_pub = ipc.truth_publisher(i)?;
+        let notifier = ipc.agents_notifier()?;
+        Ok(Self {
+            scenario,
+            i,
+            name,
+            _ipc: ipc,
+            life,
+            control_sub,
+            control_listener,
+            sample_pub,
+            truth_pub,
+            notifier,
+        })
+    }
+}
+
 pub fn run(args: &AgentArgs) -> Result<()> {
     if args.shim.is_some() {
         return super::shim::run(args);
     }
-    let scenario = args.role.load()?;
+    let AgentPorts {
+        scenario,
+        i,
+        name,
+        _ipc,
+        life,
+        control_sub,
+        control_listener,
+        sample_pub,
+        truth_pub,
+        notifier,
+    } = AgentPorts::open(args)?;
     let n_v = scenario.n_agents();
-    let i = args.id;
-    if i >= n_v {
-        return Err(crate::cli::InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
-    }
-    let name = format!("agent-{i}");
-    let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
-    let life = Lifecycle::new(&mut ipc)?;
-    let (control_sub, control_listener) = ipc.control_subscriber(4)?;
-    let sample_pub = ipc.sample_publisher(i)?;
-    let truth_pub = ipc.truth_publisher(i)?;
-    let notifier = ipc.agents_notifier()?;
 
     let target = true_target(&scenario, scenario.seed);
     let mut agent = SimAgent::new(&scenario, i, scenario.seed);

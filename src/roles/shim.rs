@@ -14,7 +14,7 @@
 //! ends the process with an error.
 
 use super::agent::AgentArgs;
-use super::{Ending, Ipc, IxContext, Lifecycle, Woke, drain, now_ns, report, wait};
+use super::{Ending, IxContext, Woke, drain, now_ns, report, wait};
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
 use serde::Deserialize;
@@ -109,19 +109,19 @@ impl<R: BufRead, W: Write> Driver<R, W> {
 }
 
 pub fn run(args: &AgentArgs) -> Result<()> {
-    let scenario = args.role.load()?;
+    let super::agent::AgentPorts {
+        scenario,
+        i,
+        name,
+        _ipc,
+        life,
+        control_sub,
+        control_listener,
+        sample_pub,
+        truth_pub,
+        notifier,
+    } = super::agent::AgentPorts::open(args)?;
     let n_v = scenario.n_agents();
-    let i = args.id;
-    if i >= n_v {
-        return Err(crate::cli::InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
-    }
-    let name = format!("agent-{i}");
-    let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
-    let life = Lifecycle::new(&mut ipc)?;
-    let (control_sub, control_listener) = ipc.control_subscriber(4)?;
-    let sample_pub = ipc.sample_publisher(i)?;
-    let truth_pub = ipc.truth_publisher(i)?;
-    let notifier = ipc.agents_notifier()?;
     let mut driver = Driver {
         input: std::io::stdin().lock(),
         output: std::io::stdout().lock(),
