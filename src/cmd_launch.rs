@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use swarmloc_common::Scenario;
-use swarmloc_common::wire::{self, AgentSample, Truth};
+use swarmloc_common::wire::{self, Truth};
 
 #[derive(Debug, Clone, Args)]
 pub struct LaunchArgs {
@@ -47,11 +47,41 @@ pub struct LaunchArgs {
     /// Repeatable.
     #[arg(long, value_name = "I")]
     pub external_agent: Vec<usize>,
+    /// Under `--pace asap`, how long the estimator waits for a tick's samples after
+    /// its control (ms) before it counts the missing ones as missing and stops
+    /// waiting for their agents (a lost UAV); realtime uses the tick's end.
+    #[arg(long, value_name = "MS", default_value_t = 1000.0)]
+    pub sample_timeout_ms: f64,
+}
+
+/// An agent process that exited while the swarm ran: the swarm carried on without it.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct LostAgent {
+    pub agent: usize,
+    /// How the process ended, as the OS says.
+    pub exit: String,
+    /// The last tick whose row was written when the launcher noticed.
+    pub noticed_after_tick: u32,
+}
+
+/// What `summary.json` says about the swarm as a runtime (the `run` summary has none).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SwarmReport {
+    pub run_id: String,
+    pub external_agents: Vec<usize>,
+    pub sample_timeout_ms: f64,
+    pub lost_agents: Vec<LostAgent>,
+    /// Per agent: ticks at which the filter had no sample of it.
+    pub missing_samples: Vec<crate::recorder::Missing>,
+    /// Samples the estimator rejected, by reason.
+    pub rejected_samples: std::collections::BTreeMap<&'static str, u32>,
 }
 
 /// A started process of the swarm.
 struct Proc {
     role: String,
+    /// The agent index of an agent process.
+    agent: Option<usize>,
     child: Child,
     status: Option<std::process::ExitStatus>,
 }
@@ -171,6 +201,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         pace: args.pace,
         time_scale: args.time_scale,
         spin: args.spin,
+        sample_timeout_ms: args.sample_timeout_ms,
         latency_dir: None,
     };
     let scenario = role.load()?;
@@ -213,15 +244,17 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let started = Instant::now();
-    let (outcome, acc, statuses, ticks_ms) = run_swarm(args, &role, &scenario, &external, &out, &logs)?;
+    let (outcome, rec, statuses, ticks_ms) = run_swarm(args, &role, &scenario, &external, &out, &logs)?;
+    let acc = &rec.summary;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its
     // management files behind, so remove everything with the run's prefix.
     remove_paths(&files_with_prefix(&prefix));
 
+    let lost: Vec<String> = rec.lost.iter().map(|l| format!("agent-{}", l.agent)).collect();
     let mut failed_children: Vec<String> = statuses
         .iter()
-        .filter(|(_, s)| !s.is_some_and(|s| s.success()))
+        .filter(|(r, s)| !s.is_some_and(|s| s.success()) && !lost.iter().any(|l| l == r))
         .map(|(r, s)| match s {
             Some(s) => format!("{r} ({s}, see {})", logs.join(format!("{r}.log")).display()),
             None => format!("{r} (killed after it did not stop)"),
@@ -245,11 +278,23 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
 
     let method = args.method.method();
     // The ticks alone (from the row of tick 0 to the last), as `run` times its trial.
-    let summary = Summary::new(
+    let mut summary = Summary::new(
         &scenario,
         args.scenario.origin(),
         vec![acc.summary(method, ticks_ms)],
     );
+    let report = SwarmReport {
+        run_id: run_id.clone(),
+        external_agents: external.clone(),
+        sample_timeout_ms: args.sample_timeout_ms,
+        lost_agents: rec.lost.clone(),
+        missing_samples: rec.missing.clone(),
+        rejected_samples: wire::Rejection::ALL
+            .iter()
+            .map(|&r| (r.name(), rec.rejected[r as usize]))
+            .collect(),
+    };
+    summary.swarm = Some(report.clone());
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
     let m = &summary.methods[0];
     println!(
@@ -269,11 +314,53 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         ticks_ms / f64::from(scenario.ticks.max(1)),
         scenario.ticks
     );
+    for l in &report.lost_agents {
+        println!(
+            "  lost agent {} ({}) after tick {}: {} ticks without its samples",
+            l.agent, l.exit, l.noticed_after_tick, report.missing_samples[l.agent].count
+        );
+    }
+    for (i, m) in report.missing_samples.iter().enumerate() {
+        if m.count > 0 && !report.lost_agents.iter().any(|l| l.agent == i) {
+            println!("  agent {i}: {} ticks without its sample", m.count);
+        }
+    }
+    let rejected: Vec<String> = report
+        .rejected_samples
+        .iter()
+        .filter(|(_, n)| **n > 0)
+        .map(|(k, n)| format!("{n} {k}"))
+        .collect();
+    if !rejected.is_empty() {
+        println!(
+            "  rejected samples: {} (logs/estimator.log has the first of each)",
+            rejected.join(", ")
+        );
+    }
     println!("output: {}", out.display());
     Ok(())
 }
 
+/// What the recording part of a swarm run hands back.
+pub struct Recorded {
+    pub summary: crate::cmd_run::SummaryAcc,
+    pub missing: Vec<crate::recorder::Missing>,
+    pub rejected: [u32; wire::REJECTION_KINDS],
+    pub lost: Vec<LostAgent>,
+}
+
 type Statuses = Vec<(String, Option<std::process::ExitStatus>)>;
+
+impl Recorded {
+    fn empty(n_v: usize) -> Self {
+        Self {
+            summary: Default::default(),
+            missing: vec![Default::default(); n_v],
+            rejected: Default::default(),
+            lost: Vec::new(),
+        }
+    }
+}
 
 /// Everything that holds iceoryx2 resources lives in here, so all of it is dropped
 /// when it returns.
@@ -284,29 +371,25 @@ fn run_swarm(
     external: &[usize],
     out: &Path,
     logs: &Path,
-) -> Result<(Outcome, crate::cmd_run::SummaryAcc, Statuses, f64)> {
+) -> Result<(Outcome, Recorded, Statuses, f64)> {
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
     let lifecycle = ipc.lifecycle_notifier()?;
     let ready = ipc.ready_listener()?;
-    let sample_subs: Vec<Sub<AgentSample>> = (0..n_v)
-        .map(|i| ipc.sample_subscriber(i, roles::RECORDER_BUFFER))
-        .collect::<Result<_>>()?;
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
-    let agents_listener = ipc.agents_listener()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
     let (control_sub, control_listener) = ipc.control_subscriber(roles::RECORDER_BUFFER)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .ix("failed to create a waitset")?;
-    let _g = [&ready, &agents_listener, &estimate_listener, &control_listener]
+    let _g = [&ready, &estimate_listener, &control_listener]
         .into_iter()
         .map(|l| waitset.attach_notification(l).ix("failed to attach"))
         .collect::<Result<Vec<_>>>()?;
     // The first wait installs iceoryx2's SIGINT/SIGTERM handler: do it before any child
     // exists, so a signal from now on stops the swarm instead of killing the launcher.
     if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
-        return Ok((Outcome::Interrupted, Default::default(), Vec::new(), 0.0));
+        return Ok((Outcome::Interrupted, Recorded::empty(n_v), Vec::new(), 0.0));
     }
     let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
     let mut estimate_stamps = std::collections::BTreeMap::new();
@@ -330,6 +413,7 @@ fn run_swarm(
     }
 
     let mut procs = Vec::with_capacity(n_v + 2);
+    let mut lost = Vec::new();
     let spawn_result = spawn_all(role, n_v, external, logs, &mut procs);
     let outcome = match spawn_result {
         Err(e) => Outcome::Failed(e),
@@ -341,10 +425,13 @@ fn run_swarm(
             &ready,
             &mut procs,
             logs,
-            || {
-                // Estimates first, then truth, then samples: whatever completes a row was
-                // sent after the rest of that row, so one pass sees all of it.
-                drain(&agents_listener)?;
+            &mut lost,
+            |gone| {
+                for &i in gone {
+                    recorder.agent_gone(i);
+                }
+                // Estimates first, then truth: a row's true poses were sent before the
+                // samples its estimate used, so one pass sees all of it.
                 drain(&estimate_listener)?;
                 drain(&control_listener)?;
                 while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
@@ -360,12 +447,7 @@ fn run_swarm(
                         recorder.truth(s.payload());
                     }
                 }
-                for (i, sub) in sample_subs.iter().enumerate() {
-                    while let Some(s) = sub.receive().ix("failed to receive a sample")? {
-                        recorder.sample(i, s.payload());
-                    }
-                }
-                recorder.flush_ready()
+                Ok((recorder.flush_ready()?, recorder.next_tick()))
             },
         ),
     };
@@ -400,12 +482,17 @@ fn run_swarm(
     {
         outcome = Outcome::Failed(e);
     }
-    let acc = std::mem::take(&mut recorder.summary);
     let ticks_ms = match (recorder.first_row, recorder.last_row) {
         (Some(a), Some(b)) => (b - a).as_secs_f64() * 1e3,
         _ => 0.0,
     };
-    Ok((outcome, acc, statuses, ticks_ms))
+    let rec = Recorded {
+        summary: std::mem::take(&mut recorder.summary),
+        missing: std::mem::take(&mut recorder.missing),
+        rejected: recorder.rejected,
+        lost,
+    };
+    Ok((outcome, rec, statuses, ticks_ms))
 }
 
 fn spawn_all(
@@ -428,6 +515,8 @@ fn spawn_all(
         },
         "--time-scale".into(),
         role.time_scale.to_string(),
+        "--sample-timeout-ms".into(),
+        role.sample_timeout_ms.to_string(),
     ];
     common.extend(role.scenario.to_args());
     if role.spin {
@@ -436,18 +525,19 @@ fn spawn_all(
     if let Some(d) = &role.latency_dir {
         common.extend(["--latency-dir".into(), d.display().to_string()]);
     }
-    let mut list: Vec<(String, Vec<String>)> = vec![
-        ("estimator".into(), vec!["estimator".into()]),
-        ("planner".into(), vec!["planner".into()]),
+    let mut list: Vec<(String, Option<usize>, Vec<String>)> = vec![
+        ("estimator".into(), None, vec!["estimator".into()]),
+        ("planner".into(), None, vec!["planner".into()]),
     ];
     for i in (0..n_v).filter(|i| !external.contains(i)) {
         list.push((
             format!("agent-{i}"),
+            Some(i),
             vec!["agent".into(), "--id".into(), i.to_string()],
         ));
     }
     let mut pids = String::new();
-    for (name, mut argv) in list {
+    for (name, agent, mut argv) in list {
         argv.extend(common.iter().cloned());
         let log_path = logs.join(format!("{name}.log"));
         let log = std::fs::File::create(&log_path)
@@ -462,6 +552,7 @@ fn spawn_all(
         pids.push_str(&format!("{} {name}\n", child.id()));
         procs.push(Proc {
             role: name,
+            agent,
             child,
             status: None,
         });
@@ -481,7 +572,8 @@ fn drive(
     ready: &iceoryx2::port::listener::Listener<ipc::Service>,
     procs: &mut [Proc],
     logs: &Path,
-    mut record: impl FnMut() -> Result<bool>,
+    lost: &mut Vec<LostAgent>,
+    mut record: impl FnMut(&[usize]) -> Result<(bool, u32)>,
 ) -> Outcome {
     let r = (|| -> Result<Outcome> {
         let mut joined = vec![false; members.len()];
@@ -492,11 +584,31 @@ fn drive(
                 return Ok(Outcome::Interrupted);
             }
             for p in procs.iter_mut() {
+                let known = p.status.is_some();
                 if let Some(s) = p.poll()? {
+                    if known {
+                        continue;
+                    }
                     // Ctrl-C in a terminal reaches the whole process group: a child
                     // may exit on it before this process sees its own signal.
                     if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
                         return Ok(Outcome::Interrupted);
+                    }
+                    if let (Some(i), true) = (p.agent, started) {
+                        // A lost UAV: the estimator stops waiting for it after one
+                        // sample deadline, and the swarm carries on.
+                        let (_, next) = record(&[i])?;
+                        let after = next.saturating_sub(1);
+                        eprintln!(
+                            "swarmloc launch: lost agent {i}: its process exited after tick {after} ({s}); \
+                             the swarm carries on without it"
+                        );
+                        lost.push(LostAgent {
+                            agent: i,
+                            exit: s.to_string(),
+                            noticed_after_tick: after,
+                        });
+                        continue;
                     }
                     let tail = log_tail(&logs.join(format!("{}.log", p.role)));
                     let tail = if tail.is_empty() {
@@ -507,8 +619,16 @@ fn drive(
                     return Err(anyhow!("the {} process exited early ({s}){tail}", p.role));
                 }
             }
-            if !started {
-                for id in drain(ready)? {
+            let ids = drain(ready)?;
+            if started {
+                // A restarted external agent announces itself again.
+                for id in ids {
+                    if let Some(m) = members.iter().find(|m| m.0 == id) {
+                        eprintln!("swarmloc launch: {} joined the running swarm", m.1);
+                    }
+                }
+            } else {
+                for id in ids {
                     if let Some(k) = members.iter().position(|m| m.0 == id) {
                         joined[k] = true;
                     }
@@ -533,7 +653,7 @@ fn drive(
                 }
                 continue;
             }
-            if record()? {
+            if record(&[])?.0 {
                 return Ok(Outcome::Complete);
             }
         }

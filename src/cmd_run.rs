@@ -82,6 +82,9 @@ pub struct Summary {
     pub noise_level: f64,
     pub true_target: [f64; 2],
     pub methods: Vec<MethodSummary>,
+    /// Only for a launched swarm: lost agents, missing and rejected samples.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub swarm: Option<crate::cmd_launch::SwarmReport>,
 }
 
 impl Summary {
@@ -97,6 +100,7 @@ impl Summary {
             noise_level: scenario.noise.level,
             true_target: swarmloc_agent::true_target(scenario, scenario.seed).into(),
             methods,
+            swarm: None,
         }
     }
 }

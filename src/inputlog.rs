@@ -24,8 +24,11 @@ pub struct Sample {
     pub snr: f64,
 }
 
-/// What one tick of one method consumed: the commanded controls and the samples that
-/// arrived (a missing sample is absent).
+/// What one tick of one method consumed: the commanded controls and, per agent, the
+/// bank angle the filter predicted with and the SNR it used. A launched swarm logs
+/// every agent each tick, with a NaN SNR where the filter had no sample of it (it
+/// predicted with `bank_rad` and skipped the measurement update); an absent agent
+/// means the same with the commanded control.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TickInputs {
     pub method: Method,

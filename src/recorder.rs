@@ -1,10 +1,16 @@
 //! The launcher's recorder: it assembles trace rows from what arrives on the wire
-//! (the agents' samples for the applied bank angles, their true poses, the estimate
-//! summaries), in tick order, with the same `tick_record` as `swarmloc run`, and
+//! (the estimate summaries, which carry the inputs the filter used, and the agents'
+//! true poses), in tick order, with the same `tick_record` as `swarmloc run`, and
 //! appends each finished row to `trace.csv`. With [`Recorder::log_inputs`] it also
-//! appends each finished tick's inputs (the planner's controls and every agent's
-//! applied bank angle and SNR, as received) to `inputs.bin` and `inputs.csv`, the log
-//! `swarmloc replay` reads.
+//! appends each finished tick's inputs (the planner's controls and, per agent, the
+//! bank angle and SNR the filter used) to `inputs.bin` and `inputs.csv`, the log
+//! `swarmloc replay` reads. It never reads the agents' samples: what reaches the
+//! record is what passed the estimator's gate, so a rejected sample cannot.
+//!
+//! A row needs the estimate of its tick and the true pose of every agent whose sample
+//! was used (at tick 0, of every agent). A true pose is published before its sample,
+//! so it is in by then; for an agent without a sample (missing, or lost) the pose is
+//! used if it came and written as NaN if not, and a dead agent is not waited for.
 
 use crate::inputlog::{self, LogWriter, Record, TickInputs};
 use crate::output;
@@ -18,13 +24,11 @@ use std::path::Path;
 use std::time::Instant;
 use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
-use swarmloc_common::wire::{AgentSample, Control, EstimateSummary, Truth};
+use swarmloc_common::wire::{Control, EstimateSummary, Truth};
 
 /// What the recorder has of one tick so far.
 #[derive(Default)]
 pub struct Pending {
-    /// (applied bank angle, SNR) per agent, from the agents' samples.
-    applied: BTreeMap<usize, (f64, f64)>,
     truth: BTreeMap<usize, [f64; 3]>,
     estimate: Option<EstimateSummary>,
     /// The planner's controls for this tick (none under `--pace realtime` when the
@@ -32,18 +36,46 @@ pub struct Pending {
     commanded: Option<Vec<f64>>,
 }
 
-/// The recorder: assembles rows from samples (the applied bank angles), truth and
-/// estimates, in tick order,
-/// and appends each finished row to `trace.csv` (flushed, so a stopped run leaves
-/// every finished tick).
+/// Per agent, the ticks at which the filter had no sample of it, as ranges.
+#[derive(Debug, Default, Clone, serde::Serialize)]
+pub struct Missing {
+    pub count: u32,
+    /// `[first, last]` tick of each run of missing samples, at most [`MAX_RANGES`].
+    pub ranges: Vec<[u32; 2]>,
+}
+
+/// The most ranges of missing ticks listed per agent (the count is always exact).
+pub const MAX_RANGES: usize = 32;
+
+impl Missing {
+    fn add(&mut self, tick: u32) {
+        self.count += 1;
+        let n = self.ranges.len();
+        match self.ranges.last_mut() {
+            Some(r) if r[1] + 1 == tick => r[1] = tick,
+            _ if n < MAX_RANGES => self.ranges.push([tick, tick]),
+            _ => {}
+        }
+    }
+}
+
+/// The recorder: assembles rows from estimates and truth, in tick order, and appends
+/// each finished row to `trace.csv` (flushed, so a stopped run leaves every finished
+/// tick).
 pub struct Recorder {
     scenario: Scenario,
     method: swarmloc_common::Method,
     target: Vector2<f64>,
     pending: BTreeMap<u32, Pending>,
     next: u32,
+    /// Agents whose process is gone: their true poses are not waited for.
+    gone: Vec<bool>,
     /// The summary of the rows written so far (the rows themselves are on disk only).
     pub summary: crate::cmd_run::SummaryAcc,
+    /// Per agent, the ticks written without its sample.
+    pub missing: Vec<Missing>,
+    /// The estimator's rejection counts as of the last row.
+    pub rejected: [u32; swarmloc_common::wire::REJECTION_KINDS],
     trace: std::io::BufWriter<std::fs::File>,
     inputs: Option<LogWriter>,
     /// When the rows of tick 0 and of the last tick were written.
@@ -64,7 +96,10 @@ impl Recorder {
             target: true_target(scenario, scenario.seed),
             pending: BTreeMap::new(),
             next: 0,
+            gone: vec![false; scenario.n_agents()],
             summary: Default::default(),
+            missing: vec![Missing::default(); scenario.n_agents()],
+            rejected: Default::default(),
             trace,
             inputs: None,
             first_row: None,
@@ -90,6 +125,18 @@ impl Recorder {
         self.scenario.n_agents()
     }
 
+    /// The next tick whose row is to be written.
+    pub fn next_tick(&self) -> u32 {
+        self.next
+    }
+
+    /// Agent `i`'s process is gone: write its rows without waiting for its true pose.
+    pub fn agent_gone(&mut self, i: usize) {
+        if let Some(g) = self.gone.get_mut(i) {
+            *g = true;
+        }
+    }
+
     /// Whether `tick` is one the recorder still waits for; logs why not.
     fn wanted(&self, tick: u32, what: &str) -> bool {
         if tick < self.next || tick > self.scenario.ticks {
@@ -100,22 +147,6 @@ impl Recorder {
             false
         } else {
             true
-        }
-    }
-
-    pub fn sample(&mut self, agent_idx: usize, a: &AgentSample) {
-        match a.validate(a.tick, agent_idx, self.n_agents()) {
-            Err(e) => eprintln!("recorder: rejected a sample of agent {agent_idx}: {e}"),
-            Ok(()) if a.tick == 0 => eprintln!("recorder: rejected a sample for tick 0"),
-            Ok(()) => {
-                if self.wanted(a.tick, "a sample") {
-                    self.pending
-                        .entry(a.tick)
-                        .or_default()
-                        .applied
-                        .insert(agent_idx, (a.bank_rad, a.snr));
-                }
-            }
         }
     }
 
@@ -133,6 +164,9 @@ impl Recorder {
     pub fn truth(&mut self, t: &Truth) {
         match t.validate(self.n_agents()) {
             Err(e) => eprintln!("recorder: rejected a true pose: {e}"),
+            // A true pose that comes after its row was written (an agent without a
+            // sample that tick) is dropped quietly: the row says NaN.
+            Ok(_) if t.tick < self.next => {}
             Ok(i) => {
                 if self.wanted(t.tick, "a true pose") {
                     self.pending.entry(t.tick).or_default().truth.insert(i, t.pose);
@@ -149,20 +183,26 @@ impl Recorder {
         }
     }
 
+    /// Whether the row of `t` has all it waits for.
+    fn complete(&self, t: u32) -> bool {
+        let Some(e) = self.pending.get(&t).and_then(|p| p.estimate.as_ref()) else {
+            return false;
+        };
+        let p = &self.pending[&t];
+        let next_estimate = self.pending.get(&(t + 1)).is_some_and(|q| q.estimate.is_some());
+        next_estimate
+            || (0..self.n_agents())
+                .all(|i| p.truth.contains_key(&i) || self.gone[i] || (t > 0 && !e.was_sampled(i)))
+    }
+
     /// Writes every row that is complete, in order; true once the last one is written.
     pub fn flush_ready(&mut self) -> Result<bool> {
         let n_v = self.n_agents();
         while self.next <= self.scenario.ticks {
             let t = self.next;
-            let Some(p) = self.pending.get(&t) else { break };
-            let complete = p.estimate.is_some() && p.truth.len() == n_v && (t == 0 || p.applied.len() == n_v);
-            if !complete {
-                // Lockstep: a later tick complete means this one lost a message.
-                if self
-                    .pending
-                    .range(t + 1..)
-                    .any(|(_, q)| q.estimate.is_some() && q.truth.len() == n_v)
-                {
+            if !self.complete(t) {
+                // Lockstep: a later estimate means this tick's was lost.
+                if self.pending.range(t + 1..).any(|(_, q)| q.estimate.is_some()) {
                     bail!(
                         "the recorder lost a message of tick {t} (it fell more than {} ticks behind)",
                         roles::RECORDER_BUFFER
@@ -170,15 +210,18 @@ impl Recorder {
                 }
                 break;
             }
-            let p = self.pending.remove(&t).expect("present");
+            let p = self.pending.remove(&t).expect("complete");
             let e = p.estimate.expect("complete");
-            // Tick 0 is the prior, before any command.
-            let controls: Vec<f64> = (0..n_v).map(|i| p.applied.get(&i).map_or(0.0, |a| a.0)).collect();
+            let controls = e.bank_rad[..n_v].to_vec();
             let agent_est = (0..n_v)
                 .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
                 .collect();
             let agent_true = (0..n_v)
-                .map(|i| Vector2::new(p.truth[&i][0], p.truth[&i][1]))
+                .map(|i| {
+                    p.truth
+                        .get(&i)
+                        .map_or(Vector2::repeat(f64::NAN), |q| Vector2::new(q[0], q[1]))
+                })
                 .collect();
             let mut rec = tick_record(
                 t,
@@ -191,31 +234,33 @@ impl Recorder {
                 e.n_eff,
                 e.resampled == 1,
             );
-            // What the agents measured (under `--pace realtime` the estimator may have
-            // treated a late one as missing; its log says which).
-            rec.samples = (0..n_v).map(|i| p.applied.get(&i).map(|a| a.1)).collect();
+            rec.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
             writeln!(self.trace, "{}", output::trace_row(&rec))?;
             self.trace.flush()?;
-            if let Some(log) = &mut self.inputs
-                && t > 0
-            {
-                log.write(&Record::Tick(TickInputs {
-                    method: self.method,
-                    tick: t,
-                    // A skipped tick (realtime pace) had no command: the agents held
-                    // the previous one, which is what they report as applied.
-                    controls: p.commanded.clone().unwrap_or_else(|| controls.clone()),
-                    samples: p
-                        .applied
-                        .iter()
-                        .map(|(&i, &(bank_rad, snr))| inputlog::Sample {
-                            agent: i as u32,
-                            bank_rad,
-                            snr,
-                        })
-                        .collect(),
-                }))?;
+            if t > 0 {
+                for (i, m) in self.missing.iter_mut().enumerate() {
+                    if !e.was_sampled(i) {
+                        m.add(t);
+                    }
+                }
+                if let Some(log) = &mut self.inputs {
+                    log.write(&Record::Tick(TickInputs {
+                        method: self.method,
+                        tick: t,
+                        // A skipped tick (realtime pace) had no command: the agents held
+                        // the previous one, which is what the filter used.
+                        controls: p.commanded.clone().unwrap_or_else(|| controls.clone()),
+                        samples: (0..n_v)
+                            .map(|i| inputlog::Sample {
+                                agent: i as u32,
+                                bank_rad: e.bank_rad[i],
+                                snr: if e.was_sampled(i) { e.snr[i] } else { f64::NAN },
+                            })
+                            .collect(),
+                    }))?;
+                }
             }
+            self.rejected = e.rejected;
             self.summary.add(&rec);
             let now = Instant::now();
             self.first_row.get_or_insert(now);
@@ -231,22 +276,30 @@ mod tests {
     use super::*;
     use swarmloc_common::wire;
 
-    fn sample(tick: u32, i: usize) -> AgentSample {
-        AgentSample::new(tick, i, 0.1, 1.0, 0)
-    }
-
-    fn estimate(tick: u32, n_agents: usize) -> EstimateSummary {
-        EstimateSummary {
+    /// The estimate of `tick` with the samples of the agents in `sampled` used.
+    fn estimate(tick: u32, n_agents: usize, sampled: &[usize]) -> EstimateSummary {
+        let mut e = EstimateSummary {
             version: wire::PROTOCOL_VERSION,
             tick,
             n_agents: n_agents as u32,
             resampled: 0,
             stamp_ns: 0,
+            sampled: 0,
+            update_ns: 0,
+            rejected: [0; wire::REJECTION_KINDS],
             n_eff: 10.0,
             target_mean: [1.0, 2.0],
             target_cov: [1.0, 0.0, 0.0, 1.0],
             agent_mean: [0.0; 2 * wire::MAX_AGENTS],
+            bank_rad: [0.0; wire::MAX_AGENTS],
+            snr: [0.0; wire::MAX_AGENTS],
+        };
+        for &i in sampled {
+            e.sampled |= 1 << i;
+            e.bank_rad[i] = 0.1;
+            e.snr[i] = 3.0;
         }
+        e
     }
 
     fn recorder(ticks: u32) -> (Recorder, tempfile::TempDir) {
@@ -254,54 +307,99 @@ mod tests {
         s.agents.count = 2;
         s.ticks = ticks;
         let d = tempfile::tempdir().unwrap();
-        let r = Recorder::new(&s, swarmloc_common::Method::Proposed, &d.path().join("trace.csv")).unwrap();
+        let mut r =
+            Recorder::new(&s, swarmloc_common::Method::Proposed, &d.path().join("trace.csv")).unwrap();
+        r.log_inputs(d.path()).unwrap();
         (r, d)
     }
 
     fn feed(r: &mut Recorder, tick: u32) {
         for i in 0..2 {
             r.truth(&Truth::new(tick, i, [0.0, 0.0, 0.0], 0));
-            if tick > 0 {
-                r.sample(i, &sample(tick, i));
-            }
         }
-        r.estimate(&estimate(tick, 2));
+        r.estimate(&estimate(tick, 2, if tick > 0 { &[0, 1] } else { &[] }));
+    }
+
+    fn rows(d: &tempfile::TempDir) -> Vec<Vec<String>> {
+        std::fs::read_to_string(d.path().join("trace.csv"))
+            .unwrap()
+            .lines()
+            .skip(1)
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect()
     }
 
     #[test]
     fn rows_are_written_in_tick_order_once_complete() {
         let (mut r, d) = recorder(2);
-        feed(&mut r, 0);
-        // Tick 1 lacks agent 1's sample: nothing past tick 0 yet.
+        // Tick 0 waits for every true pose.
+        r.truth(&Truth::new(0, 0, [0.0; 3], 0));
+        r.estimate(&estimate(0, 2, &[]));
+        assert!(!r.flush_ready().unwrap());
+        r.truth(&Truth::new(0, 1, [0.0; 3], 0));
+        // Tick 1 lacks the true pose of agent 1, whose sample was used.
         r.truth(&Truth::new(1, 0, [0.0; 3], 0));
-        r.truth(&Truth::new(1, 1, [0.0; 3], 0));
-        r.sample(0, &sample(1, 0));
-        r.estimate(&estimate(1, 2));
+        r.estimate(&estimate(1, 2, &[0, 1]));
         assert!(!r.flush_ready().unwrap());
         assert_eq!(r.summary.rows, 1);
-        r.sample(1, &sample(1, 1));
+        r.truth(&Truth::new(1, 1, [0.0; 3], 0));
         feed(&mut r, 2);
         assert!(r.flush_ready().unwrap());
-        let trace = std::fs::read_to_string(d.path().join("trace.csv")).unwrap();
-        let ticks: Vec<&str> = trace
-            .lines()
-            .skip(1)
-            .map(|l| l.split(',').next().unwrap())
-            .collect();
+        let rows = rows(&d);
+        let ticks: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
         assert_eq!(ticks, ["0", "1", "2"]);
-        // Tick 1's applied bank angles, u_0 and u_1.
-        let row1: Vec<&str> = trace.lines().nth(2).unwrap().split(',').collect();
-        assert_eq!((row1[8], row1[13]), ("0.1", "0.1"));
+        // Tick 1's applied bank angles, u_0 and u_1, from the estimate.
+        assert_eq!((rows[1][8].as_str(), rows[1][13].as_str()), ("0.1", "0.1"));
+        assert!(r.missing.iter().all(|m| m.count == 0));
+    }
+
+    #[test]
+    fn a_tick_without_an_agents_sample_is_written_without_waiting_for_its_pose() {
+        let (mut r, d) = recorder(4);
+        feed(&mut r, 0);
+        for t in 1..=3 {
+            r.truth(&Truth::new(t, 0, [0.0; 3], 0));
+            r.estimate(&estimate(t, 2, &[0]));
+        }
+        assert!(!r.flush_ready().unwrap());
+        // Agent 1 is back at tick 4.
+        feed(&mut r, 4);
+        assert!(r.flush_ready().unwrap());
+        let rows = rows(&d);
+        let header = output::trace_header(2);
+        let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
+        assert_eq!(rows[2][col("true_x_1")], "NaN");
+        assert_eq!(rows[4][col("true_x_1")], "0");
+        assert_eq!(r.missing[1].count, 3);
+        assert_eq!(r.missing[1].ranges, [[1, 3]]);
+        // The mean agent error is over the agents whose true pose is known.
+        assert!(rows[2][col("agent_err_m")].parse::<f64>().unwrap().is_finite());
+        // The input log says what the filter did: no measurement of agent 1 at tick 2.
+        let log = std::fs::read_to_string(d.path().join(inputlog::CSV_NAME)).unwrap();
+        assert!(
+            log.lines()
+                .any(|l| l.starts_with("proposed,2,sample,1,") && l.ends_with("NaN")),
+            "{log}"
+        );
+    }
+
+    #[test]
+    fn a_gone_agent_is_not_waited_for_even_at_tick_0() {
+        let (mut r, _d) = recorder(1);
+        r.truth(&Truth::new(0, 0, [0.0; 3], 0));
+        r.estimate(&estimate(0, 2, &[]));
+        assert!(!r.flush_ready().unwrap());
+        r.agent_gone(1);
+        assert!(!r.flush_ready().unwrap() && r.next_tick() == 1);
     }
 
     #[test]
     fn a_hole_in_the_record_fails_loudly() {
         let (mut r, _d) = recorder(3);
         feed(&mut r, 0);
-        // Tick 1's estimate never comes, tick 2 is complete: a lost message.
+        // Tick 1's estimate never comes, tick 2's does: a lost message.
         for i in 0..2 {
             r.truth(&Truth::new(1, i, [0.0; 3], 0));
-            r.sample(i, &sample(1, i));
         }
         feed(&mut r, 2);
         assert!(r.flush_ready().unwrap_err().to_string().contains("tick 1"));
@@ -314,14 +412,17 @@ mod tests {
         r.truth(&Truth::new(0, 0, [f64::NAN, 0.0, 0.0], 0));
         r.estimate(&EstimateSummary {
             version: 99,
-            ..estimate(0, 2)
+            ..estimate(0, 2, &[])
         });
-        r.estimate(&estimate(7, 2));
-        r.sample(1, &sample(1, 0));
+        r.estimate(&estimate(7, 2, &[]));
+        r.estimate(&EstimateSummary {
+            sampled: 1 << 5,
+            ..estimate(1, 2, &[])
+        });
         assert!(
             r.pending
                 .values()
-                .all(|p| p.truth.is_empty() && p.estimate.is_none() && p.applied.is_empty())
+                .all(|p| p.truth.is_empty() && p.estimate.is_none())
         );
     }
 }

@@ -66,12 +66,19 @@ pub fn tick_record(
     n_eff: f64,
     resampled: bool,
 ) -> TickRecord {
+    // Over the agents whose true position is known (all of them in a simulation; a
+    // lost agent or a shim without true poses is NaN), so NaN only when none is.
+    let known = agent_true
+        .iter()
+        .filter(|t| t.iter().all(|v| v.is_finite()))
+        .count();
     let agent_err_m = agent_est
         .iter()
         .zip(&agent_true)
+        .filter(|(_, t)| t.iter().all(|v| v.is_finite()))
         .map(|(e, t)| (e - t).norm())
         .sum::<f64>()
-        / agent_true.len() as f64;
+        / known as f64;
     TickRecord {
         tick,
         method,

@@ -12,7 +12,7 @@ fn s(p: &Path) -> String {
 }
 
 /// Every iceoryx2 file (shared memory, root path) of a run.
-fn iceoryx2_files(run_id: &str) -> Vec<PathBuf> {
+pub(crate) fn iceoryx2_files(run_id: &str) -> Vec<PathBuf> {
     fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
         let Ok(rd) = std::fs::read_dir(dir) else { return };
         for e in rd.flatten() {
@@ -30,25 +30,25 @@ fn iceoryx2_files(run_id: &str) -> Vec<PathBuf> {
     out
 }
 
-fn run_id_of(dir: &Path) -> String {
+pub(crate) fn run_id_of(dir: &Path) -> String {
     read(&dir.join("run-id")).trim().to_string()
 }
 
 /// The pids the launcher started, from `logs/pids.txt`.
-fn child_pids(dir: &Path) -> Vec<u32> {
+pub(crate) fn child_pids(dir: &Path) -> Vec<u32> {
     read(&dir.join("logs/pids.txt"))
         .lines()
         .map(|l| l.split(' ').next().unwrap().parse().unwrap())
         .collect()
 }
 
-fn alive(pid: u32) -> bool {
+pub(crate) fn alive(pid: u32) -> bool {
     // A zombie has exited; only its entry is left for its parent to reap.
     std::fs::read_to_string(format!("/proc/{pid}/stat"))
         .is_ok_and(|st| st.rsplit(')').next().and_then(|r| r.split_whitespace().next()) != Some("Z"))
 }
 
-fn signal(pid: u32, sig: &str) {
+pub(crate) fn signal(pid: u32, sig: &str) {
     let st = Command::new("kill")
         .args([sig, &pid.to_string()])
         .status()
@@ -75,7 +75,7 @@ fn launch_ok(args: &[&str], dir: &Path) -> String {
     read(&dir.join("trace.csv"))
 }
 
-fn run_trace(args: &[&str], dir: &Path) -> String {
+pub(crate) fn run_trace(args: &[&str], dir: &Path) -> String {
     let mut a = vec!["run", "--out"];
     let d = s(dir);
     a.push(&d);
@@ -84,7 +84,7 @@ fn run_trace(args: &[&str], dir: &Path) -> String {
     read(&dir.join("trace.csv"))
 }
 
-fn spawn_launch(args: &[&str], dir: &Path) -> Child {
+pub(crate) fn spawn_launch(args: &[&str], dir: &Path) -> Child {
     Command::new(env!("CARGO_BIN_EXE_swarmloc"))
         .arg("launch")
         .arg("--out")
@@ -97,7 +97,7 @@ fn spawn_launch(args: &[&str], dir: &Path) -> Child {
 }
 
 /// Waits until `trace.csv` holds at least `rows` rows besides the header.
-fn wait_for_rows(dir: &Path, rows: usize, child: &mut Child) {
+pub(crate) fn wait_for_rows(dir: &Path, rows: usize, child: &mut Child) {
     let start = Instant::now();
     loop {
         let n = std::fs::read_to_string(dir.join("trace.csv")).map_or(0, |t| t.lines().count());
@@ -189,7 +189,7 @@ fn two_swarms_at_once_each_give_their_solo_result() {
 
 /// Realtime pace (5 ticks per second of wall time) keeps a long run going while the
 /// test interrupts it.
-const SLOW: [&str; 8] = [
+pub(crate) const SLOW: [&str; 8] = [
     "--pace",
     "realtime",
     "--time-scale",
@@ -275,6 +275,9 @@ fn stop_with(sig: &str) {
         r.path(),
     );
     assert_eq!(trace, solo);
+    // The input log is complete up to the same tick: the run directory replays.
+    let rep = swarmloc_ok(&["replay", &s(d.path())]);
+    assert!(String::from_utf8_lossy(&rep.stdout).contains("match"), "{rep:?}");
 }
 
 #[test]
@@ -324,6 +327,9 @@ fn roles_reject_bad_input_with_exit_code_two() {
         &["estimator", "--run-id", "a/b"],
         &["launch", "--agents", "65"],
         &["launch", "--pace", "realtime", "--time-scale", "0"],
+        &["launch", "--sample-timeout-ms", "0"],
+        &["estimator", "--run-id", "x2", "--sample-timeout-ms", "-5"],
+        &["launch", "--sample-timeout-ms", "inf"],
     ] {
         let out = swarmloc(args);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", stderr(&out));
@@ -407,6 +413,9 @@ fn crash(role: &str) {
         r.path(),
     );
     assert_eq!(trace, solo);
+    // The input log is complete up to the same tick: the run directory replays.
+    let rep = swarmloc_ok(&["replay", &s(d.path())]);
+    assert!(String::from_utf8_lossy(&rep.stdout).contains("match"), "{rep:?}");
 }
 
 #[test]

@@ -12,7 +12,7 @@ fn s(p: &Path) -> String {
     p.display().to_string()
 }
 
-const SMALL: [&str; 6] = ["--particles", "300", "--ticks", "20", "--seed", "8"];
+pub(crate) const SMALL: [&str; 6] = ["--particles", "300", "--ticks", "20", "--seed", "8"];
 
 fn launch_small(dir: &Path, extra: &[&str]) -> std::process::Output {
     let d = s(dir);
@@ -121,9 +121,9 @@ fn an_external_agent_index_outside_the_swarm_is_an_input_error() {
 /// Agent 2's recorded samples (tick → (bank_rad, snr)) and true positions (tick → x, y)
 /// of an all-simulated run.
 /// Per tick, two numbers as recorded (text, so they pass through unchanged).
-type ByTick = BTreeMap<u32, (String, String)>;
+pub(crate) type ByTick = BTreeMap<u32, (String, String)>;
 
-fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
+pub(crate) fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
     let mut samples = BTreeMap::new();
     for l in read(&dir.join("inputs.csv"))
         .lines()
@@ -229,7 +229,7 @@ fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte(
 }
 
 #[test]
-fn without_true_poses_the_recorder_writes_nan_for_the_shimmed_agent() {
+fn without_true_poses_the_recorder_writes_nan_for_the_shimmed_agents_position() {
     let (sim, shimmed) = (tempdir(), tempdir());
     let d = s(sim.path());
     let mut a = vec!["run", "--method", "proposed", "--out", &d];
@@ -285,7 +285,9 @@ fn without_true_poses_the_recorder_writes_nan_for_the_shimmed_agent() {
     let err = header.iter().position(|h| *h == "agent_err_m").unwrap();
     for l in trace.lines().skip(1) {
         let f: Vec<&str> = l.split(',').collect();
-        assert_eq!((f[x], f[err]), ("NaN", "NaN"), "{l}");
+        // The agent error is then the mean over the agents whose truth is known.
+        assert_eq!(f[x], "NaN", "{l}");
+        assert!(f[err].parse::<f64>().unwrap().is_finite(), "{l}");
     }
     // The estimates do not depend on the truth: they match the simulated run.
     swarmloc_ok(&["replay", &s(shimmed.path())]);

@@ -4,6 +4,7 @@ mod util;
 
 mod bad_input;
 mod bench;
+mod faults;
 mod launch;
 mod montecarlo;
 mod replay;

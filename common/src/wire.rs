@@ -20,7 +20,7 @@ use crate::Method;
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on any change of a payload's layout or meaning.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// The most agents a message can carry (the fixed array lengths).
 pub const MAX_AGENTS: usize = 64;
@@ -248,7 +248,8 @@ impl Truth {
 }
 
 /// Estimator → recorder: what the belief after `tick` says, enough to rebuild a trace
-/// row without shipping the particles.
+/// row without shipping the particles, and what the filter used to get there (the
+/// recorder logs those inputs, so a replay feeds the filter exactly what it had).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::EstimateSummary")]
@@ -259,6 +260,12 @@ pub struct EstimateSummary {
     /// 1 when this tick resampled, else 0.
     pub resampled: u32,
     pub stamp_ns: u64,
+    /// Bit i set: agent i's sample of this tick was used (tick 0: no bit).
+    pub sampled: u64,
+    /// The filter update's compute time (ns); 0 at tick 0.
+    pub update_ns: u64,
+    /// Samples rejected since the start, by reason ([`Rejection`] as index).
+    pub rejected: [u32; REJECTION_KINDS],
     /// N_eff after the weight update, before resampling.
     pub n_eff: f64,
     /// θ̂ = Σ w θ (m).
@@ -267,6 +274,11 @@ pub struct EstimateSummary {
     pub target_cov: [f64; 4],
     /// Agent i's mixture-mean position at `2i`, `2i + 1` (m), for `i < n_agents`.
     pub agent_mean: [f64; 2 * MAX_AGENTS],
+    /// The bank angle the filter propagated agent i with over this tick (rad): the one
+    /// it reported as applied, or without a sample the commanded one; 0 at tick 0.
+    pub bank_rad: [f64; MAX_AGENTS],
+    /// Agent i's SNR where `sampled` has bit i, else 0.
+    pub snr: [f64; MAX_AGENTS],
 }
 
 impl EstimateSummary {
@@ -282,10 +294,155 @@ impl EstimateSummary {
         if self.resampled > 1 {
             return Err(WireError::NotFinite { field: "resampled" });
         }
+        if n_agents < 64 && self.sampled >> n_agents != 0 {
+            return Err(WireError::Agent {
+                what: "sampled mask",
+                got: self.sampled,
+                n_agents,
+            });
+        }
         check_finite("n_eff", &[self.n_eff])?;
         check_finite("target_mean", &self.target_mean)?;
         check_finite("target_cov", &self.target_cov)?;
-        check_finite("agent_mean", &self.agent_mean[..2 * n_agents])
+        check_finite("agent_mean", &self.agent_mean[..2 * n_agents])?;
+        check_finite("bank_rad", &self.bank_rad[..n_agents])?;
+        check_finite("snr", &self.snr[..n_agents])
+    }
+
+    /// Whether agent i's sample of this tick was used.
+    pub fn was_sampled(&self, i: usize) -> bool {
+        i < MAX_AGENTS && self.sampled >> i & 1 == 1
+    }
+}
+
+/// Why a sample was rejected before it could reach the filter. The discriminant is
+/// the index into [`EstimateSummary::rejected`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub enum Rejection {
+    /// Another protocol version.
+    Version = 0,
+    /// An agent index out of range, or another agent's on this agent's service.
+    AgentIndex = 1,
+    /// A NaN or infinite SNR or bank angle.
+    NotFinite = 2,
+    /// A bank angle beyond ±u_max.
+    BankLimit = 3,
+    /// A tick already closed.
+    PastTick = 4,
+    /// A tick not yet open.
+    FutureTick = 5,
+    /// A second sample of a tick this agent already sent.
+    Duplicate = 6,
+}
+
+/// The length of [`EstimateSummary::rejected`] (one spare slot).
+pub const REJECTION_KINDS: usize = 8;
+
+impl Rejection {
+    pub const ALL: [Rejection; 7] = [
+        Rejection::Version,
+        Rejection::AgentIndex,
+        Rejection::NotFinite,
+        Rejection::BankLimit,
+        Rejection::PastTick,
+        Rejection::FutureTick,
+        Rejection::Duplicate,
+    ];
+
+    /// The key in `summary.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Rejection::Version => "version",
+            Rejection::AgentIndex => "agent_index",
+            Rejection::NotFinite => "not_finite",
+            Rejection::BankLimit => "bank_limit",
+            Rejection::PastTick => "past_tick",
+            Rejection::FutureTick => "future_tick",
+            Rejection::Duplicate => "duplicate",
+        }
+    }
+}
+
+/// The estimator's admission of agent samples: it checks each against the tick being
+/// assembled and what each agent already sent, so each sample of each tick is used at
+/// most once, and counts what it rejects by reason.
+#[derive(Debug, Clone)]
+pub struct SampleGate {
+    n_agents: usize,
+    u_max: f64,
+    /// Per agent, the tick of the last sample admitted (0: none yet).
+    last: Vec<u32>,
+    pub rejected: [u32; REJECTION_KINDS],
+}
+
+impl SampleGate {
+    pub fn new(n_agents: usize, u_max_rad: f64) -> Self {
+        Self {
+            n_agents,
+            // Rounding slack for a driver that reports its applied angle.
+            u_max: u_max_rad * (1.0 + 1e-9),
+            last: vec![0; n_agents],
+            rejected: [0; REJECTION_KINDS],
+        }
+    }
+
+    /// Checks `s`, received on agent `channel`'s service while tick `open` is being
+    /// assembled; a rejection is counted. `Err` carries the reason and, the first time
+    /// that reason is seen, a message to log (later ones are only counted).
+    pub fn admit(
+        &mut self,
+        channel: usize,
+        s: &AgentSample,
+        open: u32,
+    ) -> Result<(), (Rejection, Option<String>)> {
+        let r = self.check(channel, s, open);
+        match r {
+            Ok(()) => {
+                self.last[channel] = s.tick;
+                Ok(())
+            }
+            Err(why) => {
+                let k = why as usize;
+                self.rejected[k] = self.rejected[k].saturating_add(1);
+                let first = (self.rejected[k] == 1).then(|| {
+                    format!(
+                        "rejected a sample on agent {channel}'s service ({}): tick {}, agent_idx {}, \
+                         version {}, bank_rad {}, snr {} (further {} rejections are only counted)",
+                        why.name(),
+                        s.tick,
+                        s.agent_idx,
+                        s.version,
+                        s.bank_rad,
+                        s.snr,
+                        why.name()
+                    )
+                });
+                Err((why, first))
+            }
+        }
+    }
+
+    fn check(&self, channel: usize, s: &AgentSample, open: u32) -> Result<(), Rejection> {
+        if s.version != PROTOCOL_VERSION {
+            return Err(Rejection::Version);
+        }
+        if channel >= self.n_agents || s.agent_idx as usize != channel {
+            return Err(Rejection::AgentIndex);
+        }
+        if !(s.bank_rad.is_finite() && s.snr.is_finite()) {
+            return Err(Rejection::NotFinite);
+        }
+        if s.bank_rad.abs() > self.u_max {
+            return Err(Rejection::BankLimit);
+        }
+        if s.tick != 0 && s.tick == self.last[channel] {
+            return Err(Rejection::Duplicate);
+        }
+        match s.tick.cmp(&open) {
+            std::cmp::Ordering::Less => Err(Rejection::PastTick),
+            std::cmp::Ordering::Greater => Err(Rejection::FutureTick),
+            std::cmp::Ordering::Equal => Ok(()),
+        }
     }
 }
 
@@ -447,8 +604,9 @@ mod tests {
         assert_eq!(std::mem::size_of::<Truth>(), 48);
         assert_eq!(
             std::mem::size_of::<EstimateSummary>(),
-            24 + 8 * (1 + 2 + 4 + 2 * MAX_AGENTS)
+            40 + 4 * REJECTION_KINDS + 8 * (1 + 2 + 4 + 4 * MAX_AGENTS)
         );
+        assert_eq!(std::mem::size_of::<EstimateSummary>(), 2176);
         assert_eq!(std::mem::size_of::<BeliefHeader>(), 32);
     }
 
@@ -480,12 +638,17 @@ mod tests {
             [
                 offset_of!(EstimateSummary, resampled),
                 offset_of!(EstimateSummary, stamp_ns),
+                offset_of!(EstimateSummary, sampled),
+                offset_of!(EstimateSummary, update_ns),
+                offset_of!(EstimateSummary, rejected),
                 offset_of!(EstimateSummary, n_eff),
                 offset_of!(EstimateSummary, target_mean),
                 offset_of!(EstimateSummary, target_cov),
-                offset_of!(EstimateSummary, agent_mean)
+                offset_of!(EstimateSummary, agent_mean),
+                offset_of!(EstimateSummary, bank_rad),
+                offset_of!(EstimateSummary, snr)
             ],
-            [12, 16, 24, 32, 48, 80]
+            [12, 16, 24, 32, 40, 72, 80, 96, 128, 1152, 1664]
         );
         assert_eq!(
             [
@@ -553,7 +716,7 @@ mod tests {
         assert_golden(
             bytemuck::bytes_of(&v),
             40,
-            "01000000070000000200000000000000000000000000d03f000000000000f8bf0807060504030201",
+            "02000000070000000200000000000000000000000000d03f000000000000f8bf0807060504030201",
         );
     }
 
@@ -563,7 +726,7 @@ mod tests {
         assert_golden(
             bytemuck::bytes_of(&v),
             48,
-            "010000000700000002000000000000000807060504030201000000000000f03f00000000000000c0000000000000e03f",
+            "020000000700000002000000000000000807060504030201000000000000f03f00000000000000c0000000000000e03f",
         );
     }
 
@@ -580,7 +743,7 @@ mod tests {
         assert_golden(
             bytemuck::bytes_of(&v),
             32,
-            "01000000070000000400000001000000e8030000000000000807060504030201",
+            "02000000070000000400000001000000e8030000000000000807060504030201",
         );
     }
 
@@ -590,7 +753,7 @@ mod tests {
         assert_golden(
             bytemuck::bytes_of(&v),
             536,
-            "010000000700000002000000000000000807060504030201000000000000d03f000000000000c0bf",
+            "020000000700000002000000000000000807060504030201000000000000d03f000000000000c0bf",
         );
     }
 
@@ -598,24 +761,93 @@ mod tests {
     fn estimate_summary_golden_bytes() {
         let mut agent_mean = [0.0; 2 * MAX_AGENTS];
         agent_mean[..4].copy_from_slice(&[1.0, 2.0, 3.0, 4.0]);
+        let mut rejected = [0; REJECTION_KINDS];
+        rejected[Rejection::Duplicate as usize] = 3;
         let v = EstimateSummary {
             version: PROTOCOL_VERSION,
             tick: 7,
             n_agents: 2,
             resampled: 1,
             stamp_ns: STAMP,
+            sampled: 0b10,
+            update_ns: 0x1234,
+            rejected,
             n_eff: 123.5,
             target_mean: [10.0, -20.0],
             target_cov: [4.0, 0.5, 0.5, 9.0],
             agent_mean,
+            bank_rad: [0.0; MAX_AGENTS],
+            snr: [0.0; MAX_AGENTS],
         };
+        let bytes = bytemuck::bytes_of(&v);
         assert_golden(
-            bytemuck::bytes_of(&v),
-            1104,
-            "0100000007000000020000000100000008070605040302010000000000e05e40000000000000244000000000000034c0\
+            &bytes[..1152],
+            1152,
+            "0200000007000000020000000100000008070605040302010200000000000000\
+             3412000000000000000000000000000000000000000000000000000000000000\
+             0300000000000000\
+             0000000000e05e40000000000000244000000000000034c0\
              0000000000001040000000000000e03f000000000000e03f0000000000002240000000000000f03f0000000000000040\
              00000000000008400000000000001040",
         );
+        // bank_rad[1] = 0.25 and snr[1] = -1.5 land at 1152 + 8 and 1664 + 8.
+        let v = EstimateSummary {
+            bank_rad: {
+                let mut b = [0.0; MAX_AGENTS];
+                b[1] = 0.25;
+                b
+            },
+            snr: {
+                let mut z = [0.0; MAX_AGENTS];
+                z[1] = -1.5;
+                z
+            },
+            ..v
+        };
+        let bytes = bytemuck::bytes_of(&v);
+        assert_eq!(bytes.len(), 2176);
+        assert_eq!(bytes[1160..1168], 0.25f64.to_le_bytes());
+        assert_eq!(bytes[1672..1680], (-1.5f64).to_le_bytes());
+    }
+
+    #[test]
+    fn the_gate_admits_each_tick_once_and_counts_rejections_by_reason() {
+        let u_max = 0.5;
+        let mut g = SampleGate::new(3, u_max);
+        let ok = AgentSample::new(4, 1, 0.25, 2.0, 0);
+        let cases = [
+            (AgentSample { version: 1, ..ok }, Rejection::Version),
+            (AgentSample { agent_idx: 2, ..ok }, Rejection::AgentIndex),
+            (AgentSample { agent_idx: 9, ..ok }, Rejection::AgentIndex),
+            (AgentSample { snr: f64::NAN, ..ok }, Rejection::NotFinite),
+            (
+                AgentSample {
+                    bank_rad: f64::NEG_INFINITY,
+                    ..ok
+                },
+                Rejection::NotFinite,
+            ),
+            (AgentSample { bank_rad: 0.51, ..ok }, Rejection::BankLimit),
+            (AgentSample { tick: 3, ..ok }, Rejection::PastTick),
+            (AgentSample { tick: 5, ..ok }, Rejection::FutureTick),
+        ];
+        for (s, why) in cases {
+            assert_eq!(g.admit(1, &s, 4).unwrap_err().0, why, "{s:?}");
+        }
+        // A second of the same reason is counted, not worded again.
+        let (why, msg) = g.admit(1, &AgentSample { tick: 9, ..ok }, 4).unwrap_err();
+        assert_eq!((why, msg), (Rejection::FutureTick, None));
+        assert!(g.admit(1, &AgentSample { bank_rad: -0.5, ..ok }, 4).is_ok());
+        // Sent again, even after the tick closed: a duplicate.
+        assert_eq!(g.admit(1, &ok, 4).unwrap_err().0, Rejection::Duplicate);
+        assert_eq!(g.admit(1, &ok, 5).unwrap_err().0, Rejection::Duplicate);
+        assert_eq!(
+            g.admit(5, &AgentSample { agent_idx: 5, ..ok }, 4).unwrap_err().0,
+            Rejection::AgentIndex
+        );
+        assert_eq!(g.rejected, [1, 3, 2, 1, 1, 2, 2, 0]);
+        let (_, first) = g.admit(0, &AgentSample { version: 7, ..ok }, 4).unwrap_err();
+        assert!(first.is_none());
     }
 
     #[test]

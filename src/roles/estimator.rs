@@ -1,13 +1,23 @@
 //! `swarmloc estimator`: the filter process. After the start it publishes the prior
 //! (belief and estimate of tick 0); then, per tick, it waits for every agent's sample
-//! of tick t (under `--pace realtime`, until the tick's deadline: a late sample counts
-//! as missing), updates the filter with the applied bank angles and SNRs, and publishes
-//! the estimate summary and (before the last tick) the belief of tick t.
+//! of tick t until the sample deadline, updates the filter with the applied bank
+//! angles and SNRs, and publishes the estimate summary (with the inputs it used and
+//! the rejection counts) and, before the last tick, the belief of tick t.
+//!
+//! Samples pass a [`SampleGate`]: each agent's sample of each tick is used at most
+//! once; what is rejected is counted by reason and logged once per reason. The sample
+//! deadline is `--sample-timeout-ms` after the tick's control arrived (`--pace asap`)
+//! or the tick's end (`--pace realtime`). An agent with no sample by the deadline counts as missing for that tick
+//! (its EKFs only predict, with the commanded bank angle) and is not waited for again
+//! until it sends a sample: a lost agent costs one deadline, not one per tick, and a
+//! restarted one rejoins at the tick its next sample is for.
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::Result;
 use std::time::{Duration, Instant};
-use swarmloc_common::wire::{self, BeliefHeader, EstimateSummary, MAX_AGENTS, PROTOCOL_VERSION};
+use swarmloc_common::wire::{
+    self, BeliefHeader, EstimateSummary, MAX_AGENTS, PROTOCOL_VERSION, Rejection, SampleGate,
+};
 use swarmloc_estimator::{Filter, UpdateReport};
 
 pub fn run(args: &RoleArgs) -> Result<()> {
@@ -22,7 +32,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
     let sample_subs = (0..n_v)
-        .map(|i| ipc.sample_subscriber(i, 8))
+        .map(|i| ipc.sample_subscriber(i, super::SAMPLE_BUFFER))
         .collect::<Result<Vec<_>>>()?;
     let agents_listener = ipc.agents_listener()?;
     let (control_sub, control_listener) = ipc.control_subscriber(4)?;
@@ -33,7 +43,14 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         .ix("failed to loan a belief")?;
     drop(warm.write_from_fn(|_| 0.0));
 
-    let publish = |tick: u32, filter: &Filter, rep: UpdateReport, last: bool| -> Result<()> {
+    // What the filter used at a tick: the bank angle per agent and, where sampled, the SNR.
+    struct Used<'a> {
+        bank: &'a [f64],
+        snr: &'a [Option<f64>],
+        update_ns: u64,
+        rejected: [u32; wire::REJECTION_KINDS],
+    }
+    let publish = |tick: u32, filter: &Filter, rep: UpdateReport, last: bool, used: Used| -> Result<()> {
         let b = filter.belief();
         let (target_est, agent_est) = crate::trial::belief_estimates(&b);
         let cov = b.target_cov();
@@ -42,16 +59,29 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             agent_mean[2 * i] = e.x;
             agent_mean[2 * i + 1] = e.y;
         }
+        let (mut bank_rad, mut snr, mut sampled) = ([0.0; MAX_AGENTS], [0.0; MAX_AGENTS], 0u64);
+        bank_rad[..used.bank.len()].copy_from_slice(used.bank);
+        for (i, z) in used.snr.iter().enumerate() {
+            if let Some(z) = z {
+                snr[i] = *z;
+                sampled |= 1 << i;
+            }
+        }
         let summary = EstimateSummary {
             version: PROTOCOL_VERSION,
             tick,
             n_agents: n_v as u32,
             resampled: u32::from(rep.resampled),
             stamp_ns: now_ns(),
+            sampled,
+            update_ns: used.update_ns,
+            rejected: used.rejected,
             n_eff: rep.n_eff,
             target_mean: [target_est.x, target_est.y],
             target_cov: [cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]],
             agent_mean,
+            bank_rad,
+            snr,
         };
         if !last {
             let mut s = belief_pub
@@ -82,11 +112,16 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     life.announce(wire::ready_id::ESTIMATOR)?;
 
     let period = args.tick_period(&scenario);
+    let sample_timeout = args.sample_timeout();
+    let mut gate = SampleGate::new(n_v, scenario.max_bank_rad());
     let mut start: Option<Instant> = None;
     let mut tick = 0u32;
     // Per agent, the (applied bank angle, SNR) of tick + 1 once it arrived.
     let mut slots: Vec<Option<(f64, f64)>> = vec![None; n_v];
-    let mut commanded: Option<Vec<f64>> = None;
+    // Agents not waited for: no sample by a deadline, and none since.
+    let mut lost = vec![false; n_v];
+    // The control of tick + 1, and when it arrived (the asap deadline runs from then).
+    let mut commanded: Option<(Vec<f64>, Instant)> = None;
     let mut controls = vec![0.0; n_v];
     let mut samples = vec![None; n_v];
     let mut timeout = super::WAKE_PERIOD;
@@ -107,13 +142,20 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 resampled: false,
                 non_finite_samples: 0,
             };
-            publish(0, &filter, prior, scenario.ticks == 0)?;
+            let none = vec![None; n_v];
+            let used = Used {
+                bank: &controls,
+                snr: &none,
+                update_ns: 0,
+                rejected: gate.rejected,
+            };
+            publish(0, &filter, prior, scenario.ticks == 0, used)?;
         }
         drain(&control_listener)?;
         while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
             match c.payload().validate(tick + 1, n_v) {
                 Ok(()) if c.payload().tick == tick + 1 => {
-                    commanded = Some(c.payload().controls().to_vec());
+                    commanded = Some((c.payload().controls().to_vec(), Instant::now()));
                 }
                 Ok(()) => eprintln!("estimator: ignored a control for tick {}", c.payload().tick),
                 Err(e) => eprintln!("estimator: rejected a control: {e}"),
@@ -122,10 +164,33 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         drain(&agents_listener)?;
         for (i, sub) in sample_subs.iter().enumerate() {
             while let Some(s) = sub.receive().ix("failed to receive a sample")? {
-                probe.hop("sample", s.payload().stamp_ns);
-                match s.payload().validate(tick + 1, i, n_v) {
-                    Ok(()) => slots[i] = Some((s.payload().bank_rad, s.payload().snr)),
-                    Err(e) => eprintln!("estimator: rejected a sample of agent {i}: {e}"),
+                match gate.admit(i, s.payload(), tick + 1) {
+                    Ok(()) => {
+                        probe.hop("sample", s.payload().stamp_ns);
+                        slots[i] = Some((s.payload().bank_rad, s.payload().snr));
+                        if lost[i] {
+                            eprintln!(
+                                "estimator: agent {i} is back with its sample of tick {}",
+                                tick + 1
+                            );
+                            lost[i] = false;
+                        }
+                    }
+                    Err((why, first)) => {
+                        if let Some(m) = first {
+                            eprintln!("estimator: {m}");
+                        }
+                        // A late sample of a lost agent says it is alive again: wait
+                        // for its next one (a restarted agent answers the newest
+                        // control, which may already be closed when not waited for).
+                        if why == Rejection::PastTick && lost[i] {
+                            eprintln!(
+                                "estimator: agent {i} is back (a late sample of tick {})",
+                                s.payload().tick
+                            );
+                            lost[i] = false;
+                        }
+                    }
                 }
             }
         }
@@ -133,18 +198,23 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         if tick >= scenario.ticks {
             continue;
         }
+        let now = Instant::now();
+        // The deadline: the realtime tick's end (which also paces the swarm), or the
+        // asap timeout after the tick's control arrived.
+        let deadline = match period {
+            Some(p) => Some(t0 + p * (tick + 1)),
+            None => commanded.as_ref().map(|(_, at)| *at + sample_timeout),
+        };
+        let past_deadline = deadline.is_some_and(|d| now >= d);
         let ready = match period {
-            None => slots.iter().all(Option::is_some),
-            Some(p) => {
-                let deadline = t0 + p * (tick + 1);
-                let now = Instant::now();
-                timeout = deadline
-                    .saturating_duration_since(now)
-                    .max(Duration::from_micros(50));
-                now >= deadline
-            }
+            Some(_) => past_deadline,
+            // A tick's samples follow its control, so asap waits for the control.
+            None => commanded.is_some() && (past_deadline || (0..n_v).all(|i| slots[i].is_some() || lost[i])),
         };
         if !ready {
+            timeout = deadline.map_or(super::WAKE_PERIOD, |d| {
+                d.saturating_duration_since(now).max(Duration::from_micros(50))
+            });
             continue;
         }
         for i in 0..n_v {
@@ -154,15 +224,19 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                     samples[i] = Some(snr);
                 }
                 None => {
-                    // A missed deadline: predict with the commanded control (or, when
-                    // none came either, the one used last, which the agent holds),
-                    // and no measurement update.
-                    controls[i] = commanded.as_ref().map_or(controls[i], |c| c[i]);
+                    // Missing: predict with the commanded control (or, when none
+                    // came either, the one used last, which the agent holds), and no
+                    // measurement update.
+                    controls[i] = commanded.as_ref().map_or(controls[i], |c| c.0[i]);
                     samples[i] = None;
-                    eprintln!(
-                        "estimator: tick {}: no sample from agent {i} by the deadline",
-                        tick + 1
-                    );
+                    if !lost[i] {
+                        eprintln!(
+                            "estimator: tick {}: no sample from agent {i} by the deadline; \
+                             not waiting for it until it sends one",
+                            tick + 1
+                        );
+                        lost[i] = true;
+                    }
                 }
             }
         }
@@ -174,7 +248,13 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         probe.compute("filter_update", tick, t_publish - t_update);
         slots.fill(None);
         commanded = None;
-        publish(tick, &filter, rep, tick == scenario.ticks)?;
+        let used = Used {
+            bank: &controls,
+            snr: &samples,
+            update_ns: (t_publish - t_update).as_nanos() as u64,
+            rejected: gate.rejected,
+        };
+        publish(tick, &filter, rep, tick == scenario.ticks, used)?;
         publish_time += t_publish.elapsed();
         timeout = super::WAKE_PERIOD;
     };

@@ -33,6 +33,10 @@ pub const WAKE_PERIOD: Duration = Duration::from_millis(100);
 /// it reads is dropped (and the run fails loudly).
 pub const RECORDER_BUFFER: usize = 256;
 
+/// The estimator's queue per agent's samples: one per tick is all a well-behaved
+/// agent sends; the rest is room for a burst of bad ones (dropped oldest first).
+pub const SAMPLE_BUFFER: usize = 16;
+
 /// Whether ticks run as fast as the processes allow or one per dt of wall time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Pace {
@@ -76,6 +80,12 @@ pub struct RoleArgs {
     /// Poll instead of blocking (burns a core; for latency experiments).
     #[arg(long)]
     pub spin: bool,
+    /// Under `--pace asap`, how long the estimator waits for a tick's samples after
+    /// its control (ms); an agent silent that long counts as missing and is not
+    /// waited for until it sends again. Under `--pace realtime` the deadline is the
+    /// tick's end.
+    #[arg(long, value_name = "MS", default_value_t = 1000.0)]
+    pub sample_timeout_ms: f64,
     /// Where to write this process's latency histograms at its end (the launcher's
     /// run directory `latency/`).
     #[arg(long, value_name = "DIR")]
@@ -99,6 +109,13 @@ impl RoleArgs {
             ))
             .into());
         }
+        if !(self.sample_timeout_ms.is_finite() && self.sample_timeout_ms > 0.0) {
+            return Err(InputError(format!(
+                "`--sample-timeout-ms` must be a finite number > 0, got {}",
+                self.sample_timeout_ms
+            ))
+            .into());
+        }
         let s = self.scenario.load()?;
         if s.n_agents() > wire::MAX_AGENTS {
             return Err(InputError(format!(
@@ -109,6 +126,11 @@ impl RoleArgs {
             .into());
         }
         Ok(s)
+    }
+
+    /// The asap sample deadline after a tick's control.
+    pub fn sample_timeout(&self) -> Duration {
+        Duration::from_secs_f64(self.sample_timeout_ms / 1e3)
     }
 
     /// The wall time of one tick under `--pace realtime`.
@@ -190,6 +212,7 @@ impl Ipc {
     fn pubsub<T: Debug + ZeroCopySend + 'static>(
         &mut self,
         name: &str,
+        max_publishers: usize,
         max_subscribers: usize,
         max_buffer: usize,
     ) -> Result<PubSubFactory<ipc::Service, T, ()>> {
@@ -197,7 +220,7 @@ impl Ipc {
             .node
             .service_builder(&Self::service_name(name)?)
             .publish_subscribe::<T>()
-            .max_publishers(1)
+            .max_publishers(max_publishers)
             .max_subscribers(max_subscribers)
             .max_nodes(self.max_nodes())
             .history_size(0)
@@ -276,7 +299,7 @@ impl Ipc {
     /// [`RECORDER_BUFFER`] ticks behind).
     fn control_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::Control, ()>> {
         let subs = self.n_agents + 2;
-        self.pubsub(&names::control(&self.run_id.clone()), subs, RECORDER_BUFFER)
+        self.pubsub(&names::control(&self.run_id.clone()), 1, subs, RECORDER_BUFFER)
     }
     pub fn control_publisher(&mut self) -> Result<(Pub<wire::Control>, Notifier<ipc::Service>)> {
         let p = self
@@ -307,13 +330,15 @@ impl Ipc {
         ))
     }
 
-    /// Agent i's samples: subscribed by the estimator and the recorder.
+    /// Agent i's samples: subscribed by the estimator only (what the recorder logs
+    /// comes from the estimate). Two publishers: the agent, and room for a restarted
+    /// agent whose dead predecessor iceoryx2 has not cleaned up yet (or a test's).
     fn sample_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::AgentSample, ()>> {
-        self.pubsub(&names::sample(&self.run_id.clone(), i), 2, RECORDER_BUFFER)
+        self.pubsub(&names::sample(&self.run_id.clone(), i), 2, 1, SAMPLE_BUFFER)
     }
-    /// Agent i's true pose: subscribed by the recorder only.
+    /// Agent i's true pose: subscribed by the recorder only; publishers as for samples.
     fn truth_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::Truth, ()>> {
-        self.pubsub(&names::truth(&self.run_id.clone(), i), 1, RECORDER_BUFFER)
+        self.pubsub(&names::truth(&self.run_id.clone(), i), 2, 1, RECORDER_BUFFER)
     }
     pub fn sample_publisher(&mut self, i: usize) -> Result<Pub<wire::AgentSample>> {
         self.sample_service(i)?
@@ -340,20 +365,20 @@ impl Ipc {
             .create()
             .ix("failed to create a truth subscriber")
     }
-    /// The event paired with every agent's sample and truth: agents notify, the
-    /// estimator and the recorder listen.
+    /// The event paired with every agent's sample and truth: agents notify (with
+    /// room for as many restarted or test notifiers), the estimator listens.
     pub fn agents_notifier(&mut self) -> Result<Notifier<ipc::Service>> {
-        let n = self.n_agents;
-        self.notifier(&names::agents_event(&self.run_id.clone()), n, 2)
+        let n = 2 * self.n_agents;
+        self.notifier(&names::agents_event(&self.run_id.clone()), n, 1)
     }
     pub fn agents_listener(&mut self) -> Result<Listener<ipc::Service>> {
-        let n = self.n_agents;
-        self.listener(&names::agents_event(&self.run_id.clone()), n, 2)
+        let n = 2 * self.n_agents;
+        self.listener(&names::agents_event(&self.run_id.clone()), n, 1)
     }
 
     /// Estimator → recorder.
     fn estimate_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::EstimateSummary, ()>> {
-        self.pubsub(&names::estimate(&self.run_id.clone()), 1, RECORDER_BUFFER)
+        self.pubsub(&names::estimate(&self.run_id.clone()), 1, 1, RECORDER_BUFFER)
     }
     pub fn estimate_publisher(&mut self) -> Result<(Pub<wire::EstimateSummary>, Notifier<ipc::Service>)> {
         let p = self

@@ -12,6 +12,11 @@
 //! errors. A malformed answer, or one for another tick, gets a one-line error on
 //! stderr and is not sent; the process keeps reading for a valid one. A closed stdin
 //! ends the process with an error.
+//!
+//! A shim started into a swarm that is already running (a restarted driver) joins at
+//! the first control it sees: it asks its driver for that tick only. The estimator
+//! counts the ticks it missed as missing samples and uses it again from its next
+//! sample on.
 
 use super::agent::AgentArgs;
 use super::{Ending, IxContext, Woke, drain, now_ns, report, wait};
@@ -170,6 +175,15 @@ pub fn run(args: &AgentArgs) -> Result<()> {
                     c.tick, scenario.ticks
                 );
                 continue;
+            }
+            if !prior_sent && !life.started() && c.tick > 1 {
+                // No start seen and a control past tick 1: this shim was (re)started
+                // into a running swarm. It joins at this tick; the ticks before are
+                // the estimator's missing samples, not this driver's to fly.
+                eprintln!("{name}: joining the running swarm at tick {}", c.tick);
+                tick = c.tick - 1;
+                held = c.bank_rad[i];
+                prior_sent = true;
             }
             if !prior_sent {
                 let a = driver.ask(0, None)?;

@@ -1,0 +1,335 @@
+//! Issue 7 at the runtime level: a lost agent, a restarted shim, hostile samples on
+//! the run's own services. (Crashed estimator or planner: `launch.rs`; numerical edge
+//! cases and parsers: the library unit tests.)
+
+use crate::launch::{alive, child_pids, iceoryx2_files, run_id_of, signal, spawn_launch, wait_for_rows};
+use crate::shim::{SMALL, agent2_recording};
+use crate::util::*;
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
+use swarmloc::roles::Ipc;
+use swarmloc_common::wire::{self, AgentSample};
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(&dir.join("summary.json"))).unwrap()
+}
+
+/// SIGKILL of one agent mid-run: the estimator stops waiting for it after one sample
+/// deadline, the swarm finishes every tick, the launcher names the agent and when,
+/// `summary.json` marks it, and the run directory replays.
+#[test]
+fn a_lost_agent_costs_one_deadline_and_the_swarm_finishes_without_it() {
+    let d = tempdir();
+    let ticks = 2000u32;
+    let t = ticks.to_string();
+    let mut child = spawn_launch(
+        &["--particles", "200", "--ticks", &t, "--sample-timeout-ms", "300"],
+        d.path(),
+    );
+    wait_for_rows(d.path(), 10, &mut child);
+    let run_id = run_id_of(d.path());
+    let victim = read(&d.path().join("logs/pids.txt"))
+        .lines()
+        .find_map(|l| l.strip_suffix(" agent-1").map(|p| p.parse::<u32>().unwrap()))
+        .unwrap();
+    signal(victim, "-KILL");
+    let out = child.wait_with_output().unwrap();
+    let (stdout, err) = (String::from_utf8_lossy(&out.stdout), stderr(&out));
+    assert!(out.status.success(), "{err}\n{stdout}");
+    assert!(err.contains("lost agent 1") && err.contains("SIGKILL"), "{err}");
+    assert!(stdout.contains("lost agent 1"), "{stdout}");
+
+    let sum = summary(d.path());
+    let lost = &sum["swarm"]["lost_agents"];
+    assert_eq!(lost.as_array().unwrap().len(), 1, "{lost}");
+    assert_eq!(lost[0]["agent"], 1);
+    let noticed = lost[0]["noticed_after_tick"].as_u64().unwrap() as u32;
+    let missing = &sum["swarm"]["missing_samples"];
+    for i in [0, 2, 3] {
+        assert_eq!(missing[i]["count"], 0, "agent {i}: {missing}");
+    }
+    // One run of missing ticks, from around the kill to the end.
+    let ranges = missing[1]["ranges"].as_array().unwrap();
+    assert_eq!(ranges.len(), 1, "{missing}");
+    let (first, last) = (
+        ranges[0][0].as_u64().unwrap() as u32,
+        ranges[0][1].as_u64().unwrap() as u32,
+    );
+    assert_eq!(last, ticks);
+    assert!(
+        first >= 10 && first <= noticed + 2,
+        "first missing {first}, noticed after {noticed}"
+    );
+    assert_eq!(missing[1]["count"].as_u64().unwrap() as u32, ticks - first + 1);
+    // The estimator logged the loss once, not once per tick.
+    let log = read(&d.path().join("logs/estimator.log"));
+    assert_eq!(log.matches("no sample from agent 1").count(), 1, "{log}");
+
+    // Every tick is in the trace; the lost agent's true position is unknown after it.
+    let trace = read(&d.path().join("trace.csv"));
+    assert_eq!(trace.lines().count() as u32, ticks + 2);
+    let header: Vec<&str> = trace.lines().next().unwrap().split(',').collect();
+    let x1 = header.iter().position(|h| *h == "true_x_1").unwrap();
+    let err_col = header.iter().position(|h| *h == "agent_err_m").unwrap();
+    let row = |t: u32| -> Vec<String> {
+        trace
+            .lines()
+            .nth(t as usize + 1)
+            .unwrap()
+            .split(',')
+            .map(str::to_string)
+            .collect()
+    };
+    assert_eq!(row(ticks)[x1], "NaN");
+    assert!(row(ticks)[err_col].parse::<f64>().unwrap().is_finite());
+    assert_ne!(row(first - 1)[x1], "NaN");
+    // The log holds what the filter used, so the whole run replays.
+    let rep = swarmloc_ok(&["replay", &s(d.path())]);
+    assert!(String::from_utf8_lossy(&rep.stdout).contains("match"));
+    for pid in child_pids(d.path()) {
+        assert!(!alive(pid), "process {pid} still alive");
+    }
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
+/// A stdio shim for agent 2 of run `run_id`, with its pipes.
+struct Shim {
+    child: Child,
+    to: ChildStdin,
+    from: BufReader<ChildStdout>,
+}
+
+impl Shim {
+    fn start(run_id: &str, extra: &[&str]) -> Self {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+            .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", run_id])
+            .args(extra)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let to = child.stdin.take().unwrap();
+        let from = BufReader::new(child.stdout.take().unwrap());
+        Self { child, to, from }
+    }
+
+    /// The next request: its tick and commanded bank angle (none at tick 0); `None`
+    /// once the shim closed its stdout.
+    fn request(&mut self) -> Option<(u32, Option<f64>)> {
+        let mut line = String::new();
+        if self.from.read_line(&mut line).unwrap() == 0 {
+            return None;
+        }
+        let v: serde_json::Value = serde_json::from_str(&line).unwrap();
+        Some((v["tick"].as_u64().unwrap() as u32, v["bank_rad"].as_f64()))
+    }
+
+    fn answer(&mut self, line: &str) {
+        writeln!(self.to, "{line}").unwrap();
+    }
+}
+
+/// Launches with agent 2 external; returns the launcher once it printed what to open.
+fn launch_external(dir: &Path, run_id: &str, extra: &[&str]) -> Child {
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args([
+            "launch",
+            "--out",
+            &s(dir),
+            "--external-agent",
+            "2",
+            "--run-id",
+            run_id,
+        ])
+        .args(extra)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut printed = BufReader::new(launcher.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("docs/wire.md") {
+        line.clear();
+        assert!(
+            printed.read_line(&mut line).unwrap() > 0,
+            "the launcher printed no instructions"
+        );
+    }
+    // Keep draining its stdout so it never blocks on a full pipe.
+    std::thread::spawn(move || std::io::copy(&mut printed, &mut std::io::sink()));
+    launcher
+}
+
+/// A test publisher on agent 2's own sample service sends every kind of bad sample
+/// while the (honest) stdio shim answers with the simulated agent's recording. Each is
+/// rejected and counted by reason, logged once per reason, and the trace equals the
+/// all-simulated run byte for byte: the filter never saw them.
+#[test]
+fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
+    let (sim, shimmed) = (tempdir(), tempdir());
+    let mut a = vec!["run", "--method", "proposed", "--out"];
+    let d = s(sim.path());
+    a.push(&d);
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    let (samples, poses) = agent2_recording(sim.path());
+
+    let run_id = format!("hostile-{}", std::process::id());
+    let launcher = launch_external(shimmed.path(), &run_id, &SMALL);
+    let mut shim = Shim::start(&run_id, &SMALL);
+    let mut ipc = Ipc::new(&run_id, 4, "hostile").unwrap();
+    let publisher = ipc.sample_publisher(2).unwrap();
+    let notifier = ipc.agents_notifier().unwrap();
+    let send = |s: AgentSample| {
+        publisher.send_copy(s).unwrap();
+        notifier.notify().unwrap();
+    };
+    while let Some((t, _)) = shim.request() {
+        let (x, y) = &poses[&t];
+        let answer = match samples.get(&t) {
+            None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
+            Some((u, z)) => {
+                format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}")
+            }
+        };
+        if t == 5 {
+            // Before the honest sample of tick 5, while tick 5 is open.
+            let ok = AgentSample::new(5, 2, 0.0, 1.0, 0);
+            for bad in [
+                AgentSample { version: 1, ..ok },
+                AgentSample { agent_idx: 3, ..ok },
+                AgentSample { agent_idx: 99, ..ok },
+                AgentSample { snr: f64::NAN, ..ok },
+                AgentSample {
+                    bank_rad: f64::INFINITY,
+                    ..ok
+                },
+                AgentSample { bank_rad: 1.0, ..ok },
+                AgentSample { tick: 3, ..ok },
+                AgentSample { tick: 6, ..ok },
+            ] {
+                send(bad);
+            }
+        }
+        if t == 6 {
+            // Tick 5 again, after the honest one was used.
+            let (u, z) = &samples[&5];
+            send(AgentSample::new(
+                5,
+                2,
+                u.parse().unwrap(),
+                z.parse::<f64>().unwrap() + 1.0,
+                0,
+            ));
+        }
+        shim.answer(&answer);
+    }
+    assert!(shim.child.wait().unwrap().success());
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    drop((publisher, notifier, ipc));
+
+    assert_eq!(
+        read(&shimmed.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    swarmloc_ok(&["replay", &s(shimmed.path())]);
+    let sum = summary(shimmed.path());
+    let rejected = &sum["swarm"]["rejected_samples"];
+    let want = serde_json::json!({
+        "version": 1, "agent_index": 2, "not_finite": 2, "bank_limit": 1,
+        "past_tick": 1, "future_tick": 1, "duplicate": 1
+    });
+    assert_eq!(*rejected, want);
+    // One log line per reason, not per sample.
+    let log = read(&shimmed.path().join("logs/estimator.log"));
+    let lines: Vec<&str> = log.lines().filter(|l| l.contains("rejected a sample")).collect();
+    assert_eq!(lines.len(), 7, "{log}");
+    for r in wire::Rejection::ALL {
+        assert!(
+            lines.iter().any(|l| l.contains(&format!("({})", r.name()))),
+            "{r:?}: {log}"
+        );
+    }
+    assert!(sum["swarm"]["missing_samples"][2]["count"] == 0);
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// An external agent whose driver dies and is started again rejoins at the current
+/// tick: the ticks it missed are missing samples, and it is used again after.
+#[test]
+fn a_restarted_shim_rejoins_and_its_missed_ticks_count_as_missing() {
+    let d = tempdir();
+    let run_id = format!("rejoin-{}", std::process::id());
+    let ticks = 1500u32;
+    let t = ticks.to_string();
+    let args = ["--particles", "200", "--ticks", &t, "--sample-timeout-ms", "200"];
+    let launcher = launch_external(d.path(), &run_id, &args);
+    // Answers with the commanded angle and a fixed SNR; no true pose.
+    let answer = |t: u32, u: Option<f64>| match u {
+        None => format!("{{\"tick\":{t}}}"),
+        Some(u) => format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":1.5}}"),
+    };
+    let mut first = Shim::start(&run_id, &args);
+    loop {
+        let (t, u) = first.request().expect("the first shim asks up to tick 8");
+        if t == 8 {
+            break;
+        }
+        first.answer(&answer(t, u));
+    }
+    // The driver dies with tick 8 unanswered.
+    first.child.kill().unwrap();
+    first.child.wait().unwrap();
+    let mut second = Shim::start(&run_id, &args);
+    let mut asked = Vec::new();
+    while let Some((t, u)) = second.request() {
+        asked.push(t);
+        second.answer(&answer(t, u));
+    }
+    let shim_log = {
+        let mut e = String::new();
+        std::io::Read::read_to_string(&mut second.child.stderr.take().unwrap(), &mut e).unwrap();
+        e
+    };
+    assert!(second.child.wait().unwrap().success(), "{shim_log}");
+    let out = launcher.wait_with_output().unwrap();
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("joined the running swarm"), "{err}");
+    assert!(
+        shim_log.contains("joining the running swarm at tick"),
+        "{shim_log}"
+    );
+    // The second shim was asked for the ticks from its joining on, once each, in order.
+    assert!(
+        asked[0] > 8 && asked.windows(2).all(|w| w[1] == w[0] + 1),
+        "{asked:?}"
+    );
+    assert_eq!(*asked.last().unwrap(), ticks);
+
+    let sum = summary(d.path());
+    let m = &sum["swarm"]["missing_samples"][2];
+    let ranges = m["ranges"].as_array().unwrap();
+    assert_eq!(ranges.len(), 1, "{m}");
+    let (from, to) = (ranges[0][0].as_u64().unwrap(), ranges[0][1].as_u64().unwrap());
+    assert_eq!(from, 8);
+    // Back from the tick after the one it joined at (or that one, if it was in time).
+    assert!(
+        to >= asked[0] as u64 - 1 && to <= asked[0] as u64,
+        "{m}, joined at {}",
+        asked[0]
+    );
+    assert_eq!(m["count"].as_u64().unwrap(), to - from + 1);
+    assert!(sum["swarm"]["lost_agents"].as_array().unwrap().is_empty());
+    let log = read(&d.path().join("logs/estimator.log"));
+    assert!(log.contains("agent 2 is back"), "{log}");
+    swarmloc_ok(&["replay", &s(d.path())]);
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
