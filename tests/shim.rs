@@ -121,9 +121,9 @@ fn an_external_agent_index_outside_the_swarm_is_an_input_error() {
 /// Agent 2's recorded samples (tick → (bank_rad, snr)) and true positions (tick → x, y)
 /// of an all-simulated run.
 /// Per tick, two numbers as recorded (text, so they pass through unchanged).
-type ByTick = BTreeMap<u32, (String, String)>;
+pub(crate) type ByTick = BTreeMap<u32, (String, String)>;
 
-fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
+pub(crate) fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
     let mut samples = BTreeMap::new();
     for l in read(&dir.join("inputs.csv"))
         .lines()

@@ -6,6 +6,7 @@ mod bad_input;
 mod bench;
 mod launch;
 mod montecarlo;
+mod pyshim;
 mod replay;
 mod run;
 mod score;

@@ -1,0 +1,255 @@
+//! Issue 5: the Python shim (`scripts/shim/agent_shim.py`) speaks for an agent through
+//! iceoryx2 directly and is indistinguishable on the wire from a simulated agent.
+//!
+//! The interpreter is the venv `target/pyshim-venv` with `iceoryx2==0.10.0`; `.ci/run`
+//! creates it, and if it is missing the first test here does (network needed for pip).
+//! A failure to create it fails the test: it is never skipped.
+
+use crate::shim::agent2_recording;
+use crate::util::*;
+use std::fmt::Write as _;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::OnceLock;
+
+const SMALL: [&str; 6] = ["--particles", "300", "--ticks", "20", "--seed", "8"];
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn script() -> PathBuf {
+    root().join("scripts/shim/agent_shim.py")
+}
+
+fn run_logged(cmd: &mut Command, what: &str) -> Result<Output, String> {
+    let out = cmd
+        .output()
+        .map_err(|e| format!("{what}: cannot start {:?}: {e}", cmd.get_program()))?;
+    if out.status.success() {
+        Ok(out)
+    } else {
+        Err(format!(
+            "{what} failed ({}):\n{}\n{}",
+            out.status,
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        ))
+    }
+}
+
+/// Whether `python` imports iceoryx2 0.10.0.
+fn has_iceoryx2(python: &Path) -> bool {
+    Command::new(python)
+        .args([
+            "-c",
+            "import iceoryx2, importlib.metadata as m; assert m.version('iceoryx2') == '0.10.0'",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+/// Creates the venv (or completes a broken one); a file lock keeps concurrent test
+/// runs from building it twice.
+fn make_venv() -> Result<PathBuf, String> {
+    let venv = root().join("target/pyshim-venv");
+    let python = venv.join("bin/python");
+    std::fs::create_dir_all(root().join("target")).map_err(|e| e.to_string())?;
+    let lock = std::fs::File::create(root().join("target/pyshim-venv.lock")).map_err(|e| e.to_string())?;
+    lock.lock()
+        .map_err(|e| format!("cannot lock target/pyshim-venv.lock: {e}"))?;
+    if has_iceoryx2(&python) {
+        return Ok(python);
+    }
+    if !python.exists() {
+        run_logged(
+            Command::new("python3").args(["-m", "venv", &s(&venv)]),
+            "python3 -m venv target/pyshim-venv",
+        )?;
+    }
+    run_logged(
+        Command::new(&python).args(["-m", "pip", "install", "-q", "iceoryx2==0.10.0"]),
+        "pip install iceoryx2==0.10.0 into target/pyshim-venv",
+    )?;
+    if !has_iceoryx2(&python) {
+        return Err(format!(
+            "{} does not import iceoryx2 0.10.0 after pip install",
+            s(&python)
+        ));
+    }
+    Ok(python)
+}
+
+/// The venv's interpreter; panics (fails the test) if it cannot be made.
+fn python() -> PathBuf {
+    static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
+    match PYTHON.get_or_init(make_venv) {
+        Ok(p) => p.clone(),
+        Err(e) => panic!("the Python shim's venv is not available: {e}"),
+    }
+}
+
+fn files_of_run(run_id: &str) -> Vec<PathBuf> {
+    let prefix = format!("swl_{run_id}_");
+    let mut out = Vec::new();
+    fn walk(dir: &Path, prefix: &str, depth: u32, out: &mut Vec<PathBuf>) {
+        let Ok(rd) = std::fs::read_dir(dir) else { return };
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(e.path());
+            } else if depth < 4 && e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&e.path(), prefix, depth + 1, out);
+            }
+        }
+    }
+    for d in ["/dev/shm", "/tmp/iceoryx2"] {
+        walk(Path::new(d), &prefix, 0, &mut out);
+    }
+    out
+}
+
+#[test]
+fn the_python_shim_replaying_the_recording_reproduces_the_trace_byte_for_byte() {
+    let python = python();
+    let (sim, shimmed) = (tempdir(), tempdir());
+    let d = s(sim.path());
+    let mut a = vec!["run", "--method", "proposed", "--out", &d];
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    let (samples, poses) = agent2_recording(sim.path());
+    // The recorded text goes into the replay file unchanged: Python's float() of Rust's
+    // shortest round-trip text is the recorded double, bit for bit. ψ is not recorded:
+    // 0 (the recorder uses x and y only).
+    let mut csv = String::from("tick,bank_rad,snr,true_x,true_y,true_psi\n");
+    for (t, (x, y)) in &poses {
+        match samples.get(t) {
+            None => writeln!(csv, "{t},,,{x},{y},0"),
+            Some((u, z)) => writeln!(csv, "{t},{u},{z},{x},{y},0"),
+        }
+        .unwrap();
+    }
+    let replay = sim.path().join("agent2.csv");
+    std::fs::write(&replay, csv).unwrap();
+
+    let run_id = format!("pyshim-{}", std::process::id());
+    let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args([
+            "launch",
+            "--out",
+            &s(shimmed.path()),
+            "--external-agent",
+            "2",
+            "--run-id",
+            &run_id,
+        ])
+        .args(SMALL)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Start the shim once the launcher has said what to open.
+    let mut printed = BufReader::new(launcher.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("docs/wire.md") {
+        line.clear();
+        assert!(
+            printed.read_line(&mut line).unwrap() > 0,
+            "the launcher printed no instructions"
+        );
+    }
+    let shim = Command::new(&python)
+        .arg(script())
+        .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "20"])
+        .args(["--replay", &s(&replay)])
+        .output()
+        .unwrap();
+    let shim_err = stderr(&shim);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(
+        shim.status.success(),
+        "the shim failed: {shim_err}\nthe launcher: {}",
+        stderr(&out)
+    );
+    assert!(shim_err.contains("agent-2: stopped after tick 20"), "{shim_err}");
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        read(&shimmed.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    // The samples on the wire were the recorded doubles.
+    assert_eq!(
+        read(&shimmed.path().join("inputs.csv")),
+        read(&sim.path().join("inputs.csv"))
+    );
+    swarmloc_ok(&["replay", &s(shimmed.path())]);
+    // The shim deleted its node: nothing of the run is left once the launcher is done.
+    let left = files_of_run(&run_id);
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn a_malformed_replay_line_ends_the_python_shim_before_it_joins_naming_the_line() {
+    let python = python();
+    let dir = tempdir();
+    let replay = dir.path().join("bad.csv");
+    std::fs::write(&replay, "tick,bank_rad,snr\n1,0.1,2.5\n2,0.1,fast\n3,0.1,2.5\n").unwrap();
+    let run_id = format!("pyshim-bad-{}", std::process::id());
+    let out = Command::new(&python)
+        .arg(script())
+        .args(["--run-id", &run_id, "--id", "2", "--agents", "4"])
+        .args(["--replay", &s(&replay)])
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(
+        err,
+        format!(
+            "agent-2: {}:3: `snr` 'fast' is not a number: '2,0.1,fast'\n",
+            s(&replay)
+        )
+    );
+    // It never touched iceoryx2.
+    assert!(files_of_run(&run_id).is_empty());
+}
+
+#[test]
+fn the_python_shim_without_a_swarm_fails_in_one_line_and_creates_no_service() {
+    let python = python();
+    let dir = tempdir();
+    let replay = dir.path().join("ok.csv");
+    std::fs::write(&replay, "1,0.1,2.5\n").unwrap();
+    let run_id = format!("pyshim-none-{}", std::process::id());
+    let out = Command::new(&python)
+        .arg(script())
+        .args(["--run-id", &run_id, "--id", "0", "--agents", "4"])
+        .args(["--replay", &s(&replay)])
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    // Opened, not created: the lifecycle service is the launcher's.
+    let left = files_of_run(&run_id);
+    for f in &left {
+        let _ = std::fs::remove_file(f);
+    }
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.starts_with(&format!(
+            "agent-0: failed to open the event service swarmloc/{run_id}/lifecycle:"
+        )) && err.lines().count() == 1,
+        "{err}"
+    );
+    // Only iceoryx2's per-prefix management file (the library never removes it; the
+    // launcher does for a real run) may remain; no service, no node.
+    assert!(
+        left.iter().all(|f| f.to_string_lossy().ends_with(".global_mgmt")),
+        "{left:?}"
+    );
+}
