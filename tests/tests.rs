@@ -7,6 +7,7 @@ mod bench;
 mod faults;
 mod launch;
 mod montecarlo;
+mod pyshim;
 mod replay;
 mod run;
 mod score;
