@@ -32,7 +32,7 @@ from typing import Dict, Optional, Protocol, Tuple
 
 # --- the wire (common/src/wire.rs) -------------------------------------------------
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
 MAX_AGENTS = 64
 
 
@@ -47,9 +47,10 @@ class LIFECYCLE:  # noqa: N801 (mirrors wire::lifecycle)
     STOP = 2
 
 
-# The Rust roles open every pub-sub service with this subscriber buffer limit
-# (src/roles/mod.rs RECORDER_BUFFER) and 2 borrowed samples.
+# The Rust roles open the pub-sub services with these subscriber buffer limits
+# (src/roles/mod.rs RECORDER_BUFFER, SAMPLE_BUFFER) and 2 borrowed samples.
 RECORDER_BUFFER = 256
+SAMPLE_BUFFER = 16
 # The agent's own control subscriber buffer (`ipc.control_subscriber(4)` in agent.rs).
 CONTROL_BUFFER = 4
 # How often the loop wakes at the latest (src/roles/mod.rs WAKE_PERIOD).
@@ -316,11 +317,11 @@ class Shim:
         # `open` fails (naming the service) if the swarm was created for other sizes.
         lifecycle = self._event(names.lifecycle(run), 1, n + 2)
         ready = self._event(names.ready(run), n + 2, 1)
-        control = self._pubsub(names.control(run), Control, n + 2)
+        control = self._pubsub(names.control(run), Control, 1, n + 2, RECORDER_BUFFER)
         control_event = self._event(names.control_event(run), 1, n + 2)
-        sample = self._pubsub(names.sample(run, self.i), AgentSample, 2)
-        truth = self._pubsub(names.truth(run, self.i), Truth, 1)
-        agents_event = self._event(names.agents_event(run), n, 2)
+        sample = self._pubsub(names.sample(run, self.i), AgentSample, 2, 1, SAMPLE_BUFFER)
+        truth = self._pubsub(names.truth(run, self.i), Truth, 2, 1, RECORDER_BUFFER)
+        agents_event = self._event(names.agents_event(run), 2 * n, 1)
 
         self.life_listener = self._keep(lifecycle.listener_builder().create())
         self.ready_notifier = self._keep(ready.notifier_builder().create())
@@ -353,17 +354,17 @@ class Shim:
         except Exception as e:  # iceoryx2's EventOpenError and kin
             raise DriverError(f"failed to open the event service {name}: {type(e).__name__}: {e}") from None
 
-    def _pubsub(self, name: str, payload, max_subscribers: int):
+    def _pubsub(self, name: str, payload, max_publishers: int, max_subscribers: int, max_buffer: int):
         iox2 = self.iox2
         try:
             return self._keep(
                 self.node.service_builder(iox2.ServiceName.new(name))
                 .publish_subscribe(payload)
-                .max_publishers(1)
+                .max_publishers(max_publishers)
                 .max_subscribers(max_subscribers)
                 .max_nodes(self._max_nodes())
                 .history_size(0)
-                .subscriber_max_buffer_size(RECORDER_BUFFER)
+                .subscriber_max_buffer_size(max_buffer)
                 .subscriber_max_borrowed_samples(2)
                 .open()
             )
@@ -444,6 +445,12 @@ class Shim:
                 if self.ticks is not None and c.tick > self.ticks:
                     print(f"{self.name}: rejected a control for tick {c.tick} (the last is {self.ticks})", file=sys.stderr)
                     continue
+                if not prior_sent and not started and c.tick > 1:
+                    # No START seen and a control past tick 1: this shim was (re)started
+                    # into a running swarm. It joins at this tick; the ticks before are
+                    # the estimator's missing samples (src/roles/shim.rs does the same).
+                    print(f"{self.name}: joining the running swarm at tick {c.tick}", file=sys.stderr)
+                    tick, held, prior_sent = c.tick - 1, c.bank_rad[self.i], True
                 if not prior_sent:
                     # START can reach this agent after the first control, which implies it.
                     self._publish_truth(0, self._start_pose())
