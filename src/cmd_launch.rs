@@ -377,6 +377,8 @@ fn run_swarm(
     let lifecycle = ipc.lifecycle_notifier()?;
     let ready = ipc.ready_listener()?;
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
+    // Every service an agent opens exists before anyone is told to open it.
+    let _held = ipc.hold_agent_services()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
     let (control_sub, control_listener) = ipc.control_subscriber(roles::RECORDER_BUFFER)?;
     let waitset = WaitSetBuilder::new()

@@ -320,9 +320,10 @@ fn a_restarted_shim_rejoins_and_its_missed_ticks_count_as_missing() {
     assert_eq!(ranges.len(), 1, "{m}");
     let (from, to) = (ranges[0][0].as_u64().unwrap(), ranges[0][1].as_u64().unwrap());
     assert_eq!(from, 8);
-    // Back from the tick after the one it joined at (or that one, if it was in time).
+    // Back from the tick it joined at or later (while nobody waited for it the swarm ran
+    // ahead, so its first answers may be late), and well before the end.
     assert!(
-        to >= asked[0] as u64 - 1 && to <= asked[0] as u64,
+        to + 1 >= asked[0] as u64 && to < ticks as u64 / 2,
         "{m}, joined at {}",
         asked[0]
     );

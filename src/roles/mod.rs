@@ -376,6 +376,22 @@ impl Ipc {
         self.listener(&names::agents_event(&self.run_id.clone()), n, 1)
     }
 
+    /// Opens (creating them if need be) every agent's sample service and the agents
+    /// event, and keeps them open while the result lives. The launcher does this
+    /// before it prints what an external agent must open, so an opener that only
+    /// opens (the Python shim) finds them even before the estimator has started.
+    pub fn hold_agent_services(&mut self) -> Result<HeldServices> {
+        let samples = (0..self.n_agents)
+            .map(|i| self.sample_service(i))
+            .collect::<Result<_>>()?;
+        let n = 2 * self.n_agents;
+        let agents_event = self.event(&names::agents_event(&self.run_id.clone()), n, 1)?;
+        Ok(HeldServices {
+            _samples: samples,
+            _agents_event: agents_event,
+        })
+    }
+
     /// Estimator → recorder.
     fn estimate_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::EstimateSummary, ()>> {
         self.pubsub(&names::estimate(&self.run_id.clone()), 1, 1, RECORDER_BUFFER)
@@ -456,6 +472,12 @@ impl Ipc {
             self.listener(&names::belief_event(&self.run_id.clone()), 1, 1)?,
         ))
     }
+}
+
+/// Services kept open by [`Ipc::hold_agent_services`].
+pub struct HeldServices {
+    _samples: Vec<PubSubFactory<ipc::Service, wire::AgentSample, ()>>,
+    _agents_event: EventFactory<ipc::Service>,
 }
 
 /// What a wait ended with.
