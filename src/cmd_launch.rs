@@ -380,11 +380,12 @@ fn run_swarm(
     // Every service an agent opens exists before anyone is told to open it.
     let _held = ipc.hold_agent_services()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
-    let (control_sub, control_listener) = ipc.control_subscriber(roles::RECORDER_BUFFER)?;
+    // Read when an estimate wakes the launcher (a tick's control precedes its estimate).
+    let control_sub = ipc.control_subscriber(roles::RECORDER_BUFFER)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .ix("failed to create a waitset")?;
-    let _g = [&ready, &estimate_listener, &control_listener]
+    let _g = [&ready, &estimate_listener]
         .into_iter()
         .map(|l| waitset.attach_notification(l).ix("failed to attach"))
         .collect::<Result<Vec<_>>>()?;
@@ -394,7 +395,6 @@ fn run_swarm(
         return Ok((Outcome::Interrupted, Recorded::empty(n_v), Vec::new(), 0.0));
     }
     let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
-    let mut estimate_stamps = std::collections::BTreeMap::new();
     recorder.log_inputs(out)?;
 
     for &i in external {
@@ -435,10 +435,8 @@ fn run_swarm(
                 // Estimates first, then truth: a row's true poses were sent before the
                 // samples its estimate used, so one pass sees all of it.
                 drain(&estimate_listener)?;
-                drain(&control_listener)?;
                 while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
                     recorder.estimate(s.payload());
-                    estimate_stamps.insert(s.payload().tick, s.payload().stamp_ns);
                 }
                 // A tick's control was sent before its samples and its estimate.
                 while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
@@ -480,7 +478,7 @@ fn run_swarm(
     // Every process wrote its histograms on its way out: merge them.
     if matches!(outcome, Outcome::Complete)
         && statuses.iter().all(|(_, s)| s.is_some_and(|s| s.success()))
-        && let Err(e) = crate::latency::write_json(out, scenario, &estimate_stamps)
+        && let Err(e) = crate::latency::write_json(out, scenario, &recorder.timing)
     {
         outcome = Outcome::Failed(e);
     }

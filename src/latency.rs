@@ -2,11 +2,12 @@
 //!
 //! Every process role keeps a [`Probe`]: the hop latency of each message it receives
 //! (CLOCK_MONOTONIC now minus the message's `stamp_ns`) and its own compute time per
-//! tick, in HDR histograms of nanoseconds. At its end it writes them into the run's
-//! `latency/` directory: `<role>.<stage>.hdr` (hdrhistogram's V2 format) and, for the
-//! compute stages, `<role>.<stage>.csv` (`tick,ns` per tick, so the launcher can pair
-//! the stages of one tick). The launcher then [`merge`]s them, with the tick period it
-//! takes from the estimate summaries' stamps, into `latency.json`.
+//! tick, in HDR histograms of nanoseconds (constant memory, however long the run). At
+//! its end it writes them into the run's `latency/` directory as `<role>.<stage>.hdr`
+//! (hdrhistogram's V2 format). The launcher splits each tick's period as the ticks
+//! go, from what the wire carries ([`TickTiming`]: the estimates' stamps and update
+//! times, the controls' planning times), and [`merge`]s everything into
+//! `latency.json`.
 //!
 //! A stamp from the future (a clock the sender does not share) is counted, never
 //! recorded and never a panic.
@@ -32,7 +33,7 @@ pub fn mono_ns() -> u64 {
 
 /// A histogram of nanoseconds from 1 ns to 60 s with 3 significant digits (a longer
 /// value is recorded as 60 s).
-fn new_hist() -> Histogram<u64> {
+pub fn new_hist() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("valid bounds")
 }
 
@@ -41,7 +42,6 @@ pub struct Probe {
     dir: Option<PathBuf>,
     role: String,
     hists: BTreeMap<&'static str, Histogram<u64>>,
-    per_tick: BTreeMap<&'static str, Vec<(u32, u64)>>,
     future_stamps: u64,
 }
 
@@ -52,7 +52,6 @@ impl Probe {
             dir: dir.map(Path::to_path_buf),
             role: role.to_string(),
             hists: BTreeMap::new(),
-            per_tick: BTreeMap::new(),
             future_stamps: 0,
         }
     }
@@ -72,14 +71,12 @@ impl Probe {
         }
     }
 
-    /// The compute stage `stage` of tick `tick` took `d`.
-    pub fn compute(&mut self, stage: &'static str, tick: u32, d: Duration) {
-        let ns = u64::try_from(d.as_nanos()).unwrap_or(u64::MAX);
-        self.record(stage, ns);
-        self.per_tick.entry(stage).or_default().push((tick, ns));
+    /// The compute stage `stage` of one tick took `d`.
+    pub fn compute(&mut self, stage: &'static str, d: Duration) {
+        self.record(stage, u64::try_from(d.as_nanos()).unwrap_or(u64::MAX));
     }
 
-    /// Writes the histograms and per-tick times into the directory, if any.
+    /// Writes the histograms into the directory, if any.
     pub fn write(&self) -> Result<()> {
         let Some(dir) = &self.dir else { return Ok(()) };
         std::fs::create_dir_all(dir).with_context(|| format!("failed to create {}", dir.display()))?;
@@ -90,13 +87,6 @@ impl Probe {
                 .map_err(|e| anyhow!("failed to serialize the {stage} histogram: {e:?}"))?;
             let path = dir.join(format!("{}.{stage}.hdr", self.role));
             std::fs::write(&path, buf).with_context(|| format!("failed to write {}", path.display()))?;
-        }
-        for (stage, v) in &self.per_tick {
-            let mut text = String::from("tick,ns\n");
-            for (t, ns) in v {
-                text.push_str(&format!("{t},{ns}\n"));
-            }
-            output::write_file(dir, &format!("{}.{stage}.csv", self.role), &text)?;
         }
         if self.future_stamps > 0 {
             eprintln!(
@@ -115,7 +105,59 @@ impl Probe {
 
 /// The hops, who receives them, and the compute stages.
 pub const HOPS: [&str; 3] = ["sample", "belief", "control"];
-pub const STAGES: [&str; 2] = ["filter_update", "planning_step"];
+/// The compute stages: the two the method needs, and the runtime's own work inside
+/// the overhead (the estimator's summary statistics and its belief copy-and-send, the
+/// planner's finiteness scan of the belief).
+pub const STAGES: [&str; 5] = [
+    "filter_update",
+    "planning_step",
+    "estimates",
+    "belief_publish",
+    "belief_check",
+];
+
+/// The launcher's split of each tick's period, as the estimates arrive: period(t) =
+/// stamp(estimate t) − stamp(estimate t − 1), and overhead(t) = period(t) − the filter
+/// update of t (`update_ns` of estimate t) − the planning step that chose the controls
+/// of t (`plan_us` of control t).
+pub struct TickTiming {
+    pub period: Histogram<u64>,
+    pub overhead: Histogram<u64>,
+    /// Ticks without a control to pair with (a planner that skipped under realtime).
+    pub unpaired: u64,
+    last: Option<(u32, u64)>,
+}
+
+impl Default for TickTiming {
+    fn default() -> Self {
+        Self {
+            period: new_hist(),
+            overhead: new_hist(),
+            unpaired: 0,
+            last: None,
+        }
+    }
+}
+
+impl TickTiming {
+    /// Estimate `tick`, stamped `stamp_ns`, took `update_ns` of filter update; the
+    /// control of that tick reported `plan_us` of planning (none: no control came).
+    pub fn add(&mut self, tick: u32, stamp_ns: u64, update_ns: u64, plan_us: Option<u32>) {
+        if let Some((t0, s0)) = self.last
+            && t0 + 1 == tick
+        {
+            let p = stamp_ns.saturating_sub(s0);
+            self.period.saturating_record(p);
+            match plan_us {
+                Some(us) => self
+                    .overhead
+                    .saturating_record(p.saturating_sub(update_ns + u64::from(us) * 1000)),
+                None => self.unpaired += 1,
+            }
+        }
+        self.last = Some((tick, stamp_ns));
+    }
+}
 
 /// One histogram in microseconds.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -194,29 +236,15 @@ fn read_hist(path: &Path) -> Result<Histogram<u64>> {
         .map_err(|e| anyhow!("{} is not a V2 histogram: {e:?}", path.display()))
 }
 
-fn read_per_tick(path: &Path) -> Result<BTreeMap<u32, u64>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("failed to read {}", path.display()))?;
-    let mut m = BTreeMap::new();
-    for line in text.lines().skip(1) {
-        let parse = || -> Option<(u32, u64)> {
-            let (t, ns) = line.split_once(',')?;
-            Some((t.parse().ok()?, ns.parse().ok()?))
-        };
-        let (t, ns) = parse().ok_or_else(|| anyhow!("bad line {line:?} in {}", path.display()))?;
-        m.insert(t, ns);
-    }
-    Ok(m)
-}
-
 /// Merges every `<role>.<stage>.hdr` of `dir` by stage (the agents' control hops into
-/// one histogram) and pairs the stages per tick with `estimate_stamps` (tick → stamp
-/// of the estimate summary). A stage nobody recorded is an empty entry.
+/// one histogram), with the launcher's `timing`. A stage nobody recorded is an empty
+/// entry.
 pub fn merge(
     dir: &Path,
     n_agents: usize,
     n_particles: usize,
     ticks: u32,
-    estimate_stamps: &BTreeMap<u32, u64>,
+    timing: &TickTiming,
 ) -> Result<LatencyReport> {
     let mut merged: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
     let mut future_stamps = 0;
@@ -257,26 +285,13 @@ pub fn merge(
 
     // Tick t runs from the estimate of t − 1 to the estimate of t: the planning step on
     // belief t − 1, the agents' step and the filter update of t fall in it.
-    let update = read_per_tick(&dir.join("estimator.filter_update.csv")).unwrap_or_default();
-    let plan = read_per_tick(&dir.join("planner.planning_step.csv")).unwrap_or_default();
-    let (mut period, mut overhead) = (new_hist(), new_hist());
-    let mut unpaired = 0;
-    for t in 1..=ticks {
-        let (Some(&a), Some(&b)) = (estimate_stamps.get(&(t - 1)), estimate_stamps.get(&t)) else {
-            continue;
-        };
-        let p = b.saturating_sub(a);
-        period.saturating_record(p);
-        match (update.get(&t), plan.get(&(t - 1))) {
-            (Some(&u), Some(&s)) => overhead.saturating_record(p.saturating_sub(u + s)),
-            _ => unpaired += 1,
-        }
-    }
+    let unpaired = timing.unpaired;
     let mut tick = BTreeMap::new();
-    tick.insert("period".to_string(), Stats::of(&period));
-    tick.insert("runtime_overhead".to_string(), Stats::of(&overhead));
-    let mut overhead_method =
-        "paired per tick: period(t) − filter_update(t) − planning_step(belief t − 1)".to_string();
+    tick.insert("period".to_string(), Stats::of(&timing.period));
+    tick.insert("runtime_overhead".to_string(), Stats::of(&timing.overhead));
+    let mut overhead_method = "paired per tick: period(t) − filter_update(t) − planning_step(belief t − 1); \
+         estimates, belief_publish and belief_check are parts of it"
+        .to_string();
     if unpaired > 0 {
         overhead_method.push_str(&format!(
             " ({unpaired} ticks could not be paired and are left out)"
@@ -300,14 +315,14 @@ pub fn merge(
 pub fn write_json(
     out: &Path,
     scenario: &swarmloc_common::Scenario,
-    estimate_stamps: &BTreeMap<u32, u64>,
+    timing: &TickTiming,
 ) -> Result<LatencyReport> {
     let r = merge(
         &out.join("latency"),
         scenario.n_agents(),
         scenario.filter.particles,
         scenario.ticks,
-        estimate_stamps,
+        timing,
     )?;
     output::write_file(out, "latency.json", &serde_json::to_string_pretty(&r)?)?;
     Ok(r)
@@ -329,6 +344,9 @@ pub fn table(r: &LatencyReport) -> String {
         ("hop control (planner→agent)", &r.hops, "control"),
         ("filter update", &r.compute, "filter_update"),
         ("planning step", &r.compute, "planning_step"),
+        ("  est. summary statistics", &r.compute, "estimates"),
+        ("  est. belief copy + send", &r.compute, "belief_publish"),
+        ("  planner belief scan", &r.compute, "belief_check"),
         ("tick period", &r.tick, "period"),
         ("runtime overhead", &r.tick, "runtime_overhead"),
     ];
@@ -368,21 +386,26 @@ mod tests {
             p.write().unwrap();
         }
         let mut e = Probe::new(Some(d.path()), "estimator");
-        let mut pl = Probe::new(Some(d.path()), "planner");
-        for t in 1..=3 {
-            e.compute("filter_update", t, Duration::from_micros(100));
-            pl.compute("planning_step", t - 1, Duration::from_micros(200));
+        for _ in 1..=3 {
+            e.compute("filter_update", Duration::from_micros(100));
         }
         e.write().unwrap();
-        pl.write().unwrap();
-        let stamps: BTreeMap<u32, u64> = (0..=3).map(|t| (t, 1_000_000 + u64::from(t) * 500_000)).collect();
-        let r = merge(d.path(), 2, 10, 3, &stamps).unwrap();
+        // Ticks 500 µs apart, 100 µs of update and 200 µs of planning each: 200 µs of
+        // overhead; tick 3 had no control.
+        let mut timing = TickTiming::default();
+        for t in 0..=3u32 {
+            let plan = (t < 3).then_some(200);
+            timing.add(t, 1_000_000 + u64::from(t) * 500_000, 100_000, plan);
+        }
+        let r = merge(d.path(), 2, 10, 3, &timing).unwrap();
         assert_eq!(r.hops["control"].count, 6);
         assert_eq!(r.hops["sample"].count, 0);
+        assert_eq!(r.compute["filter_update"].count, 3);
         assert_eq!(r.tick["period"].count, 3);
         let o = &r.tick["runtime_overhead"];
-        assert_eq!(o.count, 3);
+        assert_eq!(o.count, 2);
         assert!((o.p50_us - 200.0).abs() < 1.0, "{o:?}");
+        assert!(r.overhead_method.contains("1 ticks could not be paired"));
     }
 
     #[test]

@@ -32,8 +32,8 @@ pub struct Pending {
     truth: BTreeMap<usize, [f64; 3]>,
     estimate: Option<EstimateSummary>,
     /// The planner's controls for this tick (none under `--pace realtime` when the
-    /// planner skipped the tick).
-    commanded: Option<Vec<f64>>,
+    /// planner skipped the tick), and how long it planned them (µs).
+    commanded: Option<(Vec<f64>, u32)>,
 }
 
 /// Per agent, the ticks at which the filter had no sample of it, as ranges.
@@ -76,6 +76,8 @@ pub struct Recorder {
     pub missing: Vec<Missing>,
     /// The estimator's rejection counts as of the last row.
     pub rejected: [u32; swarmloc_common::wire::REJECTION_KINDS],
+    /// Each written tick's period and runtime overhead.
+    pub timing: crate::latency::TickTiming,
     trace: std::io::BufWriter<std::fs::File>,
     inputs: Option<LogWriter>,
     /// When the rows of tick 0 and of the last tick were written.
@@ -100,6 +102,7 @@ impl Recorder {
             summary: Default::default(),
             missing: vec![Missing::default(); scenario.n_agents()],
             rejected: Default::default(),
+            timing: Default::default(),
             trace,
             inputs: None,
             first_row: None,
@@ -155,7 +158,8 @@ impl Recorder {
             Err(e) => eprintln!("recorder: rejected a control: {e}"),
             Ok(()) => {
                 if self.wanted(c.tick, "a control") {
-                    self.pending.entry(c.tick).or_default().commanded = Some(c.controls().to_vec());
+                    self.pending.entry(c.tick).or_default().commanded =
+                        Some((c.controls().to_vec(), c.plan_us));
                 }
             }
         }
@@ -249,7 +253,10 @@ impl Recorder {
                         tick: t,
                         // A skipped tick (realtime pace) had no command: the agents held
                         // the previous one, which is what the filter used.
-                        controls: p.commanded.clone().unwrap_or_else(|| controls.clone()),
+                        controls: p
+                            .commanded
+                            .as_ref()
+                            .map_or_else(|| controls.clone(), |c| c.0.clone()),
                         samples: (0..n_v)
                             .map(|i| inputlog::Sample {
                                 agent: i as u32,
@@ -261,6 +268,8 @@ impl Recorder {
                 }
             }
             self.rejected = e.rejected;
+            self.timing
+                .add(t, e.stamp_ns, e.update_ns, p.commanded.as_ref().map(|c| c.1));
             self.summary.add(&rec);
             let now = Instant::now();
             self.first_row.get_or_insert(now);

@@ -98,9 +98,7 @@ pub fn tick_record(
 /// position. The estimator process ships exactly these values.
 pub fn belief_estimates(b: &BeliefView<'_>) -> (Vector2<f64>, Vec<Vector2<f64>>) {
     let target_est = b.target_mean();
-    let agent_est = (0..b.layout.n_agents)
-        .map(|i| b.agent_moments(i).0.xy())
-        .collect();
+    let agent_est = (0..b.layout.n_agents).map(|i| b.agent_mean(i).xy()).collect();
     (target_est, agent_est)
 }
 

@@ -162,10 +162,17 @@ impl<'a> BeliefView<'a> {
         })
     }
 
+    /// Agent i's mixture mean x̂ = Σ w μ alone (the same value as in
+    /// [`Self::agent_moments`], without the covariance's cost).
+    pub fn agent_mean(&self, i: usize) -> Pose {
+        let w = self.weights();
+        (0..w.len()).fold(Pose::zeros(), |acc, k| acc + self.mu(i, k) * w[k])
+    }
+
     /// Agent i's mixture mean x̂ = Σ w μ and covariance Σ w (Σ + (μ − x̂)(μ − x̂)ᵀ).
     pub fn agent_moments(&self, i: usize) -> (Pose, Matrix3<f64>) {
         let w = self.weights();
-        let mean = (0..w.len()).fold(Pose::zeros(), |acc, k| acc + self.mu(i, k) * w[k]);
+        let mean = self.agent_mean(i);
         let cov = (0..w.len()).fold(Matrix3::zeros(), |acc, k| {
             let d = self.mu(i, k) - mean;
             acc + (self.sigma(i, k) + d * d.transpose()) * w[k]

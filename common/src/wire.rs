@@ -151,7 +151,9 @@ pub struct Control {
     pub version: u32,
     pub tick: u32,
     pub n_agents: u32,
-    pub reserved: u32,
+    /// How long the planning step that chose these controls took (µs, saturating):
+    /// with the estimate's `update_ns` the recorder splits each tick's period.
+    pub plan_us: u32,
     pub stamp_ns: u64,
     /// Entries `0..n_agents` are used (rad); the rest are 0.
     pub bank_rad: [f64; MAX_AGENTS],
@@ -169,7 +171,7 @@ impl Control {
             version: PROTOCOL_VERSION,
             tick,
             n_agents: controls.len() as u32,
-            reserved: 0,
+            plan_us: 0,
             stamp_ns,
             bank_rad,
         })

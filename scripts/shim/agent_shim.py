@@ -120,7 +120,7 @@ class Control(ctypes.Structure):
         ("version", ctypes.c_uint32),
         ("tick", ctypes.c_uint32),
         ("n_agents", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("plan_us", ctypes.c_uint32),  # the planning step's time (µs), latency only
         ("stamp_ns", ctypes.c_uint64),
         ("bank_rad", ctypes.c_double * MAX_AGENTS),
     ]

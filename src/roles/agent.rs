@@ -50,7 +50,8 @@ impl AgentPorts {
         let name = format!("agent-{i}");
         let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
         let life = Lifecycle::new(&mut ipc)?;
-        let (control_sub, control_listener) = ipc.control_subscriber(4)?;
+        let control_sub = ipc.control_subscriber(4)?;
+        let control_listener = ipc.control_listener()?;
         let sample_pub = ipc.sample_publisher(i)?;
         let truth_pub = ipc.truth_publisher(i)?;
         let notifier = ipc.agents_notifier()?;

@@ -35,7 +35,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         .map(|i| ipc.sample_subscriber(i, super::SAMPLE_BUFFER))
         .collect::<Result<Vec<_>>>()?;
     let agents_listener = ipc.agents_listener()?;
-    let (control_sub, control_listener) = ipc.control_subscriber(4)?;
+    // Controls are read whenever a sample or the wake period wakes this process: a
+    // tick's samples follow its control, so it is in by then.
+    let control_sub = ipc.control_subscriber(4)?;
 
     // First-touch page faults of a large belief cost tens of ms: take them now.
     let warm = belief_pub
@@ -50,8 +52,37 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         update_ns: u64,
         rejected: [u32; wire::REJECTION_KINDS],
     }
-    let publish = |tick: u32, filter: &Filter, rep: UpdateReport, last: bool, used: Used| -> Result<()> {
+    // The belief goes out first: the planner needs it, and the summary statistics
+    // (only the recorder reads them) are then computed while it plans. Returns the
+    // time of the belief's copy-and-send and of the statistics.
+    let publish = |tick: u32,
+                   filter: &Filter,
+                   rep: UpdateReport,
+                   last: bool,
+                   used: Used|
+     -> Result<(Duration, Duration)> {
         let b = filter.belief();
+        let t_belief = Instant::now();
+        // The tick's end: from here the planner can work on it.
+        let tick_end_ns = now_ns();
+        if !last {
+            let mut s = belief_pub
+                .loan_slice_uninit(layout.len())
+                .ix("failed to loan a belief")?;
+            *s.user_header_mut() = BeliefHeader {
+                version: PROTOCOL_VERSION,
+                tick,
+                n_agents: n_v as u32,
+                method: wire::method_code(method),
+                n_particles: layout.n_particles as u64,
+                stamp_ns: tick_end_ns,
+            };
+            s.write_from_slice(b.data)
+                .send()
+                .ix("failed to publish the belief")?;
+            belief_notifier.notify().ix("failed to notify")?;
+        }
+        let t_estimates = Instant::now();
         let (target_est, agent_est) = crate::trial::belief_estimates(&b);
         let cov = b.target_cov();
         let mut agent_mean = [0.0; 2 * MAX_AGENTS];
@@ -67,12 +98,15 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 sampled |= 1 << i;
             }
         }
+        let estimates_time = t_estimates.elapsed();
         let summary = EstimateSummary {
             version: PROTOCOL_VERSION,
             tick,
             n_agents: n_v as u32,
             resampled: u32::from(rep.resampled),
-            stamp_ns: now_ns(),
+            // When the belief of this tick went out, not when this summary did: the
+            // tick period runs from belief to belief (the summary is off that path).
+            stamp_ns: tick_end_ns,
             sampled,
             update_ns: used.update_ns,
             rejected: used.rejected,
@@ -83,32 +117,15 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             bank_rad,
             snr,
         };
-        if !last {
-            let mut s = belief_pub
-                .loan_slice_uninit(layout.len())
-                .ix("failed to loan a belief")?;
-            *s.user_header_mut() = BeliefHeader {
-                version: PROTOCOL_VERSION,
-                tick,
-                n_agents: n_v as u32,
-                method: wire::method_code(method),
-                n_particles: layout.n_particles as u64,
-                stamp_ns: now_ns(),
-            };
-            s.write_from_slice(b.data)
-                .send()
-                .ix("failed to publish the belief")?;
-            belief_notifier.notify().ix("failed to notify")?;
-        }
         estimate_pub
             .send_copy(summary)
             .ix("failed to publish the estimate")?;
         estimate_notifier.notify().ix("failed to notify")?;
-        Ok(())
+        Ok((t_estimates - t_belief, estimates_time))
     };
 
     let waitset = super::waitset()?;
-    let _guards = super::attach_all(&waitset, &[&life.listener, &agents_listener, &control_listener])?;
+    let _guards = super::attach_all(&waitset, &[&life.listener, &agents_listener])?;
     life.announce(wire::ready_id::ESTIMATOR)?;
 
     let period = args.tick_period(&scenario);
@@ -149,9 +166,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 update_ns: 0,
                 rejected: gate.rejected,
             };
-            publish(0, &filter, prior, scenario.ticks == 0, used)?;
+            let (belief_time, _) = publish(0, &filter, prior, scenario.ticks == 0, used)?;
+            probe.compute("belief_publish", belief_time);
         }
-        drain(&control_listener)?;
         while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
             match c.payload().validate(tick + 1, n_v) {
                 Ok(()) if c.payload().tick == tick + 1 => {
@@ -245,7 +262,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         let t_publish = Instant::now();
         update_time += t_publish - t_update;
         tick += 1;
-        probe.compute("filter_update", tick, t_publish - t_update);
+        probe.compute("filter_update", t_publish - t_update);
         slots.fill(None);
         commanded = None;
         let used = Used {
@@ -254,7 +271,11 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             update_ns: (t_publish - t_update).as_nanos() as u64,
             rejected: gate.rejected,
         };
-        publish(tick, &filter, rep, tick == scenario.ticks, used)?;
+        let (belief_time, estimates_time) = publish(tick, &filter, rep, tick == scenario.ticks, used)?;
+        if tick < scenario.ticks {
+            probe.compute("belief_publish", belief_time);
+        }
+        probe.compute("estimates", estimates_time);
         publish_time += t_publish.elapsed();
         timeout = super::WAKE_PERIOD;
     };

@@ -313,21 +313,20 @@ impl Ipc {
             self.notifier(&names::control_event(&self.run_id.clone()), 1, n)?,
         ))
     }
-    pub fn control_subscriber(
-        &mut self,
-        buffer: usize,
-    ) -> Result<(Sub<wire::Control>, Listener<ipc::Service>)> {
-        let s = self
-            .control_service()?
+    /// A subscriber to the controls. Only the agents also listen to the control
+    /// event ([`Self::control_listener`]): the estimator and the recorder read the
+    /// controls when something else wakes them, so a control wakes n processes, not
+    /// n + 2, on a machine with fewer cores than processes.
+    pub fn control_subscriber(&mut self, buffer: usize) -> Result<Sub<wire::Control>> {
+        self.control_service()?
             .subscriber_builder()
             .buffer_size(buffer)
             .create()
-            .ix("failed to create the control subscriber")?;
+            .ix("failed to create the control subscriber")
+    }
+    pub fn control_listener(&mut self) -> Result<Listener<ipc::Service>> {
         let n = self.n_agents + 2;
-        Ok((
-            s,
-            self.listener(&names::control_event(&self.run_id.clone()), 1, n)?,
-        ))
+        self.listener(&names::control_event(&self.run_id.clone()), 1, n)
     }
 
     /// Agent i's samples: subscribed by the estimator only (what the recorder logs

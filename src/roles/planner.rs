@@ -56,7 +56,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             }
             let t_check = Instant::now();
             let finite = all_finite(data);
-            check_time += t_check.elapsed();
+            let d_check = t_check.elapsed();
+            check_time += d_check;
+            probe.compute("belief_check", d_check);
             if !finite {
                 eprintln!(
                     "planner: rejected the belief of tick {}: a value is not finite",
@@ -70,11 +72,12 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             let plan = planner.plan(&view);
             let d_plan = t_plan.elapsed();
             plan_time += d_plan;
-            probe.compute("planning_step", tick, d_plan);
+            probe.compute("planning_step", d_plan);
             planned += 1;
             drop(sample);
-            let control = Control::new(tick + 1, &plan.controls, now_ns())
+            let mut control = Control::new(tick + 1, &plan.controls, now_ns())
                 .ok_or_else(|| anyhow!("more controls than the wire carries"))?;
+            control.plan_us = u32::try_from(d_plan.as_micros()).unwrap_or(u32::MAX);
             control_pub
                 .send_copy(control)
                 .ix("failed to publish the controls")?;
