@@ -334,3 +334,41 @@ fn a_restarted_shim_rejoins_and_its_missed_ticks_count_as_missing() {
     swarmloc_ok(&["replay", &s(d.path())]);
     assert!(iceoryx2_files(&run_id).is_empty());
 }
+
+/// VmRSS of a live process (kB), from /proc.
+fn rss_kb(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    line.split_whitespace().nth(1)?.parse().ok()
+}
+
+/// The short soak: every process's resident memory is flat after warm-up. Between
+/// 20 % and 95 % of a 6000-tick run no process grows by more than 64 kB (anything
+/// kept per tick, even 16 bytes, would exceed it; allocator slack stays far below).
+/// `scripts/soak.sh` is the long version (BENCHMARKS.md, "Soak").
+#[test]
+fn a_short_soak_keeps_every_processs_memory_flat() {
+    let d = tempdir();
+    let ticks = 6000usize;
+    let t = ticks.to_string();
+    let mut child = spawn_launch(&["--particles", "200", "--ticks", &t], d.path());
+    let launcher = child.id();
+    let rss_all = |d: &Path| -> Vec<(u32, u64)> {
+        std::iter::once(launcher)
+            .chain(child_pids(d))
+            .map(|p| (p, rss_kb(p).expect("every process of the swarm is alive mid-run")))
+            .collect()
+    };
+    wait_for_rows(d.path(), ticks / 5, &mut child);
+    let warm = rss_all(d.path());
+    wait_for_rows(d.path(), ticks * 95 / 100, &mut child);
+    let late = rss_all(d.path());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    for ((pid, a), (_, b)) in warm.iter().zip(&late) {
+        assert!(
+            b.saturating_sub(*a) <= 64,
+            "process {pid} grew from {a} kB to {b} kB"
+        );
+    }
+}
