@@ -68,18 +68,19 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         if !last {
             let mut s = belief_pub
                 .loan_slice_uninit(layout.len())
-                .ix("failed to loan a belief")?;
+                .ix("failed to loan a belief")?
+                .write_from_slice(b.data);
+            // Stamped after the copy: the belief hop is the transport and the wake-up;
+            // the copy is the `belief_publish` stage.
             *s.user_header_mut() = BeliefHeader {
                 version: PROTOCOL_VERSION,
                 tick,
                 n_agents: n_v as u32,
                 method: wire::method_code(method),
                 n_particles: layout.n_particles as u64,
-                stamp_ns: tick_end_ns,
+                stamp_ns: now_ns(),
             };
-            s.write_from_slice(b.data)
-                .send()
-                .ix("failed to publish the belief")?;
+            s.send().ix("failed to publish the belief")?;
             belief_notifier.notify().ix("failed to notify")?;
         }
         let t_estimates = Instant::now();
