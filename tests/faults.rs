@@ -372,3 +372,78 @@ fn a_short_soak_keeps_every_processs_memory_flat() {
         );
     }
 }
+
+/// An external agent that only ever sends samples with the wrong protocol version or
+/// another agent's index: each is rejected with a logged reason (once per reason), the
+/// estimator stops waiting for it after one deadline, and the swarm finishes without
+/// its measurements.
+#[test]
+fn a_shim_speaking_the_wrong_protocol_is_rejected_and_the_swarm_carries_on_without_it() {
+    use swarmloc::roles::Lifecycle;
+    let d = tempdir();
+    let run_id = format!("badshim-{}", std::process::id());
+    let ticks = 40u32;
+    let t = ticks.to_string();
+    let args = ["--particles", "200", "--ticks", &t, "--sample-timeout-ms", "100"];
+    let launcher = launch_external(d.path(), &run_id, &args);
+    // The test is agent 2: the ports of an agent, but every sample is wrong.
+    let mut ipc = Ipc::new(&run_id, 4, "agent-2").unwrap();
+    let life = Lifecycle::new(&mut ipc).unwrap();
+    let controls = ipc.control_subscriber(4).unwrap();
+    let samples = ipc.sample_publisher(2).unwrap();
+    let notifier = ipc.agents_notifier().unwrap();
+    life.announce(wire::ready_id::AGENT_BASE + 2).unwrap();
+    let (mut wrong_version, mut wrong_index) = (0u32, 0u32);
+    let start = std::time::Instant::now();
+    while !life.stopped() {
+        life.poll().unwrap();
+        while let Some(c) = controls.receive().unwrap() {
+            let tick = c.payload().tick;
+            let s = if tick % 2 == 0 {
+                wrong_version += 1;
+                AgentSample {
+                    version: wire::PROTOCOL_VERSION + 1,
+                    ..AgentSample::new(tick, 2, 0.0, 1.0, 0)
+                }
+            } else {
+                wrong_index += 1;
+                AgentSample::new(tick, 3, 0.0, 1.0, 0)
+            };
+            samples.send_copy(s).unwrap();
+            notifier.notify().unwrap();
+        }
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "no STOP came"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    drop((samples, notifier, controls, life, ipc));
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        read(&d.path().join("trace.csv")).lines().count() as u32,
+        ticks + 2
+    );
+
+    let sum = summary(d.path());
+    let r = &sum["swarm"]["rejected_samples"];
+    let (v, i) = (r["version"].as_u64().unwrap(), r["agent_index"].as_u64().unwrap());
+    assert!(
+        v >= 1 && v <= u64::from(wrong_version),
+        "{r}, sent {wrong_version}"
+    );
+    assert!(i >= 1 && i <= u64::from(wrong_index), "{r}, sent {wrong_index}");
+    assert_eq!(
+        sum["swarm"]["missing_samples"][2]["count"].as_u64(),
+        Some(u64::from(ticks))
+    );
+    let log = read(&d.path().join("logs/estimator.log"));
+    assert_eq!(log.matches("rejected a sample").count(), 2, "{log}");
+    assert!(
+        log.contains("(version)") && log.contains("(agent_index)"),
+        "{log}"
+    );
+    assert_eq!(log.matches("no sample from agent 2").count(), 1, "{log}");
+    assert!(iceoryx2_files(&run_id).is_empty());
+}

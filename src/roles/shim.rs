@@ -232,6 +232,48 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// The stdio protocol's parser on arbitrary text: an answer or a one-line
+        /// error, never a panic; an accepted answer is finite and for the tick asked.
+        #[test]
+        fn any_answer_line_is_parsed_or_rejected_in_one_line(line in ".{0,200}", tick in 0u32..5) {
+            match parse_answer(&line, tick) {
+                Ok(a) => {
+                    proptest::prop_assert_eq!(a.tick, tick);
+                    proptest::prop_assert!(a.bank_rad.is_none_or(f64::is_finite));
+                    proptest::prop_assert!(a.snr.is_none_or(f64::is_finite));
+                }
+                Err(e) => proptest::prop_assert!(!e.contains('\n')),
+            }
+        }
+
+        /// The driver end on arbitrary bytes (not UTF-8, overlong lines, no newline):
+        /// it returns an answer or an error, and never panics.
+        #[test]
+        fn the_driver_survives_arbitrary_bytes(bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..6000)) {
+            let mut d = Driver {
+                input: &bytes[..],
+                output: Vec::new(),
+                name: "agent-0".into(),
+            };
+            let _ = d.ask(1, Some(0.0));
+        }
+
+        /// Near-valid JSON: every field replaced by arbitrary numbers or junk.
+        #[test]
+        fn near_valid_answers_never_panic(u in proptest::prelude::any::<f64>(), z in proptest::prelude::any::<f64>(), junk in "[a-z0-9\\[\\]{}\",:.eE+-]{0,12}") {
+            for line in [
+                format!("{{\"tick\":1,\"bank_rad\":{u},\"snr\":{z}}}"),
+                format!("{{\"tick\":1,\"bank_rad\":{junk},\"snr\":{z}}}"),
+                format!("{{\"tick\":1,\"bank_rad\":{u},\"snr\":1,\"true_pose\":[{junk}]}}"),
+            ] {
+                if let Ok(a) = parse_answer(&line, 1) {
+                    proptest::prop_assert!(a.bank_rad.unwrap().is_finite() && a.snr.unwrap().is_finite());
+                }
+            }
+        }
+    }
+
     #[test]
     fn the_driver_skips_bad_lines_and_fails_on_a_closed_pipe() {
         let input = b"garbage\n\n{\"tick\":1,\"bank_rad\":0.2,\"snr\":3}\n" as &[u8];
