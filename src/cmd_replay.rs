@@ -109,6 +109,7 @@ pub fn replay_method(
     let n_v = scenario.n_agents();
     let (mut filter, mut est_rng) = crate::trial::new_filter(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
+    let mut active = vec![true; n_v];
     let mismatch = |tick, what: String| MethodReplay {
         method,
         ticks: tick,
@@ -125,7 +126,8 @@ pub fn replay_method(
                 ),
             );
         }
-        let plan = planner.plan(&filter.belief());
+        // The swarm's planner planned for the agents the last update heard from.
+        let plan = planner.plan_for(&filter.belief(), &active);
         if let Some(i) = (0..n_v).find(|&i| plan.controls[i].to_bits() != t.controls[i].to_bits()) {
             return mismatch(
                 t.tick,
@@ -144,6 +146,9 @@ pub fn replay_method(
             samples[s.agent as usize] = (!s.snr.is_nan()).then_some(s.snr);
         }
         let rep = filter.update(&applied, &samples, &mut est_rng);
+        for (a, z) in active.iter_mut().zip(&samples) {
+            *a = z.is_some();
+        }
         let b = filter.belief();
         let target = b.target_mean();
         let mut replayed = vec![

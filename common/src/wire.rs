@@ -468,6 +468,10 @@ pub struct BeliefHeader {
     pub method: u32,
     pub n_particles: u64,
     pub stamp_ns: u64,
+    /// Bit i set: plan for agent i. The estimator sets the agents whose sample of this
+    /// tick it used (at tick 0, all); the planner leaves the others out of the
+    /// objective and commands them straight flight.
+    pub active: u64,
 }
 
 impl BeliefHeader {
@@ -501,8 +505,25 @@ impl BeliefHeader {
                 layout.len()
             )));
         }
+        if layout.n_agents < 64 && self.active >> layout.n_agents != 0 {
+            return Err(WireError::Agent {
+                what: "active mask",
+                got: self.active,
+                n_agents: layout.n_agents,
+            });
+        }
         Ok(())
     }
+
+    /// Whether agent i is to be planned for.
+    pub fn is_active(&self, i: usize) -> bool {
+        i < MAX_AGENTS && self.active >> i & 1 == 1
+    }
+}
+
+/// The mask with bits 0..n set.
+pub fn all_agents(n: usize) -> u64 {
+    if n >= 64 { u64::MAX } else { (1u64 << n) - 1 }
 }
 
 /// The type names iceoryx2 checks when a process opens a service: the
@@ -609,7 +630,7 @@ mod tests {
             40 + 4 * REJECTION_KINDS + 8 * (1 + 2 + 4 + 4 * MAX_AGENTS)
         );
         assert_eq!(std::mem::size_of::<EstimateSummary>(), 2176);
-        assert_eq!(std::mem::size_of::<BeliefHeader>(), 32);
+        assert_eq!(std::mem::size_of::<BeliefHeader>(), 40);
     }
 
     #[test]
@@ -657,9 +678,10 @@ mod tests {
                 offset_of!(BeliefHeader, n_agents),
                 offset_of!(BeliefHeader, method),
                 offset_of!(BeliefHeader, n_particles),
-                offset_of!(BeliefHeader, stamp_ns)
+                offset_of!(BeliefHeader, stamp_ns),
+                offset_of!(BeliefHeader, active)
             ],
-            [8, 12, 16, 24]
+            [8, 12, 16, 24, 32]
         );
         assert_eq!(offset_of!(AgentSample, version), 0);
         assert_eq!(offset_of!(BeliefHeader, version), 0);
@@ -698,6 +720,28 @@ mod tests {
             .validate(8)
             .is_err()
         );
+    }
+
+    #[test]
+    fn a_belief_header_is_checked_against_the_layout_and_its_mask() {
+        let layout = crate::BeliefLayout::new(10, 3);
+        let h = BeliefHeader {
+            version: PROTOCOL_VERSION,
+            tick: 4,
+            n_agents: 3,
+            method: method_code(Method::Proposed),
+            n_particles: 10,
+            stamp_ns: 0,
+            active: all_agents(3),
+        };
+        assert!(h.validate(4, layout, Method::Proposed, layout.len()).is_ok());
+        assert!((0..3).all(|i| h.is_active(i)) && !h.is_active(3) && !h.is_active(99));
+        let stray = BeliefHeader { active: 0b1001, ..h };
+        assert!(stray.validate(4, layout, Method::Proposed, layout.len()).is_err());
+        assert!(h.validate(5, layout, Method::Proposed, layout.len()).is_err());
+        assert!(h.validate(4, layout, Method::PfOnly, layout.len()).is_err());
+        assert!(h.validate(4, layout, Method::Proposed, layout.len() - 1).is_err());
+        assert_eq!((all_agents(0), all_agents(64)), (0, u64::MAX));
     }
 
     /// The bytes of a payload: `head` (hex) and then zeros up to `size`.
@@ -741,11 +785,12 @@ mod tests {
             method: method_code(Method::PfOnly),
             n_particles: 1000,
             stamp_ns: STAMP,
+            active: 0b1011,
         };
         assert_golden(
             bytemuck::bytes_of(&v),
-            32,
-            "02000000070000000400000001000000e8030000000000000807060504030201",
+            40,
+            "02000000070000000400000001000000e80300000000000008070605040302010b00000000000000",
         );
     }
 

@@ -24,6 +24,9 @@ pub struct FastEvaluator {
     n_p: usize,
     n_v: usize,
     n_a: usize,
+    /// The agents planned for, ascending (all of them unless told otherwise); the
+    /// others are left out of the objective, as if they were not in the swarm.
+    active: Vec<usize>,
     /// Heading change per action, (g/V) tan u · dt.
     turns: Vec<f64>,
     /// m_ik(a) at [(i·n_a + a)·n_p + k].
@@ -135,16 +138,27 @@ impl FastEvaluator {
         }
     }
 
-    /// Computes every per-(agent, action) moment and every cross moment of `belief`.
+    /// Computes every per-(agent, action) moment and every cross moment of `belief`,
+    /// for every agent.
     pub fn prepare(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>) {
+        self.prepare_for(cfg, belief, &vec![true; belief.layout.n_agents]);
+    }
+
+    /// The same for the agents with `active[i]` only; [`Self::score`] and the searches
+    /// then range over those agents' actions.
+    pub fn prepare_for(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>, active: &[bool]) {
         let (n_p, n_v) = (belief.layout.n_particles, belief.layout.n_agents);
         self.resize(n_p, n_v);
+        self.active.clear();
+        self.active
+            .extend((0..n_v).filter(|&i| active.get(i).copied().unwrap_or(true)));
         let n_a = self.n_a;
         let w = belief.weights();
         self.s1.fill(0.0);
         self.s2.fill(0.0);
         self.lsum.fill(0.0);
-        for i in 0..n_v {
+        for p in 0..self.active.len() {
+            let i = self.active[p];
             let mut prev_in = [f64::NAN; 11];
             for (k, &wk) in w.iter().enumerate() {
                 // A resampled copy of the previous particle (same θ, μ, Σ) has the same
@@ -165,8 +179,8 @@ impl FastEvaluator {
                 }
             }
         }
-        for i in 0..n_v {
-            for j in i + 1..n_v {
+        for (p, &i) in self.active.iter().enumerate() {
+            for &j in &self.active[p + 1..] {
                 for a in 0..n_a {
                     let x = &self.wm[(i * n_a + a) * n_p..(i * n_a + a + 1) * n_p];
                     for b in 0..n_a {
@@ -178,32 +192,41 @@ impl FastEvaluator {
         }
     }
 
-    /// The score of one joint action (action index per agent).
+    /// The agents planned for.
+    pub fn active(&self) -> &[usize] {
+        &self.active
+    }
+
+    /// The score of one joint action: `a[p]` is the action index of the p-th agent
+    /// planned for.
     pub fn score(&mut self, a: &[usize]) -> f64 {
-        let (n_v, n_a) = (self.n_v, self.n_a);
+        let (n_v, n_a, m) = (self.n_v, self.n_a, self.active.len());
         let mut cond = 0.0;
-        for i in 0..n_v {
-            let ii = i * n_a + a[i];
+        for p in 0..m {
+            let i = self.active[p];
+            let ii = i * n_a + a[p];
             // [eq:gaussian_approx] Σ̂_ii = Σw(Σ̃ + m²) − μ̂²
-            self.mat[i * n_v + i] = self.s2[ii] - self.s1[ii] * self.s1[ii];
+            self.mat[p * m + p] = self.s2[ii] - self.s1[ii] * self.s1[ii];
             cond += self.lsum[ii];
-            for j in i + 1..n_v {
-                let jj = j * n_a + a[j];
+            for q in p + 1..m {
+                let j = self.active[q];
+                let jj = j * n_a + a[q];
                 // Σ̂_ij = Σw m_i m_j − μ̂_i μ̂_j
-                let c = self.cross[((i * n_v + j) * n_a + a[i]) * n_a + a[j]] - self.s1[ii] * self.s1[jj];
-                self.mat[i * n_v + j] = c;
-                self.mat[j * n_v + i] = c;
+                let c = self.cross[((i * n_v + j) * n_a + a[p]) * n_a + a[q]] - self.s1[ii] * self.s1[jj];
+                self.mat[p * m + q] = c;
+                self.mat[q * m + p] = c;
             }
         }
-        match cholesky_logdet(&mut self.mat, n_v) {
+        match cholesky_logdet(&mut self.mat, m) {
             Some(logdet) => logdet - cond,
             None => f64::NEG_INFINITY,
         }
     }
 
-    /// Scores every joint action into `out` (length |A|^n_v), agent 0's action slowest.
+    /// Scores every joint action of the agents planned for into `out` (length
+    /// |A|^n_active), the first agent's action slowest.
     pub fn score_exhaustive(&mut self, out: &mut [f64]) {
-        let mut digits = vec![0usize; self.n_v];
+        let mut digits = vec![0usize; self.active.len()];
         for slot in out.iter_mut() {
             *slot = self.score(&digits);
             for d in digits.iter_mut().rev() {
@@ -221,8 +244,11 @@ impl FastEvaluator {
     /// (ties to the smallest index) only when that beats the current score beyond the
     /// tie tolerance. Stops when a sweep changes nothing; returns actions and score.
     pub fn coordinate_ascent(&mut self) -> (Vec<usize>, f64) {
-        let (n_v, n_a) = (self.n_v, self.n_a);
-        let mut a: Vec<usize> = (0..n_v)
+        let (m, n_a) = (self.active.len(), self.n_a);
+        let mut a: Vec<usize> = self
+            .active
+            .clone()
+            .into_iter()
             .map(|i| {
                 let marginal: Vec<f64> = (0..n_a)
                     .map(|b| {
@@ -237,7 +263,7 @@ impl FastEvaluator {
         let mut candidates = vec![0.0; n_a];
         for _sweep in 0..100 {
             let mut changed = false;
-            for i in 0..n_v {
+            for i in 0..m {
                 let keep = a[i];
                 for (b, c) in candidates.iter_mut().enumerate() {
                     a[i] = b;

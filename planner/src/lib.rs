@@ -151,6 +151,7 @@ pub struct Planner {
     cfg: PlannerConfig,
     fast: FastEvaluator,
     scores: Vec<f64>,
+    all: Vec<bool>,
 }
 
 impl Planner {
@@ -159,6 +160,7 @@ impl Planner {
             fast: FastEvaluator::new(&cfg),
             cfg,
             scores: Vec::new(),
+            all: Vec::new(),
         }
     }
 
@@ -195,27 +197,54 @@ impl Planner {
     /// The plan for the next tick from `belief`, with the fast evaluator: exhaustive
     /// when |A|^n_v ≤ `max_joint_actions`, coordinate ascent otherwise.
     pub fn plan(&mut self, belief: &BeliefView<'_>) -> Plan {
+        let mut all = std::mem::take(&mut self.all);
+        all.clear();
+        all.resize(belief.layout.n_agents, true);
+        let plan = self.plan_for(belief, &all);
+        self.all = all;
+        plan
+    }
+
+    /// The index of the straight-flight action (the bank angle closest to 0, the
+    /// smallest index on a tie).
+    pub fn straight_action(&self) -> usize {
+        let a = &self.cfg.actions;
+        (0..a.len()).fold(0, |best, j| if a[j].abs() < a[best].abs() { j } else { best })
+    }
+
+    /// The plan for the agents with `active[i]` only, as if the others were not in
+    /// the swarm (their measurements are left out of the objective); each of the others
+    /// is commanded straight flight ([`Self::straight_action`]). With every agent
+    /// active this is [`Self::plan`]; with agent j inactive it is the plan of the
+    /// belief without agent j (tested).
+    pub fn plan_for(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Plan {
         let n_v = belief.layout.n_agents;
+        self.fast.prepare_for(&self.cfg, belief, active);
+        let m = self.fast.active().len();
+        let n_a = self.cfg.actions.len();
         let exhaustive = self
             .cfg
-            .n_joint(n_v)
+            .n_joint(m)
             .is_some_and(|n| n <= self.cfg.max_joint_actions);
-        let (action_idx, score, search) = if exhaustive {
-            let scores = self
-                .score_all(belief, Evaluator::Fast)
-                .expect("checked: the joint set fits");
-            let best = select_argmax(scores);
-            let score = scores[best];
+        let (sub, score, search) = if exhaustive {
+            let n_joint = self.cfg.n_joint(m).expect("checked above") as usize;
+            self.scores.clear();
+            self.scores.resize(n_joint, 0.0);
+            self.fast.score_exhaustive(&mut self.scores);
+            let best = select_argmax(&self.scores);
             (
-                joint_action(best as u64, self.cfg.actions.len(), n_v),
-                score,
+                joint_action(best as u64, n_a, m),
+                self.scores[best],
                 Search::Exhaustive,
             )
         } else {
-            self.fast.prepare(&self.cfg, belief);
             let (a, s) = self.fast.coordinate_ascent();
             (a, s, Search::CoordinateAscent)
         };
+        let mut action_idx = vec![self.straight_action(); n_v];
+        for (p, &i) in self.fast.active().iter().enumerate() {
+            action_idx[i] = sub[p];
+        }
         let controls = action_idx.iter().map(|&a| self.cfg.actions[a]).collect();
         Plan {
             action_idx,

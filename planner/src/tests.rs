@@ -175,3 +175,55 @@ fn pf_only_innovation_variance_is_exactly_r() {
     let expect = det.ln() - 2.0 * 2.0f64.ln();
     assert!((fast - expect).abs() < 1e-9, "{fast} vs {expect}");
 }
+
+/// `b` without agent `j`: the same particles, one agent fewer.
+fn without_agent(b: &Belief, j: usize) -> Belief {
+    let (n_p, n_v) = (b.layout.n_particles, b.layout.n_agents);
+    let mut r = Belief::zeros(BeliefLayout::new(n_p, n_v - 1));
+    r.data[..3 * n_p].copy_from_slice(&b.data[..3 * n_p]);
+    for (dst, i) in (0..n_v).filter(|&i| i != j).enumerate() {
+        let (from, to) = (b.layout.agent_base(i) * n_p, r.layout.agent_base(dst) * n_p);
+        r.data[to..to + 9 * n_p].copy_from_slice(&b.data[from..from + 9 * n_p]);
+    }
+    r
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    /// Planning without agent j (lost) is planning on the belief without agent j, bit
+    /// for bit, exhaustive and by coordinate ascent; agent j is commanded straight.
+    #[test]
+    fn an_inactive_agent_is_planned_as_if_it_were_not_in_the_swarm(
+        n_p in 1usize..20, n_v in 2usize..5, n_a in prop::sample::select(vec![1usize, 3, 5]),
+        ascent in any::<bool>(), u in prop::collection::vec(0.0..1.0f64, 64..256), j_raw in 0usize..8,
+    ) {
+        let j = j_raw % n_v;
+        let b = belief_from(n_p, n_v, &u);
+        let mut cfg = config(n_a, true);
+        if ascent {
+            cfg.max_joint_actions = 1;
+        }
+        let mut p = Planner::new(cfg.clone());
+        let mut active = vec![true; n_v];
+        active[j] = false;
+        let plan = p.plan_for(&b.view(), &active);
+        let reduced = Planner::new(cfg).plan(&without_agent(&b, j).view());
+        let others: Vec<usize> = (0..n_v).filter(|&i| i != j).map(|i| plan.action_idx[i]).collect();
+        prop_assert_eq!(others, reduced.action_idx);
+        prop_assert_eq!(plan.score.to_bits(), reduced.score.to_bits());
+        prop_assert_eq!(plan.action_idx[j], p.straight_action());
+        prop_assert_eq!(plan.controls[j], p.config().actions[p.straight_action()]);
+        // Every agent active is the plain plan.
+        let all = p.plan_for(&b.view(), &vec![true; n_v]);
+        prop_assert_eq!(all, p.plan(&b.view()));
+    }
+}
+
+#[test]
+fn with_no_agent_active_every_agent_flies_straight() {
+    let b = belief_from(5, 3, &[0.2, 0.7, 0.4]);
+    let mut p = Planner::new(config(5, true));
+    let plan = p.plan_for(&b.view(), &[false; 3]);
+    assert_eq!(plan.action_idx, vec![2; 3]);
+    assert_eq!(plan.controls, vec![0.0; 3]);
+}

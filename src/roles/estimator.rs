@@ -62,6 +62,14 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                    used: Used|
      -> Result<(Duration, Duration)> {
         let b = filter.belief();
+        let (mut bank_rad, mut snr, mut sampled) = ([0.0; MAX_AGENTS], [0.0; MAX_AGENTS], 0u64);
+        bank_rad[..used.bank.len()].copy_from_slice(used.bank);
+        for (i, z) in used.snr.iter().enumerate() {
+            if let Some(z) = z {
+                snr[i] = *z;
+                sampled |= 1 << i;
+            }
+        }
         let t_belief = Instant::now();
         // The tick's end: from here the planner can work on it.
         let tick_end_ns = now_ns();
@@ -79,6 +87,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 method: wire::method_code(method),
                 n_particles: layout.n_particles as u64,
                 stamp_ns: now_ns(),
+                // Plan for the agents this update heard from (all at the prior).
+                active: if tick == 0 { wire::all_agents(n_v) } else { sampled },
             };
             s.send().ix("failed to publish the belief")?;
             belief_notifier.notify().ix("failed to notify")?;
@@ -90,14 +100,6 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         for (i, e) in agent_est.iter().enumerate() {
             agent_mean[2 * i] = e.x;
             agent_mean[2 * i + 1] = e.y;
-        }
-        let (mut bank_rad, mut snr, mut sampled) = ([0.0; MAX_AGENTS], [0.0; MAX_AGENTS], 0u64);
-        bank_rad[..used.bank.len()].copy_from_slice(used.bank);
-        for (i, z) in used.snr.iter().enumerate() {
-            if let Some(z) = z {
-                snr[i] = *z;
-                sampled |= 1 << i;
-            }
         }
         let estimates_time = t_estimates.elapsed();
         let summary = EstimateSummary {

@@ -1,7 +1,9 @@
 //! `swarmloc planner`: per tick, receive belief t, plan on it in place (the iceoryx2
 //! sample's read-only mapping is wrapped as a `BeliefView`, no copy), release it, and
-//! publish the controls of tick t+1. Under `--pace realtime` a planner that fell
-//! behind skips to the newest belief.
+//! publish the controls of tick t+1. It plans for the agents the header marks active
+//! (those the estimator heard from at tick t); a lost agent is left out of the
+//! objective and commanded straight flight. Under `--pace realtime` a planner that
+//! fell behind skips to the newest belief.
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::{Result, anyhow};
@@ -27,6 +29,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
 
     // The oldest tick of a belief still to plan on.
     let mut tick = 0u32;
+    // The agents to plan for, from each belief's header.
+    let mut active = vec![true; n_v];
     let (mut check_time, mut plan_time, mut planned) = (Duration::ZERO, Duration::ZERO, 0u32);
     let mut probe = crate::latency::Probe::new(args.latency_dir.as_deref(), "planner");
     let ending = loop {
@@ -69,7 +73,10 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             tick = header.tick;
             let view = BeliefView::new(layout, data).ok_or_else(|| anyhow!("belief length checked above"))?;
             let t_plan = Instant::now();
-            let plan = planner.plan(&view);
+            for (i, a) in active.iter_mut().enumerate() {
+                *a = header.is_active(i);
+            }
+            let plan = planner.plan_for(&view, &active);
             let d_plan = t_plan.elapsed();
             plan_time += d_plan;
             probe.compute("planning_step", d_plan);
