@@ -2,8 +2,10 @@
 # Soak: one long launch, with the resident memory of every process of the swarm
 # sampled once a second from /proc. Usage:
 #   scripts/soak.sh [OUT_DIR] [launch options…]     (default: 20000 ticks, 4 agents)
-# Writes OUT_DIR/rss.csv (seconds,rows,process,rss_kb) and prints, per process, the RSS
-# after warm-up (the first sample past 10 % of the ticks) and at the last sample.
+# Writes OUT_DIR/rss.csv (seconds,rows,process,rss_kb,anon_kb) and prints, per process,
+# VmRSS and RssAnon after warm-up (the first sample past 10 % of the ticks) and at the
+# last sample. RssAnon (heap, stacks) is what a leak grows; VmRSS also counts the run's
+# shared-memory pages as they are first touched, bounded by the services' sizes.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${1:-runs/soak-$(date -u +%Y%m%d-%H%M%S)}
@@ -20,8 +22,8 @@ bin=target/release/swarmloc
 "$bin" launch --out "$out" "${args[@]}" >"$out.stdout" 2>"$out.stderr" &
 launcher=$!
 start=$(date +%s.%N)
-echo "seconds,rows,process,rss_kb" >"$out.rss.csv"
-rss() { awk '/^VmRSS/ {print $2}' "/proc/$1/status" 2>/dev/null || true; }
+echo "seconds,rows,process,rss_kb,anon_kb" >"$out.rss.csv"
+rss() { awk '/^VmRSS/ {r = $2} /^RssAnon/ {a = $2} END {if (r != "") print r "," a}' "/proc/$1/status" 2>/dev/null || true; }
 while kill -0 "$launcher" 2>/dev/null; do
     sleep 1
     [ -f "$out/logs/pids.txt" ] || continue
@@ -40,10 +42,10 @@ mv "$out.rss.csv" "$out/rss.csv"
 mv "$out.stdout" "$out/launch.stdout"
 mv "$out.stderr" "$out/launch.stderr"
 awk -F, -v warm=$((ticks / 10)) 'NR > 1 && $2 >= warm {
-        if (!($3 in first)) { first[$3] = $4; firstrow[$3] = $2 }
-        last[$3] = $4; lastrow[$3] = $2
+        if (!($3 in first)) { first[$3] = $4; firsta[$3] = $5; firstrow[$3] = $2 }
+        last[$3] = $4; lasta[$3] = $5; lastrow[$3] = $2
     }
     END {
-        for (p in first) printf "%-12s %12d %12d %10d   (rows %d -> %d)\n", p, first[p], last[p], last[p] - first[p], firstrow[p], lastrow[p]
-    }' "$out/rss.csv" | sort | { printf "%-12s %12s %12s %10s\n" process "warm kB" "last kB" "growth kB"; cat; }
+        for (p in first) printf "%-12s %10d %10d %8d %10d %10d %8d   (rows %d -> %d)\n", p, first[p], last[p], last[p] - first[p], firsta[p], lasta[p], lasta[p] - firsta[p], firstrow[p], lastrow[p]
+    }' "$out/rss.csv" | sort | { printf "%-12s %10s %10s %8s %10s %10s %8s\n" process "RSS warm" "RSS last" "growth" "anon warm" "anon last" "growth"; cat; }
 echo "soak: $out"

@@ -432,19 +432,26 @@ fn run_swarm(
                 for &i in gone {
                     recorder.agent_gone(i);
                 }
-                // Estimates first, then truth: a row's true poses were sent before the
-                // samples its estimate used, so one pass sees all of it.
+                // One estimate at a time, then the controls and true poses (a row's
+                // were sent before its estimate, so they are in by now), then write what
+                // is complete: however far the recorder fell behind, it holds only a
+                // tick or two of estimates (the rest wait in shared memory).
                 drain(&estimate_listener)?;
-                while let Some(s) = estimate_sub.receive().ix("failed to receive an estimate")? {
-                    recorder.estimate(s.payload());
-                }
-                // A tick's control was sent before its samples and its estimate.
-                while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
-                    recorder.control(s.payload());
-                }
-                for sub in &truth_subs {
-                    while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
-                        recorder.truth(s.payload());
+                loop {
+                    let got = estimate_sub.receive().ix("failed to receive an estimate")?;
+                    if let Some(s) = &got {
+                        recorder.estimate(s.payload());
+                    }
+                    while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
+                        recorder.control(s.payload());
+                    }
+                    for sub in &truth_subs {
+                        while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
+                            recorder.truth(s.payload());
+                        }
+                    }
+                    if got.is_none() || recorder.flush_ready()? {
+                        break;
                     }
                 }
                 Ok((recorder.flush_ready()?, recorder.next_tick()))

@@ -30,7 +30,8 @@ use swarmloc_common::wire::{Control, EstimateSummary, Truth};
 #[derive(Default)]
 pub struct Pending {
     truth: BTreeMap<usize, [f64; 3]>,
-    estimate: Option<EstimateSummary>,
+    /// Boxed: a pending tick holding only true poses stays small.
+    estimate: Option<Box<EstimateSummary>>,
     /// The planner's controls for this tick (none under `--pace realtime` when the
     /// planner skipped the tick), and how long it planned them (µs).
     commanded: Option<(Vec<f64>, u32)>,
@@ -183,7 +184,7 @@ impl Recorder {
         if let Err(err) = e.validate(self.n_agents()) {
             eprintln!("recorder: rejected an estimate: {err}");
         } else if self.wanted(e.tick, "an estimate") {
-            self.pending.entry(e.tick).or_default().estimate = Some(*e);
+            self.pending.entry(e.tick).or_default().estimate = Some(Box::new(*e));
         }
     }
 

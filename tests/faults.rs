@@ -340,21 +340,26 @@ fn a_restarted_shim_rejoins_and_its_missed_ticks_count_as_missing() {
     assert!(iceoryx2_files(&run_id).is_empty());
 }
 
-/// VmRSS of a live process (kB), from /proc.
+/// The private resident memory (heap and stacks: `RssAnon`, kB) of a live process,
+/// from /proc. The shared-memory pages of the run's services count in `VmRSS` as they
+/// are first touched, which a busy machine drives deeper into the buffers; that is
+/// bounded by the services' sizes and is not what a leak grows.
 fn rss_kb(pid: u32) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let line = status.lines().find(|l| l.starts_with("RssAnon:"))?;
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// The short soak: every process's resident memory is flat after warm-up. Between
-/// 20 % and 95 % of a 6000-tick run no process grows by more than 64 kB (anything
-/// kept per tick, even 16 bytes, would exceed it; allocator slack stays far below).
-/// `scripts/soak.sh` is the long version (BENCHMARKS.md, "Soak").
+/// The short soak: every process's private memory is flat after warm-up. Between
+/// 25 % and 95 % of a 20 000-tick run no process grows by more than 96 kB of `RssAnon`:
+/// anything kept per tick, even 16 bytes, exceeds it (a planted leak in the estimator
+/// grew by 220 kB), while what the runtime bounds stays below it (0 kB for the
+/// roles, 4-36 kB for the launcher in a loaded parallel test run). `scripts/soak.sh`
+/// is the long version (BENCHMARKS.md, "Soak").
 #[test]
 fn a_short_soak_keeps_every_processs_memory_flat() {
     let d = tempdir();
-    let ticks = 6000usize;
+    let ticks = 20_000usize;
     let t = ticks.to_string();
     let mut child = spawn_launch(&["--particles", "200", "--ticks", &t], d.path());
     let launcher = child.id();
@@ -364,15 +369,21 @@ fn a_short_soak_keeps_every_processs_memory_flat() {
             .map(|p| (p, rss_kb(p).expect("every process of the swarm is alive mid-run")))
             .collect()
     };
-    wait_for_rows(d.path(), ticks / 5, &mut child);
+    wait_for_rows(d.path(), ticks / 4, &mut child);
     let warm = rss_all(d.path());
     wait_for_rows(d.path(), ticks * 95 / 100, &mut child);
     let late = rss_all(d.path());
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
+    let growth: Vec<u64> = warm
+        .iter()
+        .zip(&late)
+        .map(|((_, a), (_, b))| b.saturating_sub(*a))
+        .collect();
+    eprintln!("soak growth per process (kB): {growth:?}");
     for ((pid, a), (_, b)) in warm.iter().zip(&late) {
         assert!(
-            b.saturating_sub(*a) <= 64,
+            b.saturating_sub(*a) <= 96,
             "process {pid} grew from {a} kB to {b} kB"
         );
     }
