@@ -483,8 +483,12 @@ fn run_swarm(
     }
     let mut outcome = outcome;
     // Every process wrote its histograms on its way out: merge them.
+    // (A lost agent's histograms died with it; the rest are merged.)
+    let lost_names: Vec<String> = lost.iter().map(|l| format!("agent-{}", l.agent)).collect();
     if matches!(outcome, Outcome::Complete)
-        && statuses.iter().all(|(_, s)| s.is_some_and(|s| s.success()))
+        && statuses
+            .iter()
+            .all(|(r, s)| s.is_some_and(|s| s.success()) || lost_names.contains(r))
         && let Err(e) = crate::latency::write_json(out, scenario, &recorder.timing)
     {
         outcome = Outcome::Failed(e);

@@ -109,7 +109,9 @@ pub fn replay_method(
     let n_v = scenario.n_agents();
     let (mut filter, mut est_rng) = crate::trial::new_filter(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
-    let mut active = vec![true; n_v];
+    // The swarm's planner planned for these agents (`wire::ActiveAgents`).
+    let mut active = swarmloc_common::wire::ActiveAgents::new(n_v);
+    let mut active_now = vec![true; n_v];
     let mismatch = |tick, what: String| MethodReplay {
         method,
         ticks: tick,
@@ -126,9 +128,17 @@ pub fn replay_method(
                 ),
             );
         }
-        // The swarm's planner planned for the agents the last update heard from.
-        let plan = planner.plan_for(&filter.belief(), &active);
-        if let Some(i) = (0..n_v).find(|&i| plan.controls[i].to_bits() != t.controls[i].to_bits()) {
+        for (i, a) in active_now.iter_mut().enumerate() {
+            *a = active.is_active(i);
+        }
+        // A tick the planner skipped (realtime, behind) has no command: NaN controls,
+        // nothing to compare; the agents held their previous one.
+        let commanded = !t.controls.iter().all(|u| u.is_nan());
+        let plan = planner.plan_for(&filter.belief(), &active_now);
+        if let Some(i) = (0..n_v)
+            .filter(|_| commanded)
+            .find(|&i| plan.controls[i].to_bits() != t.controls[i].to_bits())
+        {
             return mismatch(
                 t.tick,
                 format!(
@@ -146,9 +156,7 @@ pub fn replay_method(
             samples[s.agent as usize] = (!s.snr.is_nan()).then_some(s.snr);
         }
         let rep = filter.update(&applied, &samples, &mut est_rng);
-        for (a, z) in active.iter_mut().zip(&samples) {
-            *a = z.is_some();
-        }
+        active.update(samples.iter().map(Option::is_some));
         let b = filter.belief();
         let target = b.target_mean();
         let mut replayed = vec![

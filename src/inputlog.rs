@@ -24,7 +24,8 @@ pub struct Sample {
     pub snr: f64,
 }
 
-/// What one tick of one method consumed: the commanded controls and, per agent, the
+/// What one tick of one method consumed: the commanded controls (all NaN for a tick
+/// the planner skipped under realtime pace) and, per agent, the
 /// bank angle the filter predicted with and the SNR it used. A launched swarm logs
 /// every agent each tick, with a NaN SNR where the filter had no sample of it (it
 /// predicted with `bank_rad` and skipped the measurement update); an absent agent

@@ -144,14 +144,14 @@ impl TickTiming {
     /// control of that tick reported `plan_us` of planning (none: no control came).
     pub fn add(&mut self, tick: u32, stamp_ns: u64, update_ns: u64, plan_us: Option<u32>) {
         if let Some((t0, s0)) = self.last
-            && t0 + 1 == tick
+            && t0.checked_add(1) == Some(tick)
         {
             let p = stamp_ns.saturating_sub(s0);
             self.period.saturating_record(p);
             match plan_us {
                 Some(us) => self
                     .overhead
-                    .saturating_record(p.saturating_sub(update_ns + u64::from(us) * 1000)),
+                    .saturating_record(p.saturating_sub(update_ns.saturating_add(u64::from(us) * 1000))),
                 None => self.unpaired += 1,
             }
         }

@@ -252,12 +252,13 @@ impl Recorder {
                     log.write(&Record::Tick(TickInputs {
                         method: self.method,
                         tick: t,
-                        // A skipped tick (realtime pace) had no command: the agents held
-                        // the previous one, which is what the filter used.
+                        // A tick the planner skipped (realtime pace) had no command:
+                        // NaN (the agents held the previous one; the samples below
+                        // say which angle the filter used).
                         controls: p
                             .commanded
                             .as_ref()
-                            .map_or_else(|| controls.clone(), |c| c.0.clone()),
+                            .map_or_else(|| vec![f64::NAN; n_v], |c| c.0.clone()),
                         samples: (0..n_v)
                             .map(|i| inputlog::Sample {
                                 agent: i as u32,

@@ -88,11 +88,14 @@ fn a_lost_agent_costs_one_deadline_and_the_swarm_finishes_without_it() {
     assert_eq!(row(ticks)[x1], "NaN");
     assert!(row(ticks)[err_col].parse::<f64>().unwrap().is_finite());
     assert_ne!(row(first - 1)[x1], "NaN");
-    // The planner planned for the survivors: from the tick after the first one without
-    // agent 1, agent 1 is commanded (and predicted) straight, the others are not.
+    // The planner planned for the survivors: once agent 1 missed two ticks
+    // (`wire::INACTIVE_AFTER_MISSES`) it is commanded (and predicted) straight, the
+    // others are not.
     let u = |i: usize| header.iter().position(|h| *h == format!("u_{i}")).unwrap();
-    assert!((first + 1..=ticks).all(|t| row(t)[u(1)] == "0"));
-    assert!((first + 1..=ticks).any(|t| row(t)[u(0)] != "0"));
+    assert!((first + 2..=ticks).all(|t| row(t)[u(1)] == "0"));
+    assert!((first + 2..=ticks).any(|t| row(t)[u(0)] != "0"));
+    // Its histograms died with it; the others' are merged.
+    assert!(d.path().join("latency.json").exists());
     // The log holds what the filter used, so the whole run replays.
     let rep = swarmloc_ok(&["replay", &s(d.path())]);
     assert!(String::from_utf8_lossy(&rep.stdout).contains("match"));

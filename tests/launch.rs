@@ -119,8 +119,17 @@ fn equivalence(method: &str) {
     let ran = run_trace(&["--seed", "5", "--method", method], r.path());
     // The default scenario: 100 ticks plus the prior, and the header.
     assert_eq!(launched.lines().count(), 102);
-    assert_eq!(launched, ran);
     let summary: serde_json::Value = serde_json::from_str(&read(&l.path().join("summary.json"))).unwrap();
+    // A sample later than the deadline would explain a difference: say so first.
+    for (i, m) in summary["swarm"]["missing_samples"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+    {
+        assert_eq!(m["count"], 0, "agent {i} missed a deadline: {m}");
+    }
+    assert_eq!(launched, ran);
     let solo: serde_json::Value = serde_json::from_str(&read(&r.path().join("summary.json"))).unwrap();
     for key in [
         "final_target_err_m",
@@ -356,6 +365,9 @@ fn realtime_samples_that_miss_the_deadline_count_as_missing() {
     );
     assert_eq!(trace.lines().count(), 1 + 6);
     assert!(read(&d.path().join("logs/estimator.log")).contains("by the deadline"));
+    // The log holds what the filter used (and NaN controls for ticks the planner
+    // skipped), so even this run replays exactly.
+    swarmloc_ok(&["replay", &s(d.path())]);
 }
 
 /// The filter, planner and agent libraries stay free of IPC.

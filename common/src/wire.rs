@@ -468,9 +468,9 @@ pub struct BeliefHeader {
     pub method: u32,
     pub n_particles: u64,
     pub stamp_ns: u64,
-    /// Bit i set: plan for agent i. The estimator sets the agents whose sample of this
-    /// tick it used (at tick 0, all); the planner leaves the others out of the
-    /// objective and commands them straight flight.
+    /// Bit i set: plan for agent i ([`ActiveAgents`]: all but the agents without a
+    /// used sample for the last [`INACTIVE_AFTER_MISSES`] ticks); the planner leaves
+    /// the others out of the objective and commands them straight flight.
     pub active: u64,
 }
 
@@ -518,6 +518,46 @@ impl BeliefHeader {
     /// Whether agent i is to be planned for.
     pub fn is_active(&self, i: usize) -> bool {
         i < MAX_AGENTS && self.active >> i & 1 == 1
+    }
+}
+
+/// A plan leaves out an agent after this many consecutive ticks without its sample:
+/// one late sample (a realtime hiccup) does not drop an agent, a lost one is dropped
+/// from the second tick on.
+pub const INACTIVE_AFTER_MISSES: u32 = 2;
+
+/// Which agents the planner plans for, from which samples each update used: the rule
+/// the estimator applies for [`BeliefHeader::active`] and a replay applies to the log.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ActiveAgents {
+    /// Per agent, consecutive ticks without a used sample.
+    missed: Vec<u32>,
+}
+
+impl ActiveAgents {
+    /// Every agent active (the prior).
+    pub fn new(n_agents: usize) -> Self {
+        Self {
+            missed: vec![0; n_agents],
+        }
+    }
+
+    /// One update: `sampled[i]` whether agent i's sample was used.
+    pub fn update(&mut self, sampled: impl IntoIterator<Item = bool>) {
+        for (m, s) in self.missed.iter_mut().zip(sampled) {
+            *m = if s { 0 } else { m.saturating_add(1) };
+        }
+    }
+
+    pub fn is_active(&self, i: usize) -> bool {
+        self.missed.get(i).is_some_and(|&m| m < INACTIVE_AFTER_MISSES)
+    }
+
+    /// As a [`BeliefHeader::active`] mask.
+    pub fn mask(&self) -> u64 {
+        (0..self.missed.len().min(MAX_AGENTS))
+            .filter(|&i| self.is_active(i))
+            .fold(0, |m, i| m | 1 << i)
     }
 }
 
@@ -742,6 +782,21 @@ mod tests {
         assert!(h.validate(4, layout, Method::PfOnly, layout.len()).is_err());
         assert!(h.validate(4, layout, Method::Proposed, layout.len() - 1).is_err());
         assert_eq!((all_agents(0), all_agents(64)), (0, u64::MAX));
+    }
+
+    #[test]
+    fn an_agent_leaves_the_plan_after_two_missed_ticks_and_returns_with_a_sample() {
+        let mut a = ActiveAgents::new(3);
+        assert_eq!(a.mask(), 0b111);
+        a.update([true, false, true]);
+        assert_eq!(a.mask(), 0b111, "one miss is not enough");
+        a.update([true, false, false]);
+        assert_eq!(a.mask(), 0b101);
+        a.update([true, false, true]);
+        assert_eq!(a.mask(), 0b101);
+        a.update([true, true, true]);
+        assert_eq!(a.mask(), 0b111);
+        assert!(!a.is_active(7));
     }
 
     /// The bytes of a payload: `head` (hex) and then zeros up to `size`.

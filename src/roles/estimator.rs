@@ -47,6 +47,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
 
     // What the filter used at a tick: the bank angle per agent and, where sampled, the SNR.
     struct Used<'a> {
+        active: u64,
         bank: &'a [f64],
         snr: &'a [Option<f64>],
         update_ns: u64,
@@ -87,8 +88,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 method: wire::method_code(method),
                 n_particles: layout.n_particles as u64,
                 stamp_ns: now_ns(),
-                // Plan for the agents this update heard from (all at the prior).
-                active: if tick == 0 { wire::all_agents(n_v) } else { sampled },
+                active: used.active,
             };
             s.send().ix("failed to publish the belief")?;
             belief_notifier.notify().ix("failed to notify")?;
@@ -140,6 +140,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut slots: Vec<Option<(f64, f64)>> = vec![None; n_v];
     // Agents not waited for: no sample by a deadline, and none since.
     let mut lost = vec![false; n_v];
+    // Whom the planner plans for (all but agents silent for the last ticks).
+    let mut active = wire::ActiveAgents::new(n_v);
     // The control of tick + 1, and when it arrived (the asap deadline runs from then).
     let mut commanded: Option<(Vec<f64>, Instant)> = None;
     let mut controls = vec![0.0; n_v];
@@ -164,6 +166,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             };
             let none = vec![None; n_v];
             let used = Used {
+                active: active.mask(),
                 bank: &controls,
                 snr: &none,
                 update_ns: 0,
@@ -232,7 +235,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             None => commanded.is_some() && (past_deadline || (0..n_v).all(|i| slots[i].is_some() || lost[i])),
         };
         if !ready {
-            timeout = deadline.map_or(super::WAKE_PERIOD, |d| {
+            timeout = deadline.map_or(idle_wait(&lost), |d| {
                 d.saturating_duration_since(now).max(Duration::from_micros(50))
             });
             continue;
@@ -268,7 +271,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         probe.compute("filter_update", t_publish - t_update);
         slots.fill(None);
         commanded = None;
+        active.update(samples.iter().map(Option::is_some));
         let used = Used {
+            active: active.mask(),
             bank: &controls,
             snr: &samples,
             update_ns: (t_publish - t_update).as_nanos() as u64,
@@ -280,7 +285,13 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         }
         probe.compute("estimates", estimates_time);
         publish_time += t_publish.elapsed();
-        timeout = super::WAKE_PERIOD;
+        // Realtime: wake for the next tick's end even if no sample comes.
+        timeout = match period {
+            Some(p) => (t0 + p * (tick + 1))
+                .saturating_duration_since(Instant::now())
+                .max(Duration::from_micros(50)),
+            None => idle_wait(&lost),
+        };
     };
     report("estimator", ending, tick);
     probe.write()?;
@@ -291,4 +302,15 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         per_tick(publish_time)
     );
     Ok(())
+}
+
+/// How long to block when no deadline is running. Samples wake the estimator and bring
+/// the controls with them; with every agent lost nothing would, so it polls the
+/// controls every millisecond instead of every wake period.
+fn idle_wait(lost: &[bool]) -> Duration {
+    if lost.iter().all(|&l| l) {
+        Duration::from_millis(1)
+    } else {
+        super::WAKE_PERIOD
+    }
 }
