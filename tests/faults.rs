@@ -3,7 +3,7 @@
 //! cases and parsers: the library unit tests.)
 
 use crate::launch::{alive, child_pids, iceoryx2_files, run_id_of, signal, spawn_launch, wait_for_rows};
-use crate::shim::{SMALL, agent2_recording};
+use crate::shim::{SMALL, simulated_agent2};
 use crate::util::*;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -143,37 +143,6 @@ impl Shim {
     }
 }
 
-/// Launches with agent 2 external; returns the launcher once it printed what to open.
-fn launch_external(dir: &Path, run_id: &str, extra: &[&str]) -> Child {
-    let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args([
-            "launch",
-            "--out",
-            &s(dir),
-            "--external-agent",
-            "2",
-            "--run-id",
-            run_id,
-        ])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut printed = BufReader::new(launcher.stdout.take().unwrap());
-    let mut line = String::new();
-    while !line.contains("docs/wire.md") {
-        line.clear();
-        assert!(
-            printed.read_line(&mut line).unwrap() > 0,
-            "the launcher printed no instructions"
-        );
-    }
-    // Keep draining its stdout so it never blocks on a full pipe.
-    std::thread::spawn(move || std::io::copy(&mut printed, &mut std::io::sink()));
-    launcher
-}
-
 /// A test publisher on agent 2's own sample service sends every kind of bad sample
 /// while the (honest) stdio shim answers with the simulated agent's recording. Each is
 /// rejected and counted by reason, logged once per reason, and the trace equals the
@@ -181,12 +150,7 @@ fn launch_external(dir: &Path, run_id: &str, extra: &[&str]) -> Child {
 #[test]
 fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
     let (sim, shimmed) = (tempdir(), tempdir());
-    let mut a = vec!["run", "--method", "proposed", "--out"];
-    let d = s(sim.path());
-    a.push(&d);
-    a.extend_from_slice(&SMALL);
-    swarmloc_ok(&a);
-    let (samples, poses) = agent2_recording(sim.path());
+    let (samples, poses) = simulated_agent2(sim.path());
 
     let run_id = format!("hostile-{}", std::process::id());
     let launcher = launch_external(shimmed.path(), &run_id, &SMALL);

@@ -5,10 +5,9 @@
 //! creates it, and if it is missing the first test here does (network needed for pip).
 //! A failure to create it fails the test: it is never skipped.
 
-use crate::shim::agent2_recording;
+use crate::shim::simulated_agent2;
 use crate::util::*;
 use std::fmt::Write as _;
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::OnceLock;
@@ -119,11 +118,7 @@ fn files_of_run(run_id: &str) -> Vec<PathBuf> {
 fn the_python_shim_replaying_the_recording_reproduces_the_trace_byte_for_byte() {
     let python = python();
     let (sim, shimmed) = (tempdir(), tempdir());
-    let d = s(sim.path());
-    let mut a = vec!["run", "--method", "proposed", "--out", &d];
-    a.extend_from_slice(&SMALL);
-    swarmloc_ok(&a);
-    let (samples, poses) = agent2_recording(sim.path());
+    let (samples, poses) = simulated_agent2(sim.path());
     // The recorded text goes into the replay file unchanged: Python's float() of Rust's
     // shortest round-trip text is the recorded double, bit for bit. ψ is not recorded:
     // 0 (the recorder uses x and y only).
@@ -139,31 +134,7 @@ fn the_python_shim_replaying_the_recording_reproduces_the_trace_byte_for_byte() 
     std::fs::write(&replay, csv).unwrap();
 
     let run_id = format!("pyshim-{}", std::process::id());
-    let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args([
-            "launch",
-            "--out",
-            &s(shimmed.path()),
-            "--external-agent",
-            "2",
-            "--run-id",
-            &run_id,
-        ])
-        .args(SMALL)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Start the shim once the launcher has said what to open.
-    let mut printed = BufReader::new(launcher.stdout.take().unwrap());
-    let mut line = String::new();
-    while !line.contains("docs/wire.md") {
-        line.clear();
-        assert!(
-            printed.read_line(&mut line).unwrap() > 0,
-            "the launcher printed no instructions"
-        );
-    }
+    let launcher = launch_external(shimmed.path(), &run_id, &SMALL);
     let shim = Command::new(&python)
         .arg(script())
         .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "20"])

@@ -123,7 +123,17 @@ fn an_external_agent_index_outside_the_swarm_is_an_input_error() {
 /// Per tick, two numbers as recorded (text, so they pass through unchanged).
 pub(crate) type ByTick = BTreeMap<u32, (String, String)>;
 
-pub(crate) fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
+/// Runs the all-simulated trial of [`SMALL`] into `dir` and returns agent 2's
+/// recording ([`agent2_recording`]).
+pub(crate) fn simulated_agent2(dir: &Path) -> (ByTick, ByTick) {
+    let d = s(dir);
+    let mut a = vec!["run", "--method", "proposed", "--out", &d];
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    agent2_recording(dir)
+}
+
+fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
     let mut samples = BTreeMap::new();
     for l in read(&dir.join("inputs.csv"))
         .lines()
@@ -149,38 +159,10 @@ pub(crate) fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
 #[test]
 fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte() {
     let (sim, shimmed) = (tempdir(), tempdir());
-    let d = s(sim.path());
-    let mut a = vec!["run", "--method", "proposed", "--out", &d];
-    a.extend_from_slice(&SMALL);
-    swarmloc_ok(&a);
-    let (samples, poses) = agent2_recording(sim.path());
+    let (samples, poses) = simulated_agent2(sim.path());
 
     let run_id = format!("shim-stdio-{}", std::process::id());
-    let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args([
-            "launch",
-            "--out",
-            &s(shimmed.path()),
-            "--external-agent",
-            "2",
-            "--run-id",
-            &run_id,
-        ])
-        .args(SMALL)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    // Start the shim once the launcher has said what to open.
-    let mut printed = BufReader::new(launcher.stdout.take().unwrap());
-    let mut line = String::new();
-    while !line.contains("docs/wire.md") {
-        line.clear();
-        assert!(
-            printed.read_line(&mut line).unwrap() > 0,
-            "the launcher printed no instructions"
-        );
-    }
+    let launcher = launch_external(shimmed.path(), &run_id, &SMALL);
     let mut shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
         .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
         .args(SMALL)
@@ -231,11 +213,7 @@ fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte(
 #[test]
 fn without_true_poses_the_recorder_writes_nan_for_the_shimmed_agents_position() {
     let (sim, shimmed) = (tempdir(), tempdir());
-    let d = s(sim.path());
-    let mut a = vec!["run", "--method", "proposed", "--out", &d];
-    a.extend_from_slice(&SMALL);
-    swarmloc_ok(&a);
-    let (samples, _) = agent2_recording(sim.path());
+    let (samples, _) = simulated_agent2(sim.path());
     let run_id = format!("shim-nopose-{}", std::process::id());
     let mut launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
         .args([
