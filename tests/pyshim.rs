@@ -224,3 +224,68 @@ fn the_python_shim_without_a_swarm_fails_in_one_line_and_creates_no_service() {
         "{left:?}"
     );
 }
+
+/// The Python shim killed mid-run and started again rejoins at the tick of the first
+/// control it sees (as the Rust one does, `faults.rs`): the ticks it missed are one run
+/// of missing samples, and it is used again after.
+#[test]
+fn a_restarted_python_shim_rejoins_the_running_swarm() {
+    let python = python();
+    let d = tempdir();
+    // Long enough that the swarm, not waiting for the killed shim, is still running when
+    // the second one has started Python and imported iceoryx2 on a loaded machine.
+    let ticks = 5000u32;
+    let replay = d.path().join("steady.csv");
+    let mut csv = String::from("tick,bank_rad,snr\n");
+    for t in 1..=ticks {
+        csv.push_str(&format!("{t},0,1.5\n"));
+    }
+    std::fs::write(&replay, csv).unwrap();
+    let run_id = format!("pyshim-rejoin-{}", std::process::id());
+    let out_dir = d.path().join("run");
+    let t = ticks.to_string();
+    let args = ["--particles", "200", "--ticks", &t, "--sample-timeout-ms", "200"];
+    let launcher = launch_external(&out_dir, &run_id, &args);
+    let shim = || {
+        Command::new(&python)
+            .arg(script())
+            .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", &t])
+            .args(["--replay", &s(&replay)])
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let mut first = shim();
+    // Let it answer some ticks, then kill it.
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(out_dir.join("trace.csv")).map_or(0, |t| t.lines().count()) < 30 {
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "no progress"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let second = shim().wait_with_output().unwrap();
+    let second_err = stderr(&second);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(second.status.success(), "{second_err}");
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        second_err.contains("joining the running swarm at tick"),
+        "{second_err}"
+    );
+
+    let sum: serde_json::Value = serde_json::from_str(&read(&out_dir.join("summary.json"))).unwrap();
+    let m = &sum["swarm"]["missing_samples"][2];
+    let ranges = m["ranges"].as_array().unwrap();
+    assert_eq!(ranges.len(), 1, "{m}");
+    assert!(
+        ranges[0][1].as_u64().unwrap() < u64::from(ticks) * 4 / 5,
+        "rejoined late or never: {m}"
+    );
+    swarmloc_ok(&["replay", &s(&out_dir)]);
+    assert!(files_of_run(&run_id).is_empty(), "{:?}", files_of_run(&run_id));
+}
