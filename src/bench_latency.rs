@@ -145,14 +145,21 @@ where
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(70)
-        .build_cartesian_2d((1.5..15000.0).log_scale(), (y0 / 1.5..y1 * 1.5).log_scale())?;
+        // One column per percentile (evenly spaced: the tail is what matters).
+        .build_cartesian_2d(-0.25..4.25, (y0 / 1.5..y1 * 1.5).log_scale())?;
     chart
         .configure_mesh()
         .x_desc("percentile")
         .y_desc("latency [µs]")
-        .x_label_formatter(&|v| match *v {
-            v if v >= 5000.0 => "max".to_string(),
-            v => format!("p{}", 100.0 - 100.0 / v),
+        .x_labels(5)
+        .x_label_formatter(&|v: &f64| {
+            let names = ["p50", "p90", "p99", "p99.9", "max"];
+            let k = v.round();
+            if (v - k).abs() < 1e-6 && (0.0..=4.0).contains(&k) {
+                names[k as usize].to_string()
+            } else {
+                String::new()
+            }
         })
         .y_label_formatter(&|v| format!("{v}"))
         .label_style((FONT, 14))

@@ -199,11 +199,11 @@ impl Stats {
     /// The percentile points of a plot: (1 / (1 − q), µs), max at 10⁴.
     pub fn curve(&self) -> [(f64, f64); 5] {
         [
-            (2.0, self.p50_us),
-            (10.0, self.p90_us),
-            (100.0, self.p99_us),
-            (1000.0, self.p999_us),
-            (10000.0, self.max_us),
+            (0.0, self.p50_us),
+            (1.0, self.p90_us),
+            (2.0, self.p99_us),
+            (3.0, self.p999_us),
+            (4.0, self.max_us),
         ]
     }
 }
