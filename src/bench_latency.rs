@@ -28,6 +28,9 @@ pub struct LatencyArgs {
     /// Print the JSON instead of the table.
     #[arg(long)]
     pub json: bool,
+    /// Pin the estimator, planner and agents to CPU N (`launch --pin-roles`).
+    #[arg(long, value_name = "N")]
+    pub pin_roles: Option<usize>,
     /// Output directory (default: runs/bench-latency-<UTC timestamp>/).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -50,6 +53,9 @@ pub fn run(args: &LatencyArgs) -> Result<()> {
         .args(["--ticks", &args.ticks.to_string()]);
     if args.spin {
         cmd.arg("--spin");
+    }
+    if let Some(cpu) = args.pin_roles {
+        cmd.args(["--pin-roles", &cpu.to_string()]);
     }
     let launched = cmd
         .stdin(Stdio::null())

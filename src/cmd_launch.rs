@@ -52,6 +52,11 @@ pub struct LaunchArgs {
     /// waiting for their agents (a lost UAV); realtime uses the tick's end.
     #[arg(long, value_name = "MS", default_value_t = 1000.0)]
     pub sample_timeout_ms: f64,
+    /// Pin the estimator, the planner and every agent process to CPU N (the launcher
+    /// and its recorder stay free): they take turns in lockstep, and hand over faster
+    /// on one core than by waking an idle one (BENCHMARKS.md, "Latency").
+    #[arg(long, value_name = "N")]
+    pub pin_roles: Option<usize>,
 }
 
 /// An agent process that exited while the swarm ran: the swarm carried on without it.
@@ -202,9 +207,11 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         time_scale: args.time_scale,
         spin: args.spin,
         sample_timeout_ms: args.sample_timeout_ms,
+        cpu: args.pin_roles,
         latency_dir: None,
     };
     let scenario = role.load()?;
+    role.check_cpu()?;
     if !(args.join_timeout_s.is_finite() && args.join_timeout_s > 0.0) {
         return Err(InputError(format!(
             "`--join-timeout-s` must be > 0, got {}",
@@ -532,6 +539,9 @@ fn spawn_all(
     common.extend(role.scenario.to_args());
     if role.spin {
         common.push("--spin".into());
+    }
+    if let Some(cpu) = role.cpu {
+        common.extend(["--cpu".into(), cpu.to_string()]);
     }
     if let Some(d) = &role.latency_dir {
         common.extend(["--latency-dir".into(), d.display().to_string()]);

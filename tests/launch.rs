@@ -439,3 +439,42 @@ fn a_crashed_planner_stops_the_swarm_and_leaves_a_consistent_run_directory() {
 fn a_crashed_estimator_stops_the_swarm_and_leaves_a_consistent_run_directory() {
     crash("estimator");
 }
+
+/// `--pin-roles 0` pins the estimator, the planner and every agent to CPU 0 (the
+/// launcher stays free), and changes nothing in the results.
+#[test]
+fn pinned_roles_run_on_the_cpu_given_and_give_the_same_trace() {
+    let cpus = |pid: u32| -> String {
+        let status = read(Path::new(&format!("/proc/{pid}/status")));
+        let line = status
+            .lines()
+            .find(|l| l.starts_with("Cpus_allowed_list:"))
+            .unwrap();
+        line.split_whitespace().nth(1).unwrap().to_string()
+    };
+    let d = tempdir();
+    let mut child = spawn_launch(
+        &["--pin-roles", "0", "--particles", "200", "--ticks", "3000"],
+        d.path(),
+    );
+    wait_for_rows(d.path(), 5, &mut child);
+    let pinned: Vec<String> = child_pids(d.path()).into_iter().map(cpus).collect();
+    let launcher = cpus(child.id());
+    let out = child.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(pinned.iter().all(|c| c == "0"), "{pinned:?}");
+    if std::thread::available_parallelism().map_or(1, |n| n.get()) > 1 {
+        assert_ne!(launcher, "0", "the launcher is left to the scheduler");
+    }
+    let r = tempdir();
+    let solo = run_trace(
+        &["--method", "proposed", "--particles", "200", "--ticks", "3000"],
+        r.path(),
+    );
+    assert_eq!(read(&d.path().join("trace.csv")), solo);
+    // A CPU the process may not use is an input error before anything starts.
+    assert_eq!(
+        swarmloc(&["launch", "--pin-roles", "4096"]).status.code(),
+        Some(2)
+    );
+}

@@ -42,6 +42,7 @@ pub(super) struct AgentPorts {
 impl AgentPorts {
     pub fn open(args: &AgentArgs) -> Result<Self> {
         let scenario = args.role.load()?;
+        args.role.pin()?;
         let n_v = scenario.n_agents();
         let i = args.id;
         if i >= n_v {

@@ -22,6 +22,7 @@ use swarmloc_estimator::{Filter, UpdateReport};
 
 pub fn run(args: &RoleArgs) -> Result<()> {
     let scenario = args.load()?;
+    args.pin()?;
     let method = args.method.method();
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&args.run_id, n_v, "estimator")?;

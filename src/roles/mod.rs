@@ -86,6 +86,10 @@ pub struct RoleArgs {
     /// tick's end.
     #[arg(long, value_name = "MS", default_value_t = 1000.0)]
     pub sample_timeout_ms: f64,
+    /// Pin this process to CPU N (latency experiments: processes that take turns in
+    /// lockstep hand over faster on one core than by waking an idle one).
+    #[arg(long, value_name = "N")]
+    pub cpu: Option<usize>,
     /// Where to write this process's latency histograms at its end (the launcher's
     /// run directory `latency/`).
     #[arg(long, value_name = "DIR")]
@@ -126,6 +130,34 @@ impl RoleArgs {
             .into());
         }
         Ok(s)
+    }
+
+    /// Whether `--cpu` names a CPU this process may run on (an input error if not).
+    pub fn check_cpu(&self) -> Result<()> {
+        let Some(cpu) = self.cpu else { return Ok(()) };
+        let allowed = rustix::thread::sched_getaffinity(None)
+            .map_err(|e| anyhow!("failed to read this process's CPUs: {e}"))?;
+        if cpu >= rustix::thread::CpuSet::MAX_CPU || !allowed.is_set(cpu) {
+            let list: Vec<String> = (0..rustix::thread::CpuSet::MAX_CPU)
+                .filter(|&c| allowed.is_set(c))
+                .map(|c| c.to_string())
+                .collect();
+            return Err(InputError(format!(
+                "CPU {cpu} is not one this process may run on (allowed: {})",
+                list.join(", ")
+            ))
+            .into());
+        }
+        Ok(())
+    }
+
+    /// Applies `--cpu`, if given.
+    pub fn pin(&self) -> Result<()> {
+        let Some(cpu) = self.cpu else { return Ok(()) };
+        self.check_cpu()?;
+        let mut set = rustix::thread::CpuSet::new();
+        set.set(cpu);
+        rustix::thread::sched_setaffinity(None, &set).map_err(|e| anyhow!("failed to pin to CPU {cpu}: {e}"))
     }
 
     /// The asap sample deadline after a tick's control.

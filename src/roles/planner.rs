@@ -14,6 +14,7 @@ use swarmloc_planner::{Planner, PlannerConfig};
 
 pub fn run(args: &RoleArgs) -> Result<()> {
     let scenario = args.load()?;
+    args.pin()?;
     let method = args.method.method();
     let n_v = scenario.n_agents();
     let layout = BeliefLayout::new(scenario.filter.particles, n_v);
