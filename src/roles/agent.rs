@@ -3,6 +3,8 @@
 //! pose and its sample {t, I, applied bank angle, SNR}, notify. A control that skips
 //! ticks (a planner behind under `--pace realtime`) is preceded by steps that hold the
 //! last command, so the true world still moves one step per tick.
+//!
+//! The loop ([`fly`]) is shared with the stdio shim: only the [`Vehicle`] differs.
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::Result;
@@ -71,10 +73,57 @@ impl AgentPorts {
     }
 }
 
+/// What flies agent i: the simulation, or a driver speaking for a vehicle.
+pub(super) trait Vehicle {
+    /// The true pose before any command (x, y, ψ), or `None` when unknown.
+    fn start(&mut self) -> Result<Option<[f64; 3]>>;
+    /// Flies `tick` with the commanded `bank`: the bank angle applied, the SNR
+    /// measured at the end of the tick, and the true pose then (`None`: unknown).
+    fn step(&mut self, tick: u32, bank: f64) -> Result<(f64, f64, Option<[f64; 3]>)>;
+    /// Whether a process started into a running swarm joins at the first control it
+    /// sees (a restarted driver), rather than flying from tick 0.
+    fn joins_running_swarms(&self) -> bool;
+}
+
+/// The simulated UAV.
+struct Simulated {
+    agent: SimAgent,
+    target: nalgebra::Vector2<f64>,
+}
+
+impl Vehicle for Simulated {
+    fn start(&mut self) -> Result<Option<[f64; 3]>> {
+        let p = self.agent.pose;
+        Ok(Some([p.x, p.y, p.z]))
+    }
+
+    fn step(&mut self, _tick: u32, bank: f64) -> Result<(f64, f64, Option<[f64; 3]>)> {
+        let snr = self.agent.step(bank, &self.target);
+        let p = self.agent.pose;
+        Ok((bank, snr, Some([p.x, p.y, p.z])))
+    }
+
+    fn joins_running_swarms(&self) -> bool {
+        false
+    }
+}
+
 pub fn run(args: &AgentArgs) -> Result<()> {
     if args.shim.is_some() {
         return super::shim::run(args);
     }
+    let ports = AgentPorts::open(args)?;
+    let scenario = &ports.scenario;
+    let mut sim = Simulated {
+        agent: SimAgent::new(scenario, ports.i, scenario.seed),
+        target: true_target(scenario, scenario.seed),
+    };
+    fly(args, ports, &mut sim)
+}
+
+/// The agent's loop, the same for every vehicle: per control of tick t, fly it and
+/// publish the true pose and the sample of t, then notify.
+pub(super) fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Result<()> {
     let AgentPorts {
         scenario,
         i,
@@ -86,16 +135,14 @@ pub fn run(args: &AgentArgs) -> Result<()> {
         sample_pub,
         truth_pub,
         notifier,
-    } = AgentPorts::open(args)?;
+    } = ports;
     let n_v = scenario.n_agents();
-
-    let target = true_target(&scenario, scenario.seed);
-    let mut agent = SimAgent::new(&scenario, i, scenario.seed);
-    let publish_truth = |tick: u32, agent: &SimAgent| -> Result<()> {
-        let p = agent.pose;
-        truth_pub
-            .send_copy(Truth::new(tick, i, [p.x, p.y, p.z], now_ns()))
-            .ix("failed to publish the true pose")?;
+    let publish_truth = |tick: u32, pose: Option<[f64; 3]>| -> Result<()> {
+        let t = match pose {
+            Some(p) => Truth::new(tick, i, p, now_ns()),
+            None => Truth::unknown(tick, i, now_ns()),
+        };
+        truth_pub.send_copy(t).ix("failed to publish the true pose")?;
         Ok(())
     };
 
@@ -104,7 +151,7 @@ pub fn run(args: &AgentArgs) -> Result<()> {
     life.announce(wire::ready_id::AGENT_BASE + i)?;
 
     let mut tick = 0u32;
-    // The bank angle applied last (0 before the first control).
+    // The bank angle commanded last (0 before the first control).
     let mut held = 0.0;
     // Whether the true pose of tick 0 is out.
     let mut prior_sent = false;
@@ -118,7 +165,7 @@ pub fn run(args: &AgentArgs) -> Result<()> {
             break Ending::Stopped;
         }
         if life.started() && !prior_sent {
-            publish_truth(0, &agent)?;
+            publish_truth(0, vehicle.start()?)?;
             notifier.notify().ix("failed to notify")?;
             prior_sent = true;
         }
@@ -130,12 +177,6 @@ pub fn run(args: &AgentArgs) -> Result<()> {
                 eprintln!("{name}: rejected a control: {e}");
                 continue;
             }
-            if !prior_sent {
-                // The launcher notifies one process after another: the start can reach
-                // this agent after the first control, which implies it.
-                publish_truth(0, &agent)?;
-                prior_sent = true;
-            }
             if c.tick > scenario.ticks {
                 eprintln!(
                     "{name}: rejected a control for tick {} (the last is {})",
@@ -143,16 +184,31 @@ pub fn run(args: &AgentArgs) -> Result<()> {
                 );
                 continue;
             }
+            if !prior_sent && !life.started() && c.tick > 1 && vehicle.joins_running_swarms() {
+                // No start seen and a control past tick 1: this process was
+                // (re)started into a running swarm. It joins at this tick; the ticks
+                // before are the estimator's missing samples, not this vehicle's.
+                eprintln!("{name}: joining the running swarm at tick {}", c.tick);
+                tick = c.tick - 1;
+                held = c.bank_rad[i];
+                prior_sent = true;
+            }
+            if !prior_sent {
+                // The launcher notifies one process after another: the start can reach
+                // this agent after the first control, which implies it.
+                publish_truth(0, vehicle.start()?)?;
+                prior_sent = true;
+            }
             // Ticks the planner skipped (it fell behind under `--pace realtime`) are
             // flown with the command held from before, one step per tick.
             while tick < c.tick {
                 let bank = if tick + 1 == c.tick { c.bank_rad[i] } else { held };
-                let snr = agent.step(bank, &target);
+                let (applied, snr, pose) = vehicle.step(tick + 1, bank)?;
                 tick += 1;
                 held = bank;
-                publish_truth(tick, &agent)?;
+                publish_truth(tick, pose)?;
                 sample_pub
-                    .send_copy(AgentSample::new(tick, i, bank, snr, now_ns()))
+                    .send_copy(AgentSample::new(tick, i, applied, snr, now_ns()))
                     .ix("failed to publish the sample")?;
             }
             notifier.notify().ix("failed to notify")?;

@@ -19,12 +19,10 @@
 //! sample on.
 
 use super::agent::AgentArgs;
-use super::{Ending, IxContext, Woke, drain, now_ns, report, wait};
 use anyhow::{Context, Result, bail};
 use clap::ValueEnum;
 use serde::Deserialize;
 use std::io::{BufRead, Write};
-use swarmloc_common::wire::{self, AgentSample, Truth};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum ShimKind {
@@ -113,100 +111,31 @@ impl<R: BufRead, W: Write> Driver<R, W> {
     }
 }
 
+impl<R: BufRead, W: Write> super::agent::Vehicle for Driver<R, W> {
+    fn start(&mut self) -> Result<Option<[f64; 3]>> {
+        Ok(self.ask(0, None)?.true_pose)
+    }
+
+    /// A driver that answers without `bank_rad` or `snr` cannot get past `ask` at
+    /// t ≥ 1 (`parse_answer` requires both).
+    fn step(&mut self, tick: u32, bank: f64) -> Result<(f64, f64, Option<[f64; 3]>)> {
+        let a = self.ask(tick, Some(bank))?;
+        Ok((a.bank_rad.unwrap_or(bank), a.snr.unwrap_or(f64::NAN), a.true_pose))
+    }
+
+    fn joins_running_swarms(&self) -> bool {
+        true
+    }
+}
+
 pub fn run(args: &AgentArgs) -> Result<()> {
-    let super::agent::AgentPorts {
-        scenario,
-        i,
-        name,
-        _ipc,
-        life,
-        control_sub,
-        control_listener,
-        sample_pub,
-        truth_pub,
-        notifier,
-    } = super::agent::AgentPorts::open(args)?;
-    let n_v = scenario.n_agents();
+    let ports = super::agent::AgentPorts::open(args)?;
     let mut driver = Driver {
         input: std::io::stdin().lock(),
         output: std::io::stdout().lock(),
-        name: name.clone(),
+        name: ports.name.clone(),
     };
-    let publish_truth = |tick: u32, a: &Answer| -> Result<()> {
-        let t = match a.true_pose {
-            Some(p) => Truth::new(tick, i, p, now_ns()),
-            None => Truth::unknown(tick, i, now_ns()),
-        };
-        truth_pub.send_copy(t).ix("failed to publish the true pose")?;
-        Ok(())
-    };
-
-    let waitset = super::waitset()?;
-    let _guards = super::attach_all(&waitset, &[&life.listener, &control_listener])?;
-    life.announce(wire::ready_id::AGENT_BASE + i)?;
-
-    let mut tick = 0u32;
-    let mut held = 0.0;
-    let mut prior_sent = false;
-    let ending = loop {
-        if wait(&waitset, super::WAKE_PERIOD, args.role.spin)? == Woke::Terminate {
-            break Ending::Terminated;
-        }
-        life.poll()?;
-        if life.stopped() {
-            break Ending::Stopped;
-        }
-        if life.started() && !prior_sent {
-            let a = driver.ask(0, None)?;
-            publish_truth(0, &a)?;
-            notifier.notify().ix("failed to notify")?;
-            prior_sent = true;
-        }
-        drain(&control_listener)?;
-        while let Some(sample) = control_sub.receive().ix("failed to receive a control")? {
-            let c = sample.payload();
-            if let Err(e) = c.validate(tick + 1, n_v) {
-                eprintln!("{name}: rejected a control: {e}");
-                continue;
-            }
-            if c.tick > scenario.ticks {
-                eprintln!(
-                    "{name}: rejected a control for tick {} (the last is {})",
-                    c.tick, scenario.ticks
-                );
-                continue;
-            }
-            if !prior_sent && !life.started() && c.tick > 1 {
-                // No start seen and a control past tick 1: this shim was (re)started
-                // into a running swarm. It joins at this tick; the ticks before are
-                // the estimator's missing samples, not this driver's to fly.
-                eprintln!("{name}: joining the running swarm at tick {}", c.tick);
-                tick = c.tick - 1;
-                held = c.bank_rad[i];
-                prior_sent = true;
-            }
-            if !prior_sent {
-                let a = driver.ask(0, None)?;
-                publish_truth(0, &a)?;
-                prior_sent = true;
-            }
-            // Skipped ticks (`--pace realtime`) are asked with the command held.
-            while tick < c.tick {
-                let bank = if tick + 1 == c.tick { c.bank_rad[i] } else { held };
-                let a = driver.ask(tick + 1, Some(bank))?;
-                tick += 1;
-                held = bank;
-                publish_truth(tick, &a)?;
-                let (applied, snr) = (a.bank_rad.unwrap_or(bank), a.snr.unwrap_or(f64::NAN));
-                sample_pub
-                    .send_copy(AgentSample::new(tick, i, applied, snr, now_ns()))
-                    .ix("failed to publish the sample")?;
-            }
-            notifier.notify().ix("failed to notify")?;
-        }
-    };
-    report(&name, ending, tick);
-    Ok(())
+    super::agent::fly(args, ports, &mut driver)
 }
 
 #[cfg(test)]
