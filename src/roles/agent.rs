@@ -4,7 +4,7 @@
 //! ticks (a planner behind under `--pace realtime`) is preceded by steps that hold the
 //! last command, so the true world still moves one step per tick.
 //!
-//! The loop ([`fly`]) is shared with the stdio shim: only the [`Vehicle`] differs.
+//! The loop (`fly`) is shared with the stdio shim: only the `Vehicle` differs.
 
 use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
 use anyhow::Result;
