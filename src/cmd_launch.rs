@@ -7,7 +7,7 @@ use crate::cli::{InputError, ScenarioArgs};
 use crate::cmd_run::Summary;
 use crate::output;
 use crate::recorder::Recorder;
-use crate::roles::{self, Ipc, IxContext, MethodArg, Pace, RoleArgs, Sub, Woke, drain, wait};
+use crate::roles::{self, Ipc, IxContext, RoleArgs, Sub, SwarmOptions, Woke, drain, wait};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use iceoryx2::prelude::*;
@@ -21,15 +21,8 @@ use swarmloc_common::wire::{self, Truth};
 pub struct LaunchArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    /// Which filter and planner the swarm runs.
-    #[arg(long, value_enum, default_value_t = MethodArg::Proposed)]
-    pub method: MethodArg,
-    /// `asap`: each tick as soon as the last finished; `realtime`: one tick per dt.
-    #[arg(long, value_enum, default_value_t = Pace::Asap)]
-    pub pace: Pace,
-    /// With `--pace realtime`: wall-clock speed-up (2 = two ticks per dt).
-    #[arg(long, default_value_t = 1.0)]
-    pub time_scale: f64,
+    #[command(flatten)]
+    pub swarm: SwarmOptions,
     /// Output directory (default: runs/launch-<UTC timestamp>/).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -39,19 +32,11 @@ pub struct LaunchArgs {
     /// How long every process has to join before the launch gives up (s).
     #[arg(long, default_value_t = 30.0)]
     pub join_timeout_s: f64,
-    /// Every process polls instead of blocking (burns the cores; latency experiments).
-    #[arg(long)]
-    pub spin: bool,
     /// Do not start agent I: an external process (a shim, a vehicle's driver) speaks
     /// for it. The launcher prints what it must open and waits for it to join.
     /// Repeatable.
     #[arg(long, value_name = "I")]
     pub external_agent: Vec<usize>,
-    /// Under `--pace asap`, how long the estimator waits for a tick's samples after
-    /// its control (ms) before it counts the missing ones as missing and stops
-    /// waiting for their agents (a lost UAV); realtime uses the tick's end.
-    #[arg(long, value_name = "MS", default_value_t = 1000.0)]
-    pub sample_timeout_ms: f64,
     /// Pin the estimator, the planner and every agent process to CPU N (the launcher
     /// and its recorder stay free): they take turns in lockstep, and hand over faster
     /// on one core than by waking an idle one (BENCHMARKS.md, "Latency").
@@ -202,11 +187,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     let mut role = RoleArgs {
         run_id: run_id.clone(),
         scenario: args.scenario.clone(),
-        method: args.method,
-        pace: args.pace,
-        time_scale: args.time_scale,
-        spin: args.spin,
-        sample_timeout_ms: args.sample_timeout_ms,
+        swarm: args.swarm.clone(),
         cpu: args.pin_roles,
         latency_dir: None,
     };
@@ -283,7 +264,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         );
     }
 
-    let method = args.method.method();
+    let method = args.swarm.method.method();
     // The ticks alone (from the row of tick 0 to the last), as `run` times its trial.
     let mut summary = Summary::new(
         &scenario,
@@ -293,7 +274,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     let report = SwarmReport {
         run_id: run_id.clone(),
         external_agents: external.clone(),
-        sample_timeout_ms: args.sample_timeout_ms,
+        sample_timeout_ms: args.swarm.sample_timeout_ms,
         lost_agents: rec.lost.clone(),
         missing_samples: rec.missing.clone(),
         rejected_samples: wire::Rejection::ALL
@@ -401,7 +382,7 @@ fn run_swarm(
     if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
         return Ok((Outcome::Interrupted, Recorded::empty(n_v), Vec::new(), 0.0));
     }
-    let mut recorder = Recorder::new(scenario, role.method.method(), &out.join("trace.csv"))?;
+    let mut recorder = Recorder::new(scenario, role.swarm.method.method(), &out.join("trace.csv"))?;
     recorder.log_inputs(out)?;
 
     for &i in external {
@@ -521,25 +502,9 @@ fn spawn_all(
     procs: &mut Vec<Proc>,
 ) -> Result<()> {
     let exe = std::env::current_exe().context("failed to find this executable")?;
-    let mut common = vec![
-        "--run-id".to_string(),
-        role.run_id.clone(),
-        "--method".into(),
-        role.method.name().into(),
-        "--pace".into(),
-        match role.pace {
-            Pace::Asap => "asap".into(),
-            Pace::Realtime => "realtime".into(),
-        },
-        "--time-scale".into(),
-        role.time_scale.to_string(),
-        "--sample-timeout-ms".into(),
-        role.sample_timeout_ms.to_string(),
-    ];
+    let mut common = vec!["--run-id".to_string(), role.run_id.clone()];
+    common.extend(role.swarm.to_args());
     common.extend(role.scenario.to_args());
-    if role.spin {
-        common.push("--spin".into());
-    }
     if let Some(cpu) = role.cpu {
         common.extend(["--cpu".into(), cpu.to_string()]);
     }

@@ -157,7 +157,7 @@ pub(super) fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle
     let mut prior_sent = false;
     let mut probe = crate::latency::Probe::new(args.role.latency_dir.as_deref(), &name);
     let ending = loop {
-        if wait(&waitset, super::WAKE_PERIOD, args.role.spin)? == Woke::Terminate {
+        if wait(&waitset, super::WAKE_PERIOD, args.role.swarm.spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;

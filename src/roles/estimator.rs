@@ -23,7 +23,7 @@ use swarmloc_estimator::{Filter, UpdateReport};
 pub fn run(args: &RoleArgs) -> Result<()> {
     let scenario = args.load()?;
     args.pin()?;
-    let method = args.method.method();
+    let method = args.swarm.method.method();
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&args.run_id, n_v, "estimator")?;
     let life = Lifecycle::new(&mut ipc)?;
@@ -151,7 +151,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
     let mut probe = crate::latency::Probe::new(args.latency_dir.as_deref(), "estimator");
     let ending = loop {
-        if wait(&waitset, timeout, args.spin)? == Woke::Terminate {
+        if wait(&waitset, timeout, args.swarm.spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;

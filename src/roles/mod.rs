@@ -62,6 +62,55 @@ impl MethodArg {
     }
 }
 
+/// How the swarm runs: options `launch` takes and passes on to every process.
+#[derive(Debug, Clone, Args)]
+pub struct SwarmOptions {
+    /// Which filter and planner the swarm runs.
+    #[arg(long, value_enum, default_value_t = MethodArg::Proposed)]
+    pub method: MethodArg,
+    /// `asap`: each tick as soon as the last finished; `realtime`: one tick per dt.
+    #[arg(long, value_enum, default_value_t = Pace::Asap)]
+    pub pace: Pace,
+    /// With `--pace realtime`: wall-clock speed-up (2 = two ticks per dt).
+    #[arg(long, default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Poll instead of blocking (burns the cores; for latency experiments).
+    #[arg(long)]
+    pub spin: bool,
+    /// Under `--pace asap`, how long the estimator waits for a tick's samples after
+    /// its control (ms); an agent silent that long counts as missing and is not
+    /// waited for until it sends again (a lost UAV). Under `--pace realtime` the
+    /// deadline is the tick's end.
+    #[arg(long, value_name = "MS", default_value_t = 1000.0)]
+    pub sample_timeout_ms: f64,
+}
+
+impl SwarmOptions {
+    /// The same options as command-line arguments, for a child process.
+    pub fn to_args(&self) -> Vec<String> {
+        let pace = match self.pace {
+            Pace::Asap => "asap",
+            Pace::Realtime => "realtime",
+        };
+        let mut a: Vec<String> = [
+            "--method",
+            self.method.name(),
+            "--pace",
+            pace,
+            "--time-scale",
+            &self.time_scale.to_string(),
+            "--sample-timeout-ms",
+            &self.sample_timeout_ms.to_string(),
+        ]
+        .map(String::from)
+        .into();
+        if self.spin {
+            a.push("--spin".into());
+        }
+        a
+    }
+}
+
 /// The options every process role takes (the launcher passes its own through).
 #[derive(Debug, Clone, Args)]
 pub struct RoleArgs {
@@ -70,22 +119,8 @@ pub struct RoleArgs {
     pub run_id: String,
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    #[arg(long, value_enum, default_value_t = MethodArg::Proposed)]
-    pub method: MethodArg,
-    #[arg(long, value_enum, default_value_t = Pace::Asap)]
-    pub pace: Pace,
-    /// With `--pace realtime`: wall-clock speed-up (2 = two ticks per dt).
-    #[arg(long, default_value_t = 1.0)]
-    pub time_scale: f64,
-    /// Poll instead of blocking (burns a core; for latency experiments).
-    #[arg(long)]
-    pub spin: bool,
-    /// Under `--pace asap`, how long the estimator waits for a tick's samples after
-    /// its control (ms); an agent silent that long counts as missing and is not
-    /// waited for until it sends again. Under `--pace realtime` the deadline is the
-    /// tick's end.
-    #[arg(long, value_name = "MS", default_value_t = 1000.0)]
-    pub sample_timeout_ms: f64,
+    #[command(flatten)]
+    pub swarm: SwarmOptions,
     /// Pin this process to CPU N (latency experiments: processes that take turns in
     /// lockstep hand over faster on one core than by waking an idle one).
     #[arg(long, value_name = "N")]
@@ -106,17 +141,18 @@ impl RoleArgs {
             ))
             .into());
         }
-        if !(self.time_scale.is_finite() && self.time_scale > 0.0) {
+        let o = &self.swarm;
+        if !(o.time_scale.is_finite() && o.time_scale > 0.0) {
             return Err(InputError(format!(
                 "`--time-scale` must be a finite number > 0, got {}",
-                self.time_scale
+                o.time_scale
             ))
             .into());
         }
-        if !(self.sample_timeout_ms.is_finite() && self.sample_timeout_ms > 0.0) {
+        if !(o.sample_timeout_ms.is_finite() && o.sample_timeout_ms > 0.0) {
             return Err(InputError(format!(
                 "`--sample-timeout-ms` must be a finite number > 0, got {}",
-                self.sample_timeout_ms
+                o.sample_timeout_ms
             ))
             .into());
         }
@@ -162,14 +198,16 @@ impl RoleArgs {
 
     /// The asap sample deadline after a tick's control.
     pub fn sample_timeout(&self) -> Duration {
-        Duration::from_secs_f64(self.sample_timeout_ms / 1e3)
+        Duration::from_secs_f64(self.swarm.sample_timeout_ms / 1e3)
     }
 
     /// The wall time of one tick under `--pace realtime`.
     pub fn tick_period(&self, scenario: &Scenario) -> Option<Duration> {
-        match self.pace {
+        match self.swarm.pace {
             Pace::Asap => None,
-            Pace::Realtime => Some(Duration::from_secs_f64(scenario.motion.dt_s / self.time_scale)),
+            Pace::Realtime => Some(Duration::from_secs_f64(
+                scenario.motion.dt_s / self.swarm.time_scale,
+            )),
         }
     }
 }

@@ -15,7 +15,7 @@ use swarmloc_planner::{Planner, PlannerConfig};
 pub fn run(args: &RoleArgs) -> Result<()> {
     let scenario = args.load()?;
     args.pin()?;
-    let method = args.method.method();
+    let method = args.swarm.method.method();
     let n_v = scenario.n_agents();
     let layout = BeliefLayout::new(scenario.filter.particles, n_v);
     let mut ipc = Ipc::new(&args.run_id, n_v, "planner")?;
@@ -35,7 +35,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let (mut check_time, mut plan_time, mut planned) = (Duration::ZERO, Duration::ZERO, 0u32);
     let mut probe = crate::latency::Probe::new(args.latency_dir.as_deref(), "planner");
     let ending = loop {
-        if wait(&waitset, super::WAKE_PERIOD, args.spin)? == Woke::Terminate {
+        if wait(&waitset, super::WAKE_PERIOD, args.swarm.spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;
