@@ -54,6 +54,12 @@ pub struct LostAgent {
     pub noticed_after_tick: u32,
 }
 
+/// Whether the process named `role` is one of the `lost` agents (its exit status is
+/// reported as a loss, not as a failure of the run).
+fn is_lost(lost: &[LostAgent], role: &str) -> bool {
+    lost.iter().any(|l| role == format!("agent-{}", l.agent))
+}
+
 /// What `summary.json` says about the swarm as a runtime (the `run` summary has none).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct SwarmReport {
@@ -239,10 +245,9 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     // management files behind, so remove everything with the run's prefix.
     remove_paths(&files_with_prefix(&prefix));
 
-    let lost: Vec<String> = rec.lost.iter().map(|l| format!("agent-{}", l.agent)).collect();
     let mut failed_children: Vec<String> = statuses
         .iter()
-        .filter(|(r, s)| !s.is_some_and(|s| s.success()) && !lost.iter().any(|l| l == r))
+        .filter(|(r, s)| !s.is_some_and(|s| s.success()) && !is_lost(&rec.lost, r))
         .map(|(r, s)| match s {
             Some(s) => format!("{r} ({s}, see {})", logs.join(format!("{r}.log")).display()),
             None => format!("{r} (killed after it did not stop)"),
@@ -472,11 +477,10 @@ fn run_swarm(
     let mut outcome = outcome;
     // Every process wrote its histograms on its way out: merge them.
     // (A lost agent's histograms died with it; the rest are merged.)
-    let lost_names: Vec<String> = lost.iter().map(|l| format!("agent-{}", l.agent)).collect();
     if matches!(outcome, Outcome::Complete)
         && statuses
             .iter()
-            .all(|(r, s)| s.is_some_and(|s| s.success()) || lost_names.contains(r))
+            .all(|(r, s)| s.is_some_and(|s| s.success()) || is_lost(&lost, r))
         && let Err(e) = crate::latency::write_json(out, scenario, &recorder.timing)
     {
         outcome = Outcome::Failed(e);
