@@ -1,24 +1,22 @@
-//! The `swarmloc` binary's library: command-line handling, the in-process trial loop
-//! and what runs write. The filter, the planner and the models live in the member
-//! crates; this crate only wires them together and does the I/O.
+//! The `swarmloc` binary's library. The filter, the planner and the models live in the
+//! member crates; this crate wires them together and does the I/O, in wings:
+//!
+//! - [`sim`]: the in-process trial and the Monte Carlo study;
+//! - [`runtime`]: the multi-process swarm over iceoryx2;
+//! - [`record`]: the input log and its replay;
+//! - [`bench`]: the benchmarks;
+//!
+//! over what they share: [`args`] (command-line options), [`trace`] (a trace row),
+//! [`summary`] (`summary.json`), [`output`] (files) and [`figure`] (plot styles).
+//! [`cli`] only parses and dispatches.
 
-pub mod bench_ipc;
-pub mod bench_latency;
+pub mod args;
+pub mod bench;
 pub mod cli;
-pub mod cmd_launch;
-pub mod cmd_montecarlo;
-pub mod cmd_plot;
-pub mod cmd_replay;
-pub mod cmd_run;
-pub mod cmd_score;
-pub mod codec;
-pub mod external;
-pub mod inputlog;
-pub mod latency;
+pub mod figure;
 pub mod output;
-pub mod plot;
-pub mod recorder;
-pub mod report;
-pub mod roles;
-pub mod study;
-pub mod trial;
+pub mod record;
+pub mod runtime;
+pub mod sim;
+pub mod summary;
+pub mod trace;

@@ -1,54 +1,8 @@
-//! What runs write: `trace.csv`, `summary.json`, run directories.
+//! Files: run directories, writing a result, reading a CSV file back.
 
-use crate::trial::{MethodRun, TickRecord};
-use anyhow::{Context, Result};
-use std::fmt::Write as _;
+use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
-
-/// The header of `trace.csv` for `n_agents` agents.
-pub fn trace_header(n_agents: usize) -> String {
-    let mut h = String::from("tick,method,target_err_m,agent_err_m,target_x,target_y,n_eff,resampled");
-    for i in 0..n_agents {
-        write!(h, ",u_{i},est_x_{i},est_y_{i},true_x_{i},true_y_{i}").unwrap();
-    }
-    h
-}
-
-/// One `trace.csv` row. Floats use Rust's shortest round-trip form, so the text is
-/// lossless and identical wherever the numbers are.
-pub fn trace_row(r: &TickRecord) -> String {
-    let mut s = format!(
-        "{},{},{},{},{},{},{},{}",
-        r.tick,
-        r.method,
-        r.target_err_m,
-        r.agent_err_m,
-        r.target_est.x,
-        r.target_est.y,
-        r.n_eff,
-        u8::from(r.resampled)
-    );
-    for i in 0..r.agent_est.len() {
-        let (e, t) = (r.agent_est[i], r.agent_true[i]);
-        write!(s, ",{},{},{},{},{}", r.controls[i], e.x, e.y, t.x, t.y).unwrap();
-    }
-    s
-}
-
-/// The whole trace: per tick, one row per method in the order given.
-pub fn trace_csv(runs: &[MethodRun]) -> String {
-    let n_agents = runs.first().map_or(0, |r| r.records[0].agent_est.len());
-    let mut out = trace_header(n_agents);
-    out.push('\n');
-    let ticks = runs.first().map_or(0, |r| r.records.len());
-    for t in 0..ticks {
-        for run in runs {
-            out.push_str(&trace_row(&run.records[t]));
-            out.push('\n');
-        }
-    }
-    out
-}
+use swarmloc_common::Method;
 
 /// `runs/<UTC timestamp>` (with a suffix if taken) under `base`.
 pub fn fresh_run_dir(base: &Path, prefix: &str) -> PathBuf {
@@ -91,6 +45,66 @@ pub fn write_file(dir: &Path, name: &str, contents: &str) -> Result<PathBuf> {
     let path = dir.join(name);
     std::fs::write(&path, contents).with_context(|| format!("failed to write {}", path.display()))?;
     Ok(path)
+}
+
+/// A CSV file read back: its header and rows, with column lookup by name.
+pub struct Csv {
+    pub path: String,
+    header: Vec<String>,
+    pub rows: Vec<Vec<String>>,
+}
+
+impl Csv {
+    pub fn read(path: &Path) -> Result<Self> {
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let mut lines = text.lines();
+        let header: Vec<String> = lines
+            .next()
+            .unwrap_or("")
+            .split(',')
+            .map(str::to_string)
+            .collect();
+        let rows: Vec<Vec<String>> = lines
+            .map(|l| l.split(',').map(str::to_string).collect())
+            .collect();
+        let p = path.display().to_string();
+        if let Some((i, _)) = rows.iter().enumerate().find(|(_, r)| r.len() != header.len()) {
+            bail!(
+                "{p}: line {} has a different number of fields than the header",
+                i + 2
+            );
+        }
+        Ok(Self {
+            path: p,
+            header,
+            rows,
+        })
+    }
+
+    pub fn col(&self, name: &str) -> Result<usize> {
+        self.header
+            .iter()
+            .position(|h| h == name)
+            .with_context(|| format!("{}: no column `{name}`", self.path))
+    }
+
+    pub fn f64(&self, row: usize, col: usize) -> Result<f64> {
+        self.rows[row][col].parse().with_context(|| {
+            format!(
+                "{}: line {}: `{}` is not a number",
+                self.path,
+                row + 2,
+                self.rows[row][col]
+            )
+        })
+    }
+
+    pub fn method(&self, row: usize, col: usize) -> Result<Method> {
+        self.rows[row][col]
+            .parse()
+            .map_err(|e: String| anyhow::anyhow!("{}: line {}: {e}", self.path, row + 2))
+    }
 }
 
 #[cfg(test)]

@@ -8,7 +8,7 @@ use crate::util::*;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
-use swarmloc::roles::Ipc;
+use swarmloc::runtime::ipc::Ipc;
 use swarmloc_common::wire::{self, AgentSample};
 
 fn s(p: &Path) -> String {
@@ -362,7 +362,7 @@ fn a_short_soak_keeps_every_processs_memory_flat() {
 /// its measurements.
 #[test]
 fn a_shim_speaking_the_wrong_protocol_is_rejected_and_the_swarm_carries_on_without_it() {
-    use swarmloc::roles::Lifecycle;
+    use swarmloc::runtime::lifecycle::Lifecycle;
     let d = tempdir();
     let run_id = format!("badshim-{}", std::process::id());
     let ticks = 40u32;

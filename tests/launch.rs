@@ -370,20 +370,6 @@ fn realtime_samples_that_miss_the_deadline_count_as_missing() {
     swarmloc_ok(&["replay", &s(d.path())]);
 }
 
-/// The filter, planner and agent libraries stay free of IPC.
-#[test]
-fn only_common_and_the_binary_depend_on_iceoryx2() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
-    for krate in ["estimator", "planner", "agent"] {
-        let manifest = read(&root.join(krate).join("Cargo.toml"));
-        assert!(!manifest.contains("iceoryx2"), "{krate} depends on iceoryx2");
-        for f in std::fs::read_dir(root.join(krate).join("src")).unwrap() {
-            let text = read(&f.unwrap().path());
-            assert!(!text.contains("iceoryx2"), "{krate} mentions iceoryx2");
-        }
-    }
-}
-
 /// A crashed estimator or planner: the launcher stops the swarm, fails naming the
 /// process and how it ended, and leaves a consistent run directory: no process and no
 /// shared-memory file of the run, and a trace whose rows are the in-process trial's.

@@ -1,7 +1,7 @@
 //! `swarmloc replay`: recorded inputs re-run in one process must reproduce the run.
 
 use crate::util::*;
-use swarmloc::inputlog::{self, Record};
+use swarmloc::record::inputlog::{self, Record};
 
 fn recorded_run(dir: &std::path::Path) {
     swarmloc_ok(&[

@@ -6,7 +6,7 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Command, Stdio};
-use swarmloc::inputlog::{self, Record};
+use swarmloc::record::inputlog::{self, Record};
 
 fn s(p: &Path) -> String {
     p.display().to_string()

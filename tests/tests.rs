@@ -6,6 +6,7 @@ mod bad_input;
 mod bench;
 mod faults;
 mod launch;
+mod layout;
 mod montecarlo;
 mod pyshim;
 mod replay;

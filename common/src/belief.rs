@@ -180,6 +180,16 @@ impl<'a> BeliefView<'a> {
         (mean, cov)
     }
 
+    /// The estimates a trace row reads: θ̂ and every agent's mixture-mean position
+    /// (position only). `run` reads them from its filter, the estimator process ships
+    /// exactly these values to the recorder.
+    pub fn position_estimates(&self) -> (Vector2<f64>, Vec<Vector2<f64>>) {
+        let agents = (0..self.layout.n_agents)
+            .map(|i| self.agent_mean(i).xy())
+            .collect();
+        (self.target_mean(), agents)
+    }
+
     /// N_eff = 1 / Σ w².
     pub fn n_eff(&self) -> f64 {
         1.0 / self.weights().iter().map(|w| w * w).sum::<f64>()

@@ -1,12 +1,15 @@
 //! Shared pieces of swarmloc: the motion and sensor models with their Jacobians, the
-//! scenario, the seeded random streams, the belief layout and the wire types of the multi-process
-//! runtime. No I/O happens here.
+//! scenario, the seeded random streams and the belief layout; with the `wire` feature,
+//! also the wire types of the multi-process runtime (the only part that needs
+//! iceoryx2). No I/O happens here.
 
 pub mod belief;
+#[cfg(feature = "wire")]
 pub mod bench_wire;
 pub mod models;
 pub mod rng;
 pub mod scenario;
+#[cfg(feature = "wire")]
 pub mod wire;
 
 pub use belief::{Belief, BeliefLayout, BeliefView};
@@ -15,6 +18,7 @@ pub use scenario::Scenario;
 
 /// Which filter a trial runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[cfg_attr(feature = "cli", derive(clap::ValueEnum))]
 #[serde(rename_all = "kebab-case")]
 pub enum Method {
     /// The factored filter with P = level · P0 inside the filter (the paper's method).

@@ -47,6 +47,9 @@ pub enum WireError {
     /// Occurs when a field that must be a finite number is not.
     #[error("`{field}` is not finite")]
     NotFinite { field: &'static str },
+    /// Occurs when a field that holds a flag is neither 0 nor 1.
+    #[error("`{field}` must be 0 or 1, got {got}")]
+    Flag { field: &'static str, got: u32 },
     /// Occurs when a belief header or slice does not match the expected layout.
     #[error("belief layout: {0}")]
     Layout(String),
@@ -97,7 +100,9 @@ fn check_agent(what: &'static str, got: u32, n_agents: usize) -> Result<usize, W
     }
 }
 
-/// Agent → estimator (and recorder): what agent `agent_idx` applied and measured at `tick`.
+/// Agent → estimator: what agent `agent_idx` applied and measured at `tick`. The
+/// recorder never reads samples: what it logs comes from the [`EstimateSummary`], so a
+/// sample the estimator rejected cannot reach the record.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[repr(C)]
 #[type_name("swarmloc::AgentSample")]
@@ -294,7 +299,10 @@ impl EstimateSummary {
             });
         }
         if self.resampled > 1 {
-            return Err(WireError::NotFinite { field: "resampled" });
+            return Err(WireError::Flag {
+                field: "resampled",
+                got: self.resampled,
+            });
         }
         if n_agents < 64 && self.sampled >> n_agents != 0 {
             return Err(WireError::Agent {
@@ -365,89 +373,6 @@ impl Rejection {
     }
 }
 
-/// The estimator's admission of agent samples: it checks each against the tick being
-/// assembled and what each agent already sent, so each sample of each tick is used at
-/// most once, and counts what it rejects by reason.
-#[derive(Debug, Clone)]
-pub struct SampleGate {
-    n_agents: usize,
-    u_max: f64,
-    /// Per agent, the tick of the last sample admitted (0: none yet).
-    last: Vec<u32>,
-    pub rejected: [u32; REJECTION_KINDS],
-}
-
-impl SampleGate {
-    pub fn new(n_agents: usize, u_max_rad: f64) -> Self {
-        Self {
-            n_agents,
-            // Rounding slack for a driver that reports its applied angle.
-            u_max: u_max_rad * (1.0 + 1e-9),
-            last: vec![0; n_agents],
-            rejected: [0; REJECTION_KINDS],
-        }
-    }
-
-    /// Checks `s`, received on agent `channel`'s service while tick `open` is being
-    /// assembled; a rejection is counted. `Err` carries the reason and, the first time
-    /// that reason is seen, a message to log (later ones are only counted).
-    pub fn admit(
-        &mut self,
-        channel: usize,
-        s: &AgentSample,
-        open: u32,
-    ) -> Result<(), (Rejection, Option<String>)> {
-        let r = self.check(channel, s, open);
-        match r {
-            Ok(()) => {
-                self.last[channel] = s.tick;
-                Ok(())
-            }
-            Err(why) => {
-                let k = why as usize;
-                self.rejected[k] = self.rejected[k].saturating_add(1);
-                let first = (self.rejected[k] == 1).then(|| {
-                    format!(
-                        "rejected a sample on agent {channel}'s service ({}): tick {}, agent_idx {}, \
-                         version {}, bank_rad {}, snr {} (further {} rejections are only counted)",
-                        why.name(),
-                        s.tick,
-                        s.agent_idx,
-                        s.version,
-                        s.bank_rad,
-                        s.snr,
-                        why.name()
-                    )
-                });
-                Err((why, first))
-            }
-        }
-    }
-
-    fn check(&self, channel: usize, s: &AgentSample, open: u32) -> Result<(), Rejection> {
-        if s.version != PROTOCOL_VERSION {
-            return Err(Rejection::Version);
-        }
-        if channel >= self.n_agents || s.agent_idx as usize != channel {
-            return Err(Rejection::AgentIndex);
-        }
-        if !(s.bank_rad.is_finite() && s.snr.is_finite()) {
-            return Err(Rejection::NotFinite);
-        }
-        if s.bank_rad.abs() > self.u_max {
-            return Err(Rejection::BankLimit);
-        }
-        if s.tick != 0 && s.tick == self.last[channel] {
-            return Err(Rejection::Duplicate);
-        }
-        match s.tick.cmp(&open) {
-            std::cmp::Ordering::Less => Err(Rejection::PastTick),
-            std::cmp::Ordering::Greater => Err(Rejection::FutureTick),
-            std::cmp::Ordering::Equal => Ok(()),
-        }
-    }
-}
-
 /// Method codes on the wire.
 pub fn method_code(m: Method) -> u32 {
     match m {
@@ -468,8 +393,8 @@ pub struct BeliefHeader {
     pub method: u32,
     pub n_particles: u64,
     pub stamp_ns: u64,
-    /// Bit i set: plan for agent i ([`ActiveAgents`]: all but the agents without a
-    /// used sample for the last [`INACTIVE_AFTER_MISSES`] ticks); the planner leaves
+    /// Bit i set: plan for agent i (the planner crate's `ActiveAgents` rule: all but
+    /// the agents without a used sample for the last two ticks); the planner leaves
     /// the others out of the objective and commands them straight flight.
     pub active: u64,
 }
@@ -518,46 +443,6 @@ impl BeliefHeader {
     /// Whether agent i is to be planned for.
     pub fn is_active(&self, i: usize) -> bool {
         i < MAX_AGENTS && self.active >> i & 1 == 1
-    }
-}
-
-/// A plan leaves out an agent after this many consecutive ticks without its sample:
-/// one late sample (a realtime hiccup) does not drop an agent, a lost one is dropped
-/// from the second tick on.
-pub const INACTIVE_AFTER_MISSES: u32 = 2;
-
-/// Which agents the planner plans for, from which samples each update used: the rule
-/// the estimator applies for [`BeliefHeader::active`] and a replay applies to the log.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ActiveAgents {
-    /// Per agent, consecutive ticks without a used sample.
-    missed: Vec<u32>,
-}
-
-impl ActiveAgents {
-    /// Every agent active (the prior).
-    pub fn new(n_agents: usize) -> Self {
-        Self {
-            missed: vec![0; n_agents],
-        }
-    }
-
-    /// One update: `sampled[i]` whether agent i's sample was used.
-    pub fn update(&mut self, sampled: impl IntoIterator<Item = bool>) {
-        for (m, s) in self.missed.iter_mut().zip(sampled) {
-            *m = if s { 0 } else { m.saturating_add(1) };
-        }
-    }
-
-    pub fn is_active(&self, i: usize) -> bool {
-        self.missed.get(i).is_some_and(|&m| m < INACTIVE_AFTER_MISSES)
-    }
-
-    /// As a [`BeliefHeader::active`] mask.
-    pub fn mask(&self) -> u64 {
-        (0..self.missed.len().min(MAX_AGENTS))
-            .filter(|&i| self.is_active(i))
-            .fold(0, |m, i| m | 1 << i)
     }
 }
 
@@ -625,7 +510,7 @@ pub mod names {
     pub fn control_event(run_id: &str) -> String {
         n(run_id, "control/event")
     }
-    /// Pub-sub [`super::AgentSample`] of agent `i`: agent i → estimator, recorder.
+    /// Pub-sub [`super::AgentSample`] of agent `i`: agent i → estimator.
     pub fn sample(run_id: &str, i: usize) -> String {
         n(run_id, &format!("agent/{i}/sample"))
     }
@@ -633,7 +518,7 @@ pub mod names {
     pub fn truth(run_id: &str, i: usize) -> String {
         n(run_id, &format!("agent/{i}/truth"))
     }
-    /// Event paired with every agent's [`sample`] and [`truth`]: agents → estimator, recorder.
+    /// Event paired with every agent's [`sample`] and [`truth`]: agents → estimator.
     pub fn agents_event(run_id: &str) -> String {
         n(run_id, "agents/event")
     }
@@ -784,21 +669,6 @@ mod tests {
         assert_eq!((all_agents(0), all_agents(64)), (0, u64::MAX));
     }
 
-    #[test]
-    fn an_agent_leaves_the_plan_after_two_missed_ticks_and_returns_with_a_sample() {
-        let mut a = ActiveAgents::new(3);
-        assert_eq!(a.mask(), 0b111);
-        a.update([true, false, true]);
-        assert_eq!(a.mask(), 0b111, "one miss is not enough");
-        a.update([true, false, false]);
-        assert_eq!(a.mask(), 0b101);
-        a.update([true, false, true]);
-        assert_eq!(a.mask(), 0b101);
-        a.update([true, true, true]);
-        assert_eq!(a.mask(), 0b111);
-        assert!(!a.is_active(7));
-    }
-
     /// The bytes of a payload: `head` (hex) and then zeros up to `size`.
     fn assert_golden(bytes: &[u8], size: usize, head: &str) {
         // A failure here is a protocol change: bump PROTOCOL_VERSION and update
@@ -910,46 +780,6 @@ mod tests {
         assert_eq!(bytes.len(), 2176);
         assert_eq!(bytes[1160..1168], 0.25f64.to_le_bytes());
         assert_eq!(bytes[1672..1680], (-1.5f64).to_le_bytes());
-    }
-
-    #[test]
-    fn the_gate_admits_each_tick_once_and_counts_rejections_by_reason() {
-        let u_max = 0.5;
-        let mut g = SampleGate::new(3, u_max);
-        let ok = AgentSample::new(4, 1, 0.25, 2.0, 0);
-        let cases = [
-            (AgentSample { version: 1, ..ok }, Rejection::Version),
-            (AgentSample { agent_idx: 2, ..ok }, Rejection::AgentIndex),
-            (AgentSample { agent_idx: 9, ..ok }, Rejection::AgentIndex),
-            (AgentSample { snr: f64::NAN, ..ok }, Rejection::NotFinite),
-            (
-                AgentSample {
-                    bank_rad: f64::NEG_INFINITY,
-                    ..ok
-                },
-                Rejection::NotFinite,
-            ),
-            (AgentSample { bank_rad: 0.51, ..ok }, Rejection::BankLimit),
-            (AgentSample { tick: 3, ..ok }, Rejection::PastTick),
-            (AgentSample { tick: 5, ..ok }, Rejection::FutureTick),
-        ];
-        for (s, why) in cases {
-            assert_eq!(g.admit(1, &s, 4).unwrap_err().0, why, "{s:?}");
-        }
-        // A second of the same reason is counted, not worded again.
-        let (why, msg) = g.admit(1, &AgentSample { tick: 9, ..ok }, 4).unwrap_err();
-        assert_eq!((why, msg), (Rejection::FutureTick, None));
-        assert!(g.admit(1, &AgentSample { bank_rad: -0.5, ..ok }, 4).is_ok());
-        // Sent again, even after the tick closed: a duplicate.
-        assert_eq!(g.admit(1, &ok, 4).unwrap_err().0, Rejection::Duplicate);
-        assert_eq!(g.admit(1, &ok, 5).unwrap_err().0, Rejection::Duplicate);
-        assert_eq!(
-            g.admit(5, &AgentSample { agent_idx: 5, ..ok }, 4).unwrap_err().0,
-            Rejection::AgentIndex
-        );
-        assert_eq!(g.rejected, [1, 3, 2, 1, 1, 2, 2, 0]);
-        let (_, first) = g.admit(0, &AgentSample { version: 7, ..ok }, 4).unwrap_err();
-        assert!(first.is_none());
     }
 
     #[test]

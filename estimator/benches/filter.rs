@@ -7,25 +7,19 @@
 use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use swarmloc_agent::{SimAgent, true_target};
-use swarmloc_common::rng::{Role, StreamRng, stream};
+use swarmloc_common::rng::StreamRng;
 use swarmloc_common::{Method, Scenario};
-use swarmloc_estimator::{Filter, FilterConfig};
+use swarmloc_estimator::Filter;
 
 /// The filter after `ticks` ticks of straight flight with simulated SNR, and the next
 /// tick's samples.
 fn state(n_p: usize, ticks: usize) -> (Filter, Vec<Option<f64>>, StreamRng) {
     let mut s = Scenario::default_paper();
     s.filter.particles = n_p;
+    s.seed = 1;
     let target = true_target(&s, 1);
     let mut agents: Vec<SimAgent> = (0..4).map(|i| SimAgent::new(&s, i, 1)).collect();
-    let mut rng = stream(1, Role::Estimator);
-    let mut f = Filter::new(
-        FilterConfig::new(&s, Method::Proposed),
-        n_p,
-        &s.initial_poses(),
-        &s.region,
-        &mut rng,
-    );
+    let (mut f, mut rng) = Filter::prior(&s, Method::Proposed);
     let mut z = vec![None; 4];
     for t in 0..=ticks {
         for (i, a) in agents.iter_mut().enumerate() {

@@ -9,6 +9,7 @@
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::{Rng, RngExt};
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
+use swarmloc_common::rng::{Role, StreamRng, stream};
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
 
 /// ln(2π).
@@ -44,6 +45,17 @@ pub struct UpdateReport {
     pub resampled: bool,
     /// Samples that were present but not finite, and were used as missing.
     pub non_finite_samples: u32,
+}
+
+impl UpdateReport {
+    /// What the prior of `n_particles` equal weights reports as tick 0.
+    pub fn prior(n_particles: usize) -> Self {
+        Self {
+            n_eff: n_particles as f64,
+            resampled: false,
+            non_finite_samples: 0,
+        }
+    }
 }
 
 /// The factored filter.
@@ -83,6 +95,21 @@ impl Filter {
             }
         }
         Self::from_belief(cfg, belief)
+    }
+
+    /// The prior of `scenario` under `method` and the estimator's random stream after
+    /// drawing it: what every process that runs the estimator starts from (`run`, the
+    /// estimator role, a replay), so all of them draw the same numbers.
+    pub fn prior(scenario: &Scenario, method: Method) -> (Self, StreamRng) {
+        let mut rng = stream(scenario.seed, Role::Estimator);
+        let filter = Self::new(
+            FilterConfig::new(scenario, method),
+            scenario.filter.particles,
+            &scenario.initial_poses(),
+            &scenario.region,
+            &mut rng,
+        );
+        (filter, rng)
     }
 
     /// A filter that starts from a given belief.

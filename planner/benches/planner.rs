@@ -6,24 +6,17 @@
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
 use swarmloc_agent::{SimAgent, true_target};
-use swarmloc_common::rng::{Role, stream};
 use swarmloc_common::{Method, Scenario};
-use swarmloc_estimator::{Filter, FilterConfig};
+use swarmloc_estimator::Filter;
 use swarmloc_planner::{Evaluator, Planner, PlannerConfig};
 
 fn warmed(n_p: usize, ticks: usize) -> (Filter, Planner) {
     let mut s = Scenario::default_paper();
     s.filter.particles = n_p;
+    s.seed = 1;
     let target = true_target(&s, 1);
     let mut agents: Vec<SimAgent> = (0..4).map(|i| SimAgent::new(&s, i, 1)).collect();
-    let mut rng = stream(1, Role::Estimator);
-    let mut f = Filter::new(
-        FilterConfig::new(&s, Method::Proposed),
-        n_p,
-        &s.initial_poses(),
-        &s.region,
-        &mut rng,
-    );
+    let (mut f, mut rng) = Filter::prior(&s, Method::Proposed);
     let mut planner = Planner::new(PlannerConfig::new(&s, Method::Proposed));
     for _ in 0..ticks {
         let plan = planner.plan(&f.belief());

@@ -13,12 +13,14 @@
 //! agent's own action (see `fast.rs`). The choice among joint actions is
 //! [`select_argmax`]: the smallest index within 1e-9·(1 + |max|) of the maximum.
 
+mod active;
 mod fast;
 mod reference;
 
 use nalgebra::Matrix3;
 use swarmloc_common::{BeliefView, Method, MotionModel, Scenario, SensorModel};
 
+pub use active::{ActiveAgents, INACTIVE_AFTER_MISSES};
 pub use fast::FastEvaluator;
 
 /// What the planner assumes.

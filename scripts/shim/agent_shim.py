@@ -2,7 +2,7 @@
 """Speak for agent I of a running `swarmloc launch --external-agent I` swarm, directly
 through iceoryx2 shared memory (the `iceoryx2` package from PyPI, 0.10.0).
 
-On the wire this process does what `src/roles/agent.rs` does (the contract is
+On the wire this process does what `src/runtime/agent/flight.rs` does (the contract is
 `docs/wire.md`): it opens the agent's services with the sizes the swarm created them
 with, says ready with event id AGENT_BASE + I, publishes the true pose of tick 0 on
 START (or on the first control), and for each control of tick t asks its *driver* what
@@ -48,12 +48,12 @@ class LIFECYCLE:  # noqa: N801 (mirrors wire::lifecycle)
 
 
 # The Rust roles open the pub-sub services with these subscriber buffer limits
-# (src/roles/mod.rs RECORDER_BUFFER, SAMPLE_BUFFER) and 2 borrowed samples.
+# (src/runtime/ipc.rs RECORDER_BUFFER, SAMPLE_BUFFER) and 2 borrowed samples.
 RECORDER_BUFFER = 256
 SAMPLE_BUFFER = 16
 # The agent's own control subscriber buffer (`ipc.control_subscriber(4)` in agent.rs).
 CONTROL_BUFFER = 4
-# How often the loop wakes at the latest (src/roles/mod.rs WAKE_PERIOD).
+# How often the loop wakes at the latest (src/runtime/lifecycle.rs WAKE_PERIOD).
 WAKE_PERIOD_MS = 100
 
 
@@ -313,7 +313,7 @@ class Shim:
             .create(iox2.ServiceType.Ipc)
         )
         n, run = self.n_agents, self.run_id
-        # The sizes of src/roles/mod.rs: the swarm created every service with them, and
+        # The sizes of src/runtime/ipc.rs: the swarm created every service with them, and
         # `open` fails (naming the service) if the swarm was created for other sizes.
         lifecycle = self._event(names.lifecycle(run), 1, n + 2)
         ready = self._event(names.ready(run), n + 2, 1)
@@ -404,7 +404,7 @@ class Shim:
         return pose
 
     def run(self) -> int:
-        """The loop of src/roles/agent.rs; returns the last tick."""
+        """The loop of src/runtime/agent/flight.rs; returns the last tick."""
         iox2 = self.iox2
         self.ready_notifier.notify_with_custom_event_id(iox2.EventId.new(READY_ID.AGENT_BASE + self.i))
         tick, held = 0, 0.0
@@ -448,7 +448,7 @@ class Shim:
                 if not prior_sent and not started and c.tick > 1:
                     # No START seen and a control past tick 1: this shim was (re)started
                     # into a running swarm. It joins at this tick; the ticks before are
-                    # the estimator's missing samples (src/roles/shim.rs does the same).
+                    # the estimator's missing samples (src/runtime/agent/stdio.rs does the same).
                     print(f"{self.name}: joining the running swarm at tick {c.tick}", file=sys.stderr)
                     tick, held, prior_sent = c.tick - 1, c.bank_rad[self.i], True
                 if not prior_sent:

@@ -12,10 +12,11 @@
 //! so it is in by then; for an agent without a sample (missing, or lost) the pose is
 //! used if it came and written as NaN if not, and a dead agent is not waited for.
 
-use crate::inputlog::{self, LogWriter, Record, TickInputs};
-use crate::output;
-use crate::roles;
-use crate::trial::tick_record;
+use crate::record::inputlog::{self, LogWriter, Record, TickInputs};
+use crate::runtime::ipc::RECORDER_BUFFER;
+use crate::runtime::latency::TickTiming;
+use crate::summary::{Missing, SummaryAcc};
+use crate::trace::{self, tick_record};
 use anyhow::{Context, Result, bail};
 use nalgebra::Vector2;
 use std::collections::BTreeMap;
@@ -37,29 +38,6 @@ pub struct Pending {
     commanded: Option<(Vec<f64>, u32)>,
 }
 
-/// Per agent, the ticks at which the filter had no sample of it, as ranges.
-#[derive(Debug, Default, Clone, serde::Serialize)]
-pub struct Missing {
-    pub count: u32,
-    /// `[first, last]` tick of each run of missing samples, at most [`MAX_RANGES`].
-    pub ranges: Vec<[u32; 2]>,
-}
-
-/// The most ranges of missing ticks listed per agent (the count is always exact).
-pub const MAX_RANGES: usize = 32;
-
-impl Missing {
-    fn add(&mut self, tick: u32) {
-        self.count += 1;
-        let n = self.ranges.len();
-        match self.ranges.last_mut() {
-            Some(r) if r[1] + 1 == tick => r[1] = tick,
-            _ if n < MAX_RANGES => self.ranges.push([tick, tick]),
-            _ => {}
-        }
-    }
-}
-
 /// The recorder: assembles rows from estimates and truth, in tick order, and appends
 /// each finished row to `trace.csv` (flushed, so a stopped run leaves every finished
 /// tick).
@@ -72,13 +50,13 @@ pub struct Recorder {
     /// Agents whose process is gone: their true poses are not waited for.
     gone: Vec<bool>,
     /// The summary of the rows written so far (the rows themselves are on disk only).
-    pub summary: crate::cmd_run::SummaryAcc,
+    pub summary: SummaryAcc,
     /// Per agent, the ticks written without its sample.
     pub missing: Vec<Missing>,
     /// The estimator's rejection counts as of the last row.
     pub rejected: [u32; swarmloc_common::wire::REJECTION_KINDS],
     /// Each written tick's period and runtime overhead.
-    pub timing: crate::latency::TickTiming,
+    pub timing: TickTiming,
     trace: std::io::BufWriter<std::fs::File>,
     inputs: Option<LogWriter>,
     /// When the rows of tick 0 and of the last tick were written.
@@ -91,7 +69,7 @@ impl Recorder {
         let file = std::fs::File::create(trace_path)
             .with_context(|| format!("failed to create {}", trace_path.display()))?;
         let mut trace = std::io::BufWriter::new(file);
-        writeln!(trace, "{}", output::trace_header(scenario.n_agents()))?;
+        writeln!(trace, "{}", trace::trace_header(scenario.n_agents()))?;
         trace.flush()?;
         Ok(Self {
             scenario: scenario.clone(),
@@ -210,7 +188,7 @@ impl Recorder {
                 if self.pending.range(t + 1..).any(|(_, q)| q.estimate.is_some()) {
                     bail!(
                         "the recorder lost a message of tick {t} (it fell more than {} ticks behind)",
-                        roles::RECORDER_BUFFER
+                        RECORDER_BUFFER
                     );
                 }
                 break;
@@ -240,7 +218,7 @@ impl Recorder {
                 e.resampled == 1,
             );
             rec.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
-            writeln!(self.trace, "{}", output::trace_row(&rec))?;
+            writeln!(self.trace, "{}", trace::trace_row(&rec))?;
             self.trace.flush()?;
             if t > 0 {
                 for (i, m) in self.missing.iter_mut().enumerate() {
@@ -377,7 +355,7 @@ mod tests {
         feed(&mut r, 4);
         assert!(r.flush_ready().unwrap());
         let rows = rows(&d);
-        let header = output::trace_header(2);
+        let header = trace::trace_header(2);
         let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
         assert_eq!(rows[2][col("true_x_1")], "NaN");
         assert_eq!(rows[4][col("true_x_1")], "0");

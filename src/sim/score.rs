@@ -1,6 +1,6 @@
 //! `swarmloc score`: the MI score of every joint action of a belief file.
 
-use crate::cli::{InputError, ScenarioArgs};
+use crate::args::{InputError, ScenarioArgs};
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use serde::Serialize;
@@ -41,8 +41,8 @@ pub fn run(args: &ScoreArgs) -> Result<()> {
     let (_, belief) =
         BeliefJson::parse(&text).map_err(|e| InputError(format!("{}: {e}", args.belief.display())))?;
     let mut scenario_args = args.scenario.clone();
-    scenario_args.agents = Some(belief.layout.n_agents);
-    scenario_args.particles = Some(belief.layout.n_particles);
+    scenario_args.base.agents = Some(belief.layout.n_agents);
+    scenario_args.base.particles = Some(belief.layout.n_particles);
     let scenario = scenario_args.load()?;
     // The scenario's noise level sets P in Σ̄ = F Σ Fᵀ + P (level 0: PF-only).
     let mut planner = Planner::new(PlannerConfig::new(&scenario, Method::Proposed));

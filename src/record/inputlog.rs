@@ -3,7 +3,8 @@
 //! `inputs.bin` (a sequence of bincode-2 records: a header per method, then one
 //! record per tick, appended as they happen) and `inputs.csv` (the same, readable).
 //!
-//! The binary form goes through `crate::codec`, the one module that names bincode.
+//! The binary form goes through [`crate::record::codec`], the one module that names
+//! bincode.
 
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
@@ -57,12 +58,12 @@ mod codec {
     const MAX_RECORD_BYTES: usize = 1 << 20;
 
     pub fn encode(r: &Record) -> Vec<u8> {
-        crate::codec::encode(r)
+        crate::record::codec::encode(r)
     }
 
     /// Decodes one record from the front of `bytes`: the record and its length.
     pub fn decode(bytes: &[u8]) -> Result<(Record, usize), String> {
-        crate::codec::decode::<Record, MAX_RECORD_BYTES>(bytes)
+        crate::record::codec::decode::<Record, MAX_RECORD_BYTES>(bytes)
     }
 }
 

@@ -16,8 +16,12 @@
 //! - sizes are interleaved (iceoryx2 then socket, per size) in one run, so the
 //!   machine's drift cancels in the ratio.
 
-use crate::cli::InputError;
-use crate::{codec, output};
+use crate::args::InputError;
+use crate::figure::{DrawResult, FONT, both_formats, labelled_line, legend};
+use crate::output;
+use crate::record::codec;
+use crate::runtime::cleanup;
+use crate::runtime::ipc::{IxContext, prefix_config, quiet_iceoryx2};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, ValueEnum};
 use iceoryx2::port::listener::Listener;
@@ -25,10 +29,12 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use plotters::coord::Shift;
+use plotters::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::io::{Read, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use swarmloc_common::bench_wire::{PingHeader, STOP};
@@ -133,10 +139,6 @@ type Pong = (
     Listener<ipc::Service>,
 );
 
-fn ix<T, E: std::fmt::Debug>(r: std::result::Result<T, E>, what: &str) -> Result<T> {
-    r.map_err(|e| anyhow!("{what}: {e:?}"))
-}
-
 /// The two pub-sub services and their events, opened with the same sizes by both
 /// sides: one publisher, one subscriber, a buffer of one, no history.
 struct IxPorts {
@@ -146,60 +148,53 @@ struct IxPorts {
 }
 
 fn ix_ports(prefix: &str, max_len: usize, parent: bool) -> Result<IxPorts> {
-    set_log_level(LogLevel::Error);
-    let mut config = Config::default();
-    config.global.prefix = ix(FileName::new(prefix.as_bytes()), "invalid iceoryx2 prefix")?;
-    let node = ix(
-        NodeBuilder::new().config(&config).create::<ipc::Service>(),
-        "failed to create a node",
-    )?;
+    quiet_iceoryx2();
+    let config = prefix_config(prefix)?;
+    let node = NodeBuilder::new()
+        .config(&config)
+        .create::<ipc::Service>()
+        .ix("failed to create a node")?;
     let (out_name, in_name) = if parent {
         ("ping", "pong")
     } else {
         ("pong", "ping")
     };
     let pubsub = |name: &str| {
-        ix(
-            node.service_builder(&ix(ServiceName::new(name), "service name")?)
-                .publish_subscribe::<[f64]>()
-                .user_header::<PingHeader>()
-                .max_publishers(1)
-                .max_subscribers(1)
-                .history_size(0)
-                .subscriber_max_buffer_size(1)
-                .subscriber_max_borrowed_samples(1)
-                .open_or_create(),
-            &format!("failed to open the service {name}"),
-        )
+        node.service_builder(&ServiceName::new(name).ix("service name")?)
+            .publish_subscribe::<[f64]>()
+            .user_header::<PingHeader>()
+            .max_publishers(1)
+            .max_subscribers(1)
+            .history_size(0)
+            .subscriber_max_buffer_size(1)
+            .subscriber_max_borrowed_samples(1)
+            .open_or_create()
+            .ix(&format!("failed to open the service {name}"))
     };
     let event = |name: &str| {
-        ix(
-            node.service_builder(&ix(ServiceName::new(&format!("{name}-event")), "service name")?)
-                .event()
-                .open_or_create(),
-            &format!("failed to open the event service {name}"),
-        )
+        node.service_builder(&ServiceName::new(&format!("{name}-event")).ix("service name")?)
+            .event()
+            .open_or_create()
+            .ix(&format!("failed to open the event service {name}"))
     };
-    let publisher = ix(
-        pubsub(out_name)?
-            .publisher_builder()
-            .initial_max_slice_len(max_len)
-            .max_loaned_samples(1)
-            .create(),
-        "failed to create a publisher",
-    )?;
-    let notifier = ix(
-        event(out_name)?.notifier_builder().create(),
-        "failed to create a notifier",
-    )?;
-    let subscriber = ix(
-        pubsub(in_name)?.subscriber_builder().create(),
-        "failed to create a subscriber",
-    )?;
-    let listener = ix(
-        event(in_name)?.listener_builder().create(),
-        "failed to create a listener",
-    )?;
+    let publisher = pubsub(out_name)?
+        .publisher_builder()
+        .initial_max_slice_len(max_len)
+        .max_loaned_samples(1)
+        .create()
+        .ix("failed to create a publisher")?;
+    let notifier = event(out_name)?
+        .notifier_builder()
+        .create()
+        .ix("failed to create a notifier")?;
+    let subscriber = pubsub(in_name)?
+        .subscriber_builder()
+        .create()
+        .ix("failed to create a subscriber")?;
+    let listener = event(in_name)?
+        .listener_builder()
+        .create()
+        .ix("failed to create a listener")?;
     Ok(IxPorts {
         _node: node,
         tx: (publisher, notifier),
@@ -210,13 +205,13 @@ fn ix_ports(prefix: &str, max_len: usize, parent: bool) -> Result<IxPorts> {
 /// Sends `len` values with `header`, written in place; returns the instant just
 /// before `send`, after the write.
 fn ix_send(tx: &Ping, len: usize, header: PingHeader, spin: bool) -> Result<Instant> {
-    let mut s = ix(tx.0.loan_slice_uninit(len), "failed to loan")?;
+    let mut s = tx.0.loan_slice_uninit(len).ix("failed to loan")?;
     *s.user_header_mut() = header;
     let s = s.write_from_fn(|i| i as f64);
     let t = Instant::now();
-    ix(s.send(), "failed to send")?;
+    s.send().ix("failed to send")?;
     if !spin {
-        ix(tx.1.notify(), "failed to notify")?;
+        tx.1.notify().ix("failed to notify")?;
     }
     Ok(t)
 }
@@ -230,12 +225,12 @@ fn ix_receive(
 ) -> Result<(PingHeader, usize, Instant)> {
     let start = Instant::now();
     loop {
-        if let Some(s) = ix(rx.0.receive(), "failed to receive")? {
+        if let Some(s) = rx.0.receive().ix("failed to receive")? {
             let t = Instant::now();
             return Ok((*s.user_header(), s.payload().len(), t));
         }
         if !spin {
-            ix(rx.1.timed_wait(|_| {}, WAKE), "waiting failed")?;
+            rx.1.timed_wait(|_| {}, WAKE).ix("waiting failed")?;
         }
         if start.elapsed() > PEER_TIMEOUT {
             bail!("the echo process did not answer within {PEER_TIMEOUT:?}");
@@ -284,13 +279,13 @@ pub fn echo(args: &EchoArgs) -> Result<()> {
                 if h.seq == STOP {
                     return Ok(());
                 }
-                let mut s = ix(p.tx.0.loan_slice_uninit(len), "failed to loan")?;
+                let mut s = p.tx.0.loan_slice_uninit(len).ix("failed to loan")?;
                 *s.user_header_mut() = h;
                 let mut s = s.write_from_fn(|i| i as f64);
                 s.user_header_mut().turnaround_ns = got.elapsed().as_nanos() as u64;
-                ix(s.send(), "failed to send")?;
+                s.send().ix("failed to send")?;
                 if !args.spin {
-                    ix(p.tx.1.notify(), "failed to notify")?;
+                    p.tx.1.notify().ix("failed to notify")?;
                 }
             }
         }
@@ -358,22 +353,6 @@ impl Drop for EchoChild {
         }
         let _ = self.0.wait();
     }
-}
-
-/// Removes what iceoryx2 leaves behind for `prefix` (it keeps one management file
-/// per prefix, and a crash leaves more).
-fn remove_prefix_files(prefix: &str) {
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
-        let Ok(entries) = std::fs::read_dir(dir) else {
-            continue;
-        };
-        for e in entries.flatten() {
-            if e.file_name().to_string_lossy().starts_with(prefix) {
-                let _ = std::fs::remove_file(e.path());
-            }
-        }
-    }
-    let _ = std::fs::remove_dir_all(format!("/tmp/iceoryx2/{prefix}"));
 }
 
 fn iterations_for(bytes: usize, iterations: usize) -> (usize, usize) {
@@ -515,7 +494,7 @@ pub fn run(args: &IpcArgs) -> Result<()> {
         })
     })();
     let _ = std::fs::remove_file(&socket_path);
-    remove_prefix_files(&prefix);
+    cleanup::remove_prefix(&prefix);
     let report = result?;
 
     let out = args
@@ -524,7 +503,7 @@ pub fn run(args: &IpcArgs) -> Result<()> {
         .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), "bench-ipc-"));
     let json = serde_json::to_string_pretty(&report)?;
     output::write_file(&out, "ipc.json", &json)?;
-    crate::plot::plot_ipc(&out, &report)?;
+    plot_ipc(&out, &report)?;
     if args.json {
         println!("{json}");
     } else {
@@ -545,4 +524,88 @@ pub fn run(args: &IpcArgs) -> Result<()> {
         println!("output: {}", out.display());
     }
     Ok(())
+}
+
+fn draw_ipc<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &IpcReport) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let bytes = |s: &SizeResult| s.bytes as f64;
+    let (x0, x1) = r
+        .sizes
+        .iter()
+        .map(bytes)
+        .fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+    let ys = r.sizes.iter().flat_map(|s| {
+        [
+            s.iceoryx2.p50_us,
+            s.iceoryx2.p99_us,
+            s.socket.p50_us,
+            s.socket.p99_us,
+        ]
+    });
+    let (y0, y1) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("One-way latency against payload size ({})", r.wakeup),
+            (FONT, 24),
+        )
+        .margin(15)
+        .x_label_area_size(45)
+        .y_label_area_size(70)
+        .build_cartesian_2d(
+            (x0 / 1.5..x1 * 1.5).log_scale(),
+            (y0.max(1e-3) / 1.5..y1 * 1.5).log_scale(),
+        )?;
+    chart
+        .configure_mesh()
+        .x_desc("payload")
+        .y_desc("one-way latency [µs]")
+        .x_label_formatter(&|v| match *v {
+            v if v >= 1e6 => format!("{} MB", v / 1e6),
+            v if v >= 1e3 => format!("{} kB", v / 1e3),
+            v => format!("{v} B"),
+        })
+        .y_label_formatter(&|v| format!("{v}"))
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 16))
+        .draw()?;
+    let ix_color = RGBColor(31, 119, 180);
+    let sock_color = RGBColor(214, 39, 40);
+    type Pick = fn(&SizeResult) -> f64;
+    let series: [(&str, RGBAColor, Pick, u32); 4] = [
+        ("iceoryx2 p50", ix_color.to_rgba(), |s| s.iceoryx2.p50_us, 3),
+        ("iceoryx2 p99", ix_color.mix(0.5), |s| s.iceoryx2.p99_us, 1),
+        (
+            "socket + bincode p50",
+            sock_color.to_rgba(),
+            |s| s.socket.p50_us,
+            3,
+        ),
+        (
+            "socket + bincode p99",
+            sock_color.mix(0.5),
+            |s| s.socket.p99_us,
+            1,
+        ),
+    ];
+    for (label, c, pick, w) in series {
+        let pts = r.sizes.iter().map(|s| (bytes(s), pick(s))).collect();
+        labelled_line(&mut chart, pts, c, w, label, true)?;
+    }
+    legend(&mut chart, SeriesLabelPosition::UpperLeft, 15)?;
+    root.present()?;
+    Ok(())
+}
+
+/// `ipc.png` and `ipc.svg`: latency against payload size, log-log.
+pub fn plot_ipc(dir: &Path, report: &IpcReport) -> Result<()> {
+    both_formats(
+        dir,
+        "ipc",
+        (1200, 800),
+        |r| draw_ipc(r, report),
+        |r| draw_ipc(r, report),
+    )
 }

@@ -1,8 +1,9 @@
 //! The study's tables: aggregation, CSV and Markdown writers, and the CSV readers that
 //! `swarmloc plot` redraws from.
 
-use crate::study::{SnapshotRun, StudyPlan, TrialResult, mean_se, quartiles};
-use anyhow::{Context, Result, bail};
+use crate::output::Csv;
+use crate::sim::study::{SnapshotRun, StudyPlan, TrialResult, mean_se, quartiles};
+use anyhow::Result;
 use std::fmt::Write as _;
 use std::path::Path;
 use swarmloc_common::Method;
@@ -258,66 +259,6 @@ pub fn snapshot_csvs(runs: &[SnapshotRun]) -> Vec<(&'static str, String)> {
         ("snapshot_ellipses.csv", ellipses),
         ("snapshot_target.csv", target),
     ]
-}
-
-/// A CSV file read back: its header and rows, with column lookup by name.
-pub struct Csv {
-    pub path: String,
-    header: Vec<String>,
-    pub rows: Vec<Vec<String>>,
-}
-
-impl Csv {
-    pub fn read(path: &Path) -> Result<Self> {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let mut lines = text.lines();
-        let header: Vec<String> = lines
-            .next()
-            .unwrap_or("")
-            .split(',')
-            .map(str::to_string)
-            .collect();
-        let rows: Vec<Vec<String>> = lines
-            .map(|l| l.split(',').map(str::to_string).collect())
-            .collect();
-        let p = path.display().to_string();
-        if let Some((i, _)) = rows.iter().enumerate().find(|(_, r)| r.len() != header.len()) {
-            bail!(
-                "{p}: line {} has a different number of fields than the header",
-                i + 2
-            );
-        }
-        Ok(Self {
-            path: p,
-            header,
-            rows,
-        })
-    }
-
-    pub fn col(&self, name: &str) -> Result<usize> {
-        self.header
-            .iter()
-            .position(|h| h == name)
-            .with_context(|| format!("{}: no column `{name}`", self.path))
-    }
-
-    pub fn f64(&self, row: usize, col: usize) -> Result<f64> {
-        self.rows[row][col].parse().with_context(|| {
-            format!(
-                "{}: line {}: `{}` is not a number",
-                self.path,
-                row + 2,
-                self.rows[row][col]
-            )
-        })
-    }
-
-    pub fn method(&self, row: usize, col: usize) -> Result<Method> {
-        self.rows[row][col]
-            .parse()
-            .map_err(|e: String| anyhow::anyhow!("{}: line {}: {e}", self.path, row + 2))
-    }
 }
 
 /// Reads `errors.csv` back into curve points.

@@ -1,7 +1,7 @@
 //! The Monte Carlo study of the paper: noise levels × trials × methods, in parallel
 //! across trials, and the statistics of Table 1 and the error curves. No I/O.
 
-use crate::trial::{self, MethodRun, Observer};
+use crate::sim::trial::{self, MethodRun, Observer};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use swarmloc_agent::SimAgent;

@@ -1,8 +1,9 @@
 //! `swarmloc montecarlo`: the paper's Monte Carlo study in one command.
 
-use crate::cli::{InputError, ScenarioArgs};
-use crate::study::{StudyPlan, run_snapshots, run_study};
-use crate::{output, plot, report};
+use crate::args::{InputError, ScenarioBaseArgs};
+use crate::output;
+use crate::sim::study::{StudyPlan, run_snapshots, run_study};
+use crate::sim::{plot, report};
 use anyhow::{Context, Result};
 use clap::Args;
 use serde::Serialize;
@@ -18,9 +19,10 @@ pub const SNAPSHOT_TICKS: [u32; 3] = [3, 17, 55];
 
 #[derive(Debug, Clone, Args)]
 pub struct MonteCarloArgs {
-    /// Scenario TOML file (default: the embedded paper setup).
-    #[arg(long, value_name = "FILE")]
-    pub scenario: Option<PathBuf>,
+    /// The scenario and its overrides; the seed is trial 0's (trial j uses seed + j at
+    /// every level, for every method).
+    #[command(flatten)]
+    pub scenario: ScenarioBaseArgs,
     /// Trials per noise level.
     #[arg(long, value_name = "N", default_value_t = 100)]
     pub trials: usize,
@@ -36,19 +38,11 @@ pub struct MonteCarloArgs {
     #[arg(
         long,
         value_name = "LIST",
+        value_enum,
         value_delimiter = ',',
         default_value = "pf-only,proposed"
     )]
     pub methods: Vec<Method>,
-    /// Particles per filter (overrides the scenario's).
-    #[arg(long, value_name = "N")]
-    pub particles: Option<usize>,
-    /// Ticks per trial (overrides the scenario's).
-    #[arg(long, value_name = "N")]
-    pub ticks: Option<u32>,
-    /// Seed of trial 0; trial j uses seed + j at every level, for every method.
-    #[arg(long, value_name = "N")]
-    pub seed: Option<u64>,
     /// Worker threads (default: every core).
     #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
@@ -133,15 +127,7 @@ fn progress(done: Arc<AtomicUsize>, total: usize, finished: Arc<AtomicBool>) -> 
 
 pub fn run(args: &MonteCarloArgs) -> Result<()> {
     validate(args)?;
-    let scenario_args = ScenarioArgs {
-        scenario: args.scenario.clone(),
-        seed: args.seed,
-        noise: None,
-        particles: args.particles,
-        agents: None,
-        ticks: args.ticks,
-    };
-    let scenario = scenario_args.load()?;
+    let scenario = args.scenario.load_with_noise(None)?;
     let plan = StudyPlan {
         base_seed: scenario.seed,
         levels: args.noise.clone(),
@@ -206,7 +192,7 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
     }
     let info = StudyInfo {
         swarmloc_version: env!("CARGO_PKG_VERSION"),
-        scenario_origin: scenario_args.origin(),
+        scenario_origin: args.scenario.origin(),
         levels: plan.levels.clone(),
         methods: plan.methods.clone(),
         trials_per_level: plan.trials,
@@ -237,10 +223,12 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
     );
     let extra = [
         args.scenario
+            .scenario
             .as_ref()
             .map(|p| format!(" --scenario {}", p.display())),
-        args.particles.map(|n| format!(" --particles {n}")),
-        args.ticks.map(|n| format!(" --ticks {n}")),
+        args.scenario.particles.map(|n| format!(" --particles {n}")),
+        args.scenario.agents.map(|n| format!(" --agents {n}")),
+        args.scenario.ticks.map(|n| format!(" --ticks {n}")),
     ]
     .into_iter()
     .flatten()

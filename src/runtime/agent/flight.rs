@@ -1,16 +1,21 @@
-//! `swarmloc agent --id I`: one simulated UAV. Per tick: receive its control for tick
-//! t, step (true dynamics plus noise, then the SNR at the new pose), publish its true
-//! pose and its sample {t, I, applied bank angle, SNR}, notify. A control that skips
-//! ticks (a planner behind under `--pace realtime`) is preceded by steps that hold the
-//! last command, so the true world still moves one step per tick.
-//!
-//! The loop (`fly`) is shared with the stdio shim: only the `Vehicle` differs.
+//! The loop of every agent process, simulated or a shim: per control of tick t, fly
+//! the tick with the [`Vehicle`], then publish its true pose and its sample {t, I,
+//! applied bank angle, SNR} and notify. A control that skips ticks (a planner behind
+//! under `--pace realtime`) is preceded by steps that hold the last command, so the
+//! true world still moves one step per tick.
 
-use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
+use crate::args::InputError;
+use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
+use crate::runtime::latency::{Probe, mono_ns};
+use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::options::RoleArgs;
 use anyhow::Result;
 use clap::Args;
-use swarmloc_agent::{SimAgent, true_target};
-use swarmloc_common::wire::{self, AgentSample, Truth};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::ipc;
+use swarmloc_common::Scenario;
+use swarmloc_common::wire::{self, AgentSample, Control, Truth};
 
 #[derive(Debug, Clone, Args)]
 pub struct AgentArgs {
@@ -18,27 +23,27 @@ pub struct AgentArgs {
     #[arg(long)]
     pub id: usize,
     /// Speak for the agent through a driver instead of simulating it (see
-    /// `roles::shim`).
+    /// `runtime::agent::stdio`).
     #[arg(long, value_enum)]
-    pub shim: Option<super::shim::ShimKind>,
+    pub shim: Option<ShimKind>,
     #[command(flatten)]
     pub role: RoleArgs,
 }
 
 /// What every agent process opens, simulated or a shim: the same ports with the same
 /// sizes, so the estimator cannot tell them apart.
-pub(super) struct AgentPorts {
-    pub scenario: swarmloc_common::Scenario,
+pub struct AgentPorts {
+    pub scenario: Scenario,
     pub i: usize,
     pub name: String,
     /// Keeps the node alive as long as its ports.
     pub _ipc: Ipc,
     pub life: Lifecycle,
-    pub control_sub: super::Sub<wire::Control>,
-    pub control_listener: iceoryx2::port::listener::Listener<iceoryx2::prelude::ipc::Service>,
-    pub sample_pub: super::Pub<AgentSample>,
-    pub truth_pub: super::Pub<Truth>,
-    pub notifier: iceoryx2::port::notifier::Notifier<iceoryx2::prelude::ipc::Service>,
+    pub control_sub: Sub<Control>,
+    pub control_listener: Listener<ipc::Service>,
+    pub sample_pub: Pub<AgentSample>,
+    pub truth_pub: Pub<Truth>,
+    pub notifier: Notifier<ipc::Service>,
 }
 
 impl AgentPorts {
@@ -48,7 +53,7 @@ impl AgentPorts {
         let n_v = scenario.n_agents();
         let i = args.id;
         if i >= n_v {
-            return Err(crate::cli::InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
+            return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
         }
         let name = format!("agent-{i}");
         let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
@@ -73,57 +78,38 @@ impl AgentPorts {
     }
 }
 
+/// Which driver speaks for an agent instead of the simulation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ShimKind {
+    /// JSON lines on stdin/stdout.
+    Stdio,
+}
+
+/// What a vehicle did in one tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// The bank angle applied during the tick (rad).
+    pub applied_bank_rad: f64,
+    /// The SNR measured at the pose reached at the end of the tick.
+    pub snr: f64,
+    /// The true pose then (x, y, ψ), or `None` when unknown.
+    pub true_pose: Option<[f64; 3]>,
+}
+
 /// What flies agent i: the simulation, or a driver speaking for a vehicle.
-pub(super) trait Vehicle {
+pub trait Vehicle {
     /// The true pose before any command (x, y, ψ), or `None` when unknown.
     fn start(&mut self) -> Result<Option<[f64; 3]>>;
-    /// Flies `tick` with the commanded `bank`: the bank angle applied, the SNR
-    /// measured at the end of the tick, and the true pose then (`None`: unknown).
-    fn step(&mut self, tick: u32, bank: f64) -> Result<(f64, f64, Option<[f64; 3]>)>;
+    /// Flies `tick` with the commanded `bank`.
+    fn step(&mut self, tick: u32, bank: f64) -> Result<Step>;
     /// Whether a process started into a running swarm joins at the first control it
     /// sees (a restarted driver), rather than flying from tick 0.
     fn joins_running_swarms(&self) -> bool;
 }
 
-/// The simulated UAV.
-struct Simulated {
-    agent: SimAgent,
-    target: nalgebra::Vector2<f64>,
-}
-
-impl Vehicle for Simulated {
-    fn start(&mut self) -> Result<Option<[f64; 3]>> {
-        let p = self.agent.pose;
-        Ok(Some([p.x, p.y, p.z]))
-    }
-
-    fn step(&mut self, _tick: u32, bank: f64) -> Result<(f64, f64, Option<[f64; 3]>)> {
-        let snr = self.agent.step(bank, &self.target);
-        let p = self.agent.pose;
-        Ok((bank, snr, Some([p.x, p.y, p.z])))
-    }
-
-    fn joins_running_swarms(&self) -> bool {
-        false
-    }
-}
-
-pub fn run(args: &AgentArgs) -> Result<()> {
-    if args.shim.is_some() {
-        return super::shim::run(args);
-    }
-    let ports = AgentPorts::open(args)?;
-    let scenario = &ports.scenario;
-    let mut sim = Simulated {
-        agent: SimAgent::new(scenario, ports.i, scenario.seed),
-        target: true_target(scenario, scenario.seed),
-    };
-    fly(args, ports, &mut sim)
-}
-
 /// The agent's loop, the same for every vehicle: per control of tick t, fly it and
 /// publish the true pose and the sample of t, then notify.
-pub(super) fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Result<()> {
+pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Result<()> {
     let AgentPorts {
         scenario,
         i,
@@ -139,15 +125,15 @@ pub(super) fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle
     let n_v = scenario.n_agents();
     let publish_truth = |tick: u32, pose: Option<[f64; 3]>| -> Result<()> {
         let t = match pose {
-            Some(p) => Truth::new(tick, i, p, now_ns()),
-            None => Truth::unknown(tick, i, now_ns()),
+            Some(p) => Truth::new(tick, i, p, mono_ns()),
+            None => Truth::unknown(tick, i, mono_ns()),
         };
         truth_pub.send_copy(t).ix("failed to publish the true pose")?;
         Ok(())
     };
 
-    let waitset = super::waitset()?;
-    let _guards = super::attach_all(&waitset, &[&life.listener, &control_listener])?;
+    let waitset = lifecycle::waitset()?;
+    let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &control_listener])?;
     life.announce(wire::ready_id::AGENT_BASE + i)?;
 
     let mut tick = 0u32;
@@ -155,9 +141,9 @@ pub(super) fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle
     let mut held = 0.0;
     // Whether the true pose of tick 0 is out.
     let mut prior_sent = false;
-    let mut probe = crate::latency::Probe::new(args.role.latency_dir.as_deref(), &name);
+    let mut probe = Probe::new(args.role.latency_dir.as_deref(), &name);
     let ending = loop {
-        if wait(&waitset, super::WAKE_PERIOD, args.role.swarm.spin)? == Woke::Terminate {
+        if wait(&waitset, WAKE_PERIOD, args.role.swarm.spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;
@@ -203,18 +189,22 @@ pub(super) fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle
             // flown with the command held from before, one step per tick.
             while tick < c.tick {
                 let bank = if tick + 1 == c.tick { c.bank_rad[i] } else { held };
-                let (applied, snr, pose) = vehicle.step(tick + 1, bank)?;
+                let step = vehicle.step(tick + 1, bank)?;
                 tick += 1;
                 held = bank;
-                publish_truth(tick, pose)?;
+                publish_truth(tick, step.true_pose)?;
                 sample_pub
-                    .send_copy(AgentSample::new(tick, i, applied, snr, now_ns()))
+                    .send_copy(AgentSample::new(
+                        tick,
+                        i,
+                        step.applied_bank_rad,
+                        step.snr,
+                        mono_ns(),
+                    ))
                     .ix("failed to publish the sample")?;
             }
             notifier.notify().ix("failed to notify")?;
         }
     };
-    report(&name, ending, tick);
-    probe.write()?;
-    Ok(())
+    lifecycle::finish(&name, ending, tick, &probe, ("tick", tick), &[])
 }

@@ -18,17 +18,10 @@
 //! counts the ticks it missed as missing samples and uses it again from its next
 //! sample on.
 
-use super::agent::AgentArgs;
+use crate::runtime::agent::flight::{AgentArgs, AgentPorts, Step, Vehicle, fly};
 use anyhow::{Context, Result, bail};
-use clap::ValueEnum;
 use serde::Deserialize;
 use std::io::{BufRead, Write};
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum ShimKind {
-    /// JSON lines on stdin/stdout.
-    Stdio,
-}
 
 /// The longest answer line read (a valid one is under 200 bytes).
 const MAX_LINE: u64 = 4096;
@@ -111,16 +104,20 @@ impl<R: BufRead, W: Write> Driver<R, W> {
     }
 }
 
-impl<R: BufRead, W: Write> super::agent::Vehicle for Driver<R, W> {
+impl<R: BufRead, W: Write> Vehicle for Driver<R, W> {
     fn start(&mut self) -> Result<Option<[f64; 3]>> {
         Ok(self.ask(0, None)?.true_pose)
     }
 
     /// A driver that answers without `bank_rad` or `snr` cannot get past `ask` at
     /// t ≥ 1 (`parse_answer` requires both).
-    fn step(&mut self, tick: u32, bank: f64) -> Result<(f64, f64, Option<[f64; 3]>)> {
+    fn step(&mut self, tick: u32, bank: f64) -> Result<Step> {
         let a = self.ask(tick, Some(bank))?;
-        Ok((a.bank_rad.unwrap_or(bank), a.snr.unwrap_or(f64::NAN), a.true_pose))
+        Ok(Step {
+            applied_bank_rad: a.bank_rad.unwrap_or(bank),
+            snr: a.snr.unwrap_or(f64::NAN),
+            true_pose: a.true_pose,
+        })
     }
 
     fn joins_running_swarms(&self) -> bool {
@@ -129,13 +126,13 @@ impl<R: BufRead, W: Write> super::agent::Vehicle for Driver<R, W> {
 }
 
 pub fn run(args: &AgentArgs) -> Result<()> {
-    let ports = super::agent::AgentPorts::open(args)?;
+    let ports = AgentPorts::open(args)?;
     let mut driver = Driver {
         input: std::io::stdin().lock(),
         output: std::io::stdout().lock(),
         name: ports.name.clone(),
     };
-    super::agent::fly(args, ports, &mut driver)
+    fly(args, ports, &mut driver)
 }
 
 #[cfg(test)]

@@ -2,15 +2,16 @@
 //! a run's recorded inputs and reports whether every control and every estimate
 //! matches the recording, or the first tick where one does not.
 
-use crate::cli::InputError;
-use crate::inputlog::{self, Record, TickInputs};
-use crate::report::Csv;
+use crate::args::InputError;
+use crate::output::Csv;
+use crate::record::inputlog::{self, Record, TickInputs};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::Args;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use swarmloc_common::{Method, Scenario};
-use swarmloc_planner::{Planner, PlannerConfig};
+use swarmloc_estimator::Filter;
+use swarmloc_planner::{ActiveAgents, Planner, PlannerConfig};
 
 #[derive(Debug, Clone, Args)]
 pub struct ReplayArgs {
@@ -107,10 +108,10 @@ pub fn replay_method(
     recorded: &BTreeMap<u32, Vec<(String, String)>>,
 ) -> MethodReplay {
     let n_v = scenario.n_agents();
-    let (mut filter, mut est_rng) = crate::trial::new_filter(scenario, method);
+    let (mut filter, mut est_rng) = Filter::prior(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
-    // The swarm's planner planned for these agents (`wire::ActiveAgents`).
-    let mut active = swarmloc_common::wire::ActiveAgents::new(n_v);
+    // The swarm's planner planned for these agents (the estimator applied this rule).
+    let mut active = ActiveAgents::new(n_v);
     let mut active_now = vec![true; n_v];
     let mismatch = |tick, what: String| MethodReplay {
         method,

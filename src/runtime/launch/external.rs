@@ -2,7 +2,7 @@
 //! I: everything it must open, from [`swarmloc_common::wire`], so it can join the run
 //! and be indistinguishable from a simulated agent. The contract is `docs/wire.md`.
 
-use crate::roles::RoleArgs;
+use crate::runtime::options::RoleArgs;
 use swarmloc_common::wire::{self, AgentSample, Control, Truth, names, type_names};
 
 /// How the barrier names an external agent that has not joined: the agent and the

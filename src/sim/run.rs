@@ -1,42 +1,26 @@
 //! `swarmloc run`: one trial in one process.
 
-use crate::cli::{InputError, ScenarioArgs};
-use crate::inputlog::{self, Record, TickInputs};
+use crate::args::{InputError, MethodSelection, ScenarioArgs};
 use crate::output;
-use crate::trial::{self, MethodRun, Observer, TickRecord};
+use crate::record::inputlog::{self, Record, TickInputs};
+use crate::sim::trial::{self, MethodRun, Observer};
+use crate::summary::{MethodSummary, Summary};
+use crate::trace;
 use anyhow::Result;
-use clap::{Args, ValueEnum};
-use serde::Serialize;
+use clap::Args;
 use std::path::PathBuf;
 use std::time::Instant;
 use swarmloc_agent::SimAgent;
 use swarmloc_common::belief::BeliefJson;
 use swarmloc_common::{BeliefView, Method, Scenario};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
-pub enum MethodChoice {
-    Proposed,
-    PfOnly,
-    Both,
-}
-
-impl MethodChoice {
-    pub fn methods(self) -> Vec<Method> {
-        match self {
-            MethodChoice::Proposed => vec![Method::Proposed],
-            MethodChoice::PfOnly => vec![Method::PfOnly],
-            MethodChoice::Both => Method::ALL.to_vec(),
-        }
-    }
-}
-
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    /// Which filter and planner to run.
-    #[arg(long, value_enum, default_value_t = MethodChoice::Both)]
-    pub method: MethodChoice,
+    /// Which filter and planner to run: proposed, pf-only or both.
+    #[arg(long, default_value = "both")]
+    pub method: MethodSelection,
     /// Output directory (default: runs/<UTC timestamp>/).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -57,96 +41,6 @@ impl Observer for BeliefDump {
             let j = BeliefJson::from_belief(belief, u64::from(tick));
             self.json = Some(serde_json::to_string(&j).expect("a belief always serializes"));
         }
-    }
-}
-
-#[derive(Debug, Serialize)]
-pub struct MethodSummary {
-    pub method: Method,
-    pub final_target_err_m: f64,
-    pub final_agent_err_m: f64,
-    pub mean_target_err_m: f64,
-    pub mean_agent_err_m: f64,
-    pub resamples: u32,
-    pub elapsed_ms: f64,
-}
-
-#[derive(Debug, Serialize)]
-pub struct Summary {
-    pub swarmloc_version: &'static str,
-    pub scenario_origin: String,
-    pub seed: u64,
-    pub ticks: u32,
-    pub n_particles: usize,
-    pub n_agents: usize,
-    pub noise_level: f64,
-    pub true_target: [f64; 2],
-    pub methods: Vec<MethodSummary>,
-    /// Only for a launched swarm: lost agents, missing and rejected samples.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub swarm: Option<crate::cmd_launch::SwarmReport>,
-}
-
-impl Summary {
-    /// The summary of a trial of `scenario`, named as the command line named it.
-    pub fn new(scenario: &Scenario, scenario_origin: String, methods: Vec<MethodSummary>) -> Self {
-        Self {
-            swarmloc_version: env!("CARGO_PKG_VERSION"),
-            scenario_origin,
-            seed: scenario.seed,
-            ticks: scenario.ticks,
-            n_particles: scenario.filter.particles,
-            n_agents: scenario.n_agents(),
-            noise_level: scenario.noise.level,
-            true_target: swarmloc_agent::true_target(scenario, scenario.seed).into(),
-            methods,
-            swarm: None,
-        }
-    }
-}
-
-/// Running sums over a method's trace rows, so a summary of any length of run takes
-/// constant memory; rows are added in tick order, as `run` and the recorder write them.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct SummaryAcc {
-    /// Rows added, the prior (tick 0) included.
-    pub rows: usize,
-    sum_target_err_m: f64,
-    sum_agent_err_m: f64,
-    resamples: u32,
-    last: (f64, f64),
-}
-
-impl SummaryAcc {
-    pub fn add(&mut self, r: &TickRecord) {
-        self.rows += 1;
-        self.last = (r.target_err_m, r.agent_err_m);
-        if r.tick > 0 {
-            self.sum_target_err_m += r.target_err_m;
-            self.sum_agent_err_m += r.agent_err_m;
-            self.resamples += u32::from(r.resampled);
-        }
-    }
-
-    pub fn summary(&self, method: Method, elapsed_ms: f64) -> MethodSummary {
-        let n = self.rows.saturating_sub(1).max(1) as f64;
-        MethodSummary {
-            method,
-            final_target_err_m: self.last.0,
-            final_agent_err_m: self.last.1,
-            mean_target_err_m: self.sum_target_err_m / n,
-            mean_agent_err_m: self.sum_agent_err_m / n,
-            resamples: self.resamples,
-            elapsed_ms,
-        }
-    }
-}
-
-impl MethodSummary {
-    pub fn of(run: &MethodRun, elapsed_ms: f64) -> Self {
-        let mut acc = SummaryAcc::default();
-        run.records.iter().for_each(|r| acc.add(r));
-        acc.summary(run.method, elapsed_ms)
     }
 }
 
@@ -229,10 +123,10 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), ""));
-    let methods = args.method.methods();
-    let results = run_methods(&scenario, &methods, args.dump_belief);
+    let results = run_methods(&scenario, &args.method.0, args.dump_belief);
     let runs: Vec<MethodRun> = results.iter().map(|(r, _, _)| r.clone()).collect();
-    output::write_file(&out, "trace.csv", &output::trace_csv(&runs))?;
+    let records: Vec<&[trace::TickRecord]> = runs.iter().map(|r| &r.records[..]).collect();
+    output::write_file(&out, "trace.csv", &trace::trace_csv(&records))?;
     write_input_log(&out, &scenario, &runs)?;
     output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
     for ((run, _, dump), tick) in results.iter().zip(std::iter::repeat(args.dump_belief)) {
@@ -245,7 +139,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         args.scenario.origin(),
         results
             .iter()
-            .map(|(r, ms, _)| MethodSummary::of(r, *ms))
+            .map(|(r, ms, _)| MethodSummary::of(r.method, &r.records, *ms))
             .collect(),
     );
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;

@@ -1,53 +1,25 @@
 //! The study's figures, drawn with plotters from the CSV files alone, as PNG and SVG:
 //! `target_error` and `agent_error` (one panel per noise level: mean line and Q1–Q3
 //! band per method, as the paper's figures mc_target and mc_agent) and `snapshots`
-//! (the paper's figure 2P).
+//! (the paper's figure 2P). `swarmloc plot DIR` redraws them.
 
-use crate::report::{Csv, CurvePoint, read_errors};
-use anyhow::{Context, Result, anyhow};
+use crate::args::InputError;
+use crate::figure::{DrawResult, FONT, both_formats, labelled_line, legend};
+use crate::output::Csv;
+use crate::sim::report::{CurvePoint, read_errors};
+use anyhow::{Context, Result};
+use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use swarmloc_common::Method;
-
-pub(crate) const FONT: &str = "sans-serif";
-static FONT_BYTES: &[u8] = include_bytes!("../assets/fonts/DejaVuSans.ttf");
-
-fn register_font() {
-    static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| {
-        plotters::style::register_font(FONT, FontStyle::Normal, FONT_BYTES)
-            .unwrap_or_else(|_| panic!("the bundled DejaVu Sans font is valid"));
-    });
-}
 
 fn color(m: Method) -> RGBColor {
     match m {
         Method::Proposed => RGBColor(31, 119, 180),
         Method::PfOnly => RGBColor(214, 39, 40),
     }
-}
-
-pub(crate) type DrawResult = std::result::Result<(), Box<dyn std::error::Error>>;
-
-/// Writes `<stem>.png` and `<stem>.svg`; the caller passes the same drawing code twice
-/// (once per backend type).
-pub(crate) fn both_formats(
-    dir: &Path,
-    stem: &str,
-    size: (u32, u32),
-    png: impl FnOnce(DrawingArea<BitMapBackend<'_>, Shift>) -> DrawResult,
-    svg: impl FnOnce(DrawingArea<SVGBackend<'_>, Shift>) -> DrawResult,
-) -> Result<()> {
-    register_font();
-    let png_path = dir.join(format!("{stem}.png"));
-    let svg_path = dir.join(format!("{stem}.svg"));
-    png(BitMapBackend::new(&png_path, size).into_drawing_area())
-        .map_err(|e| anyhow!("drawing {}: {e}", png_path.display()))?;
-    svg(SVGBackend::new(&svg_path, size).into_drawing_area())
-        .map_err(|e| anyhow!("drawing {}: {e}", svg_path.display()))?;
-    Ok(())
 }
 
 /// Which error a curve figure shows.
@@ -147,21 +119,10 @@ where
                 .draw_series(std::iter::once(Polygon::new(band, c.mix(0.2).filled())))?
                 .label(format!("{name} Q1–Q3"))
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], c.mix(0.2).filled()));
-            chart
-                .draw_series(LineSeries::new(
-                    pts.iter().map(|p| (f64::from(p.tick), kind.pick(p)[1])),
-                    c.stroke_width(2),
-                ))?
-                .label(format!("{name} mean"))
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
+            let mean = pts.iter().map(|p| (f64::from(p.tick), kind.pick(p)[1])).collect();
+            labelled_line(&mut chart, mean, c.to_rgba(), 2, format!("{name} mean"), false)?;
         }
-        chart
-            .configure_series_labels()
-            .position(SeriesLabelPosition::UpperRight)
-            .label_font((FONT, 14))
-            .background_style(WHITE.mix(0.85))
-            .border_style(RGBColor(180, 180, 180))
-            .draw()?;
+        legend(&mut chart, SeriesLabelPosition::UpperRight, 14)?;
     }
     root.present()?;
     Ok(())
@@ -448,96 +409,24 @@ pub fn plot_dir(dir: &Path) -> Result<Vec<String>> {
     Ok(written)
 }
 
-fn draw_ipc<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &crate::bench_ipc::IpcReport) -> DrawResult
-where
-    DB::ErrorType: 'static,
-{
-    root.fill(&WHITE)?;
-    let bytes = |s: &crate::bench_ipc::SizeResult| s.bytes as f64;
-    let (x0, x1) = r
-        .sizes
-        .iter()
-        .map(bytes)
-        .fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
-    let ys = r.sizes.iter().flat_map(|s| {
-        [
-            s.iceoryx2.p50_us,
-            s.iceoryx2.p99_us,
-            s.socket.p50_us,
-            s.socket.p99_us,
-        ]
-    });
-    let (y0, y1) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!("One-way latency against payload size ({})", r.wakeup),
-            (FONT, 24),
-        )
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(70)
-        .build_cartesian_2d(
-            (x0 / 1.5..x1 * 1.5).log_scale(),
-            (y0.max(1e-3) / 1.5..y1 * 1.5).log_scale(),
-        )?;
-    chart
-        .configure_mesh()
-        .x_desc("payload")
-        .y_desc("one-way latency [µs]")
-        .x_label_formatter(&|v| match *v {
-            v if v >= 1e6 => format!("{} MB", v / 1e6),
-            v if v >= 1e3 => format!("{} kB", v / 1e3),
-            v => format!("{v} B"),
-        })
-        .y_label_formatter(&|v| format!("{v}"))
-        .label_style((FONT, 14))
-        .axis_desc_style((FONT, 16))
-        .draw()?;
-    let ix_color = RGBColor(31, 119, 180);
-    let sock_color = RGBColor(214, 39, 40);
-    type Pick = fn(&crate::bench_ipc::SizeResult) -> f64;
-    let series: [(&str, RGBAColor, Pick, u32); 4] = [
-        ("iceoryx2 p50", ix_color.to_rgba(), |s| s.iceoryx2.p50_us, 3),
-        ("iceoryx2 p99", ix_color.mix(0.5), |s| s.iceoryx2.p99_us, 1),
-        (
-            "socket + bincode p50",
-            sock_color.to_rgba(),
-            |s| s.socket.p50_us,
-            3,
-        ),
-        (
-            "socket + bincode p99",
-            sock_color.mix(0.5),
-            |s| s.socket.p99_us,
-            1,
-        ),
-    ];
-    for (label, c, pick, w) in series {
-        let pts: Vec<(f64, f64)> = r.sizes.iter().map(|s| (bytes(s), pick(s))).collect();
-        chart
-            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(w)))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(w)));
-        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
-    }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(180, 180, 180))
-        .draw()?;
-    root.present()?;
-    Ok(())
+#[derive(Debug, Clone, Args)]
+pub struct PlotArgs {
+    /// A directory written by `swarmloc montecarlo`.
+    pub dir: PathBuf,
 }
 
-/// `ipc.png` and `ipc.svg`: latency against payload size, log-log.
-pub fn plot_ipc(dir: &Path, report: &crate::bench_ipc::IpcReport) -> Result<()> {
-    both_formats(
-        dir,
-        "ipc",
-        (1200, 800),
-        |r| draw_ipc(r, report),
-        |r| draw_ipc(r, report),
-    )
+/// `swarmloc plot DIR`: redraws a study's figures from its CSV files.
+pub fn run(args: &PlotArgs) -> Result<()> {
+    if !args.dir.join("errors.csv").exists() {
+        return Err(InputError(format!(
+            "{} has no errors.csv (is it a montecarlo directory?)",
+            args.dir.display()
+        ))
+        .into());
+    }
+    for stem in plot_dir(&args.dir)? {
+        println!("{}", args.dir.join(format!("{stem}.png")).display());
+        println!("{}", args.dir.join(format!("{stem}.svg")).display());
+    }
+    Ok(())
 }

@@ -5,7 +5,10 @@
 //! objective and commanded straight flight. Under `--pace realtime` a planner that
 //! fell behind skips to the newest belief.
 
-use super::{Ending, Ipc, IxContext, Lifecycle, RoleArgs, Woke, drain, now_ns, report, wait};
+use crate::runtime::ipc::{Ipc, IxContext};
+use crate::runtime::latency::{Probe, mono_ns};
+use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::options::RoleArgs;
 use anyhow::{Result, anyhow};
 use std::time::{Duration, Instant};
 use swarmloc_common::wire::{self, Control};
@@ -15,7 +18,7 @@ use swarmloc_planner::{Planner, PlannerConfig};
 pub fn run(args: &RoleArgs) -> Result<()> {
     let scenario = args.load()?;
     args.pin()?;
-    let method = args.swarm.method.method();
+    let method = args.swarm.method;
     let n_v = scenario.n_agents();
     let layout = BeliefLayout::new(scenario.filter.particles, n_v);
     let mut ipc = Ipc::new(&args.run_id, n_v, "planner")?;
@@ -24,8 +27,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let (control_pub, control_notifier) = ipc.control_publisher()?;
     let mut planner = Planner::new(PlannerConfig::new(&scenario, method));
 
-    let waitset = super::waitset()?;
-    let _guards = super::attach_all(&waitset, &[&life.listener, &belief_listener])?;
+    let waitset = lifecycle::waitset()?;
+    let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &belief_listener])?;
     life.announce(wire::ready_id::PLANNER)?;
 
     // The oldest tick of a belief still to plan on.
@@ -33,9 +36,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     // The agents to plan for, from each belief's header.
     let mut active = vec![true; n_v];
     let (mut check_time, mut plan_time, mut planned) = (Duration::ZERO, Duration::ZERO, 0u32);
-    let mut probe = crate::latency::Probe::new(args.latency_dir.as_deref(), "planner");
+    let mut probe = Probe::new(args.latency_dir.as_deref(), "planner");
     let ending = loop {
-        if wait(&waitset, super::WAKE_PERIOD, args.swarm.spin)? == Woke::Terminate {
+        if wait(&waitset, WAKE_PERIOD, args.swarm.spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;
@@ -83,7 +86,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             probe.compute("planning_step", d_plan);
             planned += 1;
             drop(sample);
-            let mut control = Control::new(tick + 1, &plan.controls, now_ns())
+            let mut control = Control::new(tick + 1, &plan.controls, mono_ns())
                 .ok_or_else(|| anyhow!("more controls than the wire carries"))?;
             control.plan_us = u32::try_from(d_plan.as_micros()).unwrap_or(u32::MAX);
             control_pub
@@ -93,15 +96,14 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             tick += 1;
         }
     };
-    report("planner", ending, tick);
-    probe.write()?;
-    let per_tick = |d: Duration| d.as_secs_f64() * 1e3 / f64::from(planned.max(1));
-    eprintln!(
-        "planner: per plan {:.3} ms checking the belief, {:.3} ms planning",
-        per_tick(check_time),
-        per_tick(plan_time)
-    );
-    Ok(())
+    lifecycle::finish(
+        "planner",
+        ending,
+        tick,
+        &probe,
+        ("plan", planned),
+        &[("checking the belief", check_time), ("planning", plan_time)],
+    )
 }
 
 /// Whether every value is finite: x · 0 is ±0 for a finite x and NaN otherwise, and

@@ -3,10 +3,10 @@
 //! per-hop and per-stage table of the `latency.json` the launcher wrote and draws
 //! `latency.png`/`.svg`: the percentiles of each hop and stage on log axes.
 
-use crate::cli::InputError;
-use crate::latency::{self, LatencyReport, Stats};
+use crate::args::InputError;
+use crate::figure::{DrawResult, FONT, both_formats, labelled_line, legend};
 use crate::output;
-use crate::plot::{DrawResult, FONT, both_formats};
+use crate::runtime::latency::{self, LatencyReport, Stats};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use plotters::coord::Shift;
@@ -75,7 +75,7 @@ pub fn run(args: &LatencyArgs) -> Result<()> {
         std::fs::read_to_string(&path).with_context(|| format!("failed to read {}", path.display()))?;
     let report: LatencyReport =
         serde_json::from_str(&text).with_context(|| format!("bad {}", path.display()))?;
-    plot(&out, &report).context("failed to draw latency.png")?;
+    plot_latency(&out, &report).context("failed to draw latency.png")?;
     if args.json {
         println!("{text}");
     } else {
@@ -86,7 +86,7 @@ pub fn run(args: &LatencyArgs) -> Result<()> {
     Ok(())
 }
 
-fn draw<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &LatencyReport) -> DrawResult
+fn draw_latency<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &LatencyReport) -> DrawResult
 where
     DB::ErrorType: 'static,
 {
@@ -172,25 +172,20 @@ where
         .axis_desc_style((FONT, 16))
         .draw()?;
     for (label, s, c) in series {
-        let pts = s.curve().to_vec();
-        chart
-            .draw_series(LineSeries::new(pts.clone(), c.stroke_width(2)))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(2)));
-        chart.draw_series(pts.into_iter().map(|p| Circle::new(p, 3, c.filled())))?;
+        labelled_line(&mut chart, s.curve().to_vec(), c.to_rgba(), 2, label, true)?;
     }
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .label_font((FONT, 15))
-        .background_style(WHITE.mix(0.85))
-        .border_style(RGBColor(180, 180, 180))
-        .draw()?;
+    legend(&mut chart, SeriesLabelPosition::UpperLeft, 15)?;
     root.present()?;
     Ok(())
 }
 
 /// `latency.png` and `latency.svg`.
-pub fn plot(dir: &Path, r: &LatencyReport) -> Result<()> {
-    both_formats(dir, "latency", (1200, 800), |a| draw(a, r), |a| draw(a, r))
+pub fn plot_latency(dir: &Path, r: &LatencyReport) -> Result<()> {
+    both_formats(
+        dir,
+        "latency",
+        (1200, 800),
+        |a| draw_latency(a, r),
+        |a| draw_latency(a, r),
+    )
 }

@@ -1,0 +1,147 @@
+//! What several commands take from the command line: the scenario options, the choice
+//! of methods, and the error type that turns bad input into exit code 2.
+
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+use swarmloc_common::{Method, Scenario};
+
+/// Bad input from the user: exit code 2.
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+pub struct InputError(pub String);
+
+/// The scenario options of every command: a file (or the embedded default) and the
+/// overrides of its fields. `montecarlo` sweeps the noise level itself and takes
+/// [`ScenarioBaseArgs`] alone.
+#[derive(Debug, Clone, Args)]
+pub struct ScenarioArgs {
+    #[command(flatten)]
+    pub base: ScenarioBaseArgs,
+    /// Motion noise level, as a multiple of P0 (overrides the scenario's).
+    #[arg(long, value_name = "LEVEL")]
+    pub noise: Option<f64>,
+}
+
+/// The scenario options but the noise level.
+#[derive(Debug, Clone, Default, Args)]
+pub struct ScenarioBaseArgs {
+    /// Scenario TOML file (default: the embedded paper setup).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// Master seed (overrides the scenario's).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Number of particles (overrides the scenario's).
+    #[arg(long, value_name = "N")]
+    pub particles: Option<usize>,
+    /// Number of agents (overrides the scenario's).
+    #[arg(long, value_name = "N")]
+    pub agents: Option<usize>,
+    /// Number of ticks (overrides the scenario's).
+    #[arg(long, value_name = "N")]
+    pub ticks: Option<u32>,
+}
+
+impl ScenarioBaseArgs {
+    /// The scenario file (or the embedded default) with these overrides and the noise
+    /// level `noise` applied, validated.
+    pub fn load_with_noise(&self, noise: Option<f64>) -> Result<Scenario> {
+        let mut s = match &self.scenario {
+            None => Scenario::default_paper(),
+            Some(path) => {
+                let text = std::fs::read_to_string(path)
+                    .map_err(|e| InputError(format!("cannot read scenario file {}: {e}", path.display())))?;
+                Scenario::from_toml(&text, &path.display().to_string())
+                    .map_err(|e| InputError(e.to_string()))?
+            }
+        };
+        if let Some(v) = self.seed {
+            s.seed = v;
+        }
+        if let Some(v) = noise {
+            s.noise.level = v;
+        }
+        if let Some(v) = self.particles {
+            s.filter.particles = v;
+        }
+        if let Some(v) = self.agents {
+            s.agents.count = v;
+        }
+        if let Some(v) = self.ticks {
+            s.ticks = v;
+        }
+        s.validate()
+            .map_err(|e| InputError(format!("{e} (after command-line overrides)")))?;
+        Ok(s)
+    }
+
+    /// How a command line names this scenario, for reproduction hints.
+    pub fn origin(&self) -> String {
+        self.scenario
+            .as_ref()
+            .map_or_else(|| "<embedded default>".to_string(), |p| p.display().to_string())
+    }
+}
+
+impl ScenarioArgs {
+    /// The scenario file (or the embedded default) with the overrides applied, validated.
+    pub fn load(&self) -> Result<Scenario> {
+        self.base.load_with_noise(self.noise)
+    }
+
+    /// How a command line names this scenario, for reproduction hints.
+    pub fn origin(&self) -> String {
+        self.base.origin()
+    }
+
+    /// These options as command-line arguments, for the processes `launch` starts.
+    pub fn to_args(&self) -> Vec<String> {
+        let b = &self.base;
+        let mut a = Vec::new();
+        if let Some(p) = &b.scenario {
+            a.push("--scenario".to_string());
+            a.push(p.display().to_string());
+        }
+        let mut opt = |name: &str, v: Option<String>| {
+            if let Some(v) = v {
+                a.push(name.to_string());
+                a.push(v);
+            }
+        };
+        opt("--seed", b.seed.map(|v| v.to_string()));
+        opt("--noise", self.noise.map(|v| v.to_string()));
+        opt("--particles", b.particles.map(|v| v.to_string()));
+        opt("--agents", b.agents.map(|v| v.to_string()));
+        opt("--ticks", b.ticks.map(|v| v.to_string()));
+        a
+    }
+}
+
+/// `--method` of `run`: one method, or `both` side by side on identical noise.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct MethodSelection(pub Vec<Method>);
+
+impl std::str::FromStr for MethodSelection {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if s == "both" {
+            Ok(Self(Method::ALL.to_vec()))
+        } else {
+            s.parse::<Method>()
+                .map(|m| Self(vec![m]))
+                .map_err(|_| format!("expected proposed, pf-only or both, got {s:?}"))
+        }
+    }
+}
+
+impl std::fmt::Display for MethodSelection {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.0 == Method::ALL {
+            f.write_str("both")
+        } else {
+            let names: Vec<&str> = self.0.iter().map(|m| m.name()).collect();
+            f.write_str(&names.join(","))
+        }
+    }
+}

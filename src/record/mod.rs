@@ -1,0 +1,8 @@
+//! Recording and replay: the input log every run writes ([`inputlog`], binary through
+//! the one [`codec`] module that names bincode, and CSV), and `swarmloc replay`, which
+//! feeds a log back to the estimator and planner and checks them bit for bit
+//! ([`replay`]).
+
+pub mod codec;
+pub mod inputlog;
+pub mod replay;

@@ -1,0 +1,450 @@
+//! The estimator's tick assembly, as a state machine without I/O or clock of its own:
+//! the role's loop feeds it the controls and samples it receives and the time, and
+//! asks whether the open tick can close.
+//!
+//! Tick t+1 is open once tick t closed. It closes
+//! - under `--pace asap`, once its control arrived and every agent not counted as
+//!   lost has a sample, or at the sample deadline, `sample_timeout` after the control;
+//! - under `--pace realtime`, at the tick's end (`start + period · (t+1)`), which also
+//!   paces the swarm.
+//!
+//! An agent without a sample at the close counts as missing for that tick (its EKFs
+//! only predict, with the commanded bank angle) and as lost: it is not waited for
+//! again until a sample of it arrives, so a lost agent costs one deadline, not one per
+//! tick, and a restarted one rejoins at the tick its next sample is for. A late sample
+//! of a lost agent (one for a tick already closed) also says it is alive again.
+
+use crate::runtime::estimator::gate::SampleGate;
+use std::time::{Duration, Instant};
+use swarmloc_common::wire::{AgentSample, Control, Rejection};
+use swarmloc_planner::ActiveAgents;
+
+/// The shortest wait the assembly asks for (a deadline due now still yields).
+const MIN_WAIT: Duration = Duration::from_micros(50);
+
+/// How long to block when no deadline is running: the wake period of the roles.
+pub const IDLE_WAIT: Duration = Duration::from_millis(100);
+
+/// With every agent lost no sample wakes the estimator (samples bring the controls
+/// with them), so it polls the controls this often.
+const ALL_LOST_WAIT: Duration = Duration::from_millis(1);
+
+/// What the open tick waits for.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Poll {
+    /// Not started, or every tick closed: nothing to wait for.
+    Idle,
+    /// Wait at most this long, then poll again.
+    Wait(Duration),
+    /// The open tick can close ([`TickAssembly::close`]).
+    Ready,
+}
+
+/// What a closed tick hands the filter.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClosedTick<'a> {
+    /// The tick that closed.
+    pub tick: u32,
+    /// Per agent, the bank angle the filter predicts with: the applied one where a
+    /// sample came, else the commanded one (or, without a command, the last used).
+    pub controls: &'a [f64],
+    /// Per agent, the SNR where a sample came.
+    pub samples: &'a [Option<f64>],
+}
+
+/// The assembly of one tick after another.
+#[derive(Debug, Clone)]
+pub struct TickAssembly {
+    n_v: usize,
+    last_tick: u32,
+    period: Option<Duration>,
+    sample_timeout: Duration,
+    gate: SampleGate,
+    start: Option<Instant>,
+    /// The last closed tick (0: only the prior).
+    tick: u32,
+    /// Per agent, the (applied bank angle, SNR) of the open tick once it arrived.
+    slots: Vec<Option<(f64, f64)>>,
+    /// Agents not waited for: no sample at a close, and none since.
+    lost: Vec<bool>,
+    /// The control of the open tick, and when it arrived.
+    commanded: Option<(Vec<f64>, Instant)>,
+    controls: Vec<f64>,
+    samples: Vec<Option<f64>>,
+    active: ActiveAgents,
+}
+
+impl TickAssembly {
+    /// `n_v` agents, ticks 1..=`last_tick`, bank angles up to ±`u_max_rad`; `period` is
+    /// the realtime tick (`None`: asap, with the `sample_timeout` after the control).
+    pub fn new(
+        n_v: usize,
+        last_tick: u32,
+        u_max_rad: f64,
+        period: Option<Duration>,
+        sample_timeout: Duration,
+    ) -> Self {
+        Self {
+            n_v,
+            last_tick,
+            period,
+            sample_timeout,
+            gate: SampleGate::new(n_v, u_max_rad),
+            start: None,
+            tick: 0,
+            slots: vec![None; n_v],
+            lost: vec![false; n_v],
+            commanded: None,
+            controls: vec![0.0; n_v],
+            samples: vec![None; n_v],
+            active: ActiveAgents::new(n_v),
+        }
+    }
+
+    /// The launcher said start at `now`: tick 1 opens (realtime ticks count from here).
+    pub fn start(&mut self, now: Instant) {
+        self.start.get_or_insert(now);
+    }
+
+    pub fn started(&self) -> bool {
+        self.start.is_some()
+    }
+
+    /// The last closed tick.
+    pub fn tick(&self) -> u32 {
+        self.tick
+    }
+
+    /// The rejection counts so far, by [`Rejection`] index.
+    pub fn rejected(&self) -> [u32; swarmloc_common::wire::REJECTION_KINDS] {
+        self.gate.rejected
+    }
+
+    /// Whom the planner plans for, as the belief header's mask.
+    pub fn active_mask(&self) -> u64 {
+        self.active.mask()
+    }
+
+    /// The bank angles of the last close (zeros before the first).
+    pub fn controls(&self) -> &[f64] {
+        &self.controls
+    }
+
+    /// A control arrived at `now`; `log` gets what is worth saying about it.
+    pub fn control(&mut self, c: &Control, now: Instant, log: &mut dyn FnMut(String)) {
+        let open = self.tick + 1;
+        match c.validate(open, self.n_v) {
+            Ok(()) if c.tick == open => self.commanded = Some((c.controls().to_vec(), now)),
+            Ok(()) => log(format!("ignored a control for tick {}", c.tick)),
+            Err(e) => log(format!("rejected a control: {e}")),
+        }
+    }
+
+    /// A sample arrived on agent `channel`'s service; true if it was admitted for the
+    /// open tick. `log` gets the first rejection of each reason and the rejoins.
+    pub fn sample(&mut self, channel: usize, s: &AgentSample, log: &mut dyn FnMut(String)) -> bool {
+        let open = self.tick + 1;
+        match self.gate.admit(channel, s, open) {
+            Ok(()) => {
+                self.slots[channel] = Some((s.bank_rad, s.snr));
+                if self.lost[channel] {
+                    log(format!("agent {channel} is back with its sample of tick {open}"));
+                    self.lost[channel] = false;
+                }
+                true
+            }
+            Err((why, first)) => {
+                if let Some(m) = first {
+                    log(m);
+                }
+                // A late sample of a lost agent says it is alive again: wait for its
+                // next one (a restarted agent answers the newest control, which may
+                // already be closed when not waited for).
+                if why == Rejection::PastTick && self.lost.get(channel) == Some(&true) {
+                    log(format!(
+                        "agent {channel} is back (a late sample of tick {})",
+                        s.tick
+                    ));
+                    self.lost[channel] = false;
+                }
+                false
+            }
+        }
+    }
+
+    /// Whether the open tick can close at `now`, or how long to wait.
+    pub fn poll(&self, now: Instant) -> Poll {
+        let Some(t0) = self.start else {
+            return Poll::Idle;
+        };
+        if self.tick >= self.last_tick {
+            return Poll::Idle;
+        }
+        let deadline = match self.period {
+            Some(p) => Some(t0 + p * (self.tick + 1)),
+            None => self.commanded.as_ref().map(|(_, at)| *at + self.sample_timeout),
+        };
+        let past_deadline = deadline.is_some_and(|d| now >= d);
+        let ready = match self.period {
+            Some(_) => past_deadline,
+            // A tick's samples follow its control, so asap waits for the control.
+            None => {
+                self.commanded.is_some()
+                    && (past_deadline || (0..self.n_v).all(|i| self.slots[i].is_some() || self.lost[i]))
+            }
+        };
+        if ready {
+            Poll::Ready
+        } else {
+            Poll::Wait(deadline.map_or(self.idle_wait(), |d| {
+                d.saturating_duration_since(now).max(MIN_WAIT)
+            }))
+        }
+    }
+
+    /// Closes the open tick and returns it; [`Self::closed`] then says what the filter
+    /// is to update with. `log` hears of every agent that this close counts as lost.
+    pub fn close(&mut self, log: &mut dyn FnMut(String)) -> u32 {
+        let open = self.tick + 1;
+        for i in 0..self.n_v {
+            match self.slots[i] {
+                Some((bank, snr)) => {
+                    self.controls[i] = bank;
+                    self.samples[i] = Some(snr);
+                }
+                None => {
+                    // Missing: predict with the commanded control (or, when none came
+                    // either, the one used last, which the agent holds), and no
+                    // measurement update.
+                    if let Some((c, _)) = &self.commanded {
+                        self.controls[i] = c[i];
+                    }
+                    self.samples[i] = None;
+                    if !self.lost[i] {
+                        log(format!(
+                            "tick {open}: no sample from agent {i} by the deadline; \
+                             not waiting for it until it sends one"
+                        ));
+                        self.lost[i] = true;
+                    }
+                }
+            }
+        }
+        self.tick = open;
+        self.slots.fill(None);
+        self.commanded = None;
+        self.active.update(self.samples.iter().map(Option::is_some));
+        open
+    }
+
+    /// The inputs of the last closed tick.
+    pub fn closed(&self) -> ClosedTick<'_> {
+        ClosedTick {
+            tick: self.tick,
+            controls: &self.controls,
+            samples: &self.samples,
+        }
+    }
+
+    /// How long to wait after a close: to the next realtime tick's end, or idle.
+    pub fn wait_after_close(&self, now: Instant) -> Duration {
+        match (self.period, self.start) {
+            (Some(p), Some(t0)) => (t0 + p * (self.tick + 1))
+                .saturating_duration_since(now)
+                .max(MIN_WAIT),
+            _ => self.idle_wait(),
+        }
+    }
+
+    fn idle_wait(&self) -> Duration {
+        if self.lost.iter().all(|&l| l) {
+            ALL_LOST_WAIT
+        } else {
+            IDLE_WAIT
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TIMEOUT: Duration = Duration::from_millis(300);
+
+    fn asap(n_v: usize) -> (TickAssembly, Instant) {
+        let mut a = TickAssembly::new(n_v, 10, 0.5, None, TIMEOUT);
+        let t0 = Instant::now();
+        a.start(t0);
+        (a, t0)
+    }
+
+    fn control(tick: u32, n_v: usize, u: f64) -> Control {
+        Control::new(tick, &vec![u; n_v], 0).unwrap()
+    }
+
+    fn sample(tick: u32, i: usize, u: f64, z: f64) -> AgentSample {
+        AgentSample::new(tick, i, u, z, 0)
+    }
+
+    fn quiet() -> impl FnMut(String) {
+        |_| {}
+    }
+
+    #[test]
+    fn a_tick_closes_once_its_control_and_every_sample_are_in() {
+        let (mut a, t0) = asap(2);
+        assert_eq!(a.poll(t0), Poll::Wait(IDLE_WAIT), "no control yet");
+        assert!(a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()));
+        assert!(
+            matches!(a.poll(t0), Poll::Wait(_)),
+            "samples before the control wait"
+        );
+        a.control(&control(1, 2, 0.2), t0, &mut quiet());
+        assert_eq!(
+            a.poll(t0),
+            Poll::Wait(TIMEOUT),
+            "agent 1 is awaited until the deadline"
+        );
+        assert!(a.sample(1, &sample(1, 1, -0.1, 6.0), &mut quiet()));
+        assert_eq!(a.poll(t0), Poll::Ready);
+        a.close(&mut quiet());
+        let c = a.closed();
+        assert_eq!(
+            (c.tick, c.controls, c.samples),
+            (1, &[0.1, -0.1][..], &[Some(5.0), Some(6.0)][..])
+        );
+        assert_eq!(a.tick(), 1);
+        assert_eq!(a.active_mask(), 0b11);
+    }
+
+    #[test]
+    fn a_missing_sample_closes_the_tick_at_the_deadline_with_the_commanded_control() {
+        let (mut a, t0) = asap(2);
+        a.control(&control(1, 2, 0.2), t0, &mut quiet());
+        a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet());
+        assert!(matches!(a.poll(t0 + TIMEOUT / 2), Poll::Wait(_)));
+        assert_eq!(a.poll(t0 + TIMEOUT), Poll::Ready);
+        let mut said = Vec::new();
+        a.close(&mut |m| said.push(m));
+        let c = a.closed();
+        assert_eq!(c.controls, &[0.1, 0.2]);
+        assert_eq!(c.samples, &[Some(5.0), None]);
+        assert_eq!(said.len(), 1);
+        assert!(said[0].contains("no sample from agent 1"), "{said:?}");
+    }
+
+    #[test]
+    fn a_lost_agent_is_no_longer_waited_for_and_leaves_the_plan_after_two_misses() {
+        let (mut a, t0) = asap(2);
+        a.control(&control(1, 2, 0.2), t0, &mut quiet());
+        a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet());
+        a.close(&mut quiet());
+        assert_eq!(a.active_mask(), 0b11, "one miss is not enough");
+        // Tick 2: agent 1 is lost, so agent 0's sample closes the tick at once.
+        a.control(&control(2, 2, 0.3), t0, &mut quiet());
+        a.sample(0, &sample(2, 0, 0.3, 5.5), &mut quiet());
+        assert_eq!(a.poll(t0), Poll::Ready);
+        let mut said = Vec::new();
+        a.close(&mut |m| said.push(m));
+        assert!(said.is_empty(), "a lost agent is reported once: {said:?}");
+        assert_eq!(a.active_mask(), 0b01);
+    }
+
+    #[test]
+    fn a_lost_agent_rejoins_with_its_next_sample_or_a_late_one() {
+        let (mut a, t0) = asap(2);
+        a.control(&control(1, 2, 0.2), t0, &mut quiet());
+        a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet());
+        a.close(&mut quiet());
+        // A late sample of tick 1 (closed): rejected, but the agent is back.
+        let mut said = Vec::new();
+        assert!(!a.sample(1, &sample(1, 1, 0.2, 4.0), &mut |m| said.push(m)));
+        assert!(
+            said.iter()
+                .any(|m| m.contains("agent 1 is back (a late sample of tick 1)")),
+            "{said:?}"
+        );
+        a.control(&control(2, 2, 0.3), t0, &mut quiet());
+        a.sample(0, &sample(2, 0, 0.3, 5.5), &mut quiet());
+        assert_eq!(a.poll(t0), Poll::Wait(TIMEOUT), "agent 1 is waited for again");
+        assert!(a.sample(1, &sample(2, 1, 0.3, 4.5), &mut quiet()));
+        assert_eq!(a.poll(t0), Poll::Ready);
+        a.close(&mut quiet());
+        assert_eq!(a.closed().samples, &[Some(5.5), Some(4.5)]);
+        // Lost again at tick 3, back with its sample of tick 4.
+        a.control(&control(3, 2, 0.0), t0, &mut quiet());
+        a.sample(0, &sample(3, 0, 0.0, 5.0), &mut quiet());
+        assert_eq!(a.poll(t0 + TIMEOUT), Poll::Ready);
+        a.close(&mut quiet());
+        let mut said = Vec::new();
+        assert!(a.sample(1, &sample(4, 1, 0.0, 4.0), &mut |m| said.push(m)));
+        assert_eq!(said, ["agent 1 is back with its sample of tick 4"]);
+    }
+
+    #[test]
+    fn duplicates_and_future_ticks_never_fill_a_slot() {
+        let (mut a, t0) = asap(2);
+        a.control(&control(1, 2, 0.2), t0, &mut quiet());
+        assert!(a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()));
+        assert!(
+            !a.sample(0, &sample(1, 0, 0.1, 99.0), &mut quiet()),
+            "a duplicate"
+        );
+        assert!(
+            !a.sample(1, &sample(2, 1, 0.1, 5.0), &mut quiet()),
+            "a future tick"
+        );
+        assert!(
+            matches!(a.poll(t0), Poll::Wait(_)),
+            "agent 1's slot is still empty"
+        );
+        let r = a.rejected();
+        assert_eq!(
+            (
+                r[Rejection::Duplicate as usize],
+                r[Rejection::FutureTick as usize]
+            ),
+            (1, 1)
+        );
+        assert!(a.sample(1, &sample(1, 1, 0.1, 6.0), &mut quiet()));
+        a.close(&mut quiet());
+        assert_eq!(
+            a.closed().samples,
+            &[Some(5.0), Some(6.0)],
+            "the first sample won"
+        );
+    }
+
+    #[test]
+    fn controls_for_other_ticks_are_ignored() {
+        let (mut a, t0) = asap(1);
+        let mut said = Vec::new();
+        a.control(&control(3, 1, 0.2), t0, &mut |m| said.push(m));
+        a.control(&control(1, 2, 0.2), t0, &mut |m| said.push(m));
+        assert_eq!(said.len(), 2, "{said:?}");
+        assert!(said[0].contains("ignored a control for tick 3"));
+        assert!(matches!(a.poll(t0), Poll::Wait(_)), "still no control for tick 1");
+    }
+
+    #[test]
+    fn realtime_ticks_close_at_their_end_with_or_without_samples() {
+        let p = Duration::from_millis(100);
+        let mut a = TickAssembly::new(1, 2, 0.5, Some(p), TIMEOUT);
+        let t0 = Instant::now();
+        assert_eq!(a.poll(t0), Poll::Idle, "not started");
+        a.start(t0);
+        assert!(a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()));
+        assert_eq!(
+            a.poll(t0 + p / 2),
+            Poll::Wait(p / 2),
+            "a full slot waits for the tick's end"
+        );
+        assert_eq!(a.poll(t0 + p), Poll::Ready);
+        a.close(&mut quiet());
+        assert_eq!(a.wait_after_close(t0 + p), p);
+        assert_eq!(a.poll(t0 + 2 * p), Poll::Ready, "no sample: closed all the same");
+        a.close(&mut quiet());
+        assert_eq!(a.closed().samples, &[None]);
+        assert_eq!(a.poll(t0 + 3 * p), Poll::Idle, "every tick closed");
+    }
+}

@@ -1,0 +1,264 @@
+//! `swarmloc estimator`: the filter process. After the start it publishes the prior
+//! (belief and estimate of tick 0); then, per tick, it feeds the controls and samples
+//! it receives to the [`assembly::TickAssembly`], and when the open tick closes it
+//! updates the filter with the applied bank angles and SNRs and publishes the belief
+//! of the tick (before the last tick) and the estimate summary (with the inputs it
+//! used and the rejection counts).
+//!
+//! Samples pass the [`gate::SampleGate`] inside the assembly: each agent's sample of
+//! each tick is used at most once; what is rejected is counted by reason and logged
+//! once per reason.
+
+pub mod assembly;
+pub mod gate;
+
+use crate::runtime::ipc::{BeliefPub, Ipc, IxContext, Pub, SAMPLE_BUFFER};
+use crate::runtime::latency::{Probe, mono_ns};
+use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::options::RoleArgs;
+use anyhow::Result;
+use assembly::{Poll, TickAssembly};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::ipc;
+use std::time::{Duration, Instant};
+use swarmloc_common::wire::{self, BeliefHeader, EstimateSummary, MAX_AGENTS, PROTOCOL_VERSION};
+use swarmloc_common::{BeliefLayout, BeliefView, Method};
+use swarmloc_estimator::{Filter, UpdateReport};
+
+/// What the filter used at a tick, for the estimate summary.
+struct Used<'a> {
+    active: u64,
+    bank: &'a [f64],
+    snr: &'a [Option<f64>],
+    update_ns: u64,
+    rejected: [u32; wire::REJECTION_KINDS],
+}
+
+/// How long the two halves of publishing took.
+struct PublishTimes {
+    /// The belief's copy into the loan and its send.
+    belief: Duration,
+    /// The summary statistics (off the planner's path).
+    estimates: Duration,
+}
+
+/// The estimator's publishers: the belief to the planner, the summary to the recorder.
+struct Outputs {
+    n_v: usize,
+    method: Method,
+    layout: BeliefLayout,
+    belief_pub: BeliefPub,
+    belief_notifier: Notifier<ipc::Service>,
+    estimate_pub: Pub<EstimateSummary>,
+    estimate_notifier: Notifier<ipc::Service>,
+}
+
+impl Outputs {
+    /// Publishes belief `tick` (unless it is the `last`, which nobody plans on) and its
+    /// estimate summary. The belief goes out first: the planner needs it, and the
+    /// summary statistics (only the recorder reads them) are then computed while it
+    /// plans.
+    fn publish(
+        &self,
+        tick: u32,
+        b: &BeliefView<'_>,
+        rep: UpdateReport,
+        last: bool,
+        used: Used,
+    ) -> Result<PublishTimes> {
+        let (mut bank_rad, mut snr, mut sampled) = ([0.0; MAX_AGENTS], [0.0; MAX_AGENTS], 0u64);
+        bank_rad[..used.bank.len()].copy_from_slice(used.bank);
+        for (i, z) in used.snr.iter().enumerate() {
+            if let Some(z) = z {
+                snr[i] = *z;
+                sampled |= 1 << i;
+            }
+        }
+        let t_belief = Instant::now();
+        // The tick's end: from here the planner can work on it.
+        let tick_end_ns = mono_ns();
+        if !last {
+            let mut s = self
+                .belief_pub
+                .loan_slice_uninit(self.layout.len())
+                .ix("failed to loan a belief")?
+                .write_from_slice(b.data);
+            // Stamped after the copy: the belief hop is the transport and the wake-up;
+            // the copy is the `self.belief_publish` stage.
+            *s.user_header_mut() = BeliefHeader {
+                version: PROTOCOL_VERSION,
+                tick,
+                n_agents: self.n_v as u32,
+                method: wire::method_code(self.method),
+                n_particles: self.layout.n_particles as u64,
+                stamp_ns: mono_ns(),
+                active: used.active,
+            };
+            s.send().ix("failed to publish the belief")?;
+            self.belief_notifier.notify().ix("failed to notify")?;
+        }
+        let t_estimates = Instant::now();
+        let (target_est, agent_est) = b.position_estimates();
+        let cov = b.target_cov();
+        let mut agent_mean = [0.0; 2 * MAX_AGENTS];
+        for (i, e) in agent_est.iter().enumerate() {
+            agent_mean[2 * i] = e.x;
+            agent_mean[2 * i + 1] = e.y;
+        }
+        let estimates = t_estimates.elapsed();
+        let summary = EstimateSummary {
+            version: PROTOCOL_VERSION,
+            tick,
+            n_agents: self.n_v as u32,
+            resampled: u32::from(rep.resampled),
+            // When the belief of this tick went out, not when this summary did: the
+            // tick period runs from belief to belief (the summary is off that path).
+            stamp_ns: tick_end_ns,
+            sampled,
+            update_ns: used.update_ns,
+            rejected: used.rejected,
+            n_eff: rep.n_eff,
+            target_mean: [target_est.x, target_est.y],
+            target_cov: [cov[(0, 0)], cov[(0, 1)], cov[(1, 0)], cov[(1, 1)]],
+            agent_mean,
+            bank_rad,
+            snr,
+        };
+        self.estimate_pub
+            .send_copy(summary)
+            .ix("failed to publish the estimate")?;
+        self.estimate_notifier.notify().ix("failed to notify")?;
+        Ok(PublishTimes {
+            belief: t_estimates - t_belief,
+            estimates,
+        })
+    }
+}
+
+pub fn run(args: &RoleArgs) -> Result<()> {
+    let scenario = args.load()?;
+    args.pin()?;
+    let method = args.swarm.method;
+    let n_v = scenario.n_agents();
+    let mut ipc = Ipc::new(&args.run_id, n_v, "estimator")?;
+    let life = Lifecycle::new(&mut ipc)?;
+    // The same prior and estimator stream as `swarmloc run`.
+    let (mut filter, mut est_rng) = Filter::prior(&scenario, method);
+    let layout = filter.layout();
+    let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
+    let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
+    let sample_subs = (0..n_v)
+        .map(|i| ipc.sample_subscriber(i, SAMPLE_BUFFER))
+        .collect::<Result<Vec<_>>>()?;
+    let agents_listener = ipc.agents_listener()?;
+    // Controls are read whenever a sample or the wake period wakes this process: a
+    // tick's samples follow its control, so it is in by then.
+    let control_sub = ipc.control_subscriber(4)?;
+
+    // First-touch page faults of a large belief cost tens of ms: take them now.
+    let warm = belief_pub
+        .loan_slice_uninit(layout.len())
+        .ix("failed to loan a belief")?;
+    drop(warm.write_from_fn(|_| 0.0));
+
+    let out = Outputs {
+        n_v,
+        method,
+        layout,
+        belief_pub,
+        belief_notifier,
+        estimate_pub,
+        estimate_notifier,
+    };
+
+    let waitset = lifecycle::waitset()?;
+    let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &agents_listener])?;
+    life.announce(wire::ready_id::ESTIMATOR)?;
+
+    let mut asm = TickAssembly::new(
+        n_v,
+        scenario.ticks,
+        scenario.max_bank_rad(),
+        args.tick_period(&scenario),
+        args.sample_timeout(),
+    );
+    let mut say = |m: String| eprintln!("estimator: {m}");
+    let mut timeout = WAKE_PERIOD;
+    let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
+    let mut probe = Probe::new(args.latency_dir.as_deref(), "estimator");
+    let ending = loop {
+        if wait(&waitset, timeout, args.swarm.spin)? == Woke::Terminate {
+            break Ending::Terminated;
+        }
+        life.poll()?;
+        if life.stopped() {
+            break Ending::Stopped;
+        }
+        if life.started() && !asm.started() {
+            asm.start(Instant::now());
+            let none = vec![None; n_v];
+            let used = Used {
+                active: asm.active_mask(),
+                bank: asm.controls(),
+                snr: &none,
+                update_ns: 0,
+                rejected: asm.rejected(),
+            };
+            let prior = UpdateReport::prior(scenario.filter.particles);
+            let t = out.publish(0, &filter.belief(), prior, scenario.ticks == 0, used)?;
+            probe.compute("belief_publish", t.belief);
+        }
+        while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
+            asm.control(c.payload(), Instant::now(), &mut say);
+        }
+        drain(&agents_listener)?;
+        for (i, sub) in sample_subs.iter().enumerate() {
+            while let Some(s) = sub.receive().ix("failed to receive a sample")? {
+                if asm.sample(i, s.payload(), &mut say) {
+                    probe.hop("sample", s.payload().stamp_ns);
+                }
+            }
+        }
+        match asm.poll(Instant::now()) {
+            Poll::Idle => continue,
+            Poll::Wait(d) => {
+                timeout = d;
+                continue;
+            }
+            Poll::Ready => {}
+        }
+        asm.close(&mut say);
+        let closed = asm.closed();
+        let t_update = Instant::now();
+        let rep = filter.update(closed.controls, closed.samples, &mut est_rng);
+        let t_publish = Instant::now();
+        let (tick, d_update) = (closed.tick, t_publish - t_update);
+        update_time += d_update;
+        probe.compute("filter_update", d_update);
+        let used = Used {
+            active: asm.active_mask(),
+            bank: closed.controls,
+            snr: closed.samples,
+            update_ns: d_update.as_nanos() as u64,
+            rejected: asm.rejected(),
+        };
+        let t = out.publish(tick, &filter.belief(), rep, tick == scenario.ticks, used)?;
+        if tick < scenario.ticks {
+            probe.compute("belief_publish", t.belief);
+        }
+        probe.compute("estimates", t.estimates);
+        publish_time += t_publish.elapsed();
+        timeout = asm.wait_after_close(Instant::now());
+    };
+    lifecycle::finish(
+        "estimator",
+        ending,
+        asm.tick(),
+        &probe,
+        ("tick", asm.tick()),
+        &[
+            ("filter update", update_time),
+            ("estimates and publishing", publish_time),
+        ],
+    )
+}

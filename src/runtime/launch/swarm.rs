@@ -1,0 +1,152 @@
+//! One swarm run as the launcher sees it: it opens its own ports (the lifecycle, the
+//! ready barrier, the estimates, controls and true poses it records), holds the agents'
+//! services open for external agents, starts the processes, records every tick until
+//! the run is complete, and stops the processes. Everything that holds iceoryx2
+//! resources lives in [`run_swarm`], so all of it is dropped when it returns.
+
+use crate::runtime::ipc::{Ipc, IxContext, RECORDER_BUFFER, Sub};
+use crate::runtime::launch::external;
+use crate::runtime::launch::recorder::Recorder;
+use crate::runtime::launch::supervise::{Outcome, Progress, Statuses, Supervisor, is_lost};
+use crate::runtime::lifecycle::{Woke, drain, wait};
+use crate::runtime::options::RoleArgs;
+use crate::summary::{LostAgent, Missing, SummaryAcc};
+use anyhow::{Context, Result};
+use iceoryx2::prelude::*;
+use std::path::Path;
+use std::time::Duration;
+use swarmloc_common::Scenario;
+use swarmloc_common::wire::{self, Truth};
+
+/// What a swarm run hands back to the command.
+pub struct SwarmRun {
+    pub outcome: Outcome,
+    /// How each started process ended.
+    pub statuses: Statuses,
+    /// The summary of the rows written.
+    pub summary: SummaryAcc,
+    /// Per agent, the ticks at which the filter had no sample of it.
+    pub missing: Vec<Missing>,
+    /// The estimator's rejection counts as of the last row.
+    pub rejected: [u32; wire::REJECTION_KINDS],
+    /// Agent processes that exited while the swarm ran.
+    pub lost: Vec<LostAgent>,
+    /// From the row of tick 0 to the last row (ms): the ticks alone.
+    pub ticks_ms: f64,
+}
+
+impl SwarmRun {
+    fn interrupted_before_start(n_v: usize) -> Self {
+        Self {
+            outcome: Outcome::Interrupted,
+            statuses: Vec::new(),
+            summary: SummaryAcc::default(),
+            missing: vec![Missing::default(); n_v],
+            rejected: Default::default(),
+            lost: Vec::new(),
+            ticks_ms: 0.0,
+        }
+    }
+}
+
+/// Runs the swarm of `role` (with `external` agents spoken for from outside) and
+/// records it into `out`.
+pub fn run_swarm(
+    role: &RoleArgs,
+    scenario: &Scenario,
+    external: &[usize],
+    join_timeout_s: f64,
+    out: &Path,
+) -> Result<SwarmRun> {
+    let n_v = scenario.n_agents();
+    let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
+    let lifecycle = ipc.lifecycle_notifier()?;
+    let ready = ipc.ready_listener()?;
+    let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
+    // Every service an agent opens exists before anyone is told to open it.
+    let _held = ipc.hold_agent_services()?;
+    let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
+    // Read when an estimate wakes the launcher (a tick's control precedes its estimate).
+    let control_sub = ipc.control_subscriber(RECORDER_BUFFER)?;
+    let waitset = WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .ix("failed to create a waitset")?;
+    let _g = [&ready, &estimate_listener]
+        .into_iter()
+        .map(|l| waitset.attach_notification(l).ix("failed to attach"))
+        .collect::<Result<Vec<_>>>()?;
+    // The first wait installs iceoryx2's SIGINT/SIGTERM handler: do it before any child
+    // exists, so a signal from now on stops the swarm instead of killing the launcher.
+    if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
+        return Ok(SwarmRun::interrupted_before_start(n_v));
+    }
+    let mut recorder = Recorder::new(scenario, role.swarm.method, &out.join("trace.csv"))?;
+    recorder.log_inputs(out)?;
+
+    for &i in external {
+        println!("{}", external::instructions(role, i, join_timeout_s));
+    }
+    std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")?;
+
+    let logs = out.join("logs");
+    let mut supervisor = Supervisor::new(&role.run_id, n_v, external, &logs, join_timeout_s);
+    let outcome = match supervisor.spawn_all(role, n_v, external) {
+        Err(e) => Outcome::Failed(e),
+        Ok(()) => supervisor.drive(&waitset, &lifecycle, &ready, |gone| {
+            for &i in gone {
+                recorder.agent_gone(i);
+            }
+            // One estimate at a time, then the controls and true poses (a row's were
+            // sent before its estimate, so they are in by now), then write what is
+            // complete: however far the recorder fell behind, it holds only a tick or
+            // two of estimates (the rest wait in shared memory).
+            drain(&estimate_listener)?;
+            loop {
+                let got = estimate_sub.receive().ix("failed to receive an estimate")?;
+                if let Some(s) = &got {
+                    recorder.estimate(s.payload());
+                }
+                while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
+                    recorder.control(s.payload());
+                }
+                for sub in &truth_subs {
+                    while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
+                        recorder.truth(s.payload());
+                    }
+                }
+                if got.is_none() || recorder.flush_ready()? {
+                    break;
+                }
+            }
+            Ok(Progress {
+                done: recorder.flush_ready()?,
+                next_tick: recorder.next_tick(),
+            })
+        }),
+    };
+    let (statuses, lost) = supervisor.stop(&lifecycle)?;
+    let mut outcome = outcome;
+    // Every process wrote its histograms on its way out: merge them.
+    // (A lost agent's histograms died with it; the rest are merged.)
+    if matches!(outcome, Outcome::Complete)
+        && statuses
+            .iter()
+            .all(|(r, s)| s.is_some_and(|s| s.success()) || is_lost(&lost, r))
+        && let Err(e) = crate::runtime::latency::write_json(out, scenario, &recorder.timing)
+    {
+        outcome = Outcome::Failed(e);
+    }
+    let ticks_ms = match (recorder.first_row, recorder.last_row) {
+        (Some(a), Some(b)) => (b - a).as_secs_f64() * 1e3,
+        _ => 0.0,
+    };
+    Ok(SwarmRun {
+        outcome,
+        statuses,
+        summary: std::mem::take(&mut recorder.summary),
+        missing: std::mem::take(&mut recorder.missing),
+        rejected: recorder.rejected,
+        lost,
+        ticks_ms,
+    })
+}

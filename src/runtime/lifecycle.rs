@@ -1,0 +1,182 @@
+//! How a process of the runtime waits and lives: its waitset, the launcher's start and
+//! stop events, the watch on its parent, and the line it ends with.
+
+use crate::runtime::ipc::{Ipc, IxContext};
+use crate::runtime::latency::Probe;
+use anyhow::{Result, anyhow};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+use std::time::Duration;
+use swarmloc_common::wire;
+
+/// How a waiting process wakes up at the latest, to notice a dead launcher.
+pub const WAKE_PERIOD: Duration = Duration::from_millis(100);
+
+/// What a wait ended with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Woke {
+    /// Something may have arrived (or the wake period passed): drain and look.
+    Look,
+    /// SIGINT or SIGTERM: stop.
+    Terminate,
+}
+
+/// A waitset for this process's listeners (see [`attach_all`]).
+pub fn waitset() -> Result<WaitSet<ipc::Service>> {
+    WaitSetBuilder::new()
+        .create::<ipc::Service>()
+        .ix("failed to create a waitset")
+}
+
+/// Attaches every listener to `waitset`; the guards keep them attached.
+pub fn attach_all<'ws, 'l>(
+    waitset: &'ws WaitSet<ipc::Service>,
+    listeners: &[&'l Listener<ipc::Service>],
+) -> Result<Vec<iceoryx2::waitset::WaitSetGuard<'ws, 'l, ipc::Service>>> {
+    listeners
+        .iter()
+        .map(|l| waitset.attach_notification(*l).ix("failed to attach"))
+        .collect()
+}
+
+/// Blocks on `waitset` for at most `timeout` (not at all with `spin`).
+pub fn wait(waitset: &WaitSet<ipc::Service>, timeout: Duration, spin: bool) -> Result<Woke> {
+    let t = if spin {
+        Duration::ZERO
+    } else {
+        timeout.min(WAKE_PERIOD)
+    };
+    let r = waitset
+        .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, t)
+        .ix("waiting failed")?;
+    Ok(match r {
+        WaitSetRunResult::TerminationRequest => Woke::Terminate,
+        _ => Woke::Look,
+    })
+}
+
+/// Drains a listener; returns the event ids it saw.
+pub fn drain(listener: &Listener<ipc::Service>) -> Result<Vec<usize>> {
+    let mut ids = Vec::new();
+    listener
+        .try_wait(|a| ids.push(a.id.as_value()))
+        .ix("reading events failed")?;
+    Ok(ids)
+}
+
+/// Notices when the launcher that started this process is gone: the process was then
+/// re-parented, so its parent id changed.
+pub struct ParentWatch {
+    ppid: u32,
+}
+
+impl ParentWatch {
+    pub fn new() -> Self {
+        Self {
+            ppid: std::os::unix::process::parent_id(),
+        }
+    }
+    pub fn check(&self) -> Result<()> {
+        if std::os::unix::process::parent_id() == self.ppid {
+            Ok(())
+        } else {
+            Err(anyhow!("the launcher (pid {}) is gone", self.ppid))
+        }
+    }
+}
+
+impl Default for ParentWatch {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The common frame of every role: lifecycle listener, ready notifier, parent watch.
+pub struct Lifecycle {
+    pub listener: Listener<ipc::Service>,
+    ready: Notifier<ipc::Service>,
+    parent: ParentWatch,
+    started: std::cell::Cell<bool>,
+    stop: std::cell::Cell<bool>,
+}
+
+impl Lifecycle {
+    pub fn new(ipc: &mut Ipc) -> Result<Self> {
+        Ok(Self {
+            listener: ipc.lifecycle_listener()?,
+            ready: ipc.ready_notifier()?,
+            parent: ParentWatch::new(),
+            started: std::cell::Cell::new(false),
+            stop: std::cell::Cell::new(false),
+        })
+    }
+
+    /// Whether the launcher said start.
+    pub fn started(&self) -> bool {
+        self.started.get()
+    }
+
+    /// Whether the launcher said stop.
+    pub fn stopped(&self) -> bool {
+        self.stop.get()
+    }
+
+    /// Says "my ports exist" to the launcher.
+    pub fn announce(&self, ready_id: usize) -> Result<()> {
+        self.ready
+            .notify_with_custom_event_id(EventId::new(ready_id))
+            .ix("failed to notify the launcher")?;
+        Ok(())
+    }
+
+    /// Reads start/stop events and checks the launcher is still there.
+    pub fn poll(&self) -> Result<()> {
+        self.parent.check()?;
+        for id in drain(&self.listener)? {
+            match id {
+                wire::lifecycle::START => self.started.set(true),
+                wire::lifecycle::STOP => self.stop.set(true),
+                other => eprintln!("ignoring unknown lifecycle event {other}"),
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What a role's loop ended with.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Ending {
+    /// The launcher said stop (after the last tick, or early).
+    Stopped,
+    /// SIGINT/SIGTERM reached this process.
+    Terminated,
+}
+
+/// The end of a role's loop: logs how it ended and, per `unit` (tick or plan, `count`
+/// of them), the mean time of each of its `stages` on stderr (which the launcher
+/// collects), and writes its latency histograms.
+pub fn finish(
+    role: &str,
+    ending: Ending,
+    last_tick: u32,
+    probe: &Probe,
+    (unit, count): (&str, u32),
+    stages: &[(&str, Duration)],
+) -> Result<()> {
+    match ending {
+        Ending::Stopped => eprintln!("{role}: stopped after tick {last_tick}"),
+        Ending::Terminated => eprintln!("{role}: terminated by a signal after tick {last_tick}"),
+    }
+    probe.write()?;
+    if !stages.is_empty() {
+        let mean_ms = |d: &Duration| d.as_secs_f64() * 1e3 / f64::from(count.max(1));
+        let parts: Vec<String> = stages
+            .iter()
+            .map(|(name, d)| format!("{:.3} ms {name}", mean_ms(d)))
+            .collect();
+        eprintln!("{role}: per {unit} {}", parts.join(", "));
+    }
+    Ok(())
+}

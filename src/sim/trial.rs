@@ -1,0 +1,96 @@
+//! One closed-loop trial in one process: plan, move and measure, update, record.
+//! No I/O: the caller decides what to write.
+
+use crate::trace::{TickRecord, tick_record};
+use nalgebra::Vector2;
+use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_common::{BeliefView, Method, Scenario};
+use swarmloc_estimator::{Filter, UpdateReport};
+use swarmloc_planner::{Planner, PlannerConfig};
+
+/// A whole trial of one method.
+#[derive(Debug, Clone)]
+pub struct MethodRun {
+    pub method: Method,
+    pub target: Vector2<f64>,
+    /// Ticks 0..=ticks.
+    pub records: Vec<TickRecord>,
+    pub resamples: u32,
+}
+
+/// Called after every tick with the tick, the filter's belief (after resampling) and
+/// the true poses; lets callers take snapshots without the trial doing I/O.
+pub trait Observer {
+    fn observe(&mut self, tick: u32, belief: &BeliefView<'_>, agents: &[SimAgent]);
+}
+
+impl Observer for () {
+    fn observe(&mut self, _: u32, _: &BeliefView<'_>, _: &[SimAgent]) {}
+}
+
+/// Builds the record of the current state.
+fn record(
+    tick: u32,
+    method: Method,
+    filter: &Filter,
+    target: &Vector2<f64>,
+    agents: &[SimAgent],
+    controls: &[f64],
+    rep: UpdateReport,
+) -> TickRecord {
+    let (target_est, agent_est) = filter.belief().position_estimates();
+    let agent_true: Vec<Vector2<f64>> = agents.iter().map(|a| a.pose.xy()).collect();
+    tick_record(
+        tick,
+        method,
+        target_est,
+        agent_est,
+        agent_true,
+        target,
+        controls,
+        rep.n_eff,
+        rep.resampled,
+    )
+}
+
+/// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.
+pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Observer) -> MethodRun {
+    let seed = scenario.seed;
+    let n_v = scenario.n_agents();
+    let target = true_target(scenario, seed);
+    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(scenario, i, seed)).collect();
+    let (mut filter, mut est_rng) = Filter::prior(scenario, method);
+    let mut planner = Planner::new(PlannerConfig::new(scenario, method));
+    let mut records = Vec::with_capacity(scenario.ticks as usize + 1);
+    let prior = UpdateReport::prior(scenario.filter.particles);
+    records.push(record(
+        0,
+        method,
+        &filter,
+        &target,
+        &agents,
+        &vec![0.0; n_v],
+        prior,
+    ));
+    observer.observe(0, &filter.belief(), &agents);
+    let mut resamples = 0;
+    let mut samples = vec![None; n_v];
+    for tick in 1..=scenario.ticks {
+        let plan = planner.plan(&filter.belief());
+        for (i, agent) in agents.iter_mut().enumerate() {
+            samples[i] = Some(agent.step(plan.controls[i], &target));
+        }
+        let rep = filter.update(&plan.controls, &samples, &mut est_rng);
+        resamples += u32::from(rep.resampled);
+        let mut r = record(tick, method, &filter, &target, &agents, &plan.controls, rep);
+        r.samples.clone_from(&samples);
+        records.push(r);
+        observer.observe(tick, &filter.belief(), &agents);
+    }
+    MethodRun {
+        method,
+        target,
+        records,
+        resamples,
+    }
+}

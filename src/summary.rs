@@ -1,0 +1,144 @@
+//! `summary.json`: what `run` and `launch` say about a finished trial, built by the same
+//! types so both write the same fields; a launch adds its [`SwarmReport`].
+
+use crate::trace::TickRecord;
+use serde::Serialize;
+use swarmloc_common::{Method, Scenario};
+
+#[derive(Debug, Serialize)]
+pub struct MethodSummary {
+    pub method: Method,
+    pub final_target_err_m: f64,
+    pub final_agent_err_m: f64,
+    pub mean_target_err_m: f64,
+    pub mean_agent_err_m: f64,
+    pub resamples: u32,
+    pub elapsed_ms: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct Summary {
+    pub swarmloc_version: &'static str,
+    pub scenario_origin: String,
+    pub seed: u64,
+    pub ticks: u32,
+    pub n_particles: usize,
+    pub n_agents: usize,
+    pub noise_level: f64,
+    pub true_target: [f64; 2],
+    pub methods: Vec<MethodSummary>,
+    /// Only for a launched swarm: lost agents, missing and rejected samples.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub swarm: Option<SwarmReport>,
+}
+
+impl Summary {
+    /// The summary of a trial of `scenario`, named as the command line named it.
+    pub fn new(scenario: &Scenario, scenario_origin: String, methods: Vec<MethodSummary>) -> Self {
+        Self {
+            swarmloc_version: env!("CARGO_PKG_VERSION"),
+            scenario_origin,
+            seed: scenario.seed,
+            ticks: scenario.ticks,
+            n_particles: scenario.filter.particles,
+            n_agents: scenario.n_agents(),
+            noise_level: scenario.noise.level,
+            true_target: swarmloc_agent::true_target(scenario, scenario.seed).into(),
+            methods,
+            swarm: None,
+        }
+    }
+}
+
+/// Running sums over a method's trace rows, so a summary of any length of run takes
+/// constant memory; rows are added in tick order, as `run` and the recorder write them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SummaryAcc {
+    /// Rows added, the prior (tick 0) included.
+    pub rows: usize,
+    sum_target_err_m: f64,
+    sum_agent_err_m: f64,
+    resamples: u32,
+    last: (f64, f64),
+}
+
+impl SummaryAcc {
+    pub fn add(&mut self, r: &TickRecord) {
+        self.rows += 1;
+        self.last = (r.target_err_m, r.agent_err_m);
+        if r.tick > 0 {
+            self.sum_target_err_m += r.target_err_m;
+            self.sum_agent_err_m += r.agent_err_m;
+            self.resamples += u32::from(r.resampled);
+        }
+    }
+
+    pub fn summary(&self, method: Method, elapsed_ms: f64) -> MethodSummary {
+        let n = self.rows.saturating_sub(1).max(1) as f64;
+        MethodSummary {
+            method,
+            final_target_err_m: self.last.0,
+            final_agent_err_m: self.last.1,
+            mean_target_err_m: self.sum_target_err_m / n,
+            mean_agent_err_m: self.sum_agent_err_m / n,
+            resamples: self.resamples,
+            elapsed_ms,
+        }
+    }
+}
+
+impl MethodSummary {
+    /// The summary of a method's whole trace.
+    pub fn of(method: Method, records: &[TickRecord], elapsed_ms: f64) -> Self {
+        let mut acc = SummaryAcc::default();
+        records.iter().for_each(|r| acc.add(r));
+        acc.summary(method, elapsed_ms)
+    }
+}
+
+/// What `summary.json` says about the swarm as a runtime (the `run` summary has none).
+#[derive(Debug, Clone, Serialize)]
+pub struct SwarmReport {
+    pub run_id: String,
+    pub external_agents: Vec<usize>,
+    pub sample_timeout_ms: f64,
+    pub lost_agents: Vec<LostAgent>,
+    /// Per agent: ticks at which the filter had no sample of it.
+    pub missing_samples: Vec<Missing>,
+    /// Samples the estimator rejected, by reason.
+    pub rejected_samples: std::collections::BTreeMap<&'static str, u32>,
+}
+
+/// An agent process that exited while the swarm ran: the swarm carried on without it.
+#[derive(Debug, Clone, Serialize)]
+pub struct LostAgent {
+    pub agent: usize,
+    /// How the process ended, as the OS says.
+    pub exit: String,
+    /// The last tick whose row was written when the launcher noticed.
+    pub noticed_after_tick: u32,
+}
+
+/// Per agent, the ticks at which the filter had no sample of it, as ranges.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Missing {
+    pub count: u32,
+    /// `[first, last]` tick of each run of missing samples, at most [`MAX_RANGES`].
+    pub ranges: Vec<[u32; 2]>,
+}
+
+/// The most ranges of missing ticks listed per agent (the count is always exact).
+pub const MAX_RANGES: usize = 32;
+
+impl Missing {
+    /// Tick `tick` had no sample of the agent (ticks come in order).
+    pub fn add(&mut self, tick: u32) {
+        self.count += 1;
+        let n = self.ranges.len();
+        match self.ranges.last_mut() {
+            Some(r) if r[1] + 1 == tick => r[1] = tick,
+            _ if n < MAX_RANGES => self.ranges.push([tick, tick]),
+            _ => {}
+        }
+    }
+}
