@@ -143,10 +143,63 @@ impl Shim {
     }
 }
 
-/// A test publisher on agent 2's own sample service sends every kind of bad sample
-/// while the (honest) stdio shim answers with the simulated agent's recording. Each is
-/// rejected and counted by reason, logged once per reason, and the trace equals the
-/// all-simulated run byte for byte: the filter never saw them.
+/// The test process as external agent 2, with an agent's ports, answering each
+/// control with the simulated agent's recording (`samples`, `poses`) until STOP;
+/// `extra` is called before the honest sample of each tick t ≥ 1 and may send more
+/// samples. Returns the ports, still open: dropping them releases them.
+fn be_agent2(
+    run_id: &str,
+    samples: &crate::shim::ByTick,
+    poses: &crate::shim::ByTick,
+    mut extra: impl FnMut(u32, &dyn Fn(AgentSample)),
+) -> Box<dyn std::any::Any> {
+    use swarmloc::runtime::lifecycle::Lifecycle;
+    let mut ipc = Ipc::new(run_id, 4, "agent-2").unwrap();
+    let life = Lifecycle::new(&mut ipc).unwrap();
+    let controls = ipc.control_subscriber(4).unwrap();
+    let sample_pub = ipc.sample_publisher(2).unwrap();
+    let truth_pub = ipc.truth_publisher(2).unwrap();
+    let notifier = ipc.agents_notifier().unwrap();
+    let truth = |t: u32| {
+        let (x, y) = &poses[&t];
+        let pose = [x.parse().unwrap(), y.parse().unwrap(), 0.0];
+        truth_pub.send_copy(wire::Truth::new(t, 2, pose, 0)).unwrap();
+    };
+    let send = |s: AgentSample| {
+        sample_pub.send_copy(s).unwrap();
+        notifier.notify().unwrap();
+    };
+    life.announce(wire::ready_id::AGENT_BASE + 2).unwrap();
+    let start = std::time::Instant::now();
+    let mut prior_sent = false;
+    while !life.stopped() {
+        life.poll().unwrap();
+        if life.started() && !prior_sent {
+            truth(0);
+            notifier.notify().unwrap();
+            prior_sent = true;
+        }
+        while let Some(c) = controls.receive().unwrap() {
+            let t = c.payload().tick;
+            extra(t, &send);
+            let (u, z) = &samples[&t];
+            truth(t);
+            send(AgentSample::new(t, 2, u.parse().unwrap(), z.parse().unwrap(), 0));
+        }
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(60),
+            "no STOP came"
+        );
+        std::thread::sleep(std::time::Duration::from_micros(200));
+    }
+    Box::new((sample_pub, truth_pub, notifier, controls, life, ipc))
+}
+
+/// Agent 2 itself sends every kind of bad sample besides its honest ones (the
+/// service allows no second publisher, so a hostile sample can only come from the
+/// agent's own process). Each is rejected and counted by reason, logged once per
+/// reason, and the trace equals the all-simulated run byte for byte: the filter never
+/// saw them.
 #[test]
 fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
     let (sim, shimmed) = (tempdir(), tempdir());
@@ -154,22 +207,7 @@ fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
 
     let run_id = format!("hostile-{}", std::process::id());
     let launcher = launch_external(shimmed.path(), &run_id, &SMALL);
-    let mut shim = Shim::start(&run_id, &SMALL);
-    let mut ipc = Ipc::new(&run_id, 4, "hostile").unwrap();
-    let publisher = ipc.sample_publisher(2).unwrap();
-    let notifier = ipc.agents_notifier().unwrap();
-    let send = |s: AgentSample| {
-        publisher.send_copy(s).unwrap();
-        notifier.notify().unwrap();
-    };
-    while let Some((t, _)) = shim.request() {
-        let (x, y) = &poses[&t];
-        let answer = match samples.get(&t) {
-            None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
-            Some((u, z)) => {
-                format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}")
-            }
-        };
+    let ports = be_agent2(&run_id, &samples, &poses, |t, send| {
         if t == 5 {
             // Before the honest sample of tick 5, while tick 5 is open.
             let ok = AgentSample::new(5, 2, 0.0, 1.0, 0);
@@ -200,12 +238,10 @@ fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
                 0,
             ));
         }
-        shim.answer(&answer);
-    }
-    assert!(shim.child.wait().unwrap().success());
+    });
+    drop(ports);
     let out = launcher.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    drop((publisher, notifier, ipc));
 
     assert_eq!(
         read(&shimmed.path().join("trace.csv")),
@@ -233,8 +269,90 @@ fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
     assert!(iceoryx2_files(&run_id).is_empty());
 }
 
-/// An external agent whose driver dies and is started again rejoins at the current
-/// tick: the ticks it missed are missing samples, and it is used again after.
+/// A stranger (any process of the same user) tries to publish as agent 2 while the
+/// real agent, a stdio shim, runs: iceoryx2 refuses its publisher, naming the process
+/// that holds the slot, and the trace equals the all-simulated run byte for byte.
+#[test]
+fn a_second_live_publisher_for_an_agent_is_refused_and_changes_nothing() {
+    let (sim, shimmed) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let run_id = format!("stranger-{}", std::process::id());
+    let launcher = launch_external(shimmed.path(), &run_id, &SMALL);
+    let mut shim = Shim::start(&run_id, &SMALL);
+    let mut stranger = Ipc::new(&run_id, 4, "stranger").unwrap();
+    let mut refused = None;
+    while let Some((t, _)) = shim.request() {
+        let (x, y) = &poses[&t];
+        let answer = match samples.get(&t) {
+            None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
+            Some((u, z)) => {
+                format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}")
+            }
+        };
+        if t == 3 {
+            // The shim's ports exist (it answered tick 0): a second publisher now.
+            let Err(e) = stranger.sample_publisher(2) else {
+                panic!("a second publisher was accepted")
+            };
+            let pid = shim.child.id();
+            assert!(
+                e.to_string()
+                    .contains(&format!("already has its one publisher, alive (pid {pid})")),
+                "{e:#}"
+            );
+            assert!(stranger.truth_publisher(2).is_err());
+            refused = Some(e);
+        }
+        shim.answer(&answer);
+    }
+    assert!(refused.is_some(), "the shim never asked for tick 3");
+    assert!(shim.child.wait().unwrap().success());
+    drop(stranger);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        read(&shimmed.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    let sum = summary(shimmed.path());
+    assert!(
+        sum["swarm"]["rejected_samples"]
+            .as_object()
+            .unwrap()
+            .values()
+            .all(|v| v == 0)
+    );
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// After STOP the launcher waits for an external agent to release its ports before it
+/// removes the run's files (so the agent's exit finds its files in place), and exits
+/// once it has.
+#[test]
+fn stop_waits_for_an_external_agent_to_release_its_ports() {
+    let (sim, d) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let run_id = format!("grace-{}", std::process::id());
+    let mut launcher = launch_external(d.path(), &run_id, &SMALL);
+    let ports = be_agent2(&run_id, &samples, &poses, |_, _| {});
+    // STOP seen; the ports stay open 300 ms longer (within the launcher's 1 s grace).
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    assert!(
+        launcher.try_wait().unwrap().is_none(),
+        "the launcher left while an external node was alive"
+    );
+    assert!(!iceoryx2_files(&run_id).is_empty(), "the run's files went first");
+    drop(ports);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("still hold ports"), "{}", stderr(&out));
+    assert_eq!(
+        read(&d.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
 #[test]
 fn a_restarted_shim_rejoins_and_its_missed_ticks_count_as_missing() {
     let d = tempdir();

@@ -319,22 +319,38 @@ class Shim:
         ready = self._event(names.ready(run), n + 2, 1)
         control = self._pubsub(names.control(run), Control, 1, n + 2, RECORDER_BUFFER)
         control_event = self._event(names.control_event(run), 1, n + 2)
-        sample = self._pubsub(names.sample(run, self.i), AgentSample, 2, 1, SAMPLE_BUFFER)
-        truth = self._pubsub(names.truth(run, self.i), Truth, 2, 1, RECORDER_BUFFER)
+        sample = self._pubsub(names.sample(run, self.i), AgentSample, 1, 1, SAMPLE_BUFFER)
+        truth = self._pubsub(names.truth(run, self.i), Truth, 1, 1, RECORDER_BUFFER)
         agents_event = self._event(names.agents_event(run), 2 * n, 1)
 
         self.life_listener = self._keep(lifecycle.listener_builder().create())
         self.ready_notifier = self._keep(ready.notifier_builder().create())
         self.control_sub = self._keep(control.subscriber_builder().buffer_size(CONTROL_BUFFER).create())
         self.control_listener = self._keep(control_event.listener_builder().create())
-        self.sample_pub = self._keep(sample.publisher_builder().create())
-        self.truth_pub = self._keep(truth.publisher_builder().create())
+        self.sample_pub = self._sole_publisher(sample, names.sample(run, self.i))
+        self.truth_pub = self._sole_publisher(truth, names.truth(run, self.i))
         self.notifier = self._keep(agents_event.notifier_builder().create())
         self.waitset = self._keep(
             iox2.WaitSetBuilder.new().signal_handling_mode(iox2.SignalHandlingMode.Disabled).create(iox2.ServiceType.Ipc)
         )
         self._keep(self.waitset.attach_notification(self.life_listener))
         self._keep(self.waitset.attach_notification(self.control_listener))
+
+    def _sole_publisher(self, service, name: str):
+        """The one publisher an agent's service allows: a second live one is refused. A
+        killed predecessor's slot is freed by the dead-node cleanup of node creation; if
+        another process is mid-cleanup, wait for it once and retry."""
+        iox2 = self.iox2
+        try:
+            return self._keep(service.publisher_builder().create())
+        except Exception:  # PublisherCreateError: the slot is taken
+            self.node.blocking_cleanup_dead_nodes(iox2.Duration.from_millis(500))
+        try:
+            return self._keep(service.publisher_builder().create())
+        except Exception as e:
+            raise DriverError(
+                f"{name} already has its one publisher, alive: refusing a second ({type(e).__name__}: {e})"
+            ) from None
 
     def _max_nodes(self) -> int:
         return self.n_agents + 3

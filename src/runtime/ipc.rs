@@ -4,9 +4,10 @@
 //! agent count, are listed in docs/wire.md.
 
 use anyhow::{Result, anyhow};
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
@@ -78,6 +79,23 @@ impl Ipc {
             run_id: run_id.to_string(),
             n_agents,
         })
+    }
+
+    /// How many processes other than this one have a live node in the run (an
+    /// external agent that has not yet released its ports, say).
+    pub fn other_live_nodes(&self) -> Result<usize> {
+        let me = *self.node.id();
+        let mut n = 0;
+        Node::<ipc::Service>::list(self.node.config(), |state| {
+            if let NodeState::Alive(v) = &state
+                && *v.id() != me
+            {
+                n += 1;
+            }
+            CallbackProgression::Continue
+        })
+        .ix("failed to list the run's nodes")?;
+        Ok(n)
     }
 
     /// Every process of a run: launcher, estimator, planner, agents.
@@ -210,20 +228,19 @@ impl Ipc {
     }
 
     /// Agent i's samples: subscribed by the estimator only (what the recorder logs
-    /// comes from the estimate). Two publishers: the agent, and room for a restarted
-    /// agent whose dead predecessor iceoryx2 has not cleaned up yet (or a test's).
+    /// comes from the estimate). One publisher: agent i's process. A second live
+    /// process that tries to publish as agent i is refused by iceoryx2; a restarted
+    /// agent gets the slot once its dead predecessor is cleaned up ([`sole_publisher`]).
     fn sample_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::AgentSample, ()>> {
-        self.pubsub(&names::sample(&self.run_id.clone(), i), 2, 1, SAMPLE_BUFFER)
+        self.pubsub(&names::sample(&self.run_id.clone(), i), 1, 1, SAMPLE_BUFFER)
     }
-    /// Agent i's true pose: subscribed by the recorder only; publishers as for samples.
+    /// Agent i's true pose: subscribed by the recorder only; one publisher, as for samples.
     fn truth_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::Truth, ()>> {
-        self.pubsub(&names::truth(&self.run_id.clone(), i), 2, 1, RECORDER_BUFFER)
+        self.pubsub(&names::truth(&self.run_id.clone(), i), 1, 1, RECORDER_BUFFER)
     }
     pub fn sample_publisher(&mut self, i: usize) -> Result<Pub<wire::AgentSample>> {
-        self.sample_service(i)?
-            .publisher_builder()
-            .create()
-            .ix("failed to create a sample publisher")
+        let f = self.sample_service(i)?;
+        sole_publisher(&self.node, &f, &names::sample(&self.run_id, i))
     }
     pub fn sample_subscriber(&mut self, i: usize, buffer: usize) -> Result<Sub<wire::AgentSample>> {
         self.sample_service(i)?
@@ -233,10 +250,8 @@ impl Ipc {
             .ix("failed to create a sample subscriber")
     }
     pub fn truth_publisher(&mut self, i: usize) -> Result<Pub<wire::Truth>> {
-        self.truth_service(i)?
-            .publisher_builder()
-            .create()
-            .ix("failed to create a truth publisher")
+        let f = self.truth_service(i)?;
+        sole_publisher(&self.node, &f, &names::truth(&self.run_id, i))
     }
     pub fn truth_subscriber(&mut self, i: usize) -> Result<Sub<wire::Truth>> {
         self.truth_service(i)?
@@ -245,7 +260,7 @@ impl Ipc {
             .ix("failed to create a truth subscriber")
     }
     /// The event paired with every agent's sample and truth: agents notify (with
-    /// room for as many restarted or test notifiers), the estimator listens.
+    /// room for as many restarted notifiers), the estimator listens.
     pub fn agents_notifier(&mut self) -> Result<Notifier<ipc::Service>> {
         let n = 2 * self.n_agents;
         self.notifier(&names::agents_event(&self.run_id.clone()), n, 1)
@@ -255,19 +270,22 @@ impl Ipc {
         self.listener(&names::agents_event(&self.run_id.clone()), n, 1)
     }
 
-    /// Opens (creating them if need be) every agent's sample service and the agents
-    /// event, and keeps them open while the result lives. The launcher does this
-    /// before it prints what an external agent must open, so an opener that only
-    /// opens (the Python shim) finds them even before the estimator has started.
+    /// Opens (creating them if need be) every agent's sample service, the agents
+    /// event and the control event, and keeps them open while the result lives. The
+    /// launcher does this (after the lifecycle, ready, truth, estimate and control
+    /// services it uses itself) before it prints what an external agent must open, so
+    /// every service an agent opens exists once the banner is out: an opener that only
+    /// opens (the Python shim) needs no retry.
     pub fn hold_agent_services(&mut self) -> Result<HeldServices> {
         let samples = (0..self.n_agents)
             .map(|i| self.sample_service(i))
             .collect::<Result<_>>()?;
-        let n = 2 * self.n_agents;
-        let agents_event = self.event(&names::agents_event(&self.run_id.clone()), n, 1)?;
+        let n = self.n_agents;
+        let agents_event = self.event(&names::agents_event(&self.run_id.clone()), 2 * n, 1)?;
+        let control_event = self.event(&names::control_event(&self.run_id.clone()), 1, n + 2)?;
         Ok(HeldServices {
             _samples: samples,
-            _agents_event: agents_event,
+            _events: [agents_event, control_event],
         })
     }
 
@@ -348,5 +366,38 @@ impl Ipc {
 /// Services kept open by [`Ipc::hold_agent_services`].
 pub struct HeldServices {
     _samples: Vec<PubSubFactory<ipc::Service, wire::AgentSample, ()>>,
-    _agents_event: EventFactory<ipc::Service>,
+    _events: [EventFactory<ipc::Service>; 2],
+}
+
+/// The one publisher of an agent's service (`name`): iceoryx2 refuses a second while
+/// the first lives. A killed predecessor's slot is freed by the dead-node cleanup
+/// that creating a node runs; if another process is in the middle of that cleanup,
+/// wait for it (up to 500 ms) and try once more. Still taken: an error naming the
+/// process that holds it.
+fn sole_publisher<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    f: &PubSubFactory<ipc::Service, T, ()>,
+    name: &str,
+) -> Result<Pub<T>> {
+    match f.publisher_builder().create() {
+        Ok(p) => Ok(p),
+        Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
+            node.blocking_cleanup_dead_nodes(std::time::Duration::from_millis(500));
+            f.publisher_builder().create().map_err(|e| {
+                let mut holders = Vec::new();
+                f.dynamic_config().list_publishers(|d| {
+                    holders.push(match d.node_id.pid::<ipc::Service>() {
+                        Ok(pid) => format!("pid {}", pid.value()),
+                        Err(_) => format!("node {:?}", d.node_id),
+                    });
+                    CallbackProgression::Continue
+                });
+                anyhow!(
+                    "{name} already has its one publisher, alive ({}): refusing a second ({e:?})",
+                    holders.join(", ")
+                )
+            })
+        }
+        Err(e) => Err(anyhow!("failed to create a publisher on {name}: {e:?}")),
+    }
 }

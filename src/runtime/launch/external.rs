@@ -2,7 +2,10 @@
 //! I: everything it must open, from [`swarmloc_common::wire`], so it can join the run
 //! and be indistinguishable from a simulated agent. The contract is `docs/wire.md`.
 
+use crate::runtime::ipc::{RECORDER_BUFFER, SAMPLE_BUFFER};
+use crate::runtime::launch::swarm::EXTERNAL_GRACE;
 use crate::runtime::options::RoleArgs;
+use swarmloc_common::Scenario;
 use swarmloc_common::wire::{self, AgentSample, Control, Truth, names, type_names};
 
 /// How the barrier names an external agent that has not joined: the agent and the
@@ -16,7 +19,7 @@ pub fn waited_for(run_id: &str, i: usize) -> String {
 }
 
 /// The instructions printed for external agent `i`.
-pub fn instructions(role: &RoleArgs, i: usize, join_timeout_s: f64) -> String {
+pub fn instructions(role: &RoleArgs, scenario: &Scenario, i: usize, join_timeout_s: f64) -> String {
     let run_id = &role.run_id;
     let mut s = String::new();
     let mut line = |l: String| {
@@ -27,9 +30,16 @@ pub fn instructions(role: &RoleArgs, i: usize, join_timeout_s: f64) -> String {
         "external agent {i}: join run {run_id} within {join_timeout_s} s (protocol version {})",
         wire::PROTOCOL_VERSION
     ));
+    let n = scenario.n_agents();
     line(format!(
-        "  iceoryx2 config.global.prefix = {:?}",
+        "  iceoryx2 config.global.prefix = {:?}; every service below exists now, created for \
+         {n} agents; open them asking for no sizes (or for the ones in docs/wire.md)",
         wire::iceoryx2_prefix(run_id)
+    ));
+    line(format!(
+        "  pub-sub user header: () on every service but the belief; bank angles within \
+         ±u_max = atan(V²/(g·r_min)) = {} rad",
+        scenario.max_bank_rad()
     ));
     line(format!(
         "  subscribe {}: pub-sub {} ({} B)",
@@ -45,19 +55,19 @@ pub fn instructions(role: &RoleArgs, i: usize, join_timeout_s: f64) -> String {
         wire::lifecycle::STOP
     ));
     line(format!(
-        "  publish   {}: pub-sub {} ({} B), agent_idx {i}",
+        "  publish   {}: pub-sub {} ({} B), agent_idx {i}; its only publisher (subscriber buffer {SAMPLE_BUFFER})",
         names::sample(run_id, i),
         type_names::AGENT_SAMPLE,
         std::mem::size_of::<AgentSample>()
     ));
     line(format!(
-        "  publish   {}: pub-sub {} ({} B), agent_idx {i}",
+        "  publish   {}: pub-sub {} ({} B), agent_idx {i}; its only publisher (subscriber buffer {RECORDER_BUFFER}); ψ unused, any finite value",
         names::truth(run_id, i),
         type_names::TRUTH,
         std::mem::size_of::<Truth>()
     ));
     line(format!(
-        "  notify    {}: event, after each tick's sample and true pose",
+        "  notify    {}: event id 0, after each tick's sample and true pose",
         names::agents_event(run_id)
     ));
     line(format!(
@@ -71,6 +81,10 @@ pub fn instructions(role: &RoleArgs, i: usize, join_timeout_s: f64) -> String {
         cmd.push_str(&a);
     }
     line(format!("  or, for a driver behind a pipe: {cmd}"));
+    line(format!(
+        "  after STOP, release every port within {} s (the launcher then removes the run's files)",
+        EXTERNAL_GRACE.as_secs_f64()
+    ));
     line("  layouts, sizes and the tick sequence: docs/wire.md".to_string());
     s.trim_end().to_string()
 }

@@ -14,9 +14,35 @@ use crate::summary::{LostAgent, Missing, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use std::path::Path;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use swarmloc_common::Scenario;
 use swarmloc_common::wire::{self, Truth};
+
+/// How long the launcher waits after STOP for external agents to release their ports
+/// before it removes the run's files: an agent still in a service when its files go
+/// gets iceoryx2 warnings about removed storage on its way out.
+pub const EXTERNAL_GRACE: Duration = Duration::from_secs(1);
+
+/// After STOP and the launcher's own processes are gone: waits until no other process
+/// has a live node in the run, at most [`EXTERNAL_GRACE`].
+fn wait_for_external_agents(ipc: &Ipc) -> Result<()> {
+    let deadline = Instant::now() + EXTERNAL_GRACE;
+    loop {
+        let left = ipc.other_live_nodes()?;
+        if left == 0 {
+            return Ok(());
+        }
+        if Instant::now() >= deadline {
+            eprintln!(
+                "swarmloc launch: {left} external process(es) still hold ports {} s after STOP; \
+                 removing the run's files anyway",
+                EXTERNAL_GRACE.as_secs_f64()
+            );
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
 
 /// What a swarm run hands back to the command.
 pub struct SwarmRun {
@@ -63,11 +89,12 @@ pub fn run_swarm(
     let lifecycle = ipc.lifecycle_notifier()?;
     let ready = ipc.ready_listener()?;
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
-    // Every service an agent opens exists before anyone is told to open it.
-    let _held = ipc.hold_agent_services()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
     // Read when an estimate wakes the launcher (a tick's control precedes its estimate).
     let control_sub = ipc.control_subscriber(RECORDER_BUFFER)?;
+    // With the services above, every service an agent opens exists before anyone is
+    // told to open it.
+    let _held = ipc.hold_agent_services()?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .ix("failed to create a waitset")?;
@@ -84,7 +111,7 @@ pub fn run_swarm(
     recorder.log_inputs(out)?;
 
     for &i in external {
-        println!("{}", external::instructions(role, i, join_timeout_s));
+        println!("{}", external::instructions(role, scenario, i, join_timeout_s));
     }
     std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")?;
 
@@ -125,6 +152,9 @@ pub fn run_swarm(
         }),
     };
     let (statuses, lost) = supervisor.stop(&lifecycle)?;
+    if !external.is_empty() {
+        wait_for_external_agents(&ipc)?;
+    }
     let mut outcome = outcome;
     // Every process wrote its histograms on its way out: merge them.
     // (A lost agent's histograms died with it; the rest are merged.)
