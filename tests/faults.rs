@@ -3,7 +3,7 @@
 //! cases and parsers: the library unit tests.)
 
 use crate::launch::{alive, child_pids, iceoryx2_files, run_id_of, signal, spawn_launch, wait_for_rows};
-use crate::shim::{SMALL, simulated_agent2};
+use crate::shim::{SMALL, recorded_answer, simulated_agent2};
 use crate::util::*;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
@@ -282,13 +282,7 @@ fn a_second_live_publisher_for_an_agent_is_refused_and_changes_nothing() {
     let mut stranger = Ipc::new(&run_id, 4, "stranger").unwrap();
     let mut refused = None;
     while let Some((t, _)) = shim.request() {
-        let (x, y) = &poses[&t];
-        let answer = match samples.get(&t) {
-            None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
-            Some((u, z)) => {
-                format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}")
-            }
-        };
+        let answer = recorded_answer(t, &samples, &poses);
         if t == 3 {
             // The shim's ports exist (it answered tick 0): a second publisher now.
             let Err(e) = stranger.sample_publisher(2) else {

@@ -156,6 +156,16 @@ fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
     (samples, poses)
 }
 
+/// The stdio driver's answer for tick t from agent 2's recording (ψ is not recorded:
+/// 0, the recorder uses x and y only).
+pub(crate) fn recorded_answer(t: u32, samples: &ByTick, poses: &ByTick) -> String {
+    let (x, y) = &poses[&t];
+    match samples.get(&t) {
+        None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
+        Some((u, z)) => format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}"),
+    }
+}
+
 #[test]
 fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte() {
     let (sim, shimmed) = (tempdir(), tempdir());
@@ -178,15 +188,10 @@ fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte(
         let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
         let t = req["tick"].as_u64().unwrap() as u32;
         asked.push(t);
-        // ψ is not recorded: 0 (the recorder uses x and y only).
-        let (x, y) = &poses[&t];
-        let answer = match samples.get(&t) {
-            None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
-            Some((u, z)) => {
-                assert_eq!(req["bank_rad"].as_f64().unwrap().to_string(), *u, "tick {t}");
-                format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}")
-            }
-        };
+        if let Some((u, _)) = samples.get(&t) {
+            assert_eq!(req["bank_rad"].as_f64().unwrap().to_string(), *u, "tick {t}");
+        }
+        let answer = recorded_answer(t, &samples, &poses);
         // A malformed line first: rejected, not sent.
         if t == 5 {
             writeln!(to_shim, "{{\"tick\":5,\"bank_rad\":\"fast\"}}").unwrap();
