@@ -1,7 +1,13 @@
-//! One planning step (4 agents, 5 actions: 625 joint actions, exhaustive) on two
-//! fixed beliefs: `prior` (every particle distinct, the worst case) and `tick10` (the
-//! closed loop's belief after 10 ticks). `fast` at 1 000, 10 000 and 100 000
-//! particles; `reference` (Algorithm 1 as written) at 1 000.
+//! One planning step on fixed beliefs of the closed loop.
+//!
+//! `plan_agents`: 2 000 particles, the paper's models and noise level 2, 5 actions, at
+//! 4 agents (625 joint actions, exhaustive), 16 and 64 agents (beyond
+//! `max_joint_actions`: the scalable search). Each on two beliefs: `prior` (every
+//! particle distinct, the worst case) and `tick10` (the closed loop's belief after 10
+//! ticks, most particles resampled copies: typical of a run).
+//!
+//! `plan_fast_*`: 4 agents at 1 000, 10 000 and 100 000 particles; `plan_reference`
+//! (Algorithm 1 as written) at 1 000.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
@@ -11,11 +17,12 @@ use swarmloc_common::{Method, Scenario};
 use swarmloc_estimator::{Filter, FilterConfig};
 use swarmloc_planner::{Evaluator, Planner, PlannerConfig};
 
-fn warmed(n_p: usize, ticks: usize) -> (Filter, Planner) {
+fn warmed(n_p: usize, n_v: usize, ticks: usize) -> (Filter, Planner) {
     let mut s = Scenario::default_paper();
     s.filter.particles = n_p;
+    s.agents.count = n_v;
     let target = true_target(&s, 1);
-    let mut agents: Vec<SimAgent> = (0..4).map(|i| SimAgent::new(&s, i, 1)).collect();
+    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(&s, i, 1)).collect();
     let mut rng = stream(1, Role::Estimator);
     let mut f = Filter::new(
         FilterConfig::new(&s, Method::Proposed),
@@ -38,11 +45,22 @@ fn warmed(n_p: usize, ticks: usize) -> (Filter, Planner) {
 }
 
 fn bench(c: &mut Criterion) {
+    let mut group = c.benchmark_group("plan_agents");
+    group.sample_size(20);
+    for (state, ticks) in [("prior", 0), ("tick10", 10)] {
+        for n_v in [4usize, 16, 64] {
+            let (f, mut planner) = warmed(2_000, n_v, ticks);
+            group.bench_function(BenchmarkId::new(state, n_v), |b| {
+                b.iter(|| black_box(planner.plan(black_box(&f.belief()))))
+            });
+        }
+    }
+    group.finish();
     for (name, ticks) in [("plan_fast_prior", 0), ("plan_fast_tick10", 10)] {
         let mut group = c.benchmark_group(name);
         group.sample_size(20);
         for n_p in [1_000usize, 10_000, 100_000] {
-            let (f, mut planner) = warmed(n_p, ticks);
+            let (f, mut planner) = warmed(n_p, 4, ticks);
             group.bench_with_input(BenchmarkId::from_parameter(n_p), &n_p, |b, _| {
                 b.iter(|| black_box(planner.plan(black_box(&f.belief()))))
             });
@@ -52,7 +70,7 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("plan_reference");
     group.sample_size(10);
     for (name, ticks) in [("prior", 0), ("tick10", 10)] {
-        let (f, mut planner) = warmed(1_000, ticks);
+        let (f, mut planner) = warmed(1_000, 4, ticks);
         group.bench_function(BenchmarkId::new(name, 1_000), |b| {
             b.iter(|| {
                 black_box(
