@@ -11,7 +11,7 @@ pub mod wire;
 
 pub use belief::{Belief, BeliefLayout, BeliefView};
 pub use models::{MotionModel, Pose, SensorModel};
-pub use scenario::Scenario;
+pub use scenario::{PlannerSearch, Scenario};
 
 /// Which filter a trial runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]

@@ -86,6 +86,101 @@ pub struct Filter {
 pub struct Planner {
     pub actions: usize,
     pub max_joint_actions: u64,
+    /// How the joint action is searched; optional, and left out of the written TOML
+    /// while it is `auto` (so a default run's `scenario.toml` is what it always was).
+    #[serde(default, skip_serializing_if = "PlannerSearch::is_auto")]
+    pub search: PlannerSearch,
+}
+
+/// `planner.search`: how the planner searches the joint action set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(try_from = "SearchValue", into = "String")]
+pub enum PlannerSearch {
+    /// Exhaustive while |A|^n_v ≤ `max_joint_actions`, coordinate ascent beyond.
+    #[default]
+    Auto,
+    /// Every joint action, whatever `max_joint_actions` says (it must still fit).
+    Exhaustive,
+    /// Sweeps of single-agent best responses from each agent's own best action.
+    CoordinateAscent,
+    /// Commits one (agent, action) at a time, the one that adds the most to the score.
+    Greedy,
+    /// Greedy, then coordinate ascent from the greedy choice.
+    GreedyAscent,
+}
+
+impl PlannerSearch {
+    /// Every value, in the order the error message lists them.
+    pub const ALL: [PlannerSearch; 5] = [
+        Self::Auto,
+        Self::Exhaustive,
+        Self::CoordinateAscent,
+        Self::Greedy,
+        Self::GreedyAscent,
+    ];
+
+    /// The name a scenario file uses.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Auto => "auto",
+            Self::Exhaustive => "exhaustive",
+            Self::CoordinateAscent => "coordinate-ascent",
+            Self::Greedy => "greedy",
+            Self::GreedyAscent => "greedy-ascent",
+        }
+    }
+
+    pub fn is_auto(&self) -> bool {
+        *self == Self::Auto
+    }
+}
+
+impl std::fmt::Display for PlannerSearch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// Occurs when `planner.search` names no known search; holds what it was, as written.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "`planner.search` must be one of \"auto\", \"exhaustive\", \"coordinate-ascent\", \"greedy\", \"greedy-ascent\", got {0}"
+)]
+pub struct UnknownSearch(pub String);
+
+impl std::str::FromStr for PlannerSearch {
+    type Err = UnknownSearch;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|v| v.name() == s)
+            .ok_or_else(|| UnknownSearch(format!("{s:?}")))
+    }
+}
+
+/// What a scenario file may hold at `planner.search`: a name, or anything else (an
+/// error that names the field, rather than serde's "expected a string").
+#[derive(Deserialize)]
+#[serde(untagged)]
+enum SearchValue {
+    Name(String),
+    Other(toml::Value),
+}
+
+impl TryFrom<SearchValue> for PlannerSearch {
+    type Error = UnknownSearch;
+    fn try_from(v: SearchValue) -> Result<Self, Self::Error> {
+        match v {
+            SearchValue::Name(s) => s.parse(),
+            SearchValue::Other(v) => Err(UnknownSearch(v.to_string())),
+        }
+    }
+}
+
+impl From<PlannerSearch> for String {
+    fn from(s: PlannerSearch) -> Self {
+        s.name().to_string()
+    }
 }
 
 /// Every parameter of one trial.
@@ -237,6 +332,19 @@ impl Scenario {
                 "planner.max_joint_actions",
                 "must be > 0",
                 self.planner.max_joint_actions,
+            ));
+        }
+        let fits = (self.planner.actions as u64)
+            .checked_pow(self.agents.count as u32)
+            .is_some_and(|n| n <= self.planner.max_joint_actions);
+        if self.planner.search == PlannerSearch::Exhaustive && !fits {
+            return Err(invalid(
+                "planner.search",
+                "can be \"exhaustive\" only while actions^agents.count <= planner.max_joint_actions",
+                format!(
+                    "\"exhaustive\" with {}^{} joint actions",
+                    self.planner.actions, self.agents.count
+                ),
             ));
         }
         Ok(())
@@ -414,5 +522,61 @@ mod tests {
     fn scenario_round_trips_through_toml() {
         let s = Scenario::default_paper();
         assert_eq!(Scenario::from_toml(&s.to_toml(), "rt").unwrap(), s);
+    }
+
+    #[test]
+    fn planner_search_defaults_to_auto_and_is_not_written_while_auto() {
+        let s = Scenario::default_paper();
+        assert_eq!(s.planner.search, PlannerSearch::Auto);
+        assert!(!s.to_toml().contains("search"), "{}", s.to_toml());
+        let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"auto\"");
+        assert_eq!(Scenario::from_toml(&text, "x.toml").unwrap(), s);
+    }
+
+    #[test]
+    fn every_planner_search_round_trips_through_toml() {
+        for v in PlannerSearch::ALL {
+            let mut s = Scenario::default_paper();
+            s.planner.search = v;
+            let text = s.to_toml();
+            assert_eq!(
+                text.contains(&format!("search = \"{v}\"")),
+                v != PlannerSearch::Auto
+            );
+            assert_eq!(Scenario::from_toml(&text, "rt").unwrap(), s);
+        }
+    }
+
+    #[test]
+    fn an_unknown_planner_search_is_a_one_line_error_naming_the_field() {
+        let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"annealing\"");
+        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("`planner.search`")
+                && e.contains("annealing")
+                && e.contains("greedy")
+                && !e.contains('\n'),
+            "{e}"
+        );
+        let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = 3");
+        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+        assert!(
+            e.contains("`planner.search`") && e.contains("got 3") && !e.contains('\n'),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn exhaustive_search_must_fit_the_joint_action_limit() {
+        let text = DEFAULT_SCENARIO_TOML
+            .replace("[planner]", "[planner]\nsearch = \"exhaustive\"")
+            .replace("count = 4", "count = 16");
+        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("`planner.search`") && !e.contains('\n'), "{e}");
+        let ok = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"exhaustive\"");
+        assert_eq!(
+            Scenario::from_toml(&ok, "x.toml").unwrap().planner.search,
+            PlannerSearch::Exhaustive
+        );
     }
 }
