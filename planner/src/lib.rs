@@ -12,14 +12,22 @@
 //! and [`Evaluator::Fast`], which uses that everything per agent depends only on that
 //! agent's own action (see `fast.rs`). The choice among joint actions is
 //! [`select_argmax`]: the smallest index within 1e-9·(1 + |max|) of the maximum.
+//!
+//! The search ([`PlannerSearch`], the scenario's `planner.search`): `auto` scores every
+//! joint action while there are at most `max_joint_actions` of them and runs coordinate
+//! ascent beyond; `exhaustive`, `coordinate-ascent`, `greedy` and `greedy-ascent` ask for
+//! one search whatever the count (see `search.rs`; `exhaustive` beyond the limit, which a
+//! validated scenario cannot ask for, runs coordinate ascent).
 
 mod fast;
 mod reference;
+mod search;
 
 use nalgebra::Matrix3;
+pub use swarmloc_common::PlannerSearch;
 use swarmloc_common::{BeliefView, Method, MotionModel, Scenario, SensorModel};
 
-pub use fast::FastEvaluator;
+pub use fast::{FastEvaluator, Moments};
 
 /// What the planner assumes.
 #[derive(Debug, Clone, PartialEq)]
@@ -32,6 +40,8 @@ pub struct PlannerConfig {
     pub actions: Vec<f64>,
     /// Exhaustive search while |A|^n_v is at most this; coordinate ascent beyond.
     pub max_joint_actions: u64,
+    /// Which search (`auto`: the rule above).
+    pub search: PlannerSearch,
 }
 
 impl PlannerConfig {
@@ -42,6 +52,7 @@ impl PlannerConfig {
             process_noise: method.filter_process_noise(scenario),
             actions: scenario.action_set(),
             max_joint_actions: scenario.planner.max_joint_actions,
+            search: scenario.planner.search,
         }
     }
 
@@ -64,9 +75,17 @@ pub enum Evaluator {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Search {
     Exhaustive,
-    /// Sweeps of single-agent improvements, used when |A|^n_v exceeds the limit.
+    /// Sweeps of single-agent improvements from each agent's own best action (`auto`
+    /// when |A|^n_v exceeds the limit).
     CoordinateAscent,
+    /// One (agent, action) at a time, the largest gain first.
+    Greedy,
+    /// Greedy, then coordinate ascent from there.
+    GreedyAscent,
 }
+
+/// The most sweeps of coordinate ascent.
+pub const MAX_SWEEPS: usize = 100;
 
 /// Errors of the planner.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -150,6 +169,7 @@ pub(crate) fn cholesky_logdet(a: &mut [f64], n: usize) -> Option<f64> {
 pub struct Planner {
     cfg: PlannerConfig,
     fast: FastEvaluator,
+    scratch: search::Scratch,
     scores: Vec<f64>,
     all: Vec<bool>,
 }
@@ -159,8 +179,30 @@ impl Planner {
         Self {
             fast: FastEvaluator::new(&cfg),
             cfg,
+            scratch: search::Scratch::default(),
             scores: Vec::new(),
             all: Vec::new(),
+        }
+    }
+
+    /// The evaluator of the last belief planned for (its moments and counters).
+    pub fn evaluator(&self) -> &FastEvaluator {
+        &self.fast
+    }
+
+    /// The search `plan_for` runs for `n_active` agents.
+    pub fn search_for(&self, n_active: usize) -> Search {
+        let fits = self
+            .cfg
+            .n_joint(n_active)
+            .is_some_and(|n| n <= self.cfg.max_joint_actions);
+        match self.cfg.search {
+            PlannerSearch::Auto | PlannerSearch::Exhaustive if fits => Search::Exhaustive,
+            PlannerSearch::Auto | PlannerSearch::Exhaustive | PlannerSearch::CoordinateAscent => {
+                Search::CoordinateAscent
+            }
+            PlannerSearch::Greedy => Search::Greedy,
+            PlannerSearch::GreedyAscent => Search::GreedyAscent,
         }
     }
 
@@ -194,8 +236,8 @@ impl Planner {
         Ok(&self.scores)
     }
 
-    /// The plan for the next tick from `belief`, with the fast evaluator: exhaustive
-    /// when |A|^n_v ≤ `max_joint_actions`, coordinate ascent otherwise.
+    /// The plan for the next tick from `belief`, with the fast evaluator and the
+    /// configured search ([`Self::search_for`]).
     pub fn plan(&mut self, belief: &BeliefView<'_>) -> Plan {
         let mut all = std::mem::take(&mut self.all);
         all.clear();
@@ -219,27 +261,40 @@ impl Planner {
     /// belief without agent j (tested).
     pub fn plan_for(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Plan {
         let n_v = belief.layout.n_agents;
-        self.fast.prepare_for(&self.cfg, belief, active);
-        let m = self.fast.active().len();
-        let n_a = self.cfg.actions.len();
-        let exhaustive = self
-            .cfg
-            .n_joint(m)
-            .is_some_and(|n| n <= self.cfg.max_joint_actions);
-        let (sub, score, search) = if exhaustive {
-            let n_joint = self.cfg.n_joint(m).expect("checked above") as usize;
-            self.scores.clear();
-            self.scores.resize(n_joint, 0.0);
-            self.fast.score_exhaustive(&mut self.scores);
-            let best = select_argmax(&self.scores);
-            (
-                joint_action(best as u64, n_a, m),
-                self.scores[best],
-                Search::Exhaustive,
-            )
+        let m = (0..n_v)
+            .filter(|&i| active.get(i).copied().unwrap_or(true))
+            .count();
+        let search = self.search_for(m);
+        // Exhaustive keeps the particle-by-particle sums of every earlier version, so its
+        // choices stay bit for bit what they were (see `fast.rs`).
+        let moments = if search == Search::Exhaustive {
+            Moments::PerParticle
         } else {
-            let (a, s) = self.fast.coordinate_ascent();
-            (a, s, Search::CoordinateAscent)
+            Moments::FoldCopies
+        };
+        self.fast.prepare_with(&self.cfg, belief, active, moments);
+        let n_a = self.cfg.actions.len();
+        let (sub, score) = match search {
+            Search::Exhaustive => {
+                let n_joint = self.cfg.n_joint(m).expect("exhaustive only when it fits") as usize;
+                self.scores.clear();
+                self.scores.resize(n_joint, 0.0);
+                self.fast.score_exhaustive(&mut self.scores);
+                let best = select_argmax(&self.scores);
+                (joint_action(best as u64, n_a, m), self.scores[best])
+            }
+            Search::CoordinateAscent | Search::Greedy | Search::GreedyAscent => {
+                let mut a = if search == Search::CoordinateAscent {
+                    self.fast.marginal_best()
+                } else {
+                    search::greedy(&mut self.fast, &mut self.scratch)
+                };
+                if search != Search::Greedy {
+                    search::coordinate_ascent(&mut self.fast, &mut a, &mut self.scratch, MAX_SWEEPS);
+                }
+                let score = self.fast.score(&a);
+                (a, score)
+            }
         };
         let mut action_idx = vec![self.straight_action(); n_v];
         for (p, &i) in self.fast.active().iter().enumerate() {

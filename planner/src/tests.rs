@@ -227,3 +227,230 @@ fn with_no_agent_active_every_agent_flies_straight() {
     assert_eq!(plan.action_idx, vec![2; 3]);
     assert_eq!(plan.controls, vec![0.0; 3]);
 }
+
+/// A symmetric positive definite n×n matrix (row-major) from flat numbers in [0, 1).
+fn spd_from(n: usize, u: &[f64]) -> Vec<f64> {
+    let mut it = u.iter().cycle().copied();
+    let b: Vec<f64> = (0..n * n).map(|_| 2.0 * it.next().unwrap() - 1.0).collect();
+    let mut a = vec![0.0; n * n];
+    for i in 0..n {
+        for j in 0..n {
+            a[i * n + j] =
+                (0..n).map(|k| b[i * n + k] * b[j * n + k]).sum::<f64>() + if i == j { 0.5 } else { 0.0 };
+        }
+    }
+    a
+}
+
+/// `a` (n×n) without row and column `skip`.
+fn minor(a: &[f64], n: usize, skip: usize) -> Vec<f64> {
+    let keep: Vec<usize> = (0..n).filter(|&i| i != skip).collect();
+    keep.iter()
+        .flat_map(|&i| keep.iter().map(move |&j| a[i * n + j]))
+        .collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(128))]
+    /// The factor the scalable searches keep: built row by row, a row taken out and
+    /// a row put back, its log-determinant and Schur complements equal a fresh Cholesky.
+    #[test]
+    fn incremental_logdet_equals_a_fresh_cholesky(
+        n in 1usize..14, u in prop::collection::vec(0.0..1.0f64, 16..256), pos_raw in 0usize..64,
+    ) {
+        let a = spd_from(n, &u);
+        let mut f = search::Factor::default();
+        f.reset(n);
+        let mut x = vec![0.0; n];
+        for p in 0..n {
+            let c: Vec<f64> = (0..p).map(|q| a[p * n + q]).collect();
+            let s = a[p * n + p] - f.solve(&c, &mut x);
+            // The Schur complement is the ratio of the leading determinants.
+            let lead = |k: usize| {
+                let mut m: Vec<f64> = (0..k).flat_map(|i| (0..k).map(move |j| (i, j))).map(|(i, j)| a[i * n + j]).collect();
+                cholesky_logdet(&mut m, k).unwrap()
+            };
+            prop_assert!((s.ln() - (lead(p + 1) - lead(p))).abs() <= 1e-9);
+            f.push(p, &x, s);
+        }
+        let fresh = cholesky_logdet(&mut a.clone(), n).unwrap();
+        prop_assert!((f.logdet() - fresh).abs() <= 1e-10 * (1.0 + fresh.abs()), "{} vs {}", f.logdet(), fresh);
+        // Take one row out: the minor's log-determinant.
+        let pos = pos_raw % n;
+        let mut tmp = Vec::new();
+        f.remove(pos, &mut tmp);
+        let mut mi = minor(&a, n, pos);
+        let fresh_minor = cholesky_logdet(&mut mi, n - 1).unwrap();
+        prop_assert!((f.logdet() - fresh_minor).abs() <= 1e-10 * (1.0 + fresh_minor.abs()));
+        prop_assert_eq!(f.order().len(), n - 1);
+        prop_assert!(!f.order().contains(&pos));
+        // Put it back at the end: the whole matrix again (in another order).
+        let c: Vec<f64> = f.order().iter().map(|&q| a[pos * n + q]).collect();
+        let s = a[pos * n + pos] - f.solve(&c, &mut x);
+        f.push(pos, &x, s);
+        prop_assert!((f.logdet() - fresh).abs() <= 1e-10 * (1.0 + fresh.abs()));
+    }
+
+    /// The exhaustive scorer's shared rows give every joint action exactly the score of
+    /// its own factorization, and a belief's resampled copies count once with their
+    /// total weight: the same scores as the belief with them merged.
+    #[test]
+    fn exhaustive_scores_are_bit_equal_to_single_scores_and_copies_fold(
+        n_p in 1usize..20, n_v in 1usize..4, n_a in prop::sample::select(vec![1usize, 2, 3, 5]),
+        proposed in any::<bool>(), u in prop::collection::vec(0.0..1.0f64, 64..256),
+    ) {
+        let b = belief_from(n_p, n_v, &u);
+        let cfg = config(n_a, proposed);
+        let mut ev = FastEvaluator::new(&cfg);
+        ev.prepare(&cfg, &b.view());
+        let n_joint = n_a.pow(n_v as u32);
+        let mut all = vec![0.0; n_joint];
+        ev.score_exhaustive(&mut all);
+        for (j, s) in all.iter().enumerate() {
+            let single = ev.score(&joint_action(j as u64, n_a, n_v));
+            prop_assert_eq!(s.to_bits(), single.to_bits(), "joint {}", j);
+        }
+        // Each particle k repeated 1 + k % 3 times, its weight split among the copies.
+        let reps: Vec<usize> = (0..n_p).map(|k| 1 + k % 3).collect();
+        let n_big: usize = reps.iter().sum();
+        let mut big = Belief::zeros(BeliefLayout::new(n_big, n_v));
+        let mut at = 0;
+        for (k, &r) in reps.iter().enumerate() {
+            for _ in 0..r {
+                for blk in 0..b.data.len() / n_p {
+                    big.data[blk * n_big + at] = b.data[blk * n_p + k];
+                }
+                big.data[2 * n_big + at] = b.data[2 * n_p + k] / r as f64;
+                at += 1;
+            }
+        }
+        let mut ev_big = FastEvaluator::new(&cfg);
+        ev_big.prepare_with(&cfg, &big.view(), &vec![true; n_v], Moments::FoldCopies);
+        prop_assert!(ev_big.n_groups() <= n_p);
+        let mut folded = vec![0.0; n_joint];
+        ev_big.score_exhaustive(&mut folded);
+        for (f, s) in folded.iter().zip(&all) {
+            prop_assert!((f - s).abs() <= 1e-10 * (1.0 + s.abs()), "{} vs {}", f, s);
+        }
+        // Unfolded, the copies give the same scores up to rounding too.
+        let mut ev_unfolded = FastEvaluator::new(&cfg);
+        ev_unfolded.prepare(&cfg, &big.view());
+        prop_assert_eq!(ev_unfolded.n_groups(), n_big);
+        let mut unfolded = vec![0.0; n_joint];
+        ev_unfolded.score_exhaustive(&mut unfolded);
+        for (f, s) in unfolded.iter().zip(&all) {
+            prop_assert!((f - s).abs() <= 1e-10 * (1.0 + s.abs()), "{} vs {}", f, s);
+        }
+    }
+
+    /// Greedy's invariants: its first commitment is the best single (agent, action);
+    /// greedy-ascent ends where no single agent can gain, never below greedy; with one
+    /// agent every search is the exhaustive argmax.
+    #[test]
+    fn greedy_commits_the_best_single_gain_first_and_ascent_only_improves(
+        n_p in 1usize..20, n_v in 1usize..5, n_a in prop::sample::select(vec![1usize, 2, 3, 5]),
+        u in prop::collection::vec(0.0..1.0f64, 64..256),
+    ) {
+        let b = belief_from(n_p, n_v, &u);
+        let mut cfg = config(n_a, true);
+        let plan_with = |cfg: &PlannerConfig, search: PlannerSearch| {
+            let mut cfg = cfg.clone();
+            cfg.search = search;
+            Planner::new(cfg).plan(&b.view())
+        };
+        let exhaustive = plan_with(&cfg, PlannerSearch::Exhaustive);
+        let greedy = plan_with(&cfg, PlannerSearch::Greedy);
+        let ascent = plan_with(&cfg, PlannerSearch::GreedyAscent);
+        prop_assert_eq!(greedy.search, Search::Greedy);
+        prop_assert_eq!(ascent.search, Search::GreedyAscent);
+        prop_assert!(ascent.score >= greedy.score - 1e-9 * (1.0 + greedy.score.abs()));
+        prop_assert!(ascent.score <= exhaustive.score + 1e-9 * (1.0 + exhaustive.score.abs()));
+        cfg.search = PlannerSearch::Exhaustive;
+        let mut full = Planner::new(cfg.clone());
+        let scores = full.score_all(&b.view(), Evaluator::Fast).unwrap().to_vec();
+        let index = |a: &[usize]| a.iter().fold(0usize, |acc, &d| acc * n_a + d);
+        let here = scores[index(&ascent.action_idx)];
+        for i in 0..n_v {
+            for alt in 0..n_a {
+                let mut a = ascent.action_idx.clone();
+                a[i] = alt;
+                prop_assert!(scores[index(&a)] <= here + 1e-9 * (1.0 + here.abs()));
+            }
+        }
+        // The first commitment: the largest single-agent score over every (agent, action).
+        let mut ev = FastEvaluator::new(&cfg);
+        ev.prepare(&cfg, &b.view());
+        let singles: Vec<f64> = (0..n_v)
+            .flat_map(|p| (0..n_a).map(move |a| (p, a)))
+            .map(|(p, a)| ev.var(p, a).ln() - ev.lsum(p, a))
+            .collect();
+        let first = select_argmax(&singles);
+        prop_assert_eq!(greedy.action_idx[first / n_a], first % n_a);
+        if n_v == 1 {
+            for p in [&greedy, &ascent, &plan_with(&cfg, PlannerSearch::CoordinateAscent)] {
+                prop_assert_eq!(&p.action_idx, &exhaustive.action_idx);
+            }
+        }
+    }
+}
+
+/// The incremental coordinate ascent takes the decisions of the one that factors Σ̂
+/// afresh for every candidate.
+#[test]
+fn incremental_coordinate_ascent_decides_as_the_plain_one() {
+    for (seed, n_v, n_p) in [(1u64, 3usize, 30usize), (2, 6, 50), (3, 10, 40), (4, 16, 25)] {
+        let u: Vec<f64> = (0..2003u64)
+            .map(|x| ((x * 7919 + seed * 104_729) % 1000) as f64 / 1000.0)
+            .collect();
+        let b = belief_from(n_p, n_v, &u);
+        let cfg = config(5, true);
+        let mut ev = FastEvaluator::new(&cfg);
+        ev.prepare(&cfg, &b.view());
+        let start = ev.marginal_best();
+        let (mut fast, mut plain) = (start.clone(), start);
+        search::coordinate_ascent(&mut ev, &mut fast, &mut search::Scratch::default(), MAX_SWEEPS);
+        search::coordinate_ascent_plain(&mut ev, &mut plain, MAX_SWEEPS);
+        assert_eq!(fast, plain, "seed {seed}, {n_v} agents");
+    }
+}
+
+/// `auto` is exhaustive while it fits and coordinate ascent beyond; the others are what
+/// they say whatever the count.
+#[test]
+fn the_configured_search_is_the_one_run() {
+    let b = belief_from(10, 3, &[0.2, 0.7, 0.4, 0.9, 0.5, 0.33]);
+    for (search, limit, expect) in [
+        (PlannerSearch::Auto, 125, Search::Exhaustive),
+        (PlannerSearch::Auto, 124, Search::CoordinateAscent),
+        (PlannerSearch::Exhaustive, 125, Search::Exhaustive),
+        (PlannerSearch::CoordinateAscent, 125, Search::CoordinateAscent),
+        (PlannerSearch::Greedy, 125, Search::Greedy),
+        (PlannerSearch::GreedyAscent, 1, Search::GreedyAscent),
+    ] {
+        let mut cfg = config(5, true);
+        cfg.search = search;
+        cfg.max_joint_actions = limit;
+        assert_eq!(
+            Planner::new(cfg).plan(&b.view()).search,
+            expect,
+            "{search} at {limit}"
+        );
+    }
+}
+
+/// The sweeps ask only for the cross moments against the other agents' current
+/// actions, far fewer than the full table.
+#[test]
+fn coordinate_ascent_computes_cross_moments_lazily() {
+    let u: Vec<f64> = (0..1999u64)
+        .map(|x| ((x * 7919) % 1000) as f64 / 1000.0)
+        .collect();
+    let b = belief_from(20, 24, &u);
+    let mut cfg = config(5, true);
+    cfg.max_joint_actions = 1;
+    let mut p = Planner::new(cfg);
+    p.plan(&b.view());
+    let full = (24 * 23 / 2 * 25) as u64;
+    let used = p.evaluator().n_cross_computed();
+    assert!(used > 0 && used < full / 2, "{used} of {full}");
+}
