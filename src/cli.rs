@@ -51,6 +51,8 @@ pub enum BenchCommand {
     Ipc(crate::bench_ipc::IpcArgs),
     /// Launch a swarm (pace asap) and report per-hop and per-stage latency.
     Latency(crate::bench_latency::LatencyArgs),
+    /// The scalable searches against exhaustive on beliefs of closed-loop runs.
+    Planner(crate::bench_planner::PlannerStudyArgs),
     /// The echo side of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcEcho(crate::bench_ipc::EchoArgs),
@@ -158,6 +160,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Replay(a) => crate::cmd_replay::run(&a),
         Command::Bench(BenchCommand::Ipc(a)) => crate::bench_ipc::run(&a),
         Command::Bench(BenchCommand::Latency(a)) => crate::bench_latency::run(&a),
+        Command::Bench(BenchCommand::Planner(a)) => crate::bench_planner::run(&a),
         Command::Bench(BenchCommand::IpcEcho(a)) => crate::bench_ipc::echo(&a),
     }
 }

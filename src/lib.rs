@@ -4,6 +4,7 @@
 
 pub mod bench_ipc;
 pub mod bench_latency;
+pub mod bench_planner;
 pub mod cli;
 pub mod cmd_launch;
 pub mod cmd_montecarlo;

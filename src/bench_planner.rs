@@ -1,0 +1,483 @@
+//! `swarmloc bench planner`: how close the scalable searches come to the exhaustive
+//! optimum, on beliefs of real closed-loop runs.
+//!
+//! For each agent count (small enough to score every joint action), noise level,
+//! method and trial, one closed-loop trial runs with the default planner; every belief
+//! it plans on is one case. On each case the exhaustive scores are the ground truth
+//! (argmax by the tie rule, max and min over the joint actions) and every scalable
+//! search plans on the same belief. Per search it reports the share of cases on which
+//! it picks the exhaustive argmax, the share on which its score is within the tie
+//! tolerance of the maximum, and the score gap (max − its score) as a fraction of
+//! (max − min). Writes `cases.csv` (one row per case and search) and `summary.md`.
+
+use crate::cli::InputError;
+use crate::output;
+use crate::trial::{Observer, run_method};
+use anyhow::{Context, Result};
+use clap::Args;
+use rayon::prelude::*;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use swarmloc_agent::SimAgent;
+use swarmloc_common::{BeliefView, Method, PlannerSearch, Scenario};
+use swarmloc_planner::{Evaluator, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax};
+
+/// The searches compared with exhaustive.
+const SEARCHES: [PlannerSearch; 3] = [
+    PlannerSearch::CoordinateAscent,
+    PlannerSearch::Greedy,
+    PlannerSearch::GreedyAscent,
+];
+
+#[derive(Debug, Clone, Args)]
+pub struct PlannerStudyArgs {
+    /// Agent counts; each must allow exhaustive search (actions^agents within the
+    /// scenario's `planner.max_joint_actions`).
+    #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "3,4,5")]
+    pub agents: Vec<usize>,
+    /// Motion noise levels, as multiples of P0.
+    #[arg(
+        long,
+        value_name = "LIST",
+        value_delimiter = ',',
+        default_value = "0,0.5,1,2,4,6"
+    )]
+    pub noise: Vec<f64>,
+    /// Methods whose closed loop supplies the beliefs.
+    #[arg(
+        long,
+        value_name = "LIST",
+        value_delimiter = ',',
+        default_value = "proposed,pf-only"
+    )]
+    pub methods: Vec<Method>,
+    /// Trials per (agents, level, method); trial j uses seed j.
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub trials: usize,
+    /// Ticks per trial; each tick's belief is one case.
+    #[arg(long, value_name = "N", default_value_t = 100)]
+    pub ticks: u32,
+    /// Particles per filter (default: the scenario's).
+    #[arg(long, value_name = "N")]
+    pub particles: Option<usize>,
+    /// Worker threads (default: every core).
+    #[arg(long, value_name = "N")]
+    pub jobs: Option<usize>,
+    /// Output directory (default: runs/bench-planner-<UTC timestamp>/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// One search on one belief.
+#[derive(Debug, Clone)]
+struct Case {
+    n_agents: usize,
+    level: f64,
+    method: Method,
+    seed: u64,
+    tick: u32,
+    search: PlannerSearch,
+    /// The search picked the exhaustive argmax (the same joint action).
+    exact: bool,
+    /// Its score is within the tie tolerance of the maximum.
+    tied: bool,
+    /// (max − score) / (max − min); 0 when every joint action scores the same.
+    gap: f64,
+    /// max − min over the joint actions.
+    range: f64,
+    /// The maximum score.
+    max: f64,
+    plan_us: f64,
+}
+
+/// Runs every search on each belief the closed loop plans on.
+struct Collector {
+    exhaustive: Planner,
+    searches: Vec<(PlannerSearch, Planner)>,
+    ticks: u32,
+    key: (usize, f64, Method, u64),
+    cases: Vec<Case>,
+}
+
+impl Observer for Collector {
+    fn observe(&mut self, tick: u32, belief: &BeliefView<'_>, _: &[SimAgent]) {
+        if tick >= self.ticks {
+            return;
+        }
+        let n_a = self.exhaustive.config().actions.len();
+        let scores = self
+            .exhaustive
+            .score_all(belief, Evaluator::Fast)
+            .expect("the study checks that exhaustive search fits");
+        let best = select_argmax(scores);
+        let finite = scores.iter().copied().filter(|s| s.is_finite());
+        let max = scores[best];
+        let min = finite.fold(f64::INFINITY, f64::min);
+        let threshold = max - TIE_TOLERANCE * (1.0 + max.abs());
+        let (n_agents, level, method, seed) = self.key;
+        for (search, planner) in &mut self.searches {
+            let start = Instant::now();
+            let plan = planner.plan(belief);
+            let plan_us = start.elapsed().as_secs_f64() * 1e6;
+            let idx = plan.action_idx.iter().fold(0usize, |acc, &d| acc * n_a + d);
+            let score = scores[idx];
+            let gap = if max > min {
+                ((max - score) / (max - min)).max(0.0)
+            } else {
+                0.0
+            };
+            self.cases.push(Case {
+                n_agents,
+                level,
+                method,
+                seed,
+                tick,
+                search: *search,
+                exact: idx == best,
+                tied: score >= threshold,
+                gap,
+                range: max - min,
+                max,
+                plan_us,
+            });
+        }
+    }
+}
+
+fn validate(args: &PlannerStudyArgs, base: &Scenario) -> Result<()> {
+    let bad = |m: String| -> Result<()> { Err(InputError(m).into()) };
+    if args.agents.is_empty() || args.noise.is_empty() || args.methods.is_empty() {
+        return bad("`--agents`, `--noise` and `--methods` must each list at least one value".into());
+    }
+    if args.trials == 0 || args.ticks == 0 || args.particles == Some(0) || args.jobs == Some(0) {
+        return bad("`--trials`, `--ticks`, `--particles` and `--jobs` must be > 0".into());
+    }
+    if let Some(l) = args.noise.iter().find(|l| !(l.is_finite() && **l >= 0.0)) {
+        return bad(format!("`--noise` levels must be finite and >= 0, got {l}"));
+    }
+    for &n in &args.agents {
+        let fits = (base.planner.actions as u64)
+            .checked_pow(n as u32)
+            .is_some_and(|j| j <= base.planner.max_joint_actions);
+        if n == 0 || n > swarmloc_common::scenario::MAX_AGENTS || !fits {
+            return bad(format!(
+                "`--agents` must be in 1..=64 with actions^agents <= planner.max_joint_actions ({}), got {n}",
+                base.planner.max_joint_actions
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The study (see the module doc): runs, prints the summary table and writes the files.
+pub fn run(args: &PlannerStudyArgs) -> Result<()> {
+    let base = Scenario::default_paper();
+    validate(args, &base)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "bench-planner-"));
+    let mut jobs = Vec::new();
+    for &n in &args.agents {
+        for &level in &args.noise {
+            for &method in &args.methods {
+                for seed in 0..args.trials as u64 {
+                    jobs.push((n, level, method, seed));
+                }
+            }
+        }
+    }
+    let threads = args
+        .jobs
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .context("failed to start worker threads")?;
+    eprintln!(
+        "bench planner: {} trials of {} ticks ({} agent counts x {} levels x {} methods x {} seeds), {} threads",
+        jobs.len(),
+        args.ticks,
+        args.agents.len(),
+        args.noise.len(),
+        args.methods.len(),
+        args.trials,
+        threads
+    );
+    let start = Instant::now();
+    let cases: Vec<Case> = pool.install(|| {
+        jobs.par_iter()
+            .flat_map_iter(|&(n, level, method, seed)| {
+                let mut s = base.clone();
+                s.agents.count = n;
+                s.noise.level = level;
+                s.seed = seed;
+                s.ticks = args.ticks;
+                if let Some(p) = args.particles {
+                    s.filter.particles = p;
+                }
+                let cfg = PlannerConfig::new(&s, method);
+                let with = |search| {
+                    let mut c = cfg.clone();
+                    c.search = search;
+                    Planner::new(c)
+                };
+                let mut collector = Collector {
+                    exhaustive: with(PlannerSearch::Exhaustive),
+                    searches: SEARCHES.iter().map(|&k| (k, with(k))).collect(),
+                    ticks: args.ticks,
+                    key: (n, level, method, seed),
+                    cases: Vec::new(),
+                };
+                run_method(&s, method, &mut collector);
+                collector.cases
+            })
+            .collect()
+    });
+    let wall_s = start.elapsed().as_secs_f64();
+    let summary = summary_md(args, &cases, wall_s, threads);
+    print!("{summary}");
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::write(out.join("summary.md"), &summary).context("failed to write summary.md")?;
+    std::fs::write(out.join("cases.csv"), cases_csv(&cases)).context("failed to write cases.csv")?;
+    println!("output: {}", out.display());
+    Ok(())
+}
+
+fn cases_csv(cases: &[Case]) -> String {
+    let mut s = String::from("agents,noise,method,seed,tick,search,exact,tied,gap,range,max,plan_us\n");
+    for c in cases {
+        writeln!(
+            s,
+            "{},{},{},{},{},{},{},{},{},{},{},{:.1}",
+            c.n_agents,
+            c.level,
+            c.method,
+            c.seed,
+            c.tick,
+            c.search,
+            u8::from(c.exact),
+            u8::from(c.tied),
+            c.gap,
+            c.range,
+            c.max,
+            c.plan_us
+        )
+        .expect("writing to a String");
+    }
+    s
+}
+
+/// Shares and gaps of a set of cases of one search.
+struct Tally {
+    n: usize,
+    exact: usize,
+    tied: usize,
+    misses: usize,
+    gap_sum_misses: f64,
+    gap_max: f64,
+    us_sum: f64,
+}
+
+fn tally<'a>(cases: impl Iterator<Item = &'a Case>) -> Tally {
+    let mut t = Tally {
+        n: 0,
+        exact: 0,
+        tied: 0,
+        misses: 0,
+        gap_sum_misses: 0.0,
+        gap_max: 0.0,
+        us_sum: 0.0,
+    };
+    for c in cases {
+        t.n += 1;
+        t.exact += usize::from(c.exact);
+        t.tied += usize::from(c.tied);
+        if !c.exact {
+            t.misses += 1;
+            t.gap_sum_misses += c.gap;
+        }
+        t.gap_max = t.gap_max.max(c.gap);
+        t.us_sum += c.plan_us;
+    }
+    t
+}
+
+/// A belief's score range must exceed this times (1 + |max|) to count as informative.
+const INFORMATIVE: f64 = 1e-6;
+
+fn informative(c: &Case) -> bool {
+    c.range > INFORMATIVE * (1.0 + c.max.abs())
+}
+
+fn pct(a: usize, n: usize) -> f64 {
+    100.0 * a as f64 / n.max(1) as f64
+}
+
+fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usize) -> String {
+    let mut s = String::new();
+    let degenerate = |n: usize| {
+        cases
+            .iter()
+            .filter(|c| c.n_agents == n && c.search == SEARCHES[0] && c.range <= TIE_TOLERANCE * 10.0)
+            .count()
+    };
+    writeln!(s, "# Scalable searches against exhaustive\n").unwrap();
+    writeln!(
+        s,
+        "Beliefs of closed-loop runs: noise levels {:?} x P0, methods {}, {} trials each (seeds 0..{}), {} ticks, every tick's belief one case. \
+         *exact*: the search picks the exhaustive argmax; *tied*: its score is within the tie tolerance of the maximum; \
+         *gap*: (max − its score) / (max − min) over the joint actions, mean over the misses and max over all. \
+         *µs*: mean wall time of one plan (indicative: {} threads share the machine).\n",
+        args.noise,
+        args.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
+        args.trials,
+        args.trials - 1,
+        args.ticks,
+        threads
+    )
+    .unwrap();
+    writeln!(
+        s,
+        "| agents | joint actions | beliefs | all tied | search | exact | tied | misses | mean gap of misses | max gap | µs |"
+    )
+    .unwrap();
+    writeln!(s, "|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|").unwrap();
+    let n_a = Scenario::default_paper().planner.actions;
+    for &n in &args.agents {
+        for search in SEARCHES {
+            let t = tally(cases.iter().filter(|c| c.n_agents == n && c.search == search));
+            let mean_gap = if t.misses > 0 {
+                format!("{:.4} %", 100.0 * t.gap_sum_misses / t.misses as f64)
+            } else {
+                "–".to_string()
+            };
+            writeln!(
+                s,
+                "| {n} | {} | {} | {} | {search} | {:.1} % | {:.1} % | {} | {mean_gap} | {:.4} % | {:.0} |",
+                n_a.pow(n as u32),
+                t.n,
+                degenerate(n),
+                pct(t.exact, t.n),
+                pct(t.tied, t.n),
+                t.misses,
+                100.0 * t.gap_max,
+                t.us_sum / t.n.max(1) as f64
+            )
+            .unwrap();
+        }
+    }
+    writeln!(
+        s,
+        "\nThe same over the *informative* beliefs only: those whose score range (max − min) exceeds {INFORMATIVE:e}·(1 + |max|), \
+         {:.0}× the tie tolerance. On the others every joint action scores within about the tie tolerance of every other \
+         (the particle set has collapsed), the choice among them is the tie rule's, and a gap there is a fraction of rounding-sized differences.\n",
+        INFORMATIVE / TIE_TOLERANCE
+    )
+    .unwrap();
+    writeln!(
+        s,
+        "| agents | informative beliefs | search | exact | tied | misses | mean gap of misses | max gap |"
+    )
+    .unwrap();
+    writeln!(s, "|---:|---:|---|---:|---:|---:|---:|---:|").unwrap();
+    for &n in &args.agents {
+        for search in SEARCHES {
+            let t = tally(
+                cases
+                    .iter()
+                    .filter(|c| c.n_agents == n && c.search == search && informative(c)),
+            );
+            let mean_gap = if t.misses > 0 {
+                format!("{:.4} %", 100.0 * t.gap_sum_misses / t.misses as f64)
+            } else {
+                "–".to_string()
+            };
+            writeln!(
+                s,
+                "| {n} | {} | {search} | {:.1} % | {:.1} % | {} | {mean_gap} | {:.4} % |",
+                t.n,
+                pct(t.exact, t.n),
+                pct(t.tied, t.n),
+                t.misses,
+                100.0 * t.gap_max
+            )
+            .unwrap();
+        }
+    }
+    writeln!(s, "\nExact-argmax share by noise level (all beliefs):\n").unwrap();
+    write!(s, "| agents | search |").unwrap();
+    for l in &args.noise {
+        write!(s, " {l} |").unwrap();
+    }
+    writeln!(s).unwrap();
+    writeln!(s, "|---:|---|{}", "---:|".repeat(args.noise.len())).unwrap();
+    for &n in &args.agents {
+        for search in SEARCHES {
+            write!(s, "| {n} | {search} |").unwrap();
+            for &l in &args.noise {
+                let t = tally(
+                    cases
+                        .iter()
+                        .filter(|c| c.n_agents == n && c.search == search && c.level == l),
+                );
+                write!(s, " {:.1} % |", pct(t.exact, t.n)).unwrap();
+            }
+            writeln!(s).unwrap();
+        }
+    }
+    writeln!(s, "\n{} cases in {wall_s:.1} s on {threads} threads", cases.len()).unwrap();
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_small_study_writes_one_row_per_belief_and_search() {
+        let dir = tempfile::tempdir().unwrap();
+        let args = PlannerStudyArgs {
+            agents: vec![2, 3],
+            noise: vec![2.0],
+            methods: vec![Method::Proposed],
+            trials: 1,
+            ticks: 4,
+            particles: Some(300),
+            jobs: Some(1),
+            out: Some(dir.path().to_path_buf()),
+        };
+        run(&args).unwrap();
+        let csv = std::fs::read_to_string(dir.path().join("cases.csv")).unwrap();
+        let rows: Vec<&str> = csv.lines().skip(1).collect();
+        assert_eq!(rows.len(), 2 * 4 * SEARCHES.len());
+        for r in rows {
+            let f: Vec<&str> = r.split(',').collect();
+            assert!(f[6] == "0" || f[6] == "1", "{r}");
+            let gap: f64 = f[8].parse().unwrap();
+            assert!((0.0..=1.0).contains(&gap), "{r}");
+        }
+        let md = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+        assert!(
+            md.contains("| 3 | 125 |") && md.contains("coordinate-ascent"),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn agent_counts_beyond_exhaustive_search_are_an_input_error() {
+        let args = PlannerStudyArgs {
+            agents: vec![8],
+            noise: vec![0.0],
+            methods: vec![Method::Proposed],
+            trials: 1,
+            ticks: 1,
+            particles: None,
+            jobs: None,
+            out: None,
+        };
+        let e = run(&args).unwrap_err();
+        assert!(e.chain().any(|c| c.is::<InputError>()), "{e:#}");
+    }
+}
