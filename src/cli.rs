@@ -52,6 +52,8 @@ pub enum BenchCommand {
     Ipc(bench::ipc::IpcArgs),
     /// Launch a swarm (pace asap) and report per-hop and per-stage latency.
     Latency(bench::latency::LatencyArgs),
+    /// The scalable searches against exhaustive on beliefs of closed-loop runs.
+    Planner(bench::planner::PlannerStudyArgs),
     /// The echo side of `bench ipc` (started by it).
     #[command(hide = true)]
     IpcEcho(bench::ipc::EchoArgs),
@@ -70,6 +72,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Replay(a) => record::replay::run(&a),
         Command::Bench(BenchCommand::Ipc(a)) => bench::ipc::run(&a),
         Command::Bench(BenchCommand::Latency(a)) => bench::latency::run(&a),
+        Command::Bench(BenchCommand::Planner(a)) => bench::planner::run(&a),
         Command::Bench(BenchCommand::IpcEcho(a)) => bench::ipc::echo(&a),
     }
 }
