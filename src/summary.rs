@@ -103,6 +103,9 @@ pub struct SwarmReport {
     pub external_agents: Vec<usize>,
     pub sample_timeout_ms: f64,
     pub lost_agents: Vec<LostAgent>,
+    /// Restarts of the estimator or planner (absent when none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub restarts: Vec<Restart>,
     /// Per agent: ticks at which the filter had no sample of it.
     pub missing_samples: Vec<Missing>,
     /// Samples the estimator rejected, by reason.
@@ -120,6 +123,19 @@ pub struct LostAgent {
 }
 
 /// Per agent, the ticks at which the filter had no sample of it, as ranges.
+/// A restart of the estimator or the planner while the swarm ran.
+#[derive(Debug, Clone, Serialize)]
+pub struct Restart {
+    pub role: String,
+    /// How the process ended, as the OS says.
+    pub exit: String,
+    /// The last tick whose row was written when the launcher noticed.
+    pub after_tick: u32,
+    /// From noticing the exit to the next row written (ms); `None` if no row came
+    /// before the run ended.
+    pub recovery_ms: Option<f64>,
+}
+
 #[derive(Debug, Default, Clone, Serialize)]
 pub struct Missing {
     pub count: u32,

@@ -370,12 +370,14 @@ fn realtime_samples_that_miss_the_deadline_count_as_missing() {
     swarmloc_ok(&["replay", &s(d.path())]);
 }
 
-/// A crashed estimator or planner: the launcher stops the swarm, fails naming the
+/// A crashed estimator or planner under `--restart never`: the launcher stops the swarm, fails naming the
 /// process and how it ended, and leaves a consistent run directory: no process and no
 /// shared-memory file of the run, and a trace whose rows are the in-process trial's.
 fn crash(role: &str) {
     let d = tempdir();
-    let mut child = spawn_launch(&SLOW, d.path());
+    let mut args = SLOW.to_vec();
+    args.extend(["--restart", "never"]);
+    let mut child = spawn_launch(&args, d.path());
     wait_for_rows(d.path(), 4, &mut child);
     let run_id = run_id_of(d.path());
     let pids = child_pids(d.path());
@@ -417,12 +419,12 @@ fn crash(role: &str) {
 }
 
 #[test]
-fn a_crashed_planner_stops_the_swarm_and_leaves_a_consistent_run_directory() {
+fn a_crashed_planner_not_restarted_stops_the_swarm_and_leaves_a_consistent_run_directory() {
     crash("planner");
 }
 
 #[test]
-fn a_crashed_estimator_stops_the_swarm_and_leaves_a_consistent_run_directory() {
+fn a_crashed_estimator_not_restarted_stops_the_swarm_and_leaves_a_consistent_run_directory() {
     crash("estimator");
 }
 

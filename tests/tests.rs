@@ -10,6 +10,7 @@ mod layout;
 mod montecarlo;
 mod pyshim;
 mod replay;
+mod restart;
 mod run;
 mod score;
 mod shim;

@@ -464,10 +464,18 @@ pub mod type_names {
 
 /// Lifecycle event ids the launcher sends on [`names::lifecycle`].
 pub mod lifecycle {
-    /// Every process has joined: begin tick 0.
+    /// Every process has joined: begin tick 0 (sent again after a restarted process
+    /// joined; a running process ignores it).
     pub const START: usize = 1;
     /// Stop now and exit.
     pub const STOP: usize = 2;
+    /// A restarted estimator joined: every agent sends its last sample again (the
+    /// estimator that died may have taken it with it).
+    pub const RESEND: usize = 3;
+    /// A restarted planner joined: the estimator sends its last belief again.
+    pub const REPUBLISH: usize = 4;
+    /// The largest lifecycle id.
+    pub const MAX_ID: usize = 4;
 }
 
 /// The event id a process sends on [`names::ready`] once its ports exist.

@@ -39,6 +39,22 @@ pub struct TickInputs {
     pub samples: Vec<Sample>,
 }
 
+impl TickInputs {
+    /// What the filter updated with at this tick, for `n_v` agents: per agent the bank
+    /// angle it predicted with (what the agent applied, or its command if it sent
+    /// nothing) and the SNR it used (none where the log has NaN or no sample).
+    pub fn filter_inputs(&self, n_v: usize) -> (Vec<f64>, Vec<Option<f64>>) {
+        let mut applied = self.controls.clone();
+        applied.resize(n_v, f64::NAN);
+        let mut samples = vec![None; n_v];
+        for s in self.samples.iter().filter(|s| (s.agent as usize) < n_v) {
+            applied[s.agent as usize] = s.bank_rad;
+            samples[s.agent as usize] = (!s.snr.is_nan()).then_some(s.snr);
+        }
+        (applied, samples)
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Record {
     Header {

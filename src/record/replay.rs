@@ -150,12 +150,7 @@ pub fn replay_method(
         }
         // The filter predicts with what each agent applied (its command if it sent
         // nothing); a NaN SNR is a tick the filter had no measurement of that agent.
-        let mut applied = t.controls.clone();
-        let mut samples = vec![None; n_v];
-        for s in t.samples.iter().filter(|s| (s.agent as usize) < n_v) {
-            applied[s.agent as usize] = s.bank_rad;
-            samples[s.agent as usize] = (!s.snr.is_nan()).then_some(s.snr);
-        }
+        let (applied, samples) = t.filter_inputs(n_v);
         let rep = filter.update(&applied, &samples, &mut est_rng);
         active.update(samples.iter().map(Option::is_some));
         let b = filter.belief();

@@ -142,7 +142,7 @@ impl Ipc {
             .max_notifiers(max_notifiers)
             .max_listeners(max_listeners)
             .max_nodes(self.max_nodes())
-            .event_id_max_value(self.n_agents + wire::ready_id::AGENT_BASE)
+            .event_id_max_value((self.n_agents + wire::ready_id::AGENT_BASE).max(wire::lifecycle::MAX_ID))
             .open_or_create()
             .ix(&format!("failed to open the event service {name}"))?;
         Ok(f)

@@ -100,6 +100,8 @@ pub struct Lifecycle {
     parent: ParentWatch,
     started: std::cell::Cell<bool>,
     stop: std::cell::Cell<bool>,
+    resend: std::cell::Cell<bool>,
+    republish: std::cell::Cell<bool>,
 }
 
 impl Lifecycle {
@@ -110,6 +112,8 @@ impl Lifecycle {
             parent: ParentWatch::new(),
             started: std::cell::Cell::new(false),
             stop: std::cell::Cell::new(false),
+            resend: std::cell::Cell::new(false),
+            republish: std::cell::Cell::new(false),
         })
     }
 
@@ -121,6 +125,18 @@ impl Lifecycle {
     /// Whether the launcher said stop.
     pub fn stopped(&self) -> bool {
         self.stop.get()
+    }
+
+    /// Whether the launcher asked, since the last call, for the last sample again (a
+    /// restarted estimator joined).
+    pub fn take_resend(&self) -> bool {
+        self.resend.replace(false)
+    }
+
+    /// Whether the launcher asked, since the last call, for the last belief again (a
+    /// restarted planner joined).
+    pub fn take_republish(&self) -> bool {
+        self.republish.replace(false)
     }
 
     /// Says "my ports exist" to the launcher.
@@ -138,6 +154,8 @@ impl Lifecycle {
             match id {
                 wire::lifecycle::START => self.started.set(true),
                 wire::lifecycle::STOP => self.stop.set(true),
+                wire::lifecycle::RESEND => self.resend.set(true),
+                wire::lifecycle::REPUBLISH => self.republish.set(true),
                 other => eprintln!("ignoring unknown lifecycle event {other}"),
             }
         }

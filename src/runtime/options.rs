@@ -84,6 +84,41 @@ pub struct RoleArgs {
     /// run directory `latency/`).
     #[arg(long, value_name = "DIR")]
     pub latency_dir: Option<PathBuf>,
+    /// A restarted estimator: how to rebuild the state of the one that died.
+    #[command(flatten)]
+    pub resume: ResumeArgs,
+}
+
+/// What the launcher tells an estimator it restarts (not meant to be given by hand).
+#[derive(Debug, Clone, Default, Args)]
+pub struct ResumeArgs {
+    /// Rebuild the filter from the input log in this run directory, then carry on.
+    #[arg(long, value_name = "DIR", hide = true)]
+    pub resume_from: Option<PathBuf>,
+    /// The rejection counts of the last recorded estimate, comma-separated.
+    #[arg(long, value_name = "LIST", value_delimiter = ',', hide = true)]
+    pub resume_rejected: Vec<u32>,
+    /// When the run started (CLOCK_MONOTONIC ns): realtime ticks keep counting from it.
+    #[arg(long, value_name = "NS", hide = true)]
+    pub resume_start_ns: Option<u64>,
+}
+
+impl ResumeArgs {
+    /// These options as command-line arguments.
+    pub fn to_args(&self) -> Vec<String> {
+        let mut a = Vec::new();
+        if let Some(d) = &self.resume_from {
+            a.extend(["--resume-from".into(), d.display().to_string()]);
+        }
+        if !self.resume_rejected.is_empty() {
+            let v: Vec<String> = self.resume_rejected.iter().map(u32::to_string).collect();
+            a.extend(["--resume-rejected".into(), v.join(",")]);
+        }
+        if let Some(ns) = self.resume_start_ns {
+            a.extend(["--resume-start-ns".into(), ns.to_string()]);
+        }
+        a
+    }
 }
 
 impl RoleArgs {

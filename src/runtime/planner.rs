@@ -49,7 +49,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         while let Some(sample) = belief_sub.receive().ix("failed to receive a belief")? {
             let data = sample.payload();
             let header = sample.user_header();
-            if let Err(e) = header.validate(tick, layout, method, data.len()) {
+            // The belief planned last may come again (sent again for a restarted
+            // estimator or planner): it is planned again, to the same control.
+            if let Err(e) = header.validate(tick.saturating_sub(1), layout, method, data.len()) {
                 eprintln!("planner: rejected a belief: {e}");
                 continue;
             }

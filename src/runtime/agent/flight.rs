@@ -139,6 +139,8 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
     let mut tick = 0u32;
     // The bank angle commanded last (0 before the first control).
     let mut held = 0.0;
+    // The sample of the last tick flown: sent again when a restarted estimator joins.
+    let mut last_sample: Option<AgentSample> = None;
     // Whether the true pose of tick 0 is out.
     let mut prior_sent = false;
     let mut probe = Probe::new(args.role.latency_dir.as_deref(), &name);
@@ -155,10 +157,26 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
             notifier.notify().ix("failed to notify")?;
             prior_sent = true;
         }
+        if life.take_resend()
+            && let Some(s) = last_sample
+        {
+            sample_pub
+                .send_copy(AgentSample {
+                    stamp_ns: mono_ns(),
+                    ..s
+                })
+                .ix("failed to publish the sample")?;
+            notifier.notify().ix("failed to notify")?;
+        }
         drain(&control_listener)?;
         while let Some(sample) = control_sub.receive().ix("failed to receive a control")? {
             let c = sample.payload();
             probe.hop("control", c.stamp_ns);
+            if tick > 0 && c.tick == tick {
+                // The control just flown, again: a restarted planner replanned the
+                // belief it was given. Nothing to do.
+                continue;
+            }
             if let Err(e) = c.validate(tick + 1, n_v) {
                 eprintln!("{name}: rejected a control: {e}");
                 continue;
@@ -193,15 +211,9 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
                 tick += 1;
                 held = bank;
                 publish_truth(tick, step.true_pose)?;
-                sample_pub
-                    .send_copy(AgentSample::new(
-                        tick,
-                        i,
-                        step.applied_bank_rad,
-                        step.snr,
-                        mono_ns(),
-                    ))
-                    .ix("failed to publish the sample")?;
+                let s = AgentSample::new(tick, i, step.applied_bank_rad, step.snr, mono_ns());
+                sample_pub.send_copy(s).ix("failed to publish the sample")?;
+                last_sample = Some(s);
             }
             notifier.notify().ix("failed to notify")?;
         }

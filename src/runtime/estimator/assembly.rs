@@ -72,6 +72,26 @@ pub struct TickAssembly {
     controls: Vec<f64>,
     samples: Vec<Option<f64>>,
     active: ActiveAgents,
+    /// After a restart, the tick the log was replayed to: until the next close, an
+    /// agent's sample of that tick or before is a resend of what the estimator that
+    /// died already used, dropped without counting.
+    resumed_at: Option<u32>,
+}
+
+/// What a restarted estimator rebuilt from the run's input log: the tick it reached
+/// and, per tick replayed in order, what the filter used.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Replayed {
+    /// The last tick in the log.
+    pub tick: u32,
+    /// Per agent, the last tick whose sample the filter used (0: none).
+    pub last_sampled: Vec<u32>,
+    /// Whether each agent had a sample at the last tick (those without are lost).
+    pub sampled_at_last: Vec<bool>,
+    /// The bank angles the filter used at the last tick.
+    pub controls: Vec<f64>,
+    /// Whom the planner plans for after the last tick.
+    pub active: Option<ActiveAgents>,
 }
 
 impl TickAssembly {
@@ -98,7 +118,37 @@ impl TickAssembly {
             controls: vec![0.0; n_v],
             samples: vec![None; n_v],
             active: ActiveAgents::new(n_v),
+            resumed_at: None,
         }
+    }
+
+    /// The assembly of a restarted estimator, as the one that died left it after the
+    /// last logged tick ([`Replayed`]), with its rejection counts; `start` is the run's
+    /// start (realtime deadlines keep counting from it).
+    #[allow(clippy::too_many_arguments)]
+    pub fn resumed(
+        n_v: usize,
+        last_tick: u32,
+        u_max_rad: f64,
+        period: Option<Duration>,
+        sample_timeout: Duration,
+        replayed: Replayed,
+        rejected: [u32; swarmloc_common::wire::REJECTION_KINDS],
+        start: Instant,
+    ) -> Self {
+        let mut a = Self::new(n_v, last_tick, u_max_rad, period, sample_timeout);
+        a.gate = SampleGate::resumed(u_max_rad, replayed.last_sampled, rejected);
+        a.tick = replayed.tick;
+        if replayed.tick > 0 {
+            a.lost = replayed.sampled_at_last.iter().map(|s| !s).collect();
+            a.controls = replayed.controls;
+        }
+        if let Some(active) = replayed.active {
+            a.active = active;
+        }
+        a.start = Some(start);
+        a.resumed_at = Some(replayed.tick);
+        a
     }
 
     /// The launcher said start at `now`: tick 1 opens (realtime ticks count from here).
@@ -144,6 +194,9 @@ impl TickAssembly {
     /// open tick. `log` gets the first rejection of each reason and the rejoins.
     pub fn sample(&mut self, channel: usize, s: &AgentSample, log: &mut dyn FnMut(String)) -> bool {
         let open = self.tick + 1;
+        if self.resumed_at.is_some_and(|k| s.tick <= k) && s.agent_idx as usize == channel {
+            return false;
+        }
         match self.gate.admit(channel, s, open) {
             Ok(()) => {
                 self.slots[channel] = Some((s.bank_rad, s.snr));
@@ -231,6 +284,7 @@ impl TickAssembly {
             }
         }
         self.tick = open;
+        self.resumed_at = None;
         self.slots.fill(None);
         self.commanded = None;
         self.active.update(self.samples.iter().map(Option::is_some));

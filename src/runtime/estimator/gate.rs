@@ -32,6 +32,15 @@ impl SampleGate {
         }
     }
 
+    /// A gate that already admitted, per agent, the sample of tick `last[i]` (0: none)
+    /// and rejected `rejected` (a restarted estimator's, rebuilt from the run's log).
+    pub fn resumed(u_max_rad: f64, last: Vec<u32>, rejected: [u32; REJECTION_KINDS]) -> Self {
+        let mut g = Self::new(last.len(), u_max_rad);
+        g.last = last;
+        g.rejected = rejected;
+        g
+    }
+
     /// Checks `s`, received on agent `channel`'s service while tick `open` is being
     /// assembled; a rejection is counted. `Err` carries the reason and, the first time
     /// that reason is seen, a message to log (later ones are only counted).

@@ -11,6 +11,7 @@
 
 pub mod assembly;
 pub mod gate;
+pub mod resume;
 
 use crate::runtime::ipc::{BeliefPub, Ipc, IxContext, Pub, SAMPLE_BUFFER};
 use crate::runtime::latency::{Probe, mono_ns};
@@ -54,10 +55,11 @@ struct Outputs {
 }
 
 impl Outputs {
-    /// Publishes belief `tick` (unless it is the `last`, which nobody plans on) and its
-    /// estimate summary. The belief goes out first: the planner needs it, and the
-    /// summary statistics (only the recorder reads them) are then computed while it
-    /// plans.
+    /// Publishes the estimate summary of `tick` and then, unless it is the `last`
+    /// (nobody plans on it), its belief. The summary goes first so that a crash between
+    /// the two can never leave the planner acting on a tick the record lacks: a
+    /// restarted estimator rebuilds to the last recorded tick and sends its belief
+    /// again ([`Self::send_belief`]).
     fn publish(
         &self,
         tick: u32,
@@ -74,29 +76,6 @@ impl Outputs {
                 sampled |= 1 << i;
             }
         }
-        let t_belief = Instant::now();
-        // The tick's end: from here the planner can work on it.
-        let tick_end_ns = mono_ns();
-        if !last {
-            let mut s = self
-                .belief_pub
-                .loan_slice_uninit(self.layout.len())
-                .ix("failed to loan a belief")?
-                .write_from_slice(b.data);
-            // Stamped after the copy: the belief hop is the transport and the wake-up;
-            // the copy is the `self.belief_publish` stage.
-            *s.user_header_mut() = BeliefHeader {
-                version: PROTOCOL_VERSION,
-                tick,
-                n_agents: self.n_v as u32,
-                method: wire::method_code(self.method),
-                n_particles: self.layout.n_particles as u64,
-                stamp_ns: mono_ns(),
-                active: used.active,
-            };
-            s.send().ix("failed to publish the belief")?;
-            self.belief_notifier.notify().ix("failed to notify")?;
-        }
         let t_estimates = Instant::now();
         let (target_est, agent_est) = b.position_estimates();
         let cov = b.target_cov();
@@ -111,9 +90,9 @@ impl Outputs {
             tick,
             n_agents: self.n_v as u32,
             resampled: u32::from(rep.resampled),
-            // When the belief of this tick went out, not when this summary did: the
-            // tick period runs from belief to belief (the summary is off that path).
-            stamp_ns: tick_end_ns,
+            // The tick's end: the belief goes out right after; the tick period runs
+            // from one tick's end to the next.
+            stamp_ns: mono_ns(),
             sampled,
             update_ns: used.update_ns,
             rejected: used.rejected,
@@ -128,10 +107,37 @@ impl Outputs {
             .send_copy(summary)
             .ix("failed to publish the estimate")?;
         self.estimate_notifier.notify().ix("failed to notify")?;
+        let t_belief = Instant::now();
+        if !last {
+            self.send_belief(tick, b, used.active)?;
+        }
         Ok(PublishTimes {
-            belief: t_estimates - t_belief,
+            belief: t_belief.elapsed(),
             estimates,
         })
+    }
+
+    /// Sends belief `tick` to the planner, planning for the agents in `active`.
+    fn send_belief(&self, tick: u32, b: &BeliefView<'_>, active: u64) -> Result<()> {
+        let mut s = self
+            .belief_pub
+            .loan_slice_uninit(self.layout.len())
+            .ix("failed to loan a belief")?
+            .write_from_slice(b.data);
+        // Stamped after the copy: the belief hop is the transport and the wake-up; the
+        // copy is the `belief_publish` stage.
+        *s.user_header_mut() = BeliefHeader {
+            version: PROTOCOL_VERSION,
+            tick,
+            n_agents: self.n_v as u32,
+            method: wire::method_code(self.method),
+            n_particles: self.layout.n_particles as u64,
+            stamp_ns: mono_ns(),
+            active,
+        };
+        s.send().ix("failed to publish the belief")?;
+        self.belief_notifier.notify().ix("failed to notify")?;
+        Ok(())
     }
 }
 
@@ -142,8 +148,22 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&args.run_id, n_v, "estimator")?;
     let life = Lifecycle::new(&mut ipc)?;
-    // The same prior and estimator stream as `swarmloc run`.
-    let (mut filter, mut est_rng) = Filter::prior(&scenario, method);
+    // The same prior and estimator stream as `swarmloc run`; a restarted estimator
+    // replays the run's input log through them to where the one that died was.
+    let (mut filter, mut est_rng, replayed) = match &args.resume.resume_from {
+        None => {
+            let (f, r) = Filter::prior(&scenario, method);
+            (f, r, None)
+        }
+        Some(dir) => {
+            let (f, r, rep) = resume::rebuild(&scenario, method, dir)?;
+            eprintln!(
+                "estimator: restarted; rebuilt the filter to tick {} from the input log",
+                rep.tick
+            );
+            (f, r, Some(rep))
+        }
+    };
     let layout = filter.layout();
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
@@ -175,13 +195,40 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &agents_listener])?;
     life.announce(wire::ready_id::ESTIMATOR)?;
 
-    let mut asm = TickAssembly::new(
-        n_v,
-        scenario.ticks,
-        scenario.max_bank_rad(),
-        args.tick_period(&scenario),
-        args.sample_timeout(),
-    );
+    let mut asm = match replayed {
+        None => TickAssembly::new(
+            n_v,
+            scenario.ticks,
+            scenario.max_bank_rad(),
+            args.tick_period(&scenario),
+            args.sample_timeout(),
+        ),
+        Some(rep) => {
+            let mut rejected = [0; wire::REJECTION_KINDS];
+            for (r, v) in rejected.iter_mut().zip(&args.resume.resume_rejected) {
+                *r = *v;
+            }
+            // Realtime deadlines count from the run's start, not this process's.
+            let now = Instant::now();
+            let start = args.resume.resume_start_ns.map_or(now, |ns| {
+                now.checked_sub(Duration::from_nanos(mono_ns().saturating_sub(ns)))
+                    .unwrap_or(now)
+            });
+            TickAssembly::resumed(
+                n_v,
+                scenario.ticks,
+                scenario.max_bank_rad(),
+                args.tick_period(&scenario),
+                args.sample_timeout(),
+                rep,
+                rejected,
+                start,
+            )
+        }
+    };
+    // A restarted estimator sends its belief again once started: the planner may never
+    // have received it from the one that died.
+    let mut resend_belief = asm.started();
     let mut say = |m: String| eprintln!("estimator: {m}");
     let mut timeout = WAKE_PERIOD;
     let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
@@ -207,6 +254,13 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             let prior = UpdateReport::prior(scenario.filter.particles);
             let t = out.publish(0, &filter.belief(), prior, scenario.ticks == 0, used)?;
             probe.compute("belief_publish", t.belief);
+        }
+        // A restarted planner (or this restarted estimator) needs the newest belief.
+        if life.take_republish() || (resend_belief && life.started()) {
+            resend_belief = false;
+            if asm.tick() < scenario.ticks {
+                out.send_belief(asm.tick(), &filter.belief(), asm.active_mask())?;
+            }
         }
         while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
             asm.control(c.payload(), Instant::now(), &mut say);

@@ -11,7 +11,7 @@ pub mod swarm;
 use crate::args::{InputError, ScenarioArgs};
 use crate::output;
 use crate::runtime::cleanup::{files_with_prefix, remove_prefix, remove_stale_runs};
-use crate::runtime::launch::supervise::{Outcome, is_lost};
+use crate::runtime::launch::supervise::{Outcome, RestartPolicy, Restarts, is_lost};
 use crate::runtime::launch::swarm::run_swarm;
 use crate::runtime::options::{RoleArgs, SwarmOptions};
 use crate::summary::{Summary, SwarmReport};
@@ -46,6 +46,14 @@ pub struct LaunchArgs {
     /// on one core than by waking an idle one (BENCHMARKS.md, "Latency").
     #[arg(long, value_name = "N")]
     pub pin_roles: Option<usize>,
+    /// What a crashed estimator or planner gets: `on-failure` starts it again (the
+    /// estimator rebuilds its exact state from the input log, so the run's trace is
+    /// the uninterrupted one's); `never` fails the run.
+    #[arg(long, value_enum, default_value_t = RestartPolicy::OnFailure)]
+    pub restart: RestartPolicy,
+    /// Restarts of the estimator, and of the planner, before the run gives it up.
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub max_restarts: u32,
 }
 
 /// A fresh run id: this process's id (so a later launch can tell whether the run's
@@ -65,6 +73,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         swarm: args.swarm.clone(),
         cpu: args.pin_roles,
         latency_dir: None,
+        resume: Default::default(),
     };
     let scenario = role.load()?;
     role.check_cpu()?;
@@ -107,7 +116,13 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let started = Instant::now();
-    let rec = run_swarm(&role, &scenario, &external, args.join_timeout_s, &out)?;
+    let restarts = Restarts {
+        policy: args.restart,
+        max: args.max_restarts,
+        backoff: std::time::Duration::from_millis(20),
+        start_ns: None,
+    };
+    let rec = run_swarm(&role, &scenario, &external, args.join_timeout_s, restarts, &out)?;
     let acc = &rec.summary;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its
@@ -151,6 +166,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         external_agents: external.clone(),
         sample_timeout_ms: args.swarm.sample_timeout_ms,
         lost_agents: rec.lost.clone(),
+        restarts: rec.restarts.clone(),
         missing_samples: rec.missing.clone(),
         rejected_samples: wire::Rejection::ALL
             .iter()

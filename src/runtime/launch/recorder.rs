@@ -135,10 +135,17 @@ impl Recorder {
     pub fn control(&mut self, c: &Control) {
         match c.validate(1, self.n_agents()) {
             Err(e) => eprintln!("recorder: rejected a control: {e}"),
+            // A control again for a tick already written: a restarted planner
+            // replanned a belief it was sent again (the same control). Dropped quietly.
+            Ok(()) if c.tick < self.next => {}
             Ok(()) => {
                 if self.wanted(c.tick, "a control") {
-                    self.pending.entry(c.tick).or_default().commanded =
-                        Some((c.controls().to_vec(), c.plan_us));
+                    // The first control of a tick is kept (a replanned one is equal).
+                    self.pending
+                        .entry(c.tick)
+                        .or_default()
+                        .commanded
+                        .get_or_insert_with(|| (c.controls().to_vec(), c.plan_us));
                 }
             }
         }

@@ -3,12 +3,12 @@
 //! starts the ticks, notices who exits while the swarm runs (a lost agent carries on
 //! without it, any other role fails the run), and at the end stops everyone.
 
-use crate::output;
 use crate::runtime::ipc::IxContext;
+use crate::runtime::latency::mono_ns;
 use crate::runtime::launch::external;
 use crate::runtime::lifecycle::{WAKE_PERIOD, Woke, drain, wait};
-use crate::runtime::options::RoleArgs;
-use crate::summary::LostAgent;
+use crate::runtime::options::{ResumeArgs, RoleArgs};
+use crate::summary::{LostAgent, Restart};
 use anyhow::{Context, Result, anyhow, bail};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -55,6 +55,44 @@ pub struct Progress {
     pub done: bool,
     /// The next tick whose row is to be written.
     pub next_tick: u32,
+    /// The estimator's rejection counts as of the last row.
+    pub rejected: [u32; wire::REJECTION_KINDS],
+}
+
+/// Whether a crashed estimator or planner is started again.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RestartPolicy {
+    /// A crashed estimator or planner fails the run.
+    Never,
+    /// A crashed estimator or planner is started again: the estimator rebuilds its
+    /// exact state from the input log, the planner picks up the newest belief.
+    OnFailure,
+}
+
+/// How crashed roles are restarted.
+#[derive(Debug, Clone, Copy)]
+pub struct Restarts {
+    pub policy: RestartPolicy,
+    /// Restarts of one role before it is given up.
+    pub max: u32,
+    /// The first back-off; it doubles for each restart that made no progress.
+    pub backoff: Duration,
+    /// When the run started (CLOCK_MONOTONIC ns), for a restarted estimator's
+    /// realtime clock; set at START.
+    pub start_ns: Option<u64>,
+}
+
+/// A restarted role that has not yet caught up.
+struct Recovering {
+    role: String,
+    ready_id: usize,
+    /// Whether its ready event came (then START and the resend request went out).
+    joined: bool,
+    noticed: Instant,
+    /// The next tick to be written when it died: recovered once it is passed.
+    next_tick: u32,
+    /// Index into the restart list.
+    entry: usize,
 }
 
 /// The members of a swarm and its started processes.
@@ -66,6 +104,14 @@ pub struct Supervisor {
     join_timeout_s: f64,
     /// Agent processes that exited while the swarm ran.
     pub lost: Vec<LostAgent>,
+    restarts: Restarts,
+    /// Every restart, in order.
+    pub restarted: Vec<Restart>,
+    recovering: Vec<Recovering>,
+    /// How to start each role again: its argv (after the executable).
+    argv: Vec<(String, Vec<String>)>,
+    /// The run directory (the restarted estimator reads its input log).
+    out: PathBuf,
 }
 
 /// Whether the process named `role` is one of the `lost` agents (its exit status is
@@ -84,7 +130,14 @@ fn log_tail(path: &Path) -> String {
 impl Supervisor {
     /// The swarm of `n_v` agents, of which `external` are spoken for by processes the
     /// launcher does not start.
-    pub fn new(run_id: &str, n_v: usize, external: &[usize], logs: &Path, join_timeout_s: f64) -> Self {
+    pub fn new(
+        run_id: &str,
+        n_v: usize,
+        external: &[usize],
+        out: &Path,
+        join_timeout_s: f64,
+        restarts: Restarts,
+    ) -> Self {
         let mut members: Vec<(usize, String)> = vec![
             (wire::ready_id::ESTIMATOR, "estimator".into()),
             (wire::ready_id::PLANNER, "planner".into()),
@@ -100,16 +153,20 @@ impl Supervisor {
         Self {
             members,
             procs: Vec::with_capacity(n_v + 2),
-            logs: logs.to_path_buf(),
+            logs: out.join("logs"),
             join_timeout_s,
             lost: Vec::new(),
+            restarts,
+            restarted: Vec::new(),
+            recovering: Vec::new(),
+            argv: Vec::new(),
+            out: out.to_path_buf(),
         }
     }
 
     /// Starts the estimator, the planner and every agent that is not external, each
-    /// with its log under `logs/`, and writes `logs/pids.txt`.
+    /// with its log under `logs/`, and lists them in `logs/pids.txt`.
     pub fn spawn_all(&mut self, role: &RoleArgs, n_v: usize, external: &[usize]) -> Result<()> {
-        let exe = std::env::current_exe().context("failed to find this executable")?;
         let mut common = vec!["--run-id".to_string(), role.run_id.clone()];
         common.extend(role.swarm.to_args());
         common.extend(role.scenario.to_args());
@@ -130,20 +187,10 @@ impl Supervisor {
                 vec!["agent".into(), "--id".into(), i.to_string()],
             ));
         }
-        let mut pids = String::new();
         for (name, agent, mut argv) in list {
             argv.extend(common.iter().cloned());
-            let log_path = self.logs.join(format!("{name}.log"));
-            let log = std::fs::File::create(&log_path)
-                .with_context(|| format!("failed to create {}", log_path.display()))?;
-            let child = Command::new(&exe)
-                .args(&argv)
-                .stdin(Stdio::null())
-                .stdout(log.try_clone()?)
-                .stderr(log)
-                .spawn()
-                .with_context(|| format!("failed to start the {name} process"))?;
-            pids.push_str(&format!("{} {name}\n", child.id()));
+            let child = self.spawn(&name, &argv, false)?;
+            self.argv.push((name.clone(), argv));
             self.procs.push(Proc {
                 role: name,
                 agent,
@@ -151,7 +198,108 @@ impl Supervisor {
                 status: None,
             });
         }
-        output::write_file(&self.logs, "pids.txt", &pids)?;
+        Ok(())
+    }
+
+    /// Starts `role` with `argv`, its output into `logs/<role>.log` (appended to when
+    /// `again`), and lists it in `logs/pids.txt`.
+    fn spawn(&self, role: &str, argv: &[String], again: bool) -> Result<Child> {
+        let exe = std::env::current_exe().context("failed to find this executable")?;
+        let log_path = self.logs.join(format!("{role}.log"));
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(again)
+            .write(true)
+            .truncate(!again)
+            .open(&log_path)
+            .with_context(|| format!("failed to create {}", log_path.display()))?;
+        let child = Command::new(&exe)
+            .args(argv)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone()?)
+            .stderr(log)
+            .spawn()
+            .with_context(|| format!("failed to start the {role} process"))?;
+        let pids = self.logs.join("pids.txt");
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&pids)
+            .with_context(|| format!("failed to write {}", pids.display()))?;
+        std::io::Write::write_all(&mut f, format!("{} {role}\n", child.id()).as_bytes())
+            .with_context(|| format!("failed to write {}", pids.display()))?;
+        Ok(child)
+    }
+
+    /// Starts crashed role `k` again, if the policy allows: the estimator with what it
+    /// needs to rebuild its state. An error when the role is given up.
+    fn restart(&mut self, k: usize, status: ExitStatus, progress: &Progress) -> Result<()> {
+        let role = self.procs[k].role.clone();
+        let count = self.restarted.iter().filter(|r| r.role == role).count() as u32;
+        if self.restarts.policy == RestartPolicy::Never {
+            bail!("the {role} process exited early ({status}); not restarted (`--restart never`)");
+        }
+        if count >= self.restarts.max {
+            bail!(
+                "the {role} process exited again ({status}) and was given up after {count} restarts \
+                 (`--max-restarts`); trace.csv holds every tick up to {}",
+                progress.next_tick.saturating_sub(1)
+            );
+        }
+        // Back off only while restarts make no progress (a crash loop).
+        let stalled = self
+            .restarted
+            .iter()
+            .rev()
+            .take_while(|r| r.role == role && r.recovery_ms.is_none())
+            .count() as u32;
+        std::thread::sleep(self.restarts.backoff * 2u32.saturating_pow(stalled.min(6)));
+        let mut argv = self
+            .argv
+            .iter()
+            .find(|(r, _)| *r == role)
+            .map(|(_, a)| a.clone())
+            .unwrap_or_default();
+        if role == "estimator" {
+            let resume = ResumeArgs {
+                resume_from: Some(self.out.clone()),
+                resume_rejected: progress.rejected.to_vec(),
+                resume_start_ns: self.restarts.start_ns,
+            };
+            argv.extend(resume.to_args());
+        }
+        let ready_id = if role == "estimator" {
+            wire::ready_id::ESTIMATOR
+        } else {
+            wire::ready_id::PLANNER
+        };
+        eprintln!(
+            "swarmloc launch: the {role} process exited ({status}) after tick {}; restarting it ({} of at most {})",
+            progress.next_tick.saturating_sub(1),
+            count + 1,
+            self.restarts.max
+        );
+        let child = self.spawn(&role, &argv, true)?;
+        self.procs[k] = Proc {
+            role: role.clone(),
+            agent: None,
+            child,
+            status: None,
+        };
+        self.restarted.push(Restart {
+            role: role.clone(),
+            exit: status.to_string(),
+            after_tick: progress.next_tick.saturating_sub(1),
+            recovery_ms: None,
+        });
+        self.recovering.push(Recovering {
+            role,
+            ready_id,
+            joined: false,
+            noticed: Instant::now(),
+            next_tick: progress.next_tick,
+            entry: self.restarted.len() - 1,
+        });
         Ok(())
     }
 
@@ -173,7 +321,8 @@ impl Supervisor {
                 if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
                     return Ok(Outcome::Interrupted);
                 }
-                for p in self.procs.iter_mut() {
+                for k in 0..self.procs.len() {
+                    let p = &mut self.procs[k];
                     let known = p.status.is_some();
                     let Some(s) = p.poll()? else { continue };
                     if known {
@@ -183,6 +332,13 @@ impl Supervisor {
                     // may exit on it before this process sees its own signal.
                     if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
                         return Ok(Outcome::Interrupted);
+                    }
+                    if p.agent.is_none() && started {
+                        // The estimator or the planner: record what came (a dead
+                        // estimator's last estimates are in), then start it again.
+                        let progress = record(&[])?;
+                        self.restart(k, s, &progress)?;
+                        continue;
                     }
                     if let (Some(i), true) = (p.agent, started) {
                         // A lost UAV: the estimator stops waiting for it after one
@@ -209,9 +365,23 @@ impl Supervisor {
                 }
                 let ids = drain(ready)?;
                 if started {
-                    // A restarted external agent announces itself again.
                     for id in ids {
-                        if let Some(m) = self.members.iter().find(|m| m.0 == id) {
+                        if let Some(r) = self.recovering.iter_mut().find(|r| r.ready_id == id && !r.joined) {
+                            // A restarted role joined: START again (running processes
+                            // ignore it), and what it needs to catch up.
+                            r.joined = true;
+                            let ask = if r.role == "estimator" {
+                                wire::lifecycle::RESEND
+                            } else {
+                                wire::lifecycle::REPUBLISH
+                            };
+                            for id in [wire::lifecycle::START, ask] {
+                                lifecycle
+                                    .notify_with_custom_event_id(EventId::new(id))
+                                    .ix("failed to notify a restart")?;
+                            }
+                        } else if let Some(m) = self.members.iter().find(|m| m.0 == id) {
+                            // A restarted external agent announces itself again.
                             eprintln!("swarmloc launch: {} joined the running swarm", m.1);
                         }
                     }
@@ -225,6 +395,7 @@ impl Supervisor {
                         lifecycle
                             .notify_with_custom_event_id(EventId::new(wire::lifecycle::START))
                             .ix("failed to start the swarm")?;
+                        self.restarts.start_ns = Some(mono_ns());
                         started = true;
                     } else if Instant::now() >= join_deadline {
                         let missing: Vec<&str> = self
@@ -242,7 +413,20 @@ impl Supervisor {
                     }
                     continue;
                 }
-                if record(&[])?.done {
+                let progress = record(&[])?;
+                // A restarted role has recovered once it joined and a row past the one
+                // it died at is written (a row can come before it joins: the dead
+                // planner's last control may still close a tick).
+                let restarted = &mut self.restarted;
+                self.recovering.retain(|r| {
+                    if r.joined && progress.next_tick > r.next_tick {
+                        restarted[r.entry].recovery_ms = Some(r.noticed.elapsed().as_secs_f64() * 1e3);
+                        false
+                    } else {
+                        true
+                    }
+                });
+                if progress.done {
                     return Ok(Outcome::Complete);
                 }
             }
@@ -251,7 +435,10 @@ impl Supervisor {
     }
 
     /// Stop: tells everyone, gives them a moment, then kills whoever is left.
-    pub fn stop(self, lifecycle: &Notifier<ipc::Service>) -> Result<(Statuses, Vec<LostAgent>)> {
+    pub fn stop(
+        self,
+        lifecycle: &Notifier<ipc::Service>,
+    ) -> Result<(Statuses, Vec<LostAgent>, Vec<Restart>)> {
         let mut procs = self.procs;
         let _ = lifecycle.notify_with_custom_event_id(EventId::new(wire::lifecycle::STOP));
         let deadline = Instant::now() + Duration::from_secs(5);
@@ -275,6 +462,6 @@ impl Supervisor {
                 statuses.push((p.role, p.status));
             }
         }
-        Ok((statuses, self.lost))
+        Ok((statuses, self.lost, self.restarted))
     }
 }

@@ -7,10 +7,10 @@
 use crate::runtime::ipc::{Ipc, IxContext, RECORDER_BUFFER, Sub};
 use crate::runtime::launch::external;
 use crate::runtime::launch::recorder::Recorder;
-use crate::runtime::launch::supervise::{Outcome, Progress, Statuses, Supervisor, is_lost};
+use crate::runtime::launch::supervise::{Outcome, Progress, Restarts, Statuses, Supervisor, is_lost};
 use crate::runtime::lifecycle::{Woke, drain, wait};
 use crate::runtime::options::RoleArgs;
-use crate::summary::{LostAgent, Missing, SummaryAcc};
+use crate::summary::{LostAgent, Missing, Restart, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use std::path::Path;
@@ -57,6 +57,8 @@ pub struct SwarmRun {
     pub rejected: [u32; wire::REJECTION_KINDS],
     /// Agent processes that exited while the swarm ran.
     pub lost: Vec<LostAgent>,
+    /// The estimator and planner restarts.
+    pub restarts: Vec<Restart>,
     /// From the row of tick 0 to the last row (ms): the ticks alone.
     pub ticks_ms: f64,
 }
@@ -70,6 +72,7 @@ impl SwarmRun {
             missing: vec![Missing::default(); n_v],
             rejected: Default::default(),
             lost: Vec::new(),
+            restarts: Vec::new(),
             ticks_ms: 0.0,
         }
     }
@@ -82,6 +85,7 @@ pub fn run_swarm(
     scenario: &Scenario,
     external: &[usize],
     join_timeout_s: f64,
+    restarts: Restarts,
     out: &Path,
 ) -> Result<SwarmRun> {
     let n_v = scenario.n_agents();
@@ -115,8 +119,7 @@ pub fn run_swarm(
     }
     std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")?;
 
-    let logs = out.join("logs");
-    let mut supervisor = Supervisor::new(&role.run_id, n_v, external, &logs, join_timeout_s);
+    let mut supervisor = Supervisor::new(&role.run_id, n_v, external, out, join_timeout_s, restarts);
     let outcome = match supervisor.spawn_all(role, n_v, external) {
         Err(e) => Outcome::Failed(e),
         Ok(()) => supervisor.drive(&waitset, &lifecycle, &ready, |gone| {
@@ -148,10 +151,11 @@ pub fn run_swarm(
             Ok(Progress {
                 done: recorder.flush_ready()?,
                 next_tick: recorder.next_tick(),
+                rejected: recorder.rejected,
             })
         }),
     };
-    let (statuses, lost) = supervisor.stop(&lifecycle)?;
+    let (statuses, lost, restarted) = supervisor.stop(&lifecycle)?;
     if !external.is_empty() {
         wait_for_external_agents(&ipc)?;
     }
@@ -177,6 +181,7 @@ pub fn run_swarm(
         missing: std::mem::take(&mut recorder.missing),
         rejected: recorder.rejected,
         lost,
+        restarts: restarted,
         ticks_ms,
     })
 }
