@@ -19,10 +19,13 @@
 //!
 //! Folding changes the order of the additions, so the scores move by rounding, and
 //! once the particle set has collapsed the scores themselves are of the order of the
-//! tie tolerance (the information left is ~1e-9): rounding then decides ties. The
-//! exhaustive search therefore sums particle by particle, in particle order, as it
-//! always has ([`Moments::PerParticle`], sharing only the predictions of copies), so
-//! its scores and choices are bit for bit those of earlier versions.
+//! tie tolerance (the information left is ~1e-9): rounding then decides ties. So the
+//! exhaustive search folds, and where its choice is not clear by a margin
+//! ([`crate::choice_is_clear`]) scores again particle by particle, in particle order,
+//! as every earlier version did ([`Moments::PerParticle`], sharing only the
+//! predictions of copies). Its choices are then those of earlier versions whenever
+//! folding moves no score by more than the margin, which `swarmloc bench planner`
+//! measures on real beliefs (largest move found: well inside it).
 //!
 //! With this motion model the predicted position, F and Σ̄ do not depend on the action
 //! (the bank angle changes only the next heading), and H = h·(c ∇φ + q) with
@@ -315,11 +318,13 @@ impl FastEvaluator {
             }
             let per_particle = n_g == belief.layout.n_particles;
             if per_particle {
-                for b in [tx, ty].into_iter().chain(blocks) {
-                    let (next, prev) = (&b[1..], &b[..n_g - 1]);
-                    for ((c, x), y) in self.changed[1..].iter_mut().zip(next).zip(prev) {
-                        *c |= x != y;
-                    }
+                let all: [&[f64]; 11] = std::array::from_fn(|c| match c {
+                    0 => &tx[..n_g],
+                    1 => &ty[..n_g],
+                    _ => &blocks[c - 2][..n_g],
+                });
+                for (k, c) in self.changed.iter_mut().enumerate().skip(1) {
+                    *c = all.iter().any(|b| b[k] != b[k - 1]);
                 }
             } else {
                 for g in 1..n_g {

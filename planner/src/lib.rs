@@ -138,6 +138,25 @@ pub fn select_argmax(scores: &[f64]) -> usize {
     scores.iter().position(|&s| s >= threshold).unwrap_or(0)
 }
 
+/// How far (relative to 1 + |max|) folding copies may move a score: over 10× the
+/// largest move `swarmloc bench planner` measured between folded and
+/// particle-by-particle scores (1.7e-11, on 10 800 beliefs of closed-loop runs), and
+/// below half the tie tolerance, so a unique maximum is always a clear choice.
+pub const FOLD_MARGIN: f64 = 2e-10;
+
+/// Whether `best`, the tie rule's choice among `scores`, stays the choice when every
+/// score may be off by `FOLD_MARGIN`·(1 + |max|): it clears the threshold by twice that,
+/// and every earlier index falls short of it by twice that.
+pub fn choice_is_clear(scores: &[f64], best: usize) -> bool {
+    if scores.iter().any(|s| !s.is_finite()) {
+        return false;
+    }
+    let max = scores.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let threshold = max - TIE_TOLERANCE * (1.0 + max.abs());
+    let margin = 2.0 * FOLD_MARGIN * (1.0 + max.abs());
+    scores[best] >= threshold + margin && scores[..best].iter().all(|&s| s < threshold - margin)
+}
+
 /// log|A| of a symmetric n×n matrix (row-major, overwritten) by Cholesky; `None` when
 /// it is not numerically positive definite.
 pub(crate) fn cholesky_logdet(a: &mut [f64], n: usize) -> Option<f64> {
@@ -172,6 +191,7 @@ pub struct Planner {
     scratch: search::Scratch,
     scores: Vec<f64>,
     all: Vec<bool>,
+    exact_rescores: u64,
 }
 
 impl Planner {
@@ -182,7 +202,14 @@ impl Planner {
             scratch: search::Scratch::default(),
             scores: Vec::new(),
             all: Vec::new(),
+            exact_rescores: 0,
         }
+    }
+
+    /// How many exhaustive plans so far had to be scored again particle by particle
+    /// because folding copies could have changed the choice.
+    pub fn exact_rescores(&self) -> u64 {
+        self.exact_rescores
     }
 
     /// The evaluator of the last belief planned for (its moments and counters).
@@ -265,14 +292,8 @@ impl Planner {
             .filter(|&i| active.get(i).copied().unwrap_or(true))
             .count();
         let search = self.search_for(m);
-        // Exhaustive keeps the particle-by-particle sums of every earlier version, so its
-        // choices stay bit for bit what they were (see `fast.rs`).
-        let moments = if search == Search::Exhaustive {
-            Moments::PerParticle
-        } else {
-            Moments::FoldCopies
-        };
-        self.fast.prepare_with(&self.cfg, belief, active, moments);
+        self.fast
+            .prepare_with(&self.cfg, belief, active, Moments::FoldCopies);
         let n_a = self.cfg.actions.len();
         let (sub, score) = match search {
             Search::Exhaustive => {
@@ -280,7 +301,17 @@ impl Planner {
                 self.scores.clear();
                 self.scores.resize(n_joint, 0.0);
                 self.fast.score_exhaustive(&mut self.scores);
-                let best = select_argmax(&self.scores);
+                let mut best = select_argmax(&self.scores);
+                // Folding copies moves the scores by rounding; where that could change the
+                // tie rule's choice, score again particle by particle, the arithmetic of
+                // every earlier version, so the choice is always the one it was.
+                if self.fast.n_groups() < belief.layout.n_particles && !choice_is_clear(&self.scores, best) {
+                    self.exact_rescores += 1;
+                    self.fast
+                        .prepare_with(&self.cfg, belief, active, Moments::PerParticle);
+                    self.fast.score_exhaustive(&mut self.scores);
+                    best = select_argmax(&self.scores);
+                }
                 (joint_action(best as u64, n_a, m), self.scores[best])
             }
             Search::CoordinateAscent | Search::Greedy | Search::GreedyAscent => {

@@ -454,3 +454,44 @@ fn coordinate_ascent_computes_cross_moments_lazily() {
     let used = p.evaluator().n_cross_computed();
     assert!(used > 0 && used < full / 2, "{used} of {full}");
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(96))]
+    /// The exhaustive plan folds copies but picks what the particle-by-particle scores
+    /// pick, also on collapsed beliefs (a few distinct particles, many copies), where
+    /// the scores are within rounding of the tie tolerance and folding alone could
+    /// change the choice.
+    #[test]
+    fn the_exhaustive_plan_picks_the_particle_by_particle_argmax(
+        n_distinct in 1usize..5, reps in 1usize..40, n_v in 1usize..4,
+        proposed in any::<bool>(), u in prop::collection::vec(0.0..1.0f64, 64..256),
+    ) {
+        let small = belief_from(n_distinct, n_v, &u);
+        let n_p = n_distinct * reps;
+        let mut b = Belief::zeros(BeliefLayout::new(n_p, n_v));
+        for k in 0..n_p {
+            for blk in 0..small.data.len() / n_distinct {
+                b.data[blk * n_p + k] = small.data[blk * n_distinct + k / reps];
+            }
+            b.data[2 * n_p + k] = small.data[2 * n_distinct + k / reps] / reps as f64;
+        }
+        let mut p = Planner::new(config(5, proposed));
+        let exact = p.score_all(&b.view(), Evaluator::Fast).unwrap().to_vec();
+        let plan = p.plan(&b.view());
+        prop_assert_eq!(plan.search, Search::Exhaustive);
+        prop_assert_eq!(plan.action_idx, joint_action(select_argmax(&exact) as u64, 5, n_v));
+    }
+}
+
+#[test]
+fn a_choice_is_clear_only_beyond_the_fold_margin() {
+    // One clear winner.
+    assert!(choice_is_clear(&[0.0, 1.0, 0.5], 1));
+    // An earlier index just below the tie threshold: rounding could let it in.
+    let max = 1.0;
+    let threshold = max - TIE_TOLERANCE * (1.0 + max);
+    assert!(!choice_is_clear(&[threshold - 1e-12, max], 1));
+    // The winner itself barely over the threshold.
+    assert!(!choice_is_clear(&[0.0, threshold + 1e-12, max], 1));
+    assert!(!choice_is_clear(&[f64::NEG_INFINITY, 1.0], 1));
+}
