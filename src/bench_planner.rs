@@ -21,7 +21,9 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use swarmloc_agent::SimAgent;
 use swarmloc_common::{BeliefView, Method, PlannerSearch, Scenario};
-use swarmloc_planner::{Evaluator, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax};
+use swarmloc_planner::{
+    Evaluator, FOLD_MARGIN, FastEvaluator, Moments, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax,
+};
 
 /// The searches compared with exhaustive.
 const SEARCHES: [PlannerSearch; 3] = [
@@ -69,6 +71,15 @@ pub struct PlannerStudyArgs {
     pub out: Option<PathBuf>,
 }
 
+/// What the default planner did on the beliefs of one trial.
+#[derive(Debug, Clone, Default)]
+struct Check {
+    beliefs: usize,
+    rescored: u64,
+    mismatches: usize,
+    max_fold_move: f64,
+}
+
 /// One search on one belief.
 #[derive(Debug, Clone)]
 struct Case {
@@ -94,6 +105,15 @@ struct Case {
 /// Runs every search on each belief the closed loop plans on.
 struct Collector {
     exhaustive: Planner,
+    /// The default planner (exhaustive here), whose choice must be the exact argmax.
+    default: Planner,
+    /// Folded scores, to measure how far folding copies moves a score.
+    folded: FastEvaluator,
+    folded_scores: Vec<f64>,
+    /// max |folded − particle by particle| / (1 + |max|) so far, and disagreements of
+    /// the default planner with the particle-by-particle argmax.
+    max_fold_move: f64,
+    default_mismatches: usize,
     searches: Vec<(PlannerSearch, Planner)>,
     ticks: u32,
     key: (usize, f64, Method, u64),
@@ -105,7 +125,8 @@ impl Observer for Collector {
         if tick >= self.ticks {
             return;
         }
-        let n_a = self.exhaustive.config().actions.len();
+        let cfg = self.exhaustive.config().clone();
+        let n_a = cfg.actions.len();
         let scores = self
             .exhaustive
             .score_all(belief, Evaluator::Fast)
@@ -115,6 +136,20 @@ impl Observer for Collector {
         let max = scores[best];
         let min = finite.fold(f64::INFINITY, f64::min);
         let threshold = max - TIE_TOLERANCE * (1.0 + max.abs());
+        self.folded.prepare_with(
+            &cfg,
+            belief,
+            &vec![true; belief.layout.n_agents],
+            Moments::FoldCopies,
+        );
+        self.folded_scores.resize(scores.len(), 0.0);
+        self.folded.score_exhaustive(&mut self.folded_scores);
+        for (f, e) in self.folded_scores.iter().zip(scores) {
+            self.max_fold_move = self.max_fold_move.max((f - e).abs() / (1.0 + max.abs()));
+        }
+        let plan = self.default.plan(belief);
+        let default_idx = plan.action_idx.iter().fold(0usize, |acc, &d| acc * n_a + d);
+        self.default_mismatches += usize::from(default_idx != best);
         let (n_agents, level, method, seed) = self.key;
         for (search, planner) in &mut self.searches {
             let start = Instant::now();
@@ -206,9 +241,9 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
         threads
     );
     let start = Instant::now();
-    let cases: Vec<Case> = pool.install(|| {
+    let results = pool.install(|| {
         jobs.par_iter()
-            .flat_map_iter(|&(n, level, method, seed)| {
+            .map(|&(n, level, method, seed)| {
                 let mut s = base.clone();
                 s.agents.count = n;
                 s.noise.level = level;
@@ -225,18 +260,48 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
                 };
                 let mut collector = Collector {
                     exhaustive: with(PlannerSearch::Exhaustive),
+                    default: with(PlannerSearch::Auto),
+                    folded: FastEvaluator::new(&cfg),
+                    folded_scores: Vec::new(),
+                    max_fold_move: 0.0,
+                    default_mismatches: 0,
                     searches: SEARCHES.iter().map(|&k| (k, with(k))).collect(),
                     ticks: args.ticks,
                     key: (n, level, method, seed),
                     cases: Vec::new(),
                 };
                 run_method(&s, method, &mut collector);
-                collector.cases
+                let check = Check {
+                    beliefs: collector.cases.len() / SEARCHES.len(),
+                    rescored: collector.default.exact_rescores(),
+                    mismatches: collector.default_mismatches,
+                    max_fold_move: collector.max_fold_move,
+                };
+                (collector.cases, check)
             })
-            .collect()
+            .collect::<Vec<_>>()
     });
+    let check = results.iter().fold(Check::default(), |acc, (_, c)| Check {
+        beliefs: acc.beliefs + c.beliefs,
+        rescored: acc.rescored + c.rescored,
+        mismatches: acc.mismatches + c.mismatches,
+        max_fold_move: acc.max_fold_move.max(c.max_fold_move),
+    });
+    let cases: Vec<Case> = results.into_iter().flat_map(|(c, _)| c).collect();
     let wall_s = start.elapsed().as_secs_f64();
-    let summary = summary_md(args, &cases, wall_s, threads);
+    let mut summary = summary_md(args, &cases, wall_s, threads);
+    writeln!(
+        summary,
+        "\nThe default planner (exhaustive, folding copies, rescoring particle by particle where its choice is not clear by {FOLD_MARGIN:e}·(1 + |max|)): \
+         {} of {} choices differ from the particle-by-particle argmax; {} plans ({:.1} %) were rescored; \
+         the largest move of a score by folding was {:.2e}·(1 + |max|).",
+        check.mismatches,
+        check.beliefs,
+        check.rescored,
+        pct(check.rescored as usize, check.beliefs),
+        check.max_fold_move
+    )
+    .unwrap();
     print!("{summary}");
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     std::fs::write(out.join("summary.md"), &summary).context("failed to write summary.md")?;
