@@ -95,6 +95,10 @@ pub struct FastEvaluator {
     pred_rows_ln_s: Vec<f64>,
 }
 
+/// The action count with a single fused pass per agent ([`agent_pass`]; the default
+/// scenario's five); other counts predict into rows first and sum them after.
+const FUSED_ACTIONS: usize = 5;
+
 /// How many actions' sums [`Rows::sums`] takes at once.
 const SUM_ROWS: usize = 5;
 
@@ -153,6 +157,79 @@ pub(crate) fn dot(x: &[f64], y: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
+/// m = h, Σ̃ and ln Σ̃ for every action (heading change `turns[a]`) of one agent
+/// under one particle, `input` = (θx, θy, μ, Σ upper triangle).
+#[inline]
+fn predict_into(
+    cfg: &PlannerConfig,
+    turns: &[f64],
+    input: &[f64; 11],
+    pred_h: &mut [f64],
+    pred_s: &mut [f64],
+    pred_ln_s: &mut [f64],
+) {
+    let theta = nalgebra::Vector2::new(input[0], input[1]);
+    let (mu, sigma) =
+        swarmloc_common::belief::unpack_agent(input[2..].try_into().expect("nine agent values"));
+    let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
+    // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
+    let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
+    let g = cfg.sensor.geometry(mu_bar.x, mu_bar.y, &theta);
+    let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
+    let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
+    let sg = sigma_bar * grad_phi;
+    let (qa, qb, qc) = (grad_phi.dot(&sg), q.dot(&sg), q.dot(&(sigma_bar * q)));
+    let psi = wrap_angle(mu.z);
+    let (ln_gamma, r) = (cfg.sensor.ln_gamma(), cfg.sensor.noise_var());
+    for (a, &turn) in turns.iter().enumerate() {
+        let phi = wrap_angle(g.bearing_rad - (psi + turn));
+        let h = cfg.sensor.h_from(&g, phi);
+        let c = -2.0 * phi * ln_gamma;
+        // Σ̃ = H Σ̄ Hᵀ + R with H = h (c ∇φ + q)
+        let s = h * h * (c * c * qa + 2.0 * c * qb + qc) + r;
+        pred_h[a] = h;
+        pred_s[a] = s;
+        pred_ln_s[a] = s.ln();
+    }
+}
+
+/// One agent's pass over the groups with N actions: a prediction where the agent's
+/// values change (`changed`), then per group and action m and W m into `m` and `wm`
+/// (rows of G) and the three sums Σ W m, Σ W (Σ̃ + m²), Σ W ln Σ̃, each a running total
+/// from 0 in group order.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn agent_pass<const N: usize>(
+    cfg: &PlannerConfig,
+    turns: &[f64],
+    changed: &[bool],
+    first: &[usize],
+    w: &[f64],
+    columns: &[&[f64]; 11],
+    m: &mut [f64],
+    wm: &mut [f64],
+) -> [[f64; 3]; N] {
+    let n_g = w.len();
+    let mut acc = [[0.0f64; 3]; N];
+    let (mut h, mut s, mut l) = ([0.0f64; N], [0.0f64; N], [0.0f64; N]);
+    for g in 0..n_g {
+        if changed[g] {
+            let k = first[g];
+            let input: [f64; 11] = std::array::from_fn(|c| columns[c][k]);
+            predict_into(cfg, turns, &input, &mut h, &mut s, &mut l);
+        }
+        let wg = w[g];
+        for r in 0..N {
+            m[r * n_g + g] = h[r];
+            wm[r * n_g + g] = wg * h[r];
+            acc[r][0] += wg * h[r];
+            acc[r][1] += wg * (s[r] + h[r] * h[r]);
+            acc[r][2] += wg * l[r];
+        }
+    }
+    acc
+}
+
 /// How many dot products [`dots`] takes at once.
 const DOT_ROWS: usize = 5;
 
@@ -201,29 +278,14 @@ impl FastEvaluator {
 
     /// m = h and Σ̃ for every action of one (agent, particle), into `pred_*`.
     fn predict(&mut self, cfg: &PlannerConfig, input: &[f64; 11]) {
-        let theta = nalgebra::Vector2::new(input[0], input[1]);
-        let (mu, sigma) =
-            swarmloc_common::belief::unpack_agent(input[2..].try_into().expect("nine agent values"));
-        let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
-        // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
-        let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
-        let g = cfg.sensor.geometry(mu_bar.x, mu_bar.y, &theta);
-        let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
-        let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
-        let sg = sigma_bar * grad_phi;
-        let (qa, qb, qc) = (grad_phi.dot(&sg), q.dot(&sg), q.dot(&(sigma_bar * q)));
-        let psi = wrap_angle(mu.z);
-        let (ln_gamma, r) = (cfg.sensor.ln_gamma(), cfg.sensor.noise_var());
-        for a in 0..self.n_a {
-            let phi = wrap_angle(g.bearing_rad - (psi + self.turns[a]));
-            let h = cfg.sensor.h_from(&g, phi);
-            let c = -2.0 * phi * ln_gamma;
-            // Σ̃ = H Σ̄ Hᵀ + R with H = h (c ∇φ + q)
-            let s = h * h * (c * c * qa + 2.0 * c * qb + qc) + r;
-            self.pred_h[a] = h;
-            self.pred_s[a] = s;
-            self.pred_ln_s[a] = s.ln();
-        }
+        predict_into(
+            cfg,
+            &self.turns,
+            input,
+            &mut self.pred_h,
+            &mut self.pred_s,
+            &mut self.pred_ln_s,
+        );
     }
 
     /// Computes every per-(agent, action) moment of `belief`, for every agent; cross
@@ -331,6 +393,28 @@ impl FastEvaluator {
                     let (k, k0) = (self.group_first[g], self.group_first[g - 1]);
                     self.changed[g] = [tx, ty].into_iter().chain(blocks).any(|b| b[k] != b[k0]);
                 }
+            }
+            if n_a == FUSED_ACTIONS {
+                let columns: [&[f64]; 11] = std::array::from_fn(|c| match c {
+                    0 => tx,
+                    1 => ty,
+                    _ => blocks[c - 2],
+                });
+                let range = p * per_agent..(p + 1) * per_agent;
+                let sums = agent_pass::<FUSED_ACTIONS>(
+                    cfg,
+                    &self.turns,
+                    &self.changed,
+                    &self.group_first,
+                    &self.group_w,
+                    &columns,
+                    &mut self.m[range.clone()],
+                    &mut self.wm[range],
+                );
+                for (a, [s1, s2, l]) in sums.into_iter().enumerate() {
+                    (self.s1[p * n_a + a], self.s2[p * n_a + a], self.lsum[p * n_a + a]) = (s1, s2, l);
+                }
+                continue;
             }
             let mut g0 = 0;
             while g0 < n_g {
