@@ -393,7 +393,8 @@ fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usi
         s,
         "Beliefs of closed-loop runs: noise levels {:?} x P0, methods {}, {} trials each (seeds 0..{}), {} ticks, every tick's belief one case. \
          *exact*: the search picks the exhaustive argmax; *tied*: its score is within the tie tolerance of the maximum; \
-         *gap*: (max − its score) / (max − min) over the joint actions, mean over the misses and max over all. \
+         *gap*: (max − its score) / (max − min) over the joint actions, mean over the misses and max over all; \
+         *all tied*: beliefs whose max − min is at most 1e-8 (ten tie tolerances). \
          *µs*: mean wall time of one plan (indicative: {} threads share the machine).\n",
         args.noise,
         args.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
