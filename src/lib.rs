@@ -7,7 +7,8 @@
 //! - [`bench`]: the benchmarks;
 //!
 //! over what they share: [`args`] (command-line options), [`trace`] (a trace row),
-//! [`summary`] (`summary.json`), [`output`] (files) and [`figure`] (plot styles).
+//! [`summary`] (`summary.json`), [`output`] (files), [`figure`] (plot styles) and
+//! [`resources`] (whether a scenario fits the machine).
 //! [`cli`] only parses and dispatches.
 
 pub mod args;
@@ -16,6 +17,7 @@ pub mod cli;
 pub mod figure;
 pub mod output;
 pub mod record;
+pub mod resources;
 pub mod runtime;
 pub mod sim;
 pub mod summary;

@@ -81,3 +81,18 @@ fn malformed_belief_files_are_rejected() {
         expect_input_error(&["score", "--belief", &p.display().to_string()], needle);
     }
 }
+
+/// A belief that cannot fit the machine is refused before any work, with the bytes
+/// needed and available (it used to abort in the estimator, or make `run` take 9 GB).
+#[test]
+fn a_scenario_too_large_for_the_machine_is_refused_with_the_bytes() {
+    let d = tempdir();
+    let out = d.path().join("out").display().to_string();
+    for cmd in ["run", "launch", "montecarlo"] {
+        let args = [cmd, "--particles", "2000000", "--agents", "64", "--out", &out];
+        expect_input_error(&args, "bytes");
+        let err = stderr(&swarmloc(&args));
+        assert!(err.contains("available") || err.contains("free"), "{err}");
+        assert!(!d.path().join("out").join("trace.csv").exists(), "{cmd} did work");
+    }
+}

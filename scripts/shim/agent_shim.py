@@ -45,6 +45,8 @@ class READY_ID:  # noqa: N801 (mirrors wire::ready_id)
 class LIFECYCLE:  # noqa: N801 (mirrors wire::lifecycle)
     START = 1
     STOP = 2
+    RESEND = 3  # a restarted estimator joined: send the last sample again
+    REPUBLISH = 4  # for the estimator only
 
 
 # The Rust roles open the pub-sub services with these subscriber buffer limits
@@ -425,6 +427,7 @@ class Shim:
         self.ready_notifier.notify_with_custom_event_id(iox2.EventId.new(READY_ID.AGENT_BASE + self.i))
         tick, held = 0, 0.0
         started = stopped = prior_sent = False
+        last_sample = None  # the sample of the last tick flown, for RESEND
         timeout = iox2.Duration.from_millis(WAKE_PERIOD_MS)
         while True:
             _, result = self.waitset.wait_and_process_with_timeout(timeout)
@@ -437,6 +440,13 @@ class Shim:
                     started = True
                 elif eid == LIFECYCLE.STOP:
                     stopped = True
+                elif eid == LIFECYCLE.RESEND:
+                    if last_sample is not None:
+                        last_sample.stamp_ns = now_ns()
+                        self.sample_pub.send_copy(last_sample)
+                        self.notifier.notify()
+                elif eid == LIFECYCLE.REPUBLISH:
+                    pass
                 else:
                     print(f"{self.name}: ignoring unknown lifecycle event {eid}", file=sys.stderr)
             if stopped:
@@ -454,6 +464,9 @@ class Shim:
                 # Copy out of shared memory and give the sample back at once.
                 c = Control.from_buffer_copy(ctypes.string_at(sample.payload_ptr, ctypes.sizeof(Control)))
                 sample.delete()
+                if tick > 0 and c.tick == tick:
+                    # The control just flown, again: a restarted planner replanned.
+                    continue
                 why = validate_control(c, tick + 1, self.n_agents)
                 if why is not None:
                     print(f"{self.name}: rejected a control: {why}", file=sys.stderr)
@@ -482,6 +495,7 @@ class Shim:
                     s = AgentSample(PROTOCOL_VERSION, tick, self.i, 0, a.bank_rad, a.snr, 0)
                     s.stamp_ns = now_ns()
                     self.sample_pub.send_copy(s)
+                    last_sample = s
                 self.notifier.notify()
 
 

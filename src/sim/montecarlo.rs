@@ -142,6 +142,8 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
         .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "montecarlo-"));
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let jobs = args.jobs.unwrap_or(cores);
+    // Each worker runs one trial at a time.
+    crate::resources::check_fits(&plan.scenario, jobs as u64, 0, "`montecarlo`")?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(jobs)
         .build()

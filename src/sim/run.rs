@@ -123,6 +123,7 @@ pub fn run(args: &RunArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), ""));
+    crate::resources::check_fits(&scenario, args.method.0.len() as u64, 0, "`run`")?;
     let results = run_methods(&scenario, &args.method.0, args.dump_belief);
     let runs: Vec<MethodRun> = results.iter().map(|(r, _, _)| r.clone()).collect();
     let records: Vec<&[trace::TickRecord]> = runs.iter().map(|r| &r.records[..]).collect();

@@ -94,6 +94,9 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         ))
         .into());
     }
+    // The estimator's filter and the planner, and the belief samples in /dev/shm.
+    let shm = crate::resources::SHM_BELIEFS * crate::resources::belief_bytes(&scenario);
+    crate::resources::check_fits(&scenario, 1, shm, "`launch`")?;
     let prefix = wire::iceoryx2_prefix(&run_id);
     if !files_with_prefix(&prefix).is_empty() {
         return Err(InputError(format!(
