@@ -83,3 +83,146 @@ where
         .draw()?;
     Ok(())
 }
+
+/// How many labels every axis asks plotters for (its default is 11).
+pub const AXIS_LABELS: usize = 11;
+
+/// How an axis spaces its values.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Scale {
+    /// Evenly spaced ticks: one number of decimals for every label.
+    Linear,
+    /// Ticks spread over decades: one number of significant digits for every label.
+    Log,
+}
+
+/// Tick labels of one axis: the fewest decimals (linear) or significant digits (log)
+/// at which every tick the axis draws gets its own label, so a range of 0 to 0.1 reads
+/// "0.00, 0.01, …" rather than "0.0, 0.0, 0.1, …".
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TickFormat {
+    scale: Scale,
+    digits: usize,
+}
+
+impl TickFormat {
+    /// The most decimals or significant digits a label gets.
+    const MAX_DIGITS: usize = 15;
+
+    /// The format for the ticks `ticks` of an axis of `scale`.
+    pub fn for_ticks(ticks: &[f64], scale: Scale) -> Self {
+        let start = match scale {
+            Scale::Linear => 0,
+            Scale::Log => 1,
+        };
+        let digits = (start..=Self::MAX_DIGITS)
+            .find(|&digits| {
+                let f = Self { scale, digits };
+                let mut labels: Vec<String> = ticks.iter().map(|&v| f.label(v)).collect();
+                labels.sort();
+                labels.dedup();
+                labels.len() == ticks.len()
+            })
+            .unwrap_or(Self::MAX_DIGITS);
+        Self { scale, digits }
+    }
+
+    /// The format for the ticks plotters draws on `spec` with [`AXIS_LABELS`] labels.
+    pub fn for_axis<R: plotters::coord::ranged1d::Ranged<ValueType = f64>>(spec: &R, scale: Scale) -> Self {
+        Self::for_ticks(
+            &spec.key_points(plotters::coord::ranged1d::BoldPoints(AXIS_LABELS)),
+            scale,
+        )
+    }
+
+    /// The label of `v`.
+    pub fn label(&self, v: f64) -> String {
+        let decimals = match self.scale {
+            Scale::Linear => self.digits,
+            Scale::Log if v == 0.0 || !v.is_finite() => 0,
+            Scale::Log => {
+                let magnitude = v.abs().log10().floor() as i64;
+                (self.digits as i64 - 1 - magnitude).max(0) as usize
+            }
+        };
+        let s = format!("{v:.decimals$}");
+        // "-0.00" reads as a different tick from "0.00"; it is the same.
+        if s.starts_with('-') && s[1..].chars().all(|c| c == '0' || c == '.') {
+            s[1..].to_string()
+        } else {
+            s
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use plotters::coord::ranged1d::{BoldPoints, Ranged};
+    use plotters::coord::types::RangedCoordf64;
+
+    fn linear_labels(lo: f64, hi: f64) -> Vec<String> {
+        let spec = RangedCoordf64::from(lo..hi);
+        let f = TickFormat::for_axis(&spec, Scale::Linear);
+        spec.key_points(BoldPoints(AXIS_LABELS))
+            .into_iter()
+            .map(|v| f.label(v))
+            .collect()
+    }
+
+    fn assert_distinct(labels: &[String]) {
+        let mut sorted = labels.to_vec();
+        sorted.sort();
+        sorted.dedup();
+        assert_eq!(sorted.len(), labels.len(), "{labels:?}");
+        assert!(labels.len() >= 2, "{labels:?}");
+        assert!(
+            labels.iter().all(|l| !l.starts_with("-0") || l.len() > 2),
+            "{labels:?}"
+        );
+    }
+
+    #[test]
+    fn the_noise_0_panel_of_agent_error_gets_distinct_labels() {
+        // The panel's y axis: 0 to at least 0.1 m, which "{:.1}" labelled 0.0, 0.0, 0.1 ….
+        let labels = linear_labels(0.0, 0.1);
+        assert_distinct(&labels);
+        assert!(labels.contains(&"0.05".to_string()), "{labels:?}");
+    }
+
+    #[test]
+    fn every_linear_range_gets_distinct_readable_labels() {
+        for (lo, hi) in [
+            (0.0, 1e-4),
+            (0.0, 0.1),
+            (0.0, 1.0),
+            (0.0, 2.7),
+            (0.0, 100.0),
+            (-22.5, 22.5),
+            (0.0, 5000.0),
+            (0.0, 1e7),
+            (1234.5, 1234.6),
+        ] {
+            let labels = linear_labels(lo, hi);
+            assert_distinct(&labels);
+            assert!(labels.iter().all(|l| l.len() <= 12), "{lo}..{hi}: {labels:?}");
+        }
+    }
+
+    #[test]
+    fn log_axes_get_distinct_labels_in_significant_digits() {
+        use plotters::prelude::IntoLogRange;
+        // The benches' axes: latencies of 1 µs to 0.1 s, payloads of 64 B to 31 MB.
+        for (lo, hi) in [(1e-3, 1.0), (0.5, 7000.0), (1.9, 1.1e5), (40.0, 3e7)] {
+            let spec: plotters::coord::combinators::LogCoord<f64> = (lo..hi).log_scale().into();
+            let f = TickFormat::for_axis(&spec, Scale::Log);
+            let labels: Vec<String> = spec
+                .key_points(BoldPoints(AXIS_LABELS))
+                .into_iter()
+                .map(|v| f.label(v))
+                .collect();
+            assert_distinct(&labels);
+            assert!(labels.iter().all(|l| l.len() <= 10), "{lo}..{hi}: {labels:?}");
+        }
+    }
+}

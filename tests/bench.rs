@@ -58,6 +58,7 @@ fn bench_ipc_quick_mode_reports_every_size_with_ordered_percentiles() {
     for f in ["ipc.png", "ipc.svg"] {
         assert!(std::fs::metadata(d.path().join(f)).unwrap().len() > 10_000, "{f}");
     }
+    assert_axis_labels_distinct(&read(&d.path().join("ipc.svg")), "ipc.svg");
     // Its iceoryx2 prefix names the bench process: nothing of it may remain.
     let prefix = format!("swarmloc-ipcbench-{pid}-");
     for dir in ["/dev/shm", "/tmp/iceoryx2"] {
@@ -136,6 +137,7 @@ fn bench_latency_quick_mode_counts_every_message_of_every_hop() {
     for f in ["latency.png", "latency.svg"] {
         assert!(std::fs::metadata(out.join(f)).unwrap().len() > 10_000, "{f}");
     }
+    assert_axis_labels_distinct(&read(&out.join("latency.svg")), "latency.svg");
     // The launcher removed its iceoryx2 files.
     let run_id = read(&out.join("run-id"));
     let prefix = swarmloc_common::wire::iceoryx2_prefix(run_id.trim());

@@ -40,6 +40,7 @@ fn assert_figure(dir: &Path, stem: &str) {
         "{stem}.svg is not an SVG"
     );
     assert!(svg.len() > 20_000, "{stem}.svg is only {} bytes", svg.len());
+    assert_axis_labels_distinct(&svg, stem);
 }
 
 #[test]

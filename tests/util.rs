@@ -68,3 +68,59 @@ pub fn launch_external(dir: &Path, run_id: &str, extra: &[&str]) -> Child {
     std::thread::spawn(move || std::io::copy(&mut printed, &mut std::io::sink()));
     launcher
 }
+
+/// Checks that every axis of an SVG figure written by plotters has distinct tick
+/// labels. An axis's labels are drawn one after another: a run of consecutive
+/// `<text>` elements anchored at the end with one `x` (a y axis) or centred with one
+/// `y` (an x axis). Captions and legends are runs of one and are left alone.
+pub fn assert_axis_labels_distinct(svg: &str, what: &str) {
+    let attr = |tag: &str, name: &str| -> String {
+        tag.split(&format!(" {name}=\""))
+            .nth(1)
+            .and_then(|r| r.split('"').next())
+            .unwrap_or("")
+            .to_string()
+    };
+    // (anchor, x, y, text) of every text element, in document order.
+    let texts: Vec<(String, String, String, String)> = svg
+        .split("<text")
+        .skip(1)
+        .map(|t| {
+            let (tag, rest) = t.split_once('>').unwrap_or((t, ""));
+            let body = rest.split("</text>").next().unwrap_or("").trim().to_string();
+            (attr(tag, "text-anchor"), attr(tag, "x"), attr(tag, "y"), body)
+        })
+        .collect();
+    let key = |t: &(String, String, String, String)| match t.0.as_str() {
+        "end" => Some(("y", t.1.clone())),
+        "middle" => Some(("x", t.2.clone())),
+        _ => None,
+    };
+    let mut axes = 0;
+    let mut i = 0;
+    while i < texts.len() {
+        let Some(k) = key(&texts[i]) else {
+            i += 1;
+            continue;
+        };
+        let mut j = i + 1;
+        while j < texts.len() && key(&texts[j]).as_ref() == Some(&k) {
+            j += 1;
+        }
+        if j - i > 1 {
+            axes += 1;
+            let labels: Vec<&str> = texts[i..j].iter().map(|t| t.3.as_str()).collect();
+            let mut unique = labels.clone();
+            unique.sort_unstable();
+            unique.dedup();
+            assert_eq!(
+                unique.len(),
+                labels.len(),
+                "{what}: a {} axis repeats a label: {labels:?}",
+                k.0
+            );
+        }
+        i = j;
+    }
+    assert!(axes >= 2, "{what}: found {axes} axes");
+}

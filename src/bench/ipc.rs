@@ -17,7 +17,7 @@
 //!   machine's drift cancels in the ratio.
 
 use crate::args::InputError;
-use crate::figure::{DrawResult, FONT, both_formats, labelled_line, legend};
+use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
 use crate::output;
 use crate::record::codec;
 use crate::runtime::cleanup;
@@ -558,16 +558,23 @@ where
             (x0 / 1.5..x1 * 1.5).log_scale(),
             (y0.max(1e-3) / 1.5..y1 * 1.5).log_scale(),
         )?;
+    let (xf, yf) = (
+        TickFormat::for_axis(chart.as_coord_spec().x_spec(), Scale::Log),
+        TickFormat::for_axis(chart.as_coord_spec().y_spec(), Scale::Log),
+    );
     chart
         .configure_mesh()
         .x_desc("payload")
         .y_desc("one-way latency [µs]")
+        .x_labels(AXIS_LABELS)
+        .y_labels(AXIS_LABELS)
+        // Significant digits do not depend on the unit: scale, then label.
         .x_label_formatter(&|v| match *v {
-            v if v >= 1e6 => format!("{} MB", v / 1e6),
-            v if v >= 1e3 => format!("{} kB", v / 1e3),
-            v => format!("{v} B"),
+            v if v >= 1e6 => format!("{} MB", xf.label(v / 1e6)),
+            v if v >= 1e3 => format!("{} kB", xf.label(v / 1e3)),
+            v => format!("{} B", xf.label(v)),
         })
-        .y_label_formatter(&|v| format!("{v}"))
+        .y_label_formatter(&|v| yf.label(*v))
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 16))
         .draw()?;

@@ -4,7 +4,7 @@
 //! `latency.png`/`.svg`: the percentiles of each hop and stage on log axes.
 
 use crate::args::InputError;
-use crate::figure::{DrawResult, FONT, both_formats, labelled_line, legend};
+use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
 use crate::output;
 use crate::runtime::latency::{self, LatencyReport, Stats};
 use anyhow::{Context, Result, bail};
@@ -153,6 +153,7 @@ where
         .y_label_area_size(70)
         // One column per percentile (evenly spaced: the tail is what matters).
         .build_cartesian_2d(-0.25..4.25, (y0 / 1.5..y1 * 1.5).log_scale())?;
+    let yf = TickFormat::for_axis(chart.as_coord_spec().y_spec(), Scale::Log);
     chart
         .configure_mesh()
         .x_desc("percentile")
@@ -167,7 +168,8 @@ where
                 String::new()
             }
         })
-        .y_label_formatter(&|v| format!("{v}"))
+        .y_labels(AXIS_LABELS)
+        .y_label_formatter(&|v| yf.label(*v))
         .label_style((FONT, 14))
         .axis_desc_style((FONT, 16))
         .draw()?;

@@ -4,7 +4,7 @@
 //! (the paper's figure 2P). `swarmloc plot DIR` redraws them.
 
 use crate::args::InputError;
-use crate::figure::{DrawResult, FONT, both_formats, labelled_line, legend};
+use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
 use crate::output::Csv;
 use crate::sim::report::{CurvePoint, read_errors};
 use anyhow::{Context, Result};
@@ -99,12 +99,18 @@ where
             .x_label_area_size(40)
             .y_label_area_size(55)
             .build_cartesian_2d(0f64..f64::from(t_max), 0f64..y_max)?;
+        let (xf, yf) = (
+            TickFormat::for_axis(chart.as_coord_spec().x_spec(), Scale::Linear),
+            TickFormat::for_axis(chart.as_coord_spec().y_spec(), Scale::Linear),
+        );
         chart
             .configure_mesh()
             .x_desc("time [s]")
             .y_desc(kind.axis())
-            .x_label_formatter(&|v| format!("{v:.0}"))
-            .y_label_formatter(&|v| format!("{v:.1}"))
+            .x_labels(AXIS_LABELS)
+            .y_labels(AXIS_LABELS)
+            .x_label_formatter(&|v| xf.label(*v))
+            .y_label_formatter(&|v| yf.label(*v))
             .label_style((FONT, 14))
             .axis_desc_style((FONT, 15))
             .light_line_style(RGBColor(235, 235, 235))
@@ -278,12 +284,18 @@ where
                 .x_label_area_size(35)
                 .y_label_area_size(45)
                 .build_cartesian_2d(cx - half..cx + half, cy - half..cy + half)?;
+            let (xf, yf) = (
+                TickFormat::for_axis(chart.as_coord_spec().x_spec(), Scale::Linear),
+                TickFormat::for_axis(chart.as_coord_spec().y_spec(), Scale::Linear),
+            );
             chart
                 .configure_mesh()
                 .x_desc("x [m]")
                 .y_desc("y [m]")
-                .x_label_formatter(&|v| format!("{v:.0}"))
-                .y_label_formatter(&|v| format!("{v:.0}"))
+                .x_labels(AXIS_LABELS)
+                .y_labels(AXIS_LABELS)
+                .x_label_formatter(&|v| xf.label(*v))
+                .y_label_formatter(&|v| yf.label(*v))
                 .label_style((FONT, 13))
                 .axis_desc_style((FONT, 14))
                 .light_line_style(RGBColor(240, 240, 240))
