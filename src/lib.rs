@@ -15,6 +15,7 @@ pub mod bench;
 pub mod cli;
 pub mod figure;
 pub mod output;
+pub mod progress;
 pub mod record;
 pub mod runtime;
 pub mod sim;

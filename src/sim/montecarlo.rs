@@ -2,16 +2,16 @@
 
 use crate::args::{InputError, ScenarioBaseArgs};
 use crate::output;
+use crate::progress::{Counted, Progress};
 use crate::sim::study::{StudyPlan, run_snapshots, run_study};
 use crate::sim::{plot, report};
 use anyhow::{Context, Result};
 use clap::Args;
 use serde::Serialize;
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 use swarmloc_common::Method;
 
 /// The snapshot times of the paper's figure 2P.
@@ -89,42 +89,6 @@ fn validate(args: &MonteCarloArgs) -> Result<()> {
     Ok(())
 }
 
-/// Shows progress until `finished` is set: a bar on a terminal, plain lines otherwise.
-fn progress(done: Arc<AtomicUsize>, total: usize, finished: Arc<AtomicBool>) -> std::thread::JoinHandle<()> {
-    std::thread::spawn(move || {
-        let start = Instant::now();
-        if std::io::stderr().is_terminal() {
-            let bar = indicatif::ProgressBar::new(total as u64);
-            bar.set_style(
-                indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs  {per_sec}  ETA {eta}")
-                    .expect("a valid progress template"),
-            );
-            while !finished.load(Ordering::Relaxed) {
-                bar.set_position(done.load(Ordering::Relaxed) as u64);
-                std::thread::sleep(Duration::from_millis(200));
-            }
-            bar.set_position(done.load(Ordering::Relaxed) as u64);
-            bar.finish();
-        } else {
-            let mut last = Instant::now();
-            while !finished.load(Ordering::Relaxed) {
-                std::thread::sleep(Duration::from_millis(200));
-                if last.elapsed() >= Duration::from_secs(10) {
-                    last = Instant::now();
-                    let n = done.load(Ordering::Relaxed);
-                    let rate = n as f64 / start.elapsed().as_secs_f64();
-                    let eta = if rate > 0.0 {
-                        (total - n) as f64 / rate
-                    } else {
-                        f64::NAN
-                    };
-                    eprintln!("montecarlo: {n}/{total} runs, {rate:.1} runs/s, ETA {eta:.0} s");
-                }
-            }
-        }
-    })
-}
-
 pub fn run(args: &MonteCarloArgs) -> Result<()> {
     validate(args)?;
     let scenario = args.scenario.load_with_noise(None)?;
@@ -169,11 +133,16 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
     let start = Instant::now();
     let snapshots = pool.install(|| run_snapshots(&plan));
     let done = Arc::new(AtomicUsize::new(0));
-    let finished = Arc::new(AtomicBool::new(false));
-    let bar = progress(Arc::clone(&done), total, Arc::clone(&finished));
+    let bar = Progress::start(
+        Arc::clone(&done),
+        total,
+        Counted {
+            command: "montecarlo",
+            unit: "runs",
+        },
+    );
     let results = pool.install(|| run_study(&plan, &stop, &done));
-    finished.store(true, Ordering::Relaxed);
-    bar.join().ok();
+    bar.finish();
     let wall_s = start.elapsed().as_secs_f64();
 
     let table = report::table1(&plan, &results);

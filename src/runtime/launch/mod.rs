@@ -10,6 +10,7 @@ pub mod swarm;
 
 use crate::args::{InputError, ScenarioArgs};
 use crate::output;
+use crate::progress::{Counted, Progress};
 use crate::runtime::cleanup::{files_with_prefix, remove_prefix, remove_stale_runs};
 use crate::runtime::launch::supervise::{Outcome, is_lost};
 use crate::runtime::launch::swarm::run_swarm;
@@ -18,6 +19,8 @@ use crate::summary::{Summary, SwarmReport};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicUsize;
 use std::time::Instant;
 use swarmloc_common::wire;
 
@@ -107,7 +110,19 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let started = Instant::now();
-    let rec = run_swarm(&role, &scenario, &external, args.join_timeout_s, &out)?;
+    // Rows of trace.csv, ticks 0..=T: the progress of a long launch.
+    let rows = Arc::new(AtomicUsize::new(0));
+    let bar = Progress::start(
+        Arc::clone(&rows),
+        scenario.ticks as usize + 1,
+        Counted {
+            command: "launch",
+            unit: "ticks",
+        },
+    );
+    let rec = run_swarm(&role, &scenario, &external, args.join_timeout_s, &out, &rows);
+    bar.finish();
+    let rec = rec?;
     let acc = &rec.summary;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its

@@ -22,6 +22,8 @@ use nalgebra::Vector2;
 use std::collections::BTreeMap;
 use std::io::Write as _;
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
@@ -62,6 +64,8 @@ pub struct Recorder {
     /// When the rows of tick 0 and of the last tick were written.
     pub first_row: Option<Instant>,
     pub last_row: Option<Instant>,
+    /// Rows written so far, for a progress display.
+    rows_written: Option<Arc<AtomicUsize>>,
 }
 
 impl Recorder {
@@ -86,7 +90,14 @@ impl Recorder {
             inputs: None,
             first_row: None,
             last_row: None,
+            rows_written: None,
         })
+    }
+
+    /// Also counts every row written into `rows` (a progress display reads it).
+    pub fn count_rows(mut self, rows: Arc<AtomicUsize>) -> Self {
+        self.rows_written = Some(rows);
+        self
     }
 
     /// Also writes the input log (`inputs.bin`, `inputs.csv`) into `dir`: its header
@@ -255,6 +266,9 @@ impl Recorder {
             self.first_row.get_or_insert(now);
             self.last_row = Some(now);
             self.next += 1;
+            if let Some(rows) = &self.rows_written {
+                rows.store(self.next as usize, Ordering::Relaxed);
+            }
         }
         Ok(self.next > self.scenario.ticks)
     }

@@ -14,6 +14,8 @@ use crate::summary::{LostAgent, Missing, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::AtomicUsize;
 use std::time::{Duration, Instant};
 use swarmloc_common::Scenario;
 use swarmloc_common::wire::{self, Truth};
@@ -83,6 +85,7 @@ pub fn run_swarm(
     external: &[usize],
     join_timeout_s: f64,
     out: &Path,
+    rows_written: &Arc<AtomicUsize>,
 ) -> Result<SwarmRun> {
     let n_v = scenario.n_agents();
     let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
@@ -107,7 +110,8 @@ pub fn run_swarm(
     if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
         return Ok(SwarmRun::interrupted_before_start(n_v));
     }
-    let mut recorder = Recorder::new(scenario, role.swarm.method, &out.join("trace.csv"))?;
+    let mut recorder = Recorder::new(scenario, role.swarm.method, &out.join("trace.csv"))?
+        .count_rows(Arc::clone(rows_written));
     recorder.log_inputs(out)?;
 
     for &i in external {
