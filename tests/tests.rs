@@ -5,6 +5,7 @@ mod util;
 mod bad_input;
 mod bench;
 mod faults;
+mod field;
 mod launch;
 mod layout;
 mod montecarlo;

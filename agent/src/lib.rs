@@ -11,13 +11,35 @@ use rand_distr::StandardNormal;
 use swarmloc_common::rng::{self, Role, StreamRng};
 use swarmloc_common::{MotionModel, Pose, Scenario, SensorModel};
 
-/// The true target position for `seed`: uniform over the region, from the target stream.
+/// The true target position for `seed`: the scenario's fixed `[target]` if it has one
+/// (the target stream is then not drawn), otherwise uniform over the region from the
+/// target stream.
 pub fn true_target(scenario: &Scenario, seed: u64) -> Vector2<f64> {
+    if let Some(t) = &scenario.target {
+        return Vector2::new(t.x_m, t.y_m);
+    }
     let mut r = rng::stream(seed, Role::Target);
     let reg = &scenario.region;
     let x = reg.x_min_m + (reg.x_max_m - reg.x_min_m) * r.random::<f64>();
     let y = reg.y_min_m + (reg.y_max_m - reg.y_min_m) * r.random::<f64>();
     Vector2::new(x, y)
+}
+
+/// Agent `agent_idx`'s true starting pose for `seed`: its scenario start, or with a
+/// start covariance Σ0 a draw from N(start, Σ0) (three standard normals from the
+/// agent's own start stream, so no other draw moves). Without Σ0 nothing is drawn.
+pub fn true_start(scenario: &Scenario, agent_idx: usize, seed: u64) -> Pose {
+    let start = scenario.initial_poses()[agent_idx];
+    if scenario.agents.start_cov.is_none() {
+        return start;
+    }
+    // Validation guarantees Σ0 is positive definite.
+    let Some(chol) = scenario.start_cov().cholesky() else {
+        return start;
+    };
+    let mut r = rng::stream(seed, Role::Start(agent_idx));
+    let z = Vector3::from_fn(|_, _| r.sample::<f64, _>(StandardNormal));
+    start + chol.l() * z
 }
 
 /// One simulated UAV.
@@ -34,7 +56,7 @@ impl SimAgent {
     /// Agent `agent_idx` of `scenario` at its initial pose, with its noise stream for `seed`.
     pub fn new(scenario: &Scenario, agent_idx: usize, seed: u64) -> Self {
         Self {
-            pose: scenario.initial_poses()[agent_idx],
+            pose: true_start(scenario, agent_idx, seed),
             motion: scenario.motion_model(),
             sensor: scenario.sensor_model(),
             motion_std: scenario.motion_noise_std(),
@@ -67,6 +89,23 @@ mod tests {
         // Same noise draws: the difference is only the model's response to the control.
         let ha = s.sensor_model().h(&a.pose, &t);
         let hb = s.sensor_model().h(&b.pose, &t);
+        assert!(((za - ha) - (zb - hb)).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_fixed_target_is_the_target_and_a_start_cov_moves_only_the_start() {
+        let mut s = Scenario::default_paper();
+        s.target = Some(swarmloc_common::scenario::FixedTarget { x_m: 1.5, y_m: -2.0 });
+        assert_eq!(true_target(&s, 9), Vector2::new(1.5, -2.0));
+        let plain = Scenario::default_paper();
+        let mut a = SimAgent::new(&plain, 1, 3);
+        s.agents.start_cov = Some([[0.25, 0.0, 0.0], [0.0, 0.25, 0.0], [0.0, 0.0, 0.01]]);
+        let mut b = SimAgent::new(&s, 1, 3);
+        assert_ne!(a.pose, b.pose, "the start is drawn");
+        // The start has its own stream: the agent's noise draws are unchanged.
+        let t = Vector2::new(0.0, 0.0);
+        let (za, zb) = (a.step(0.0, &t), b.step(0.0, &t));
+        let (ha, hb) = (s.sensor_model().h(&a.pose, &t), s.sensor_model().h(&b.pose, &t));
         assert!(((za - ha) - (zb - hb)).abs() < 1e-12);
     }
 

@@ -16,6 +16,9 @@ pub enum Role {
     Agent(usize),
     /// The estimator: the initial particles and every resampling.
     Estimator,
+    /// One simulated agent's true starting pose, drawn from N(start, Σ0); drawn only
+    /// when the scenario has a start covariance.
+    Start(usize),
 }
 
 impl Role {
@@ -24,6 +27,7 @@ impl Role {
             Role::Target => 1 << 32,
             Role::Agent(i) => (2 << 32) | i as u64,
             Role::Estimator => 3 << 32,
+            Role::Start(i) => (4 << 32) | i as u64,
         }
     }
 }

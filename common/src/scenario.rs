@@ -17,6 +17,12 @@ pub const MAX_PARTICLES: usize = 10_000_000;
 /// The most bank angles in the action set.
 pub const MAX_ACTIONS: usize = 64;
 
+/// The floor (σx, σy, σψ in m, m, rad) under Σ0 when a reported start is checked.
+pub const START_FLOOR_SIGMA: [f64; 3] = [0.01, 0.01, 0.01];
+/// A reported start is beyond its prior when its squared Mahalanobis distance exceeds
+/// this: the 99.9 % quantile of χ² with 3 degrees of freedom.
+pub const START_GATE_CHI2: f64 = 16.266;
+
 /// Errors reading or validating a scenario.
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
@@ -45,6 +51,36 @@ pub struct Region {
 #[serde(deny_unknown_fields)]
 pub struct Agents {
     pub count: usize,
+    /// The prior covariance Σ0 of every agent's starting pose (x, y, ψ), in m², m·rad
+    /// and rad²; optional: without it the start is known (Σ0 = 0, the paper's case).
+    /// Symmetric and positive definite. A simulated agent then starts at a pose drawn
+    /// from N(start, Σ0) on its own stream ([`crate::rng::Role::Start`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub start_cov: Option<[[f64; 3]; 3]>,
+    /// Each agent's starting pose, one per agent in index order; optional: without
+    /// them the agents start evenly spaced along the boundary ([`Scenario::initial_poses`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub start: Vec<Start>,
+}
+
+/// One `[[agents.start]]`: where an agent starts, inside the region.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Start {
+    pub x_m: f64,
+    pub y_m: f64,
+    /// Heading ψ, counter-clockwise from +x.
+    pub heading_rad: f64,
+}
+
+/// `[target]`: a surveyed target at a fixed position (field tests); optional. Without
+/// it the target is drawn uniformly over the region from its own stream; with it that
+/// stream is not drawn, and no other stream moves (each role has its own).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FixedTarget {
+    pub x_m: f64,
+    pub y_m: f64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -196,6 +232,9 @@ pub struct Scenario {
     pub noise: Noise,
     pub filter: Filter,
     pub planner: Planner,
+    /// A fixed true target; optional (left out of the written TOML while absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub target: Option<FixedTarget>,
 }
 
 fn invalid(field: &'static str, requirement: &'static str, got: impl ToString) -> ScenarioError {
@@ -277,6 +316,7 @@ impl Scenario {
         if self.agents.count == 0 || self.agents.count > MAX_AGENTS {
             return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
         }
+        self.validate_field_options()?;
         positive("motion.speed_mps", self.motion.speed_mps)?;
         positive("motion.gravity_mps2", self.motion.gravity_mps2)?;
         positive("motion.dt_s", self.motion.dt_s)?;
@@ -350,6 +390,78 @@ impl Scenario {
         Ok(())
     }
 
+    /// The optional field-test settings: starts, start covariance, fixed target.
+    fn validate_field_options(&self) -> Result<(), ScenarioError> {
+        let r = &self.region;
+        let inside =
+            |x: f64, y: f64| (r.x_min_m..=r.x_max_m).contains(&x) && (r.y_min_m..=r.y_max_m).contains(&y);
+        let starts = &self.agents.start;
+        if !starts.is_empty() && starts.len() != self.agents.count {
+            return Err(invalid(
+                "agents.start",
+                "must list one start per agent (agents.count)",
+                format!("{} starts for {} agents", starts.len(), self.agents.count),
+            ));
+        }
+        for (i, st) in starts.iter().enumerate() {
+            if !(st.x_m.is_finite() && st.y_m.is_finite() && inside(st.x_m, st.y_m)) {
+                return Err(invalid(
+                    "agents.start",
+                    "must lie inside the region",
+                    format!("({}, {}) for agent {i}", st.x_m, st.y_m),
+                ));
+            }
+            if !st.heading_rad.is_finite() {
+                return Err(invalid(
+                    "agents.start.heading_rad",
+                    "must be finite",
+                    format!("{} for agent {i}", st.heading_rad),
+                ));
+            }
+        }
+        if let Some(c) = &self.agents.start_cov {
+            let m = Matrix3::from_fn(|i, j| c[i][j]);
+            let symmetric = (0..3).all(|i| (0..3).all(|j| m[(i, j)] == m[(j, i)]));
+            if !(m.iter().all(|v| v.is_finite()) && symmetric && m.cholesky().is_some()) {
+                return Err(invalid(
+                    "agents.start_cov",
+                    "must be a finite, symmetric, positive-definite 3x3 matrix",
+                    format!("{c:?}"),
+                ));
+            }
+        }
+        if let Some(t) = &self.target
+            && !(t.x_m.is_finite() && t.y_m.is_finite() && inside(t.x_m, t.y_m))
+        {
+            return Err(invalid(
+                "target",
+                "must lie inside the region",
+                format!("({}, {})", t.x_m, t.y_m),
+            ));
+        }
+        Ok(())
+    }
+
+    /// How far `pose` is from agent `agent_idx`'s start under its prior: the squared
+    /// Mahalanobis distance under Σ0 + diag([`START_FLOOR_SIGMA`]²) (the floor stands
+    /// for rounding, so a known start still admits its own value), with the heading
+    /// difference wrapped to [−π, π). Compare with [`START_GATE_CHI2`].
+    pub fn start_distance2(&self, agent_idx: usize, pose: &Pose) -> f64 {
+        let start = self.initial_poses()[agent_idx];
+        let mut d = pose - start;
+        d.z = crate::models::wrap_angle(d.z);
+        let [fx, fy, fz] = START_FLOOR_SIGMA;
+        let cov = self.start_cov() + Matrix3::from_diagonal(&Vector3::new(fx * fx, fy * fy, fz * fz));
+        cov.cholesky().map_or(f64::INFINITY, |c| d.dot(&c.solve(&d)))
+    }
+
+    /// Σ0, the prior covariance of every agent's starting pose (zero: a known start).
+    pub fn start_cov(&self) -> Matrix3<f64> {
+        self.agents
+            .start_cov
+            .map_or_else(Matrix3::zeros, |c| Matrix3::from_fn(|i, j| c[i][j]))
+    }
+
     pub fn n_agents(&self) -> usize {
         self.agents.count
     }
@@ -401,9 +513,18 @@ impl Scenario {
         self.motion_noise_cov().diagonal().map(f64::sqrt)
     }
 
-    /// Initial poses: evenly spaced along the region's boundary, counter-clockwise
-    /// from (x_min, y_min), each heading to the centre.
+    /// Initial poses: `[[agents.start]]` when given; otherwise evenly spaced along the
+    /// region's boundary, counter-clockwise from (x_min, y_min), each heading to the
+    /// centre.
     pub fn initial_poses(&self) -> Vec<Pose> {
+        if !self.agents.start.is_empty() {
+            return self
+                .agents
+                .start
+                .iter()
+                .map(|s| Pose::new(s.x_m, s.y_m, s.heading_rad))
+                .collect();
+        }
         let r = &self.region;
         let (w, h) = (r.x_max_m - r.x_min_m, r.y_max_m - r.y_min_m);
         let perimeter = 2.0 * (w + h);
@@ -516,6 +637,51 @@ mod tests {
                 Err(e) => proptest::prop_assert!(!e.to_string().contains('\n'), "{e}"),
             }
         }
+    }
+
+    const FIELD: &str = include_str!("../scenarios/field.toml");
+
+    #[test]
+    fn the_example_field_scenario_parses_and_round_trips() {
+        let s = Scenario::from_toml(FIELD, "field.toml").unwrap();
+        assert_eq!(s.agents.start.len(), 4);
+        assert_eq!(s.initial_poses()[1], Pose::new(-8.0, -20.0, 1.3));
+        assert_eq!(s.start_cov()[(0, 0)], 0.25);
+        assert_eq!(s.target, Some(FixedTarget { x_m: 6.5, y_m: 11.0 }));
+        assert_eq!(Scenario::from_toml(&s.to_toml(), "rt").unwrap(), s);
+        // Beside the three options, it is the default scenario.
+        let mut plain = s.clone();
+        plain.agents.start.clear();
+        plain.agents.start_cov = None;
+        plain.target = None;
+        assert_eq!(plain, Scenario::default_paper());
+    }
+
+    #[test]
+    fn without_field_options_the_written_toml_has_none_of_them() {
+        let t = Scenario::default_paper().to_toml();
+        for key in ["start", "target"] {
+            assert!(!t.contains(key), "{t}");
+        }
+    }
+
+    #[test]
+    fn a_start_is_checked_against_its_prior() {
+        let s = Scenario::from_toml(FIELD, "field.toml").unwrap();
+        let start = s.initial_poses()[2];
+        assert_eq!(s.start_distance2(2, &start), 0.0);
+        // 1 σ (0.5 m) off in x is a squared distance just under 1; 5 m is far beyond.
+        let near = s.start_distance2(2, &(start + Pose::new(0.5, 0.0, 0.0)));
+        assert!(near > 0.99 && near < 1.0, "{near}");
+        assert!(s.start_distance2(2, &(start + Pose::new(5.0, 0.0, 0.0))) > START_GATE_CHI2);
+        // A heading a full turn away is the same heading.
+        let turned = start + Pose::new(0.0, 0.0, std::f64::consts::TAU);
+        assert!(s.start_distance2(2, &turned) < 1e-12);
+        // A known start (no Σ0) admits rounding only.
+        let mut known = s.clone();
+        known.agents.start_cov = None;
+        assert!(known.start_distance2(2, &(start + Pose::new(0.001, 0.0, 0.0))) < START_GATE_CHI2);
+        assert!(known.start_distance2(2, &(start + Pose::new(0.1, 0.0, 0.0))) > START_GATE_CHI2);
     }
 
     #[test]

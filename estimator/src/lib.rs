@@ -82,6 +82,19 @@ impl Filter {
         region: &swarmloc_common::scenario::Region,
         rng: &mut R,
     ) -> Self {
+        Self::with_start_cov(cfg, n_particles, initial_poses, &Matrix3::zeros(), region, rng)
+    }
+
+    /// [`Filter::new`] with every agent's EKF starting at covariance `start_cov` (Σ0)
+    /// instead of 0; the same draws.
+    pub fn with_start_cov<R: Rng + ?Sized>(
+        cfg: FilterConfig,
+        n_particles: usize,
+        initial_poses: &[Pose],
+        start_cov: &Matrix3<f64>,
+        region: &swarmloc_common::scenario::Region,
+        rng: &mut R,
+    ) -> Self {
         let layout = BeliefLayout::new(n_particles, initial_poses.len());
         let mut belief = Belief::zeros(layout);
         let w0 = 1.0 / n_particles as f64;
@@ -91,7 +104,7 @@ impl Filter {
                 region.y_min_m + (region.y_max_m - region.y_min_m) * rng.random::<f64>();
             belief.data[2 * n_particles + k] = w0;
             for (i, pose) in initial_poses.iter().enumerate() {
-                belief.set_agent(i, k, pose, &Matrix3::zeros());
+                belief.set_agent(i, k, pose, start_cov);
             }
         }
         Self::from_belief(cfg, belief)
@@ -99,13 +112,16 @@ impl Filter {
 
     /// The prior of `scenario` under `method` and the estimator's random stream after
     /// drawing it: what every process that runs the estimator starts from (`run`, the
-    /// estimator role, a replay), so all of them draw the same numbers.
+    /// estimator role, a replay), so all of them draw the same numbers. Each agent's
+    /// EKF starts at its scenario start with the scenario's Σ0 (0 unless
+    /// `agents.start_cov` is given), for both methods.
     pub fn prior(scenario: &Scenario, method: Method) -> (Self, StreamRng) {
         let mut rng = stream(scenario.seed, Role::Estimator);
-        let filter = Self::new(
+        let filter = Self::with_start_cov(
             FilterConfig::new(scenario, method),
             scenario.filter.particles,
             &scenario.initial_poses(),
+            &scenario.start_cov(),
             &scenario.region,
             &mut rng,
         );

@@ -386,3 +386,24 @@ fn all_weight_on_one_particle_resamples_to_copies_of_it() {
     drive(&mut f, 20, 26);
     assert_valid(&f);
 }
+
+#[test]
+fn a_start_covariance_is_every_ekfs_prior_and_draws_nothing_more() {
+    let plain = small_scenario(50);
+    let mut field = plain.clone();
+    let c = [[0.25, 0.01, 0.0], [0.01, 0.25, 0.0], [0.0, 0.0, 0.003]];
+    field.agents.start_cov = Some(c);
+    let (a, mut rng_a) = Filter::prior(&plain, Method::Proposed);
+    let (b, mut rng_b) = Filter::prior(&field, Method::Proposed);
+    let (va, vb) = (a.belief(), b.belief());
+    assert_eq!(va.theta_x(), vb.theta_x());
+    assert_eq!(va.theta_y(), vb.theta_y());
+    assert_eq!(rng_a.random::<u64>(), rng_b.random::<u64>());
+    for i in 0..plain.n_agents() {
+        for k in 0..50 {
+            assert_eq!(va.sigma(i, k), Matrix3::zeros());
+            assert_eq!(vb.sigma(i, k), Matrix3::from_fn(|r, q| c[r][q]));
+            assert_eq!(va.mu(i, k), vb.mu(i, k));
+        }
+    }
+}

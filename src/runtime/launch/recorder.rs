@@ -12,6 +12,7 @@
 //! so it is in by then; for an agent without a sample (missing, or lost) the pose is
 //! used if it came and written as NaN if not, and a dead agent is not waited for.
 
+use crate::args::InputError;
 use crate::record::inputlog::{self, LogWriter, Record, TickInputs};
 use crate::runtime::ipc::RECORDER_BUFFER;
 use crate::runtime::latency::TickTiming;
@@ -27,6 +28,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
+use swarmloc_common::scenario::START_GATE_CHI2;
 use swarmloc_common::wire::{Control, EstimateSummary, Truth};
 
 /// What the recorder has of one tick so far.
@@ -66,6 +68,11 @@ pub struct Recorder {
     pub last_row: Option<Instant>,
     /// Rows written so far, for a progress display.
     rows_written: Option<Arc<AtomicUsize>>,
+    /// Agents whose reported tick-0 pose must lie within the prior of their scenario
+    /// start (external agents, when the scenario gives `[[agents.start]]`).
+    check_start: Vec<bool>,
+    /// The first agent whose start was beyond its prior: fails the run.
+    start_mismatch: Option<String>,
 }
 
 impl Recorder {
@@ -91,7 +98,23 @@ impl Recorder {
             first_row: None,
             last_row: None,
             rows_written: None,
+            check_start: vec![false; scenario.n_agents()],
+            start_mismatch: None,
         })
+    }
+
+    /// Checks the tick-0 pose of each agent in `agents` (the external ones) against its
+    /// scenario start, if the scenario gives starts: one beyond the prior fails the
+    /// run, naming the agent, since the filter would start from a wrong prior.
+    pub fn check_starts(mut self, agents: &[usize]) -> Self {
+        if !self.scenario.agents.start.is_empty() {
+            for &i in agents {
+                if let Some(c) = self.check_start.get_mut(i) {
+                    *c = true;
+                }
+            }
+        }
+        self
     }
 
     /// Also counts every row written into `rows` (a progress display reads it).
@@ -162,6 +185,21 @@ impl Recorder {
             // sample that tick) is dropped quietly: the row says NaN.
             Ok(_) if t.tick < self.next => {}
             Ok(i) => {
+                if t.tick == 0 && self.check_start[i] && self.start_mismatch.is_none() {
+                    let pose = swarmloc_common::Pose::from(t.pose);
+                    let d2 = self.scenario.start_distance2(i, &pose);
+                    // NaN (a non-finite pose) is beyond too.
+                    if d2.is_nan() || d2 > START_GATE_CHI2 {
+                        let s = self.scenario.initial_poses()[i];
+                        self.start_mismatch = Some(format!(
+                            "agent {i} reported its start at (x, y, psi) = ({}, {}, {}), beyond the prior of its \
+                             scenario start ({}, {}, {}): squared Mahalanobis distance {d2:.1} > \
+                             {START_GATE_CHI2} (chi-square, 3 dof, 99.9 %); fix `[[agents.start]]` or \
+                             `agents.start_cov`",
+                            pose.x, pose.y, pose.z, s.x, s.y, s.z
+                        ));
+                    }
+                }
                 if self.wanted(t.tick, "a true pose") {
                     self.pending.entry(t.tick).or_default().truth.insert(i, t.pose);
                 }
@@ -191,6 +229,9 @@ impl Recorder {
 
     /// Writes every row that is complete, in order; true once the last one is written.
     pub fn flush_ready(&mut self) -> Result<bool> {
+        if let Some(e) = self.start_mismatch.take() {
+            return Err(InputError(e).into());
+        }
         let n_v = self.n_agents();
         while self.next <= self.scenario.ticks {
             let t = self.next;

@@ -111,7 +111,8 @@ pub fn run_swarm(
         return Ok(SwarmRun::interrupted_before_start(n_v));
     }
     let mut recorder = Recorder::new(scenario, role.swarm.method, &out.join("trace.csv"))?
-        .count_rows(Arc::clone(rows_written));
+        .count_rows(Arc::clone(rows_written))
+        .check_starts(external);
     recorder.log_inputs(out)?;
 
     for &i in external {
