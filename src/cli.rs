@@ -41,6 +41,9 @@ pub enum Command {
     Plot(sim::plot::PlotArgs),
     /// Re-run the estimator and planner on a run's recorded inputs and compare.
     Replay(record::replay::ReplayArgs),
+    /// Convert a finished run directory.
+    #[command(subcommand)]
+    Export(record::export::ExportCommand),
     /// Benchmarks.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -70,6 +73,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Montecarlo(a) => sim::montecarlo::run(&a),
         Command::Plot(a) => sim::plot::run(&a),
         Command::Replay(a) => record::replay::run(&a),
+        Command::Export(c) => record::export::run(&c),
         Command::Bench(BenchCommand::Ipc(a)) => bench::ipc::run(&a),
         Command::Bench(BenchCommand::Latency(a)) => bench::latency::run(&a),
         Command::Bench(BenchCommand::Planner(a)) => bench::planner::run(&a),

@@ -1,8 +1,9 @@
 //! Issue 5: the Python shim (`scripts/shim/agent_shim.py`) speaks for an agent through
 //! iceoryx2 directly and is indistinguishable on the wire from a simulated agent.
 //!
-//! The interpreter is the venv `target/pyshim-venv` with `iceoryx2==0.10.0`; `.ci/run`
-//! creates it, and if it is missing the first test here does (network needed for pip).
+//! The interpreter is the venv `target/pyshim-venv` with `iceoryx2==0.10.0` (and the
+//! MCAP tests' `mcap==1.6.0`); `.ci/run` creates it, and if it is missing the first
+//! test to need it does (network needed for pip).
 //! A failure to create it fails the test: it is never skipped.
 
 use crate::shim::simulated_agent2;
@@ -42,13 +43,22 @@ fn run_logged(cmd: &mut Command, what: &str) -> Result<Output, String> {
     }
 }
 
-/// Whether `python` imports iceoryx2 0.10.0.
-fn has_iceoryx2(python: &Path) -> bool {
+/// What the test venv holds: the shim's iceoryx2 and the independent MCAP reader of
+/// the MCAP tests.
+const PACKAGES: [&str; 2] = ["iceoryx2==0.10.0", "mcap==1.6.0"];
+
+/// Whether `python` has every package of [`PACKAGES`] at its version.
+fn has_packages(python: &Path) -> bool {
+    let check = PACKAGES
+        .iter()
+        .map(|p| {
+            let (name, version) = p.split_once("==").expect("pinned");
+            format!("import {name}; assert m.version('{name}') == '{version}'")
+        })
+        .collect::<Vec<_>>()
+        .join("; ");
     Command::new(python)
-        .args([
-            "-c",
-            "import iceoryx2, importlib.metadata as m; assert m.version('iceoryx2') == '0.10.0'",
-        ])
+        .args(["-c", &format!("import importlib.metadata as m; {check}")])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .status()
@@ -64,7 +74,7 @@ fn make_venv() -> Result<PathBuf, String> {
     let lock = std::fs::File::create(root().join("target/pyshim-venv.lock")).map_err(|e| e.to_string())?;
     lock.lock()
         .map_err(|e| format!("cannot lock target/pyshim-venv.lock: {e}"))?;
-    if has_iceoryx2(&python) {
+    if has_packages(&python) {
         return Ok(python);
     }
     if !python.exists() {
@@ -74,24 +84,28 @@ fn make_venv() -> Result<PathBuf, String> {
         )?;
     }
     run_logged(
-        Command::new(&python).args(["-m", "pip", "install", "-q", "iceoryx2==0.10.0"]),
-        "pip install iceoryx2==0.10.0 into target/pyshim-venv",
+        Command::new(&python)
+            .args(["-m", "pip", "install", "-q"])
+            .args(PACKAGES),
+        &format!("pip install {} into target/pyshim-venv", PACKAGES.join(" ")),
     )?;
-    if !has_iceoryx2(&python) {
+    if !has_packages(&python) {
         return Err(format!(
-            "{} does not import iceoryx2 0.10.0 after pip install",
-            s(&python)
+            "{} does not import {} after pip install",
+            s(&python),
+            PACKAGES.join(" and ")
         ));
     }
     Ok(python)
 }
 
-/// The venv's interpreter; panics (fails the test) if it cannot be made.
-fn python() -> PathBuf {
+/// The venv's interpreter (made on first use); panics (fails the test) if it cannot be
+/// made. The MCAP tests read files with its `mcap` package.
+pub fn python() -> PathBuf {
     static PYTHON: OnceLock<Result<PathBuf, String>> = OnceLock::new();
     match PYTHON.get_or_init(make_venv) {
         Ok(p) => p.clone(),
-        Err(e) => panic!("the Python shim's venv is not available: {e}"),
+        Err(e) => panic!("the test venv is not available: {e}"),
     }
 }
 

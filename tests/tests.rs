@@ -8,6 +8,7 @@ mod faults;
 mod field;
 mod launch;
 mod layout;
+mod mcap;
 mod montecarlo;
 mod pyshim;
 mod replay;

@@ -2,11 +2,12 @@
 
 use crate::args::{InputError, MethodSelection, ScenarioArgs};
 use crate::output;
+use crate::record::export;
 use crate::record::inputlog::{self, Record, TickInputs};
 use crate::sim::trial::{self, MethodRun, Observer};
 use crate::summary::{MethodSummary, Summary};
 use crate::trace;
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -27,6 +28,9 @@ pub struct RunArgs {
     /// Also write the belief after this tick (0 = the prior) as belief-<method>-t<TICK>.json.
     #[arg(long, value_name = "TICK")]
     pub dump_belief: Option<u32>,
+    /// Also write run.mcap (for Foxglove; see `swarmloc export mcap`).
+    #[arg(long)]
+    pub mcap: bool,
 }
 
 /// Captures the belief file at one tick.
@@ -143,6 +147,9 @@ pub fn run(args: &RunArgs) -> Result<()> {
             .collect(),
     );
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    if args.mcap {
+        export::write_run_mcap(&out).context("failed to write run.mcap")?;
+    }
     println!(
         "swarmloc run: seed {}, noise {} x P0, {} particles, {} agents, {} ticks",
         scenario.seed,

@@ -49,6 +49,9 @@ pub struct LaunchArgs {
     /// on one core than by waking an idle one (BENCHMARKS.md, "Latency").
     #[arg(long, value_name = "N")]
     pub pin_roles: Option<usize>,
+    /// Also write run.mcap once the run is recorded (for Foxglove; see `swarmloc export mcap`).
+    #[arg(long)]
+    pub mcap: bool,
 }
 
 /// A fresh run id: this process's id (so a later launch can tell whether the run's
@@ -174,6 +177,9 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     };
     summary.swarm = Some(report.clone());
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    if args.mcap {
+        crate::record::export::write_run_mcap(&out).context("failed to write run.mcap")?;
+    }
     let m = &summary.methods[0];
     println!(
         "swarmloc launch: run {run_id}, {} agents, {} particles, {} ticks, method {}",
