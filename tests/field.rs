@@ -168,15 +168,14 @@ fn bad_field_values_are_one_line_errors_naming_the_field() {
     assert!(stderr(&out).contains("`agents.start`"), "{}", stderr(&out));
 }
 
-#[test]
-fn an_external_agent_starting_beyond_its_prior_fails_the_launch_naming_it() {
-    let d = tempdir();
+/// Launches the example field scenario with agent 2 external, spoken for by a stdio
+/// shim that reports `pose` as its true pose every tick; returns the launcher's output.
+fn launch_with_external_agent2_at(dir: &Path, run_id: &str, pose: [f64; 3]) -> std::process::Output {
     let sc = s(&field_scenario());
-    let run_id = format!("field-start-{}", std::process::id());
     let small: Vec<&str> = ["--scenario", sc.as_str()].into_iter().chain(SMALL).collect();
-    let launcher = launch_external(d.path(), &run_id, &small);
+    let launcher = launch_external(dir, run_id, &small);
     let mut shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
+        .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", run_id])
         .args(&small)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -184,13 +183,12 @@ fn an_external_agent_starting_beyond_its_prior_fails_the_launch_naming_it() {
         .spawn()
         .unwrap();
     let mut to_shim = shim.stdin.take().unwrap();
+    let [x, y, psi] = pose;
     for req in BufReader::new(shim.stdout.take().unwrap()).lines() {
         let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
-        let t = req["tick"].as_u64().unwrap();
-        // Agent 2 starts at (8, -20) ± 0.5 m: it says it is 5 m away.
-        let answer = match t {
-            0 => "{\"tick\":0,\"true_pose\":[13.0,-20.0,1.8]}".to_string(),
-            t => format!("{{\"tick\":{t},\"bank_rad\":0,\"snr\":5,\"true_pose\":[13.0,-20.0,1.8]}}"),
+        let answer = match req["tick"].as_u64().unwrap() {
+            0 => format!("{{\"tick\":0,\"true_pose\":[{x},{y},{psi}]}}"),
+            t => format!("{{\"tick\":{t},\"bank_rad\":0,\"snr\":5,\"true_pose\":[{x},{y},{psi}]}}"),
         };
         if writeln!(to_shim, "{answer}").is_err() {
             break;
@@ -198,7 +196,18 @@ fn an_external_agent_starting_beyond_its_prior_fails_the_launch_naming_it() {
     }
     drop(to_shim);
     shim.wait().unwrap();
-    let out = launcher.wait_with_output().unwrap();
+    launcher.wait_with_output().unwrap()
+}
+
+#[test]
+fn an_external_agent_starting_beyond_its_prior_fails_the_launch_naming_it() {
+    let d = tempdir();
+    // Agent 2 starts at (8, -20) ± 0.5 m: it says it is 5 m away.
+    let out = launch_with_external_agent2_at(
+        d.path(),
+        &format!("field-far-{}", std::process::id()),
+        [13.0, -20.0, 1.8],
+    );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let err = stderr(&out);
     let last = err.trim_end().lines().last().unwrap_or("");
@@ -206,4 +215,17 @@ fn an_external_agent_starting_beyond_its_prior_fails_the_launch_naming_it() {
         last.contains("agent 2 reported its start") && last.contains("beyond the prior"),
         "{err}"
     );
+}
+
+#[test]
+fn an_external_agent_starting_within_its_prior_is_accepted() {
+    let d = tempdir();
+    // 0.3 m and 0.02 rad from its start: well within Σ0.
+    let out = launch_with_external_agent2_at(
+        d.path(),
+        &format!("field-near-{}", std::process::id()),
+        [8.3, -20.0, 1.82],
+    );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(read(&d.path().join("trace.csv")).lines().count(), 12);
 }
