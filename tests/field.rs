@@ -54,6 +54,10 @@ fn the_example_field_scenario_runs_launches_and_replays_alike() {
         read(&l.path().join("scenario.toml")),
         read(&r.path().join("scenario.toml"))
     );
+    assert_eq!(
+        std::fs::read(l.path().join("inputs.bin")).unwrap(),
+        std::fs::read(r.path().join("inputs.bin")).unwrap()
+    );
     swarmloc_ok(&["replay", &s(r.path())]);
     swarmloc_ok(&["replay", &s(l.path())]);
     // The fixed target is the run's target, and the written scenario keeps every
