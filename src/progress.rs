@@ -55,6 +55,8 @@ impl Progress {
                 }
                 bar.set_position(done.load(Ordering::Relaxed) as u64);
                 bar.finish();
+                // The finished bar stays; what the command prints next starts below it.
+                eprintln!();
             } else {
                 let mut last = start;
                 while !stop.load(Ordering::Relaxed) {
