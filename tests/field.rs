@@ -173,8 +173,9 @@ fn bad_field_values_are_one_line_errors_naming_the_field() {
 }
 
 /// Launches the example field scenario with agent 2 external, spoken for by a stdio
-/// shim that reports `pose` as its true pose every tick; returns the launcher's output.
-fn launch_with_external_agent2_at(dir: &Path, run_id: &str, pose: [f64; 3]) -> std::process::Output {
+/// shim that reports `pose` as its true pose every tick (none if `None`); returns the
+/// launcher's output.
+fn launch_with_external_agent2_at(dir: &Path, run_id: &str, pose: Option<[f64; 3]>) -> std::process::Output {
     let sc = s(&field_scenario());
     let small: Vec<&str> = ["--scenario", sc.as_str()].into_iter().chain(SMALL).collect();
     let launcher = launch_external(dir, run_id, &small);
@@ -187,12 +188,14 @@ fn launch_with_external_agent2_at(dir: &Path, run_id: &str, pose: [f64; 3]) -> s
         .spawn()
         .unwrap();
     let mut to_shim = shim.stdin.take().unwrap();
-    let [x, y, psi] = pose;
+    let pose = pose.map_or(String::new(), |[x, y, psi]| {
+        format!(",\"true_pose\":[{x},{y},{psi}]")
+    });
     for req in BufReader::new(shim.stdout.take().unwrap()).lines() {
         let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
         let answer = match req["tick"].as_u64().unwrap() {
-            0 => format!("{{\"tick\":0,\"true_pose\":[{x},{y},{psi}]}}"),
-            t => format!("{{\"tick\":{t},\"bank_rad\":0,\"snr\":5,\"true_pose\":[{x},{y},{psi}]}}"),
+            0 => format!("{{\"tick\":0{pose}}}"),
+            t => format!("{{\"tick\":{t},\"bank_rad\":0,\"snr\":5{pose}}}"),
         };
         if writeln!(to_shim, "{answer}").is_err() {
             break;
@@ -210,7 +213,7 @@ fn an_external_agent_starting_beyond_its_prior_fails_the_launch_naming_it() {
     let out = launch_with_external_agent2_at(
         d.path(),
         &format!("field-far-{}", std::process::id()),
-        [13.0, -20.0, 1.8],
+        Some([13.0, -20.0, 1.8]),
     );
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
     let err = stderr(&out);
@@ -228,8 +231,16 @@ fn an_external_agent_starting_within_its_prior_is_accepted() {
     let out = launch_with_external_agent2_at(
         d.path(),
         &format!("field-near-{}", std::process::id()),
-        [8.3, -20.0, 1.82],
+        Some([8.3, -20.0, 1.82]),
     );
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(read(&d.path().join("trace.csv")).lines().count(), 12);
+}
+
+#[test]
+fn an_external_agent_that_reports_no_pose_is_not_checked() {
+    let d = tempdir();
+    let out = launch_with_external_agent2_at(d.path(), &format!("field-nopose-{}", std::process::id()), None);
     assert!(out.status.success(), "{}", stderr(&out));
     assert_eq!(read(&d.path().join("trace.csv")).lines().count(), 12);
 }

@@ -185,10 +185,11 @@ impl Recorder {
             // sample that tick) is dropped quietly: the row says NaN.
             Ok(_) if t.tick < self.next => {}
             Ok(i) => {
-                if t.tick == 0 && self.check_start[i] && self.start_mismatch.is_none() {
+                // An unknown pose (all NaN: the agent did not say) is not checked.
+                let known = t.pose.iter().all(|v| v.is_finite());
+                if t.tick == 0 && self.check_start[i] && known && self.start_mismatch.is_none() {
                     let pose = swarmloc_common::Pose::from(t.pose);
                     let d2 = self.scenario.start_distance2(i, &pose);
-                    // NaN (a non-finite pose) is beyond too.
                     if d2.is_nan() || d2 > START_GATE_CHI2 {
                         let s = self.scenario.initial_poses()[i];
                         self.start_mismatch = Some(format!(
