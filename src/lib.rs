@@ -16,6 +16,7 @@ pub mod bench;
 pub mod cli;
 pub mod figure;
 pub mod output;
+pub mod progress;
 pub mod record;
 pub mod resources;
 pub mod runtime;

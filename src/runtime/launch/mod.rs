@@ -10,6 +10,7 @@ pub mod swarm;
 
 use crate::args::{InputError, ScenarioArgs};
 use crate::output;
+use crate::progress::{Counted, Progress};
 use crate::runtime::cleanup::{files_with_prefix, remove_prefix, remove_stale_runs};
 use crate::runtime::launch::supervise::{Outcome, RestartPolicy, Restarts, is_lost};
 use crate::runtime::launch::swarm::run_swarm;
@@ -18,6 +19,8 @@ use crate::summary::{Summary, SwarmReport};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::AtomicUsize;
 use std::time::Instant;
 use swarmloc_common::wire;
 
@@ -54,6 +57,9 @@ pub struct LaunchArgs {
     /// Restarts of the estimator, and of the planner, before the run gives it up.
     #[arg(long, value_name = "N", default_value_t = 3)]
     pub max_restarts: u32,
+    /// Also write run.mcap once the run is recorded (for Foxglove; see `swarmloc export mcap`).
+    #[arg(long)]
+    pub mcap: bool,
 }
 
 /// A fresh run id: this process's id (so a later launch can tell whether the run's
@@ -119,13 +125,33 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     }
 
     let started = Instant::now();
+    // Rows of trace.csv, ticks 0..=T: the progress of a long launch.
+    let rows = Arc::new(AtomicUsize::new(0));
+    let bar = Progress::start(
+        Arc::clone(&rows),
+        scenario.ticks as usize + 1,
+        Counted {
+            command: "launch",
+            unit: "ticks",
+        },
+    );
     let restarts = Restarts {
         policy: args.restart,
         max: args.max_restarts,
         backoff: std::time::Duration::from_millis(20),
         start_ns: None,
     };
-    let rec = run_swarm(&role, &scenario, &external, args.join_timeout_s, restarts, &out)?;
+    let rec = run_swarm(
+        &role,
+        &scenario,
+        &external,
+        args.join_timeout_s,
+        restarts,
+        &out,
+        &rows,
+    );
+    bar.finish();
+    let rec = rec?;
     let acc = &rec.summary;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its
@@ -178,6 +204,9 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     };
     summary.swarm = Some(report.clone());
     output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    if args.mcap {
+        crate::record::export::write_run_mcap(&out).context("failed to write run.mcap")?;
+    }
     let m = &summary.methods[0];
     println!(
         "swarmloc launch: run {run_id}, {} agents, {} particles, {} ticks, method {}",
