@@ -3,10 +3,14 @@
 //! and be indistinguishable from a simulated agent. The contract is `docs/wire.md`.
 
 use crate::runtime::ipc::{RECORDER_BUFFER, SAMPLE_BUFFER};
-use crate::runtime::launch::swarm::EXTERNAL_GRACE;
 use crate::runtime::options::RoleArgs;
 use swarmloc_common::Scenario;
 use swarmloc_common::wire::{self, AgentSample, Control, Truth, names, type_names};
+
+/// How long the launcher waits after STOP for external agents to release their ports
+/// before it removes the run's files: an agent still in a service when its files go
+/// gets iceoryx2 warnings about removed storage on its way out.
+pub const EXTERNAL_GRACE: std::time::Duration = std::time::Duration::from_secs(1);
 
 /// How the barrier names an external agent that has not joined: the agent and the
 /// event it waits for.

@@ -5,7 +5,7 @@
 //! resources lives in [`run_swarm`], so all of it is dropped when it returns.
 
 use crate::runtime::ipc::{Ipc, IxContext, RECORDER_BUFFER, Sub};
-use crate::runtime::launch::external;
+use crate::runtime::launch::external::{self, EXTERNAL_GRACE};
 use crate::runtime::launch::recorder::Recorder;
 use crate::runtime::launch::supervise::{Outcome, Progress, Restarts, Statuses, Supervisor, is_lost};
 use crate::runtime::lifecycle::{Woke, drain, wait};
@@ -19,11 +19,6 @@ use std::sync::atomic::AtomicUsize;
 use std::time::{Duration, Instant};
 use swarmloc_common::Scenario;
 use swarmloc_common::wire::{self, Truth};
-
-/// How long the launcher waits after STOP for external agents to release their ports
-/// before it removes the run's files: an agent still in a service when its files go
-/// gets iceoryx2 warnings about removed storage on its way out.
-pub const EXTERNAL_GRACE: Duration = Duration::from_secs(1);
 
 /// After STOP and the launcher's own processes are gone: waits until no other process
 /// has a live node in the run, at most [`EXTERNAL_GRACE`].
