@@ -118,20 +118,7 @@ pub fn write_run_mcap(dir: &Path) -> Result<Written> {
         .map_err(|e| InputError(e.to_string()))?;
     let records = inputlog::read(dir).map_err(bad)?;
     let trace = Csv::read(&dir.join("trace.csv")).map_err(bad)?;
-    let methods: Vec<Method> = records
-        .iter()
-        .filter_map(|r| match r {
-            Record::Header { method, .. } => Some(*method),
-            Record::Tick(_) => None,
-        })
-        .collect();
-    if methods.is_empty() {
-        return Err(InputError(format!(
-            "{}: no header record",
-            dir.join(inputlog::BIN_NAME).display()
-        ))
-        .into());
-    }
+    let methods = inputlog::methods(&records, dir).map_err(bad)?;
     let path = dir.join(mcapfile::FILE_NAME);
     let mut w = McapWriter::create(&path, scenario.motion.dt_s)?;
     let mut messages = 0;

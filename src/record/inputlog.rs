@@ -55,6 +55,22 @@ impl TickInputs {
     }
 }
 
+/// The methods a log holds, in the order of their headers; an error (naming the file
+/// in `dir`) when it has none.
+pub fn methods(records: &[Record], dir: &Path) -> Result<Vec<Method>> {
+    let methods: Vec<Method> = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Header { method, .. } => Some(*method),
+            Record::Tick(_) => None,
+        })
+        .collect();
+    if methods.is_empty() {
+        bail!("{}: no header record", dir.join(BIN_NAME).display());
+    }
+    Ok(methods)
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Record {
     Header {

@@ -209,23 +209,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             }
         }
     }
-    let methods: Vec<Method> = records
-        .iter()
-        .filter_map(|r| {
-            if let Record::Header { method, .. } = r {
-                Some(*method)
-            } else {
-                None
-            }
-        })
-        .collect();
-    if methods.is_empty() {
-        return Err(InputError(format!(
-            "{}: no header record",
-            dir.join(inputlog::BIN_NAME).display()
-        ))
-        .into());
-    }
+    let methods = inputlog::methods(&records, dir).map_err(|e| InputError(format!("{e:#}")))?;
     let mut all_match = true;
     for method in methods {
         let ticks: Vec<&TickInputs> = records
