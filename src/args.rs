@@ -118,6 +118,34 @@ impl ScenarioArgs {
     }
 }
 
+/// The motion-noise levels a study sweeps (`montecarlo`, `bench planner`).
+#[derive(Debug, Clone, Args)]
+pub struct NoiseLevels {
+    /// Motion noise levels, as multiples of P0.
+    #[arg(
+        long,
+        value_name = "LIST",
+        value_delimiter = ',',
+        default_value = "0,0.5,1,2,4,6"
+    )]
+    pub noise: Vec<f64>,
+}
+
+impl NoiseLevels {
+    /// At least one level, each finite and ≥ 0.
+    pub fn validate(&self) -> Result<(), InputError> {
+        if self.noise.is_empty() {
+            return Err(InputError("`--noise` must list at least one level".into()));
+        }
+        match self.noise.iter().find(|l| !(l.is_finite() && **l >= 0.0)) {
+            Some(l) => Err(InputError(format!(
+                "`--noise` levels must be finite and >= 0, got {l}"
+            ))),
+            None => Ok(()),
+        }
+    }
+}
+
 /// `--method` of `run`: one method, or `both` side by side on identical noise.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MethodSelection(pub Vec<Method>);

@@ -84,7 +84,15 @@ fn a_swarm_killed_ten_times_finishes_with_the_uninterrupted_trace() {
     );
     let sum = summary(d.path());
     let restarts = sum["swarm"]["restarts"].as_array().unwrap();
-    assert_eq!(restarts.len(), 10, "{restarts:?}");
+    let logs = ["estimator", "planner"].map(|r| read(&d.path().join(format!("logs/{r}.log"))));
+    assert_eq!(
+        restarts.len(),
+        10,
+        "{restarts:?}\n{}\n{}\n{}",
+        stderr(&out),
+        logs[0],
+        logs[1]
+    );
     let mut ms: Vec<f64> = restarts
         .iter()
         .zip(&plan)

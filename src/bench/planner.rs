@@ -10,7 +10,7 @@
 //! tolerance of the maximum, and the score gap (max − its score) as a fraction of
 //! (max − min). Writes `cases.csv` (one row per case and search) and `summary.md`.
 
-use crate::args::InputError;
+use crate::args::{InputError, NoiseLevels};
 use crate::output;
 use crate::sim::trial::{Observer, run_method};
 use anyhow::{Context, Result};
@@ -38,14 +38,8 @@ pub struct PlannerStudyArgs {
     /// scenario's `planner.max_joint_actions`).
     #[arg(long, value_name = "LIST", value_delimiter = ',', default_value = "3,4,5")]
     pub agents: Vec<usize>,
-    /// Motion noise levels, as multiples of P0.
-    #[arg(
-        long,
-        value_name = "LIST",
-        value_delimiter = ',',
-        default_value = "0,0.5,1,2,4,6"
-    )]
-    pub noise: Vec<f64>,
+    #[command(flatten)]
+    pub levels: NoiseLevels,
     /// Methods whose closed loop supplies the beliefs.
     #[arg(
         long,
@@ -182,14 +176,12 @@ impl Observer for Collector {
 
 fn validate(args: &PlannerStudyArgs, base: &Scenario) -> Result<()> {
     let bad = |m: String| -> Result<()> { Err(InputError(m).into()) };
-    if args.agents.is_empty() || args.noise.is_empty() || args.methods.is_empty() {
-        return bad("`--agents`, `--noise` and `--methods` must each list at least one value".into());
+    args.levels.validate()?;
+    if args.agents.is_empty() || args.methods.is_empty() {
+        return bad("`--agents` and `--methods` must each list at least one value".into());
     }
     if args.trials == 0 || args.ticks == 0 || args.particles == Some(0) || args.jobs == Some(0) {
         return bad("`--trials`, `--ticks`, `--particles` and `--jobs` must be > 0".into());
-    }
-    if let Some(l) = args.noise.iter().find(|l| !(l.is_finite() && **l >= 0.0)) {
-        return bad(format!("`--noise` levels must be finite and >= 0, got {l}"));
     }
     for &n in &args.agents {
         let fits = (base.planner.actions as u64)
@@ -215,7 +207,7 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
         .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "bench-planner-"));
     let mut jobs = Vec::new();
     for &n in &args.agents {
-        for &level in &args.noise {
+        for &level in &args.levels.noise {
             for &method in &args.methods {
                 for seed in 0..args.trials as u64 {
                     jobs.push((n, level, method, seed));
@@ -235,7 +227,7 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
         jobs.len(),
         args.ticks,
         args.agents.len(),
-        args.noise.len(),
+        args.levels.noise.len(),
         args.methods.len(),
         args.trials,
         threads
@@ -396,7 +388,7 @@ fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usi
          *gap*: (max − its score) / (max − min) over the joint actions, mean over the misses and max over all; \
          *all tied*: beliefs whose max − min is at most 1e-8 (ten tie tolerances). \
          *µs*: mean wall time of one plan (indicative: {} threads share the machine).\n",
-        args.noise,
+        args.levels.noise,
         args.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
         args.trials,
         args.trials - 1,
@@ -474,15 +466,15 @@ fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usi
     }
     writeln!(s, "\nExact-argmax share by noise level (all beliefs):\n").unwrap();
     write!(s, "| agents | search |").unwrap();
-    for l in &args.noise {
+    for l in &args.levels.noise {
         write!(s, " {l} |").unwrap();
     }
     writeln!(s).unwrap();
-    writeln!(s, "|---:|---|{}", "---:|".repeat(args.noise.len())).unwrap();
+    writeln!(s, "|---:|---|{}", "---:|".repeat(args.levels.noise.len())).unwrap();
     for &n in &args.agents {
         for search in SEARCHES {
             write!(s, "| {n} | {search} |").unwrap();
-            for &l in &args.noise {
+            for &l in &args.levels.noise {
                 let t = tally(
                     cases
                         .iter()
@@ -506,7 +498,7 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let args = PlannerStudyArgs {
             agents: vec![2, 3],
-            noise: vec![2.0],
+            levels: NoiseLevels { noise: vec![2.0] },
             methods: vec![Method::Proposed],
             trials: 1,
             ticks: 4,
@@ -535,7 +527,7 @@ mod tests {
     fn agent_counts_beyond_exhaustive_search_are_an_input_error() {
         let args = PlannerStudyArgs {
             agents: vec![8],
-            noise: vec![0.0],
+            levels: NoiseLevels { noise: vec![0.0] },
             methods: vec![Method::Proposed],
             trials: 1,
             ticks: 1,

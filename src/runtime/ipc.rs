@@ -74,6 +74,11 @@ impl Ipc {
             .config(&config)
             .create::<ipc::Service>()
             .ix("failed to create the iceoryx2 node")?;
+        // Creating the node cleans up dead nodes of the run, but skips one another
+        // process is cleaning at that moment: a restarted role waits for that cleanup,
+        // so the ports its dead predecessor held (one publisher, one subscriber) are
+        // free before it opens its own.
+        node.blocking_cleanup_dead_nodes(std::time::Duration::from_millis(500));
         Ok(Self {
             node,
             run_id: run_id.to_string(),

@@ -1,6 +1,6 @@
 //! `swarmloc montecarlo`: the paper's Monte Carlo study in one command.
 
-use crate::args::{InputError, ScenarioBaseArgs};
+use crate::args::{InputError, NoiseLevels, ScenarioBaseArgs};
 use crate::output;
 use crate::progress::{Counted, Progress};
 use crate::sim::study::{StudyPlan, run_snapshots, run_study};
@@ -26,14 +26,8 @@ pub struct MonteCarloArgs {
     /// Trials per noise level.
     #[arg(long, value_name = "N", default_value_t = 100)]
     pub trials: usize,
-    /// Motion noise levels, as multiples of P0.
-    #[arg(
-        long,
-        value_name = "LIST",
-        value_delimiter = ',',
-        default_value = "0,0.5,1,2,4,6"
-    )]
-    pub noise: Vec<f64>,
+    #[command(flatten)]
+    pub levels: NoiseLevels,
     /// Methods to compare.
     #[arg(
         long,
@@ -74,12 +68,7 @@ fn validate(args: &MonteCarloArgs) -> Result<()> {
     if args.trials == 0 {
         return bad("`--trials` must be > 0, got 0".into());
     }
-    if args.noise.is_empty() {
-        return bad("`--noise` must list at least one level".into());
-    }
-    if let Some(l) = args.noise.iter().find(|l| !(l.is_finite() && **l >= 0.0)) {
-        return bad(format!("`--noise` levels must be finite and >= 0, got {l}"));
-    }
+    args.levels.validate()?;
     if args.methods.is_empty() {
         return bad("`--methods` must list at least one method".into());
     }
@@ -94,7 +83,7 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
     let scenario = args.scenario.load_with_noise(None)?;
     let plan = StudyPlan {
         base_seed: scenario.seed,
-        levels: args.noise.clone(),
+        levels: args.levels.noise.clone(),
         methods: args.methods.clone(),
         trials: args.trials,
         snapshot_ticks: SNAPSHOT_TICKS.to_vec(),
