@@ -337,6 +337,17 @@ struct Tally {
     us_sum: f64,
 }
 
+impl Tally {
+    /// The mean gap of the misses as a percentage of (max − min), or "–" without misses.
+    fn mean_gap_of_misses(&self) -> String {
+        if self.misses > 0 {
+            format!("{:.4} %", 100.0 * self.gap_sum_misses / self.misses as f64)
+        } else {
+            "–".to_string()
+        }
+    }
+}
+
 fn tally<'a>(cases: impl Iterator<Item = &'a Case>) -> Tally {
     let mut t = Tally {
         n: 0,
@@ -406,11 +417,7 @@ fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usi
     for &n in &args.agents {
         for search in SEARCHES {
             let t = tally(cases.iter().filter(|c| c.n_agents == n && c.search == search));
-            let mean_gap = if t.misses > 0 {
-                format!("{:.4} %", 100.0 * t.gap_sum_misses / t.misses as f64)
-            } else {
-                "–".to_string()
-            };
+            let mean_gap = t.mean_gap_of_misses();
             writeln!(
                 s,
                 "| {n} | {} | {} | {} | {search} | {:.1} % | {:.1} % | {} | {mean_gap} | {:.4} % | {:.0} |",
@@ -447,11 +454,7 @@ fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usi
                     .iter()
                     .filter(|c| c.n_agents == n && c.search == search && informative(c)),
             );
-            let mean_gap = if t.misses > 0 {
-                format!("{:.4} %", 100.0 * t.gap_sum_misses / t.misses as f64)
-            } else {
-                "–".to_string()
-            };
+            let mean_gap = t.mean_gap_of_misses();
             writeln!(
                 s,
                 "| {n} | {} | {search} | {:.1} % | {:.1} % | {} | {mean_gap} | {:.4} % |",
