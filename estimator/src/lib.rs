@@ -5,6 +5,11 @@
 //! The filter's state is a [`Belief`] (one flat `[f64]` in structure-of-arrays layout,
 //! see `swarmloc_common::belief`) updated in place; resampling copies into a second
 //! buffer of the same size and swaps. After construction no update allocates.
+//!
+//! The arithmetic lives in [`Stepper`], which owns no belief: [`Filter`] runs it in
+//! place on its own buffers, and the estimator process runs the same functions out of
+//! place ([`Stepper::step_into`]: belief t − 1 read where it lies, belief t written into
+//! storage it is given, shared memory there), so both give the same bits.
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::{Rng, RngExt};
@@ -61,10 +66,19 @@ impl UpdateReport {
 /// The factored filter.
 #[derive(Debug, Clone)]
 pub struct Filter {
-    cfg: FilterConfig,
+    core: Stepper,
     belief: Belief,
     /// Resampling target; swapped with `belief.data`.
     scratch: Vec<f64>,
+}
+
+/// The filter's update without a belief of its own: the per-tick work buffers and the
+/// functions [`Filter::update`] runs in place, for a caller that keeps belief t − 1 and
+/// belief t in storage of its own ([`Self::step_into`], [`Self::gather_from`]).
+#[derive(Debug, Clone)]
+pub struct Stepper {
+    cfg: FilterConfig,
+    layout: BeliefLayout,
     /// Per-particle log-likelihood of the current tick.
     loglik: Vec<f64>,
     /// Per-particle ancestor index of the current resampling.
@@ -132,16 +146,25 @@ impl Filter {
     pub fn from_belief(cfg: FilterConfig, belief: Belief) -> Self {
         let n_p = belief.layout.n_particles;
         Self {
-            cfg,
+            core: Stepper {
+                cfg,
+                layout: belief.layout,
+                loglik: vec![0.0; n_p],
+                ancestors: vec![0; n_p],
+            },
             scratch: vec![0.0; belief.data.len()],
-            loglik: vec![0.0; n_p],
-            ancestors: vec![0; n_p],
             belief,
         }
     }
 
+    /// The update without this filter's storage (freed), for a caller that keeps the
+    /// belief elsewhere from now on, starting from [`Self::belief`] as it is.
+    pub fn into_stepper(self) -> Stepper {
+        self.core
+    }
+
     pub fn config(&self) -> &FilterConfig {
-        &self.cfg
+        &self.core.cfg
     }
 
     pub fn belief(&self) -> BeliefView<'_> {
@@ -167,26 +190,19 @@ impl Filter {
         samples: &[Option<f64>],
         rng: &mut R,
     ) -> UpdateReport {
-        let layout = self.belief.layout;
-        let (n_p, n_v) = (layout.n_particles, layout.n_agents);
-        assert_eq!(controls.len(), n_v, "one control per agent");
-        assert_eq!(samples.len(), n_v, "one sample slot per agent");
-        self.loglik.fill(0.0);
-        let (target, agents) = self.belief.data.split_at_mut(TARGET_BLOCKS * n_p);
+        let core = &mut self.core;
+        let n_p = core.layout.n_particles;
+        let data = &mut self.belief.data;
+        let (target, agents) = data.split_at_mut(TARGET_BLOCKS * n_p);
         let (theta_x, theta_y) = (&target[..n_p], &target[n_p..2 * n_p]);
-        let mut non_finite_samples = 0;
-        for (i, agent) in agents.chunks_exact_mut(AGENT_BLOCKS * n_p).enumerate() {
-            let z = samples[i].filter(|z| z.is_finite());
-            non_finite_samples += u32::from(samples[i].is_some() && z.is_none());
-            // A non-finite bank angle cannot have been applied: predict straight flight.
-            let turn = self
-                .cfg
-                .motion
-                .turn_rad(if controls[i].is_finite() { controls[i] } else { 0.0 });
-            ekf_step_agent(&self.cfg, agent, n_p, turn, z, theta_x, theta_y, &mut self.loglik);
-        }
-        let n_eff = self.reweight();
-        let resampled = n_eff < self.cfg.resample_ratio * n_p as f64;
+        let cells = agents.chunks_exact_mut(AGENT_BLOCKS * n_p).map(InPlace);
+        let non_finite_samples = core.ekf_all(controls, samples, theta_x, theta_y, cells);
+        let w = &mut target[2 * n_p..3 * n_p];
+        let n_eff = match log_posterior(&mut core.loglik, w) {
+            Some(max) => normalize(&mut core.loglik, max, w),
+            None => inverse_sum_sq(w),
+        };
+        let resampled = core.resamples_at(n_eff);
         if resampled {
             self.resample(rng);
         }
@@ -197,65 +213,239 @@ impl Filter {
         }
     }
 
-    /// w ← w · exp(loglik), normalized in the log domain; returns N_eff.
-    fn reweight(&mut self) -> f64 {
-        let n_p = self.belief.layout.n_particles;
-        let w = &mut self.belief.data[2 * n_p..3 * n_p];
-        let mut max = f64::NEG_INFINITY;
-        for (lw, wk) in self.loglik.iter_mut().zip(w.iter()) {
-            // log w_k + log p(z | θ_k): the unnormalized log posterior weight.
-            *lw += wk.ln();
-            max = max.max(*lw);
-        }
-        if !max.is_finite() {
-            // No particle can explain the data (only reachable with non-finite input):
-            // keep the prior weights rather than produce NaN.
-            return 1.0 / w.iter().map(|v| v * v).sum::<f64>();
-        }
-        let mut sum = 0.0;
-        for (wk, lw) in w.iter_mut().zip(&self.loglik) {
-            *wk = (lw - max).exp();
-            sum += *wk;
-        }
-        let mut sq = 0.0;
-        for wk in w.iter_mut() {
-            *wk /= sum;
-            sq += *wk * *wk;
-        }
-        1.0 / sq
-    }
-
-    /// Low-variance (systematic) resampling [Thrun et al., Table 4.4]: one uniform
-    /// draw, n_p evenly spaced pointers into the weight CDF (its last entry clamped to
-    /// 1). Every block of the belief, the agents' EKFs included, follows its particle.
+    /// Low-variance resampling ([`draw_ancestors`]) of the belief, gathered into the
+    /// second buffer, which becomes the belief; the weights become 1/n_p.
     fn resample<R: Rng + ?Sized>(&mut self, rng: &mut R) {
-        let n_p = self.belief.layout.n_particles;
+        let n_p = self.core.layout.n_particles;
         let step = 1.0 / n_p as f64;
-        let r0 = rng.random::<f64>() * step;
-        {
-            let w = &self.belief.data[2 * n_p..3 * n_p];
-            let mut j = 0;
-            let mut cdf = w[0];
-            for (m, anc) in self.ancestors.iter_mut().enumerate() {
-                let u = r0 + m as f64 * step;
-                while u > cdf && j < n_p - 1 {
-                    j += 1;
-                    cdf += w[j];
-                }
-                *anc = j;
-            }
-        }
-        for (dst, src) in self
-            .scratch
-            .chunks_exact_mut(n_p)
-            .zip(self.belief.data.chunks_exact(n_p))
-        {
-            for (d, &a) in dst.iter_mut().zip(&self.ancestors) {
+        let data = &mut self.belief.data;
+        draw_ancestors(&mut self.core.ancestors, &data[2 * n_p..3 * n_p], rng);
+        for (dst, src) in self.scratch.chunks_exact_mut(n_p).zip(data.chunks_exact(n_p)) {
+            for (d, &a) in dst.iter_mut().zip(&self.core.ancestors) {
                 *d = src[a];
             }
         }
-        std::mem::swap(&mut self.scratch, &mut self.belief.data);
-        self.belief.data[2 * n_p..3 * n_p].fill(step);
+        std::mem::swap(&mut self.scratch, data);
+        data[2 * n_p..3 * n_p].fill(step);
+    }
+}
+
+impl Stepper {
+    pub fn layout(&self) -> BeliefLayout {
+        self.layout
+    }
+
+    pub fn config(&self) -> &FilterConfig {
+        &self.cfg
+    }
+
+    /// [`Filter::update`] out of place: reads belief t − 1 from `prev` and writes belief
+    /// t into `next`, the same arithmetic in the same order, so the same bits. `next`
+    /// must come in holding `prev`'s target blocks θx, θy (the update does not change
+    /// the target hypotheses; [`Self::carry_over`] initializes a buffer so); its other
+    /// blocks are overwritten. When the report says `resampled`, belief t is the
+    /// resampled one, which [`Self::gather_from`]`(next)` yields value by value: write
+    /// it into a third buffer. Panics if a slice does not fit the layout.
+    pub fn step_into<R: Rng + ?Sized>(
+        &mut self,
+        prev: &[f64],
+        next: &mut [f64],
+        controls: &[f64],
+        samples: &[Option<f64>],
+        rng: &mut R,
+    ) -> UpdateReport {
+        let n_p = self.layout.n_particles;
+        assert_eq!(prev.len(), self.layout.len(), "belief t − 1 of the layout");
+        assert_eq!(next.len(), self.layout.len(), "belief t of the layout");
+        let (prev_target, prev_agents) = prev.split_at(TARGET_BLOCKS * n_p);
+        let (next_target, next_agents) = next.split_at_mut(TARGET_BLOCKS * n_p);
+        debug_assert!(prev_target[..2 * n_p] == next_target[..2 * n_p], "θ carried over");
+        let (theta_x, theta_y) = (&prev_target[..n_p], &prev_target[n_p..2 * n_p]);
+        let block = AGENT_BLOCKS * n_p;
+        let cells = prev_agents
+            .chunks_exact(block)
+            .zip(next_agents.chunks_exact_mut(block))
+            .map(|(src, dst)| Split { src, dst });
+        let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells);
+        let (w_prev, w) = (&prev_target[2 * n_p..], &mut next_target[2 * n_p..]);
+        let n_eff = match log_posterior(&mut self.loglik, w_prev) {
+            Some(max) => normalize(&mut self.loglik, max, w),
+            None => {
+                w.copy_from_slice(w_prev);
+                inverse_sum_sq(w)
+            }
+        };
+        let resampled = self.resamples_at(n_eff);
+        if resampled {
+            draw_ancestors(&mut self.ancestors, w, rng);
+        }
+        UpdateReport {
+            n_eff,
+            resampled,
+            non_finite_samples,
+        }
+    }
+
+    /// Value `i` of the initial content [`Self::step_into`] wants in `next`, for a
+    /// buffer written value by value in index order: `prev`'s θ, then zeros.
+    pub fn carry_over<'a>(&self, prev: &'a [f64]) -> impl FnMut(usize) -> f64 + 'a {
+        let theta = 2 * self.layout.n_particles;
+        move |i| if i < theta { prev[i] } else { 0.0 }
+    }
+
+    /// Value by value in index order (call it for 0, 1, …), the belief resampled from
+    /// `from` by the ancestors [`Self::step_into`] drew: every block follows its
+    /// particle, the weights are 1/n_p. The same values [`Filter::update`] gathers.
+    pub fn gather_from<'a>(&'a self, from: &'a [f64]) -> impl FnMut(usize) -> f64 + 'a {
+        let n_p = self.layout.n_particles;
+        let step = 1.0 / n_p as f64;
+        let weights = self.layout.block(2);
+        let (mut block_start, mut k) = (0, 0);
+        move |i| {
+            debug_assert_eq!(i, block_start + k, "gathered in index order");
+            let v = if weights.contains(&i) {
+                step
+            } else {
+                from[block_start + self.ancestors[k]]
+            };
+            k += 1;
+            if k == n_p {
+                (block_start, k) = (block_start + n_p, 0);
+            }
+            v
+        }
+    }
+
+    /// Every agent's EKF predict and correct, agent i's blocks through the i-th of
+    /// `cells`; returns the samples that were present but not finite.
+    fn ekf_all<C: Cells>(
+        &mut self,
+        controls: &[f64],
+        samples: &[Option<f64>],
+        theta_x: &[f64],
+        theta_y: &[f64],
+        cells: impl Iterator<Item = C>,
+    ) -> u32 {
+        let (n_p, n_v) = (self.layout.n_particles, self.layout.n_agents);
+        assert_eq!(controls.len(), n_v, "one control per agent");
+        assert_eq!(samples.len(), n_v, "one sample slot per agent");
+        self.loglik.fill(0.0);
+        let mut non_finite_samples = 0;
+        for (i, mut agent) in cells.enumerate() {
+            let z = samples[i].filter(|z| z.is_finite());
+            non_finite_samples += u32::from(samples[i].is_some() && z.is_none());
+            // A non-finite bank angle cannot have been applied: predict straight flight.
+            let turn = self
+                .cfg
+                .motion
+                .turn_rad(if controls[i].is_finite() { controls[i] } else { 0.0 });
+            ekf_step_agent(
+                &self.cfg,
+                &mut agent,
+                n_p,
+                turn,
+                z,
+                theta_x,
+                theta_y,
+                &mut self.loglik,
+            );
+        }
+        non_finite_samples
+    }
+
+    /// Whether to resample at `n_eff`: N_eff < ratio · n_p.
+    fn resamples_at(&self, n_eff: f64) -> bool {
+        n_eff < self.cfg.resample_ratio * self.layout.n_particles as f64
+    }
+}
+
+/// w ← w · exp(loglik), normalized in the log domain, in two halves: this one turns
+/// `loglik` into the unnormalized log posterior weights from the weights `w` of belief
+/// t − 1 and returns their maximum, or `None` when no particle has a finite one (only
+/// reachable with non-finite input: the prior weights are then kept rather than NaN).
+fn log_posterior(loglik: &mut [f64], w: &[f64]) -> Option<f64> {
+    let mut max = f64::NEG_INFINITY;
+    for (lw, wk) in loglik.iter_mut().zip(w.iter()) {
+        // log w_k + log p(z | θ_k): the unnormalized log posterior weight.
+        *lw += wk.ln();
+        max = max.max(*lw);
+    }
+    max.is_finite().then_some(max)
+}
+
+/// The second half: the normalized weights of belief t into `w`; returns N_eff.
+fn normalize(loglik: &mut [f64], max: f64, w: &mut [f64]) -> f64 {
+    let mut sum = 0.0;
+    for (wk, lw) in w.iter_mut().zip(loglik.iter()) {
+        *wk = (lw - max).exp();
+        sum += *wk;
+    }
+    let mut sq = 0.0;
+    for wk in w.iter_mut() {
+        *wk /= sum;
+        sq += *wk * *wk;
+    }
+    1.0 / sq
+}
+
+/// 1 / Σ w².
+fn inverse_sum_sq(w: &[f64]) -> f64 {
+    1.0 / w.iter().map(|v| v * v).sum::<f64>()
+}
+
+/// Low-variance (systematic) resampling [Thrun et al., Table 4.4]: one uniform draw,
+/// n_p evenly spaced pointers into the weight CDF (its last entry clamped to 1); the
+/// ancestor of every new particle. Every block of the belief, the agents' EKFs
+/// included, then follows its particle.
+fn draw_ancestors<R: Rng + ?Sized>(ancestors: &mut [usize], w: &[f64], rng: &mut R) {
+    let n_p = w.len();
+    let step = 1.0 / n_p as f64;
+    let r0 = rng.random::<f64>() * step;
+    let mut j = 0;
+    let mut cdf = w[0];
+    for (m, anc) in ancestors.iter_mut().enumerate() {
+        let u = r0 + m as f64 * step;
+        while u > cdf && j < n_p - 1 {
+            j += 1;
+            cdf += w[j];
+        }
+        *anc = j;
+    }
+}
+
+/// Where [`ekf_step_agent`] reads an agent's blocks of belief t − 1 and writes those
+/// of belief t: the same slice ([`InPlace`]) or two ([`Split`]).
+trait Cells {
+    fn get(&self, i: usize) -> f64;
+    fn set(&mut self, i: usize, v: f64);
+}
+
+struct InPlace<'a>(&'a mut [f64]);
+
+impl Cells for InPlace<'_> {
+    #[inline(always)]
+    fn get(&self, i: usize) -> f64 {
+        self.0[i]
+    }
+    #[inline(always)]
+    fn set(&mut self, i: usize, v: f64) {
+        self.0[i] = v;
+    }
+}
+
+struct Split<'a> {
+    src: &'a [f64],
+    dst: &'a mut [f64],
+}
+
+impl Cells for Split<'_> {
+    #[inline(always)]
+    fn get(&self, i: usize) -> f64 {
+        self.src[i]
+    }
+    #[inline(always)]
+    fn set(&mut self, i: usize, v: f64) {
+        self.dst[i] = v;
     }
 }
 
@@ -307,9 +497,9 @@ pub fn ekf_correct(
 /// predecessor's result instead of recomputing it: exact, and most particles are
 /// copies once the filter has resampled a few times.
 #[allow(clippy::too_many_arguments)]
-fn ekf_step_agent(
+fn ekf_step_agent<C: Cells>(
     cfg: &FilterConfig,
-    agent: &mut [f64],
+    agent: &mut C,
     n_p: usize,
     turn_rad: f64,
     z: Option<f64>,
@@ -327,7 +517,7 @@ fn ekf_step_agent(
         input[0] = theta_x[k];
         input[1] = theta_y[k];
         for c in 0..AGENT_BLOCKS {
-            input[2 + c] = agent[c * n_p + k];
+            input[2 + c] = agent.get(c * n_p + k);
         }
         if input != prev_in {
             let (mu, sigma) = unpack_agent(input[2..].try_into().expect("nine agent values"));
@@ -351,7 +541,7 @@ fn ekf_step_agent(
             loglik[k] += prev_ll;
         }
         for (c, v) in prev_out.into_iter().enumerate() {
-            agent[c * n_p + k] = v;
+            agent.set(c * n_p + k, v);
         }
     }
 }

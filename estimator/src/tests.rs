@@ -283,8 +283,8 @@ fn adjacent_copies_get_exactly_the_result_of_a_full_update() {
     let z = [Some(4.5), Some(2.0), Some(7.0), Some(3.0)];
     let mut cfg = FilterConfig::new(&s, Method::Proposed);
     cfg.resample_ratio = 0.0;
-    adjacent.cfg = cfg.clone();
-    apart.cfg = cfg;
+    adjacent.core.cfg = cfg.clone();
+    apart.core.cfg = cfg;
     adjacent.update(&controls, &z, &mut rng(17));
     apart.update(&controls, &z, &mut rng(17));
     let (a, b) = (adjacent.belief(), apart.belief());
@@ -405,5 +405,43 @@ fn a_start_covariance_is_every_ekfs_prior_and_draws_nothing_more() {
             assert_eq!(vb.sigma(i, k), Matrix3::from_fn(|r, q| c[r][q]));
             assert_eq!(va.mu(i, k), vb.mu(i, k));
         }
+    }
+}
+
+/// The estimator process's path: belief t − 1 read from one buffer, belief t written
+/// into a second initialized by `carry_over`, a resampled belief gathered into a third
+/// value by value; over ticks that resample and ticks that do not, with a missing and a
+/// non-finite sample, it gives exactly the bits of the in-place update.
+#[test]
+fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
+    for method in [Method::Proposed, Method::PfOnly] {
+        let s = small_scenario(300);
+        let mut in_place = filter(&s, method, 5);
+        let mut stepper = in_place.clone().into_stepper();
+        let mut prev = in_place.belief().data.to_vec();
+        let (mut r_a, mut r_b, mut z_rng) = (rng(9), rng(9), rng(10));
+        let mut resampled = 0;
+        for t in 0..60 {
+            let controls = [0.02, -0.03, 0.0, 0.033];
+            let z: Vec<Option<f64>> = (0..4)
+                .map(|i| match (t % 7, i) {
+                    (3, 1) => None,
+                    (5, 2) => Some(f64::NAN),
+                    _ => Some(2.0 + 3.0 * z_rng.random::<f64>()),
+                })
+                .collect();
+            let a = in_place.update(&controls, &z, &mut r_a);
+            let mut next: Vec<f64> = (0..prev.len()).map(stepper.carry_over(&prev)).collect();
+            let b = stepper.step_into(&prev, &mut next, &controls, &z, &mut r_b);
+            assert_eq!(a, b, "tick {t}");
+            if b.resampled {
+                resampled += 1;
+                next = (0..prev.len()).map(stepper.gather_from(&next)).collect();
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&next), bits(in_place.belief().data), "tick {t}");
+            prev = next;
+        }
+        assert!(resampled > 3 && resampled < 60, "{resampled} resamplings");
     }
 }
