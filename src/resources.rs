@@ -6,9 +6,9 @@ use crate::args::InputError;
 use anyhow::Result;
 use swarmloc_common::Scenario;
 
-/// Belief-sized samples the belief service allocates in `/dev/shm` (its publisher's
-/// loan, the subscriber's buffer of 2 and its one borrowed sample; see docs/runtime.md).
-pub const SHM_BELIEFS: u64 = 4;
+/// Belief-sized samples the belief service allocates in `/dev/shm`
+/// (`runtime::ipc::BELIEF_SAMPLES`; see docs/runtime.md).
+pub const SHM_BELIEFS: u64 = crate::runtime::ipc::BELIEF_SAMPLES as u64;
 
 /// What one filter and one planner of `scenario` hold, in bytes: the belief and the
 /// filter's resampling buffer, the planner's per-(agent, action) predictions.

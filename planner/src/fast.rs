@@ -256,6 +256,21 @@ fn dots<const R: usize>(xs: [&[f64]; R], y: &[f64]) -> [f64; R] {
     })
 }
 
+/// Whether every value is finite: x · 0 is ±0 for a finite x and NaN otherwise, and
+/// eight independent sums of those let the compiler vectorize the scan (an early-exit
+/// `all(is_finite)` does not).
+pub fn all_finite(data: &[f64]) -> bool {
+    let mut acc = [0.0f64; 8];
+    let chunks = data.chunks_exact(8);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v * 0.0;
+        }
+    }
+    acc.iter().all(|a| *a == 0.0) && rest.iter().all(|v| v.is_finite())
+}
+
 /// The index of the unordered pair p < q among m agents.
 #[inline]
 fn pair_index(p: usize, q: usize, m: usize) -> usize {
@@ -296,25 +311,33 @@ impl FastEvaluator {
 
     /// Splits the particles into runs of consecutive bit-for-bit copies over θ and the
     /// active agents' blocks (or one group per particle); fills `group_first` and
-    /// `group_w`.
-    fn group(&mut self, belief: &BeliefView<'_>, moments: Moments) {
+    /// `group_w`. With `check`, also tells whether every value of the belief is finite,
+    /// in the same pass: each block is tested right after its comparison, while it is
+    /// still in cache (a belief just written by another process costs its cache misses
+    /// once, not twice); the blocks the grouping does not read (inactive agents'; all
+    /// of them when it folds nothing) are scanned on their own.
+    fn group(&mut self, belief: &BeliefView<'_>, moments: Moments, check: bool) -> bool {
         let n_p = belief.layout.n_particles;
         self.group_first.clear();
         self.group_w.clear();
         if moments == Moments::PerParticle {
             self.group_first.extend(0..n_p);
             self.group_w.extend_from_slice(belief.weights());
-            return;
+            return !check || all_finite(belief.data);
         }
         if n_p == 0 {
-            return;
+            return true;
         }
         self.differs.clear();
         self.differs.resize(n_p, false);
+        let mut bad = false;
         let mut mark = |block: &[f64]| {
             let (next, prev) = (&block[1..], &block[..n_p - 1]);
             for ((d, x), y) in self.differs[1..].iter_mut().zip(next).zip(prev) {
                 *d |= x.to_bits() != y.to_bits();
+            }
+            if check {
+                bad |= !all_finite(block);
             }
         };
         mark(belief.theta_x());
@@ -333,6 +356,15 @@ impl FastEvaluator {
                 *self.group_w.last_mut().expect("a group is open") += wk;
             }
         }
+        if check && !bad {
+            bad |= !all_finite(belief.weights());
+            let n_v = belief.layout.n_agents;
+            for i in (0..n_v).filter(|i| !self.active.contains(i)) {
+                let base = belief.layout.agent_base(i);
+                bad |= !all_finite(&belief.data[base * n_p..(base + 9) * n_p]);
+            }
+        }
+        !bad
     }
 
     /// The same for the agents with `active[i]` only; [`Self::score`] and the searches
@@ -349,11 +381,31 @@ impl FastEvaluator {
         active: &[bool],
         moments: Moments,
     ) {
+        self.prepare_impl(cfg, belief, active, moments, false);
+    }
+
+    /// [`Self::prepare_with`] folding copies, for a belief from outside the process:
+    /// `false`, and nothing prepared, when a value of it is not finite (the check runs
+    /// in the grouping's pass over the belief, see [`Self::group`]).
+    pub fn prepare_checked(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>, active: &[bool]) -> bool {
+        self.prepare_impl(cfg, belief, active, Moments::FoldCopies, true)
+    }
+
+    fn prepare_impl(
+        &mut self,
+        cfg: &PlannerConfig,
+        belief: &BeliefView<'_>,
+        active: &[bool],
+        moments: Moments,
+        check: bool,
+    ) -> bool {
         let n_v = belief.layout.n_agents;
         self.active.clear();
         self.active
             .extend((0..n_v).filter(|&i| active.get(i).copied().unwrap_or(true)));
-        self.group(belief, moments);
+        if !self.group(belief, moments, check) {
+            return false;
+        }
         let (n_a, m, n_g) = (self.n_a, self.active.len(), self.group_first.len());
         let per_agent = n_a * n_g;
         self.m.resize(m * per_agent, 0.0);
@@ -479,6 +531,7 @@ impl FastEvaluator {
         }
         self.n_cross = 0;
         self.mat.resize(m * m, 0.0);
+        true
     }
 
     /// The agents planned for.

@@ -99,6 +99,9 @@ pub enum PlanError {
         n_agents: usize,
         limit: u64,
     },
+    /// Occurs when a belief from outside the process holds a NaN or infinite value.
+    #[error("a value is not finite")]
+    NonFiniteBelief,
 }
 
 /// One planning decision.
@@ -289,13 +292,39 @@ impl Planner {
     /// active this is [`Self::plan`]; with agent j inactive it is the plan of the
     /// belief without agent j (tested).
     pub fn plan_for(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Plan {
+        match self.plan_impl(belief, active, false) {
+            Ok(plan) => plan,
+            Err(e) => unreachable!("planning without the check cannot fail: {e}"),
+        }
+    }
+
+    /// [`Self::plan_for`] for a belief from outside the process (the planner role's,
+    /// from shared memory): [`PlanError::NonFiniteBelief`] when a value of it is NaN
+    /// or infinite, found in the first pass over the belief rather than a scan of its
+    /// own. A finite belief gets the plan of [`Self::plan_for`].
+    pub fn try_plan_for(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Result<Plan, PlanError> {
+        self.plan_impl(belief, active, true)
+    }
+
+    fn plan_impl(
+        &mut self,
+        belief: &BeliefView<'_>,
+        active: &[bool],
+        check: bool,
+    ) -> Result<Plan, PlanError> {
         let n_v = belief.layout.n_agents;
         let m = (0..n_v)
             .filter(|&i| active.get(i).copied().unwrap_or(true))
             .count();
         let search = self.search_for(m);
-        self.fast
-            .prepare_with(&self.cfg, belief, active, Moments::FoldCopies);
+        if check {
+            if !self.fast.prepare_checked(&self.cfg, belief, active) {
+                return Err(PlanError::NonFiniteBelief);
+            }
+        } else {
+            self.fast
+                .prepare_with(&self.cfg, belief, active, Moments::FoldCopies);
+        }
         let n_a = self.cfg.actions.len();
         let (sub, score) = match search {
             Search::Exhaustive => {
@@ -334,12 +363,12 @@ impl Planner {
             action_idx[i] = sub[p];
         }
         let controls = action_idx.iter().map(|&a| self.cfg.actions[a]).collect();
-        Plan {
+        Ok(Plan {
             action_idx,
             controls,
             score,
             search,
-        }
+        })
     }
 }
 

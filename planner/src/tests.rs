@@ -495,3 +495,43 @@ fn a_choice_is_clear_only_beyond_the_fold_margin() {
     assert!(!choice_is_clear(&[0.0, threshold + 1e-12, max], 1));
     assert!(!choice_is_clear(&[f64::NEG_INFINITY, 1.0], 1));
 }
+
+/// The planner role's check, fused into planning's first pass: any NaN or infinity,
+/// in any block (θ, weights, an active agent's, an inactive agent's) and at any
+/// particle (first, inside, last), is refused; a finite belief, with resampled copies
+/// or not, gets exactly `plan_for`'s plan.
+#[test]
+fn try_plan_for_refuses_any_non_finite_value_and_plans_a_finite_belief_as_plan_for() {
+    let (n_p, n_v) = (13, 3);
+    let u: Vec<f64> = (0..200).map(|i| ((i * 37 % 101) as f64) / 101.0).collect();
+    let mut b = belief_from(n_p, n_v, &u);
+    for k in (0..n_p - 1).step_by(3) {
+        for blk in 0..b.data.len() / n_p {
+            b.data[blk * n_p + k + 1] = b.data[blk * n_p + k];
+        }
+    }
+    let total: f64 = b.data[2 * n_p..3 * n_p].iter().sum();
+    b.data[2 * n_p..3 * n_p].iter_mut().for_each(|w| *w /= total);
+    let mut planner = Planner::new(config(3, true));
+    for active in [vec![true; n_v], vec![true, false, true]] {
+        let plan = planner.plan_for(&b.view(), &active);
+        assert_eq!(planner.try_plan_for(&b.view(), &active), Ok(plan));
+        let layout = b.layout;
+        let blocks = [0, 1, 2, layout.agent_base(1) + 4, layout.agent_base(2) + 8];
+        for blk in blocks {
+            for k in [0, 5, n_p - 1] {
+                for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+                    let mut c = b.clone();
+                    c.data[blk * n_p + k] = bad;
+                    assert_eq!(
+                        planner.try_plan_for(&c.view(), &active),
+                        Err(PlanError::NonFiniteBelief),
+                        "{bad} in block {blk} at particle {k}, active {active:?}"
+                    );
+                }
+            }
+        }
+    }
+    assert!(fast::all_finite(&[-0.0, f64::MAX, f64::MIN_POSITIVE, 5e-324]));
+    assert!(fast::all_finite(&[]));
+}

@@ -19,6 +19,13 @@ use swarmloc_common::wire::{self, names};
 /// it reads is dropped (and the run fails loudly).
 pub const RECORDER_BUFFER: usize = 256;
 
+/// Belief-sized samples the belief publisher preallocates in `/dev/shm`, the most that
+/// can be in use at once: the one the planner plans on (borrowed), the newest sent (in
+/// the planner's buffer and held by the estimator as belief t − 1), the estimator's
+/// loan of belief t and its loan of the resampled belief, plus one spare (a planner
+/// that died holding one, until its node is cleaned up).
+pub const BELIEF_SAMPLES: usize = 5;
+
 /// The estimator's queue per agent's samples: one per tick is all a well-behaved
 /// agent sends; the rest is room for a burst of bad ones (dropped oldest first).
 pub const SAMPLE_BUFFER: usize = 16;
@@ -321,10 +328,14 @@ impl Ipc {
         ))
     }
 
-    /// Estimator → planner. Sized for its one subscriber: a buffer of 2 (belief t and,
-    /// in realtime mode, t+1 while t is still being planned), one borrowed, no history,
-    /// one loan: a handful of belief-sized samples in shared memory, not the ~34 the
-    /// defaults would allocate.
+    /// Estimator → planner, and estimator → itself: the estimator reads belief t − 1
+    /// where it sent it (a subscription of its own) and writes belief t into a fresh
+    /// loan, so the belief is never copied (src/runtime/estimator/shared.rs). Two
+    /// subscribers with a buffer of 1 each (a newer belief replaces an unread one: a
+    /// planner behind plans on the newest), one borrowed each, no history, two loans
+    /// (belief t and, on a resampling tick, the belief gathered from it). The samples
+    /// are preallocated to [`BELIEF_SAMPLES`], what can be in use at once, not the ~34
+    /// the defaults (or the 6 the formula of these limits) would allocate.
     fn belief_service(&mut self) -> Result<PubSubFactory<ipc::Service, [f64], wire::BeliefHeader>> {
         let name = names::belief(&self.run_id.clone());
         let f = self
@@ -333,10 +344,10 @@ impl Ipc {
             .publish_subscribe::<[f64]>()
             .user_header::<wire::BeliefHeader>()
             .max_publishers(1)
-            .max_subscribers(1)
+            .max_subscribers(2)
             .max_nodes(self.max_nodes())
             .history_size(0)
-            .subscriber_max_buffer_size(2)
+            .subscriber_max_buffer_size(1)
             .subscriber_max_borrowed_samples(1)
             .open_or_create()
             .ix("failed to open the belief service")?;
@@ -347,13 +358,23 @@ impl Ipc {
             .belief_service()?
             .publisher_builder()
             .initial_max_slice_len(len)
-            .max_loaned_samples(1)
+            .max_loaned_samples(2)
+            .override_sample_preallocation(|_| BELIEF_SAMPLES)
             .create()
             .ix("failed to create the belief publisher")?;
         Ok((
             p,
             self.notifier(&names::belief_event(&self.run_id.clone()), 1, 1)?,
         ))
+    }
+    /// The estimator's subscription to its own beliefs (no event: it reads right
+    /// after it sends).
+    pub fn belief_self_subscriber(&mut self) -> Result<BeliefSub> {
+        self.belief_service()?
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .ix("failed to create the estimator's own belief subscriber")
     }
     pub fn belief_subscriber(&mut self) -> Result<(BeliefSub, Listener<ipc::Service>)> {
         let s = self

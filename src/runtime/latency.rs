@@ -106,14 +106,16 @@ impl Probe {
 /// The hops, who receives them, and the compute stages.
 pub const HOPS: [&str; 3] = ["sample", "belief", "control"];
 /// The compute stages: the two the method needs, and the runtime's own work inside
-/// the overhead (the estimator's summary statistics and its belief copy-and-send, the
-/// planner's finiteness scan of the belief).
+/// the overhead (the estimator's summary statistics and its belief send), and the
+/// estimator's preparation of the next belief's sample, after the send and off the
+/// tick's path. (The planner's finiteness check is part of the planning step: it runs
+/// in planning's first pass over the belief.)
 pub const STAGES: [&str; 5] = [
     "filter_update",
     "planning_step",
     "estimates",
     "belief_publish",
-    "belief_check",
+    "belief_prepare",
 ];
 
 /// The launcher's split of each tick's period, as the estimates arrive: period(t) =
@@ -290,7 +292,7 @@ pub fn merge(
     tick.insert("period".to_string(), Stats::of(&timing.period));
     tick.insert("runtime_overhead".to_string(), Stats::of(&timing.overhead));
     let mut overhead_method = "paired per tick: period(t) − filter_update(t) − planning_step(belief t − 1); \
-         estimates, belief_publish and belief_check are parts of it"
+         estimates and belief_publish are parts of it, belief_prepare runs beside the planning step"
         .to_string();
     if unpaired > 0 {
         overhead_method.push_str(&format!(
@@ -345,8 +347,8 @@ pub fn table(r: &LatencyReport) -> String {
         ("filter update", &r.compute, "filter_update"),
         ("planning step", &r.compute, "planning_step"),
         ("  est. summary statistics", &r.compute, "estimates"),
-        ("  est. belief copy + send", &r.compute, "belief_publish"),
-        ("  planner belief scan", &r.compute, "belief_check"),
+        ("  est. belief send", &r.compute, "belief_publish"),
+        ("est. next belief prepare", &r.compute, "belief_prepare"),
         ("tick period", &r.tick, "period"),
         ("runtime overhead", &r.tick, "runtime_overhead"),
     ];

@@ -1,5 +1,6 @@
 //! `swarmloc planner`: per tick, receive belief t, plan on it in place (the iceoryx2
-//! sample's read-only mapping is wrapped as a `BeliefView`, no copy), release it, and
+//! sample's read-only mapping is wrapped as a `BeliefView`, no copy; a belief with a
+//! non-finite value is rejected by the planning's first pass over it), release it, and
 //! publish the controls of tick t+1. It plans for the agents the header marks active
 //! (those the estimator heard from at tick t); a lost agent is left out of the
 //! objective and commanded straight flight. Under `--pace realtime` a planner that
@@ -35,7 +36,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut tick = 0u32;
     // The agents to plan for, from each belief's header.
     let mut active = vec![true; n_v];
-    let (mut check_time, mut plan_time, mut planned) = (Duration::ZERO, Duration::ZERO, 0u32);
+    let (mut plan_time, mut planned) = (Duration::ZERO, 0u32);
     let mut probe = Probe::new(args.latency_dir.as_deref(), "planner");
     let ending = loop {
         if wait(&waitset, WAKE_PERIOD, args.swarm.spin)? == Woke::Terminate {
@@ -64,25 +65,20 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 );
                 continue;
             }
-            let t_check = Instant::now();
-            let finite = all_finite(data);
-            let d_check = t_check.elapsed();
-            check_time += d_check;
-            probe.compute("belief_check", d_check);
-            if !finite {
-                eprintln!(
-                    "planner: rejected the belief of tick {}: a value is not finite",
-                    header.tick
-                );
-                continue;
-            }
-            tick = header.tick;
             let view = BeliefView::new(layout, data).ok_or_else(|| anyhow!("belief length checked above"))?;
             let t_plan = Instant::now();
             for (i, a) in active.iter_mut().enumerate() {
                 *a = header.is_active(i);
             }
-            let plan = planner.plan_for(&view, &active);
+            // The finiteness check runs inside planning, in its first pass over the belief.
+            let plan = match planner.try_plan_for(&view, &active) {
+                Ok(plan) => plan,
+                Err(e) => {
+                    eprintln!("planner: rejected the belief of tick {}: {e}", header.tick);
+                    continue;
+                }
+            };
+            tick = header.tick;
             let d_plan = t_plan.elapsed();
             plan_time += d_plan;
             probe.compute("planning_step", d_plan);
@@ -104,40 +100,6 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         tick,
         &probe,
         ("plan", planned),
-        &[("checking the belief", check_time), ("planning", plan_time)],
+        &[("planning (with the belief's check)", plan_time)],
     )
-}
-
-/// Whether every value is finite: x · 0 is ±0 for a finite x and NaN otherwise, and
-/// eight independent sums of those let the compiler vectorize the scan (an early-exit
-/// `all(is_finite)` does not), which matters at millions of values per tick.
-fn all_finite(data: &[f64]) -> bool {
-    let mut acc = [0.0f64; 8];
-    let chunks = data.chunks_exact(8);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for (a, v) in acc.iter_mut().zip(c) {
-            *a += v * 0.0;
-        }
-    }
-    acc.iter().all(|a| *a == 0.0) && rest.iter().all(|v| v.is_finite())
-}
-
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn all_finite_finds_any_non_finite_value() {
-        let mut d = vec![1.5; 37];
-        assert!(super::all_finite(&d));
-        for bad in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
-            for k in [0, 7, 8, 35, 36] {
-                let keep = d[k];
-                d[k] = bad;
-                assert!(!super::all_finite(&d), "{bad} at {k}");
-                d[k] = keep;
-            }
-        }
-        assert!(super::all_finite(&[]));
-        assert!(super::all_finite(&[-0.0, f64::MAX, f64::MIN_POSITIVE]));
-    }
 }

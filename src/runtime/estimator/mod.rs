@@ -12,8 +12,9 @@
 pub mod assembly;
 pub mod gate;
 pub mod resume;
+pub mod shared;
 
-use crate::runtime::ipc::{BeliefPub, Ipc, IxContext, Pub, SAMPLE_BUFFER};
+use crate::runtime::ipc::{Ipc, IxContext, Pub, SAMPLE_BUFFER};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
 use crate::runtime::options::RoleArgs;
@@ -21,9 +22,10 @@ use anyhow::Result;
 use assembly::{Poll, TickAssembly};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
+use shared::SharedBelief;
 use std::time::{Duration, Instant};
+use swarmloc_common::Method;
 use swarmloc_common::wire::{self, BeliefHeader, EstimateSummary, MAX_AGENTS, PROTOCOL_VERSION};
-use swarmloc_common::{BeliefLayout, BeliefView, Method};
 use swarmloc_estimator::{Filter, UpdateReport};
 
 /// What the filter used at a tick, for the estimate summary.
@@ -35,20 +37,23 @@ struct Used<'a> {
     rejected: [u32; wire::REJECTION_KINDS],
 }
 
-/// How long the two halves of publishing took.
+/// How long the parts of publishing took.
 struct PublishTimes {
-    /// The belief's copy into the loan and its send.
+    /// The belief's send (it is written in place: no copy), up to its notify.
     belief: Duration,
     /// The summary statistics (off the planner's path).
     estimates: Duration,
+    /// Loaning and initializing the next belief's sample, after the send (off the
+    /// tick's path); `None` when no belief went out.
+    prepare: Option<Duration>,
 }
 
-/// The estimator's publishers: the belief to the planner, the summary to the recorder.
+/// The estimator's publishers: the belief to the planner, the summary to the recorder;
+/// and the filter, whose belief lives in the belief service's shared memory.
 struct Outputs {
     n_v: usize,
     method: Method,
-    layout: BeliefLayout,
-    belief_pub: BeliefPub,
+    belief: SharedBelief,
     belief_notifier: Notifier<ipc::Service>,
     estimate_pub: Pub<EstimateSummary>,
     estimate_notifier: Notifier<ipc::Service>,
@@ -60,14 +65,7 @@ impl Outputs {
     /// the two can never leave the planner acting on a tick the record lacks: a
     /// restarted estimator rebuilds to the last recorded tick and sends its belief
     /// again ([`Self::send_belief`]).
-    fn publish(
-        &self,
-        tick: u32,
-        b: &BeliefView<'_>,
-        rep: UpdateReport,
-        last: bool,
-        used: Used,
-    ) -> Result<PublishTimes> {
+    fn publish(&mut self, tick: u32, rep: UpdateReport, last: bool, used: Used) -> Result<PublishTimes> {
         let (mut bank_rad, mut snr, mut sampled) = ([0.0; MAX_AGENTS], [0.0; MAX_AGENTS], 0u64);
         bank_rad[..used.bank.len()].copy_from_slice(used.bank);
         for (i, z) in used.snr.iter().enumerate() {
@@ -77,6 +75,7 @@ impl Outputs {
             }
         }
         let t_estimates = Instant::now();
+        let b = self.belief.view();
         let (target_est, agent_est) = b.position_estimates();
         let cov = b.target_cov();
         let mut agent_mean = [0.0; 2 * MAX_AGENTS];
@@ -107,37 +106,37 @@ impl Outputs {
             .send_copy(summary)
             .ix("failed to publish the estimate")?;
         self.estimate_notifier.notify().ix("failed to notify")?;
-        let t_belief = Instant::now();
-        if !last {
-            self.send_belief(tick, b, used.active)?;
-        }
+        let (belief, prepare) = if last {
+            self.belief.discard();
+            (Duration::ZERO, None)
+        } else {
+            let (send, prepare) = self.send_belief(tick, used.active)?;
+            (send, Some(prepare))
+        };
         Ok(PublishTimes {
-            belief: t_belief.elapsed(),
+            belief,
             estimates,
+            prepare,
         })
     }
 
-    /// Sends belief `tick` to the planner, planning for the agents in `active`.
-    fn send_belief(&self, tick: u32, b: &BeliefView<'_>, active: u64) -> Result<()> {
-        let mut s = self
-            .belief_pub
-            .loan_slice_uninit(self.layout.len())
-            .ix("failed to loan a belief")?
-            .write_from_slice(b.data);
-        // Stamped after the copy: the belief hop is the transport and the wake-up; the
-        // copy is the `belief_publish` stage.
-        *s.user_header_mut() = BeliefHeader {
+    /// Sends belief `tick` (the update's, or the last one again) to the planner,
+    /// planning for the agents in `active`; returns how long the send took, and then
+    /// preparing the next belief's sample.
+    fn send_belief(&mut self, tick: u32, active: u64) -> Result<(Duration, Duration)> {
+        // Stamped when the sample is ready, just before its send: the belief hop is the
+        // transport and the wake-up.
+        let send = self.belief.send(BeliefHeader {
             version: PROTOCOL_VERSION,
             tick,
             n_agents: self.n_v as u32,
             method: wire::method_code(self.method),
-            n_particles: self.layout.n_particles as u64,
-            stamp_ns: mono_ns(),
+            n_particles: self.belief.view().layout.n_particles as u64,
+            stamp_ns: 0,
             active,
-        };
-        s.send().ix("failed to publish the belief")?;
+        })?;
         self.belief_notifier.notify().ix("failed to notify")?;
-        Ok(())
+        Ok((send, self.belief.prepare()?))
     }
 }
 
@@ -150,7 +149,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let life = Lifecycle::new(&mut ipc)?;
     // The same prior and estimator stream as `swarmloc run`; a restarted estimator
     // replays the run's input log through them to where the one that died was.
-    let (mut filter, mut est_rng, replayed) = match &args.resume.resume_from {
+    let (filter, mut est_rng, replayed) = match &args.resume.resume_from {
         None => {
             let (f, r) = Filter::prior(&scenario, method);
             (f, r, None)
@@ -166,6 +165,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     };
     let layout = filter.layout();
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
+    let own_belief_sub = ipc.belief_self_subscriber()?;
     let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
     let sample_subs = (0..n_v)
         .map(|i| ipc.sample_subscriber(i, SAMPLE_BUFFER))
@@ -181,11 +181,10 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         .ix("failed to loan a belief")?;
     drop(warm.write_from_fn(|_| 0.0));
 
-    let out = Outputs {
+    let mut out = Outputs {
         n_v,
         method,
-        layout,
-        belief_pub,
+        belief: SharedBelief::new(filter, belief_pub, own_belief_sub),
         belief_notifier,
         estimate_pub,
         estimate_notifier,
@@ -252,14 +251,17 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 rejected: asm.rejected(),
             };
             let prior = UpdateReport::prior(scenario.filter.particles);
-            let t = out.publish(0, &filter.belief(), prior, scenario.ticks == 0, used)?;
-            probe.compute("belief_publish", t.belief);
+            let t = out.publish(0, prior, scenario.ticks == 0, used)?;
+            if let Some(p) = t.prepare {
+                probe.compute("belief_publish", t.belief);
+                probe.compute("belief_prepare", p);
+            }
         }
         // A restarted planner (or this restarted estimator) needs the newest belief.
         if life.take_republish() || (resend_belief && life.started()) {
             resend_belief = false;
             if asm.tick() < scenario.ticks {
-                out.send_belief(asm.tick(), &filter.belief(), asm.active_mask())?;
+                out.send_belief(asm.tick(), asm.active_mask())?;
             }
         }
         while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
@@ -284,7 +286,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         asm.close(&mut say);
         let closed = asm.closed();
         let t_update = Instant::now();
-        let rep = filter.update(closed.controls, closed.samples, &mut est_rng);
+        let rep = out.belief.update(closed.controls, closed.samples, &mut est_rng)?;
         let t_publish = Instant::now();
         let (tick, d_update) = (closed.tick, t_publish - t_update);
         update_time += d_update;
@@ -296,9 +298,10 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             update_ns: d_update.as_nanos() as u64,
             rejected: asm.rejected(),
         };
-        let t = out.publish(tick, &filter.belief(), rep, tick == scenario.ticks, used)?;
-        if tick < scenario.ticks {
+        let t = out.publish(tick, rep, tick == scenario.ticks, used)?;
+        if let Some(p) = t.prepare {
             probe.compute("belief_publish", t.belief);
+            probe.compute("belief_prepare", p);
         }
         probe.compute("estimates", t.estimates);
         publish_time += t_publish.elapsed();
