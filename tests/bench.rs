@@ -134,6 +134,15 @@ fn bench_latency_quick_mode_counts_every_message_of_every_hop() {
         );
     }
     assert_eq!(written["future_stamps"].as_u64(), Some(0));
+    // The in-process trial of the same scenario, in the same invocation: one period
+    // per tick, and the ratios of the swarm's periods to its.
+    let inp = &written["in_process"];
+    assert_eq!(inp["period"]["count"].as_u64(), Some(ticks), "{inp}");
+    for (ratio, q) in [("ratio_p50", "p50_us"), ("ratio_p99", "p99_us")] {
+        let r = inp[ratio].as_f64().unwrap();
+        let expect = written["tick"]["period"][q].as_f64().unwrap() / inp["period"][q].as_f64().unwrap();
+        assert!(r > 0.0 && (r - expect).abs() < 1e-12, "{ratio}: {r} vs {expect}");
+    }
     for f in ["latency.png", "latency.svg"] {
         assert!(std::fs::metadata(out.join(f)).unwrap().len() > 10_000, "{f}");
     }

@@ -1,18 +1,24 @@
 //! `swarmloc bench latency`: launches a swarm (`swarmloc launch --pace asap`, started
-//! from `current_exe()`, so it is the launch code path itself), then prints the
-//! per-hop and per-stage table of the `latency.json` the launcher wrote and draws
+//! from `current_exe()`, so it is the launch code path itself), then runs the
+//! in-process trial (`swarmloc run`'s loop) of the same scenario and seed, timing its
+//! ticks, adds the comparison to the `latency.json` the launcher wrote, prints its
+//! per-hop and per-stage table with the ratio of the tick periods, and draws
 //! `latency.png`/`.svg`: the percentiles of each hop and stage on log axes.
 
-use crate::args::InputError;
+use crate::args::{InputError, ScenarioBaseArgs};
 use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
 use crate::output;
-use crate::runtime::latency::{self, LatencyReport, Stats};
+use crate::runtime::latency::{self, InProcess, LatencyReport, Stats, new_hist};
+use crate::sim::trial::{Observer, run_method};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::time::Instant;
+use swarmloc_agent::SimAgent;
+use swarmloc_common::{BeliefView, Method};
 
 #[derive(Debug, Clone, Args)]
 pub struct LatencyArgs {
@@ -25,6 +31,10 @@ pub struct LatencyArgs {
     /// Every process polls instead of blocking (burns the cores).
     #[arg(long)]
     pub spin: bool,
+    /// Every process spins on its waitset for a learned time before it blocks
+    /// (`launch --adaptive-wait`).
+    #[arg(long)]
+    pub adaptive_wait: bool,
     /// Print the JSON instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -54,6 +64,9 @@ pub fn run(args: &LatencyArgs) -> Result<()> {
     if args.spin {
         cmd.arg("--spin");
     }
+    if args.adaptive_wait {
+        cmd.arg("--adaptive-wait");
+    }
     if let Some(cpu) = args.pin_roles {
         cmd.args(["--pin-roles", &cpu.to_string()]);
     }
@@ -73,8 +86,11 @@ pub fn run(args: &LatencyArgs) -> Result<()> {
     let path = out.join("latency.json");
     let text =
         std::fs::read_to_string(&path).with_context(|| format!("failed to read {}", path.display()))?;
-    let report: LatencyReport =
+    let mut report: LatencyReport =
         serde_json::from_str(&text).with_context(|| format!("bad {}", path.display()))?;
+    report.in_process = Some(in_process(args, &report)?);
+    let text = serde_json::to_string_pretty(&report)?;
+    output::write_file(&out, "latency.json", &text)?;
     plot_latency(&out, &report).context("failed to draw latency.png")?;
     if args.json {
         println!("{text}");
@@ -84,6 +100,41 @@ pub fn run(args: &LatencyArgs) -> Result<()> {
         println!("output: {}", out.display());
     }
     Ok(())
+}
+
+/// Times each tick of the in-process trial: from the end of one to the end of the next.
+struct TickClock {
+    last: Option<Instant>,
+    period: hdrhistogram::Histogram<u64>,
+}
+
+impl Observer for TickClock {
+    fn observe(&mut self, _: u32, _: &BeliefView<'_>, _: &[SimAgent]) {
+        let now = Instant::now();
+        if let Some(last) = self.last {
+            let ns = u64::try_from((now - last).as_nanos()).unwrap_or(u64::MAX);
+            self.period.saturating_record(ns);
+        }
+        self.last = Some(now);
+    }
+}
+
+/// The in-process trial of the scenario `launch` ran (the default scenario with these
+/// counts, its seed, the proposed method, which `launch` runs by default).
+fn in_process(args: &LatencyArgs, swarm: &LatencyReport) -> Result<InProcess> {
+    let scenario = ScenarioBaseArgs {
+        particles: Some(args.particles),
+        agents: Some(args.agents),
+        ticks: Some(args.ticks),
+        ..ScenarioBaseArgs::default()
+    }
+    .load_with_noise(None)?;
+    let mut clock = TickClock {
+        last: None,
+        period: new_hist(),
+    };
+    run_method(&scenario, Method::Proposed, &mut clock);
+    Ok(InProcess::of(swarm, &clock.period))
 }
 
 fn draw_latency<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &LatencyReport) -> DrawResult

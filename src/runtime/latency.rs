@@ -229,6 +229,35 @@ pub struct LatencyReport {
     pub overhead_method: String,
     /// Messages whose stamp was later than their receipt (not in the histograms).
     pub future_stamps: u64,
+    /// `bench latency` only: the in-process trial on the same scenario and seed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub in_process: Option<InProcess>,
+}
+
+/// The in-process trial (`swarmloc run`'s loop) of the scenario the swarm ran, timed
+/// tick by tick in the same invocation, and the swarm's tick period over it.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct InProcess {
+    /// Between the ends of consecutive ticks (plan, agents' step, filter update, trace
+    /// row), ticks 1..=T.
+    pub period: Stats,
+    /// Swarm period p50 / in-process period p50.
+    pub ratio_p50: f64,
+    /// Swarm period p99 / in-process period p99.
+    pub ratio_p99: f64,
+}
+
+impl InProcess {
+    /// The comparison of the swarm's `r` with the in-process periods `period`.
+    pub fn of(r: &LatencyReport, period: &Histogram<u64>) -> Self {
+        let period = Stats::of(period);
+        let swarm = &r.tick["period"];
+        Self {
+            ratio_p50: swarm.p50_us / period.p50_us,
+            ratio_p99: swarm.p99_us / period.p99_us,
+            period,
+        }
+    }
 }
 
 fn read_hist(path: &Path) -> Result<Histogram<u64>> {
@@ -309,6 +338,7 @@ pub fn merge(
         tick,
         overhead_method,
         future_stamps,
+        in_process: None,
     })
 }
 
@@ -360,7 +390,20 @@ pub fn table(r: &LatencyReport) -> String {
             ));
         }
     }
+    if let Some(x) = &r.in_process {
+        let p = &x.period;
+        s.push_str(&format!(
+            "{:<26} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}\n",
+            "in-process tick period", p.count, p.min_us, p.p50_us, p.p90_us, p.p99_us, p.p999_us, p.max_us
+        ));
+    }
     s.push_str(&format!("runtime overhead: {}\n", r.overhead_method));
+    if let Some(x) = &r.in_process {
+        s.push_str(&format!(
+            "swarm / in-process tick period: {:.3} at p50, {:.3} at p99\n",
+            x.ratio_p50, x.ratio_p99
+        ));
+    }
     s
 }
 

@@ -57,6 +57,100 @@ pub fn wait(waitset: &WaitSet<ipc::Service>, timeout: Duration, spin: bool) -> R
     })
 }
 
+/// The longest an [`AdaptiveWait`] spins before it blocks.
+pub const MAX_SPIN: Duration = Duration::from_micros(200);
+
+/// How many recent waits an [`AdaptiveWait`] learns its spin from.
+const RECENT_WAITS: usize = 16;
+
+/// `--adaptive-wait`: a wait that first polls the waitset for a bounded time learned
+/// from recent waits, then blocks. The bound is the 75th percentile of the last 16
+/// waits that an event ended (so three waits in four end while spinning), with a
+/// quarter more for margin; when that is beyond [`MAX_SPIN`] it does not spin at all
+/// (a long wait is cheaper blocked). Without the option it only blocks, as [`wait`].
+pub struct AdaptiveWait {
+    on: bool,
+    spin: bool,
+    recent: [Duration; RECENT_WAITS],
+    next: usize,
+    seen: usize,
+}
+
+impl AdaptiveWait {
+    /// A wait as the options say: `spin` polls always, `adaptive` learns.
+    pub fn new(adaptive: bool, spin: bool) -> Self {
+        Self {
+            on: adaptive && !spin,
+            spin,
+            recent: [Duration::ZERO; RECENT_WAITS],
+            next: 0,
+            seen: 0,
+        }
+    }
+
+    /// How long the next wait spins before it blocks.
+    pub fn budget(&self) -> Duration {
+        if !self.on || self.seen < RECENT_WAITS {
+            return Duration::ZERO;
+        }
+        let mut r = self.recent;
+        r.sort_unstable();
+        let q = r[RECENT_WAITS * 3 / 4 - 1] * 5 / 4;
+        if q > MAX_SPIN { Duration::ZERO } else { q }
+    }
+
+    /// Waits on `waitset` for at most `timeout`, spinning first for [`Self::budget`].
+    pub fn wait(&mut self, waitset: &WaitSet<ipc::Service>, timeout: Duration) -> Result<Woke> {
+        if !self.on {
+            return wait(waitset, timeout, self.spin);
+        }
+        let start = std::time::Instant::now();
+        let budget = self.budget().min(timeout);
+        let mut fired = false;
+        let poll = |t: Duration, fired: &mut bool| -> Result<Woke> {
+            let r = waitset
+                .wait_and_process_once_with_timeout(
+                    |_| {
+                        *fired = true;
+                        CallbackProgression::Continue
+                    },
+                    t,
+                )
+                .ix("waiting failed")?;
+            Ok(match r {
+                WaitSetRunResult::TerminationRequest => Woke::Terminate,
+                _ => Woke::Look,
+            })
+        };
+        loop {
+            if poll(Duration::ZERO, &mut fired)? == Woke::Terminate {
+                return Ok(Woke::Terminate);
+            }
+            if fired || start.elapsed() >= budget {
+                break;
+            }
+            std::hint::spin_loop();
+        }
+        if !fired {
+            let rest = timeout.min(WAKE_PERIOD).saturating_sub(start.elapsed());
+            if poll(rest, &mut fired)? == Woke::Terminate {
+                return Ok(Woke::Terminate);
+            }
+        }
+        if fired {
+            self.learn(start.elapsed());
+        }
+        Ok(Woke::Look)
+    }
+
+    /// A wait that an event ended after `d`.
+    fn learn(&mut self, d: Duration) {
+        self.recent[self.next] = d;
+        self.next = (self.next + 1) % RECENT_WAITS;
+        self.seen += 1;
+    }
+}
+
 /// Drains a listener; returns the event ids it saw.
 pub fn drain(listener: &Listener<ipc::Service>) -> Result<Vec<usize>> {
     let mut ids = Vec::new();
@@ -197,4 +291,34 @@ pub fn finish(
         eprintln!("{role}: per {unit} {}", parts.join(", "));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_adaptive_spin_is_three_waits_in_four_plus_a_quarter_and_never_a_long_one() {
+        let us = Duration::from_micros;
+        let mut w = AdaptiveWait::new(true, false);
+        for k in 0..RECENT_WAITS as u64 {
+            assert_eq!(w.budget(), Duration::ZERO, "nothing learned yet");
+            // 4, 8, …, 64 µs: the 12th is 48 µs.
+            w.learn(us(4 * (k + 1)));
+        }
+        assert_eq!(w.budget(), us(60));
+        // Waits beyond the cap: blocking is cheaper.
+        for _ in 0..RECENT_WAITS {
+            w.learn(us(180));
+        }
+        assert_eq!(w.budget(), Duration::ZERO);
+        // Off, or polling anyway: never a learned spin.
+        for (adaptive, spin) in [(false, false), (true, true)] {
+            let mut w = AdaptiveWait::new(adaptive, spin);
+            for _ in 0..RECENT_WAITS {
+                w.learn(us(10));
+            }
+            assert_eq!(w.budget(), Duration::ZERO);
+        }
+    }
 }

@@ -32,6 +32,12 @@ pub struct SwarmOptions {
     /// Poll instead of blocking (burns the cores; for latency experiments).
     #[arg(long)]
     pub spin: bool,
+    /// Every process spins on its waitset for a time learned from its recent waits
+    /// (at most 200 µs) before it blocks. Off by default: it only pays when the
+    /// processes have cores to themselves (BENCHMARKS.md, "The belief in shared
+    /// memory").
+    #[arg(long)]
+    pub adaptive_wait: bool,
     /// Under `--pace asap`, how long the estimator waits for a tick's samples after
     /// its control (ms); an agent silent that long counts as missing and is not
     /// waited for until it sends again (a lost UAV). Under `--pace realtime` the
@@ -61,6 +67,9 @@ impl SwarmOptions {
         .into();
         if self.spin {
             a.push("--spin".into());
+        }
+        if self.adaptive_wait {
+            a.push("--adaptive-wait".into());
         }
         a
     }

@@ -8,7 +8,7 @@
 
 use crate::runtime::ipc::{Ipc, IxContext};
 use crate::runtime::latency::{Probe, mono_ns};
-use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::options::RoleArgs;
 use anyhow::{Result, anyhow};
 use std::time::{Duration, Instant};
@@ -38,8 +38,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut active = vec![true; n_v];
     let (mut plan_time, mut planned) = (Duration::ZERO, 0u32);
     let mut probe = Probe::new(args.latency_dir.as_deref(), "planner");
+    let mut waiter = AdaptiveWait::new(args.swarm.adaptive_wait, args.swarm.spin);
     let ending = loop {
-        if wait(&waitset, WAKE_PERIOD, args.swarm.spin)? == Woke::Terminate {
+        if waiter.wait(&waitset, WAKE_PERIOD)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;

@@ -7,7 +7,7 @@
 use crate::args::InputError;
 use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
 use crate::runtime::latency::{Probe, mono_ns};
-use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::options::RoleArgs;
 use anyhow::Result;
 use clap::Args;
@@ -144,8 +144,9 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
     // Whether the true pose of tick 0 is out.
     let mut prior_sent = false;
     let mut probe = Probe::new(args.role.latency_dir.as_deref(), &name);
+    let mut waiter = AdaptiveWait::new(args.role.swarm.adaptive_wait, args.role.swarm.spin);
     let ending = loop {
-        if wait(&waitset, WAKE_PERIOD, args.role.swarm.spin)? == Woke::Terminate {
+        if waiter.wait(&waitset, WAKE_PERIOD)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;

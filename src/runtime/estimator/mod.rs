@@ -16,7 +16,7 @@ pub mod shared;
 
 use crate::runtime::ipc::{Ipc, IxContext, Pub, SAMPLE_BUFFER};
 use crate::runtime::latency::{Probe, mono_ns};
-use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::options::RoleArgs;
 use anyhow::Result;
 use assembly::{Poll, TickAssembly};
@@ -232,8 +232,9 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut timeout = WAKE_PERIOD;
     let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
     let mut probe = Probe::new(args.latency_dir.as_deref(), "estimator");
+    let mut waiter = AdaptiveWait::new(args.swarm.adaptive_wait, args.swarm.spin);
     let ending = loop {
-        if wait(&waitset, timeout, args.swarm.spin)? == Woke::Terminate {
+        if waiter.wait(&waitset, timeout)? == Woke::Terminate {
             break Ending::Terminated;
         }
         life.poll()?;

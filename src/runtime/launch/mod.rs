@@ -83,6 +83,14 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     };
     let scenario = role.load()?;
     role.check_cpu()?;
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let processes = scenario.n_agents() + 2;
+    if args.swarm.adaptive_wait && processes > cores {
+        eprintln!(
+            "launch: --adaptive-wait with {processes} processes on {cores} cores: spinning takes the \
+             cores the working processes need (measured slower, BENCHMARKS.md)"
+        );
+    }
     if !(args.join_timeout_s.is_finite() && args.join_timeout_s > 0.0) {
         return Err(InputError(format!(
             "`--join-timeout-s` must be > 0, got {}",
