@@ -6,9 +6,13 @@ use crate::args::InputError;
 use anyhow::Result;
 use swarmloc_common::Scenario;
 
-/// Belief-sized samples the belief service allocates in `/dev/shm`
-/// (`runtime::ipc::BELIEF_SAMPLES`; see docs/runtime.md).
-pub const SHM_BELIEFS: u64 = crate::runtime::ipc::BELIEF_SAMPLES as u64;
+/// Belief-sized samples the belief service preallocates in `/dev/shm`, the most that
+/// can be in use at once: the one the planner plans on (borrowed), the newest sent (in
+/// the planner's buffer and held by the estimator as belief t − 1), the estimator's
+/// loan of belief t and its loan of the resampled belief, plus one spare (a planner
+/// that died holding one, until its node is cleaned up). See docs/runtime.md, "The
+/// belief in shared memory"; `runtime::ipc` sizes the service with it.
+pub const SHM_BELIEFS: u64 = 5;
 
 /// What one filter and one planner of `scenario` hold, in bytes: the belief and the
 /// filter's resampling buffer, the planner's per-(agent, action) predictions.

@@ -19,12 +19,9 @@ use swarmloc_common::wire::{self, names};
 /// it reads is dropped (and the run fails loudly).
 pub const RECORDER_BUFFER: usize = 256;
 
-/// Belief-sized samples the belief publisher preallocates in `/dev/shm`, the most that
-/// can be in use at once: the one the planner plans on (borrowed), the newest sent (in
-/// the planner's buffer and held by the estimator as belief t − 1), the estimator's
-/// loan of belief t and its loan of the resampled belief, plus one spare (a planner
-/// that died holding one, until its node is cleaned up).
-pub const BELIEF_SAMPLES: usize = 5;
+/// Belief-sized samples the belief publisher preallocates in `/dev/shm`
+/// ([`crate::resources::SHM_BELIEFS`], which says why 5).
+pub const BELIEF_SAMPLES: usize = crate::resources::SHM_BELIEFS as usize;
 
 /// The estimator's queue per agent's samples: one per tick is all a well-behaved
 /// agent sends; the rest is room for a burst of bad ones (dropped oldest first).
