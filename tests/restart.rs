@@ -27,6 +27,22 @@ fn newest(dir: &Path, role: &str) -> u32 {
         .unwrap()
 }
 
+/// Waits until `logs/pids.txt` lists a process of `role` started after `pid`.
+fn wait_for_replacement(dir: &Path, role: &str, pid: u32, child: &mut std::process::Child) {
+    let start = std::time::Instant::now();
+    while newest(dir, role) == pid {
+        if let Some(st) = child.try_wait().unwrap() {
+            panic!("the launch ended before {role} {pid} was replaced: {st}");
+        }
+        // A guard against a hang, not a timing assertion.
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(120),
+            "no replacement"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+}
+
 /// Ten kills at seeded random ticks, estimator or planner as the seed says.
 fn chaos_plan(seed: u64, ticks: u32, kills: usize) -> Vec<(u32, &'static str)> {
     let mut x = seed;
@@ -70,7 +86,12 @@ fn a_swarm_killed_ten_times_finishes_with_the_uninterrupted_trace() {
     let plan = chaos_plan(7, 2000, 10);
     for &(tick, role) in &plan {
         wait_for_rows(d.path(), tick as usize, &mut child);
-        signal(newest(d.path(), role), "-KILL");
+        let pid = newest(d.path(), role);
+        signal(pid, "-KILL");
+        // The rows lag the estimator by a few ticks and appear in bursts, so the next
+        // kill's row can already be there: each kill waits for the last one's
+        // replacement, or it would hit the dead process again.
+        wait_for_replacement(d.path(), role, pid, &mut child);
     }
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
