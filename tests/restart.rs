@@ -90,8 +90,12 @@ fn a_swarm_killed_ten_times_finishes_with_the_uninterrupted_trace() {
         signal(pid, "-KILL");
         // The rows lag the estimator by a few ticks and appear in bursts, so the next
         // kill's row can already be there: each kill waits for the last one's
-        // replacement, or it would hit the dead process again.
+        // recovery (its replacement listed, then 20 more rows, more than the dead
+        // process can have left in flight), or it would hit the dead process again or
+        // its replacement before it recovered.
         wait_for_replacement(d.path(), role, pid, &mut child);
+        let rows = read(&d.path().join("trace.csv")).lines().count();
+        wait_for_rows(d.path(), rows + 20, &mut child);
     }
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));

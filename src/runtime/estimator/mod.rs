@@ -140,6 +140,12 @@ impl Outputs {
     }
 }
 
+/// Whether the swarm runs as fast as it can (the next belief's loan is then prepared
+/// while the planner plans).
+fn pace_is_asap(args: &RoleArgs) -> bool {
+    args.swarm.pace == crate::runtime::options::Pace::Asap
+}
+
 pub fn run(args: &RoleArgs) -> Result<()> {
     let scenario = args.load()?;
     args.pin()?;
@@ -184,7 +190,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut out = Outputs {
         n_v,
         method,
-        belief: SharedBelief::new(filter, belief_pub, own_belief_sub),
+        belief: SharedBelief::new(filter, belief_pub, own_belief_sub, pace_is_asap(args)),
         belief_notifier,
         estimate_pub,
         estimate_notifier,

@@ -7,7 +7,10 @@
 //!   initializes it ([`Stepper::carry_over`]: the target blocks from belief t − 1,
 //!   which the update keeps, zeros for the rest; safe Rust can only hand out an
 //!   initialized loan). This happens while the planner plans and the agents fly, off
-//!   the tick's path, and is measured as the `belief_prepare` stage.
+//!   the tick's path, and is measured as the `belief_prepare` stage. Under `--pace
+//!   realtime` the update does it instead: a tick is long there, and the estimator
+//!   must look for samples right after a send, so that a sample late for its deadline
+//!   counts as missing as it did before.
 //! - A tick's update reads belief t − 1 from the held sample and writes belief t into
 //!   that loan ([`Stepper::step_into`], the arithmetic of `swarmloc run`'s in-place
 //!   update, so the same bits). When the filter resamples, the resampled belief is
@@ -56,18 +59,24 @@ pub struct SharedBelief {
     state: Option<State>,
     /// Belief t, updated and not yet sent.
     pending: Option<Loan>,
+    /// Whether [`Self::prepare`] loans the next belief at once (`--pace asap`) or the
+    /// update does (`--pace realtime`: the estimator then looks for samples right
+    /// after a send, so a sample late for a short tick's deadline is late as before).
+    early: bool,
 }
 
 impl SharedBelief {
     /// Starts from `filter` (the prior or a rebuilt filter), sending through
-    /// `publisher` and reading its own beliefs back through `own`.
-    pub fn new(filter: Filter, publisher: BeliefPub, own: BeliefSub) -> Self {
+    /// `publisher` and reading its own beliefs back through `own`; the next belief's
+    /// loan is prepared right after a send if `early`, else in the update.
+    pub fn new(filter: Filter, publisher: BeliefPub, own: BeliefSub, early: bool) -> Self {
         Self {
             layout: filter.layout(),
             publisher,
             own,
             state: Some(State::Own(filter)),
             pending: None,
+            early,
         }
     }
 
@@ -162,14 +171,15 @@ impl SharedBelief {
             .ok_or_else(|| anyhow!("the estimator did not receive the belief it sent"))?;
         let next = match next {
             // Prepared from a belief with the same target blocks (a belief sent again).
-            Some(n) => n,
-            None => loan(&self.publisher, self.layout, stepper.carry_over(prev.payload()))?,
+            Some(n) => Some(n),
+            None if self.early => Some(loan(
+                &self.publisher,
+                self.layout,
+                stepper.carry_over(prev.payload()),
+            )?),
+            None => None,
         };
-        self.state = Some(State::Shared {
-            stepper,
-            prev,
-            next: Some(next),
-        });
+        self.state = Some(State::Shared { stepper, prev, next });
         Ok(t_prepare.elapsed())
     }
 }
