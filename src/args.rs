@@ -154,18 +154,18 @@ impl std::str::FromStr for MethodSelection {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         if s == "both" {
-            Ok(Self(Method::ALL.to_vec()))
+            Ok(Self(Method::PAPER.to_vec()))
         } else {
             s.parse::<Method>()
                 .map(|m| Self(vec![m]))
-                .map_err(|_| format!("expected proposed, pf-only or both, got {s:?}"))
+                .map_err(|_| format!("expected proposed, pf-only, lookahead or both, got {s:?}"))
         }
     }
 }
 
 impl std::fmt::Display for MethodSelection {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        if self.0 == Method::ALL {
+        if self.0 == Method::PAPER {
             f.write_str("both")
         } else {
             let names: Vec<&str> = self.0.iter().map(|m| m.name()).collect();

@@ -152,6 +152,11 @@ fn launch_and_run_write_byte_identical_traces_for_pf_only() {
 }
 
 #[test]
+fn launch_and_run_write_byte_identical_traces_for_lookahead() {
+    equivalence("lookahead");
+}
+
+#[test]
 fn a_sixteen_agent_swarm_launches_and_completes_twenty_ticks() {
     let d = tempdir();
     let args = ["--agents", "16", "--particles", "300", "--ticks", "20"];

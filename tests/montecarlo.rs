@@ -56,25 +56,29 @@ fn a_small_study_writes_every_table_and_figure() {
     let t1 = csv_rows(&d.path().join("table1.csv"));
     assert_eq!(
         t1[0].join(","),
-        "noise,method,trials,target_q1_m,target_mean_m,target_q3_m,agent_q1_m,agent_mean_m,agent_q3_m"
+        "noise,method,trials,target_q1_m,target_mean_m,target_q3_m,agent_q1_m,agent_mean_m,agent_q3_m,\
+         pcrb_target_m,pcrb_agent_m"
     );
-    assert_eq!(t1.len(), 1 + 2 * 2, "one row per level and method");
+    assert_eq!(t1.len(), 1 + 2 * 3, "one row per level and method");
     for row in &t1[1..] {
         assert_eq!(row[2], "3");
         let v: Vec<f64> = row[3..].iter().map(|x| x.parse().unwrap()).collect();
         assert!(v.iter().all(|x| x.is_finite() && *x >= 0.0));
         assert!(v[0] <= v[2] && v[3] <= v[5], "Q1 <= Q3: {row:?}");
+        // The bound: positive for the target; never above the prior's √(2 L²/12).
+        assert!(v[6] > 0.0 && v[6] < (2.0f64 * 1600.0 / 12.0).sqrt(), "{row:?}");
     }
+    assert!(md.contains("posterior Cramér–Rao bound"), "{md}");
     let errors = csv_rows(&d.path().join("errors.csv"));
     assert_eq!(
         errors.len(),
-        1 + 31 * 2 * 2,
-        "ticks 0..=30, two levels, two methods"
+        1 + 31 * 2 * 3,
+        "ticks 0..=30, two levels, three methods"
     );
     let trials = csv_rows(&d.path().join("trials.csv"));
-    assert_eq!(trials.len(), 1 + 3 * 2 * 2);
+    assert_eq!(trials.len(), 1 + 3 * 2 * 3);
     let info: serde_json::Value = serde_json::from_str(&read(&d.path().join("study.json"))).unwrap();
-    assert_eq!(info["finished_runs"], 12);
+    assert_eq!(info["finished_runs"], 18);
     assert_eq!(info["interrupted"], false);
     for name in [
         "snapshot_particles.csv",
@@ -226,4 +230,29 @@ fn a_study_shorter_than_the_snapshot_times_snapshots_its_last_tick() {
         "{rows:?}"
     );
     assert_figure(d.path(), "snapshots");
+}
+
+/// `table1.csv` of the small study as the release before the `lookahead` method wrote
+/// it (`/work/baseline/swarmloc-main`, the same arguments).
+const PAPER_ROWS_BEFORE: &str = "\
+0,pf-only,3,0.7587757158713788,0.8741379219119448,0.9475991663061948,0.000000000000024208175803284557,0.000000000000028550706367911796,0.00000000000003423237613695038
+0,proposed,3,0.7587757158713788,0.8741379219119448,0.9475991663061948,0.000000000000024208175803284557,0.000000000000028550706367911796,0.00000000000003423237613695038
+2,pf-only,3,2.4320516369876732,4.038370955501066,5.219071950548599,1.6103336688115515,2.1020740181376802,2.468090225456188
+2,proposed,3,2.8240650364640905,3.301162233705066,3.9250502419331736,1.8235212871258826,1.9736602939271457,2.1115657482659427
+";
+
+/// The paper's reproduction stays as it was: the `pf-only` and `proposed` rows of
+/// `table1.csv`, without the columns appended since, are byte for byte those of the
+/// release before, with the third method in the same study.
+#[test]
+fn the_paper_methods_rows_are_byte_identical_to_the_release_before() {
+    let d = tempdir();
+    small_study(d.path(), &[]);
+    let now: String = read(&d.path().join("table1.csv"))
+        .lines()
+        .skip(1)
+        .filter(|l| !l.contains(",lookahead,"))
+        .map(|l| l.split(',').take(9).collect::<Vec<_>>().join(",") + "\n")
+        .collect();
+    assert_eq!(now, PAPER_ROWS_BEFORE);
 }

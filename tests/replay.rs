@@ -37,6 +37,32 @@ fn replay_of_a_recorded_run_matches_every_control_and_estimate() {
 }
 
 #[test]
+fn replay_of_a_lookahead_run_matches_every_control_and_estimate() {
+    let d = tempdir();
+    swarmloc_ok(&[
+        "run",
+        "--method",
+        "lookahead",
+        "--seed",
+        "5",
+        "--particles",
+        "400",
+        "--ticks",
+        "40",
+        "--noise",
+        "0",
+        "--out",
+        &d.path().display().to_string(),
+    ]);
+    let out = swarmloc_ok(&["replay", &d.path().display().to_string()]);
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert!(
+        text.contains("lookahead: 40 ticks replayed; every control and estimate matches"),
+        "{text}"
+    );
+}
+
+#[test]
 fn replay_of_an_edited_log_reports_the_first_tick_that_differs() {
     let d = tempdir();
     recorded_run(d.path());

@@ -25,23 +25,40 @@ pub enum Method {
     Proposed,
     /// Hoffmann & Tomlin: the same filter with P = 0, i.e. trusting dead reckoning.
     PfOnly,
+    /// Beyond the paper: `proposed` plus a resample-move step for the target and a
+    /// planner that looks `lookahead.horizon` ticks ahead (each part switchable in the
+    /// scenario's optional `[lookahead]` table, see [`scenario::Lookahead`]).
+    Lookahead,
 }
 
 impl Method {
-    pub const ALL: [Method; 2] = [Method::Proposed, Method::PfOnly];
+    /// Every method.
+    pub const ALL: [Method; 3] = [Method::Proposed, Method::PfOnly, Method::Lookahead];
+    /// The paper's two methods (`run --method both`).
+    pub const PAPER: [Method; 2] = [Method::Proposed, Method::PfOnly];
 
     pub fn name(self) -> &'static str {
         match self {
             Method::Proposed => "proposed",
             Method::PfOnly => "pf-only",
+            Method::Lookahead => "lookahead",
         }
     }
 
     /// The motion noise covariance the filter and the planner assume.
     pub fn filter_process_noise(self, scenario: &Scenario) -> nalgebra::Matrix3<f64> {
         match self {
-            Method::Proposed => scenario.motion_noise_cov(),
+            Method::Proposed | Method::Lookahead => scenario.motion_noise_cov(),
             Method::PfOnly => nalgebra::Matrix3::zeros(),
+        }
+    }
+
+    /// The parts beyond the paper this method runs: the scenario's `[lookahead]` table
+    /// (its defaults when absent) for `lookahead`, nothing for the paper's methods.
+    pub fn lookahead(self, scenario: &Scenario) -> Option<scenario::Lookahead> {
+        match self {
+            Method::Lookahead => Some(scenario.lookahead.clone().unwrap_or_default()),
+            Method::Proposed | Method::PfOnly => None,
         }
     }
 }
@@ -58,7 +75,10 @@ impl std::str::FromStr for Method {
         match s {
             "proposed" => Ok(Method::Proposed),
             "pf-only" => Ok(Method::PfOnly),
-            _ => Err(format!("unknown method {s:?} (expected proposed or pf-only)")),
+            "lookahead" => Ok(Method::Lookahead),
+            _ => Err(format!(
+                "unknown method {s:?} (expected proposed, pf-only or lookahead)"
+            )),
         }
     }
 }

@@ -235,6 +235,39 @@ pub struct Scenario {
     /// A fixed true target; optional (left out of the written TOML while absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<FixedTarget>,
+    /// The parts of the `lookahead` method; optional (left out of the written TOML
+    /// while absent, when that method runs with [`Lookahead::default`]). The paper's
+    /// methods ignore it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lookahead: Option<Lookahead>,
+}
+
+/// The most ticks the `lookahead` planner may look ahead.
+pub const MAX_HORIZON: usize = 3;
+
+/// `[lookahead]`: what the `lookahead` method adds to `proposed`, each part switchable
+/// alone. Every key is optional; an absent one takes its default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Lookahead {
+    /// Run the resample-move step (a Metropolis–Hastings move of each particle's θ,
+    /// accepted with the likelihood of the whole measurement history) after resampling.
+    pub move_step: bool,
+    /// Move only when, after resampling, the distinct target hypotheses number fewer
+    /// than this fraction of the particles (0: never, 1: after every resampling).
+    pub move_below: f64,
+    /// Planning horizon H in ticks (1 is the paper's one-step objective).
+    pub horizon: usize,
+}
+
+impl Default for Lookahead {
+    fn default() -> Self {
+        Self {
+            move_step: true,
+            move_below: 0.25,
+            horizon: 2,
+        }
+    }
 }
 
 fn invalid(field: &'static str, requirement: &'static str, got: impl ToString) -> ScenarioError {
@@ -317,6 +350,14 @@ impl Scenario {
             return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
         }
         self.validate_field_options()?;
+        if let Some(l) = &self.lookahead {
+            if !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below)) {
+                return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
+            }
+            if !(1..=MAX_HORIZON).contains(&l.horizon) {
+                return Err(invalid("lookahead.horizon", "must be in 1..=3", l.horizon));
+            }
+        }
         positive("motion.speed_mps", self.motion.speed_mps)?;
         positive("motion.gravity_mps2", self.motion.gravity_mps2)?;
         positive("motion.dt_s", self.motion.dt_s)?;

@@ -378,6 +378,7 @@ pub fn method_code(m: Method) -> u32 {
     match m {
         Method::Proposed => 0,
         Method::PfOnly => 1,
+        Method::Lookahead => 2,
     }
 }
 

@@ -12,6 +12,11 @@ use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_ag
 use swarmloc_common::rng::{Role, StreamRng, stream};
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
 
+pub mod pcrb;
+mod resample_move;
+
+pub use resample_move::{RW_FLOOR_M, distinct_hypotheses};
+
 /// ln(2π).
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
@@ -24,6 +29,18 @@ pub struct FilterConfig {
     pub process_noise: Matrix3<f64>,
     /// Resample when N_eff < resample_ratio · n_p.
     pub resample_ratio: f64,
+    /// The resample-move step (`lookahead` only; `None`: the paper's filter).
+    pub move_step: Option<MoveStep>,
+}
+
+/// When and where the resample-move step runs (see `resample_move.rs`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MoveStep {
+    /// Move after a resampling that left fewer distinct hypotheses than this fraction
+    /// of the particles.
+    pub below: f64,
+    /// The support of the uniform target prior.
+    pub region: swarmloc_common::scenario::Region,
 }
 
 impl FilterConfig {
@@ -33,6 +50,13 @@ impl FilterConfig {
             sensor: scenario.sensor_model(),
             process_noise: method.filter_process_noise(scenario),
             resample_ratio: scenario.filter.resample_ratio,
+            move_step: method
+                .lookahead(scenario)
+                .filter(|l| l.move_step)
+                .map(|l| MoveStep {
+                    below: l.move_below,
+                    region: scenario.region.clone(),
+                }),
         }
     }
 }
@@ -69,6 +93,9 @@ pub struct Filter {
     loglik: Vec<f64>,
     /// Per-particle ancestor index of the current resampling.
     ancestors: Vec<usize>,
+    /// The inputs so far and each particle's log-likelihood, for the move step (`None`
+    /// without it).
+    history: Option<resample_move::History>,
 }
 
 impl Filter {
@@ -131,11 +158,21 @@ impl Filter {
     /// A filter that starts from a given belief.
     pub fn from_belief(cfg: FilterConfig, belief: Belief) -> Self {
         let n_p = belief.layout.n_particles;
+        // The move step reruns each agent's EKF from the start particle 0 has now:
+        // every particle's, for a prior.
+        let history = cfg.move_step.as_ref().map(|_| {
+            let view = belief.view();
+            let initial = (0..belief.layout.n_agents)
+                .map(|i| pack_agent(&view.mu(i, 0), &view.sigma(i, 0)))
+                .collect();
+            resample_move::History::new(n_p, initial)
+        });
         Self {
             cfg,
             scratch: vec![0.0; belief.data.len()],
             loglik: vec![0.0; n_p],
             ancestors: vec![0; n_p],
+            history,
             belief,
         }
     }
@@ -185,16 +222,74 @@ impl Filter {
                 .turn_rad(if controls[i].is_finite() { controls[i] } else { 0.0 });
             ekf_step_agent(&self.cfg, agent, n_p, turn, z, theta_x, theta_y, &mut self.loglik);
         }
+        if let Some(h) = &mut self.history {
+            let turns = controls
+                .iter()
+                .map(|&u| self.cfg.motion.turn_rad(if u.is_finite() { u } else { 0.0 }));
+            let z = samples
+                .iter()
+                .map(|z| z.filter(|z| z.is_finite()).unwrap_or(f64::NAN));
+            h.push(turns, z, &self.loglik);
+        }
         let n_eff = self.reweight();
         let resampled = n_eff < self.cfg.resample_ratio * n_p as f64;
         if resampled {
             self.resample(rng);
+            if let Some(h) = &mut self.history {
+                h.resample(&self.ancestors);
+            }
+            self.move_if_collapsed(rng);
         }
         UpdateReport {
             n_eff,
             resampled,
             non_finite_samples,
         }
+    }
+
+    /// The resample-move step, when the filter has one and the distinct hypotheses
+    /// number fewer than its fraction of the particles; draws nothing otherwise.
+    fn move_if_collapsed<R: Rng + ?Sized>(&mut self, rng: &mut R) {
+        let (Some(mv), Some(_)) = (&self.cfg.move_step, &self.history) else {
+            return;
+        };
+        let n_p = self.belief.layout.n_particles;
+        let distinct =
+            resample_move::distinct_hypotheses(&self.belief.data[..n_p], &self.belief.data[n_p..2 * n_p]);
+        if (distinct as f64) < mv.below * n_p as f64 {
+            self.move_step(rng);
+        }
+    }
+
+    /// One Metropolis–Hastings move of every particle's θ with the whole-history
+    /// likelihood (see `resample_move.rs`); the weights must be equal (after a
+    /// resampling). Returns the proposals accepted; 0 without a move step configured.
+    pub fn move_step<R: Rng + ?Sized>(&mut self, rng: &mut R) -> u64 {
+        let (Some(mv), Some(hist)) = (&self.cfg.move_step, &mut self.history) else {
+            return 0;
+        };
+        let n_p = self.belief.layout.n_particles;
+        resample_move::move_particles(
+            hist,
+            &mut self.belief.data,
+            n_p,
+            &self.cfg.motion,
+            &self.cfg.sensor,
+            &self.cfg.process_noise,
+            &mv.region,
+            rng,
+        )
+    }
+
+    /// (moves run, proposals accepted) so far by the move step.
+    pub fn move_counts(&self) -> (u64, u64) {
+        self.history.as_ref().map_or((0, 0), |h| (h.moves, h.accepted))
+    }
+
+    /// Each particle's log-likelihood of the whole history, log L(θ_k) (with the move
+    /// step only).
+    pub fn history_loglik(&self) -> Option<&[f64]> {
+        self.history.as_ref().map(|h| h.cum_loglik.as_slice())
     }
 
     /// w ← w · exp(loglik), normalized in the log domain; returns N_eff.

@@ -407,3 +407,195 @@ fn a_start_covariance_is_every_ekfs_prior_and_draws_nothing_more() {
         }
     }
 }
+
+/// A `lookahead` filter at noise 0 with a known start (Σ = 0, P = 0), so each agent's
+/// pose is dead reckoning and L(θ) = ∏ N(z; h(x_t, θ), R) is known in closed form.
+fn move_case(particles: usize, noise_var: f64) -> (Scenario, Filter, Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let mut s = small_scenario(particles);
+    s.noise.level = 0.0;
+    s.sensor.noise_var = noise_var;
+    s.filter.resample_ratio = 0.0;
+    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+        move_step: true,
+        move_below: 0.0,
+        horizon: 1,
+    });
+    let (mut f, _) = Filter::prior(&s, Method::Lookahead);
+    let (m, sensor) = (s.motion_model(), s.sensor_model());
+    let truth = Vector2::new(4.0, -6.0);
+    let mut poses = s.initial_poses();
+    let (mut controls, mut zs) = (Vec::new(), Vec::new());
+    for t in 0..4 {
+        let u: Vec<f64> = (0..4).map(|i| 0.3 * ((t + i) as f64).sin()).collect();
+        poses = poses.iter().zip(&u).map(|(x, &u)| m.f(x, u)).collect();
+        let z: Vec<f64> = poses
+            .iter()
+            .enumerate()
+            .map(|(i, x)| sensor.h(x, &truth) + 0.2 * ((3 * t + i) as f64 * 1.3).cos())
+            .collect();
+        f.update(
+            &u,
+            &z.iter().map(|&v| Some(v)).collect::<Vec<_>>(),
+            &mut rng(40 + t as u64),
+        );
+        controls.push(u);
+        zs.push(z);
+    }
+    (s, f, controls, zs)
+}
+
+/// Mean and covariance (xx, xy, yy) of the exact posterior on a 400 × 400 grid.
+fn grid_posterior(s: &Scenario, controls: &[Vec<f64>], zs: &[Vec<f64>]) -> (Vector2<f64>, [f64; 3]) {
+    let (m, sensor) = (s.motion_model(), s.sensor_model());
+    let mut traj = vec![s.initial_poses()];
+    for u in controls {
+        let next = traj
+            .last()
+            .unwrap()
+            .iter()
+            .zip(u)
+            .map(|(x, &u)| m.f(x, u))
+            .collect();
+        traj.push(next);
+    }
+    let n = 400;
+    let r = &s.region;
+    let mut cells = Vec::with_capacity(n * n);
+    for a in 0..n {
+        for b in 0..n {
+            let th = Vector2::new(
+                r.x_min_m + (r.x_max_m - r.x_min_m) * (a as f64 + 0.5) / n as f64,
+                r.y_min_m + (r.y_max_m - r.y_min_m) * (b as f64 + 0.5) / n as f64,
+            );
+            let ll: f64 = zs
+                .iter()
+                .enumerate()
+                .flat_map(|(t, z)| z.iter().zip(&traj[t + 1]).map(move |(z, x)| (t, *z, *x)))
+                .map(|(_, z, x)| -0.5 * (z - sensor.h(&x, &th)).powi(2) / sensor.noise_var())
+                .sum();
+            cells.push((th, ll));
+        }
+    }
+    let max = cells.iter().map(|c| c.1).fold(f64::NEG_INFINITY, f64::max);
+    let total: f64 = cells.iter().map(|c| (c.1 - max).exp()).sum();
+    let mean = cells
+        .iter()
+        .map(|c| c.0 * ((c.1 - max).exp() / total))
+        .sum::<Vector2<f64>>();
+    let mut cov = [0.0; 3];
+    for (th, ll) in &cells {
+        let (w, d) = ((ll - max).exp() / total, th - mean);
+        cov[0] += w * d.x * d.x;
+        cov[1] += w * d.x * d.y;
+        cov[2] += w * d.y * d.y;
+    }
+    (mean, cov)
+}
+
+fn particle_moments(f: &Filter) -> (Vector2<f64>, [f64; 3]) {
+    let b = f.belief();
+    let n = b.layout.n_particles as f64;
+    let mean = (0..b.layout.n_particles)
+        .map(|k| b.theta(k))
+        .sum::<Vector2<f64>>()
+        / n;
+    let mut cov = [0.0; 3];
+    for k in 0..b.layout.n_particles {
+        let d = b.theta(k) - mean;
+        cov[0] += d.x * d.x / n;
+        cov[1] += d.x * d.y / n;
+        cov[2] += d.y * d.y / n;
+    }
+    (mean, cov)
+}
+
+/// Starting every particle at one wrong point, repeated moves must reach the exact
+/// posterior (which they then leave unchanged in distribution): its mean within 0.1 σ
+/// and each covariance entry within 10 % of the largest. A rule that accepted every
+/// proposal (or compared with the wrong sign) spreads the set over the prior and fails.
+#[test]
+fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
+    const MOVES: u64 = 300;
+    let (s, mut f, controls, zs) = move_case(2000, 0.05);
+    let (mean, cov) = grid_posterior(&s, &controls, &zs);
+    let sd = cov[0].max(cov[2]).sqrt();
+    assert!(sd > 1.0, "a broad enough posterior to test: σ = {sd}");
+    // Every particle at one point, equal weights, its history likelihood recomputed.
+    let n_p = f.layout().n_particles;
+    let start = Vector2::new(-15.0, 15.0);
+    f.belief.data[..n_p].fill(start.x);
+    f.belief.data[n_p..2 * n_p].fill(start.y);
+    f.belief.data[2 * n_p..3 * n_p].fill(1.0 / n_p as f64);
+    let cfg = f.cfg.clone();
+    let h = f.history.as_mut().unwrap();
+    let ll = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &start);
+    h.cum_loglik.fill(ll);
+    let mut r = rng(77);
+    for _ in 0..MOVES {
+        f.move_step(&mut r);
+    }
+    let (pm, pc) = particle_moments(&f);
+    assert!(
+        (pm - mean).norm() < 0.1 * sd,
+        "mean {pm} vs exact {mean} (σ {sd})"
+    );
+    for c in 0..3 {
+        assert!(
+            (pc[c] - cov[c]).abs() < 0.1 * sd * sd,
+            "cov {pc:?} vs exact {cov:?}"
+        );
+    }
+    let (moves, accepted) = f.move_counts();
+    assert_eq!(moves, MOVES);
+    assert!(accepted > 0);
+}
+
+/// A particle's stored history log-likelihood and EKFs are what rerunning its θ from
+/// tick 0 gives, bit for bit (so the acceptance ratio compares like with like), also
+/// with motion noise, where the EKFs depend on θ.
+#[test]
+fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
+    let mut s = small_scenario(300);
+    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+        move_step: true,
+        move_below: 0.0,
+        horizon: 1,
+    });
+    let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
+    for t in 0..12 {
+        let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
+        let z: Vec<Option<f64>> = (0..4)
+            .map(|i| (i != 2 || t % 3 != 0).then_some(3.0 + i as f64))
+            .collect();
+        f.update(&u, &z, &mut r);
+    }
+    let cfg = f.cfg.clone();
+    let b = f.belief.clone();
+    let h = f.history.as_mut().unwrap();
+    for k in [0, 17, 299] {
+        let ll = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &b.view().theta(k));
+        assert_eq!(ll.to_bits(), h.cum_loglik[k].to_bits(), "particle {k}");
+        for i in 0..4 {
+            let (mu, sigma) = unpack_agent(&h.state[i]);
+            assert_eq!((mu, sigma), (b.view().mu(i, k), b.view().sigma(i, k)));
+        }
+    }
+}
+
+#[test]
+fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
+    let mut s = small_scenario(200);
+    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+        move_step: false,
+        move_below: 1.0,
+        horizon: 2,
+    });
+    let (mut a, mut ra) = Filter::prior(&s, Method::Proposed);
+    let (mut b, mut rb) = Filter::prior(&s, Method::Lookahead);
+    for t in 0..15 {
+        let u = [0.1 * t as f64; 4];
+        let z = [Some(2.0 + t as f64 * 0.1); 4];
+        assert_eq!(a.update(&u, &z, &mut ra), b.update(&u, &z, &mut rb));
+    }
+    assert_eq!(a.belief().data, b.belief().data);
+}

@@ -21,6 +21,7 @@
 
 mod active;
 mod fast;
+pub mod horizon;
 mod reference;
 mod search;
 
@@ -44,6 +45,9 @@ pub struct PlannerConfig {
     pub max_joint_actions: u64,
     /// Which search (`auto`: the rule above).
     pub search: PlannerSearch,
+    /// Ticks looked ahead (`lookahead.horizon` for `lookahead`; 1, the paper's
+    /// objective and search, otherwise). See `horizon.rs`.
+    pub horizon: usize,
 }
 
 impl PlannerConfig {
@@ -55,6 +59,7 @@ impl PlannerConfig {
             actions: scenario.action_set(),
             max_joint_actions: scenario.planner.max_joint_actions,
             search: scenario.planner.search,
+            horizon: method.lookahead(scenario).map_or(1, |l| l.horizon),
         }
     }
 
@@ -194,6 +199,7 @@ pub struct Planner {
     scores: Vec<f64>,
     all: Vec<bool>,
     exact_rescores: u64,
+    horizon: horizon::HorizonEvaluator,
 }
 
 impl Planner {
@@ -205,6 +211,7 @@ impl Planner {
             scores: Vec::new(),
             all: Vec::new(),
             exact_rescores: 0,
+            horizon: horizon::HorizonEvaluator::default(),
         }
     }
 
@@ -289,6 +296,9 @@ impl Planner {
     /// active this is [`Self::plan`]; with agent j inactive it is the plan of the
     /// belief without agent j (tested).
     pub fn plan_for(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Plan {
+        if self.cfg.horizon > 1 {
+            return self.plan_horizon(belief, active);
+        }
         let n_v = belief.layout.n_agents;
         let m = (0..n_v)
             .filter(|&i| active.get(i).copied().unwrap_or(true))
@@ -339,6 +349,28 @@ impl Planner {
             controls,
             score,
             search,
+        }
+    }
+}
+
+impl Planner {
+    /// [`Self::plan_for`] over `cfg.horizon` ticks: coordinate ascent over the agents'
+    /// action sequences (see `horizon.rs`); each agent gets its sequence's first action.
+    fn plan_horizon(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Plan {
+        let n_v = belief.layout.n_agents;
+        let n_a = self.cfg.actions.len();
+        self.horizon.prepare(&self.cfg, belief, active, self.cfg.horizon);
+        let (seq, score) = self.horizon.search(MAX_SWEEPS);
+        let mut action_idx = vec![self.straight_action(); n_v];
+        for (p, &i) in self.horizon.active().iter().enumerate() {
+            action_idx[i] = self.horizon.first_action(seq[p], n_a);
+        }
+        let controls = action_idx.iter().map(|&a| self.cfg.actions[a]).collect();
+        Plan {
+            action_idx,
+            controls,
+            score,
+            search: Search::CoordinateAscent,
         }
     }
 }

@@ -34,7 +34,7 @@ pub struct MonteCarloArgs {
         value_name = "LIST",
         value_enum,
         value_delimiter = ',',
-        default_value = "pf-only,proposed"
+        default_value = "pf-only,proposed,lookahead"
     )]
     pub methods: Vec<Method>,
     /// Worker threads (default: every core).

@@ -19,6 +19,7 @@ fn color(m: Method) -> RGBColor {
     match m {
         Method::Proposed => RGBColor(31, 119, 180),
         Method::PfOnly => RGBColor(214, 39, 40),
+        Method::Lookahead => RGBColor(44, 160, 44),
     }
 }
 
@@ -34,6 +35,13 @@ impl ErrorKind {
         match self {
             ErrorKind::Target => p.stats.target,
             ErrorKind::Agent => p.stats.agent,
+        }
+    }
+    /// The mean posterior Cramér–Rao bound beside the error (NaN if the study had none).
+    fn bound(self, p: &CurvePoint) -> f64 {
+        match self {
+            ErrorKind::Target => p.stats.pcrb[0],
+            ErrorKind::Agent => p.stats.pcrb[1],
         }
     }
     fn title(self) -> &'static str {
@@ -127,6 +135,18 @@ where
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], c.mix(0.2).filled()));
             let mean = pts.iter().map(|p| (f64::from(p.tick), kind.pick(p)[1])).collect();
             labelled_line(&mut chart, mean, c.to_rgba(), 2, format!("{name} mean"), false)?;
+            let bound: Vec<(f64, f64)> = pts
+                .iter()
+                .map(|p| (f64::from(p.tick), kind.bound(p)))
+                .filter(|p| p.1.is_finite())
+                .collect();
+            if !bound.is_empty() {
+                let style = c.stroke_width(1);
+                chart
+                    .draw_series(DashedLineSeries::new(bound, 6, 4, style))?
+                    .label(format!("{name} PCRB"))
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 6, y)], style));
+            }
         }
         legend(&mut chart, SeriesLabelPosition::UpperRight, 14)?;
     }

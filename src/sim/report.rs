@@ -16,6 +16,9 @@ pub struct Stats {
     pub trials: usize,
     pub target: [f64; 3],
     pub agent: [f64; 3],
+    /// The mean across trials of the posterior Cramér–Rao bound (target, agent), the
+    /// bound beside each mean error; NaN when read from a study that did not have it.
+    pub pcrb: [f64; 2],
 }
 
 /// One point of the error curves.
@@ -33,12 +36,16 @@ fn stats_at(plan: &StudyPlan, results: &[TrialResult], l: usize, m: Method, tick
     let (t, a): (Vec<f64>, Vec<f64>) = results_of(results, l, m)
         .map(|r| (r.target_err_m[tick], r.agent_err_m[tick]))
         .unzip();
+    let (pt, pa): (Vec<f64>, Vec<f64>) = results_of(results, l, m)
+        .map(|r| (r.pcrb_target_m[tick], r.pcrb_agent_m[tick]))
+        .unzip();
     Some(Stats {
         noise: plan.levels[l],
         method: m,
         trials: t.len(),
         target: quartiles(&t)?,
         agent: quartiles(&a)?,
+        pcrb: [quartiles(&pt)?[1], quartiles(&pa)?[1]],
     })
 }
 
@@ -70,6 +77,9 @@ pub fn curves(plan: &StudyPlan, results: &[TrialResult]) -> Vec<CurvePoint> {
 }
 
 const STATS_COLUMNS: &str = "target_q1_m,target_mean_m,target_q3_m,agent_q1_m,agent_mean_m,agent_q3_m";
+/// Appended after every other column, so the columns of earlier versions stay a
+/// byte-identical prefix of each row.
+const PCRB_COLUMNS: &str = "pcrb_target_m,pcrb_agent_m";
 
 fn stats_fields(s: &Stats) -> String {
     let [t1, tm, t3] = s.target;
@@ -77,26 +87,40 @@ fn stats_fields(s: &Stats) -> String {
     format!("{t1},{tm},{t3},{a1},{am},{a3}")
 }
 
+fn pcrb_fields(s: &Stats) -> String {
+    format!("{},{}", s.pcrb[0], s.pcrb[1])
+}
+
 pub fn table1_csv(rows: &[Stats]) -> String {
-    let mut out = format!("noise,method,trials,{STATS_COLUMNS}\n");
+    let mut out = format!("noise,method,trials,{STATS_COLUMNS},{PCRB_COLUMNS}\n");
     for s in rows {
-        writeln!(out, "{},{},{},{}", s.noise, s.method, s.trials, stats_fields(s)).unwrap();
+        writeln!(
+            out,
+            "{},{},{},{},{}",
+            s.noise,
+            s.method,
+            s.trials,
+            stats_fields(s),
+            pcrb_fields(s)
+        )
+        .unwrap();
     }
     out
 }
 
 pub fn errors_csv(points: &[CurvePoint]) -> String {
-    let mut out = format!("tick,noise,method,trials,{STATS_COLUMNS}\n");
+    let mut out = format!("tick,noise,method,trials,{STATS_COLUMNS},{PCRB_COLUMNS}\n");
     for p in points {
         let s = &p.stats;
         writeln!(
             out,
-            "{},{},{},{},{}",
+            "{},{},{},{},{},{}",
             p.tick,
             s.noise,
             s.method,
             s.trials,
-            stats_fields(s)
+            stats_fields(s),
+            pcrb_fields(s)
         )
         .unwrap();
     }
@@ -104,18 +128,20 @@ pub fn errors_csv(points: &[CurvePoint]) -> String {
 }
 
 pub fn trials_csv(plan: &StudyPlan, results: &[TrialResult]) -> String {
-    let mut out = String::from("noise,trial,seed,method,target_err_m,agent_err_m\n");
+    let mut out = format!("noise,trial,seed,method,target_err_m,agent_err_m,{PCRB_COLUMNS}\n");
     for r in results {
         let last = r.target_err_m.len() - 1;
         writeln!(
             out,
-            "{},{},{},{},{},{}",
+            "{},{},{},{},{},{},{},{}",
             plan.levels[r.level_idx],
             r.trial,
             plan.seed_of(r.trial),
             r.method,
             r.target_err_m[last],
-            r.agent_err_m[last]
+            r.agent_err_m[last],
+            r.pcrb_target_m[last],
+            r.pcrb_agent_m[last]
         )
         .unwrap();
     }
@@ -136,6 +162,7 @@ pub fn paper_means(noise: f64, method: Method) -> Option<(f64, f64)> {
     Some(match method {
         Method::PfOnly => (v[0], v[1]),
         Method::Proposed => (v[2], v[3]),
+        Method::Lookahead => return None,
     })
 }
 
@@ -212,7 +239,53 @@ pub fn table1_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult]) -> S
             .unwrap();
         }
     }
+    rmse_pcrb_md(plan, rows, results, &mut out);
     out
+}
+
+/// The section of `table1.md` that sets each method's RMSE at the last tick beside
+/// the posterior Cramér–Rao bound along its own trajectories.
+fn rmse_pcrb_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult], out: &mut String) {
+    out.push_str("\n## RMSE and the posterior Cramér–Rao bound at the last tick\n\n");
+    out.push_str(
+        "RMSE = √(mean of the squared errors across trials); PCRB = the mean across trials of the bound \
+         along each trial's true trajectory under the method's own controls (θ prior: L²/12 per axis; \
+         see `estimator/src/pcrb.rs`). The ratio says how far the estimator is from what any estimator \
+         could reach on those trajectories.\n\n",
+    );
+    out.push_str(
+        "| noise [×P0] | method | target RMSE | target PCRB | ratio | agent RMSE | agent PCRB | ratio |\n",
+    );
+    out.push_str("|---:|---|---:|---:|---:|---:|---:|---:|\n");
+    for r in rows {
+        let Some(l) = plan.levels.iter().position(|&n| n == r.noise) else {
+            continue;
+        };
+        let rms = |f: fn(&TrialResult) -> f64| {
+            let v: Vec<f64> = results_of(results, l, r.method).map(f).collect();
+            (v.iter().map(|x| x * x).sum::<f64>() / v.len().max(1) as f64).sqrt()
+        };
+        let rt = rms(|t| t.target_err_m[t.target_err_m.len() - 1]);
+        let ra = rms(|t| t.agent_err_m[t.agent_err_m.len() - 1]);
+        let ratio = |a: f64, b: f64| {
+            if b > 0.0 {
+                format!("{:.2}", a / b)
+            } else {
+                "–".to_string()
+            }
+        };
+        writeln!(
+            out,
+            "| {} | {} | {rt:.3} | {:.3} | {} | {ra:.3} | {:.3} | {} |",
+            r.noise,
+            r.method,
+            r.pcrb[0],
+            ratio(rt, r.pcrb[0]),
+            r.pcrb[1],
+            ratio(ra, r.pcrb[1])
+        )
+        .unwrap();
+    }
 }
 
 /// The snapshot trial as CSV: (name, contents) of `snapshot_particles.csv`,
@@ -269,9 +342,12 @@ pub fn read_errors(path: &Path) -> Result<Vec<CurvePoint>> {
         .chain(STATS_COLUMNS.split(','))
         .map(|c| csv.col(c))
         .collect::<Result<_>>()?;
+    // Studies written before the bound have no PCRB columns: NaN, drawn as nothing.
+    let pcrb_cols: Vec<Option<usize>> = PCRB_COLUMNS.split(',').map(|c| csv.col(c).ok()).collect();
     (0..csv.rows.len())
         .map(|r| {
             let v = |i: usize| csv.f64(r, cols[i]);
+            let pcrb = |i: usize| pcrb_cols[i].map_or(Ok(f64::NAN), |c| csv.f64(r, c));
             Ok(CurvePoint {
                 tick: v(0)? as u32,
                 stats: Stats {
@@ -280,6 +356,7 @@ pub fn read_errors(path: &Path) -> Result<Vec<CurvePoint>> {
                     trials: v(3)? as usize,
                     target: [v(4)?, v(5)?, v(6)?],
                     agent: [v(7)?, v(8)?, v(9)?],
+                    pcrb: [pcrb(0)?, pcrb(1)?],
                 },
             })
         })
@@ -300,6 +377,7 @@ mod tests {
                 trials: 3,
                 target: [0.1, 0.2, 0.3],
                 agent: [1.0, 2.0, 3.5],
+                pcrb: [0.05, 0.5],
             },
         };
         let d = tempfile::tempdir().unwrap();

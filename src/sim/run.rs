@@ -19,7 +19,8 @@ use swarmloc_common::{BeliefView, Method, Scenario};
 pub struct RunArgs {
     #[command(flatten)]
     pub scenario: ScenarioArgs,
-    /// Which filter and planner to run: proposed, pf-only or both.
+    /// Which filter and planner to run: proposed, pf-only, lookahead, or both (the
+    /// paper's two).
     #[arg(long, default_value = "both")]
     pub method: MethodSelection,
     /// Output directory (default: runs/<UTC timestamp>/).

@@ -55,6 +55,9 @@ pub struct TrialResult {
     /// Errors per tick, 0..=ticks.
     pub target_err_m: Vec<f64>,
     pub agent_err_m: Vec<f64>,
+    /// The bound beside each, per tick ([`MethodRun::pcrb_target_m`]).
+    pub pcrb_target_m: Vec<f64>,
+    pub pcrb_agent_m: Vec<f64>,
 }
 
 /// The belief of the snapshot trial at one tick.
@@ -159,6 +162,8 @@ pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &AtomicUsize) -> Vec
                 method,
                 target_err_m: run.records.iter().map(|r| r.target_err_m).collect(),
                 agent_err_m: run.records.iter().map(|r| r.agent_err_m).collect(),
+                pcrb_target_m: run.pcrb_target_m,
+                pcrb_agent_m: run.pcrb_agent_m,
             })
         })
         .collect()

@@ -5,6 +5,7 @@ use crate::trace::{TickRecord, tick_record};
 use nalgebra::Vector2;
 use swarmloc_agent::{SimAgent, true_target};
 use swarmloc_common::{BeliefView, Method, Scenario};
+use swarmloc_estimator::pcrb::Pcrb;
 use swarmloc_estimator::{Filter, UpdateReport};
 use swarmloc_planner::{Planner, PlannerConfig};
 
@@ -16,6 +17,11 @@ pub struct MethodRun {
     /// Ticks 0..=ticks.
     pub records: Vec<TickRecord>,
     pub resamples: u32,
+    /// The posterior Cramér–Rao bound along this run's true trajectory, per tick
+    /// 0..=ticks: √trace of the target's position block, and the mean over agents of
+    /// √trace of each agent's (`swarmloc_estimator::pcrb`).
+    pub pcrb_target_m: Vec<f64>,
+    pub pcrb_agent_m: Vec<f64>,
 }
 
 /// Called after every tick with the tick, the filter's belief (after resampling) and
@@ -75,11 +81,26 @@ pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Obser
     observer.observe(0, &filter.belief(), &agents);
     let mut resamples = 0;
     let mut samples = vec![None; n_v];
+    // The bound along the truth: metrics, like the errors; the filter never sees it.
+    let mut pcrb = Pcrb::prior(scenario);
+    let (motion, sensor, q) = (
+        scenario.motion_model(),
+        scenario.sensor_model(),
+        scenario.motion_noise_cov(),
+    );
+    let mut pcrb_target_m = vec![pcrb.target_bound_m()];
+    let mut pcrb_agent_m = vec![pcrb.agent_bound_m()];
+    let measured = vec![true; n_v];
     for tick in 1..=scenario.ticks {
         let plan = planner.plan(&filter.belief());
+        let before: Vec<_> = agents.iter().map(|a| a.pose).collect();
         for (i, agent) in agents.iter_mut().enumerate() {
             samples[i] = Some(agent.step(plan.controls[i], &target));
         }
+        let after: Vec<_> = agents.iter().map(|a| a.pose).collect();
+        pcrb.step_truth(&motion, &sensor, &q, &before, &after, &target, &measured);
+        pcrb_target_m.push(pcrb.target_bound_m());
+        pcrb_agent_m.push(pcrb.agent_bound_m());
         let rep = filter.update(&plan.controls, &samples, &mut est_rng);
         resamples += u32::from(rep.resampled);
         let mut r = record(tick, method, &filter, &target, &agents, &plan.controls, rep);
@@ -92,5 +113,7 @@ pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Obser
         target,
         records,
         resamples,
+        pcrb_target_m,
+        pcrb_agent_m,
     }
 }

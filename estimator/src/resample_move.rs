@@ -1,0 +1,219 @@
+//! The resample-move step of the `lookahead` method (Gilks & Berzuini 2001, "Following
+//! a moving target — Monte Carlo inference for dynamic Bayesian models", JRSS B 63):
+//! after resampling, each particle's θ takes one Metropolis–Hastings step whose target
+//! is the posterior p(θ | z_{1:t}) ∝ p(θ) · L(θ), L the likelihood of the whole
+//! measurement history.
+//!
+//! Why it is exact here. In this filter a particle's agent EKFs are a deterministic
+//! function of its θ and the inputs (the applied bank angles and the SNRs), from the
+//! common start: no agent state is sampled. So L(θ) = ∏_t ∏_i N(z_ti; μ̃_ti(θ), Σ̃_ti(θ)),
+//! the product of the predictive likelihoods the filter already computes, and the
+//! particle's (θ, EKFs) is a function of θ alone. The filter keeps, per particle, the
+//! running sum of its log-likelihoods (`cum_loglik`, carried through resampling like
+//! every block), so L(θ) of the current particle is known; for a proposal θ′ the EKF
+//! bank is run again from tick 0 over the stored inputs ([`History::rerun`]), which
+//! gives L(θ′) and, if the move is accepted, the EKF states that replace the
+//! particle's. Cost: O(t · n_v) EKF steps per proposal, so the move runs only when the
+//! distinct hypotheses fall below `lookahead.move_below` of the particles.
+//!
+//! The kernel, per particle k (each a π-invariant MH kernel, so their composition is):
+//! every fourth particle (k mod 4 = 3) proposes θ′ from the uniform prior over the
+//! region (an independence sampler: acceptance L(θ′)/L(θ)), which lets a collapsed set
+//! find a mode far from where it collapsed; the others propose a Gaussian random walk
+//! θ′ = θ + Lε with LLᵀ = (2.38²/2)·Ĉ + ρ²I (Ĉ the particles' θ covariance before the
+//! move, the classic scale for d = 2; ρ = [`RW_FLOOR_M`] keeps it moving once the set
+//! has collapsed onto one point), accepted with min(1, L(θ′)/L(θ)), θ′ outside the
+//! region rejected (the prior is 0 there). Each particle draws exactly three uniforms
+//! from the estimator's stream, in particle order, whatever happens.
+
+use crate::ekf_correct;
+use nalgebra::{Matrix2, Vector2};
+use rand::{Rng, RngExt};
+use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
+use swarmloc_common::scenario::Region;
+use swarmloc_common::{MotionModel, SensorModel};
+
+/// The floor (m) under the random walk's step, per axis.
+pub const RW_FLOOR_M: f64 = 0.25;
+
+/// Every fourth particle proposes from the prior.
+const PRIOR_PROPOSAL_EVERY: usize = 4;
+
+/// The inputs the filter consumed, tick by tick, and what the rerun needs.
+#[derive(Debug, Clone)]
+pub(crate) struct History {
+    n_v: usize,
+    /// Heading change per (tick, agent), as the filter predicted with it.
+    turns: Vec<f64>,
+    /// SNR per (tick, agent); NaN where the agent only predicted.
+    z: Vec<f64>,
+    /// Every agent's EKF at tick 0 (μ, Σ upper triangle), common to all particles.
+    initial: Vec<[f64; AGENT_BLOCKS]>,
+    /// Scratch: every agent's state during a rerun.
+    pub(crate) state: Vec<[f64; AGENT_BLOCKS]>,
+    /// Per particle: Σ_t log p(z_t | z_{1:t−1}, θ_k), the log of L(θ_k).
+    pub(crate) cum_loglik: Vec<f64>,
+    pub(crate) cum_scratch: Vec<f64>,
+    /// Moves run and proposals accepted so far.
+    pub(crate) moves: u64,
+    pub(crate) accepted: u64,
+}
+
+impl History {
+    pub(crate) fn new(n_p: usize, initial: Vec<[f64; AGENT_BLOCKS]>) -> Self {
+        let n_v = initial.len();
+        Self {
+            n_v,
+            turns: Vec::new(),
+            z: Vec::new(),
+            state: initial.clone(),
+            initial,
+            cum_loglik: vec![0.0; n_p],
+            cum_scratch: vec![0.0; n_p],
+            moves: 0,
+            accepted: 0,
+        }
+    }
+
+    /// Appends one tick's inputs (`z[i]` NaN where agent i only predicted) and adds
+    /// each particle's log-likelihood of the tick.
+    pub(crate) fn push(
+        &mut self,
+        turns: impl Iterator<Item = f64>,
+        z: impl Iterator<Item = f64>,
+        loglik: &[f64],
+    ) {
+        self.turns.extend(turns);
+        self.z.extend(z);
+        for (c, l) in self.cum_loglik.iter_mut().zip(loglik) {
+            *c += l;
+        }
+    }
+
+    /// Carries `cum_loglik` through a resampling with these ancestors.
+    pub(crate) fn resample(&mut self, ancestors: &[usize]) {
+        for (d, &a) in self.cum_scratch.iter_mut().zip(ancestors) {
+            *d = self.cum_loglik[a];
+        }
+        std::mem::swap(&mut self.cum_loglik, &mut self.cum_scratch);
+    }
+
+    /// Runs every agent's EKF for target `theta` from tick 0 over the stored inputs,
+    /// with the filter's arithmetic in the filter's order (so a particle's own θ gives
+    /// its stored states and log-likelihood bit for bit); returns log L(θ), the states
+    /// left in `self.state`.
+    pub(crate) fn rerun(
+        &mut self,
+        motion: &MotionModel,
+        sensor: &SensorModel,
+        process_noise: &nalgebra::Matrix3<f64>,
+        theta: &Vector2<f64>,
+    ) -> f64 {
+        let r = sensor.noise_var();
+        self.state.copy_from_slice(&self.initial);
+        let mut total = 0.0;
+        for (turns, zs) in self
+            .turns
+            .chunks_exact(self.n_v)
+            .zip(self.z.chunks_exact(self.n_v))
+        {
+            let mut tick = 0.0;
+            for ((st, &turn), &z) in self.state.iter_mut().zip(turns).zip(zs) {
+                let (mu, sigma) = unpack_agent(st);
+                let (mu_bar, f_x) = motion.f_and_jacobian(&mu, turn);
+                let sigma_bar = motion.predict_cov(&f_x, &sigma, process_noise);
+                if z.is_nan() {
+                    *st = pack_agent(&mu_bar, &sigma_bar);
+                } else {
+                    let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
+                    let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
+                    *st = pack_agent(&c.mu, &c.sigma);
+                    tick += c.loglik;
+                }
+            }
+            total += tick;
+        }
+        total
+    }
+}
+
+/// The number of particles whose θ differs from their predecessor's (resampled copies
+/// sit next to each other).
+pub fn distinct_hypotheses(theta_x: &[f64], theta_y: &[f64]) -> usize {
+    (0..theta_x.len())
+        .filter(|&k| k == 0 || theta_x[k] != theta_x[k - 1] || theta_y[k] != theta_y[k - 1])
+        .count()
+}
+
+/// A standard normal pair from two uniforms (Box–Muller).
+fn normal_pair(u1: f64, u2: f64) -> (f64, f64) {
+    let r = (-2.0 * (1.0 - u1).ln()).sqrt();
+    let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+    (r * c, r * s)
+}
+
+/// One MH move of every particle of `data` (the belief, equal weights after
+/// resampling). Returns how many proposals were accepted.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn move_particles<R: Rng + ?Sized>(
+    hist: &mut History,
+    data: &mut [f64],
+    n_p: usize,
+    motion: &MotionModel,
+    sensor: &SensorModel,
+    process_noise: &nalgebra::Matrix3<f64>,
+    region: &Region,
+    rng: &mut R,
+) -> u64 {
+    let (target, agents) = data.split_at_mut(TARGET_BLOCKS * n_p);
+    let (theta_x, rest) = target.split_at_mut(n_p);
+    let theta_y = &mut rest[..n_p];
+    // The θ covariance of the set (equal weights).
+    let nf = n_p as f64;
+    let mean = Vector2::new(theta_x.iter().sum::<f64>() / nf, theta_y.iter().sum::<f64>() / nf);
+    let mut cov = Matrix2::zeros();
+    for k in 0..n_p {
+        let d = Vector2::new(theta_x[k], theta_y[k]) - mean;
+        cov += d * d.transpose();
+    }
+    cov /= nf;
+    let scale = 2.38 * 2.38 / 2.0;
+    let step_cov = cov * scale + Matrix2::identity() * (RW_FLOOR_M * RW_FLOOR_M);
+    let l = step_cov
+        .cholesky()
+        .map_or_else(|| Matrix2::identity() * RW_FLOOR_M, |c| c.l());
+    let (w, h) = (region.x_max_m - region.x_min_m, region.y_max_m - region.y_min_m);
+    let mut accepted = 0;
+    for k in 0..n_p {
+        let (u1, u2, u3) = (rng.random::<f64>(), rng.random::<f64>(), rng.random::<f64>());
+        let theta = Vector2::new(theta_x[k], theta_y[k]);
+        let proposal = if k % PRIOR_PROPOSAL_EVERY == PRIOR_PROPOSAL_EVERY - 1 {
+            Vector2::new(region.x_min_m + w * u1, region.y_min_m + h * u2)
+        } else {
+            let (e1, e2) = normal_pair(u1, u2);
+            theta + l * Vector2::new(e1, e2)
+        };
+        let inside = (region.x_min_m..=region.x_max_m).contains(&proposal.x)
+            && (region.y_min_m..=region.y_max_m).contains(&proposal.y);
+        if !inside {
+            continue;
+        }
+        let ll_new = hist.rerun(motion, sensor, process_noise, &proposal);
+        let log_ratio = ll_new - hist.cum_loglik[k];
+        // Accept with probability min(1, L(θ′)/L(θ)); a NaN ratio is a rejection.
+        if (1.0 - u3).ln() < log_ratio {
+            accepted += 1;
+            theta_x[k] = proposal.x;
+            theta_y[k] = proposal.y;
+            hist.cum_loglik[k] = ll_new;
+            for (a, st) in agents.chunks_exact_mut(AGENT_BLOCKS * n_p).zip(&hist.state) {
+                for (c, &v) in st.iter().enumerate() {
+                    a[c * n_p + k] = v;
+                }
+            }
+        }
+    }
+    hist.moves += 1;
+    hist.accepted += accepted;
+    accepted
+}
