@@ -265,7 +265,9 @@ impl Default for Lookahead {
         Self {
             move_step: true,
             move_below: 0.25,
-            horizon: 2,
+            // H = 2 is available but measured worse than the one-step objective in the
+            // default study (docs/lookahead.md), so the default looks one tick ahead.
+            horizon: 1,
         }
     }
 }
@@ -723,6 +725,28 @@ mod tests {
         known.agents.start_cov = None;
         assert!(known.start_distance2(2, &(start + Pose::new(0.001, 0.0, 0.0))) < START_GATE_CHI2);
         assert!(known.start_distance2(2, &(start + Pose::new(0.1, 0.0, 0.0))) > START_GATE_CHI2);
+    }
+
+    #[test]
+    fn a_lookahead_table_round_trips_is_optional_and_validated() {
+        let s = Scenario::default_paper();
+        assert!(s.lookahead.is_none() && !s.to_toml().contains("lookahead"));
+        let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizon = 3\n");
+        let t = Scenario::from_toml(&text, "x.toml").unwrap();
+        let l = t.lookahead.clone().unwrap();
+        assert_eq!((l.move_step, l.move_below, l.horizon), (true, 0.25, 3));
+        assert_eq!(Scenario::from_toml(&t.to_toml(), "rt").unwrap(), t);
+        for (bad, field) in [
+            ("horizon = 0", "lookahead.horizon"),
+            ("horizon = 4", "lookahead.horizon"),
+            ("move_below = 1.5", "lookahead.move_below"),
+        ] {
+            let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\n{bad}\n");
+            let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+            assert!(e.contains(field) && !e.contains('\n'), "{e}");
+        }
+        let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizn = 2\n");
+        assert!(Scenario::from_toml(&text, "x.toml").is_err());
     }
 
     #[test]

@@ -26,7 +26,7 @@
 //! region rejected (the prior is 0 there). Each particle draws exactly three uniforms
 //! from the estimator's stream, in particle order, whatever happens.
 
-use crate::ekf_correct;
+use crate::{LN_2PI, ekf_correct};
 use nalgebra::{Matrix2, Vector2};
 use rand::{Rng, RngExt};
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
@@ -102,14 +102,26 @@ impl History {
     /// with the filter's arithmetic in the filter's order (so a particle's own θ gives
     /// its stored states and log-likelihood bit for bit); returns log L(θ), the states
     /// left in `self.state`.
+    ///
+    /// With `reject = Some((base, log_u))` it stops early, returning `None`, once
+    /// log L(θ) − base ≤ log_u is certain, i.e. once the MH test would reject: each
+    /// factor's log is at most c = −½ ln(2πR) (as Σ̃ ≥ R), so after any tick the final
+    /// sum is at most the partial sum plus max(c, 0) per sample still to come. With
+    /// c ≤ 0 (R ≥ 1/2π, the default R = 2 among them) that bound is the partial sum
+    /// itself, and as adding a number ≤ 0 never rounds upwards (and subtracting `base`
+    /// keeps the order), a rerun stopped early is exactly one whose full result the
+    /// test would have rejected: the decisions are those of full reruns.
     pub(crate) fn rerun(
         &mut self,
         motion: &MotionModel,
         sensor: &SensorModel,
         process_noise: &nalgebra::Matrix3<f64>,
         theta: &Vector2<f64>,
-    ) -> f64 {
+        reject: Option<(f64, f64)>,
+    ) -> Option<f64> {
         let r = sensor.noise_var();
+        let c_max = (-0.5 * (LN_2PI + r.ln())).max(0.0);
+        let mut to_come = self.z.iter().filter(|z| !z.is_nan()).count() as f64;
         self.state.copy_from_slice(&self.initial);
         let mut total = 0.0;
         for (turns, zs) in self
@@ -129,11 +141,17 @@ impl History {
                     let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
                     *st = pack_agent(&c.mu, &c.sigma);
                     tick += c.loglik;
+                    to_come -= 1.0;
                 }
             }
             total += tick;
+            if let Some((base, log_u)) = reject
+                && !(log_u < total + c_max * to_come - base)
+            {
+                return None;
+            }
         }
-        total
+        Some(total)
     }
 }
 
@@ -198,10 +216,13 @@ pub(crate) fn move_particles<R: Rng + ?Sized>(
         if !inside {
             continue;
         }
-        let ll_new = hist.rerun(motion, sensor, process_noise, &proposal);
-        let log_ratio = ll_new - hist.cum_loglik[k];
-        // Accept with probability min(1, L(θ′)/L(θ)); a NaN ratio is a rejection.
-        if (1.0 - u3).ln() < log_ratio {
+        // Accept with probability min(1, L(θ′)/L(θ)): when ln u < log L(θ′) − log L(θ)
+        // (a NaN is a rejection), decided early where the rerun can tell.
+        let (base, log_u) = (hist.cum_loglik[k], (1.0 - u3).ln());
+        let Some(ll_new) = hist.rerun(motion, sensor, process_noise, &proposal, Some((base, log_u))) else {
+            continue;
+        };
+        if log_u < ll_new - base {
             accepted += 1;
             theta_x[k] = proposal.x;
             theta_y[k] = proposal.y;

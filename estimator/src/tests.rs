@@ -528,7 +528,9 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
     f.belief.data[2 * n_p..3 * n_p].fill(1.0 / n_p as f64);
     let cfg = f.cfg.clone();
     let h = f.history.as_mut().unwrap();
-    let ll = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &start);
+    let ll = h
+        .rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &start, None)
+        .unwrap();
     h.cum_loglik.fill(ll);
     let mut r = rng(77);
     for _ in 0..MOVES {
@@ -573,7 +575,10 @@ fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
     let b = f.belief.clone();
     let h = f.history.as_mut().unwrap();
     for k in [0, 17, 299] {
-        let ll = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &b.view().theta(k));
+        let theta = b.view().theta(k);
+        let ll = h
+            .rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None)
+            .unwrap();
         assert_eq!(ll.to_bits(), h.cum_loglik[k].to_bits(), "particle {k}");
         for i in 0..4 {
             let (mu, sigma) = unpack_agent(&h.state[i]);
