@@ -146,7 +146,8 @@ impl History {
             }
             total += tick;
             if let Some((base, log_u)) = reject
-                && !(log_u < total + c_max * to_come - base)
+                // Not above ln u (a NaN included): the full test would reject.
+                && (total + c_max * to_come - base).partial_cmp(&log_u) != Some(std::cmp::Ordering::Greater)
             {
                 return None;
             }
