@@ -1,6 +1,7 @@
 //! The study's figures, drawn with plotters from the CSV files alone, as PNG and SVG:
 //! `target_error` and `agent_error` (one panel per noise level: mean line and Q1–Q3
-//! band per method, as the paper's figures mc_target and mc_agent) and `snapshots`
+//! band per method, as the paper's figures mc_target and mc_agent, and the method's
+//! mean posterior Cramér–Rao bound as a dashed line where `errors.csv` has it) and `snapshots`
 //! (the paper's figure 2P). `swarmloc plot DIR` redraws them.
 
 use crate::args::InputError;
