@@ -17,6 +17,11 @@ use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_ag
 use swarmloc_common::rng::{Role, StreamRng, stream};
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
 
+pub mod pcrb;
+mod resample_move;
+
+pub use resample_move::{RW_FLOOR_M, distinct_hypotheses};
+
 /// ln(2π).
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
@@ -29,6 +34,18 @@ pub struct FilterConfig {
     pub process_noise: Matrix3<f64>,
     /// Resample when N_eff < resample_ratio · n_p.
     pub resample_ratio: f64,
+    /// The resample-move step (`lookahead` only; `None`: the paper's filter).
+    pub move_step: Option<MoveStep>,
+}
+
+/// When and where the resample-move step runs (see `resample_move.rs`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MoveStep {
+    /// Move after a resampling that left fewer distinct hypotheses than this fraction
+    /// of the particles.
+    pub below: f64,
+    /// The support of the uniform target prior.
+    pub region: swarmloc_common::scenario::Region,
 }
 
 impl FilterConfig {
@@ -38,6 +55,13 @@ impl FilterConfig {
             sensor: scenario.sensor_model(),
             process_noise: method.filter_process_noise(scenario),
             resample_ratio: scenario.filter.resample_ratio,
+            move_step: method
+                .lookahead(scenario)
+                .filter(|l| l.move_step)
+                .map(|l| MoveStep {
+                    below: l.move_below,
+                    region: scenario.region.clone(),
+                }),
         }
     }
 }
@@ -83,6 +107,9 @@ pub struct Stepper {
     loglik: Vec<f64>,
     /// Per-particle ancestor index of the current resampling.
     ancestors: Vec<usize>,
+    /// The inputs so far and each particle's log-likelihood, for the move step (`None`
+    /// without it).
+    history: Option<resample_move::History>,
 }
 
 impl Filter {
@@ -145,12 +172,22 @@ impl Filter {
     /// A filter that starts from a given belief.
     pub fn from_belief(cfg: FilterConfig, belief: Belief) -> Self {
         let n_p = belief.layout.n_particles;
+        // The move step reruns each agent's EKF from the start particle 0 has now:
+        // every particle's, for a prior.
+        let history = cfg.move_step.as_ref().map(|_| {
+            let view = belief.view();
+            let initial = (0..belief.layout.n_agents)
+                .map(|i| pack_agent(&view.mu(i, 0), &view.sigma(i, 0)))
+                .collect();
+            resample_move::History::new(n_p, initial)
+        });
         Self {
             core: Stepper {
                 cfg,
                 layout: belief.layout,
                 loglik: vec![0.0; n_p],
                 ancestors: vec![0; n_p],
+                history,
             },
             scratch: vec![0.0; belief.data.len()],
             belief,
@@ -197,6 +234,7 @@ impl Filter {
         let (theta_x, theta_y) = (&target[..n_p], &target[n_p..2 * n_p]);
         let cells = agents.chunks_exact_mut(AGENT_BLOCKS * n_p).map(InPlace);
         let non_finite_samples = core.ekf_all(controls, samples, theta_x, theta_y, cells);
+        core.record_inputs(controls, samples);
         let w = &mut target[2 * n_p..3 * n_p];
         let n_eff = match log_posterior(&mut core.loglik, w) {
             Some(max) => normalize(&mut core.loglik, max, w),
@@ -205,12 +243,31 @@ impl Filter {
         let resampled = core.resamples_at(n_eff);
         if resampled {
             self.resample(rng);
+            self.core.after_resample(&mut self.belief.data, rng);
         }
         UpdateReport {
             n_eff,
             resampled,
             non_finite_samples,
         }
+    }
+
+    /// One Metropolis–Hastings move of every particle's θ with the whole-history
+    /// likelihood (see `resample_move.rs`); the weights must be equal (after a
+    /// resampling). Returns the proposals accepted; 0 without a move step configured.
+    pub fn move_step<R: Rng + ?Sized>(&mut self, rng: &mut R) -> u64 {
+        self.core.move_step_on(&mut self.belief.data, rng)
+    }
+
+    /// (moves run, proposals accepted) so far by the move step.
+    pub fn move_counts(&self) -> (u64, u64) {
+        self.core.move_counts()
+    }
+
+    /// Each particle's log-likelihood of the whole history, log L(θ_k) (with the move
+    /// step only).
+    pub fn history_loglik(&self) -> Option<&[f64]> {
+        self.core.history.as_ref().map(|h| h.cum_loglik.as_slice())
     }
 
     /// Low-variance resampling ([`draw_ancestors`]) of the belief, gathered into the
@@ -245,7 +302,9 @@ impl Stepper {
     /// the target hypotheses; [`Self::carry_over`] initializes a buffer so); its other
     /// blocks are overwritten. When the report says `resampled`, belief t is the
     /// resampled one, which [`Self::gather_from`]`(next)` yields value by value: write
-    /// it into a third buffer. Panics if a slice does not fit the layout.
+    /// it into a third buffer, then call [`Self::after_resample`] on that buffer (the
+    /// move step of `lookahead`; nothing for the paper's methods). Panics if a slice
+    /// does not fit the layout.
     pub fn step_into<R: Rng + ?Sized>(
         &mut self,
         prev: &[f64],
@@ -267,6 +326,7 @@ impl Stepper {
             .zip(next_agents.chunks_exact_mut(block))
             .map(|(src, dst)| Split { src, dst });
         let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells);
+        self.record_inputs(controls, samples);
         let (w_prev, w) = (&prev_target[2 * n_p..], &mut next_target[2 * n_p..]);
         let n_eff = match log_posterior(&mut self.loglik, w_prev) {
             Some(max) => normalize(&mut self.loglik, max, w),
@@ -313,6 +373,64 @@ impl Stepper {
                 (block_start, k) = (block_start + n_p, 0);
             }
             v
+        }
+    }
+
+    /// After a resampling, on the resampled belief: the move step's history follows the
+    /// ancestors and, when the distinct hypotheses number fewer than its fraction of
+    /// the particles, every θ takes one move (see `resample_move.rs`). Draws nothing
+    /// and changes nothing without a move step.
+    pub fn after_resample<R: Rng + ?Sized>(&mut self, belief: &mut [f64], rng: &mut R) {
+        let Some(h) = &mut self.history else {
+            return;
+        };
+        h.resample(&self.ancestors);
+        let Some(mv) = &self.cfg.move_step else {
+            return;
+        };
+        let n_p = self.layout.n_particles;
+        let distinct = resample_move::distinct_hypotheses(&belief[..n_p], &belief[n_p..2 * n_p]);
+        if (distinct as f64) < mv.below * n_p as f64 {
+            self.move_step_on(belief, rng);
+        }
+    }
+
+    /// One Metropolis–Hastings move of every particle's θ in `belief` (equal weights);
+    /// returns the proposals accepted, 0 without a move step configured.
+    pub fn move_step_on<R: Rng + ?Sized>(&mut self, belief: &mut [f64], rng: &mut R) -> u64 {
+        let (Some(mv), Some(hist)) = (&self.cfg.move_step, &mut self.history) else {
+            return 0;
+        };
+        resample_move::move_particles(
+            hist,
+            belief,
+            self.layout.n_particles,
+            &self.cfg.motion,
+            &self.cfg.sensor,
+            &self.cfg.process_noise,
+            &mv.region,
+            rng,
+        )
+    }
+
+    /// (moves run, proposals accepted) so far by the move step.
+    pub fn move_counts(&self) -> (u64, u64) {
+        self.history.as_ref().map_or((0, 0), |h| (h.moves, h.accepted))
+    }
+
+    /// Appends this tick's inputs and per-particle log-likelihoods to the move step's
+    /// history (nothing without it); between the EKF steps and the reweighting, which
+    /// turns the log-likelihoods into log posterior weights.
+    fn record_inputs(&mut self, controls: &[f64], samples: &[Option<f64>]) {
+        if let Some(h) = &mut self.history {
+            let motion = &self.cfg.motion;
+            let turns = controls
+                .iter()
+                .map(|&u| motion.turn_rad(if u.is_finite() { u } else { 0.0 }));
+            let z = samples
+                .iter()
+                .map(|z| z.filter(|z| z.is_finite()).unwrap_or(f64::NAN));
+            h.push(turns, z, &self.loglik);
         }
     }
 

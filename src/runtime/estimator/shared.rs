@@ -116,7 +116,9 @@ impl SharedBelief {
         };
         let rep = stepper.step_into(prev.payload(), next.payload_mut(), controls, samples, rng);
         self.pending = Some(if rep.resampled {
-            loan(&self.publisher, self.layout, stepper.gather_from(next.payload()))?
+            let mut gathered = loan(&self.publisher, self.layout, stepper.gather_from(next.payload()))?;
+            stepper.after_resample(gathered.payload_mut(), rng);
+            gathered
         } else {
             next
         });
