@@ -101,6 +101,9 @@ impl MethodSummary {
 pub struct SwarmReport {
     pub run_id: String,
     pub external_agents: Vec<usize>,
+    /// Agents that flew on other hosts, over Zenoh (absent when none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub remote_agents: Vec<usize>,
     pub sample_timeout_ms: f64,
     pub lost_agents: Vec<LostAgent>,
     /// Restarts of the estimator or planner (absent when none).
@@ -112,14 +115,19 @@ pub struct SwarmReport {
     pub rejected_samples: std::collections::BTreeMap<&'static str, u32>,
 }
 
-/// An agent process that exited while the swarm ran: the swarm carried on without it.
+/// An agent process that exited while the swarm ran (or a remote agent whose link
+/// closed): the swarm carried on without it.
 #[derive(Debug, Clone, Serialize)]
 pub struct LostAgent {
     pub agent: usize,
-    /// How the process ended, as the OS says.
+    /// How the process ended, as the OS says (for a remote agent: its link closed).
     pub exit: String,
     /// The last tick whose row was written when the launcher noticed.
     pub noticed_after_tick: u32,
+    /// A remote agent whose link came back: the last tick written then (absent when
+    /// it did not come back).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub rejoined_after_tick: Option<u32>,
 }
 
 /// Per agent, the ticks at which the filter had no sample of it, as ranges.

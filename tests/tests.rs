@@ -11,6 +11,7 @@ mod layout;
 mod mcap;
 mod montecarlo;
 mod pyshim;
+mod remote;
 mod replay;
 mod restart;
 mod run;

@@ -105,6 +105,13 @@ impl Probe {
 
 /// The hops, who receives them, and the compute stages.
 pub const HOPS: [&str; 3] = ["sample", "belief", "control"];
+
+/// The hops of a run with remote agents (`runtime::remote::bridge`), on the ground
+/// station's clock alone: `remote_round_trip`, from the bridge relaying the control
+/// of tick t over Zenoh to the bridge receiving a remote agent's sample of t (two
+/// Zenoh hops and the agent's step). (A remote agent's `sample` hop compares its
+/// host's clock with the ground's: meaningful only when they share one.)
+pub const REMOTE_HOPS: [&str; 1] = ["remote_round_trip"];
 /// The compute stages: the two the method needs, and the runtime's own work inside
 /// the overhead (the estimator's summary statistics and its belief copy-and-send, the
 /// planner's finiteness scan of the belief).
@@ -280,7 +287,13 @@ pub fn merge(
             })
             .collect()
     };
-    let hops = stats(&HOPS);
+    let mut hops = stats(&HOPS);
+    // The remote link's hops, only in a run that had remote agents.
+    for h in REMOTE_HOPS {
+        if let Some(m) = merged.get(h) {
+            hops.insert(h.to_string(), Stats::of(m));
+        }
+    }
     let compute = stats(&STAGES);
 
     // Tick t runs from the estimate of t − 1 to the estimate of t: the planning step on

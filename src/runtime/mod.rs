@@ -5,7 +5,8 @@
 //! - [`agent`]: one process per UAV flies its control and publishes its sample;
 //! - [`estimator`]: assembles each tick's samples and updates the filter;
 //! - [`planner`]: plans on the belief in place and publishes the controls;
-//! - [`launch`]: starts them, supervises them and records the trial from the wire.
+//! - [`launch`]: starts them, supervises them and records the trial from the wire;
+//! - [`remote`]: agents on other hosts, over Zenoh, relayed by the launcher.
 //!
 //! Beneath them: the options every process takes ([`options`]), the services and
 //! their sizes ([`ipc`]), waiting and the lifecycle ([`lifecycle`]), the run's files
@@ -21,3 +22,4 @@ pub mod launch;
 pub mod lifecycle;
 pub mod options;
 pub mod planner;
+pub mod remote;

@@ -9,6 +9,7 @@ use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, Ending, Lifecycle, WAKE_PERIOD, Woke, drain, wait};
 use crate::runtime::options::RoleArgs;
+use crate::runtime::remote::link::RemoteAgentArgs;
 use anyhow::Result;
 use clap::Args;
 use iceoryx2::port::listener::Listener;
@@ -28,6 +29,20 @@ pub struct AgentArgs {
     pub shim: Option<ShimKind>,
     #[command(flatten)]
     pub role: RoleArgs,
+    /// With `--connect`: fly from another host, over Zenoh to the ground station.
+    #[command(flatten)]
+    pub link: RemoteAgentArgs,
+}
+
+/// Agent `--id` of the scenario: the scenario (checked) and the agent's name.
+pub fn identity(args: &AgentArgs) -> Result<(Scenario, String)> {
+    let scenario = args.role.load()?;
+    let n_v = scenario.n_agents();
+    let i = args.id;
+    if i >= n_v {
+        return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
+    }
+    Ok((scenario, format!("agent-{i}")))
 }
 
 /// What every agent process opens, simulated or a shim: the same ports with the same
@@ -48,14 +63,10 @@ pub struct AgentPorts {
 
 impl AgentPorts {
     pub fn open(args: &AgentArgs) -> Result<Self> {
-        let scenario = args.role.load()?;
+        let (scenario, name) = identity(args)?;
         args.role.pin()?;
         let n_v = scenario.n_agents();
         let i = args.id;
-        if i >= n_v {
-            return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
-        }
-        let name = format!("agent-{i}");
         let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
         let life = Lifecycle::new(&mut ipc)?;
         let control_sub = ipc.control_subscriber(4)?;
@@ -107,34 +118,116 @@ pub trait Vehicle {
     fn joins_running_swarms(&self) -> bool;
 }
 
-/// The agent's loop, the same for every vehicle: per control of tick t, fly it and
-/// publish the true pose and the sample of t, then notify.
-pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Result<()> {
-    let AgentPorts {
-        scenario,
-        i,
-        name,
-        _ipc,
-        life,
-        control_sub,
-        control_listener,
-        sample_pub,
-        truth_pub,
-        notifier,
-    } = ports;
-    let n_v = scenario.n_agents();
-    let publish_truth = |tick: u32, pose: Option<[f64; 3]>| -> Result<()> {
-        let t = match pose {
-            Some(p) => Truth::new(tick, i, p, mono_ns()),
-            None => Truth::unknown(tick, i, mono_ns()),
-        };
-        truth_pub.send_copy(t).ix("failed to publish the true pose")?;
+/// What carries an agent's messages: the run's iceoryx2 ports on this host
+/// ([`LocalLink`]), or a Zenoh link to a ground station on another
+/// (`runtime::agent::remote`). The loop in [`fly_over`] is the same for both.
+pub trait AgentLink {
+    /// Says "my ports exist" (ready id 2 + i).
+    fn announce(&mut self) -> Result<()>;
+    /// Blocks until something may have arrived, at most [`WAKE_PERIOD`] (not at all
+    /// with `spin`).
+    fn wait(&mut self, spin: bool) -> Result<Woke>;
+    /// Reads the lifecycle events that came, and checks that the swarm is still there.
+    fn poll(&mut self) -> Result<()>;
+    /// Whether START came.
+    fn started(&self) -> bool;
+    /// Whether STOP came.
+    fn stopped(&self) -> bool;
+    /// Whether RESEND came since the last call.
+    fn take_resend(&mut self) -> bool;
+    /// The next control that came, if any.
+    fn receive_control(&mut self) -> Result<Option<Control>>;
+    fn publish_truth(&mut self, t: Truth) -> Result<()>;
+    fn publish_sample(&mut self, s: AgentSample) -> Result<()>;
+    /// Wakes the estimator after samples or a true pose went out.
+    fn notify(&mut self) -> Result<()>;
+}
+
+/// The run's iceoryx2 ports on this host, with the waitset over their listeners.
+pub struct LocalLink<'a> {
+    ports: &'a AgentPorts,
+    waitset: &'a iceoryx2::waitset::WaitSet<ipc::Service>,
+}
+
+impl AgentLink for LocalLink<'_> {
+    fn announce(&mut self) -> Result<()> {
+        self.ports
+            .life
+            .announce(wire::ready_id::AGENT_BASE + self.ports.i)
+    }
+    fn wait(&mut self, spin: bool) -> Result<Woke> {
+        wait(self.waitset, WAKE_PERIOD, spin)
+    }
+    fn poll(&mut self) -> Result<()> {
+        self.ports.life.poll()
+    }
+    fn started(&self) -> bool {
+        self.ports.life.started()
+    }
+    fn stopped(&self) -> bool {
+        self.ports.life.stopped()
+    }
+    fn take_resend(&mut self) -> bool {
+        self.ports.life.take_resend()
+    }
+    fn receive_control(&mut self) -> Result<Option<Control>> {
+        // Woken by the control event: drain it, then read what came.
+        drain(&self.ports.control_listener)?;
+        Ok(self
+            .ports
+            .control_sub
+            .receive()
+            .ix("failed to receive a control")?
+            .map(|s| *s.payload()))
+    }
+    fn publish_truth(&mut self, t: Truth) -> Result<()> {
+        self.ports
+            .truth_pub
+            .send_copy(t)
+            .ix("failed to publish the true pose")?;
         Ok(())
+    }
+    fn publish_sample(&mut self, s: AgentSample) -> Result<()> {
+        self.ports
+            .sample_pub
+            .send_copy(s)
+            .ix("failed to publish the sample")?;
+        Ok(())
+    }
+    fn notify(&mut self) -> Result<()> {
+        self.ports.notifier.notify().ix("failed to notify")?;
+        Ok(())
+    }
+}
+
+/// The agent's loop over the run's iceoryx2 ports on this host.
+pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Result<()> {
+    let waitset = lifecycle::waitset()?;
+    let _guards = lifecycle::attach_all(&waitset, &[&ports.life.listener, &ports.control_listener])?;
+    let mut link = LocalLink {
+        ports: &ports,
+        waitset: &waitset,
+    };
+    fly_over(args, &ports.scenario, &ports.name, &mut link, vehicle)
+}
+
+/// The agent's loop, the same for every vehicle and every link: per control of tick
+/// t, fly it and publish the true pose and the sample of t, then notify.
+pub fn fly_over(
+    args: &AgentArgs,
+    scenario: &Scenario,
+    name: &str,
+    link: &mut dyn AgentLink,
+    vehicle: &mut dyn Vehicle,
+) -> Result<()> {
+    let i = args.id;
+    let n_v = scenario.n_agents();
+    let truth = |tick: u32, pose: Option<[f64; 3]>| match pose {
+        Some(p) => Truth::new(tick, i, p, mono_ns()),
+        None => Truth::unknown(tick, i, mono_ns()),
     };
 
-    let waitset = lifecycle::waitset()?;
-    let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &control_listener])?;
-    life.announce(wire::ready_id::AGENT_BASE + i)?;
+    link.announce()?;
 
     let mut tick = 0u32;
     // The bank angle commanded last (0 before the first control).
@@ -143,34 +236,30 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
     let mut last_sample: Option<AgentSample> = None;
     // Whether the true pose of tick 0 is out.
     let mut prior_sent = false;
-    let mut probe = Probe::new(args.role.latency_dir.as_deref(), &name);
+    let mut probe = Probe::new(args.role.latency_dir.as_deref(), name);
     let ending = loop {
-        if wait(&waitset, WAKE_PERIOD, args.role.swarm.spin)? == Woke::Terminate {
+        if link.wait(args.role.swarm.spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
-        life.poll()?;
-        if life.stopped() {
+        link.poll()?;
+        if link.stopped() {
             break Ending::Stopped;
         }
-        if life.started() && !prior_sent {
-            publish_truth(0, vehicle.start()?)?;
-            notifier.notify().ix("failed to notify")?;
+        if link.started() && !prior_sent {
+            link.publish_truth(truth(0, vehicle.start()?))?;
+            link.notify()?;
             prior_sent = true;
         }
-        if life.take_resend()
+        if link.take_resend()
             && let Some(s) = last_sample
         {
-            sample_pub
-                .send_copy(AgentSample {
-                    stamp_ns: mono_ns(),
-                    ..s
-                })
-                .ix("failed to publish the sample")?;
-            notifier.notify().ix("failed to notify")?;
+            link.publish_sample(AgentSample {
+                stamp_ns: mono_ns(),
+                ..s
+            })?;
+            link.notify()?;
         }
-        drain(&control_listener)?;
-        while let Some(sample) = control_sub.receive().ix("failed to receive a control")? {
-            let c = sample.payload();
+        while let Some(c) = link.receive_control()? {
             probe.hop("control", c.stamp_ns);
             if tick > 0 && c.tick == tick {
                 // The control just flown, again: a restarted planner replanned the
@@ -188,7 +277,7 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
                 );
                 continue;
             }
-            if !prior_sent && !life.started() && c.tick > 1 && vehicle.joins_running_swarms() {
+            if !prior_sent && !link.started() && c.tick > 1 && vehicle.joins_running_swarms() {
                 // No start seen and a control past tick 1: this process was
                 // (re)started into a running swarm. It joins at this tick; the ticks
                 // before are the estimator's missing samples, not this vehicle's.
@@ -200,7 +289,7 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
             if !prior_sent {
                 // The launcher notifies one process after another: the start can reach
                 // this agent after the first control, which implies it.
-                publish_truth(0, vehicle.start()?)?;
+                link.publish_truth(truth(0, vehicle.start()?))?;
                 prior_sent = true;
             }
             // Ticks the planner skipped (it fell behind under `--pace realtime`) are
@@ -210,13 +299,13 @@ pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Re
                 let step = vehicle.step(tick + 1, bank)?;
                 tick += 1;
                 held = bank;
-                publish_truth(tick, step.true_pose)?;
+                link.publish_truth(truth(tick, step.true_pose))?;
                 let s = AgentSample::new(tick, i, step.applied_bank_rad, step.snr, mono_ns());
-                sample_pub.send_copy(s).ix("failed to publish the sample")?;
+                link.publish_sample(s)?;
                 last_sample = Some(s);
             }
-            notifier.notify().ix("failed to notify")?;
+            link.notify()?;
         }
     };
-    lifecycle::finish(&name, ending, tick, &probe, ("tick", tick), &[])
+    lifecycle::finish(name, ending, tick, &probe, ("tick", tick), &[])
 }

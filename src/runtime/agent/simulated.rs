@@ -2,12 +2,13 @@
 //! plus noise with its command and measures the SNR at the new pose, drawing from the
 //! same seeded streams as `swarmloc run`.
 
-use crate::runtime::agent::flight::{AgentArgs, AgentPorts, Step, Vehicle, fly};
+use crate::runtime::agent::flight::{Step, Vehicle};
 use anyhow::Result;
 use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_common::Scenario;
 
 /// The simulated UAV.
-struct Simulated {
+pub struct Simulated {
     agent: SimAgent,
     target: nalgebra::Vector2<f64>,
 }
@@ -33,13 +34,10 @@ impl Vehicle for Simulated {
     }
 }
 
-/// Flies agent `--id` in simulation.
-pub fn run(args: &AgentArgs) -> Result<()> {
-    let ports = AgentPorts::open(args)?;
-    let scenario = &ports.scenario;
-    let mut sim = Simulated {
-        agent: SimAgent::new(scenario, ports.i, scenario.seed),
+/// Agent `i` of `scenario` in simulation, on the same seeded streams as `swarmloc run`.
+pub fn vehicle(scenario: &Scenario, i: usize) -> Simulated {
+    Simulated {
+        agent: SimAgent::new(scenario, i, scenario.seed),
         target: true_target(scenario, scenario.seed),
-    };
-    fly(args, ports, &mut sim)
+    }
 }

@@ -18,7 +18,7 @@
 //! counts the ticks it missed as missing samples and uses it again from its next
 //! sample on.
 
-use crate::runtime::agent::flight::{AgentArgs, AgentPorts, Step, Vehicle, fly};
+use crate::runtime::agent::flight::{Step, Vehicle};
 use anyhow::{Context, Result, bail};
 use serde::Deserialize;
 use std::io::{BufRead, Write};
@@ -59,7 +59,7 @@ pub fn parse_answer(line: &str, tick: u32) -> Result<Answer, String> {
 }
 
 /// The driver end of the pipe.
-struct Driver<R, W> {
+pub struct Driver<R, W> {
     input: R,
     output: W,
     name: String,
@@ -125,14 +125,13 @@ impl<R: BufRead, W: Write> Vehicle for Driver<R, W> {
     }
 }
 
-pub fn run(args: &AgentArgs) -> Result<()> {
-    let ports = AgentPorts::open(args)?;
-    let mut driver = Driver {
+/// The driver of agent `name` on this process's stdin and stdout.
+pub fn vehicle(name: &str) -> Driver<std::io::StdinLock<'static>, std::io::StdoutLock<'static>> {
+    Driver {
         input: std::io::stdin().lock(),
         output: std::io::stdout().lock(),
-        name: ports.name.clone(),
-    };
-    fly(args, ports, &mut driver)
+        name: name.to_string(),
+    }
 }
 
 #[cfg(test)]

@@ -22,6 +22,28 @@ pub fn waited_for(run_id: &str, i: usize) -> String {
     )
 }
 
+/// How the barrier names a remote agent that has not joined.
+pub fn remote_waited_for(i: usize, listen: &str) -> String {
+    format!("remote agent {i} (no link on {listen})")
+}
+
+/// The instructions printed for remote agent `i`: the command to run on its host.
+pub fn remote_instructions(role: &RoleArgs, i: usize, listen: &str, join_timeout_s: f64) -> String {
+    let mut cmd = format!(
+        "swarmloc agent --id {i} --connect {listen} --run-id {}",
+        role.run_id
+    );
+    for a in role.scenario.to_args() {
+        cmd.push(' ');
+        cmd.push_str(&a);
+    }
+    format!(
+        "remote agent {i}: join run {} over Zenoh within {join_timeout_s} s; on its host run\n  {cmd}\n  \
+         (add `--shim stdio` for a driver behind a pipe, `--zenoh-config FILE` for TLS and a password)",
+        role.run_id
+    )
+}
+
 /// The instructions printed for external agent `i`.
 pub fn instructions(role: &RoleArgs, scenario: &Scenario, i: usize, join_timeout_s: f64) -> String {
     let run_id = &role.run_id;

@@ -13,7 +13,7 @@ use crate::output;
 use crate::progress::{Counted, Progress};
 use crate::runtime::cleanup::{files_with_prefix, remove_prefix, remove_stale_runs};
 use crate::runtime::launch::supervise::{Outcome, RestartPolicy, Restarts, is_lost};
-use crate::runtime::launch::swarm::run_swarm;
+use crate::runtime::launch::swarm::{RemoteAgents, run_swarm};
 use crate::runtime::options::{RoleArgs, SwarmOptions};
 use crate::summary::{Summary, SwarmReport};
 use anyhow::{Context, Result, bail};
@@ -44,6 +44,9 @@ pub struct LaunchArgs {
     /// Repeatable.
     #[arg(long, value_name = "I")]
     pub external_agent: Vec<usize>,
+    /// Agents on other hosts, over Zenoh (README, "Two machines").
+    #[command(flatten)]
+    pub ground: crate::runtime::remote::link::GroundArgs,
     /// Pin the estimator, the planner and every agent process to CPU N (the launcher
     /// and its recorder stay free): they take turns in lockstep, and hand over faster
     /// on one core than by waking an idle one (BENCHMARKS.md, "Latency").
@@ -100,6 +103,35 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         ))
         .into());
     }
+    let mut remote = args.ground.remote_agent.clone();
+    remote.sort_unstable();
+    remote.dedup();
+    if let Some(&i) = remote.iter().find(|&&i| i >= scenario.n_agents()) {
+        return Err(InputError(format!(
+            "`--remote-agent` must be < {} agents, got {i}",
+            scenario.n_agents()
+        ))
+        .into());
+    }
+    if let Some(&i) = remote.iter().find(|i| external.contains(i)) {
+        return Err(InputError(format!(
+            "agent {i} cannot be both `--external-agent` and `--remote-agent`"
+        ))
+        .into());
+    }
+    let listen = args.ground.listen.clone().unwrap_or_default();
+    let remote_agents = RemoteAgents {
+        agents: &remote,
+        listen: &listen,
+        zenoh_config: args.ground.ground_zenoh_config.as_deref(),
+    };
+    if !remote.is_empty() {
+        // A bad endpoint or configuration file is an input error, before anything starts.
+        crate::runtime::remote::link::config(
+            remote_agents.zenoh_config,
+            crate::runtime::remote::link::End::Listen(&listen),
+        )?;
+    }
     // The estimator's filter and the planner, and the belief samples in /dev/shm.
     let shm = crate::resources::SHM_BELIEFS * crate::resources::belief_bytes(&scenario);
     crate::resources::check_fits(&scenario, 1, shm, "`launch`")?;
@@ -145,6 +177,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         &role,
         &scenario,
         &external,
+        (!remote.is_empty()).then_some(&remote_agents),
         args.join_timeout_s,
         restarts,
         &out,
@@ -193,6 +226,7 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     let report = SwarmReport {
         run_id: run_id.clone(),
         external_agents: external.clone(),
+        remote_agents: remote.clone(),
         sample_timeout_ms: args.swarm.sample_timeout_ms,
         lost_agents: rec.lost.clone(),
         restarts: rec.restarts.clone(),

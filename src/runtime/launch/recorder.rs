@@ -153,6 +153,14 @@ impl Recorder {
         }
     }
 
+    /// Agent `i` is back (a remote agent whose link came back): its true poses are
+    /// waited for again.
+    pub fn agent_back(&mut self, i: usize) {
+        if let Some(g) = self.gone.get_mut(i) {
+            *g = false;
+        }
+    }
+
     /// Whether `tick` is one the recorder still waits for; logs why not.
     fn wanted(&self, tick: u32, what: &str) -> bool {
         if tick < self.next || tick > self.scenario.ticks {

@@ -164,6 +164,13 @@ impl Supervisor {
         }
     }
 
+    /// Names the member with `ready_id` as `name` when the barrier reports it missing.
+    pub fn name_member(&mut self, ready_id: usize, name: String) {
+        if let Some(m) = self.members.iter_mut().find(|m| m.0 == ready_id) {
+            m.1 = name;
+        }
+    }
+
     /// Starts the estimator, the planner and every agent that is not external, each
     /// with its log under `logs/`, and lists them in `logs/pids.txt`.
     pub fn spawn_all(&mut self, role: &RoleArgs, n_v: usize, external: &[usize]) -> Result<()> {
@@ -352,6 +359,7 @@ impl Supervisor {
                             agent: i,
                             exit: s.to_string(),
                             noticed_after_tick: after,
+                            rejoined_after_tick: None,
                         });
                         continue;
                     }

@@ -10,6 +10,7 @@ use crate::runtime::launch::recorder::Recorder;
 use crate::runtime::launch::supervise::{Outcome, Progress, Restarts, Statuses, Supervisor, is_lost};
 use crate::runtime::lifecycle::{Woke, drain, wait};
 use crate::runtime::options::RoleArgs;
+use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
 use crate::summary::{LostAgent, Missing, Restart, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
@@ -75,12 +76,61 @@ impl SwarmRun {
     }
 }
 
-/// Runs the swarm of `role` (with `external` agents spoken for from outside) and
-/// records it into `out`.
+/// Agents on other hosts, and the one endpoint the ground station listens on for them.
+pub struct RemoteAgents<'a> {
+    /// Sorted, none of them external.
+    pub agents: &'a [usize],
+    pub listen: &'a str,
+    pub zenoh_config: Option<&'a Path>,
+}
+
+/// What the launcher knows of each remote agent's link while the swarm runs.
+#[derive(Default)]
+struct Links {
+    /// Remote agents whose link closed while the swarm ran, in order.
+    lost: Vec<LostAgent>,
+    /// Per agent: its entry in `lost` while its link is down.
+    down: std::collections::BTreeMap<usize, usize>,
+}
+
+impl Links {
+    /// Applies what the bridge said; `after` is the last tick written.
+    fn apply(&mut self, e: LinkEvent, after: u32, recorder: &mut Recorder) {
+        match e {
+            LinkEvent::Left(i) if !self.down.contains_key(&i) => {
+                eprintln!(
+                    "swarmloc launch: lost agent {i}: its link closed after tick {after} (remote, over Zenoh); \
+                     the swarm carries on without it"
+                );
+                recorder.agent_gone(i);
+                self.down.insert(i, self.lost.len());
+                self.lost.push(LostAgent {
+                    agent: i,
+                    exit: "its Zenoh link closed (the remote process ended or the link was lost)".into(),
+                    noticed_after_tick: after,
+                    rejoined_after_tick: None,
+                });
+            }
+            LinkEvent::Joined(i) => {
+                if let Some(k) = self.down.remove(&i) {
+                    eprintln!("swarmloc launch: remote agent {i} rejoined after tick {after}");
+                    recorder.agent_back(i);
+                    self.lost[k].rejoined_after_tick = Some(after);
+                }
+            }
+            LinkEvent::Left(_) => {}
+        }
+    }
+}
+
+/// Runs the swarm of `role` (with `external` agents spoken for from outside, and
+/// `remote` ones on other hosts) and records it into `out`.
+#[allow(clippy::too_many_arguments)]
 pub fn run_swarm(
     role: &RoleArgs,
     scenario: &Scenario,
     external: &[usize],
+    remote: Option<&RemoteAgents>,
     join_timeout_s: f64,
     restarts: Restarts,
     out: &Path,
@@ -109,22 +159,62 @@ pub fn run_swarm(
     if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
         return Ok(SwarmRun::interrupted_before_start(n_v));
     }
+    // Every agent this launcher does not start: external ones and remote ones.
+    let remote_agents = remote.map_or(&[][..], |r| r.agents);
+    let mut not_started: Vec<usize> = external.iter().chain(remote_agents).copied().collect();
+    not_started.sort_unstable();
     let mut recorder = Recorder::new(scenario, role.swarm.method, &out.join("trace.csv"))?
         .count_rows(Arc::clone(rows_written))
-        .check_starts(external);
+        .check_starts(&not_started);
     recorder.log_inputs(out)?;
+    // The remote agents' ports are the bridge's: open before anyone is told to join.
+    let bridge = match remote {
+        None => None,
+        Some(r) => Some(Bridge::start(&BridgeSpec {
+            run_id: &role.run_id,
+            n_agents: n_v,
+            remote: r.agents,
+            listen: r.listen,
+            zenoh_config: r.zenoh_config,
+            latency_dir: role.latency_dir.clone(),
+            grace: EXTERNAL_GRACE,
+        })?),
+    };
 
     for &i in external {
         println!("{}", external::instructions(role, scenario, i, join_timeout_s));
     }
+    if let Some(r) = remote {
+        for &i in r.agents {
+            println!(
+                "{}",
+                external::remote_instructions(role, i, r.listen, join_timeout_s)
+            );
+        }
+    }
     std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")?;
 
-    let mut supervisor = Supervisor::new(&role.run_id, n_v, external, out, join_timeout_s, restarts);
-    let outcome = match supervisor.spawn_all(role, n_v, external) {
+    let mut supervisor = Supervisor::new(&role.run_id, n_v, &not_started, out, join_timeout_s, restarts);
+    if let Some(r) = remote {
+        for &i in r.agents {
+            supervisor.name_member(
+                wire::ready_id::AGENT_BASE + i,
+                external::remote_waited_for(i, r.listen),
+            );
+        }
+    }
+    let mut links = Links::default();
+    let outcome = match supervisor.spawn_all(role, n_v, &not_started) {
         Err(e) => Outcome::Failed(e),
         Ok(()) => supervisor.drive(&waitset, &lifecycle, &ready, |gone| {
             for &i in gone {
                 recorder.agent_gone(i);
+            }
+            if let Some(b) = &bridge {
+                let after = recorder.next_tick().saturating_sub(1);
+                while let Ok(e) = b.events.try_recv() {
+                    links.apply(e, after, &mut recorder);
+                }
             }
             // One estimate at a time, then the controls and true poses (a row's were
             // sent before its estimate, so they are in by now), then write what is
@@ -155,11 +245,19 @@ pub fn run_swarm(
             })
         }),
     };
-    let (statuses, lost, restarted) = supervisor.stop(&lifecycle)?;
+    let (statuses, mut lost, restarted) = supervisor.stop(&lifecycle)?;
+    let mut outcome = outcome;
+    // The bridge relays STOP, waits for the remote agents to leave, and closes.
+    if let Some(b) = bridge
+        && let Err(e) = b.finish()
+        && matches!(outcome, Outcome::Complete)
+    {
+        outcome = Outcome::Failed(e.context("the bridge to the remote agents failed"));
+    }
+    lost.extend(links.lost);
     if !external.is_empty() {
         wait_for_external_agents(&ipc)?;
     }
-    let mut outcome = outcome;
     // Every process wrote its histograms on its way out: merge them.
     // (A lost agent's histograms died with it; the rest are merged.)
     if matches!(outcome, Outcome::Complete)

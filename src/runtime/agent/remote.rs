@@ -1,0 +1,253 @@
+//! `swarmloc agent --id I --connect ENDPOINT`: agent I on another host, linked to the
+//! ground station over Zenoh instead of the run's iceoryx2 ports. It flies the same
+//! loop ([`fly_over`]) with the same vehicle (simulated, or `--shim stdio`); only the
+//! link differs. Nothing here touches shared memory.
+//!
+//! It subscribes to the run's `control` and `lifecycle` keys and publishes its
+//! `agent/<i>/sample` and `agent/<i>/truth` (the wire bytes, `runtime::remote::link`);
+//! its liveliness token `agent/<i>/link` is its ready event. It waits for the ground
+//! station's token at most `--link-timeout-s`, at the start and after a lost link
+//! (Zenoh reconnects by itself; the ground station then counts the agent as
+//! rejoined), and ends on STOP like every agent.
+
+use crate::runtime::agent::flight::{AgentArgs, AgentLink, Vehicle, fly_over};
+use crate::runtime::lifecycle::{WAKE_PERIOD, Woke};
+use crate::runtime::remote::link::{self, End};
+use anyhow::{Result, anyhow, bail};
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
+use std::time::Instant;
+use swarmloc_common::Scenario;
+use swarmloc_common::wire::{AgentSample, Control, Truth, lifecycle, names};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+
+/// What the ground station sent, in arrival order.
+enum Down {
+    Control(Box<Control>),
+    Event(usize),
+    /// The ground station's token appeared (true) or went (false).
+    Ground(bool),
+}
+
+/// The agent's end of the Zenoh link.
+struct ZenohLink {
+    name: String,
+    endpoint: String,
+    session: zenoh::Session,
+    token_key: String,
+    token: Option<zenoh::liveliness::LivelinessToken>,
+    rx: Receiver<Down>,
+    controls: VecDeque<Control>,
+    sample_pub: zenoh::pubsub::Publisher<'static>,
+    truth_pub: zenoh::pubsub::Publisher<'static>,
+    _subs: Vec<zenoh::pubsub::Subscriber<()>>,
+    started: bool,
+    stopped: bool,
+    resend: bool,
+    /// Whether the ground station's token is there, and since when it is not.
+    ground: bool,
+    ground_gone_since: Instant,
+    timeout: std::time::Duration,
+    terminate: Arc<AtomicBool>,
+}
+
+impl ZenohLink {
+    fn open(args: &AgentArgs, endpoint: &str, name: &str) -> Result<Self> {
+        let run = &args.role.run_id;
+        let i = args.id;
+        let timeout = link::check_timeout("--link-timeout-s", args.link.link_timeout_s)?;
+        let config = link::config(args.link.zenoh_config.as_deref(), End::Connect(endpoint))?;
+        let session = link::open(config, End::Connect(endpoint))?;
+        let (tx, rx) = mpsc::channel();
+        let zerr = |what: &str| {
+            let what = what.to_string();
+            move |e: zenoh::Error| anyhow!("{what}: {e}")
+        };
+        let who = name.to_string();
+        let t = tx.clone();
+        let control = session
+            .declare_subscriber(names::control(run))
+            .callback(
+                move |s| match link::decode::<Control>("a control", &s.payload().to_bytes()) {
+                    Ok(c) => {
+                        let _ = t.send(Down::Control(Box::new(c)));
+                    }
+                    Err(e) => eprintln!("{who}: rejected {e}"),
+                },
+            )
+            .wait()
+            .map_err(zerr("failed to subscribe to the controls"))?;
+        let who = name.to_string();
+        let t = tx.clone();
+        let life = session
+            .declare_subscriber(names::lifecycle(run))
+            .callback(move |s| match link::event_id(&s.payload().to_bytes()) {
+                Some(id) => {
+                    let _ = t.send(Down::Event(id));
+                }
+                None => eprintln!("{who}: rejected a lifecycle event that is not 8 bytes"),
+            })
+            .wait()
+            .map_err(zerr("failed to subscribe to the lifecycle"))?;
+        let t = tx;
+        let ground = session
+            .liveliness()
+            .declare_subscriber(link::ground_token(run))
+            .history(true)
+            .callback(move |s| {
+                let _ = t.send(Down::Ground(s.kind() == SampleKind::Put));
+            })
+            .wait()
+            .map_err(zerr("failed to watch the ground station"))?;
+        let publisher = |key: String| {
+            session
+                .declare_publisher(key)
+                .congestion_control(CongestionControl::Block)
+                .express(true)
+                .wait()
+                .map_err(zerr("failed to declare a publisher"))
+        };
+        let sample_pub = publisher(names::sample(run, i))?;
+        let truth_pub = publisher(names::truth(run, i))?;
+        let terminate = Arc::new(AtomicBool::new(false));
+        let flag = Arc::clone(&terminate);
+        // SIGINT (and SIGTERM where ctrlc handles it) end the loop cleanly.
+        let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
+        eprintln!("{name}: linking to the ground station at {endpoint}");
+        Ok(Self {
+            name: name.to_string(),
+            endpoint: endpoint.to_string(),
+            token_key: link::agent_token(run, i),
+            token: None,
+            rx,
+            controls: VecDeque::new(),
+            sample_pub,
+            truth_pub,
+            _subs: vec![control, life, ground],
+            session,
+            started: false,
+            stopped: false,
+            resend: false,
+            ground: false,
+            ground_gone_since: Instant::now(),
+            timeout,
+            terminate,
+        })
+    }
+
+    fn take(&mut self, m: Down) {
+        match m {
+            Down::Control(c) => self.controls.push_back(*c),
+            Down::Event(lifecycle::START) => self.started = true,
+            Down::Event(lifecycle::STOP) => self.stopped = true,
+            Down::Event(lifecycle::RESEND) => self.resend = true,
+            Down::Event(lifecycle::REPUBLISH) => {}
+            Down::Event(other) => eprintln!("{}: ignoring unknown lifecycle event {other}", self.name),
+            Down::Ground(up) => {
+                if up != self.ground {
+                    if up {
+                        eprintln!("{}: linked to the ground station at {}", self.name, self.endpoint);
+                    } else {
+                        eprintln!("{}: lost the ground station at {}", self.name, self.endpoint);
+                        self.ground_gone_since = Instant::now();
+                    }
+                }
+                self.ground = up;
+            }
+        }
+    }
+}
+
+impl AgentLink for ZenohLink {
+    fn announce(&mut self) -> Result<()> {
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(self.token_key.clone())
+            .wait()
+            .map_err(|e| anyhow!("failed to declare the agent's liveliness token: {e}"))?;
+        self.token = Some(token);
+        Ok(())
+    }
+
+    fn wait(&mut self, spin: bool) -> Result<Woke> {
+        if self.terminate.load(Ordering::SeqCst) {
+            return Ok(Woke::Terminate);
+        }
+        let t = if spin {
+            std::time::Duration::ZERO
+        } else {
+            WAKE_PERIOD
+        };
+        match self.rx.recv_timeout(t) {
+            Ok(m) => self.take(m),
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => bail!("the Zenoh session closed"),
+        }
+        while let Ok(m) = self.rx.try_recv() {
+            self.take(m);
+        }
+        Ok(Woke::Look)
+    }
+
+    fn poll(&mut self) -> Result<()> {
+        if !self.ground && self.ground_gone_since.elapsed() > self.timeout {
+            bail!(
+                "no ground station at {} for {} s (`--link-timeout-s`)",
+                self.endpoint,
+                self.timeout.as_secs_f64()
+            );
+        }
+        Ok(())
+    }
+
+    fn started(&self) -> bool {
+        self.started
+    }
+
+    fn stopped(&self) -> bool {
+        self.stopped
+    }
+
+    fn take_resend(&mut self) -> bool {
+        std::mem::take(&mut self.resend)
+    }
+
+    fn receive_control(&mut self) -> Result<Option<Control>> {
+        Ok(self.controls.pop_front())
+    }
+
+    fn publish_truth(&mut self, t: Truth) -> Result<()> {
+        self.truth_pub
+            .put(bytemuck::bytes_of(&t))
+            .wait()
+            .map_err(|e| anyhow!("failed to publish the true pose: {e}"))
+    }
+
+    fn publish_sample(&mut self, s: AgentSample) -> Result<()> {
+        self.sample_pub
+            .put(bytemuck::bytes_of(&s))
+            .wait()
+            .map_err(|e| anyhow!("failed to publish the sample: {e}"))
+    }
+
+    /// The ground station's bridge notifies the estimator for each sample it relays.
+    fn notify(&mut self) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// Flies agent `--id` with `vehicle` over a Zenoh link to `--connect`.
+pub fn fly(args: &AgentArgs, scenario: &Scenario, name: &str, vehicle: &mut dyn Vehicle) -> Result<()> {
+    let endpoint = args.link.connect.as_deref().unwrap_or_default();
+    let mut link = ZenohLink::open(args, endpoint, name)?;
+    let r = fly_over(args, scenario, name, &mut link, vehicle);
+    // Withdraw the token first: the ground station sees the agent leave at once.
+    drop(link.token.take());
+    let _ = link.session.close().wait();
+    r
+}

@@ -1,0 +1,635 @@
+//! Issue 15: agents on other hosts over Zenoh, tested as two hosts on one machine: two
+//! network namespaces joined by a veth pair, the ground station (`launch`) in one, the
+//! remote agent in the other with a private `/dev/shm` (`unshare --mount` and a
+//! tmpfs), so nothing can pass through shared memory. The link uses the documented
+//! example configuration (`docs/examples/zenoh/`: TLS and user/password), with
+//! certificates made here by `openssl`.
+//!
+//! The namespace tests need root, `ip netns`, `unshare` and `openssl`; without them
+//! they print `SKIPPED: …` and return (CI runs as root and has them: `.ci/run`
+//! installs what a fresh machine lacks). The tests on loopback run everywhere.
+
+use crate::launch::{iceoryx2_files, run_trace};
+use crate::shim::SMALL;
+use crate::util::*;
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+const BIN: &str = env!("CARGO_BIN_EXE_swarmloc");
+
+fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&read(&dir.join("summary.json"))).unwrap()
+}
+
+fn is_root() -> bool {
+    std::fs::read_to_string("/proc/self/status").is_ok_and(|st| {
+        st.lines()
+            .find_map(|l| l.strip_prefix("Uid:"))
+            .is_some_and(|u| u.split_whitespace().nth(1) == Some("0"))
+    })
+}
+
+fn have(tool: &str) -> bool {
+    Command::new("sh")
+        .args(["-c", &format!("command -v {tool} >/dev/null")])
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+fn run_ok(cmd: &str, args: &[&str]) {
+    let out = Command::new(cmd).args(args).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{cmd} {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Distinct namespaces, links and subnets for the tests of this process.
+static NEXT: AtomicUsize = AtomicUsize::new(0);
+
+/// Two "hosts" on this machine; removing them (also when a test fails) kills every
+/// process left in them and deletes the namespaces, which removes the veth pair.
+struct Hosts {
+    ground: String,
+    remote: String,
+    /// The remote end of the veth pair (in `remote`).
+    remote_link: String,
+    ground_ip: String,
+}
+
+impl Hosts {
+    /// The two hosts, or `None` (after saying why) where this machine cannot make them.
+    fn new(test: &str) -> Option<Self> {
+        let why = if !is_root() {
+            Some("needs root for `ip netns`")
+        } else if !(have("ip") && have("unshare") && have("openssl")) {
+            Some("needs ip (iproute2), unshare (util-linux) and openssl")
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            eprintln!("SKIPPED {test}: {why}");
+            return None;
+        }
+        let k = NEXT.fetch_add(1, Ordering::SeqCst);
+        let tag = format!("{}{k}", std::process::id());
+        let net = format!("10.{}.{}", 150 + k, std::process::id() % 250);
+        let h = Hosts {
+            ground: format!("swlg{tag}"),
+            remote: format!("swlr{tag}"),
+            remote_link: format!("swr{tag}"),
+            ground_ip: format!("{net}.1"),
+        };
+        let ground_link = format!("swg{tag}");
+        for ns in [&h.ground, &h.remote] {
+            run_ok("ip", &["netns", "add", ns]);
+        }
+        run_ok(
+            "ip",
+            &[
+                "link",
+                "add",
+                &ground_link,
+                "type",
+                "veth",
+                "peer",
+                "name",
+                &h.remote_link,
+            ],
+        );
+        run_ok("ip", &["link", "set", &ground_link, "netns", &h.ground]);
+        run_ok("ip", &["link", "set", &h.remote_link, "netns", &h.remote]);
+        for (ns, dev, ip) in [
+            (&h.ground, &ground_link, format!("{net}.1/24")),
+            (&h.remote, &h.remote_link, format!("{net}.2/24")),
+        ] {
+            run_ok("ip", &["-n", ns, "addr", "add", &ip, "dev", dev]);
+            run_ok("ip", &["-n", ns, "link", "set", dev, "up"]);
+            run_ok("ip", &["-n", ns, "link", "set", "lo", "up"]);
+        }
+        Some(h)
+    }
+
+    fn pids(&self, ns: &str) -> Vec<u32> {
+        let out = Command::new("ip").args(["netns", "pids", ns]).output().unwrap();
+        String::from_utf8_lossy(&out.stdout)
+            .split_whitespace()
+            .filter_map(|p| p.parse().ok())
+            .collect()
+    }
+
+    /// The endpoint the ground station listens on.
+    fn endpoint(&self, port: u16) -> String {
+        format!("tls/{}:{port}", self.ground_ip)
+    }
+
+    /// `swarmloc launch …` on the ground host.
+    fn launch(&self, args: &[&str]) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.ground, BIN, "launch"]).args(args);
+        c
+    }
+
+    /// `swarmloc agent …` on the remote host, with a private /dev/shm whose content is
+    /// listed into `shm_list` when the agent has ended.
+    fn agent(&self, shm_list: &Path, args: &[&str]) -> Command {
+        let mut c = Command::new("ip");
+        c.args(["netns", "exec", &self.remote, "unshare", "--mount", "sh", "-c"])
+            .arg(
+                "mount -t tmpfs swl-remote-shm /dev/shm || exit 97; \"$@\"; rc=$?; \
+                 ls -A /dev/shm > \"$SHM_LIST\"; exit $rc",
+            )
+            .args(["sh", BIN, "agent"])
+            .args(args)
+            .env("SHM_LIST", shm_list);
+        c
+    }
+
+    /// The pid of the swarmloc process on the remote host.
+    fn remote_agent_pid(&self) -> Option<u32> {
+        self.pids(&self.remote).into_iter().find(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/comm")).is_ok_and(|c| c.trim() == "swarmloc")
+        })
+    }
+
+    fn set_link(&self, up: bool) {
+        let state = if up { "up" } else { "down" };
+        run_ok(
+            "ip",
+            &["-n", &self.remote, "link", "set", &self.remote_link, state],
+        );
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for ns in [&self.ground, &self.remote] {
+            for p in self.pids(ns) {
+                let _ = Command::new("kill").args(["-KILL", &p.to_string()]).status();
+            }
+            let _ = Command::new("ip").args(["netns", "del", ns]).status();
+        }
+    }
+}
+
+/// The example configuration of `docs/examples/zenoh/` with certificates made here
+/// for the ground station's address: (ground config, remote config).
+fn secured_configs(dir: &Path, ground_ip: &str, password: &str) -> (PathBuf, PathBuf) {
+    let p = |f: &str| s(&dir.join(f));
+    let sh = format!(
+        "set -e; cd {d}; \
+         openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -days 1 \
+           -subj /CN=swarmloc-test-ca -keyout ca.key -out ca.pem 2>/dev/null; \
+         openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes \
+           -subj /CN=ground -keyout ground.key -out ground.csr 2>/dev/null; \
+         printf 'subjectAltName=IP:{ground_ip}\\n' > san.ext; \
+         openssl x509 -req -in ground.csr -CA ca.pem -CAkey ca.key -CAcreateserial -days 1 \
+           -extfile san.ext -out ground.pem 2>/dev/null",
+        d = s(dir)
+    );
+    run_ok("sh", &["-c", &sh]);
+    let examples = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/examples/zenoh");
+    let fix = |name: &str, subs: &[(&str, String)]| -> PathBuf {
+        let mut text = read(&examples.join(name));
+        for (from, to) in subs {
+            assert!(text.contains(from), "{name} has no {from:?}");
+            text = text.replace(from, to);
+        }
+        let path = dir.join(name);
+        std::fs::write(&path, text).unwrap();
+        path
+    };
+    let users = read(&examples.join("users.txt"));
+    std::fs::write(dir.join("users.txt"), users).unwrap();
+    let lease = ("lease: 2000", "lease: 1000".to_string());
+    let ground = fix(
+        "ground.json5",
+        &[
+            ("\"ground.pem\"", format!("{:?}", p("ground.pem"))),
+            ("\"ground.key\"", format!("{:?}", p("ground.key"))),
+            ("\"users.txt\"", format!("{:?}", p("users.txt"))),
+            lease.clone(),
+        ],
+    );
+    let remote = fix(
+        "remote.json5",
+        &[
+            ("\"ca.pem\"", format!("{:?}", p("ca.pem"))),
+            ("\"change-me\"", format!("{password:?}")),
+            lease,
+        ],
+    );
+    (ground, remote)
+}
+
+/// A child's stderr, collected as it comes.
+struct Collected(Arc<Mutex<String>>);
+
+impl Collected {
+    fn of(child: &mut Child) -> Self {
+        let text = Arc::new(Mutex::new(String::new()));
+        let t = Arc::clone(&text);
+        let err = child.stderr.take().unwrap();
+        std::thread::spawn(move || {
+            for line in BufReader::new(err).lines().map_while(Result::ok) {
+                let mut g = t.lock().unwrap();
+                g.push_str(&line);
+                g.push('\n');
+            }
+        });
+        if let Some(out) = child.stdout.take() {
+            std::thread::spawn(move || std::io::copy(&mut BufReader::new(out), &mut std::io::sink()));
+        }
+        Collected(text)
+    }
+
+    fn text(&self) -> String {
+        self.0.lock().unwrap().clone()
+    }
+
+    /// Waits until `what` appears `times` times (a guard against a hang, not a
+    /// timing assertion).
+    fn wait_for(&self, what: &str, times: usize, child: &mut Child) {
+        let start = Instant::now();
+        while self.text().matches(what).count() < times {
+            if let Some(st) = child.try_wait().unwrap() {
+                panic!("ended ({st}) before {what:?} x{times}:\n{}", self.text());
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(90),
+                "no {what:?} x{times}:\n{}",
+                self.text()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+}
+
+fn piped(mut c: Command) -> Child {
+    c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
+}
+
+/// Under asap pace, a swarm with agent 2 in the other namespace, over TLS with a
+/// password, writes the in-process trial's `trace.csv` byte for byte, and leaves no
+/// process, namespace or shared-memory file behind; the remote host's /dev/shm stays
+/// empty.
+#[test]
+fn a_remote_agent_in_another_namespace_flies_the_run_byte_for_byte() {
+    let Some(hosts) = Hosts::new("a_remote_agent_in_another_namespace_flies_the_run_byte_for_byte") else {
+        return;
+    };
+    let (l, r, cfg) = (tempdir(), tempdir(), tempdir());
+    let (ground_cfg, remote_cfg) = secured_configs(cfg.path(), &hosts.ground_ip, "change-me");
+    let ran = run_trace(&[&["--method", "proposed"][..], &SMALL].concat(), r.path());
+    let run_id = format!("zt-{}", std::process::id());
+    let ep = hosts.endpoint(7447);
+    let (ld, gc, rc) = (s(l.path()), s(&ground_cfg), s(&remote_cfg));
+    let mut launch = hosts.launch(
+        &[
+            &["--out", &ld, "--run-id", &run_id, "--remote-agent", "2"][..],
+            &["--listen", &ep, "--zenoh-config", &gc],
+            &SMALL,
+        ]
+        .concat(),
+    );
+    let mut ground = piped({
+        launch.stdin(Stdio::null());
+        launch
+    });
+    let ground_err = Collected::of(&mut ground);
+    let shm = cfg.path().join("remote-shm.txt");
+    let mut agent = piped(
+        hosts.agent(
+            &shm,
+            &[
+                &[
+                    "--id",
+                    "2",
+                    "--connect",
+                    &ep,
+                    "--zenoh-config",
+                    &rc,
+                    "--run-id",
+                    &run_id,
+                ][..],
+                &SMALL,
+            ]
+            .concat(),
+        ),
+    );
+    let agent_err = Collected::of(&mut agent);
+    let st = ground.wait().unwrap();
+    assert!(
+        st.success(),
+        "launch: {}\nagent: {}",
+        ground_err.text(),
+        agent_err.text()
+    );
+    assert!(agent.wait().unwrap().success(), "agent: {}", agent_err.text());
+
+    assert!(
+        read(&l.path().join("trace.csv")) == ran,
+        "the remote swarm's trace differs from run's"
+    );
+    let sum = summary(l.path());
+    assert_eq!(sum["swarm"]["remote_agents"], serde_json::json!([2]));
+    assert_eq!(sum["swarm"]["lost_agents"], serde_json::json!([]));
+    assert_eq!(read(&shm), "", "the remote host's /dev/shm");
+    let lat: serde_json::Value = serde_json::from_str(&read(&l.path().join("latency.json"))).unwrap();
+    assert!(
+        lat["hops"]["remote_round_trip"]["count"].as_u64().unwrap() >= 19,
+        "{}",
+        lat["hops"]
+    );
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+    let (g, rm) = (hosts.ground.clone(), hosts.remote.clone());
+    assert_eq!(
+        hosts.pids(&g),
+        Vec::<u32>::new(),
+        "processes left on the ground host"
+    );
+    assert_eq!(
+        hosts.pids(&rm),
+        Vec::<u32>::new(),
+        "processes left on the remote host"
+    );
+    drop(hosts);
+    let list = Command::new("ip").args(["netns", "list"]).output().unwrap();
+    let list = String::from_utf8_lossy(&list.stdout);
+    assert!(
+        !list.contains(&g) && !list.contains(&rm),
+        "namespaces left: {list}"
+    );
+}
+
+/// Killing the remote agent, and taking its link down, each give today's lost-agent
+/// semantics (one deadline, the swarm carries on, `summary.json` names it); a
+/// restarted agent and a restored link rejoin.
+#[test]
+fn a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins() {
+    let Some(hosts) = Hosts::new("a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins") else {
+        return;
+    };
+    let (l, cfg) = (tempdir(), tempdir());
+    let (ground_cfg, remote_cfg) = secured_configs(cfg.path(), &hosts.ground_ip, "change-me");
+    let run_id = format!("zl-{}", std::process::id());
+    let ep = hosts.endpoint(7448);
+    let (ld, gc, rc) = (s(l.path()), s(&ground_cfg), s(&remote_cfg));
+    // 50 ms ticks: long enough to kill, restart, cut and restore within the run.
+    let scenario = ["--particles", "200", "--ticks", "600", "--seed", "3"];
+    let swarm = ["--pace", "realtime", "--time-scale", "20"];
+    let mut ground = piped(
+        hosts.launch(
+            &[
+                &["--out", &ld, "--run-id", &run_id, "--remote-agent", "2"][..],
+                &["--listen", &ep, "--zenoh-config", &gc],
+                &scenario,
+                &swarm,
+            ]
+            .concat(),
+        ),
+    );
+    let ground_err = Collected::of(&mut ground);
+    let agent_args: Vec<&str> = [
+        &[
+            "--id",
+            "2",
+            "--connect",
+            &ep,
+            "--zenoh-config",
+            &rc,
+            "--run-id",
+            &run_id,
+        ][..],
+        &scenario,
+        &swarm,
+    ]
+    .concat();
+    let (shm1, shm2) = (cfg.path().join("shm1.txt"), cfg.path().join("shm2.txt"));
+    let mut first = piped(hosts.agent(&shm1, &agent_args));
+    let first_err = Collected::of(&mut first);
+    crate::launch::wait_for_rows(l.path(), 20, &mut ground);
+
+    // The remote process dies.
+    let pid = hosts.remote_agent_pid().expect("the remote agent runs");
+    crate::launch::signal(pid, "-KILL");
+    ground_err.wait_for("lost agent 2", 1, &mut ground);
+    assert!(!first.wait().unwrap().success());
+    assert_eq!(read(&shm1), "", "the remote host's /dev/shm");
+    drop(first_err);
+
+    // Restarted, it rejoins.
+    let mut second = piped(hosts.agent(&shm2, &agent_args));
+    let second_err = Collected::of(&mut second);
+    ground_err.wait_for("remote agent 2 rejoined", 1, &mut ground);
+    std::thread::sleep(Duration::from_millis(500));
+
+    // Its link dies (the lease of 1 s runs out), then comes back.
+    hosts.set_link(false);
+    ground_err.wait_for("lost agent 2", 2, &mut ground);
+    hosts.set_link(true);
+    ground_err.wait_for("remote agent 2 rejoined", 2, &mut ground);
+
+    let st = ground.wait().unwrap();
+    let err = ground_err.text();
+    assert!(st.success(), "launch: {err}\nagent: {}", second_err.text());
+    assert!(second.wait().unwrap().success(), "agent: {}", second_err.text());
+    assert_eq!(read(&shm2), "", "the remote host's /dev/shm");
+
+    let sum = summary(l.path());
+    let lost = sum["swarm"]["lost_agents"].as_array().unwrap().clone();
+    assert_eq!(lost.len(), 2, "{lost:?}");
+    for e in &lost {
+        assert_eq!(e["agent"], 2, "{lost:?}");
+        let (noticed, back) = (
+            e["noticed_after_tick"].as_u64().unwrap(),
+            e["rejoined_after_tick"].as_u64().unwrap(),
+        );
+        assert!(noticed >= 10 && back >= noticed && back < 600, "{lost:?}");
+    }
+    // Two runs of missing ticks, neither to the end: the agent was used again after
+    // each; the others were not lost.
+    let missing = &sum["swarm"]["missing_samples"][2];
+    let ranges = missing["ranges"].as_array().unwrap();
+    assert!(!ranges.is_empty(), "{missing}");
+    assert!(
+        ranges.last().unwrap()[1].as_u64().unwrap() < 600,
+        "agent 2 was not used again: {missing}"
+    );
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+    assert_eq!(hosts.pids(&hosts.remote), Vec::<u32>::new());
+    assert_eq!(hosts.pids(&hosts.ground), Vec::<u32>::new());
+}
+
+/// A remote agent with a wrong password is refused: the launcher gives up after its
+/// join timeout naming the remote agent, and the agent after its link timeout.
+#[test]
+fn a_wrong_password_is_refused() {
+    let Some(hosts) = Hosts::new("a_wrong_password_is_refused") else {
+        return;
+    };
+    let (l, cfg) = (tempdir(), tempdir());
+    let (ground_cfg, remote_cfg) = secured_configs(cfg.path(), &hosts.ground_ip, "not-the-password");
+    let run_id = format!("zp-{}", std::process::id());
+    let ep = hosts.endpoint(7449);
+    let (ld, gc, rc) = (s(l.path()), s(&ground_cfg), s(&remote_cfg));
+    let mut ground = piped(
+        hosts.launch(
+            &[
+                &[
+                    "--out",
+                    &ld,
+                    "--run-id",
+                    &run_id,
+                    "--remote-agent",
+                    "2",
+                    "--join-timeout-s",
+                    "4",
+                ][..],
+                &["--listen", &ep, "--zenoh-config", &gc],
+                &SMALL,
+            ]
+            .concat(),
+        ),
+    );
+    let ground_err = Collected::of(&mut ground);
+    let shm = cfg.path().join("shm.txt");
+    let mut agent = piped(
+        hosts.agent(
+            &shm,
+            &[
+                &["--id", "2", "--connect", &ep, "--zenoh-config", &rc][..],
+                &["--run-id", &run_id, "--link-timeout-s", "6"],
+                &SMALL,
+            ]
+            .concat(),
+        ),
+    );
+    let agent_err = Collected::of(&mut agent);
+    assert!(!ground.wait().unwrap().success());
+    let err = ground_err.text();
+    assert!(
+        err.contains(&format!("missing: remote agent 2 (no link on {ep})")),
+        "{err}"
+    );
+    assert!(!agent.wait().unwrap().success());
+    let aerr = agent_err.text();
+    assert!(
+        aerr.contains("no ground station at") && !aerr.contains("linked to the ground"),
+        "{aerr}"
+    );
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
+/// A remote agent that never connects does not hang the launcher: it fails after the
+/// join timeout naming the agent and the endpoint (loopback; no root needed).
+#[test]
+fn a_remote_agent_that_never_connects_fails_the_launch_after_the_join_timeout() {
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 20000 + std::process::id() % 20000);
+    let out = swarmloc(
+        &[
+            &[
+                "launch",
+                "--out",
+                &s(d.path()),
+                "--remote-agent",
+                "1",
+                "--listen",
+                &ep,
+            ][..],
+            &["--join-timeout-s", "2"],
+            &SMALL,
+        ]
+        .concat(),
+    );
+    assert!(!out.status.success());
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!("missing: remote agent 1 (no link on {ep})")),
+        "{err}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(stdout.contains("swarmloc agent --id 1 --connect"), "{stdout}");
+}
+
+/// Bad link options are input errors: exit 2, one line naming what is wrong.
+#[test]
+fn bad_link_options_are_input_errors() {
+    let d = tempdir();
+    let dd = s(d.path());
+    let missing_cfg = s(&d.path().join("nope.json5"));
+    for (args, want) in [
+        (
+            vec![
+                "launch",
+                "--out",
+                &dd,
+                "--remote-agent",
+                "1",
+                "--listen",
+                "nonsense",
+            ],
+            "`--listen` is not a Zenoh endpoint",
+        ),
+        (
+            vec![
+                "launch",
+                "--out",
+                &dd,
+                "--remote-agent",
+                "9",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+            ],
+            "`--remote-agent` must be < 4 agents, got 9",
+        ),
+        (
+            vec![
+                "launch",
+                "--out",
+                &dd,
+                "--remote-agent",
+                "1",
+                "--external-agent",
+                "1",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+            ],
+            "agent 1 cannot be both",
+        ),
+        (
+            vec![
+                "launch",
+                "--out",
+                &dd,
+                "--remote-agent",
+                "1",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+                "--zenoh-config",
+                &missing_cfg,
+            ],
+            "the Zenoh config",
+        ),
+        (
+            vec!["agent", "--id", "1", "--run-id", "x", "--connect", "nowhere"],
+            "`--connect` is not a Zenoh endpoint",
+        ),
+    ] {
+        let out = swarmloc(&args);
+        let err = stderr(&out);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+    }
+}
