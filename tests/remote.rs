@@ -633,3 +633,81 @@ fn bad_link_options_are_input_errors() {
         assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
     }
 }
+
+/// What comes over the link is judged as a local agent's messages are: a sample with a
+/// wrong version reaches the estimator's sample gate and is counted there; a key of
+/// another run never arrives; a message for an agent that is not remote, or of the
+/// wrong size, is dropped by the bridge (loopback; no root needed).
+#[test]
+fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
+    use swarmloc::runtime::remote::link::{self, End};
+    use swarmloc_common::wire::{AgentSample, names};
+    use zenoh::Wait;
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 40000 + std::process::id() % 20000);
+    let run_id = format!("zh-{}", std::process::id());
+    let scenario = ["--particles", "200", "--ticks", "60", "--seed", "4"];
+    let swarm = ["--pace", "realtime", "--time-scale", "20"];
+    let dd = s(d.path());
+    let mut ground = piped({
+        let mut c = Command::new(BIN);
+        c.args([
+            "launch",
+            "--out",
+            &dd,
+            "--run-id",
+            &run_id,
+            "--remote-agent",
+            "2",
+            "--listen",
+            &ep,
+        ])
+        .args(scenario)
+        .args(swarm);
+        c
+    });
+    let ground_err = Collected::of(&mut ground);
+    let mut agent = piped({
+        let mut c = Command::new(BIN);
+        c.args(["agent", "--id", "2", "--connect", &ep, "--run-id", &run_id])
+            .args(scenario)
+            .args(swarm);
+        c
+    });
+    let agent_err = Collected::of(&mut agent);
+    crate::launch::wait_for_rows(d.path(), 5, &mut ground);
+
+    let session = link::open(link::config(None, End::Connect(&ep)).unwrap(), End::Connect(&ep)).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let put = |key: String, bytes: &[u8]| session.put(key, bytes.to_vec()).wait().unwrap();
+    let mut bad = AgentSample::new(3, 2, 0.0, 1.0, 0);
+    bad.version = 99;
+    put(names::sample(&run_id, 2), bytemuck::bytes_of(&bad));
+    put(
+        names::sample("another-run", 2),
+        bytemuck::bytes_of(&AgentSample::new(3, 2, 0.0, 1.0, 0)),
+    );
+    put(
+        names::sample(&run_id, 1),
+        bytemuck::bytes_of(&AgentSample::new(3, 1, 0.0, 1.0, 0)),
+    );
+    put(names::sample(&run_id, 2), &[0u8; 39]);
+    session.close().wait().unwrap();
+
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.text());
+    assert!(agent.wait().unwrap().success(), "{}", agent_err.text());
+    let rejected = &summary(d.path())["swarm"]["rejected_samples"];
+    assert_eq!(rejected["version"], 1, "{rejected}");
+    assert_eq!(rejected["agent_index"], 0, "{rejected}");
+    let err = ground_err.text();
+    assert!(err.contains("bridge dropped a message on swarmloc/"), "{err}");
+    assert!(err.contains("(not a remote agent;"), "{err}");
+    assert!(
+        err.contains("a sample of 39 bytes, expected 40 from agent 2"),
+        "{err}"
+    );
+    assert!(
+        err.contains("the bridge dropped 1 message(s): not a remote agent"),
+        "{err}"
+    );
+}
