@@ -74,10 +74,10 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Plot(a) => sim::plot::run(&a),
         Command::Replay(a) => record::replay::run(&a),
         Command::Export(c) => record::export::run(&c),
-        Command::Bench(BenchCommand::Ipc(a)) => bench::ipc::run(&a),
+        Command::Bench(BenchCommand::Ipc(a)) => bench::run_ipc(&a),
         Command::Bench(BenchCommand::Latency(a)) => bench::latency::run(&a),
         Command::Bench(BenchCommand::Planner(a)) => bench::planner::run(&a),
-        Command::Bench(BenchCommand::IpcEcho(a)) => bench::ipc::echo(&a),
+        Command::Bench(BenchCommand::IpcEcho(a)) => bench::ipc_echo(&a),
     }
 }
 

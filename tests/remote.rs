@@ -711,3 +711,37 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
         "{err}"
     );
 }
+
+/// `bench ipc --transport zenoh` on loopback: the Zenoh column's ping-pong runs and
+/// writes its figures (the namespace run is the same with `--echo-netns`).
+#[test]
+fn the_zenoh_ping_pong_bench_runs_and_writes_its_figures() {
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 30000 + std::process::id() % 10000);
+    let out = swarmloc_ok(&[
+        "bench",
+        "ipc",
+        "--transport",
+        "zenoh",
+        "--listen",
+        &ep,
+        "--sizes",
+        "64,1000",
+        "--iterations",
+        "20",
+        "--out",
+        &s(d.path()),
+    ]);
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(table.contains("zenoh p50"), "{table}");
+    let r: serde_json::Value = serde_json::from_str(&read(&d.path().join("ipc-zenoh.json"))).unwrap();
+    let sizes = r["sizes"].as_array().unwrap();
+    assert_eq!(sizes.len(), 2, "{r}");
+    assert_eq!(sizes[1]["bytes"], 1000);
+    for size in sizes {
+        assert_eq!(size["zenoh"]["count"], 20, "{r}");
+        assert!(size["zenoh"]["p50_us"].as_f64().unwrap() > 0.0, "{r}");
+    }
+    let bad = swarmloc(&["bench", "ipc", "--transport", "socket", "--listen", &ep]);
+    assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+}

@@ -70,12 +70,25 @@ pub struct IpcArgs {
     /// Output directory (default: runs/bench-ipc-<UTC timestamp>/).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// `zenoh`: the Zenoh column alone (the remote agents' link), a ping-pong over
+    /// `--listen` (`bench::ipc_zenoh`); iceoryx2 and the socket are the default run.
+    #[arg(long, value_enum, requires = "listen")]
+    pub transport: Option<Transport>,
+    /// With `--transport zenoh`: the endpoint this side listens on (e.g.
+    /// `tcp/10.0.0.1:7447`).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Option<String>,
+    /// With `--transport zenoh`: start the echo in this network namespace (`ip netns
+    /// exec`), across a veth pair as between two hosts.
+    #[arg(long, value_name = "NS", requires = "listen")]
+    pub echo_netns: Option<String>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum Transport {
     Iceoryx2,
     Socket,
+    Zenoh,
 }
 
 /// The echo process (started by `bench ipc`, not meant to be run by hand).
@@ -104,7 +117,7 @@ pub struct Latency {
 }
 
 impl Latency {
-    fn of(mut v: Vec<f64>) -> Self {
+    pub fn of(mut v: Vec<f64>) -> Self {
         v.sort_by(f64::total_cmp);
         let rank = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
         Latency {
@@ -270,6 +283,7 @@ fn read_frame(stream: &mut UnixStream, buf: &mut Vec<u8>) -> Result<Frame> {
 /// The echo process: answers every ping with a payload of the same length.
 pub fn echo(args: &EchoArgs) -> Result<()> {
     match args.transport {
+        Transport::Zenoh => bail!("the Zenoh echo is `bench::ipc_zenoh::echo`"),
         Transport::Iceoryx2 => {
             let p = ix_ports(&args.name, args.max_len, false)?;
             // Say "my subscriber exists" (seq 0): a ping sent earlier would be lost.
@@ -364,6 +378,7 @@ fn iterations_for(bytes: usize, iterations: usize) -> (usize, usize) {
     ((n / 10).max(5), n)
 }
 
+/// The iceoryx2 and socket columns (`--transport zenoh` is `bench::ipc_zenoh`).
 pub fn run(args: &IpcArgs) -> Result<()> {
     if args.sizes.is_empty() || args.sizes.contains(&0) || args.sizes.iter().any(|&s| s > 32 << 20) {
         return Err(InputError("`--sizes` must list sizes from 1 byte to 32 MiB".into()).into());

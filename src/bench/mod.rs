@@ -1,7 +1,40 @@
 //! `swarmloc bench`: the transport alone ([`ipc`]: ping-pong over iceoryx2 against a
-//! Unix socket), a whole swarm's latency ([`latency`]), each with its figure, and the
+//! Unix socket; [`ipc_zenoh`]: the Zenoh link of remote agents), a whole swarm's latency ([`latency`]), each with its figure, and the
 //! planner's scalable searches against exhaustive search ([`planner`]).
 
 pub mod ipc;
+pub mod ipc_zenoh;
 pub mod latency;
 pub mod planner;
+
+use crate::args::InputError;
+use anyhow::Result;
+use ipc::Transport;
+
+/// `swarmloc bench ipc`: iceoryx2 against the socket, or `--transport zenoh` alone.
+pub fn run_ipc(args: &ipc::IpcArgs) -> Result<()> {
+    match (args.transport, &args.listen) {
+        (Some(Transport::Zenoh), Some(listen)) => ipc_zenoh::run(
+            &args.sizes,
+            args.iterations,
+            listen,
+            args.echo_netns.as_deref(),
+            args.out.as_deref(),
+            args.json,
+        ),
+        (None, None) => ipc::run(args),
+        _ => Err(InputError(
+            "`--transport` takes only `zenoh`, with `--listen` (iceoryx2 and the socket are the default run)"
+                .into(),
+        )
+        .into()),
+    }
+}
+
+/// `swarmloc bench ipc-echo`: the echo of either.
+pub fn ipc_echo(args: &ipc::EchoArgs) -> Result<()> {
+    match args.transport {
+        Transport::Zenoh => ipc_zenoh::echo(&args.name),
+        _ => ipc::echo(args),
+    }
+}
