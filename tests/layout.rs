@@ -114,3 +114,24 @@ fn the_maths_crates_build_without_iceoryx2() {
         );
     }
 }
+
+/// Zenoh, the remote agents' link, is the binary's alone: no maths crate and not
+/// `common` reach it.
+#[test]
+fn zenoh_stays_in_the_binary() {
+    let ws = workspace();
+    let reaches = |krate: &str| {
+        normal_closure(&ws, krate)
+            .iter()
+            .any(|n| *n == "zenoh" || n.starts_with("zenoh-"))
+    };
+    assert!(reaches("swarmloc"));
+    for krate in [
+        "swarmloc-estimator",
+        "swarmloc-planner",
+        "swarmloc-agent",
+        "swarmloc-common",
+    ] {
+        assert!(!reaches(krate), "{krate} compiles zenoh");
+    }
+}
