@@ -418,6 +418,18 @@ fn a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins() {
     let mut first = piped(hosts.agent(&shm1, &agent_args));
     let first_err = Collected::of(&mut first);
     crate::launch::wait_for_rows(l.path(), 20, &mut ground);
+    // The ground station listens on its one endpoint and nothing else (no scouting).
+    let sockets = |proto: &str| {
+        let out = Command::new("ip")
+            .args(["netns", "exec", &hosts.ground, "ss", "-Hn", proto])
+            .output()
+            .unwrap();
+        String::from_utf8_lossy(&out.stdout).into_owned()
+    };
+    let tcp = sockets("-tl");
+    assert_eq!(tcp.lines().count(), 1, "{tcp}");
+    assert!(tcp.contains(&format!("{}:7448", hosts.ground_ip)), "{tcp}");
+    assert_eq!(sockets("-ul"), "", "UDP sockets on the ground host");
 
     // The remote process dies.
     let pid = hosts.remote_agent_pid().expect("the remote agent runs");
@@ -744,4 +756,69 @@ fn the_zenoh_ping_pong_bench_runs_and_writes_its_figures() {
     }
     let bad = swarmloc(&["bench", "ipc", "--transport", "socket", "--listen", &ep]);
     assert_eq!(bad.status.code(), Some(2), "{}", stderr(&bad));
+}
+
+/// The stdio shim runs on the remote host too: answering with the simulated agent's
+/// recording over a Zenoh link (loopback) reproduces the trace byte for byte.
+#[test]
+fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
+    use crate::shim::{recorded_answer, simulated_agent2};
+    use std::io::Write;
+    let (sim, shimmed) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let ep = format!("tcp/127.0.0.1:{}", 50000 + std::process::id() % 10000);
+    let run_id = format!("zs-{}", std::process::id());
+    let dd = s(shimmed.path());
+    let mut launcher = piped({
+        let mut c = Command::new(BIN);
+        c.args([
+            "launch",
+            "--out",
+            &dd,
+            "--run-id",
+            &run_id,
+            "--remote-agent",
+            "2",
+            "--listen",
+            &ep,
+        ])
+        .args(SMALL);
+        c
+    });
+    let launcher_err = Collected::of(&mut launcher);
+    let mut shim = Command::new(BIN)
+        .args([
+            "agent",
+            "--id",
+            "2",
+            "--shim",
+            "stdio",
+            "--connect",
+            &ep,
+            "--run-id",
+            &run_id,
+        ])
+        .args(SMALL)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut to_shim = shim.stdin.take().unwrap();
+    let from_shim = BufReader::new(shim.stdout.take().unwrap());
+    let mut asked = Vec::new();
+    for req in from_shim.lines() {
+        let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
+        let t = req["tick"].as_u64().unwrap() as u32;
+        asked.push(t);
+        writeln!(to_shim, "{}", recorded_answer(t, &samples, &poses)).unwrap();
+    }
+    let shim_out = shim.wait_with_output().unwrap();
+    assert!(shim_out.status.success(), "{}", stderr(&shim_out));
+    assert_eq!(asked, (0..=20).collect::<Vec<u32>>());
+    assert!(launcher.wait().unwrap().success(), "{}", launcher_err.text());
+    assert!(
+        read(&shimmed.path().join("trace.csv")) == read(&sim.path().join("trace.csv")),
+        "the remote shim's trace differs from the simulated agent's"
+    );
 }
