@@ -45,7 +45,7 @@ fn run_logged(cmd: &mut Command, what: &str) -> Result<Output, String> {
 
 /// What the test venv holds: the shim's iceoryx2 and the independent MCAP reader of
 /// the MCAP tests.
-const PACKAGES: [&str; 2] = ["iceoryx2==0.10.0", "mcap==1.6.0"];
+const PACKAGES: [&str; 3] = ["iceoryx2==0.10.0", "mcap==1.6.0", "eclipse-zenoh==1.10.2"];
 
 /// Whether `python` has every package of [`PACKAGES`] at its version.
 fn has_packages(python: &Path) -> bool {
@@ -53,7 +53,9 @@ fn has_packages(python: &Path) -> bool {
         .iter()
         .map(|p| {
             let (name, version) = p.split_once("==").expect("pinned");
-            format!("import {name}; assert m.version('{name}') == '{version}'")
+            // The distribution `eclipse-zenoh` is the module `zenoh`.
+            let module = name.strip_prefix("eclipse-").unwrap_or(name);
+            format!("import {module}; assert m.version('{name}') == '{version}'")
         })
         .collect::<Vec<_>>()
         .join("; ");

@@ -822,3 +822,60 @@ fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
         "the remote shim's trace differs from the simulated agent's"
     );
 }
+
+/// The Python shim on the remote end (`scripts/shim/agent_shim_zenoh.py`, the
+/// `eclipse-zenoh` package), replaying the simulated agent's recording over a Zenoh
+/// link (loopback), reproduces the trace byte for byte.
+#[test]
+fn the_python_shim_over_zenoh_replaying_the_recording_reproduces_the_trace() {
+    use crate::shim::simulated_agent2;
+    use std::fmt::Write;
+    let python = crate::pyshim::python();
+    let (sim, shimmed) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let mut csv = String::from("tick,bank_rad,snr,true_x,true_y,true_psi\n");
+    for (t, (x, y)) in &poses {
+        match samples.get(t) {
+            None => writeln!(csv, "{t},,,{x},{y},0"),
+            Some((u, z)) => writeln!(csv, "{t},{u},{z},{x},{y},0"),
+        }
+        .unwrap();
+    }
+    let replay = sim.path().join("agent2.csv");
+    std::fs::write(&replay, csv).unwrap();
+    let ep = format!("tcp/127.0.0.1:{}", 60000 + std::process::id() % 5000);
+    let run_id = format!("zy-{}", std::process::id());
+    let dd = s(shimmed.path());
+    let mut launcher = piped({
+        let mut c = Command::new(BIN);
+        c.args([
+            "launch",
+            "--out",
+            &dd,
+            "--run-id",
+            &run_id,
+            "--remote-agent",
+            "2",
+            "--listen",
+            &ep,
+        ])
+        .args(SMALL);
+        c
+    });
+    let launcher_err = Collected::of(&mut launcher);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/shim/agent_shim_zenoh.py");
+    let shim = Command::new(&python)
+        .arg(&script)
+        .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "20"])
+        .args(["--connect", &ep, "--replay", &s(&replay)])
+        .output()
+        .unwrap();
+    let shim_err = stderr(&shim);
+    assert!(shim.status.success(), "{shim_err}\n{}", launcher_err.text());
+    assert!(shim_err.contains("agent-2: stopped after tick 20"), "{shim_err}");
+    assert!(launcher.wait().unwrap().success(), "{}", launcher_err.text());
+    assert!(
+        read(&shimmed.path().join("trace.csv")) == read(&sim.path().join("trace.csv")),
+        "the Python shim's trace differs from the simulated agent's"
+    );
+}

@@ -1,0 +1,251 @@
+#!/usr/bin/env python3
+"""Speak for agent I of a `swarmloc launch --remote-agent I --listen ENDPOINT` swarm
+from another host, over Zenoh (the `eclipse-zenoh` package from PyPI, 1.10.2).
+
+The remote end of the link in Python: what `swarmloc agent --id I --connect ENDPOINT`
+does (src/runtime/agent/remote.rs), with the wire types, checks and drivers of
+`agent_shim.py` beside it (which needs no iceoryx2 for that). Key expressions and
+payloads: docs/wire.md, "Over Zenoh". It declares its subscriptions, then its
+liveliness token `swarmloc/<run-id>/agent/<i>/link` (its ready event), answers each
+control through its driver, publishes `Truth` and `AgentSample` of the tick, and exits
+on STOP, SIGINT or SIGTERM, or after `--link-timeout-s` without the ground station.
+
+Exit codes: 0 after STOP or a signal, 1 when the driver or the link fails, 2 for bad
+command-line input (including a malformed replay file).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import math
+import os
+import queue
+import signal
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from agent_shim import (  # noqa: E402 (the shared wire, beside this file)
+    LIFECYCLE,
+    MAX_AGENTS,
+    PROTOCOL_VERSION,
+    AgentSample,
+    Control,
+    DriverError,
+    ReplayDriver,
+    Truth,
+    check_answer,
+    check_pose,
+    names,
+    now_ns,
+    valid_run_id,
+    validate_control,
+)
+
+WAKE_PERIOD_S = 0.1
+# The lease the Rust ends set when the configuration file leaves Zenoh's 10 s.
+DEFAULT_LEASE_MS = 2000
+
+
+def config(connect: str, path):
+    """The remote end's Zenoh configuration, as `runtime::remote::link::config`."""
+    import zenoh
+
+    c = zenoh.Config.from_file(path) if path else zenoh.Config()
+    for key, value in [
+        ("mode", '"peer"'),
+        ("scouting/multicast/enabled", "false"),
+        ("scouting/gossip/enabled", "false"),
+        ("connect/endpoints", f'["{connect}"]'),
+        ("listen/endpoints", "[]"),
+        ("connect/timeout_ms", "-1"),
+        ("connect/exit_on_failure", "false"),
+        ("connect/retry", '{"period_init_ms": 250, "period_max_ms": 1000, "period_increase_factor": 2}'),
+    ]:
+        c.insert_json5(key, value)
+    if c.get_json("transport/link/tx/lease").strip() == "10000":
+        c.insert_json5("transport/link/tx/lease", str(DEFAULT_LEASE_MS))
+    return c
+
+
+class ZenohShim:
+    def __init__(self, args, driver):
+        self.run_id, self.i, self.n_agents, self.ticks = args.run_id, args.id, args.agents, args.ticks
+        self.args, self.driver = args, driver
+        self.name = f"agent-{self.i}"
+        self.q: queue.Queue = queue.Queue()
+        self._stop_signal = False
+        self.session = None
+
+    def request_stop(self, *_):
+        self._stop_signal = True
+
+    def open(self):
+        import zenoh
+
+        self.zenoh = zenoh
+        self.session = zenoh.open(config(self.args.connect, self.args.zenoh_config))
+        s, q, run = self.session, self.q, self.run_id
+        self.subs = [
+            s.declare_subscriber(names.control(run), lambda m: q.put(("control", m.payload.to_bytes()))),
+            s.declare_subscriber(names.lifecycle(run), lambda m: q.put(("event", m.payload.to_bytes()))),
+            s.liveliness().declare_subscriber(
+                f"swarmloc/{run}/ground",
+                lambda m: q.put(("ground", m.kind == zenoh.SampleKind.PUT)),
+                history=True,
+            ),
+        ]
+        pub = lambda key: s.declare_publisher(  # noqa: E731
+            key, congestion_control=zenoh.CongestionControl.BLOCK, express=True
+        )
+        self.sample_pub = pub(names.sample(run, self.i))
+        self.truth_pub = pub(names.truth(run, self.i))
+        print(f"{self.name}: linking to the ground station at {self.args.connect}", file=sys.stderr)
+
+    def close(self):
+        if self.session is not None:
+            self.session.close()
+            self.session = None
+
+    def _publish_truth(self, tick, pose):
+        p = pose if pose is not None else (math.nan, math.nan, math.nan)
+        t = Truth(PROTOCOL_VERSION, tick, self.i, 0, now_ns(), (ctypes.c_double * 3)(*p))
+        self.truth_pub.put(bytes(t))
+
+    def _start_pose(self):
+        pose = self.driver.start()
+        check_pose(pose, "the driver's pose of tick 0")
+        return pose
+
+    def run(self) -> int:
+        """The loop of src/runtime/agent/flight.rs (`fly_over`); returns the last tick."""
+        self.token = self.session.liveliness().declare_token(f"swarmloc/{self.run_id}/agent/{self.i}/link")
+        tick, held = 0, 0.0
+        started = stopped = prior_sent = False
+        ground, gone_since = False, time.monotonic()
+        last_sample = None
+        while True:
+            msgs = []
+            try:
+                msgs.append(self.q.get(timeout=WAKE_PERIOD_S))
+                while True:
+                    msgs.append(self.q.get_nowait())
+            except queue.Empty:
+                pass
+            if self._stop_signal:
+                print(f"{self.name}: terminated by a signal after tick {tick}", file=sys.stderr)
+                return tick
+            controls = []
+            for kind, value in msgs:
+                if kind == "ground":
+                    if value and not ground:
+                        print(f"{self.name}: linked to the ground station at {self.args.connect}", file=sys.stderr)
+                    if not value and ground:
+                        print(f"{self.name}: lost the ground station at {self.args.connect}", file=sys.stderr)
+                        gone_since = time.monotonic()
+                    ground = value
+                elif kind == "event":
+                    if len(value) != 8:
+                        print(f"{self.name}: rejected a lifecycle event that is not 8 bytes", file=sys.stderr)
+                        continue
+                    eid = int.from_bytes(value, "little")
+                    if eid == LIFECYCLE.START:
+                        started = True
+                    elif eid == LIFECYCLE.STOP:
+                        stopped = True
+                    elif eid == LIFECYCLE.RESEND and last_sample is not None:
+                        last_sample.stamp_ns = now_ns()
+                        self.sample_pub.put(bytes(last_sample))
+                elif len(value) == ctypes.sizeof(Control):
+                    controls.append(Control.from_buffer_copy(value))
+                else:
+                    print(f"{self.name}: rejected a control of {len(value)} bytes", file=sys.stderr)
+            if not ground and time.monotonic() - gone_since > self.args.link_timeout_s:
+                raise DriverError(
+                    f"no ground station at {self.args.connect} for {self.args.link_timeout_s} s (`--link-timeout-s`)"
+                )
+            if stopped:
+                print(f"{self.name}: stopped after tick {tick}", file=sys.stderr)
+                return tick
+            if started and not prior_sent:
+                self._publish_truth(0, self._start_pose())
+                prior_sent = True
+            for c in controls:
+                if tick > 0 and c.tick == tick:
+                    continue
+                why = validate_control(c, tick + 1, self.n_agents)
+                if why is not None:
+                    print(f"{self.name}: rejected a control: {why}", file=sys.stderr)
+                    continue
+                if self.ticks is not None and c.tick > self.ticks:
+                    print(f"{self.name}: rejected a control for tick {c.tick} (the last is {self.ticks})", file=sys.stderr)
+                    continue
+                if not prior_sent and not started and c.tick > 1:
+                    print(f"{self.name}: joining the running swarm at tick {c.tick}", file=sys.stderr)
+                    tick, held, prior_sent = c.tick - 1, c.bank_rad[self.i], True
+                if not prior_sent:
+                    self._publish_truth(0, self._start_pose())
+                    prior_sent = True
+                while tick < c.tick:
+                    bank = c.bank_rad[self.i] if tick + 1 == c.tick else held
+                    a = self.driver.step(tick + 1, bank)
+                    check_answer(a, tick + 1)
+                    tick += 1
+                    held = bank
+                    self._publish_truth(tick, a.true_pose)
+                    s = AgentSample(PROTOCOL_VERSION, tick, self.i, 0, a.bank_rad, a.snr, now_ns())
+                    self.sample_pub.put(bytes(s))
+                    last_sample = s
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(description="Speak for remote agent I of a `swarmloc launch` over Zenoh.")
+    p.add_argument("--run-id", required=True, help="the launcher's run id (its --run-id)")
+    p.add_argument("--id", type=int, required=True, help="this agent's index (0-based)")
+    p.add_argument("--agents", type=int, required=True, help="the scenario's agent count")
+    p.add_argument("--ticks", type=int, help="the scenario's tick count (default: not checked)")
+    p.add_argument("--connect", required=True, help="the ground station's endpoint (its --listen)")
+    p.add_argument("--zenoh-config", help="a Zenoh configuration file (TLS, user/password)")
+    p.add_argument("--link-timeout-s", type=float, default=30.0, help="how long to wait for the ground station")
+    p.add_argument("--replay", metavar="CSV", required=True, help="answer from tick,bank_rad,snr[,true_x,true_y,true_psi]")
+    a = p.parse_args(argv)
+    if not valid_run_id(a.run_id):
+        p.error(f"`--run-id` must be 1 to 40 letters, digits or `-`, got {a.run_id!r}")
+    if not 1 <= a.agents <= MAX_AGENTS:
+        p.error(f"`--agents` must be 1 to {MAX_AGENTS}, got {a.agents}")
+    if not 0 <= a.id < a.agents:
+        p.error(f"`--id` must be < {a.agents} agents, got {a.id}")
+    if not (a.link_timeout_s > 0 and math.isfinite(a.link_timeout_s)):
+        p.error(f"`--link-timeout-s` must be a finite number > 0, got {a.link_timeout_s}")
+    return a
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    name = f"agent-{args.id}"
+    try:
+        driver = ReplayDriver(args.replay)
+    except DriverError as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
+    shim = ZenohShim(args, driver)
+    signal.signal(signal.SIGINT, shim.request_stop)
+    signal.signal(signal.SIGTERM, shim.request_stop)
+    try:
+        shim.open()
+        shim.run()
+        return 0
+    except DriverError as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 1
+    except Exception as e:  # a Zenoh failure: one line, not a traceback
+        print(f"{name}: {type(e).__name__}: {e}", file=sys.stderr)
+        return 1
+    finally:
+        shim.close()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
