@@ -313,7 +313,7 @@ fn up_thread(
                 else {
                     dropped.add(
                         "not a remote agent",
-                        &format!("a message on {}", names::sample(run, agent)),
+                        &format!("a message on swarmloc/{run}/agent/{agent}/{tail}"),
                     );
                     continue;
                 };
