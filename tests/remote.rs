@@ -547,7 +547,7 @@ fn a_wrong_password_is_refused() {
 #[test]
 fn a_remote_agent_that_never_connects_fails_the_launch_after_the_join_timeout() {
     let d = tempdir();
-    let ep = format!("tcp/127.0.0.1:{}", 20000 + std::process::id() % 20000);
+    let ep = format!("tcp/127.0.0.1:{}", 20000 + std::process::id() % 5000);
     let out = swarmloc(
         &[
             &[
@@ -656,7 +656,7 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     use swarmloc_common::wire::{AgentSample, names};
     use zenoh::Wait;
     let d = tempdir();
-    let ep = format!("tcp/127.0.0.1:{}", 40000 + std::process::id() % 20000);
+    let ep = format!("tcp/127.0.0.1:{}", 30000 + std::process::id() % 5000);
     let run_id = format!("zh-{}", std::process::id());
     let scenario = ["--particles", "200", "--ticks", "60", "--seed", "4"];
     let swarm = ["--pace", "realtime", "--time-scale", "20"];
@@ -729,7 +729,7 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
 #[test]
 fn the_zenoh_ping_pong_bench_runs_and_writes_its_figures() {
     let d = tempdir();
-    let ep = format!("tcp/127.0.0.1:{}", 30000 + std::process::id() % 10000);
+    let ep = format!("tcp/127.0.0.1:{}", 25000 + std::process::id() % 5000);
     let out = swarmloc_ok(&[
         "bench",
         "ipc",
@@ -766,7 +766,7 @@ fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
     use std::io::Write;
     let (sim, shimmed) = (tempdir(), tempdir());
     let (samples, poses) = simulated_agent2(sim.path());
-    let ep = format!("tcp/127.0.0.1:{}", 50000 + std::process::id() % 10000);
+    let ep = format!("tcp/127.0.0.1:{}", 35000 + std::process::id() % 5000);
     let run_id = format!("zs-{}", std::process::id());
     let dd = s(shimmed.path());
     let mut launcher = piped({
@@ -843,7 +843,7 @@ fn the_python_shim_over_zenoh_replaying_the_recording_reproduces_the_trace() {
     }
     let replay = sim.path().join("agent2.csv");
     std::fs::write(&replay, csv).unwrap();
-    let ep = format!("tcp/127.0.0.1:{}", 60000 + std::process::id() % 5000);
+    let ep = format!("tcp/127.0.0.1:{}", 40000 + std::process::id() % 5000);
     let run_id = format!("zy-{}", std::process::id());
     let dd = s(shimmed.path());
     let mut launcher = piped({
