@@ -284,9 +284,8 @@ fn a_restarted_python_shim_rejoins_the_running_swarm() {
     }
     first.kill().unwrap();
     first.wait().unwrap();
-    let second = shim().wait_with_output().unwrap();
+    let (second, out) = wait_launcher_then_agent(launcher, shim());
     let second_err = stderr(&second);
-    let out = launcher.wait_with_output().unwrap();
     assert!(second.status.success(), "{second_err}");
     assert!(out.status.success(), "{}", stderr(&out));
     assert!(

@@ -124,3 +124,26 @@ pub fn assert_axis_labels_distinct(svg: &str, what: &str) {
     }
     assert!(axes >= 2, "{what}: found {axes} axes");
 }
+
+/// Waits for `launcher`, then for `agent`, an external agent of its swarm that the
+/// launcher's STOP ends. An agent still running 30 s after the launcher ended (one that
+/// failed before its STOP) is killed, so such a failure fails the test, naming the
+/// launcher's error, rather than hanging the suite. Returns (agent, launcher) outputs.
+pub fn wait_launcher_then_agent(launcher: Child, mut agent: Child) -> (Output, Output) {
+    let launched = launcher.wait_with_output().unwrap();
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    while agent.try_wait().unwrap().is_none() {
+        if std::time::Instant::now() > deadline {
+            let _ = agent.kill();
+            let agent_out = agent.wait_with_output().unwrap();
+            panic!(
+                "the external agent did not exit after the launcher ended ({}): {}\nagent: {}",
+                launched.status,
+                stderr(&launched),
+                stderr(&agent_out)
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    (agent.wait_with_output().unwrap(), launched)
+}
