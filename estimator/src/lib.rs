@@ -4,7 +4,8 @@
 //!
 //! The filter's state is a [`Belief`] (one flat `[f64]` in structure-of-arrays layout,
 //! see `swarmloc_common::belief`) updated in place; resampling copies into a second
-//! buffer of the same size and swaps. After construction no update allocates.
+//! buffer of the same size and swaps. After construction no update allocates, except
+//! that `lookahead`'s move step appends each tick's inputs (2 n_v values) to its history.
 //!
 //! The arithmetic lives in [`Stepper`], which owns no belief: [`Filter`] runs it in
 //! place on its own buffers, and the estimator process runs the same functions out of
