@@ -274,6 +274,27 @@ impl Collected {
     }
 }
 
+/// A ground station on this host: `launch` into `dir` with agent 2 remote, listening on
+/// `ep`, with `extra` options; its stderr collected.
+fn ground_station(dir: &str, run_id: &str, ep: &str, extra: &[&str]) -> (Child, Collected) {
+    let mut c = Command::new(BIN);
+    c.args([
+        "launch",
+        "--out",
+        dir,
+        "--run-id",
+        run_id,
+        "--remote-agent",
+        "2",
+        "--listen",
+        ep,
+    ])
+    .args(extra);
+    let mut child = piped(c);
+    let err = Collected::of(&mut child);
+    (child, err)
+}
+
 fn piped(mut c: Command) -> Child {
     c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap()
 }
@@ -661,24 +682,7 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     let scenario = ["--particles", "200", "--ticks", "60", "--seed", "4"];
     let swarm = ["--pace", "realtime", "--time-scale", "20"];
     let dd = s(d.path());
-    let mut ground = piped({
-        let mut c = Command::new(BIN);
-        c.args([
-            "launch",
-            "--out",
-            &dd,
-            "--run-id",
-            &run_id,
-            "--remote-agent",
-            "2",
-            "--listen",
-            &ep,
-        ])
-        .args(scenario)
-        .args(swarm);
-        c
-    });
-    let ground_err = Collected::of(&mut ground);
+    let (mut ground, ground_err) = ground_station(&dd, &run_id, &ep, &[&scenario[..], &swarm[..]].concat());
     let mut agent = piped({
         let mut c = Command::new(BIN);
         c.args(["agent", "--id", "2", "--connect", &ep, "--run-id", &run_id])
@@ -769,23 +773,7 @@ fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
     let ep = format!("tcp/127.0.0.1:{}", 35000 + std::process::id() % 5000);
     let run_id = format!("zs-{}", std::process::id());
     let dd = s(shimmed.path());
-    let mut launcher = piped({
-        let mut c = Command::new(BIN);
-        c.args([
-            "launch",
-            "--out",
-            &dd,
-            "--run-id",
-            &run_id,
-            "--remote-agent",
-            "2",
-            "--listen",
-            &ep,
-        ])
-        .args(SMALL);
-        c
-    });
-    let launcher_err = Collected::of(&mut launcher);
+    let (mut launcher, launcher_err) = ground_station(&dd, &run_id, &ep, &SMALL);
     let mut shim = Command::new(BIN)
         .args([
             "agent",
@@ -846,23 +834,7 @@ fn the_python_shim_over_zenoh_replaying_the_recording_reproduces_the_trace() {
     let ep = format!("tcp/127.0.0.1:{}", 40000 + std::process::id() % 5000);
     let run_id = format!("zy-{}", std::process::id());
     let dd = s(shimmed.path());
-    let mut launcher = piped({
-        let mut c = Command::new(BIN);
-        c.args([
-            "launch",
-            "--out",
-            &dd,
-            "--run-id",
-            &run_id,
-            "--remote-agent",
-            "2",
-            "--listen",
-            &ep,
-        ])
-        .args(SMALL);
-        c
-    });
-    let launcher_err = Collected::of(&mut launcher);
+    let (mut launcher, launcher_err) = ground_station(&dd, &run_id, &ep, &SMALL);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/shim/agent_shim_zenoh.py");
     let shim = Command::new(&python)
         .arg(&script)

@@ -25,7 +25,7 @@
 //! controls are the first action of each agent's best sequence (receding horizon).
 
 use crate::{PlannerConfig, TIE_TOLERANCE, cholesky_logdet, select_argmax};
-use nalgebra::{DMatrix, Matrix3, Vector2};
+use nalgebra::{Matrix3, Vector2};
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS};
 use swarmloc_common::{BeliefView, Pose};
 
@@ -101,30 +101,7 @@ pub fn reference_scores(
                     }
                 }
             }
-            let mu_hat: Vec<f64> = (0..d)
-                .map(|i| (0..n_p).map(|k| w[k] * m[i * n_p + k]).sum())
-                .collect();
-            let sigma_hat = DMatrix::from_fn(d, d, |i, jj| {
-                if i == jj {
-                    (0..n_p)
-                        .map(|k| w[k] * (s[i * n_p + k] + m[i * n_p + k].powi(2)))
-                        .sum::<f64>()
-                        - mu_hat[i].powi(2)
-                } else {
-                    (0..n_p)
-                        .map(|k| w[k] * (m[i * n_p + k] - mu_hat[i]) * (m[jj * n_p + k] - mu_hat[jj]))
-                        .sum()
-                }
-            });
-            let cond: f64 = (0..n_p)
-                .map(|k| w[k] * (0..d).map(|i| s[i * n_p + k].ln()).sum::<f64>())
-                .sum();
-            let det = sigma_hat.determinant();
-            if det > 0.0 {
-                det.ln() - cond
-            } else {
-                f64::NEG_INFINITY
-            }
+            crate::reference::gaussian_objective(w, &m, &s, d)
         })
         .collect()
 }

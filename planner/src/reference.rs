@@ -31,32 +31,39 @@ pub(crate) fn score_all(cfg: &PlannerConfig, belief: &BeliefView<'_>, n_joint: u
                     s[i * n_p + k] = (h_x * sigma_bar * h_x.transpose()).x + r;
                 }
             }
-            // [eq:gaussian_approx]
-            let mu_hat: Vec<f64> = (0..n_v)
-                .map(|i| (0..n_p).map(|k| w[k] * m[i * n_p + k]).sum())
-                .collect();
-            let sigma_hat = DMatrix::from_fn(n_v, n_v, |i, jj| {
-                if i == jj {
-                    (0..n_p)
-                        .map(|k| w[k] * (s[i * n_p + k] + m[i * n_p + k].powi(2)))
-                        .sum::<f64>()
-                        - mu_hat[i].powi(2)
-                } else {
-                    (0..n_p)
-                        .map(|k| w[k] * (m[i * n_p + k] - mu_hat[i]) * (m[jj * n_p + k] - mu_hat[jj]))
-                        .sum()
-                }
-            });
-            // [eq:optimization_approx]
-            let cond: f64 = (0..n_p)
-                .map(|k| w[k] * (0..n_v).map(|i| s[i * n_p + k].ln()).sum::<f64>())
-                .sum();
-            let det = sigma_hat.determinant();
-            if det > 0.0 {
-                det.ln() - cond
-            } else {
-                f64::NEG_INFINITY
-            }
+            gaussian_objective(w, &m, &s, n_v)
         })
         .collect()
+}
+
+/// The objective of `d` predicted measurements, `m[i·n_p + k]` and `s[i·n_p + k]` the
+/// mean and variance of measurement i under particle k: μ̂ and Σ̂ by
+/// [eq:gaussian_approx] in their centred form, then log|Σ̂| by LU minus the weighted
+/// sum of log s [eq:optimization_approx]; −∞ where Σ̂ is not positive.
+pub(crate) fn gaussian_objective(w: &[f64], m: &[f64], s: &[f64], d: usize) -> f64 {
+    let n_p = w.len();
+    let mu_hat: Vec<f64> = (0..d)
+        .map(|i| (0..n_p).map(|k| w[k] * m[i * n_p + k]).sum())
+        .collect();
+    let sigma_hat = DMatrix::from_fn(d, d, |i, jj| {
+        if i == jj {
+            (0..n_p)
+                .map(|k| w[k] * (s[i * n_p + k] + m[i * n_p + k].powi(2)))
+                .sum::<f64>()
+                - mu_hat[i].powi(2)
+        } else {
+            (0..n_p)
+                .map(|k| w[k] * (m[i * n_p + k] - mu_hat[i]) * (m[jj * n_p + k] - mu_hat[jj]))
+                .sum()
+        }
+    });
+    let cond: f64 = (0..n_p)
+        .map(|k| w[k] * (0..d).map(|i| s[i * n_p + k].ln()).sum::<f64>())
+        .sum();
+    let det = sigma_hat.determinant();
+    if det > 0.0 {
+        det.ln() - cond
+    } else {
+        f64::NEG_INFINITY
+    }
 }

@@ -22,7 +22,6 @@ use std::time::Instant;
 use swarmloc_common::Scenario;
 use swarmloc_common::wire::{AgentSample, Control, Truth, lifecycle, names};
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 /// What the ground station sent, in arrival order.
@@ -103,16 +102,8 @@ impl ZenohLink {
             })
             .wait()
             .map_err(zerr("failed to watch the ground station"))?;
-        let publisher = |key: String| {
-            session
-                .declare_publisher(key)
-                .congestion_control(CongestionControl::Block)
-                .express(true)
-                .wait()
-                .map_err(zerr("failed to declare a publisher"))
-        };
-        let sample_pub = publisher(names::sample(run, i))?;
-        let truth_pub = publisher(names::truth(run, i))?;
+        let sample_pub = link::publisher(&session, names::sample(run, i))?;
+        let truth_pub = link::publisher(&session, names::truth(run, i))?;
         let terminate = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&terminate);
         // SIGINT (and SIGTERM where ctrlc handles it) end the loop cleanly.

@@ -29,7 +29,6 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 use swarmloc_common::wire::{self, AgentSample, Truth, names};
 use zenoh::Wait;
-use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
 
 /// The bridge's control buffer: a tick's control is relayed as soon as it comes, so
@@ -359,16 +358,8 @@ fn down_thread(
         let control_sub = ipc.control_subscriber(CONTROL_BUFFER)?;
         let control_listener = ipc.control_listener()?;
         let life = ipc.lifecycle_listener()?;
-        let publisher = |key: String| {
-            session
-                .declare_publisher(key)
-                .congestion_control(CongestionControl::Block)
-                .express(true)
-                .wait()
-                .map_err(|e| anyhow!("failed to declare a publisher: {e}"))
-        };
-        let control_pub = publisher(names::control(run))?;
-        let life_pub = publisher(names::lifecycle(run))?;
+        let control_pub = link::publisher(session, names::control(run))?;
+        let life_pub = link::publisher(session, names::lifecycle(run))?;
         Ok((ipc, control_sub, control_listener, life, control_pub, life_pub))
     })();
     let (_ipc, control_sub, control_listener, life, control_pub, life_pub) = match opened {

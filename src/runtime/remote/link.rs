@@ -148,6 +148,17 @@ pub fn open(config: zenoh::Config, end: End) -> Result<zenoh::Session> {
     })
 }
 
+/// A publisher on `key` as both ends of the link declare theirs: blocking on
+/// congestion (a message is never dropped) and sent at once (no batching).
+pub fn publisher(session: &zenoh::Session, key: String) -> Result<zenoh::pubsub::Publisher<'static>> {
+    session
+        .declare_publisher(key)
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| anyhow!("failed to declare a publisher: {e}"))
+}
+
 /// The bytes of an event.
 pub fn event_bytes(id: usize) -> [u8; 8] {
     (id as u64).to_le_bytes()
