@@ -4,6 +4,7 @@
 use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
+use swarmloc_common::scenario::ScenarioDraft;
 use swarmloc_common::{Method, Scenario};
 
 /// Bad input from the user: exit code 2.
@@ -47,15 +48,16 @@ impl ScenarioBaseArgs {
     /// The scenario file (or the embedded default) with these overrides and the noise
     /// level `noise` applied, validated.
     pub fn load_with_noise(&self, noise: Option<f64>) -> Result<Scenario> {
-        let mut s = match &self.scenario {
-            None => Scenario::default_paper(),
+        let mut draft = match &self.scenario {
+            None => ScenarioDraft::default_paper(),
             Some(path) => {
                 let text = std::fs::read_to_string(path)
                     .map_err(|e| InputError(format!("cannot read scenario file {}: {e}", path.display())))?;
-                Scenario::from_toml(&text, &path.display().to_string())
+                Scenario::parse_toml(&text, &path.display().to_string())
                     .map_err(|e| InputError(e.to_string()))?
             }
         };
+        let s = draft.fields();
         if let Some(v) = self.seed {
             s.seed = v;
         }
@@ -71,9 +73,18 @@ impl ScenarioBaseArgs {
         if let Some(v) = self.ticks {
             s.ticks = v;
         }
-        s.validate()
-            .map_err(|e| InputError(format!("{e} (after command-line overrides)")))?;
-        Ok(s)
+        let overridden = noise.is_some()
+            || self.seed.is_some()
+            || self.particles.is_some()
+            || self.agents.is_some()
+            || self.ticks.is_some();
+        draft.validate().map_err(|e| {
+            if overridden {
+                InputError(format!("{e} (after command-line overrides)")).into()
+            } else {
+                InputError(e.to_string()).into()
+            }
+        })
     }
 
     /// How a command line names this scenario, for reproduction hints.

@@ -5,6 +5,7 @@
 //! before any work starts; 1 any other failure.
 
 use crate::args::InputError;
+use crate::runtime::config::RoleConfig;
 use crate::{bench, record, runtime, sim};
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -66,10 +67,10 @@ pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
         Command::Run(a) => sim::run::run(&a),
         Command::Score(a) => sim::score::run(&a),
-        Command::Launch(a) => runtime::launch::run(&a),
-        Command::Agent(a) => runtime::agent::run(&a),
-        Command::Estimator(a) => runtime::estimator::run(&a),
-        Command::Planner(a) => runtime::planner::run(&a),
+        Command::Launch(a) => runtime::launch::run(&runtime::launch::LaunchPlan::from_args(&a)?),
+        Command::Agent(a) => runtime::agent::run(&runtime::agent::AgentConfig::from_args(&a)?),
+        Command::Estimator(a) => runtime::estimator::run(&RoleConfig::from_args(&a)?),
+        Command::Planner(a) => runtime::planner::run(&RoleConfig::from_args(&a)?),
         Command::Montecarlo(a) => sim::montecarlo::run(&a),
         Command::Plot(a) => sim::plot::run(&a),
         Command::Replay(a) => record::replay::run(&a),
@@ -81,9 +82,25 @@ pub fn run(cli: Cli) -> Result<()> {
     }
 }
 
-/// Parses the command line, runs it and maps the outcome to an exit code.
+impl Command {
+    /// Who reads what this command logs: a process role started by `launch` (or
+    /// `bench ipc`) logs into its log file, a command a user runs to the terminal.
+    fn audience(&self) -> crate::log::Audience {
+        match self {
+            Command::Agent(_)
+            | Command::Estimator(_)
+            | Command::Planner(_)
+            | Command::Bench(BenchCommand::IpcEcho(_)) => crate::log::Audience::LogFile,
+            _ => crate::log::Audience::Terminal,
+        }
+    }
+}
+
+/// Parses the command line, runs it and maps the outcome to an exit code: the error,
+/// with its whole chain of causes, is one line on stderr.
 pub fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    crate::log::init(cli.command.audience());
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -8,13 +8,16 @@
 //!
 //! over what they share: [`args`] (command-line options), [`trace`] (a trace row),
 //! [`summary`] (`summary.json`), [`output`] (files), [`figure`] (plot styles) and
-//! [`resources`] (whether a scenario fits the machine).
+//! [`resources`] (whether a scenario fits the machine), and [`features`] (which cargo
+//! features are built in).
 //! [`cli`] only parses and dispatches.
 
 pub mod args;
 pub mod bench;
 pub mod cli;
+pub mod features;
 pub mod figure;
+pub mod log;
 pub mod output;
 pub mod progress;
 pub mod record;

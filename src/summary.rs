@@ -113,6 +113,26 @@ pub struct SwarmReport {
     pub missing_samples: Vec<Missing>,
     /// Samples the estimator rejected, by reason.
     pub rejected_samples: std::collections::BTreeMap<&'static str, u32>,
+    /// What `--foxglove` served (absent without it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub live_view: Option<LiveReport>,
+}
+
+/// What the live view (`launch --foxglove`) served.
+#[derive(Debug, Clone, Serialize)]
+pub struct LiveReport {
+    /// IP:PORT it listened on.
+    pub address: String,
+    /// Ticks whose messages went onto the channels.
+    pub ticks_served: u32,
+    /// Ticks not published because the publisher was behind (the newest waiting tick
+    /// is published; every tick is still replayed).
+    pub ticks_skipped: u32,
+    /// Clients that subscribed to a channel.
+    pub clients: usize,
+    /// Ticks of messages the server queues per client before it drops the oldest
+    /// (a slow or stuck client loses those; the SDK does not count them).
+    pub client_backlog_ticks: usize,
 }
 
 /// An agent process that exited while the swarm ran (or a remote agent whose link

@@ -96,3 +96,45 @@ fn a_scenario_too_large_for_the_machine_is_refused_with_the_bytes() {
         assert!(!d.path().join("out").join("trace.csv").exists(), "{cmd} did work");
     }
 }
+
+/// Built without `remote` (the default build; `cargo test --workspace --all-targets`
+/// runs this, the all-features CI run has the feature): every command that needs Zenoh
+/// names the feature and how to rebuild, exit 2, before any work.
+#[cfg(not(feature = "remote"))]
+#[test]
+fn commands_that_need_the_remote_feature_name_it_when_it_is_off() {
+    let d = tempdir();
+    let out = d.path().join("out").display().to_string();
+    for args in [
+        &[
+            "launch",
+            "--remote-agent",
+            "1",
+            "--listen",
+            "tcp/127.0.0.1:7447",
+            "--out",
+            &out,
+        ][..],
+        &[
+            "agent",
+            "--id",
+            "1",
+            "--run-id",
+            "x",
+            "--connect",
+            "tcp/127.0.0.1:7447",
+        ][..],
+        &[
+            "bench",
+            "ipc",
+            "--transport",
+            "zenoh",
+            "--listen",
+            "tcp/127.0.0.1:7447",
+        ][..],
+    ] {
+        expect_input_error(args, "needs the `remote` feature");
+        expect_input_error(args, "--features remote");
+    }
+    assert!(!d.path().join("out").exists(), "nothing is written");
+}

@@ -113,11 +113,9 @@ fn bench_latency_quick_mode_counts_every_message_of_every_hop() {
         ("hops", "control", ticks * agents),
         ("compute", "filter_update", ticks),
         ("compute", "planning_step", ticks),
-        // The runtime's own stages: statistics of ticks 1..=T, sends of beliefs 0..T-1
-        // and, after each, the preparation of the next belief's sample.
+        // The runtime's own stages: statistics of ticks 1..=T, sends of beliefs 0..T-1.
         ("compute", "estimates", ticks),
         ("compute", "belief_publish", ticks),
-        ("compute", "belief_prepare", ticks),
         ("tick", "period", ticks),
         ("tick", "runtime_overhead", ticks),
     ];

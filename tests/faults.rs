@@ -3,17 +3,12 @@
 //! cases and parsers: the library unit tests.)
 
 use crate::launch::{alive, child_pids, iceoryx2_files, run_id_of, signal, spawn_launch, wait_for_rows};
-use crate::shim::{SMALL, recorded_answer, simulated_agent2};
 use crate::util::*;
 use std::io::{BufRead, BufReader, Write};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use swarmloc::runtime::ipc::Ipc;
 use swarmloc_common::wire::{self, AgentSample};
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
 
 fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&read(&dir.join("summary.json"))).unwrap()
@@ -149,8 +144,8 @@ impl Shim {
 /// samples. Returns the ports, still open: dropping them releases them.
 fn be_agent2(
     run_id: &str,
-    samples: &crate::shim::ByTick,
-    poses: &crate::shim::ByTick,
+    samples: &ByTick,
+    poses: &ByTick,
     mut extra: impl FnMut(u32, &dyn Fn(AgentSample)),
 ) -> Box<dyn std::any::Any> {
     use swarmloc::runtime::lifecycle::Lifecycle;
@@ -243,11 +238,7 @@ fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
     let out = launcher.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
 
-    assert_eq!(
-        read(&shimmed.path().join("trace.csv")),
-        read(&sim.path().join("trace.csv"))
-    );
-    swarmloc_ok(&["replay", &s(shimmed.path())]);
+    assert_same_trace_and_replays(shimmed.path(), sim.path());
     let sum = summary(shimmed.path());
     let rejected = &sum["swarm"]["rejected_samples"];
     let want = serde_json::json!({

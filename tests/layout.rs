@@ -1,4 +1,5 @@
-//! The workspace's shape, read from `cargo metadata`: which crates can reach iceoryx2.
+//! The workspace's shape, read from `cargo metadata`: which crates can reach iceoryx2,
+//! and what each of the binary's cargo features pulls in.
 
 use serde_json::Value;
 use std::collections::{BTreeMap, BTreeSet};
@@ -26,9 +27,16 @@ fn workspace() -> BTreeMap<String, Value> {
 /// workspace crate is built with: optional dependencies count only when a feature
 /// turns them on.
 fn normal_closure(ws: &BTreeMap<String, Value>, root: &str) -> BTreeSet<String> {
+    closure_with(ws, root, &[])
+}
+
+/// As [`normal_closure`], with `features` of `root` turned on besides its defaults.
+fn closure_with(ws: &BTreeMap<String, Value>, root: &str, features: &[&str]) -> BTreeSet<String> {
     let mut reached = BTreeSet::new();
     // (package, features asked of it); a package is revisited when asked for more.
-    let mut todo = vec![(root.to_string(), BTreeSet::from(["default".to_string()]))];
+    let mut asked_of_root = BTreeSet::from(["default".to_string()]);
+    asked_of_root.extend(features.iter().map(|f| f.to_string()));
+    let mut todo = vec![(root.to_string(), asked_of_root)];
     let mut asked: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
     while let Some((name, want)) = todo.pop() {
         let have = asked.entry(name.clone()).or_default();
@@ -115,23 +123,68 @@ fn the_maths_crates_build_without_iceoryx2() {
     }
 }
 
-/// Zenoh, the remote agents' link, is the binary's alone: no maths crate and not
-/// `common` reach it.
+fn is_zenoh(name: &str) -> bool {
+    name == "zenoh" || name.starts_with("zenoh-")
+}
+
+/// Zenoh, the remote agents' link, is the binary's alone and only with its `remote`
+/// feature: the default build, the maths crates and `common` do not reach it.
 #[test]
-fn zenoh_stays_in_the_binary() {
+fn zenoh_is_compiled_only_by_the_binarys_remote_feature() {
     let ws = workspace();
-    let reaches = |krate: &str| {
-        normal_closure(&ws, krate)
-            .iter()
-            .any(|n| *n == "zenoh" || n.starts_with("zenoh-"))
-    };
-    assert!(reaches("swarmloc"));
+    let features = ws["swarmloc"]["features"].as_object().unwrap();
+    assert!(
+        features["default"].as_array().unwrap().is_empty(),
+        "the default build turns on no feature: {features:?}"
+    );
+    assert_eq!(features["remote"], serde_json::json!(["dep:zenoh"]));
+    let default = normal_closure(&ws, "swarmloc");
+    assert!(
+        !default.iter().any(|n| is_zenoh(n)),
+        "the default build compiles zenoh"
+    );
+    let remote = closure_with(&ws, "swarmloc", &["remote"]);
+    assert!(remote.iter().any(|n| is_zenoh(n)), "`remote` compiles zenoh");
+    // `remote` adds Zenoh and nothing else of the workspace.
+    let added: BTreeSet<&String> = remote.difference(&default).collect();
+    assert!(added.iter().all(|n| is_zenoh(n)), "`remote` adds {added:?}");
     for krate in [
         "swarmloc-estimator",
         "swarmloc-planner",
         "swarmloc-agent",
         "swarmloc-common",
     ] {
-        assert!(!reaches(krate), "{krate} compiles zenoh");
+        assert!(
+            !normal_closure(&ws, krate).iter().any(|n| is_zenoh(n)),
+            "{krate} compiles zenoh"
+        );
     }
+}
+
+/// Foxglove's SDK: its message types in every build (the recordings), without its
+/// default features; its WebSocket server and tokio only with the `foxglove` feature.
+#[test]
+fn the_live_views_server_is_compiled_only_by_the_foxglove_feature() {
+    let ws = workspace();
+    let features = ws["swarmloc"]["features"].as_object().unwrap();
+    assert_eq!(
+        features["foxglove"],
+        serde_json::json!(["foxglove/websocket", "dep:tokio", "rustix/process"])
+    );
+    let sdk = ws["swarmloc"]["dependencies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["name"] == "foxglove" && d["kind"].is_null())
+        .expect("the binary depends on the SDK");
+    assert_eq!(sdk["uses_default_features"], false, "{sdk}");
+    assert_eq!(sdk["features"], serde_json::json!([]), "{sdk}");
+    let default = normal_closure(&ws, "swarmloc");
+    assert!(
+        default.contains("foxglove") && !default.contains("tokio"),
+        "{default:?}"
+    );
+    let live = closure_with(&ws, "swarmloc", &["foxglove"]);
+    let added: BTreeSet<&String> = live.difference(&default).collect();
+    assert_eq!(added.into_iter().collect::<Vec<_>>(), ["tokio"]);
 }

@@ -2,22 +2,16 @@
 //! iceoryx2 directly and is indistinguishable on the wire from a simulated agent.
 //!
 //! The interpreter is the venv `target/pyshim-venv` with `iceoryx2==0.10.0` (and the
-//! MCAP tests' `mcap==1.6.0`); `.ci/run` creates it, and if it is missing the first
+//! MCAP tests' `mcap==1.6.0` and `mcap-protobuf-support==0.6.0`); `.ci/run` creates it, and if it is missing the first
 //! test to need it does (network needed for pip).
 //! A failure to create it fails the test: it is never skipped.
 
-use crate::shim::simulated_agent2;
 use crate::util::*;
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::sync::OnceLock;
 
 const SMALL: [&str; 6] = ["--particles", "300", "--ticks", "20", "--seed", "8"];
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -45,7 +39,12 @@ fn run_logged(cmd: &mut Command, what: &str) -> Result<Output, String> {
 
 /// What the test venv holds: the shim's iceoryx2 and the independent MCAP reader of
 /// the MCAP tests.
-const PACKAGES: [&str; 3] = ["iceoryx2==0.10.0", "mcap==1.6.0", "eclipse-zenoh==1.10.2"];
+const PACKAGES: [&str; 4] = [
+    "iceoryx2==0.10.0",
+    "mcap==1.6.0",
+    "mcap-protobuf-support==0.6.0",
+    "eclipse-zenoh==1.10.2",
+];
 
 /// Whether `python` has every package of [`PACKAGES`] at its version.
 fn has_packages(python: &Path) -> bool {
@@ -53,8 +52,13 @@ fn has_packages(python: &Path) -> bool {
         .iter()
         .map(|p| {
             let (name, version) = p.split_once("==").expect("pinned");
-            // The distribution `eclipse-zenoh` is the module `zenoh`.
-            let module = name.strip_prefix("eclipse-").unwrap_or(name);
+            // The distributions `eclipse-zenoh` and `mcap-protobuf-support` are the
+            // modules `zenoh` and `mcap_protobuf`.
+            let module = match name {
+                "eclipse-zenoh" => "zenoh",
+                "mcap-protobuf-support" => "mcap_protobuf",
+                other => other,
+            };
             format!("import {module}; assert m.version('{name}') == '{version}'")
         })
         .collect::<Vec<_>>()
@@ -135,19 +139,7 @@ fn the_python_shim_replaying_the_recording_reproduces_the_trace_byte_for_byte() 
     let python = python();
     let (sim, shimmed) = (tempdir(), tempdir());
     let (samples, poses) = simulated_agent2(sim.path());
-    // The recorded text goes into the replay file unchanged: Python's float() of Rust's
-    // shortest round-trip text is the recorded double, bit for bit. ψ is not recorded:
-    // 0 (the recorder uses x and y only).
-    let mut csv = String::from("tick,bank_rad,snr,true_x,true_y,true_psi\n");
-    for (t, (x, y)) in &poses {
-        match samples.get(t) {
-            None => writeln!(csv, "{t},,,{x},{y},0"),
-            Some((u, z)) => writeln!(csv, "{t},{u},{z},{x},{y},0"),
-        }
-        .unwrap();
-    }
-    let replay = sim.path().join("agent2.csv");
-    std::fs::write(&replay, csv).unwrap();
+    let replay = replay_csv(sim.path(), &samples, &poses);
 
     let run_id = format!("pyshim-{}", std::process::id());
     let launcher = launch_external(shimmed.path(), &run_id, &SMALL);

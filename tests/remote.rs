@@ -5,12 +5,12 @@
 //! example configuration (`docs/examples/zenoh/`: TLS and user/password), with
 //! certificates made here by `openssl`.
 //!
-//! The namespace tests need root, `ip netns`, `unshare` and `openssl`; without them
-//! they print `SKIPPED: …` and return (CI runs as root and has them: `.ci/run`
-//! installs what a fresh machine lacks). The tests on loopback run everywhere.
+//! The namespace tests need root, `ip netns`, `unshare` and `openssl`: they are
+//! `#[ignore]`d with that reason, `.ci/run` (as root, after installing what a fresh
+//! machine lacks) runs them with `--include-ignored`, and run without what they need
+//! they fail saying so. The tests on loopback run everywhere.
 
 use crate::launch::{iceoryx2_files, run_trace};
-use crate::shim::SMALL;
 use crate::util::*;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
@@ -20,10 +20,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_swarmloc");
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
 
 fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&read(&dir.join("summary.json"))).unwrap()
@@ -67,19 +63,16 @@ struct Hosts {
 }
 
 impl Hosts {
-    /// The two hosts, or `None` (after saying why) where this machine cannot make them.
-    fn new(test: &str) -> Option<Self> {
-        let why = if !is_root() {
-            Some("needs root for `ip netns`")
-        } else if !(have("ip") && have("unshare") && have("openssl")) {
-            Some("needs ip (iproute2), unshare (util-linux) and openssl")
-        } else {
-            None
-        };
-        if let Some(why) = why {
-            eprintln!("SKIPPED {test}: {why}");
-            return None;
-        }
+    /// The two hosts; a test that needs them fails where this machine cannot make them.
+    fn new() -> Self {
+        assert!(
+            is_root(),
+            "needs root for `ip netns` (run as root, or leave out `--include-ignored`)"
+        );
+        assert!(
+            have("ip") && have("unshare") && have("openssl"),
+            "needs ip (iproute2), unshare (util-linux) and openssl (`.ci/run` installs them)"
+        );
         let k = NEXT.fetch_add(1, Ordering::SeqCst);
         let tag = format!("{}{k}", std::process::id());
         let net = format!("10.{}.{}", 150 + k, std::process::id() % 250);
@@ -116,7 +109,7 @@ impl Hosts {
             run_ok("ip", &["-n", ns, "link", "set", dev, "up"]);
             run_ok("ip", &["-n", ns, "link", "set", "lo", "up"]);
         }
-        Some(h)
+        h
     }
 
     fn pids(&self, ns: &str) -> Vec<u32> {
@@ -178,6 +171,32 @@ impl Drop for Hosts {
             }
             let _ = Command::new("ip").args(["netns", "del", ns]).status();
         }
+    }
+}
+
+/// What a two-host test run needs: its output directory, the TLS configurations for
+/// a password (in their own directory, which the tests also use for scratch files),
+/// a run id and the ground station's endpoint.
+struct Secured {
+    out: tempfile::TempDir,
+    cfg: tempfile::TempDir,
+    /// (run id, endpoint, output dir, ground config, remote config) as arguments.
+    args: (String, String, String, String, String),
+}
+
+impl Hosts {
+    /// The run `tag` on `port`, the remote side configured with `password`.
+    fn secured(&self, tag: &str, port: u16, password: &str) -> Secured {
+        let (out, cfg) = (tempdir(), tempdir());
+        let (ground_cfg, remote_cfg) = secured_configs(cfg.path(), &self.ground_ip, password);
+        let args = (
+            format!("{tag}-{}", std::process::id()),
+            self.endpoint(port),
+            s(out.path()),
+            s(&ground_cfg),
+            s(&remote_cfg),
+        );
+        Secured { out, cfg, args }
     }
 }
 
@@ -304,16 +323,14 @@ fn piped(mut c: Command) -> Child {
 /// process, namespace or shared-memory file behind; the remote host's /dev/shm stays
 /// empty.
 #[test]
+#[ignore = "needs root: network namespaces (`ip netns`), `unshare`, `openssl`"]
 fn a_remote_agent_in_another_namespace_flies_the_run_byte_for_byte() {
-    let Some(hosts) = Hosts::new("a_remote_agent_in_another_namespace_flies_the_run_byte_for_byte") else {
-        return;
-    };
-    let (l, r, cfg) = (tempdir(), tempdir(), tempdir());
-    let (ground_cfg, remote_cfg) = secured_configs(cfg.path(), &hosts.ground_ip, "change-me");
+    let hosts = Hosts::new();
+    let run = hosts.secured("zt", 7447, "change-me");
+    let (l, cfg) = (&run.out, &run.cfg);
+    let (run_id, ep, ld, gc, rc) = run.args.clone();
+    let r = tempdir();
     let ran = run_trace(&[&["--method", "proposed"][..], &SMALL].concat(), r.path());
-    let run_id = format!("zt-{}", std::process::id());
-    let ep = hosts.endpoint(7447);
-    let (ld, gc, rc) = (s(l.path()), s(&ground_cfg), s(&remote_cfg));
     let mut launch = hosts.launch(
         &[
             &["--out", &ld, "--run-id", &run_id, "--remote-agent", "2"][..],
@@ -396,15 +413,12 @@ fn a_remote_agent_in_another_namespace_flies_the_run_byte_for_byte() {
 /// semantics (one deadline, the swarm carries on, `summary.json` names it); a
 /// restarted agent and a restored link rejoin.
 #[test]
+#[ignore = "needs root: network namespaces (`ip netns`), `unshare`, `openssl`"]
 fn a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins() {
-    let Some(hosts) = Hosts::new("a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins") else {
-        return;
-    };
-    let (l, cfg) = (tempdir(), tempdir());
-    let (ground_cfg, remote_cfg) = secured_configs(cfg.path(), &hosts.ground_ip, "change-me");
-    let run_id = format!("zl-{}", std::process::id());
-    let ep = hosts.endpoint(7448);
-    let (ld, gc, rc) = (s(l.path()), s(&ground_cfg), s(&remote_cfg));
+    let hosts = Hosts::new();
+    let run = hosts.secured("zl", 7448, "change-me");
+    let (l, cfg) = (&run.out, &run.cfg);
+    let (run_id, ep, ld, gc, rc) = run.args.clone();
     // 50 ms ticks: long enough to kill, restart, cut and restore within the run.
     let scenario = ["--particles", "200", "--ticks", "600", "--seed", "3"];
     let swarm = ["--pace", "realtime", "--time-scale", "20"];
@@ -506,15 +520,12 @@ fn a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins() {
 /// A remote agent with a wrong password is refused: the launcher gives up after its
 /// join timeout naming the remote agent, and the agent after its link timeout.
 #[test]
+#[ignore = "needs root: network namespaces (`ip netns`), `unshare`, `openssl`"]
 fn a_wrong_password_is_refused() {
-    let Some(hosts) = Hosts::new("a_wrong_password_is_refused") else {
-        return;
-    };
-    let (l, cfg) = (tempdir(), tempdir());
-    let (ground_cfg, remote_cfg) = secured_configs(cfg.path(), &hosts.ground_ip, "not-the-password");
-    let run_id = format!("zp-{}", std::process::id());
-    let ep = hosts.endpoint(7449);
-    let (ld, gc, rc) = (s(l.path()), s(&ground_cfg), s(&remote_cfg));
+    let hosts = Hosts::new();
+    let run = hosts.secured("zp", 7449, "not-the-password");
+    let cfg = &run.cfg;
+    let (run_id, ep, ld, gc, rc) = run.args.clone();
     let mut ground = piped(
         hosts.launch(
             &[
@@ -766,7 +777,6 @@ fn the_zenoh_ping_pong_bench_runs_and_writes_its_figures() {
 /// recording over a Zenoh link (loopback) reproduces the trace byte for byte.
 #[test]
 fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
-    use crate::shim::{recorded_answer, simulated_agent2};
     use std::io::Write;
     let (sim, shimmed) = (tempdir(), tempdir());
     let (samples, poses) = simulated_agent2(sim.path());
@@ -774,41 +784,26 @@ fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
     let run_id = format!("zs-{}", std::process::id());
     let dd = s(shimmed.path());
     let (mut launcher, launcher_err) = ground_station(&dd, &run_id, &ep, &SMALL);
-    let mut shim = Command::new(BIN)
-        .args([
-            "agent",
-            "--id",
-            "2",
-            "--shim",
-            "stdio",
-            "--connect",
-            &ep,
-            "--run-id",
-            &run_id,
-        ])
-        .args(SMALL)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut to_shim = shim.stdin.take().unwrap();
-    let from_shim = BufReader::new(shim.stdout.take().unwrap());
-    let mut asked = Vec::new();
-    for req in from_shim.lines() {
-        let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
-        let t = req["tick"].as_u64().unwrap() as u32;
-        asked.push(t);
+    let mut cmd = Command::new(BIN);
+    cmd.args([
+        "agent",
+        "--id",
+        "2",
+        "--shim",
+        "stdio",
+        "--connect",
+        &ep,
+        "--run-id",
+        &run_id,
+    ])
+    .args(SMALL);
+    let (asked, shim_out) = drive_stdio_shim(cmd, |t, _, to_shim| {
         writeln!(to_shim, "{}", recorded_answer(t, &samples, &poses)).unwrap();
-    }
-    let shim_out = shim.wait_with_output().unwrap();
+    });
     assert!(shim_out.status.success(), "{}", stderr(&shim_out));
     assert_eq!(asked, (0..=20).collect::<Vec<u32>>());
     assert!(launcher.wait().unwrap().success(), "{}", launcher_err.text());
-    assert!(
-        read(&shimmed.path().join("trace.csv")) == read(&sim.path().join("trace.csv")),
-        "the remote shim's trace differs from the simulated agent's"
-    );
+    assert_same_trace_and_replays(shimmed.path(), sim.path());
 }
 
 /// The Python shim on the remote end (`scripts/shim/agent_shim_zenoh.py`, the
@@ -816,21 +811,10 @@ fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
 /// link (loopback), reproduces the trace byte for byte.
 #[test]
 fn the_python_shim_over_zenoh_replaying_the_recording_reproduces_the_trace() {
-    use crate::shim::simulated_agent2;
-    use std::fmt::Write;
     let python = crate::pyshim::python();
     let (sim, shimmed) = (tempdir(), tempdir());
     let (samples, poses) = simulated_agent2(sim.path());
-    let mut csv = String::from("tick,bank_rad,snr,true_x,true_y,true_psi\n");
-    for (t, (x, y)) in &poses {
-        match samples.get(t) {
-            None => writeln!(csv, "{t},,,{x},{y},0"),
-            Some((u, z)) => writeln!(csv, "{t},{u},{z},{x},{y},0"),
-        }
-        .unwrap();
-    }
-    let replay = sim.path().join("agent2.csv");
-    std::fs::write(&replay, csv).unwrap();
+    let replay = replay_csv(sim.path(), &samples, &poses);
     let ep = format!("tcp/127.0.0.1:{}", 40000 + std::process::id() % 5000);
     let run_id = format!("zy-{}", std::process::id());
     let dd = s(shimmed.path());
@@ -846,8 +830,5 @@ fn the_python_shim_over_zenoh_replaying_the_recording_reproduces_the_trace() {
     assert!(shim.status.success(), "{shim_err}\n{}", launcher_err.text());
     assert!(shim_err.contains("agent-2: stopped after tick 20"), "{shim_err}");
     assert!(launcher.wait().unwrap().success(), "{}", launcher_err.text());
-    assert!(
-        read(&shimmed.path().join("trace.csv")) == read(&sim.path().join("trace.csv")),
-        "the Python shim's trace differs from the simulated agent's"
-    );
+    assert_same_trace_and_replays(shimmed.path(), sim.path());
 }

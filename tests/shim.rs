@@ -2,17 +2,10 @@
 //! (`--external-agent`, the stdio shim) stand in for simulated ones.
 
 use crate::util::*;
-use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
 use std::process::{Command, Stdio};
 use swarmloc::record::inputlog::{self, Record};
-
-fn s(p: &Path) -> String {
-    p.display().to_string()
-}
-
-pub(crate) const SMALL: [&str; 6] = ["--particles", "300", "--ticks", "20", "--seed", "8"];
 
 fn launch_small(dir: &Path, extra: &[&str]) -> std::process::Output {
     let d = s(dir);
@@ -74,8 +67,10 @@ fn an_external_agent_that_never_joins_fails_the_launch_naming_it() {
             "1",
             "--run-id",
             &run_id,
+            // Long enough for the started processes to join on a loaded machine: only
+            // the external agent is to be missing.
             "--join-timeout-s",
-            "0.3",
+            "3",
         ],
     );
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
@@ -118,54 +113,6 @@ fn an_external_agent_index_outside_the_swarm_is_an_input_error() {
     assert!(stderr(&out).contains("`--external-agent` must be < 4 agents, got 9"));
 }
 
-/// Agent 2's recorded samples (tick → (bank_rad, snr)) and true positions (tick → x, y)
-/// of an all-simulated run.
-/// Per tick, two numbers as recorded (text, so they pass through unchanged).
-pub(crate) type ByTick = BTreeMap<u32, (String, String)>;
-
-/// Runs the all-simulated trial of [`SMALL`] into `dir` and returns agent 2's
-/// recording ([`agent2_recording`]).
-pub(crate) fn simulated_agent2(dir: &Path) -> (ByTick, ByTick) {
-    let d = s(dir);
-    let mut a = vec!["run", "--method", "proposed", "--out", &d];
-    a.extend_from_slice(&SMALL);
-    swarmloc_ok(&a);
-    agent2_recording(dir)
-}
-
-fn agent2_recording(dir: &Path) -> (ByTick, ByTick) {
-    let mut samples = BTreeMap::new();
-    for l in read(&dir.join("inputs.csv"))
-        .lines()
-        .filter(|l| l.contains(",sample,2,"))
-    {
-        let f: Vec<&str> = l.split(',').collect();
-        samples.insert(f[1].parse().unwrap(), (f[4].to_string(), f[5].to_string()));
-    }
-    let trace = read(&dir.join("trace.csv"));
-    let mut lines = trace.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
-    let (x, y) = (col("true_x_2"), col("true_y_2"));
-    let poses = lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (f[0].parse().unwrap(), (f[x].to_string(), f[y].to_string()))
-        })
-        .collect();
-    (samples, poses)
-}
-
-/// The stdio driver's answer for tick t from agent 2's recording (ψ is not recorded:
-/// 0, the recorder uses x and y only).
-pub(crate) fn recorded_answer(t: u32, samples: &ByTick, poses: &ByTick) -> String {
-    let (x, y) = &poses[&t];
-    match samples.get(&t) {
-        None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
-        Some((u, z)) => format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}"),
-    }
-}
-
 #[test]
 fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte() {
     let (sim, shimmed) = (tempdir(), tempdir());
@@ -173,33 +120,20 @@ fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte(
 
     let run_id = format!("shim-stdio-{}", std::process::id());
     let launcher = launch_external(shimmed.path(), &run_id, &SMALL);
-    let mut shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
-        .args(SMALL)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut to_shim = shim.stdin.take().unwrap();
-    let from_shim = BufReader::new(shim.stdout.take().unwrap());
-    let mut asked = Vec::new();
-    for req in from_shim.lines() {
-        let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
-        let t = req["tick"].as_u64().unwrap() as u32;
-        asked.push(t);
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_swarmloc"));
+    cmd.args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
+        .args(SMALL);
+    let (asked, shim_out) = drive_stdio_shim(cmd, |t, req, to_shim| {
         if let Some((u, _)) = samples.get(&t) {
             assert_eq!(req["bank_rad"].as_f64().unwrap().to_string(), *u, "tick {t}");
         }
-        let answer = recorded_answer(t, &samples, &poses);
         // A malformed line first: rejected, not sent.
         if t == 5 {
             writeln!(to_shim, "{{\"tick\":5,\"bank_rad\":\"fast\"}}").unwrap();
         }
-        writeln!(to_shim, "{answer}").unwrap();
-    }
-    let shim_out = shim.wait_with_output().unwrap();
-    let shim_err = String::from_utf8_lossy(&shim_out.stderr).into_owned();
+        writeln!(to_shim, "{}", recorded_answer(t, &samples, &poses)).unwrap();
+    });
+    let shim_err = stderr(&shim_out);
     assert!(shim_out.status.success(), "{shim_err}");
     assert!(
         shim_err.contains("agent-2: rejected a driver line:"),
@@ -208,11 +142,7 @@ fn a_stdio_shim_answering_with_the_recording_reproduces_the_trace_byte_for_byte(
     assert_eq!(asked, (0..=20).collect::<Vec<u32>>());
     let out = launcher.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));
-    assert_eq!(
-        read(&shimmed.path().join("trace.csv")),
-        read(&sim.path().join("trace.csv"))
-    );
-    swarmloc_ok(&["replay", &s(shimmed.path())]);
+    assert_same_trace_and_replays(shimmed.path(), sim.path());
 }
 
 #[test]

@@ -8,12 +8,17 @@ mod faults;
 mod field;
 mod launch;
 mod layout;
+#[cfg(feature = "foxglove")]
+mod live;
 mod mcap;
 mod montecarlo;
 mod pyshim;
+#[cfg(feature = "remote")]
 mod remote;
 mod replay;
 mod restart;
 mod run;
 mod score;
+mod shard;
 mod shim;
+mod slurm;

@@ -147,3 +147,109 @@ pub fn wait_launcher_then_agent(launcher: Child, mut agent: Child) -> (Output, O
     }
     (agent.wait_with_output().unwrap(), launched)
 }
+
+/// A path as a command-line argument.
+pub fn s(p: &Path) -> String {
+    p.display().to_string()
+}
+
+/// The small trial the shim tests fly: 300 particles, 20 ticks, seed 8.
+pub const SMALL: [&str; 6] = ["--particles", "300", "--ticks", "20", "--seed", "8"];
+
+/// Per tick, two numbers as recorded (text, so they pass through unchanged).
+pub type ByTick = std::collections::BTreeMap<u32, (String, String)>;
+
+/// Runs the all-simulated trial of [`SMALL`] into `dir` and returns agent 2's recorded
+/// samples (tick → (bank_rad, snr)) and true positions (tick → (x, y)).
+pub fn simulated_agent2(dir: &Path) -> (ByTick, ByTick) {
+    let d = s(dir);
+    let mut a = vec!["run", "--method", "proposed", "--out", &d];
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    let mut samples = ByTick::new();
+    for l in read(&dir.join("inputs.csv"))
+        .lines()
+        .filter(|l| l.contains(",sample,2,"))
+    {
+        let f: Vec<&str> = l.split(',').collect();
+        samples.insert(f[1].parse().unwrap(), (f[4].to_string(), f[5].to_string()));
+    }
+    let trace = read(&dir.join("trace.csv"));
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (x, y) = (col("true_x_2"), col("true_y_2"));
+    let poses = lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[0].parse().unwrap(), (f[x].to_string(), f[y].to_string()))
+        })
+        .collect();
+    (samples, poses)
+}
+
+/// The stdio driver's answer for tick t from agent 2's recording (ψ is not recorded:
+/// 0, the recorder uses x and y only).
+pub fn recorded_answer(t: u32, samples: &ByTick, poses: &ByTick) -> String {
+    let (x, y) = &poses[&t];
+    match samples.get(&t) {
+        None => format!("{{\"tick\":{t},\"true_pose\":[{x},{y},0]}}"),
+        Some((u, z)) => format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":{z},\"true_pose\":[{x},{y},0]}}"),
+    }
+}
+
+/// Agent 2's recording as the Python shims' replay file (`tick,bank_rad,snr,true_x,
+/// true_y,true_psi`), written into `dir`: the recorded text unchanged (Python's
+/// float() of Rust's shortest round-trip text is the recorded double, bit for bit);
+/// ψ is not recorded: 0.
+pub fn replay_csv(dir: &Path, samples: &ByTick, poses: &ByTick) -> std::path::PathBuf {
+    use std::fmt::Write;
+    let mut csv = String::from("tick,bank_rad,snr,true_x,true_y,true_psi\n");
+    for (t, (x, y)) in poses {
+        match samples.get(t) {
+            None => writeln!(csv, "{t},,,{x},{y},0"),
+            Some((u, z)) => writeln!(csv, "{t},{u},{z},{x},{y},0"),
+        }
+        .unwrap();
+    }
+    let path = dir.join("agent2.csv");
+    std::fs::write(&path, csv).unwrap();
+    path
+}
+
+/// Drives a stdio shim started by `cmd` (its stdin, stdout and stderr piped here):
+/// for each request line, `answer(tick, request, stdin)` writes what the driver says.
+/// Returns the ticks asked, in order, and the shim's output once it ended.
+pub fn drive_stdio_shim(
+    mut cmd: Command,
+    mut answer: impl FnMut(u32, &serde_json::Value, &mut std::process::ChildStdin),
+) -> (Vec<u32>, Output) {
+    let mut shim = cmd
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the shim starts");
+    let mut to_shim = shim.stdin.take().unwrap();
+    let from_shim = std::io::BufReader::new(shim.stdout.take().unwrap());
+    let mut asked = Vec::new();
+    for req in from_shim.lines() {
+        let req: serde_json::Value = serde_json::from_str(&req.unwrap()).unwrap();
+        let t = req["tick"].as_u64().unwrap() as u32;
+        asked.push(t);
+        answer(t, &req, &mut to_shim);
+    }
+    drop(to_shim);
+    (asked, shim.wait_with_output().unwrap())
+}
+
+/// The run in `shimmed` recorded the trace of the all-simulated run in `sim` byte for
+/// byte, and `swarmloc replay` matches its input log.
+pub fn assert_same_trace_and_replays(shimmed: &Path, sim: &Path) {
+    assert!(
+        read(&shimmed.join("trace.csv")) == read(&sim.join("trace.csv")),
+        "the trace in {} differs from the simulated agent's",
+        shimmed.display()
+    );
+    swarmloc_ok(&["replay", &s(shimmed)]);
+}

@@ -10,10 +10,12 @@
 //! The arithmetic lives in [`Stepper`], which owns no belief: [`Filter`] runs it in
 //! place on its own buffers, and the estimator process runs the same functions out of
 //! place ([`Stepper::step_into`]: belief t − 1 read where it lies, belief t written into
-//! storage it is given, shared memory there), so both give the same bits.
+//! storage it is given, every value exactly once, so that storage may come in
+//! uninitialized: shared memory there), so both give the same bits.
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::{Rng, RngExt};
+use std::mem::MaybeUninit;
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
 use swarmloc_common::rng::{Role, StreamRng, stream};
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
@@ -238,7 +240,11 @@ impl Filter {
         core.record_inputs(controls, samples);
         let w = &mut target[2 * n_p..3 * n_p];
         let n_eff = match log_posterior(&mut core.loglik, w) {
-            Some(max) => normalize(&mut core.loglik, max, w),
+            Some(max) => {
+                let n_eff = normalize(&mut core.loglik, max);
+                w.copy_from_slice(&core.loglik);
+                n_eff
+            }
             None => inverse_sum_sq(w),
         };
         let resampled = core.resamples_at(n_eff);
@@ -298,18 +304,20 @@ impl Stepper {
     }
 
     /// [`Filter::update`] out of place: reads belief t − 1 from `prev` and writes belief
-    /// t into `next`, the same arithmetic in the same order, so the same bits. `next`
-    /// must come in holding `prev`'s target blocks θx, θy (the update does not change
-    /// the target hypotheses; [`Self::carry_over`] initializes a buffer so); its other
-    /// blocks are overwritten. When the report says `resampled`, belief t is the
+    /// t into `next`, the same arithmetic in the same order, so the same bits. Every
+    /// value of `next` is written exactly once and none is read, whatever the input
+    /// (missing, non-finite or no samples, a resampling tick), so `next` may come in
+    /// uninitialized (`[MaybeUninit<f64>]`, see [`Slot`]): θx, θy copied from `prev`
+    /// (the update keeps the target hypotheses), every agent's nine blocks for every
+    /// particle, then the weights. When the report says `resampled`, belief t is the
     /// resampled one, which [`Self::gather_from`]`(next)` yields value by value: write
     /// it into a third buffer, then call [`Self::after_resample`] on that buffer (the
     /// move step of `lookahead`; nothing for the paper's methods). Panics if a slice
     /// does not fit the layout.
-    pub fn step_into<R: Rng + ?Sized>(
+    pub fn step_into<S: Slot, R: Rng + ?Sized>(
         &mut self,
         prev: &[f64],
-        next: &mut [f64],
+        next: &mut [S],
         controls: &[f64],
         samples: &[Option<f64>],
         rng: &mut R,
@@ -319,7 +327,10 @@ impl Stepper {
         assert_eq!(next.len(), self.layout.len(), "belief t of the layout");
         let (prev_target, prev_agents) = prev.split_at(TARGET_BLOCKS * n_p);
         let (next_target, next_agents) = next.split_at_mut(TARGET_BLOCKS * n_p);
-        debug_assert!(prev_target[..2 * n_p] == next_target[..2 * n_p], "θ carried over");
+        let (next_theta, w) = next_target.split_at_mut(2 * n_p);
+        for (d, &v) in next_theta.iter_mut().zip(&prev_target[..2 * n_p]) {
+            d.put(v);
+        }
         let (theta_x, theta_y) = (&prev_target[..n_p], &prev_target[n_p..2 * n_p]);
         let block = AGENT_BLOCKS * n_p;
         let cells = prev_agents
@@ -328,30 +339,27 @@ impl Stepper {
             .map(|(src, dst)| Split { src, dst });
         let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells);
         self.record_inputs(controls, samples);
-        let (w_prev, w) = (&prev_target[2 * n_p..], &mut next_target[2 * n_p..]);
+        // The weights of belief t are made in `loglik` and written out once.
+        let w_prev = &prev_target[2 * n_p..];
         let n_eff = match log_posterior(&mut self.loglik, w_prev) {
-            Some(max) => normalize(&mut self.loglik, max, w),
+            Some(max) => normalize(&mut self.loglik, max),
             None => {
-                w.copy_from_slice(w_prev);
-                inverse_sum_sq(w)
+                self.loglik.copy_from_slice(w_prev);
+                inverse_sum_sq(&self.loglik)
             }
         };
+        for (d, &v) in w.iter_mut().zip(&self.loglik) {
+            d.put(v);
+        }
         let resampled = self.resamples_at(n_eff);
         if resampled {
-            draw_ancestors(&mut self.ancestors, w, rng);
+            draw_ancestors(&mut self.ancestors, &self.loglik, rng);
         }
         UpdateReport {
             n_eff,
             resampled,
             non_finite_samples,
         }
-    }
-
-    /// Value `i` of the initial content [`Self::step_into`] wants in `next`, for a
-    /// buffer written value by value in index order: `prev`'s θ, then zeros.
-    pub fn carry_over<'a>(&self, prev: &'a [f64]) -> impl FnMut(usize) -> f64 + 'a {
-        let theta = 2 * self.layout.n_particles;
-        move |i| if i < theta { prev[i] } else { 0.0 }
     }
 
     /// Value by value in index order (call it for 0, 1, …), the belief resampled from
@@ -492,15 +500,15 @@ fn log_posterior(loglik: &mut [f64], w: &[f64]) -> Option<f64> {
     max.is_finite().then_some(max)
 }
 
-/// The second half: the normalized weights of belief t into `w`; returns N_eff.
-fn normalize(loglik: &mut [f64], max: f64, w: &mut [f64]) -> f64 {
+/// The second half: `loglik` becomes the normalized weights of belief t; returns N_eff.
+fn normalize(loglik: &mut [f64], max: f64) -> f64 {
     let mut sum = 0.0;
-    for (wk, lw) in w.iter_mut().zip(loglik.iter()) {
-        *wk = (lw - max).exp();
+    for wk in loglik.iter_mut() {
+        *wk = (*wk - max).exp();
         sum += *wk;
     }
     let mut sq = 0.0;
-    for wk in w.iter_mut() {
+    for wk in loglik.iter_mut() {
         *wk /= sum;
         sq += *wk * *wk;
     }
@@ -532,6 +540,27 @@ fn draw_ancestors<R: Rng + ?Sized>(ancestors: &mut [usize], w: &[f64], rng: &mut
     }
 }
 
+/// A value of the storage [`Stepper::step_into`] writes belief t into: an `f64`, or
+/// a `MaybeUninit<f64>` of storage that comes in uninitialized (the estimator's
+/// shared-memory loan); `put` only writes, so neither is ever read.
+pub trait Slot {
+    fn put(&mut self, v: f64);
+}
+
+impl Slot for f64 {
+    #[inline(always)]
+    fn put(&mut self, v: f64) {
+        *self = v;
+    }
+}
+
+impl Slot for MaybeUninit<f64> {
+    #[inline(always)]
+    fn put(&mut self, v: f64) {
+        self.write(v);
+    }
+}
+
 /// Where [`ekf_step_agent`] reads an agent's blocks of belief t − 1 and writes those
 /// of belief t: the same slice ([`InPlace`]) or two ([`Split`]).
 trait Cells {
@@ -552,19 +581,19 @@ impl Cells for InPlace<'_> {
     }
 }
 
-struct Split<'a> {
+struct Split<'a, S> {
     src: &'a [f64],
-    dst: &'a mut [f64],
+    dst: &'a mut [S],
 }
 
-impl Cells for Split<'_> {
+impl<S: Slot> Cells for Split<'_, S> {
     #[inline(always)]
     fn get(&self, i: usize) -> f64 {
         self.src[i]
     }
     #[inline(always)]
     fn set(&mut self, i: usize, v: f64) {
-        self.dst[i] = v;
+        self.dst[i].put(v);
     }
 }
 

@@ -106,10 +106,14 @@ impl History {
     /// With `reject = Some((base, log_u))` it stops early, returning `None`, once
     /// log L(θ) − base ≤ log_u is certain, i.e. once the MH test would reject: each
     /// factor's log is at most c = −½ ln(2πR) (as Σ̃ ≥ R), so after any tick the final
-    /// sum is at most the partial sum plus max(c, 0) per sample still to come. With
-    /// c ≤ 0 (R ≥ 1/2π, the default R = 2 among them) that bound is the partial sum
-    /// itself, and as adding a number ≤ 0 never rounds upwards (and subtracting `base`
-    /// keeps the order), a rerun stopped early is exactly one whose full result the
+    /// sum is at most the partial sum plus c per sample still to come (checked after
+    /// every sample). With the default
+    /// R = 2, c = −1.27: every sample still to come lowers the bound, so a proposal that
+    /// falls behind is stopped long before its partial sum alone drops below `base`.
+    /// Rounding: the computed final sum exceeds that real bound by at most a few units
+    /// in the last place of the magnitudes involved (n sums of ≤ 4 · ticks terms, each
+    /// rounded once), and the test keeps a margin of 1e-9 of those magnitudes, five
+    /// orders above it, so a rerun stopped early is exactly one whose full result the
     /// test would have rejected: the decisions are those of full reruns.
     pub(crate) fn rerun(
         &mut self,
@@ -120,8 +124,9 @@ impl History {
         reject: Option<(f64, f64)>,
     ) -> Option<f64> {
         let r = sensor.noise_var();
-        let c_max = (-0.5 * (LN_2PI + r.ln())).max(0.0);
+        let c_max = -0.5 * (LN_2PI + r.ln());
         let mut to_come = self.z.iter().filter(|z| !z.is_nan()).count() as f64;
+        let mut magnitude = 0.0;
         self.state.copy_from_slice(&self.initial);
         let mut total = 0.0;
         for (turns, zs) in self
@@ -136,21 +141,27 @@ impl History {
                 let sigma_bar = motion.predict_cov(&f_x, &sigma, process_noise);
                 if z.is_nan() {
                     *st = pack_agent(&mu_bar, &sigma_bar);
-                } else {
-                    let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
-                    let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
-                    *st = pack_agent(&c.mu, &c.sigma);
-                    tick += c.loglik;
-                    to_come -= 1.0;
+                    continue;
+                }
+                let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
+                let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
+                *st = pack_agent(&c.mu, &c.sigma);
+                tick += c.loglik;
+                magnitude += c.loglik.abs();
+                to_come -= 1.0;
+                // After every sample: the bound on the final sum (the partial sum in the
+                // filter's order is only needed at the end).
+                if let Some((base, log_u)) = reject {
+                    let bound = total + tick + c_max * to_come;
+                    let margin =
+                        1e-9 * (1.0 + magnitude + (c_max * to_come).abs() + base.abs() + log_u.abs());
+                    // Not above ln u (a NaN included): the full test would reject.
+                    if (bound + margin - base).partial_cmp(&log_u) != Some(std::cmp::Ordering::Greater) {
+                        return None;
+                    }
                 }
             }
             total += tick;
-            if let Some((base, log_u)) = reject
-                // Not above ln u (a NaN included): the full test would reject.
-                && (total + c_max * to_come - base).partial_cmp(&log_u) != Some(std::cmp::Ordering::Greater)
-            {
-                return None;
-            }
         }
         Some(total)
     }

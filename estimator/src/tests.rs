@@ -409,9 +409,10 @@ fn a_start_covariance_is_every_ekfs_prior_and_draws_nothing_more() {
 }
 
 /// The estimator process's path: belief t − 1 read from one buffer, belief t written
-/// into a second initialized by `carry_over`, a resampled belief gathered into a third
-/// value by value; over ticks that resample and ticks that do not, with a missing and a
-/// non-finite sample, it gives exactly the bits of the in-place update.
+/// into a second that comes in holding a sentinel bit pattern (no value of it is read,
+/// and every one is written: no sentinel is left), a resampled belief gathered into a
+/// third value by value; over ticks that resample and ticks that do not, with a
+/// missing and a non-finite sample, it gives exactly the bits of the in-place update.
 #[test]
 fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
     for method in [Method::Proposed, Method::PfOnly] {
@@ -431,9 +432,13 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
                 })
                 .collect();
             let a = in_place.update(&controls, &z, &mut r_a);
-            let mut next: Vec<f64> = (0..prev.len()).map(stepper.carry_over(&prev)).collect();
+            // A signalling NaN no arithmetic produces.
+            const SENTINEL: u64 = 0x7ff4_5e17_1e1d_dead;
+            let mut next = vec![f64::from_bits(SENTINEL); prev.len()];
             let b = stepper.step_into(&prev, &mut next, &controls, &z, &mut r_b);
             assert_eq!(a, b, "tick {t}");
+            let left = next.iter().position(|v| v.to_bits() == SENTINEL);
+            assert_eq!(left, None, "tick {t}: a value of belief t not written");
             if b.resampled {
                 resampled += 1;
                 next = (0..prev.len()).map(stepper.gather_from(&next)).collect();
@@ -623,6 +628,67 @@ fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
             assert_eq!((mu, sigma), (b.view().mu(i, k), b.view().sigma(i, k)));
         }
     }
+}
+
+/// A rerun stopped early is one the MH test would have rejected after the full
+/// rerun, for proposals near and far and thresholds around the full result: the
+/// decisions (and so every trace) are those of full reruns. And the bound stops
+/// most hopeless proposals within the first ticks.
+#[test]
+fn early_rejection_decides_as_the_full_rerun_does() {
+    let mut s = small_scenario(200);
+    s.noise.level = 2.0;
+    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+        move_step: true,
+        move_below: 0.0,
+        horizon: 1,
+    });
+    let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
+    for t in 0..30 {
+        let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
+        let z: Vec<Option<f64>> = (0..4).map(|i| Some(3.0 + i as f64 + 0.1 * t as f64)).collect();
+        f.update(&u, &z, &mut r);
+    }
+    let cfg = f.core.cfg.clone();
+    let b = f.belief.clone();
+    let h = f.core.history.as_mut().unwrap();
+    let mut g = rng(5);
+    let (mut stopped, mut checked) = (0, 0);
+    for k in 0..200 {
+        let base = h.cum_loglik[k];
+        let theta = b.view().theta(k) + Vector2::new(g.random::<f64>() - 0.5, g.random::<f64>() - 0.5) * 4.0;
+        let full = h
+            .rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None)
+            .unwrap();
+        for log_u in [
+            -1e-3,
+            (1.0 - g.random::<f64>()).ln(),
+            full - base - 1e-12,
+            full - base,
+            full - base + 1e-12,
+        ] {
+            let early = h.rerun(
+                &cfg.motion,
+                &cfg.sensor,
+                &cfg.process_noise,
+                &theta,
+                Some((base, log_u)),
+            );
+            let accept_full = log_u < full - base;
+            match early {
+                None => {
+                    assert!(!accept_full, "particle {k}: stopped a rerun the test accepts");
+                    stopped += 1;
+                }
+                Some(ll) => assert_eq!(ll.to_bits(), full.to_bits()),
+            }
+            checked += 1;
+        }
+    }
+    // Both branches must be exercised: a bound that never stops a rerun would pass the
+    // checks above trivially (181 of the 1 000 reruns stop early here).
+    assert!(stopped >= checked / 10, "{stopped} of {checked} stopped early");
+    assert!(stopped < checked, "every rerun stopped early");
 }
 
 #[test]

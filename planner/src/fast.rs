@@ -21,11 +21,11 @@
 //! once the particle set has collapsed the scores themselves are of the order of the
 //! tie tolerance (the information left is ~1e-9): rounding then decides ties. So the
 //! exhaustive search folds, and where its choice is not clear by a margin
-//! ([`crate::choice_is_clear`]) scores again particle by particle, in particle order,
-//! as every earlier version did ([`Moments::PerParticle`], sharing only the
-//! predictions of copies). Its choices are then those of earlier versions whenever
-//! folding moves no score by more than the margin, which `swarmloc bench planner`
-//! measures on real beliefs (largest move found: well inside it).
+//! ([`crate::choice_is_clear`]) scores again particle by particle, in particle order
+//! ([`Moments::PerParticle`], sharing only the predictions of copies). Its choice is
+//! then the per-particle sums' choice whenever folding moves no score by more than the
+//! margin, which `swarmloc bench planner` measures on real beliefs (largest move
+//! found: well inside it).
 //!
 //! With this motion model the predicted position, F and Σ̄ do not depend on the action
 //! (the bank angle changes only the next heading), and H = h·(c ∇φ + q) with
@@ -37,12 +37,17 @@
 use crate::PlannerConfig;
 use nalgebra::Vector3;
 use swarmloc_common::BeliefView;
+use swarmloc_common::belief::AGENT_BLOCKS;
 use swarmloc_common::models::wrap_angle;
+
+/// The values one agent's prediction under one particle reads: θx, θy and the agent's
+/// [`AGENT_BLOCKS`] (μ, Σ's upper triangle).
+const INPUTS: usize = 2 + AGENT_BLOCKS;
 
 /// How the weighted sums over the particles are taken.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Moments {
-    /// Particle by particle, in order: the arithmetic of every earlier version.
+    /// Particle by particle, in particle order.
     PerParticle,
     /// Each run of consecutive bit-for-bit copies once, with its total weight.
     FoldCopies,
@@ -163,7 +168,7 @@ pub(crate) fn dot(x: &[f64], y: &[f64]) -> f64 {
 fn predict_into(
     cfg: &PlannerConfig,
     turns: &[f64],
-    input: &[f64; 11],
+    input: &[f64; INPUTS],
     pred_h: &mut [f64],
     pred_s: &mut [f64],
     pred_ln_s: &mut [f64],
@@ -205,7 +210,7 @@ fn agent_pass<const N: usize>(
     changed: &[bool],
     first: &[usize],
     w: &[f64],
-    columns: &[&[f64]; 11],
+    columns: &[&[f64]; INPUTS],
     m: &mut [f64],
     wm: &mut [f64],
 ) -> [[f64; 3]; N] {
@@ -215,7 +220,7 @@ fn agent_pass<const N: usize>(
     for g in 0..n_g {
         if changed[g] {
             let k = first[g];
-            let input: [f64; 11] = std::array::from_fn(|c| columns[c][k]);
+            let input: [f64; INPUTS] = std::array::from_fn(|c| columns[c][k]);
             predict_into(cfg, turns, &input, &mut h, &mut s, &mut l);
         }
         let wg = w[g];
@@ -292,7 +297,7 @@ impl FastEvaluator {
     }
 
     /// m = h and Σ̃ for every action of one (agent, particle), into `pred_*`.
-    fn predict(&mut self, cfg: &PlannerConfig, input: &[f64; 11]) {
+    fn predict(&mut self, cfg: &PlannerConfig, input: &[f64; INPUTS]) {
         predict_into(
             cfg,
             &self.turns,
@@ -311,40 +316,63 @@ impl FastEvaluator {
 
     /// Splits the particles into runs of consecutive bit-for-bit copies over θ and the
     /// active agents' blocks (or one group per particle); fills `group_first` and
-    /// `group_w`. With `check`, also tells whether every value of the belief is finite,
-    /// in the same pass: each block is tested right after its comparison, while it is
-    /// still in cache (a belief just written by another process costs its cache misses
-    /// once, not twice); the blocks the grouping does not read (inactive agents'; all
-    /// of them when it folds nothing) are scanned on their own.
-    fn group(&mut self, belief: &BeliefView<'_>, moments: Moments, check: bool) -> bool {
+    /// `group_w`.
+    fn group(&mut self, belief: &BeliefView<'_>, moments: Moments) {
+        match moments {
+            Moments::PerParticle => self.one_group_per_particle(belief),
+            Moments::FoldCopies => self.fold_copies(belief, |_| {}),
+        }
+    }
+
+    /// [`Self::group`] folding copies, and whether every value of the belief is
+    /// finite, in the same pass: each block is tested right after its comparison,
+    /// while it is still in cache (a belief just written by another process costs its
+    /// cache misses once, not twice); the blocks the grouping does not read (the
+    /// weights, inactive agents') are scanned on their own.
+    fn group_checked(&mut self, belief: &BeliefView<'_>) -> bool {
+        let mut bad = false;
+        self.fold_copies(belief, |block| bad |= !all_finite(block));
+        if !bad {
+            let n_p = belief.layout.n_particles;
+            bad |= !all_finite(belief.weights());
+            let n_v = belief.layout.n_agents;
+            for i in (0..n_v).filter(|i| !self.active.contains(i)) {
+                let base = belief.layout.agent_base(i);
+                bad |= !all_finite(&belief.data[base * n_p..(base + AGENT_BLOCKS) * n_p]);
+            }
+        }
+        !bad
+    }
+
+    fn one_group_per_particle(&mut self, belief: &BeliefView<'_>) {
+        self.group_first.clear();
+        self.group_w.clear();
+        self.group_first.extend(0..belief.layout.n_particles);
+        self.group_w.extend_from_slice(belief.weights());
+    }
+
+    /// The runs of copies; `visit` sees every block the comparison read, after it.
+    fn fold_copies(&mut self, belief: &BeliefView<'_>, mut visit: impl FnMut(&[f64])) {
         let n_p = belief.layout.n_particles;
         self.group_first.clear();
         self.group_w.clear();
-        if moments == Moments::PerParticle {
-            self.group_first.extend(0..n_p);
-            self.group_w.extend_from_slice(belief.weights());
-            return !check || all_finite(belief.data);
-        }
         if n_p == 0 {
-            return true;
+            return;
         }
         self.differs.clear();
         self.differs.resize(n_p, false);
-        let mut bad = false;
         let mut mark = |block: &[f64]| {
             let (next, prev) = (&block[1..], &block[..n_p - 1]);
             for ((d, x), y) in self.differs[1..].iter_mut().zip(next).zip(prev) {
                 *d |= x.to_bits() != y.to_bits();
             }
-            if check {
-                bad |= !all_finite(block);
-            }
+            visit(block);
         };
         mark(belief.theta_x());
         mark(belief.theta_y());
         for &i in &self.active {
             let base = belief.layout.agent_base(i);
-            for c in 0..9 {
+            for c in 0..AGENT_BLOCKS {
                 mark(belief.block(base + c));
             }
         }
@@ -356,15 +384,6 @@ impl FastEvaluator {
                 *self.group_w.last_mut().expect("a group is open") += wk;
             }
         }
-        if check && !bad {
-            bad |= !all_finite(belief.weights());
-            let n_v = belief.layout.n_agents;
-            for i in (0..n_v).filter(|i| !self.active.contains(i)) {
-                let base = belief.layout.agent_base(i);
-                bad |= !all_finite(&belief.data[base * n_p..(base + 9) * n_p]);
-            }
-        }
-        !bad
     }
 
     /// The same for the agents with `active[i]` only; [`Self::score`] and the searches
@@ -381,31 +400,33 @@ impl FastEvaluator {
         active: &[bool],
         moments: Moments,
     ) {
-        self.prepare_impl(cfg, belief, active, moments, false);
+        self.set_active(belief, active);
+        self.group(belief, moments);
+        self.moments(cfg, belief);
     }
 
     /// [`Self::prepare_with`] folding copies, for a belief from outside the process:
     /// `false`, and nothing prepared, when a value of it is not finite (the check runs
     /// in the grouping's pass over the belief, see [`Self::group`]).
     pub fn prepare_checked(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>, active: &[bool]) -> bool {
-        self.prepare_impl(cfg, belief, active, Moments::FoldCopies, true)
+        self.set_active(belief, active);
+        if !self.group_checked(belief) {
+            return false;
+        }
+        self.moments(cfg, belief);
+        true
     }
 
-    fn prepare_impl(
-        &mut self,
-        cfg: &PlannerConfig,
-        belief: &BeliefView<'_>,
-        active: &[bool],
-        moments: Moments,
-        check: bool,
-    ) -> bool {
+    /// The agents planned for: those with `active[i]` (an index beyond `active` is).
+    fn set_active(&mut self, belief: &BeliefView<'_>, active: &[bool]) {
         let n_v = belief.layout.n_agents;
         self.active.clear();
         self.active
             .extend((0..n_v).filter(|&i| active.get(i).copied().unwrap_or(true)));
-        if !self.group(belief, moments, check) {
-            return false;
-        }
+    }
+
+    /// Every per-(agent, action) moment over the groups.
+    fn moments(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>) {
         let (n_a, m, n_g) = (self.n_a, self.active.len(), self.group_first.len());
         let per_agent = n_a * n_g;
         self.m.resize(m * per_agent, 0.0);
@@ -419,12 +440,12 @@ impl FastEvaluator {
         let (tx, ty) = (belief.theta_x(), belief.theta_y());
         for p in 0..m {
             let base = belief.layout.agent_base(self.active[p]);
-            let blocks: [&[f64]; 9] = std::array::from_fn(|c| belief.block(base + c));
+            let blocks: [&[f64]; AGENT_BLOCKS] = std::array::from_fn(|c| belief.block(base + c));
             // Pass 1: m, Σ̃ and ln Σ̃ of every (action, group), at [a·G + g]. A group
             // whose values for this agent equal the previous group's (a resampled copy,
             // or a particle that differs only in another agent) predicts the same: one
             // prediction per run of equal groups (exact; see the estimator's
-            // ekf_step_agent). "Equal" is `==` on every value, as it always was.
+            // ekf_step_agent). "Equal" is `==` on every value.
             self.changed.clear();
             self.changed.resize(n_g, false);
             if n_g > 0 {
@@ -432,7 +453,7 @@ impl FastEvaluator {
             }
             let per_particle = n_g == belief.layout.n_particles;
             if per_particle {
-                let all: [&[f64]; 11] = std::array::from_fn(|c| match c {
+                let all: [&[f64]; INPUTS] = std::array::from_fn(|c| match c {
                     0 => &tx[..n_g],
                     1 => &ty[..n_g],
                     _ => &blocks[c - 2][..n_g],
@@ -447,7 +468,7 @@ impl FastEvaluator {
                 }
             }
             if n_a == FUSED_ACTIONS {
-                let columns: [&[f64]; 11] = std::array::from_fn(|c| match c {
+                let columns: [&[f64]; INPUTS] = std::array::from_fn(|c| match c {
                     0 => tx,
                     1 => ty,
                     _ => blocks[c - 2],
@@ -472,7 +493,8 @@ impl FastEvaluator {
             while g0 < n_g {
                 let g1 = (g0 + 1..n_g).find(|&g| self.changed[g]).unwrap_or(n_g);
                 let k = self.group_first[g0];
-                let mut input = [tx[k], ty[k], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+                let mut input = [0.0; INPUTS];
+                (input[0], input[1]) = (tx[k], ty[k]);
                 for (v, b) in input[2..].iter_mut().zip(&blocks) {
                     *v = b[k];
                 }
@@ -531,7 +553,6 @@ impl FastEvaluator {
         }
         self.n_cross = 0;
         self.mat.resize(m * m, 0.0);
-        true
     }
 
     /// The agents planned for.

@@ -349,8 +349,8 @@ impl Planner {
                 self.fast.score_exhaustive(&mut self.scores);
                 let mut best = select_argmax(&self.scores);
                 // Folding copies moves the scores by rounding; where that could change the
-                // tie rule's choice, score again particle by particle, the arithmetic of
-                // every earlier version, so the choice is always the one it was.
+                // tie rule's choice, score again particle by particle, in particle order,
+                // so the choice is the per-particle sums' choice.
                 if self.fast.n_groups() < belief.layout.n_particles && !choice_is_clear(&self.scores, best) {
                     self.exact_rescores += 1;
                     self.fast

@@ -284,6 +284,69 @@ class ReplayDriver:
 # --- the agent ----------------------------------------------------------------------
 
 
+class Flight:
+    """The per-control part of the agent loop of src/runtime/agent/flight.rs, shared by
+    this shim and agent_shim_zenoh.py: whatever carries the messages, a control is
+    checked, flown through the driver tick by tick, and its true pose and sample are
+    published with `publish_truth(tick, pose)` and `publish_sample(AgentSample)`."""
+
+    def __init__(self, name: str, i: int, n_agents: int, ticks: Optional[int], driver: Driver,
+                 publish_truth, publish_sample):
+        self.name, self.i, self.n_agents, self.ticks, self.driver = name, i, n_agents, ticks, driver
+        self.publish_truth, self.publish_sample = publish_truth, publish_sample
+        self.tick, self.held = 0, 0.0
+        self.prior_sent = False
+        self.last_sample: Optional[AgentSample] = None  # the sample of the last tick flown, for RESEND
+
+    def _send_prior(self) -> None:
+        pose = self.driver.start()
+        check_pose(pose, "the driver's pose of tick 0")
+        self.publish_truth(0, pose)
+        self.prior_sent = True
+
+    def start(self) -> bool:
+        """START came: the true pose of tick 0, once. Whether it went out now."""
+        if self.prior_sent:
+            return False
+        self._send_prior()
+        return True
+
+    def control(self, c: Control, started: bool) -> bool:
+        """Flies control `c`; False when it is dropped (the control just flown, again,
+        or a rejected one, which is logged)."""
+        if self.tick > 0 and c.tick == self.tick:
+            # The control just flown, again: a restarted planner replanned.
+            return False
+        why = validate_control(c, self.tick + 1, self.n_agents)
+        if why is not None:
+            print(f"{self.name}: rejected a control: {why}", file=sys.stderr)
+            return False
+        if self.ticks is not None and c.tick > self.ticks:
+            print(f"{self.name}: rejected a control for tick {c.tick} (the last is {self.ticks})", file=sys.stderr)
+            return False
+        if not self.prior_sent and not started and c.tick > 1:
+            # No START seen and a control past tick 1: this shim was (re)started into a
+            # running swarm. It joins at this tick; the ticks before are the estimator's
+            # missing samples (src/runtime/agent/stdio.rs does the same).
+            print(f"{self.name}: joining the running swarm at tick {c.tick}", file=sys.stderr)
+            self.tick, self.held, self.prior_sent = c.tick - 1, c.bank_rad[self.i], True
+        if not self.prior_sent:
+            # START can reach this agent after the first control, which implies it.
+            self._send_prior()
+        # Ticks the planner skipped (--pace realtime) are flown with the held command.
+        while self.tick < c.tick:
+            bank = c.bank_rad[self.i] if self.tick + 1 == c.tick else self.held
+            a = self.driver.step(self.tick + 1, bank)
+            check_answer(a, self.tick + 1)
+            self.tick += 1
+            self.held = bank
+            self.publish_truth(self.tick, a.true_pose)
+            s = AgentSample(PROTOCOL_VERSION, self.tick, self.i, 0, a.bank_rad, a.snr, now_ns())
+            self.publish_sample(s)
+            self.last_sample = s
+        return True
+
+
 class Shim:
     """Agent `i` of run `run_id` with `n_agents` agents, on iceoryx2. `open()` creates
     the node and ports; `close()` deletes them (always call it: a node left to the
@@ -416,24 +479,19 @@ class Shim:
         t.stamp_ns = now_ns()
         self.truth_pub.send_copy(t)
 
-    def _start_pose(self) -> Optional[Pose]:
-        pose = self.driver.start()
-        check_pose(pose, "the driver's pose of tick 0")
-        return pose
-
     def run(self) -> int:
-        """The loop of src/runtime/agent/flight.rs; returns the last tick."""
+        """The loop of src/runtime/agent/flight.rs over iceoryx2; returns the last tick."""
         iox2 = self.iox2
         self.ready_notifier.notify_with_custom_event_id(iox2.EventId.new(READY_ID.AGENT_BASE + self.i))
-        tick, held = 0, 0.0
-        started = stopped = prior_sent = False
-        last_sample = None  # the sample of the last tick flown, for RESEND
+        flight = Flight(self.name, self.i, self.n_agents, self.ticks, self.driver,
+                        self._publish_truth, self.sample_pub.send_copy)
+        started = stopped = False
         timeout = iox2.Duration.from_millis(WAKE_PERIOD_MS)
         while True:
             _, result = self.waitset.wait_and_process_with_timeout(timeout)
             if self._stop_signal or result in (iox2.WaitSetRunResult.Interrupt, iox2.WaitSetRunResult.TerminationRequest):
-                print(f"{self.name}: terminated by a signal after tick {tick}", file=sys.stderr)
-                return tick
+                print(f"{self.name}: terminated by a signal after tick {flight.tick}", file=sys.stderr)
+                return flight.tick
             for a in self.life_listener.try_wait():
                 eid = a.id.as_value
                 if eid == LIFECYCLE.START:
@@ -441,21 +499,19 @@ class Shim:
                 elif eid == LIFECYCLE.STOP:
                     stopped = True
                 elif eid == LIFECYCLE.RESEND:
-                    if last_sample is not None:
-                        last_sample.stamp_ns = now_ns()
-                        self.sample_pub.send_copy(last_sample)
+                    if flight.last_sample is not None:
+                        flight.last_sample.stamp_ns = now_ns()
+                        self.sample_pub.send_copy(flight.last_sample)
                         self.notifier.notify()
                 elif eid == LIFECYCLE.REPUBLISH:
                     pass
                 else:
                     print(f"{self.name}: ignoring unknown lifecycle event {eid}", file=sys.stderr)
             if stopped:
-                print(f"{self.name}: stopped after tick {tick}", file=sys.stderr)
-                return tick
-            if started and not prior_sent:
-                self._publish_truth(0, self._start_pose())
+                print(f"{self.name}: stopped after tick {flight.tick}", file=sys.stderr)
+                return flight.tick
+            if started and flight.start():
                 self.notifier.notify()
-                prior_sent = True
             self.control_listener.try_wait()
             while True:
                 sample = self.control_sub.receive()
@@ -464,39 +520,8 @@ class Shim:
                 # Copy out of shared memory and give the sample back at once.
                 c = Control.from_buffer_copy(ctypes.string_at(sample.payload_ptr, ctypes.sizeof(Control)))
                 sample.delete()
-                if tick > 0 and c.tick == tick:
-                    # The control just flown, again: a restarted planner replanned.
-                    continue
-                why = validate_control(c, tick + 1, self.n_agents)
-                if why is not None:
-                    print(f"{self.name}: rejected a control: {why}", file=sys.stderr)
-                    continue
-                if self.ticks is not None and c.tick > self.ticks:
-                    print(f"{self.name}: rejected a control for tick {c.tick} (the last is {self.ticks})", file=sys.stderr)
-                    continue
-                if not prior_sent and not started and c.tick > 1:
-                    # No START seen and a control past tick 1: this shim was (re)started
-                    # into a running swarm. It joins at this tick; the ticks before are
-                    # the estimator's missing samples (src/runtime/agent/stdio.rs does the same).
-                    print(f"{self.name}: joining the running swarm at tick {c.tick}", file=sys.stderr)
-                    tick, held, prior_sent = c.tick - 1, c.bank_rad[self.i], True
-                if not prior_sent:
-                    # START can reach this agent after the first control, which implies it.
-                    self._publish_truth(0, self._start_pose())
-                    prior_sent = True
-                # Ticks the planner skipped (--pace realtime) are flown with the held command.
-                while tick < c.tick:
-                    bank = c.bank_rad[self.i] if tick + 1 == c.tick else held
-                    a = self.driver.step(tick + 1, bank)
-                    check_answer(a, tick + 1)
-                    tick += 1
-                    held = bank
-                    self._publish_truth(tick, a.true_pose)
-                    s = AgentSample(PROTOCOL_VERSION, tick, self.i, 0, a.bank_rad, a.snr, 0)
-                    s.stamp_ns = now_ns()
-                    self.sample_pub.send_copy(s)
-                    last_sample = s
-                self.notifier.notify()
+                if flight.control(c, started):
+                    self.notifier.notify()
 
 
 def is_finite_number(v) -> bool:

@@ -31,17 +31,14 @@ from agent_shim import (  # noqa: E402 (the shared wire, beside this file)
     LIFECYCLE,
     MAX_AGENTS,
     PROTOCOL_VERSION,
-    AgentSample,
     Control,
     DriverError,
+    Flight,
     ReplayDriver,
     Truth,
-    check_answer,
-    check_pose,
     names,
     now_ns,
     valid_run_id,
-    validate_control,
 )
 
 WAKE_PERIOD_S = 0.1
@@ -114,18 +111,14 @@ class ZenohShim:
         t = Truth(PROTOCOL_VERSION, tick, self.i, 0, now_ns(), (ctypes.c_double * 3)(*p))
         self.truth_pub.put(bytes(t))
 
-    def _start_pose(self):
-        pose = self.driver.start()
-        check_pose(pose, "the driver's pose of tick 0")
-        return pose
-
     def run(self) -> int:
-        """The loop of src/runtime/agent/flight.rs (`fly_over`); returns the last tick."""
+        """The loop of src/runtime/agent/flight.rs (`fly_over`) over Zenoh; returns the
+        last tick."""
         self.token = self.session.liveliness().declare_token(f"swarmloc/{self.run_id}/agent/{self.i}/link")
-        tick, held = 0, 0.0
-        started = stopped = prior_sent = False
+        flight = Flight(self.name, self.i, self.n_agents, self.ticks, self.driver,
+                        self._publish_truth, lambda s: self.sample_pub.put(bytes(s)))
+        started = stopped = False
         ground, gone_since = False, time.monotonic()
-        last_sample = None
         while True:
             msgs = []
             try:
@@ -135,8 +128,8 @@ class ZenohShim:
             except queue.Empty:
                 pass
             if self._stop_signal:
-                print(f"{self.name}: terminated by a signal after tick {tick}", file=sys.stderr)
-                return tick
+                print(f"{self.name}: terminated by a signal after tick {flight.tick}", file=sys.stderr)
+                return flight.tick
             controls = []
             for kind, value in msgs:
                 if kind == "ground":
@@ -155,9 +148,9 @@ class ZenohShim:
                         started = True
                     elif eid == LIFECYCLE.STOP:
                         stopped = True
-                    elif eid == LIFECYCLE.RESEND and last_sample is not None:
-                        last_sample.stamp_ns = now_ns()
-                        self.sample_pub.put(bytes(last_sample))
+                    elif eid == LIFECYCLE.RESEND and flight.last_sample is not None:
+                        flight.last_sample.stamp_ns = now_ns()
+                        self.sample_pub.put(bytes(flight.last_sample))
                 elif len(value) == ctypes.sizeof(Control):
                     controls.append(Control.from_buffer_copy(value))
                 else:
@@ -167,37 +160,12 @@ class ZenohShim:
                     f"no ground station at {self.args.connect} for {self.args.link_timeout_s} s (`--link-timeout-s`)"
                 )
             if stopped:
-                print(f"{self.name}: stopped after tick {tick}", file=sys.stderr)
-                return tick
-            if started and not prior_sent:
-                self._publish_truth(0, self._start_pose())
-                prior_sent = True
+                print(f"{self.name}: stopped after tick {flight.tick}", file=sys.stderr)
+                return flight.tick
+            if started:
+                flight.start()
             for c in controls:
-                if tick > 0 and c.tick == tick:
-                    continue
-                why = validate_control(c, tick + 1, self.n_agents)
-                if why is not None:
-                    print(f"{self.name}: rejected a control: {why}", file=sys.stderr)
-                    continue
-                if self.ticks is not None and c.tick > self.ticks:
-                    print(f"{self.name}: rejected a control for tick {c.tick} (the last is {self.ticks})", file=sys.stderr)
-                    continue
-                if not prior_sent and not started and c.tick > 1:
-                    print(f"{self.name}: joining the running swarm at tick {c.tick}", file=sys.stderr)
-                    tick, held, prior_sent = c.tick - 1, c.bank_rad[self.i], True
-                if not prior_sent:
-                    self._publish_truth(0, self._start_pose())
-                    prior_sent = True
-                while tick < c.tick:
-                    bank = c.bank_rad[self.i] if tick + 1 == c.tick else held
-                    a = self.driver.step(tick + 1, bank)
-                    check_answer(a, tick + 1)
-                    tick += 1
-                    held = bank
-                    self._publish_truth(tick, a.true_pose)
-                    s = AgentSample(PROTOCOL_VERSION, tick, self.i, 0, a.bank_rad, a.snr, now_ns())
-                    self.sample_pub.put(bytes(s))
-                    last_sample = s
+                flight.control(c, started)
 
 
 def parse_args(argv):

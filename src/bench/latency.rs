@@ -9,7 +9,7 @@ use crate::args::{InputError, ScenarioBaseArgs};
 use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
 use crate::output;
 use crate::runtime::latency::{self, InProcess, LatencyReport, Stats, new_hist};
-use crate::sim::trial::{Observer, run_method};
+use crate::sim::trial::{Bound, Observer, run_method_with};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use plotters::coord::Shift;
@@ -120,7 +120,9 @@ impl Observer for TickClock {
 }
 
 /// The in-process trial of the scenario `launch` ran (the default scenario with these
-/// counts, its seed, the proposed method, which `launch` runs by default).
+/// counts, its seed, the proposed method, which `launch` runs by default): `swarmloc
+/// run`'s loop, the PCRB left out (the swarm does not compute it), so the two compare
+/// like with like ([`latency::IN_PROCESS_REFERENCE`]).
 fn in_process(args: &LatencyArgs, swarm: &LatencyReport) -> Result<InProcess> {
     let scenario = ScenarioBaseArgs {
         particles: Some(args.particles),
@@ -133,7 +135,7 @@ fn in_process(args: &LatencyArgs, swarm: &LatencyReport) -> Result<InProcess> {
         last: None,
         period: new_hist(),
     };
-    run_method(&scenario, Method::Proposed, &mut clock);
+    run_method_with(&scenario, Method::Proposed, &mut clock, Bound::Skipped);
     Ok(InProcess::of(swarm, &clock.period))
 }
 

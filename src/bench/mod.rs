@@ -1,9 +1,8 @@
 //! `swarmloc bench`: the transport alone ([`ipc`]: ping-pong over iceoryx2 against a
-//! Unix socket; [`ipc_zenoh`]: the Zenoh link of remote agents), a whole swarm's latency ([`latency`]), each with its figure, and the
+//! Unix socket; `ipc::over_zenoh`: the Zenoh link of remote agents), a whole swarm's latency ([`latency`]), each with its figure, and the
 //! planner's scalable searches against exhaustive search ([`planner`]).
 
 pub mod ipc;
-pub mod ipc_zenoh;
 pub mod latency;
 pub mod planner;
 
@@ -14,7 +13,8 @@ use ipc::Transport;
 /// `swarmloc bench ipc`: iceoryx2 against the socket, or `--transport zenoh` alone.
 pub fn run_ipc(args: &ipc::IpcArgs) -> Result<()> {
     match (args.transport, &args.listen) {
-        (Some(Transport::Zenoh), Some(listen)) => ipc_zenoh::run(
+        #[cfg(feature = "remote")]
+        (Some(Transport::Zenoh), Some(listen)) => ipc::over_zenoh::run(
             &args.sizes,
             args.iterations,
             listen,
@@ -22,6 +22,10 @@ pub fn run_ipc(args: &ipc::IpcArgs) -> Result<()> {
             args.out.as_deref(),
             args.json,
         ),
+        #[cfg(not(feature = "remote"))]
+        (Some(Transport::Zenoh), Some(_)) => {
+            Err(crate::features::missing("remote", "`bench ipc --transport zenoh`").into())
+        }
         (None, None) => ipc::run(args),
         _ => Err(InputError(
             "`--transport` takes only `zenoh`, with `--listen` (iceoryx2 and the socket are the default run)"
@@ -34,7 +38,12 @@ pub fn run_ipc(args: &ipc::IpcArgs) -> Result<()> {
 /// `swarmloc bench ipc-echo`: the echo of either.
 pub fn ipc_echo(args: &ipc::EchoArgs) -> Result<()> {
     match args.transport {
-        Transport::Zenoh => ipc_zenoh::echo(&args.name),
+        #[cfg(feature = "remote")]
+        Transport::Zenoh => ipc::over_zenoh::echo(&args.name),
+        #[cfg(not(feature = "remote"))]
+        Transport::Zenoh => {
+            Err(crate::features::missing("remote", "`bench ipc-echo --transport zenoh`").into())
+        }
         _ => ipc::echo(args),
     }
 }

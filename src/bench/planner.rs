@@ -222,7 +222,7 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
         .num_threads(threads)
         .build()
         .context("failed to start worker threads")?;
-    eprintln!(
+    tracing::info!(
         "bench planner: {} trials of {} ticks ({} agent counts x {} levels x {} methods x {} seeds), {} threads",
         jobs.len(),
         args.ticks,

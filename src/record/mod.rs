@@ -8,4 +8,5 @@ pub mod codec;
 pub mod export;
 pub mod inputlog;
 pub mod mcapfile;
+pub mod messages;
 pub mod replay;

@@ -27,14 +27,27 @@ pub const BELIEF_SAMPLES: usize = crate::resources::SHM_BELIEFS as usize;
 /// agent sends; the rest is room for a burst of bad ones (dropped oldest first).
 pub const SAMPLE_BUFFER: usize = 16;
 
-/// Turns an iceoryx2 error (any `Debug`) into an `anyhow` error with context.
+/// The `agents/event` id agent i notifies with once its sample is out: 1 + i, so the
+/// estimator looks at that agent's sample queue alone. Id 0 (a plain `notify()`, what
+/// the bridge and outside shims send) and any other id make it look at every queue.
+pub fn sample_event_id(agent: usize) -> usize {
+    1 + agent
+}
+
+/// The agent an `agents/event` id names, if it names one of `n_agents`.
+pub fn agent_of_sample_event(id: usize, n_agents: usize) -> Option<usize> {
+    id.checked_sub(1).filter(|&i| i < n_agents)
+}
+
+/// Turns an iceoryx2 error into an `anyhow` error that keeps it as its source, under
+/// `what` failed (printed as one line, `what: the error`).
 pub trait IxContext<T> {
     fn ix(self, what: &str) -> Result<T>;
 }
 
-impl<T, E: Debug> IxContext<T> for std::result::Result<T, E> {
+impl<T, E: std::error::Error + Send + Sync + 'static> IxContext<T> for std::result::Result<T, E> {
     fn ix(self, what: &str) -> Result<T> {
-        self.map_err(|e| anyhow!("{what}: {e:?}"))
+        self.map_err(|e| anyhow::Error::new(e).context(what.to_string()))
     }
 }
 

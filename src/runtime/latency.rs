@@ -89,9 +89,10 @@ impl Probe {
             std::fs::write(&path, buf).with_context(|| format!("failed to write {}", path.display()))?;
         }
         if self.future_stamps > 0 {
-            eprintln!(
+            tracing::warn!(
                 "{}: {} messages carried a stamp from the future (not recorded)",
-                self.role, self.future_stamps
+                self.role,
+                self.future_stamps
             );
             output::write_file(
                 dir,
@@ -113,17 +114,11 @@ pub const HOPS: [&str; 3] = ["sample", "belief", "control"];
 /// host's clock with the ground's: meaningful only when they share one.)
 pub const REMOTE_HOPS: [&str; 1] = ["remote_round_trip"];
 /// The compute stages: the two the method needs, and the runtime's own work inside
-/// the overhead (the estimator's summary statistics and its belief send), and the
-/// estimator's preparation of the next belief's sample, after the send and off the
-/// tick's path. (The planner's finiteness check is part of the planning step: it runs
-/// in planning's first pass over the belief.)
-pub const STAGES: [&str; 5] = [
-    "filter_update",
-    "planning_step",
-    "estimates",
-    "belief_publish",
-    "belief_prepare",
-];
+/// the overhead (the estimator's summary statistics and its belief send). (The
+/// planner's finiteness check is part of the planning step: it runs in planning's
+/// first pass over the belief; the filter update writes belief t straight into its
+/// shared-memory loan, so there is no preparation of it.)
+pub const STAGES: [&str; 4] = ["filter_update", "planning_step", "estimates", "belief_publish"];
 
 /// The launcher's split of each tick's period, as the estimates arrive: period(t) =
 /// stamp(estimate t) − stamp(estimate t − 1), and overhead(t) = period(t) − the filter
@@ -334,7 +329,7 @@ pub fn merge(
     tick.insert("period".to_string(), Stats::of(&timing.period));
     tick.insert("runtime_overhead".to_string(), Stats::of(&timing.overhead));
     let mut overhead_method = "paired per tick: period(t) − filter_update(t) − planning_step(belief t − 1); \
-         estimates and belief_publish are parts of it, belief_prepare runs beside the planning step"
+         estimates and belief_publish are parts of it"
         .to_string();
     if unpaired > 0 {
         overhead_method.push_str(&format!(
@@ -373,6 +368,11 @@ pub fn write_json(
     Ok(r)
 }
 
+/// What `bench latency`'s in-process tick period includes (printed under its table).
+pub const IN_PROCESS_REFERENCE: &str = "`swarmloc run`'s loop in one process, same scenario and seed: \
+     the planning step, the agents' steps, the filter update (in place) and each tick's trace record \
+     (the position estimates); not the PCRB (the swarm does not compute it), no IPC, no recorder";
+
 /// The table `bench latency` prints.
 pub fn table(r: &LatencyReport) -> String {
     let mut s = format!(
@@ -391,7 +391,6 @@ pub fn table(r: &LatencyReport) -> String {
         ("planning step", &r.compute, "planning_step"),
         ("  est. summary statistics", &r.compute, "estimates"),
         ("  est. belief send", &r.compute, "belief_publish"),
-        ("est. next belief prepare", &r.compute, "belief_prepare"),
         ("tick period", &r.tick, "period"),
         ("runtime overhead", &r.tick, "runtime_overhead"),
     ];
@@ -412,6 +411,7 @@ pub fn table(r: &LatencyReport) -> String {
     }
     s.push_str(&format!("runtime overhead: {}\n", r.overhead_method));
     if let Some(x) = &r.in_process {
+        s.push_str(&format!("in-process reference: {IN_PROCESS_REFERENCE}\n"));
         s.push_str(&format!(
             "swarm / in-process tick period: {:.3} at p50, {:.3} at p99\n",
             x.ratio_p50, x.ratio_p99
@@ -464,11 +464,5 @@ mod tests {
         assert_eq!(o.count, 2);
         assert!((o.p50_us - 200.0).abs() < 1.0, "{o:?}");
         assert!(r.overhead_method.contains("1 ticks could not be paired"));
-    }
-
-    #[test]
-    fn mono_ns_does_not_go_back() {
-        let a = mono_ns();
-        assert!(mono_ns() >= a && a > 0);
     }
 }

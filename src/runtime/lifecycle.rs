@@ -250,7 +250,7 @@ impl Lifecycle {
                 wire::lifecycle::STOP => self.stop.set(true),
                 wire::lifecycle::RESEND => self.resend.set(true),
                 wire::lifecycle::REPUBLISH => self.republish.set(true),
-                other => eprintln!("ignoring unknown lifecycle event {other}"),
+                other => tracing::warn!("ignoring unknown lifecycle event {other}"),
             }
         }
         Ok(())
@@ -278,8 +278,8 @@ pub fn finish(
     stages: &[(&str, Duration)],
 ) -> Result<()> {
     match ending {
-        Ending::Stopped => eprintln!("{role}: stopped after tick {last_tick}"),
-        Ending::Terminated => eprintln!("{role}: terminated by a signal after tick {last_tick}"),
+        Ending::Stopped => tracing::info!("{role}: stopped after tick {last_tick}"),
+        Ending::Terminated => tracing::info!("{role}: terminated by a signal after tick {last_tick}"),
     }
     probe.write()?;
     if !stages.is_empty() {
@@ -288,7 +288,7 @@ pub fn finish(
             .iter()
             .map(|(name, d)| format!("{:.3} ms {name}", mean_ms(d)))
             .collect();
-        eprintln!("{role}: per {unit} {}", parts.join(", "));
+        tracing::info!("{role}: per {unit} {}", parts.join(", "));
     }
     Ok(())
 }

@@ -8,13 +8,15 @@
 //! - [`launch`]: starts them, supervises them and records the trial from the wire;
 //! - [`remote`]: agents on other hosts, over Zenoh, relayed by the launcher.
 //!
-//! Beneath them: the options every process takes ([`options`]), the services and
+//! Beneath them: the options every process takes ([`options`], read once into the
+//! validated [`config`]), the process roles ([`role`]), the services and
 //! their sizes ([`ipc`]), waiting and the lifecycle ([`lifecycle`]), the run's files
 //! ([`cleanup`]) and the self-measurement of latency ([`latency`]). The filter,
 //! planner and agent crates never see any of this.
 
 pub mod agent;
 pub mod cleanup;
+pub mod config;
 pub mod estimator;
 pub mod ipc;
 pub mod latency;
@@ -23,3 +25,4 @@ pub mod lifecycle;
 pub mod options;
 pub mod planner;
 pub mod remote;
+pub mod role;

@@ -6,39 +6,40 @@
 //! objective and commanded straight flight. Under `--pace realtime` a planner that
 //! fell behind skips to the newest belief.
 
+use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
-use crate::runtime::options::RoleArgs;
+use crate::runtime::role::Role;
 use anyhow::{Result, anyhow};
 use std::time::{Duration, Instant};
-use swarmloc_common::wire::{self, Control};
+use swarmloc_common::wire::Control;
 use swarmloc_common::{BeliefLayout, BeliefView};
 use swarmloc_planner::{Planner, PlannerConfig};
 
-pub fn run(args: &RoleArgs) -> Result<()> {
-    let scenario = args.load()?;
-    args.pin()?;
-    let method = args.swarm.method;
+pub fn run(cfg: &RoleConfig) -> Result<()> {
+    let scenario = cfg.scenario();
+    cfg.pin()?;
+    let method = cfg.swarm().method();
     let n_v = scenario.n_agents();
     let layout = BeliefLayout::new(scenario.filter.particles, n_v);
-    let mut ipc = Ipc::new(&args.run_id, n_v, "planner")?;
+    let mut ipc = Ipc::new(cfg.run_id().as_str(), n_v, &Role::Planner.to_string())?;
     let life = Lifecycle::new(&mut ipc)?;
     let (belief_sub, belief_listener) = ipc.belief_subscriber()?;
     let (control_pub, control_notifier) = ipc.control_publisher()?;
-    let mut planner = Planner::new(PlannerConfig::new(&scenario, method));
+    let mut planner = Planner::new(PlannerConfig::new(scenario, method));
 
     let waitset = lifecycle::waitset()?;
     let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &belief_listener])?;
-    life.announce(wire::ready_id::PLANNER)?;
+    life.announce(Role::Planner.ready_id())?;
 
     // The oldest tick of a belief still to plan on.
     let mut tick = 0u32;
     // The agents to plan for, from each belief's header.
     let mut active = vec![true; n_v];
     let (mut plan_time, mut planned) = (Duration::ZERO, 0u32);
-    let mut probe = Probe::new(args.latency_dir.as_deref(), "planner");
-    let mut waiter = AdaptiveWait::new(args.swarm.adaptive_wait, args.swarm.spin);
+    let mut probe = Probe::new(cfg.latency_dir(), "planner");
+    let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
     let ending = loop {
         if waiter.wait(&waitset, WAKE_PERIOD)? == Woke::Terminate {
             break Ending::Terminated;
@@ -54,13 +55,13 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             // The belief planned last may come again (sent again for a restarted
             // estimator or planner): it is planned again, to the same control.
             if let Err(e) = header.validate(tick.saturating_sub(1), layout, method, data.len()) {
-                eprintln!("planner: rejected a belief: {e}");
+                tracing::warn!("planner: rejected a belief: {e}");
                 continue;
             }
             probe.hop("belief", header.stamp_ns);
             if belief_sub.has_samples().ix("failed to look for beliefs")? {
                 // Behind (only under `--pace realtime`): plan on the newest belief.
-                eprintln!(
+                tracing::info!(
                     "planner: skipped the belief of tick {}: a newer one is waiting",
                     header.tick
                 );
@@ -75,7 +76,7 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             let plan = match planner.try_plan_for(&view, &active) {
                 Ok(plan) => plan,
                 Err(e) => {
-                    eprintln!("planner: rejected the belief of tick {}: {e}", header.tick);
+                    tracing::warn!("planner: rejected the belief of tick {}: {e}", header.tick);
                     continue;
                 }
             };

@@ -1,24 +1,28 @@
-//! `swarmloc montecarlo`: the paper's Monte Carlo study in one command.
+//! `swarmloc montecarlo`: the paper's Monte Carlo study in one command; or one shard
+//! of it (`--shard I/N`, `shard.rs`) for a cluster's job array, and `montecarlo
+//! merge` (`merge.rs`) of the shards into the same files.
 
 use crate::args::{InputError, NoiseLevels, ScenarioBaseArgs};
 use crate::output;
 use crate::progress::{Counted, Progress};
-use crate::sim::study::{StudyPlan, run_snapshots, run_study};
-use crate::sim::{plot, report};
+use crate::sim::merge::{self, MergeArgs, MergeOptions};
+use crate::sim::report;
+use crate::sim::shard::{self, Shard, ShardRun};
+use crate::sim::study::{SNAPSHOT_TICKS, StudyPlan, run_snapshots, run_study};
+use crate::sim::study_files::{StudyInfo, write_study};
 use anyhow::{Context, Result};
-use clap::Args;
-use serde::Serialize;
+use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::Instant;
 use swarmloc_common::Method;
 
-/// The snapshot times of the paper's figure 2P.
-pub const SNAPSHOT_TICKS: [u32; 3] = [3, 17, 55];
-
 #[derive(Debug, Clone, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub struct MonteCarloArgs {
+    #[command(subcommand)]
+    pub command: Option<MonteCarloCommand>,
     /// The scenario and its overrides; the seed is trial 0's (trial j uses seed + j at
     /// every level, for every method).
     #[command(flatten)]
@@ -40,27 +44,90 @@ pub struct MonteCarloArgs {
     /// Worker threads (default: every core).
     #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
-    /// Output directory (default: runs/montecarlo-<UTC timestamp>/).
+    /// Output directory (default: runs/montecarlo-<UTC timestamp>/; required with
+    /// `--shard`).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Run only shard I of N (0 <= I < N): the trials j with j mod N = I, at every level
+    /// and for every method, into a shard directory for `montecarlo merge`. A shard
+    /// directory that is already finished is not run again; an interrupted one resumes.
+    #[arg(long, value_name = "I/N")]
+    pub shard: Option<Shard>,
 }
 
-#[derive(Debug, Serialize)]
-struct StudyInfo {
-    swarmloc_version: &'static str,
-    scenario_origin: String,
-    levels: Vec<f64>,
-    methods: Vec<Method>,
-    trials_per_level: usize,
-    base_seed: u64,
-    n_particles: usize,
-    ticks: u32,
+#[derive(Debug, Clone, Subcommand)]
+pub enum MonteCarloCommand {
+    /// Merge the shard directories of one study into OUT: the files an unsharded study
+    /// writes, byte for byte (study.json's times aside).
+    Merge(MergeArgs),
+}
+
+/// A study's options, checked once: nothing after this reads the raw arguments.
+#[derive(Debug)]
+pub struct StudyOptions {
+    plan: StudyPlan,
+    out: PathBuf,
     jobs: usize,
     cores: usize,
-    finished_runs: usize,
-    planned_runs: usize,
-    interrupted: bool,
-    wall_s: f64,
+    origin: String,
+    /// The scenario options of the reproduction hint (` --particles 300` …).
+    rerun_options: String,
+    shard: Option<Shard>,
+}
+
+impl StudyOptions {
+    pub fn from_args(args: &MonteCarloArgs) -> Result<Self> {
+        validate(args)?;
+        let scenario = args.scenario.load_with_noise(None)?;
+        if let Some(s) = args.shard {
+            if args.out.is_none() {
+                return Err(InputError(
+                    "`--shard` needs `--out DIR`: a requeued shard must find its own directory".into(),
+                )
+                .into());
+            }
+            if s.count > args.trials {
+                return Err(InputError(format!(
+                    "`--shard {s}`: {} shards for {} trials would leave shards empty",
+                    s.count, args.trials
+                ))
+                .into());
+            }
+        }
+        let plan = StudyPlan {
+            base_seed: scenario.seed,
+            levels: args.levels.noise.clone(),
+            methods: args.methods.clone(),
+            trials: args.trials,
+            snapshot_ticks: SNAPSHOT_TICKS.to_vec(),
+            scenario,
+        };
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let a = &args.scenario;
+        let rerun_options = [
+            a.scenario
+                .as_ref()
+                .map(|p| format!(" --scenario {}", p.display())),
+            a.particles.map(|n| format!(" --particles {n}")),
+            a.agents.map(|n| format!(" --agents {n}")),
+            a.ticks.map(|n| format!(" --ticks {n}")),
+        ]
+        .into_iter()
+        .flatten()
+        .collect::<String>();
+        Ok(Self {
+            out: args
+                .out
+                .clone()
+                .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "montecarlo-")),
+            jobs: args.jobs.unwrap_or(cores),
+            cores,
+            origin: a.origin(),
+            rerun_options,
+            shard: args.shard,
+            plan,
+        })
+    }
 }
 
 fn validate(args: &MonteCarloArgs) -> Result<()> {
@@ -78,42 +145,55 @@ fn validate(args: &MonteCarloArgs) -> Result<()> {
     Ok(())
 }
 
+/// `swarmloc montecarlo [merge]`.
 pub fn run(args: &MonteCarloArgs) -> Result<()> {
-    validate(args)?;
-    let scenario = args.scenario.load_with_noise(None)?;
-    let plan = StudyPlan {
-        base_seed: scenario.seed,
-        levels: args.levels.noise.clone(),
-        methods: args.methods.clone(),
-        trials: args.trials,
-        snapshot_ticks: SNAPSHOT_TICKS.to_vec(),
-        scenario,
-    };
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "montecarlo-"));
-    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let jobs = args.jobs.unwrap_or(cores);
+    match &args.command {
+        Some(MonteCarloCommand::Merge(m)) => merge::run(&MergeOptions::from_args(m)?),
+        None => study(&StudyOptions::from_args(args)?),
+    }
+}
+
+/// The worker pool and the Ctrl-C flag of a study or shard.
+fn start_workers(opts: &StudyOptions) -> Result<(rayon::ThreadPool, Arc<AtomicBool>)> {
     // Each worker runs one trial at a time.
-    crate::resources::check_fits(&plan.scenario, jobs as u64, 0, "`montecarlo`")?;
+    crate::resources::check_fits(&opts.plan.scenario, opts.jobs as u64, 0, "`montecarlo`")?;
     let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(jobs)
+        .num_threads(opts.jobs)
         .build()
         .context("failed to start worker threads")?;
-
     let stop = Arc::new(AtomicBool::new(false));
     {
         let stop = Arc::clone(&stop);
         // Best effort: a process that already has a handler keeps it.
         let _ = ctrlc::set_handler(move || {
             if !stop.swap(true, Ordering::SeqCst) {
-                eprintln!("montecarlo: interrupted; finishing the running trials and keeping what finished");
+                tracing::warn!(
+                    "montecarlo: interrupted; finishing the running trials and keeping what finished"
+                );
             }
         });
     }
+    Ok((pool, stop))
+}
+
+fn study(opts: &StudyOptions) -> Result<()> {
+    let (pool, stop) = start_workers(opts)?;
+    let plan = &opts.plan;
+    if let Some(shard) = opts.shard {
+        return shard::run(&ShardRun {
+            plan,
+            shard,
+            out: &opts.out,
+            jobs: opts.jobs,
+            cores: opts.cores,
+            origin: &opts.origin,
+            pool: &pool,
+            stop: &stop,
+        });
+    }
+    let (jobs, cores, out) = (opts.jobs, opts.cores, &opts.out);
     let total = plan.levels.len() * plan.trials * plan.methods.len();
-    eprintln!(
+    tracing::info!(
         "montecarlo: {} levels x {} trials x {} methods = {total} runs of {} ticks, {} particles, {jobs} threads",
         plan.levels.len(),
         plan.trials,
@@ -122,7 +202,7 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
         plan.scenario.filter.particles
     );
     let start = Instant::now();
-    let snapshots = pool.install(|| run_snapshots(&plan));
+    let snapshots = pool.install(|| run_snapshots(plan));
     let done = Arc::new(AtomicUsize::new(0));
     let bar = Progress::start(
         Arc::clone(&done),
@@ -132,27 +212,13 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
             unit: "runs",
         },
     );
-    let results = pool.install(|| run_study(&plan, &stop, &done));
+    let results = pool.install(|| run_study(plan, &stop, &done));
     bar.finish();
     let wall_s = start.elapsed().as_secs_f64();
 
-    let table = report::table1(&plan, &results);
-    let md = report::table1_md(&plan, &table, &results);
-    output::write_file(&out, "table1.csv", &report::table1_csv(&table))?;
-    output::write_file(&out, "table1.md", &md)?;
-    output::write_file(
-        &out,
-        "errors.csv",
-        &report::errors_csv(&report::curves(&plan, &results)),
-    )?;
-    output::write_file(&out, "trials.csv", &report::trials_csv(&plan, &results))?;
-    output::write_file(&out, "scenario.toml", &plan.scenario.to_toml())?;
-    for (name, text) in report::snapshot_csvs(&snapshots) {
-        output::write_file(&out, name, &text)?;
-    }
     let info = StudyInfo {
         swarmloc_version: env!("CARGO_PKG_VERSION"),
-        scenario_origin: args.scenario.origin(),
+        scenario_origin: opts.origin.clone(),
         levels: plan.levels.clone(),
         methods: plan.methods.clone(),
         trials_per_level: plan.trials,
@@ -165,11 +231,9 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
         planned_runs: total,
         interrupted: stop.load(Ordering::SeqCst),
         wall_s,
+        shards: None,
     };
-    output::write_file(&out, "study.json", &serde_json::to_string_pretty(&info)?)?;
-    if !results.is_empty() {
-        plot::plot_dir(&out)?;
-    }
+    let md = write_study(out, plan, &results, &report::snapshot_csvs(&snapshots), &info)?;
 
     println!("{md}");
     println!(
@@ -181,21 +245,9 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
             ""
         }
     );
-    let extra = [
-        args.scenario
-            .scenario
-            .as_ref()
-            .map(|p| format!(" --scenario {}", p.display())),
-        args.scenario.particles.map(|n| format!(" --particles {n}")),
-        args.scenario.agents.map(|n| format!(" --agents {n}")),
-        args.scenario.ticks.map(|n| format!(" --ticks {n}")),
-    ]
-    .into_iter()
-    .flatten()
-    .collect::<String>();
     println!(
-        "reproduce trial j at level L alone: swarmloc run --seed $(({} + j)) --noise L{extra}",
-        plan.base_seed
+        "reproduce trial j at level L alone: swarmloc run --seed $(({} + j)) --noise L{}",
+        plan.base_seed, opts.rerun_options
     );
     println!("output: {}", out.display());
     Ok(())

@@ -7,6 +7,9 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use swarmloc_agent::SimAgent;
 use swarmloc_common::{BeliefView, Method, Scenario};
 
+/// The snapshot times of the paper's figure 2P.
+pub const SNAPSHOT_TICKS: [u32; 3] = [3, 17, 55];
+
 /// What a study runs.
 #[derive(Debug, Clone)]
 pub struct StudyPlan {
@@ -142,29 +145,61 @@ pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
         .collect()
 }
 
+/// One run of a study: (level index, trial, method).
+pub type Job = (usize, usize, Method);
+
+/// The runs of these trials, in (level, trial, method) order: every level and every
+/// method of a trial, so a subset of trials keeps each trial's runs together.
+pub fn jobs_of(plan: &StudyPlan, trials: &[usize]) -> Vec<Job> {
+    (0..plan.levels.len())
+        .flat_map(|l| {
+            trials
+                .iter()
+                .flat_map(move |&j| plan.methods.iter().map(move |&m| (l, j, m)))
+        })
+        .collect()
+}
+
+/// Runs one (level, trial, method).
+pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job) -> TrialResult {
+    let run = trial::run_method(&plan.scenario_of(plan.levels[l], j), method, &mut ());
+    TrialResult {
+        level_idx: l,
+        trial: j,
+        method,
+        target_err_m: run.records.iter().map(|r| r.target_err_m).collect(),
+        agent_err_m: run.records.iter().map(|r| r.agent_err_m).collect(),
+        pcrb_target_m: run.pcrb_target_m,
+        pcrb_agent_m: run.pcrb_agent_m,
+    }
+}
+
 /// Runs every (level, trial, method) on the current rayon pool, in parallel. Stops
 /// starting new trials once `stop` is set; `done` counts finished ones. Results come
 /// back in (level, trial, method) order, whatever order they finished in.
 pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &AtomicUsize) -> Vec<TrialResult> {
-    let jobs: Vec<(usize, usize, Method)> = (0..plan.levels.len())
-        .flat_map(|l| (0..plan.trials).flat_map(move |j| plan.methods.iter().map(move |&m| (l, j, m))))
-        .collect();
+    let trials: Vec<usize> = (0..plan.trials).collect();
+    run_jobs(plan, &jobs_of(plan, &trials), stop, done, &|_| {})
+}
+
+/// Runs `jobs` as [`run_study`] does, calling `finished` with each result as soon as
+/// it is known (from the worker thread that ran it, in any order).
+pub fn run_jobs(
+    plan: &StudyPlan,
+    jobs: &[Job],
+    stop: &AtomicBool,
+    done: &AtomicUsize,
+    finished: &(dyn Fn(&TrialResult) + Sync),
+) -> Vec<TrialResult> {
     jobs.par_iter()
-        .filter_map(|&(l, j, method)| {
+        .filter_map(|job| {
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
-            let run = trial::run_method(&plan.scenario_of(plan.levels[l], j), method, &mut ());
+            let r = run_job(plan, job);
+            finished(&r);
             done.fetch_add(1, Ordering::Relaxed);
-            Some(TrialResult {
-                level_idx: l,
-                trial: j,
-                method,
-                target_err_m: run.records.iter().map(|r| r.target_err_m).collect(),
-                agent_err_m: run.records.iter().map(|r| r.agent_err_m).collect(),
-                pcrb_target_m: run.pcrb_target_m,
-                pcrb_agent_m: run.pcrb_agent_m,
-            })
+            Some(r)
         })
         .collect()
 }

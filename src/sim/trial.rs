@@ -61,6 +61,25 @@ fn record(
 
 /// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.
 pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Observer) -> MethodRun {
+    run_method_with(scenario, method, observer, Bound::Computed)
+}
+
+/// Whether a trial computes the PCRB along its truth.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Bound {
+    Computed,
+    /// Not computed (`pcrb_*` stay at the prior): what `bench latency`'s in-process
+    /// reference runs, since the swarm does not compute it either.
+    Skipped,
+}
+
+/// [`run_method`], computing the bound or not.
+pub fn run_method_with(
+    scenario: &Scenario,
+    method: Method,
+    observer: &mut impl Observer,
+    bound: Bound,
+) -> MethodRun {
     let seed = scenario.seed;
     let n_v = scenario.n_agents();
     let target = true_target(scenario, seed);
@@ -97,8 +116,10 @@ pub fn run_method(scenario: &Scenario, method: Method, observer: &mut impl Obser
         for (i, agent) in agents.iter_mut().enumerate() {
             samples[i] = Some(agent.step(plan.controls[i], &target));
         }
-        let after: Vec<_> = agents.iter().map(|a| a.pose).collect();
-        pcrb.step_truth(&motion, &sensor, &q, &before, &after, &target, &measured);
+        if bound == Bound::Computed {
+            let after: Vec<_> = agents.iter().map(|a| a.pose).collect();
+            pcrb.step_truth(&motion, &sensor, &q, &before, &after, &target, &measured);
+        }
         pcrb_target_m.push(pcrb.target_bound_m());
         pcrb_agent_m.push(pcrb.agent_bound_m());
         let rep = filter.update(&plan.controls, &samples, &mut est_rng);

@@ -5,18 +5,20 @@
 //! true world still moves one step per tick.
 
 use crate::args::InputError;
+use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::options::RoleArgs;
-use crate::runtime::remote::link::RemoteAgentArgs;
+use crate::runtime::remote::options::RemoteAgentArgs;
+use crate::runtime::role::Role;
 use anyhow::Result;
 use clap::Args;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
 use swarmloc_common::Scenario;
-use swarmloc_common::wire::{self, AgentSample, Control, Truth};
+use swarmloc_common::wire::{AgentSample, Control, Truth};
 
 #[derive(Debug, Clone, Args)]
 pub struct AgentArgs {
@@ -34,15 +36,98 @@ pub struct AgentArgs {
     pub link: RemoteAgentArgs,
 }
 
-/// Agent `--id` of the scenario: the scenario (checked) and the agent's name.
-pub fn identity(args: &AgentArgs) -> Result<(Scenario, String)> {
-    let scenario = args.role.load()?;
-    let n_v = scenario.n_agents();
-    let i = args.id;
-    if i >= n_v {
-        return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
+/// How a remote agent reaches its ground station, checked.
+#[derive(Debug, Clone)]
+pub struct LinkConfig {
+    endpoint: String,
+    zenoh_config: Option<std::path::PathBuf>,
+    timeout: std::time::Duration,
+}
+
+impl LinkConfig {
+    /// The ground station's endpoint (`--connect`).
+    pub fn endpoint(&self) -> &str {
+        &self.endpoint
     }
-    Ok((scenario, format!("agent-{i}")))
+    pub fn zenoh_config(&self) -> Option<&std::path::Path> {
+        self.zenoh_config.as_deref()
+    }
+    /// How long the agent waits for its ground station (`--link-timeout-s`).
+    pub fn timeout(&self) -> std::time::Duration {
+        self.timeout
+    }
+}
+
+/// An agent process's configuration, checked: its role's, its index, and what flies
+/// it over which link.
+#[derive(Debug, Clone)]
+pub struct AgentConfig {
+    role: RoleConfig,
+    id: usize,
+    shim: Option<ShimKind>,
+    link: Option<LinkConfig>,
+}
+
+impl AgentConfig {
+    /// `swarmloc agent`'s command line, checked.
+    pub fn from_args(args: &AgentArgs) -> Result<Self> {
+        let link = match &args.link.connect {
+            None => None,
+            Some(endpoint) => {
+                crate::features::require(
+                    crate::features::REMOTE,
+                    "remote",
+                    "`agent --connect` (a remote agent over Zenoh)",
+                )?;
+                let s = args.link.link_timeout_s;
+                if !(s.is_finite() && s > 0.0) {
+                    return Err(InputError(format!(
+                        "`--link-timeout-s` must be a finite number > 0, got {s}"
+                    ))
+                    .into());
+                }
+                Some(LinkConfig {
+                    endpoint: endpoint.clone(),
+                    zenoh_config: args.link.zenoh_config.clone(),
+                    timeout: std::time::Duration::from_secs_f64(s),
+                })
+            }
+        };
+        let role = RoleConfig::from_args(&args.role)?;
+        let n_v = role.scenario().n_agents();
+        let i = args.id;
+        if i >= n_v {
+            return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
+        }
+        Ok(Self {
+            role,
+            id: i,
+            shim: args.shim,
+            link,
+        })
+    }
+
+    pub fn role(&self) -> &RoleConfig {
+        &self.role
+    }
+    pub fn scenario(&self) -> &Scenario {
+        self.role.scenario()
+    }
+    /// This agent's index.
+    pub fn id(&self) -> usize {
+        self.id
+    }
+    /// `agent-<i>`: its node name and how its messages name it.
+    pub fn name(&self) -> String {
+        Role::Agent(self.id).to_string()
+    }
+    pub fn shim(&self) -> Option<ShimKind> {
+        self.shim
+    }
+    /// The Zenoh link of a remote agent (`--connect`).
+    pub fn link(&self) -> Option<&LinkConfig> {
+        self.link.as_ref()
+    }
 }
 
 /// What every agent process opens, simulated or a shim: the same ports with the same
@@ -62,12 +147,13 @@ pub struct AgentPorts {
 }
 
 impl AgentPorts {
-    pub fn open(args: &AgentArgs) -> Result<Self> {
-        let (scenario, name) = identity(args)?;
-        args.role.pin()?;
+    pub fn open(cfg: &AgentConfig) -> Result<Self> {
+        cfg.role().pin()?;
+        let scenario = cfg.scenario().clone();
+        let name = cfg.name();
         let n_v = scenario.n_agents();
-        let i = args.id;
-        let mut ipc = Ipc::new(&args.role.run_id, n_v, &name)?;
+        let i = cfg.id();
+        let mut ipc = Ipc::new(cfg.role().run_id().as_str(), n_v, &name)?;
         let life = Lifecycle::new(&mut ipc)?;
         let control_sub = ipc.control_subscriber(4)?;
         let control_listener = ipc.control_listener()?;
@@ -153,9 +239,7 @@ pub struct LocalLink<'a> {
 
 impl AgentLink for LocalLink<'_> {
     fn announce(&mut self) -> Result<()> {
-        self.ports
-            .life
-            .announce(wire::ready_id::AGENT_BASE + self.ports.i)
+        self.ports.life.announce(Role::Agent(self.ports.i).ready_id())
     }
     fn wait(&mut self, _spin: bool) -> Result<Woke> {
         // The waiter was made with the options' spin.
@@ -198,33 +282,34 @@ impl AgentLink for LocalLink<'_> {
         Ok(())
     }
     fn notify(&mut self) -> Result<()> {
-        self.ports.notifier.notify().ix("failed to notify")?;
+        let id = iceoryx2::prelude::EventId::new(crate::runtime::ipc::sample_event_id(self.ports.i));
+        self.ports
+            .notifier
+            .notify_with_custom_event_id(id)
+            .ix("failed to notify")?;
         Ok(())
     }
 }
 
 /// The agent's loop over the run's iceoryx2 ports on this host.
-pub fn fly(args: &AgentArgs, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Result<()> {
+pub fn fly(cfg: &AgentConfig, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> Result<()> {
     let waitset = lifecycle::waitset()?;
     let _guards = lifecycle::attach_all(&waitset, &[&ports.life.listener, &ports.control_listener])?;
     let mut link = LocalLink {
         ports: &ports,
         waitset: &waitset,
-        waiter: AdaptiveWait::new(args.role.swarm.adaptive_wait, args.role.swarm.spin),
+        waiter: AdaptiveWait::new(cfg.role().swarm().adaptive_wait(), cfg.role().swarm().spin()),
     };
-    fly_over(args, &ports.scenario, &ports.name, &mut link, vehicle)
+    fly_over(cfg, &mut link, vehicle)
 }
 
 /// The agent's loop, the same for every vehicle and every link: per control of tick
 /// t, fly it and publish the true pose and the sample of t, then notify.
-pub fn fly_over(
-    args: &AgentArgs,
-    scenario: &Scenario,
-    name: &str,
-    link: &mut dyn AgentLink,
-    vehicle: &mut dyn Vehicle,
-) -> Result<()> {
-    let i = args.id;
+pub fn fly_over(cfg: &AgentConfig, link: &mut dyn AgentLink, vehicle: &mut dyn Vehicle) -> Result<()> {
+    let scenario = cfg.scenario();
+    let name = &cfg.name();
+    let spin = cfg.role().swarm().spin();
+    let i = cfg.id();
     let n_v = scenario.n_agents();
     let truth = |tick: u32, pose: Option<[f64; 3]>| match pose {
         Some(p) => Truth::new(tick, i, p, mono_ns()),
@@ -240,9 +325,9 @@ pub fn fly_over(
     let mut last_sample: Option<AgentSample> = None;
     // Whether the true pose of tick 0 is out.
     let mut prior_sent = false;
-    let mut probe = Probe::new(args.role.latency_dir.as_deref(), name);
+    let mut probe = Probe::new(cfg.role().latency_dir(), name);
     let ending = loop {
-        if link.wait(args.role.swarm.spin)? == Woke::Terminate {
+        if link.wait(spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
         link.poll()?;
@@ -271,13 +356,14 @@ pub fn fly_over(
                 continue;
             }
             if let Err(e) = c.validate(tick + 1, n_v) {
-                eprintln!("{name}: rejected a control: {e}");
+                tracing::warn!("{name}: rejected a control: {e}");
                 continue;
             }
             if c.tick > scenario.ticks {
-                eprintln!(
+                tracing::warn!(
                     "{name}: rejected a control for tick {} (the last is {})",
-                    c.tick, scenario.ticks
+                    c.tick,
+                    scenario.ticks
                 );
                 continue;
             }
@@ -285,7 +371,7 @@ pub fn fly_over(
                 // No start seen and a control past tick 1: this process was
                 // (re)started into a running swarm. It joins at this tick; the ticks
                 // before are the estimator's missing samples, not this vehicle's.
-                eprintln!("{name}: joining the running swarm at tick {}", c.tick);
+                tracing::info!("{name}: joining the running swarm at tick {}", c.tick);
                 tick = c.tick - 1;
                 held = c.bank_rad[i];
                 prior_sent = true;

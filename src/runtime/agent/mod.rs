@@ -5,25 +5,25 @@
 //! with `--connect` a Zenoh link to the ground station on another ([`remote`]).
 
 pub mod flight;
+#[cfg(feature = "remote")]
 pub mod remote;
 pub mod simulated;
 pub mod stdio;
 
-pub use flight::AgentArgs;
+pub use flight::{AgentArgs, AgentConfig};
 
 use anyhow::Result;
 use flight::Vehicle;
 
 /// `swarmloc agent --id I [--shim stdio] [--connect ENDPOINT]`.
-pub fn run(args: &AgentArgs) -> Result<()> {
-    let (scenario, name) = flight::identity(args)?;
-    let mut vehicle: Box<dyn Vehicle> = match args.shim {
-        None => Box::new(simulated::vehicle(&scenario, args.id)),
-        Some(flight::ShimKind::Stdio) => Box::new(stdio::vehicle(&name)),
+pub fn run(cfg: &AgentConfig) -> Result<()> {
+    let mut vehicle: Box<dyn Vehicle> = match cfg.shim() {
+        None => Box::new(simulated::vehicle(cfg.scenario(), cfg.id())),
+        Some(flight::ShimKind::Stdio) => Box::new(stdio::vehicle(&cfg.name())),
     };
-    if args.link.connect.is_some() {
-        remote::fly(args, &scenario, &name, vehicle.as_mut())
-    } else {
-        flight::fly(args, flight::AgentPorts::open(args)?, vehicle.as_mut())
+    #[cfg(feature = "remote")]
+    if let Some(link) = cfg.link() {
+        return remote::fly(cfg, link, vehicle.as_mut());
     }
+    flight::fly(cfg, flight::AgentPorts::open(cfg)?, vehicle.as_mut())
 }

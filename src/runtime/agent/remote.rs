@@ -10,7 +10,7 @@
 //! (Zenoh reconnects by itself; the ground station then counts the agent as
 //! rejoined), and ends on STOP like every agent.
 
-use crate::runtime::agent::flight::{AgentArgs, AgentLink, Vehicle, fly_over};
+use crate::runtime::agent::flight::{AgentConfig, AgentLink, LinkConfig, Vehicle, fly_over};
 use crate::runtime::lifecycle::{WAKE_PERIOD, Woke};
 use crate::runtime::remote::link::{self, End};
 use anyhow::{Result, anyhow, bail};
@@ -19,7 +19,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::Instant;
-use swarmloc_common::Scenario;
 use swarmloc_common::wire::{AgentSample, Control, Truth, lifecycle, names};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
@@ -55,11 +54,13 @@ struct ZenohLink {
 }
 
 impl ZenohLink {
-    fn open(args: &AgentArgs, endpoint: &str, name: &str) -> Result<Self> {
-        let run = &args.role.run_id;
-        let i = args.id;
-        let timeout = link::check_timeout("--link-timeout-s", args.link.link_timeout_s)?;
-        let config = link::config(args.link.zenoh_config.as_deref(), End::Connect(endpoint))?;
+    fn open(cfg: &AgentConfig, lc: &LinkConfig) -> Result<Self> {
+        let run = cfg.role().run_id().as_str();
+        let i = cfg.id();
+        let name = &cfg.name();
+        let endpoint = lc.endpoint();
+        let timeout = lc.timeout();
+        let config = link::config(lc.zenoh_config(), End::Connect(endpoint))?;
         let session = link::open(config, End::Connect(endpoint))?;
         let (tx, rx) = mpsc::channel();
         let zerr = |what: &str| {
@@ -75,7 +76,7 @@ impl ZenohLink {
                     Ok(c) => {
                         let _ = t.send(Down::Control(Box::new(c)));
                     }
-                    Err(e) => eprintln!("{who}: rejected {e}"),
+                    Err(e) => tracing::warn!("{who}: rejected {e}"),
                 },
             )
             .wait()
@@ -88,7 +89,7 @@ impl ZenohLink {
                 Some(id) => {
                     let _ = t.send(Down::Event(id));
                 }
-                None => eprintln!("{who}: rejected a lifecycle event that is not 8 bytes"),
+                None => tracing::warn!("{who}: rejected a lifecycle event that is not 8 bytes"),
             })
             .wait()
             .map_err(zerr("failed to subscribe to the lifecycle"))?;
@@ -108,7 +109,7 @@ impl ZenohLink {
         let flag = Arc::clone(&terminate);
         // SIGINT (and SIGTERM where ctrlc handles it) end the loop cleanly.
         let _ = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst));
-        eprintln!("{name}: linking to the ground station at {endpoint}");
+        tracing::info!("{name}: linking to the ground station at {endpoint}");
         Ok(Self {
             name: name.to_string(),
             endpoint: endpoint.to_string(),
@@ -137,13 +138,13 @@ impl ZenohLink {
             Down::Event(lifecycle::STOP) => self.stopped = true,
             Down::Event(lifecycle::RESEND) => self.resend = true,
             Down::Event(lifecycle::REPUBLISH) => {}
-            Down::Event(other) => eprintln!("{}: ignoring unknown lifecycle event {other}", self.name),
+            Down::Event(other) => tracing::warn!("{}: ignoring unknown lifecycle event {other}", self.name),
             Down::Ground(up) => {
                 if up != self.ground {
                     if up {
-                        eprintln!("{}: linked to the ground station at {}", self.name, self.endpoint);
+                        tracing::info!("{}: linked to the ground station at {}", self.name, self.endpoint);
                     } else {
-                        eprintln!("{}: lost the ground station at {}", self.name, self.endpoint);
+                        tracing::warn!("{}: lost the ground station at {}", self.name, self.endpoint);
                         self.ground_gone_since = Instant::now();
                     }
                 }
@@ -232,11 +233,10 @@ impl AgentLink for ZenohLink {
     }
 }
 
-/// Flies agent `--id` with `vehicle` over a Zenoh link to `--connect`.
-pub fn fly(args: &AgentArgs, scenario: &Scenario, name: &str, vehicle: &mut dyn Vehicle) -> Result<()> {
-    let endpoint = args.link.connect.as_deref().unwrap_or_default();
-    let mut link = ZenohLink::open(args, endpoint, name)?;
-    let r = fly_over(args, scenario, name, &mut link, vehicle);
+/// Flies agent `--id` with `vehicle` over the Zenoh link `lc` (`--connect`).
+pub fn fly(cfg: &AgentConfig, lc: &LinkConfig, vehicle: &mut dyn Vehicle) -> Result<()> {
+    let mut link = ZenohLink::open(cfg, lc)?;
+    let r = fly_over(cfg, &mut link, vehicle);
     // Withdraw the token first: the ground station sees the agent leave at once.
     drop(link.token.take());
     let _ = link.session.close().wait();

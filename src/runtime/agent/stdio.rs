@@ -83,7 +83,7 @@ impl<R: BufRead, W: Write> Driver<R, W> {
                 bail!("the driver closed stdin while tick {tick} was awaited");
             }
             if buf.last() != Some(&b'\n') && n as u64 == MAX_LINE {
-                eprintln!(
+                tracing::warn!(
                     "{}: rejected a driver line: longer than {MAX_LINE} bytes",
                     self.name
                 );
@@ -98,7 +98,7 @@ impl<R: BufRead, W: Write> Driver<R, W> {
             }
             match parse_answer(&line, tick) {
                 Ok(a) => return Ok(a),
-                Err(e) => eprintln!("{}: rejected a driver line: {e}", self.name),
+                Err(e) => tracing::warn!("{}: rejected a driver line: {e}", self.name),
             }
         }
     }

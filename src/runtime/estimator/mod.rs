@@ -14,10 +14,11 @@ pub mod gate;
 pub mod resume;
 pub mod shared;
 
-use crate::runtime::ipc::{Ipc, IxContext, Pub, SAMPLE_BUFFER};
+use crate::runtime::config::RoleConfig;
+use crate::runtime::ipc::{Ipc, IxContext, Pub, SAMPLE_BUFFER, agent_of_sample_event};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
-use crate::runtime::options::RoleArgs;
+use crate::runtime::role::Role;
 use anyhow::Result;
 use assembly::{Poll, TickAssembly};
 use iceoryx2::port::notifier::Notifier;
@@ -43,9 +44,8 @@ struct PublishTimes {
     belief: Duration,
     /// The summary statistics (off the planner's path).
     estimates: Duration,
-    /// Loaning and initializing the next belief's sample, after the send (off the
-    /// tick's path); `None` when no belief went out.
-    prepare: Option<Duration>,
+    /// Whether a belief went out.
+    sent: bool,
 }
 
 /// The estimator's publishers: the belief to the planner, the summary to the recorder;
@@ -57,7 +57,17 @@ struct Outputs {
     belief_notifier: Notifier<ipc::Service>,
     estimate_pub: Pub<EstimateSummary>,
     estimate_notifier: Notifier<ipc::Service>,
+    /// The recorder is woken every this many ticks (and at the last).
+    estimate_every: u32,
 }
+
+/// Under `--pace asap` the recorder (the launcher) is woken for every this many
+/// estimates and the last, not for each: it is off the tick's path and reads what
+/// waits in its queue of [`crate::runtime::ipc::RECORDER_BUFFER`] (256) at each wake
+/// (and at its wake period), so on a machine with fewer cores than processes a tick
+/// no longer shares a core with a recorder's wake-up. Under `--pace realtime` every
+/// estimate wakes it.
+pub const ESTIMATES_PER_RECORDER_WAKE: u32 = 16;
 
 impl Outputs {
     /// Publishes the estimate summary of `tick` and then, unless it is the `last`
@@ -105,25 +115,25 @@ impl Outputs {
         self.estimate_pub
             .send_copy(summary)
             .ix("failed to publish the estimate")?;
-        self.estimate_notifier.notify().ix("failed to notify")?;
-        let (belief, prepare) = if last {
+        if last || tick.is_multiple_of(self.estimate_every) {
+            self.estimate_notifier.notify().ix("failed to notify")?;
+        }
+        let belief = if last {
             self.belief.discard();
-            (Duration::ZERO, None)
+            Duration::ZERO
         } else {
-            let (send, prepare) = self.send_belief(tick, used.active)?;
-            (send, Some(prepare))
+            self.send_belief(tick, used.active)?
         };
         Ok(PublishTimes {
             belief,
             estimates,
-            prepare,
+            sent: !last,
         })
     }
 
     /// Sends belief `tick` (the update's, or the last one again) to the planner,
-    /// planning for the agents in `active`; returns how long the send took, and then
-    /// preparing the next belief's sample.
-    fn send_belief(&mut self, tick: u32, active: u64) -> Result<(Duration, Duration)> {
+    /// planning for the agents in `active`; returns how long the send took.
+    fn send_belief(&mut self, tick: u32, active: u64) -> Result<Duration> {
         // Stamped when the sample is ready, just before its send: the belief hop is the
         // transport and the wake-up.
         let send = self.belief.send(BeliefHeader {
@@ -136,33 +146,29 @@ impl Outputs {
             active,
         })?;
         self.belief_notifier.notify().ix("failed to notify")?;
-        Ok((send, self.belief.prepare()?))
+        self.belief.take_back()?;
+        Ok(send)
     }
 }
 
-/// Whether the swarm runs as fast as it can (the next belief's loan is then prepared
-/// while the planner plans).
-fn pace_is_asap(args: &RoleArgs) -> bool {
-    args.swarm.pace == crate::runtime::options::Pace::Asap
-}
-
-pub fn run(args: &RoleArgs) -> Result<()> {
-    let scenario = args.load()?;
-    args.pin()?;
-    let method = args.swarm.method;
+pub fn run(cfg: &RoleConfig) -> Result<()> {
+    let scenario = cfg.scenario();
+    cfg.pin()?;
+    let method = cfg.swarm().method();
+    let pace = cfg.swarm().pace();
     let n_v = scenario.n_agents();
-    let mut ipc = Ipc::new(&args.run_id, n_v, "estimator")?;
+    let mut ipc = Ipc::new(cfg.run_id().as_str(), n_v, &Role::Estimator.to_string())?;
     let life = Lifecycle::new(&mut ipc)?;
     // The same prior and estimator stream as `swarmloc run`; a restarted estimator
     // replays the run's input log through them to where the one that died was.
-    let (filter, mut est_rng, replayed) = match &args.resume.resume_from {
+    let (filter, mut est_rng, replayed) = match cfg.resume() {
         None => {
-            let (f, r) = Filter::prior(&scenario, method);
+            let (f, r) = Filter::prior(scenario, method);
             (f, r, None)
         }
-        Some(dir) => {
-            let (f, r, rep) = resume::rebuild(&scenario, method, dir)?;
-            eprintln!(
+        Some(resume) => {
+            let (f, r, rep) = resume::rebuild(scenario, method, &resume.from)?;
+            tracing::info!(
                 "estimator: restarted; rebuilt the filter to tick {} from the input log",
                 rep.tick
             );
@@ -190,32 +196,27 @@ pub fn run(args: &RoleArgs) -> Result<()> {
     let mut out = Outputs {
         n_v,
         method,
-        belief: SharedBelief::new(filter, belief_pub, own_belief_sub, pace_is_asap(args)),
+        belief: SharedBelief::new(filter, belief_pub, own_belief_sub),
         belief_notifier,
         estimate_pub,
         estimate_notifier,
+        estimate_every: if pace.is_asap() {
+            ESTIMATES_PER_RECORDER_WAKE
+        } else {
+            1
+        },
     };
 
     let waitset = lifecycle::waitset()?;
     let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &agents_listener])?;
-    life.announce(wire::ready_id::ESTIMATOR)?;
+    life.announce(Role::Estimator.ready_id())?;
 
-    let mut asm = match replayed {
-        None => TickAssembly::new(
-            n_v,
-            scenario.ticks,
-            scenario.max_bank_rad(),
-            args.tick_period(&scenario),
-            args.sample_timeout(),
-        ),
-        Some(rep) => {
-            let mut rejected = [0; wire::REJECTION_KINDS];
-            for (r, v) in rejected.iter_mut().zip(&args.resume.resume_rejected) {
-                *r = *v;
-            }
+    let mut asm = match (replayed, cfg.resume()) {
+        (Some(rep), Some(resume)) => {
+            let rejected = resume.rejected;
             // Realtime deadlines count from the run's start, not this process's.
             let now = Instant::now();
-            let start = args.resume.resume_start_ns.map_or(now, |ns| {
+            let start = resume.start_ns.map_or(now, |ns| {
                 now.checked_sub(Duration::from_nanos(mono_ns().saturating_sub(ns)))
                     .unwrap_or(now)
             });
@@ -223,22 +224,31 @@ pub fn run(args: &RoleArgs) -> Result<()> {
                 n_v,
                 scenario.ticks,
                 scenario.max_bank_rad(),
-                args.tick_period(&scenario),
-                args.sample_timeout(),
+                pace.tick_period(),
+                cfg.swarm().sample_timeout(),
                 rep,
                 rejected,
                 start,
             )
         }
+        _ => TickAssembly::new(
+            n_v,
+            scenario.ticks,
+            scenario.max_bank_rad(),
+            pace.tick_period(),
+            cfg.swarm().sample_timeout(),
+        ),
     };
     // A restarted estimator sends its belief again once started: the planner may never
     // have received it from the one that died.
     let mut resend_belief = asm.started();
-    let mut say = |m: String| eprintln!("estimator: {m}");
+    let mut say = |m: String| tracing::warn!("estimator: {m}");
     let mut timeout = WAKE_PERIOD;
     let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
-    let mut probe = Probe::new(args.latency_dir.as_deref(), "estimator");
-    let mut waiter = AdaptiveWait::new(args.swarm.adaptive_wait, args.swarm.spin);
+    let mut probe = Probe::new(cfg.latency_dir(), "estimator");
+    let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
+    // The sample queues to look at after a wake.
+    let mut look = vec![true; n_v];
     let ending = loop {
         if waiter.wait(&waitset, timeout)? == Woke::Terminate {
             break Ending::Terminated;
@@ -259,9 +269,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             };
             let prior = UpdateReport::prior(scenario.filter.particles);
             let t = out.publish(0, prior, scenario.ticks == 0, used)?;
-            if let Some(p) = t.prepare {
+            if t.sent {
                 probe.compute("belief_publish", t.belief);
-                probe.compute("belief_prepare", p);
             }
         }
         // A restarted planner (or this restarted estimator) needs the newest belief.
@@ -274,8 +283,22 @@ pub fn run(args: &RoleArgs) -> Result<()> {
         while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
             asm.control(c.payload(), Instant::now(), &mut say);
         }
-        drain(&agents_listener)?;
+        // An agent's event names it (`ipc::sample_event_id`): only the queues of the
+        // agents that notified need a look. A wake without such an event (the wake
+        // period, a deadline, a plain `notify()` from the bridge or a shim) looks at
+        // all. A sample sent after the drain comes with an event of its own.
+        let notified = drain(&agents_listener)?;
+        look.fill(notified.is_empty());
+        for id in notified {
+            match agent_of_sample_event(id, n_v) {
+                Some(i) => look[i] = true,
+                None => look.fill(true),
+            }
+        }
         for (i, sub) in sample_subs.iter().enumerate() {
+            if !look[i] {
+                continue;
+            }
             while let Some(s) = sub.receive().ix("failed to receive a sample")? {
                 if asm.sample(i, s.payload(), &mut say) {
                     probe.hop("sample", s.payload().stamp_ns);
@@ -306,9 +329,8 @@ pub fn run(args: &RoleArgs) -> Result<()> {
             rejected: asm.rejected(),
         };
         let t = out.publish(tick, rep, tick == scenario.ticks, used)?;
-        if let Some(p) = t.prepare {
+        if t.sent {
             probe.compute("belief_publish", t.belief);
-            probe.compute("belief_prepare", p);
         }
         probe.compute("estimates", t.estimates);
         publish_time += t_publish.elapsed();

@@ -1,21 +1,16 @@
 //! The filter's state in shared memory: the estimator holds belief t − 1 where it sent
 //! it (the sample its own subscription to the belief service received) and writes
 //! belief t into a loan of the belief service, which it then sends; the belief is never
-//! copied on a tick's path.
+//! copied on a tick's path, and written once per tick.
 //!
-//! - After each belief it sends, the estimator loans the next one at once and
-//!   initializes it ([`Stepper::carry_over`]: the target blocks from belief t − 1,
-//!   which the update keeps, zeros for the rest; safe Rust can only hand out an
-//!   initialized loan). This happens while the planner plans and the agents fly, off
-//!   the tick's path, and is measured as the `belief_prepare` stage. Under `--pace
-//!   realtime` the update does it instead: a tick is long there, and the estimator
-//!   must look for samples right after a send, so that a sample late for its deadline
-//!   counts as missing as it did before.
-//! - A tick's update reads belief t − 1 from the held sample and writes belief t into
-//!   that loan ([`Stepper::step_into`], the arithmetic of `swarmloc run`'s in-place
-//!   update, so the same bits). When the filter resamples, the resampled belief is
-//!   gathered from it into a second loan ([`Stepper::gather_from`]), as `run` gathers
-//!   into its second buffer, and the first goes back unsent.
+//! - A tick's update loans an uninitialized sample, reads belief t − 1 from the held
+//!   sample and writes every value of belief t into the loan
+//!   ([`Stepper::step_into`], the arithmetic of `swarmloc run`'s in-place update, so
+//!   the same bits; [`written_once`], the workspace's one `unsafe`, then marks the loan
+//!   initialized). When the filter resamples, the resampled belief is gathered from it
+//!   into a second loan ([`Stepper::gather_from`], written value by value through
+//!   iceoryx2's safe `write_from_fn`), as `run` gathers into its second buffer, and
+//!   the first goes back unsent.
 //! - Before its first belief goes out (the prior, or the filter a restarted estimator
 //!   rebuilt from the input log) the filter has its own buffers, which that one send
 //!   copies; then they are freed. A belief sent again (for a restarted planner, or by
@@ -29,6 +24,8 @@ use anyhow::{Result, anyhow};
 use iceoryx2::prelude::ipc;
 use iceoryx2::sample::Sample;
 use iceoryx2::sample_mut::SampleMut;
+use iceoryx2::sample_mut_uninit::SampleMutUninit;
+use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
 use swarmloc_common::rng::StreamRng;
 use swarmloc_common::wire::BeliefHeader;
@@ -37,17 +34,14 @@ use swarmloc_estimator::{Filter, Stepper, UpdateReport};
 
 type Held = Sample<ipc::Service, [f64], BeliefHeader>;
 type Loan = SampleMut<ipc::Service, [f64], BeliefHeader>;
+type UninitLoan = SampleMutUninit<ipc::Service, [MaybeUninit<f64>], BeliefHeader>;
 
 /// Where the filter's state is.
 enum State {
     /// Before the first belief is sent: the filter's own buffers.
     Own(Filter),
-    /// Belief t − 1 as sent, and the loan prepared for belief t.
-    Shared {
-        stepper: Stepper,
-        prev: Held,
-        next: Option<Loan>,
-    },
+    /// Belief t − 1 as sent.
+    Shared { stepper: Stepper, prev: Held },
 }
 
 /// The filter and its belief in the belief service's shared memory.
@@ -55,28 +49,22 @@ pub struct SharedBelief {
     layout: BeliefLayout,
     publisher: BeliefPub,
     own: BeliefSub,
-    /// `None` only inside [`Self::settle`].
+    /// `None` only inside [`Self::take_back`].
     state: Option<State>,
     /// Belief t, updated and not yet sent.
     pending: Option<Loan>,
-    /// Whether [`Self::prepare`] loans the next belief at once (`--pace asap`) or the
-    /// update does (`--pace realtime`: the estimator then looks for samples right
-    /// after a send, so a sample late for a short tick's deadline is late as before).
-    early: bool,
 }
 
 impl SharedBelief {
     /// Starts from `filter` (the prior or a rebuilt filter), sending through
-    /// `publisher` and reading its own beliefs back through `own`; the next belief's
-    /// loan is prepared right after a send if `early`, else in the update.
-    pub fn new(filter: Filter, publisher: BeliefPub, own: BeliefSub, early: bool) -> Self {
+    /// `publisher` and reading its own beliefs back through `own`.
+    pub fn new(filter: Filter, publisher: BeliefPub, own: BeliefSub) -> Self {
         Self {
             layout: filter.layout(),
             publisher,
             own,
             state: Some(State::Own(filter)),
             pending: None,
-            early,
         }
     }
 
@@ -86,7 +74,7 @@ impl SharedBelief {
             (Some(p), _) => p.payload(),
             (None, Some(State::Shared { prev, .. })) => prev.payload(),
             (None, Some(State::Own(f))) => return f.belief(),
-            (None, None) => unreachable!("a state outside settle"),
+            (None, None) => unreachable!("the state is taken only inside `take_back`"),
         };
         BeliefView {
             layout: self.layout,
@@ -105,18 +93,24 @@ impl SharedBelief {
         // A second tick before the first was sent does not happen; if it did, the
         // unsent update would be lost, so send or discard first.
         debug_assert!(self.pending.is_none(), "belief t sent before t + 1");
-        let (stepper, prev, next) = match &mut self.state {
-            Some(State::Shared { stepper, prev, next }) => (stepper, prev, next),
+        let (stepper, prev) = match &mut self.state {
+            Some(State::Shared { stepper, prev }) => (stepper, prev),
             Some(State::Own(filter)) => return Ok(filter.update(controls, samples, rng)),
-            None => unreachable!("a state outside settle"),
+            None => unreachable!("the state is taken only inside `take_back`"),
         };
-        let mut next = match next.take() {
-            Some(n) => n,
-            None => loan(&self.publisher, self.layout, stepper.carry_over(prev.payload()))?,
-        };
-        let rep = stepper.step_into(prev.payload(), next.payload_mut(), controls, samples, rng);
+        let loan = self
+            .publisher
+            .loan_slice_uninit(self.layout.len())
+            .ix("failed to loan a belief")?;
+        let (next, rep) = written_once(loan, self.layout, |out| {
+            stepper.step_into(prev.payload(), out, controls, samples, rng)
+        });
         self.pending = Some(if rep.resampled {
-            let mut gathered = loan(&self.publisher, self.layout, stepper.gather_from(next.payload()))?;
+            let mut gathered = self
+                .publisher
+                .loan_slice_uninit(self.layout.len())
+                .ix("failed to loan a belief")?
+                .write_from_fn(stepper.gather_from(next.payload()));
             stepper.after_resample(gathered.payload_mut(), rng);
             gathered
         } else {
@@ -132,8 +126,8 @@ impl SharedBelief {
 
     /// Sends belief t (or, when there is no unsent update, the last belief again)
     /// with `header`, stamped after the sample is ready; returns how long the send
-    /// took (the copy too, when there was one). Call [`Self::prepare`] next, once the
-    /// planner has been woken.
+    /// took (the copy too, when there was one). Call [`Self::take_back`] next, once
+    /// the planner has been woken.
     pub fn send(&mut self, mut header: BeliefHeader) -> Result<Duration> {
         let t_send = Instant::now();
         let mut s = match self.pending.take() {
@@ -153,43 +147,225 @@ impl SharedBelief {
     }
 
     /// After a send: belief t − 1 becomes the sample just sent, as the estimator's own
-    /// subscription received it, and the loan of the next belief is prepared. Returns
-    /// how long that took (off the tick's path: the planner is at work meanwhile).
-    pub fn prepare(&mut self) -> Result<Duration> {
-        let t_prepare = Instant::now();
-        let (stepper, next) = match self.state.take() {
-            Some(State::Own(filter)) => (filter.into_stepper(), None),
-            Some(State::Shared { stepper, prev, next }) => {
+    /// subscription received it (a receive, no copy).
+    pub fn take_back(&mut self) -> Result<()> {
+        let stepper = match self.state.take() {
+            Some(State::Own(filter)) => filter.into_stepper(),
+            Some(State::Shared { stepper, prev }) => {
                 // Its one borrowed slot is needed for the sample just sent.
                 drop(prev);
-                (stepper, next)
+                stepper
             }
-            None => unreachable!("a state outside settle"),
+            None => unreachable!("the state is taken only inside `take_back`"),
         };
         let prev = self
             .own
             .receive()
             .ix("failed to receive the estimator's own belief")?
             .ok_or_else(|| anyhow!("the estimator did not receive the belief it sent"))?;
-        let next = match next {
-            // Prepared from a belief with the same target blocks (a belief sent again).
-            Some(n) => Some(n),
-            None if self.early => Some(loan(
-                &self.publisher,
-                self.layout,
-                stepper.carry_over(prev.payload()),
-            )?),
-            None => None,
-        };
-        self.state = Some(State::Shared { stepper, prev, next });
-        Ok(t_prepare.elapsed())
+        self.state = Some(State::Shared { stepper, prev });
+        Ok(())
     }
 }
 
-/// A loan of a belief, written value by value in index order by `init`.
-fn loan(publisher: &BeliefPub, layout: BeliefLayout, init: impl FnMut(usize) -> f64) -> Result<Loan> {
-    Ok(publisher
-        .loan_slice_uninit(layout.len())
-        .ix("failed to loan a belief")?
-        .write_from_fn(init))
+/// The bit pattern an uninitialized loan holds in test and debug builds: a signalling
+/// NaN that no arithmetic produces (results are quiet NaNs) and no belief holds.
+#[cfg(any(test, debug_assertions))]
+const SENTINEL: u64 = 0x7ff4_5e17_1e1d_dead;
+
+/// The first value of `values` that still holds [`SENTINEL`]: its block of `layout`
+/// and its index.
+#[cfg(any(test, debug_assertions))]
+fn unwritten(values: &[f64], layout: BeliefLayout) -> Option<(usize, usize)> {
+    let i = values.iter().position(|v| v.to_bits() == SENTINEL)?;
+    Some((i / layout.n_particles, i))
+}
+
+/// The belief of a tick written once into an uninitialized loan: `write` (the update,
+/// [`Stepper::step_into`]) writes every value through `MaybeUninit::write`, then the
+/// loan is marked initialized. The one `unsafe` of the workspace.
+///
+/// In test and debug builds the loan is first filled with [`SENTINEL`] and checked
+/// afterwards: a value `write` left alone panics naming its block (tested for every
+/// branch of the update in this module's tests, and run on every tick of every debug
+/// swarm in the test suite).
+#[allow(unsafe_code)]
+fn written_once<R>(
+    mut loan: UninitLoan,
+    layout: BeliefLayout,
+    write: impl FnOnce(&mut [MaybeUninit<f64>]) -> R,
+) -> (Loan, R) {
+    assert_eq!(
+        loan.payload().len(),
+        layout.len(),
+        "a loan of the belief's length"
+    );
+    #[cfg(any(test, debug_assertions))]
+    for v in loan.payload_mut() {
+        v.write(f64::from_bits(SENTINEL));
+    }
+    let r = write(loan.payload_mut());
+    // SAFETY: `assume_init` needs every element of the loan initialized. The loan has
+    // exactly `layout.len()` elements (asserted above) and, outside test and debug
+    // builds, its one caller passes `Stepper::step_into`, which writes every index of
+    // a buffer of that length once, whatever the tick: θx and θy copied from belief
+    // t − 1; for each of the n_v agents (a lost agent or one with a missing or
+    // non-finite sample only predicts, but is written all the same) its nine blocks
+    // for every particle, in `ekf_step_agent`'s loop over all n_p; and the n_p
+    // weights, from the normalized weights or, when none is finite, belief t − 1's;
+    // a resampling tick draws the ancestors after these writes and gathers into
+    // another loan. Writes go through `MaybeUninit::write` (`Slot`), and nothing reads
+    // the loan before this point. In test and debug builds every element was also
+    // initialized with the sentinel before `write`, and the check below proves no
+    // element was left unwritten.
+    let loan = unsafe { loan.assume_init() };
+    #[cfg(any(test, debug_assertions))]
+    if let Some((block, i)) = unwritten(loan.payload(), layout) {
+        panic!("the update left block {block} of the belief unwritten (value {i})");
+    }
+    (loan, r)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::ipc::Ipc;
+    use swarmloc_common::{Method, Scenario};
+
+    /// A run's belief service of its own, removed at the end.
+    struct Run {
+        ipc: Ipc,
+        prefix: String,
+    }
+
+    impl Run {
+        fn new(tag: &str, n_v: usize) -> Self {
+            let run_id = format!("{}-test{tag}", std::process::id());
+            Self {
+                ipc: Ipc::new(&run_id, n_v, "estimator").unwrap(),
+                prefix: swarmloc_common::wire::iceoryx2_prefix(&run_id),
+            }
+        }
+    }
+
+    impl Drop for Run {
+        fn drop(&mut self) {
+            crate::runtime::cleanup::remove_prefix(&self.prefix);
+        }
+    }
+
+    fn scenario() -> Scenario {
+        let mut s = Scenario::default_paper();
+        s.filter.particles = 300;
+        s
+    }
+
+    fn header(tick: u32) -> BeliefHeader {
+        BeliefHeader {
+            version: swarmloc_common::wire::PROTOCOL_VERSION,
+            tick,
+            n_agents: 4,
+            method: 0,
+            n_particles: 300,
+            stamp_ns: 0,
+            active: 0b1111,
+        }
+    }
+
+    /// Every branch of the update through the shared-memory path, each loan checked by
+    /// [`written_once`] (which panics on a sentinel left): ticks that resample and
+    /// ticks that do not, missing samples, non-finite samples, an agent lost for good
+    /// from tick 20, a tick with no sample at all; and the beliefs are the in-place
+    /// filter's bits.
+    #[test]
+    fn every_branch_of_the_update_writes_every_value_of_the_loan() {
+        for method in [Method::Proposed, Method::PfOnly] {
+            let s = scenario();
+            let mut run = Run::new(&format!("-branches-{}", method.name()), 4);
+            let (filter, mut rng) = Filter::prior(&s, method);
+            let (mut reference, mut ref_rng) = (filter.clone(), rng.clone());
+            let (publisher, _) = run.ipc.belief_publisher(filter.layout().len()).unwrap();
+            let own = run.ipc.belief_self_subscriber().unwrap();
+            let mut shared = SharedBelief::new(filter, publisher, own);
+            shared.send(header(0)).unwrap();
+            shared.take_back().unwrap();
+            let (mut resampled, mut kept) = (0, 0);
+            for t in 1..=60u32 {
+                let controls = [0.02, -0.03, 0.0, 0.033];
+                let z: Vec<Option<f64>> = (0..4)
+                    .map(|i| match (t % 7, i) {
+                        _ if t == 33 => None,
+                        _ if i == 3 && t >= 20 => None,
+                        (3, 1) => None,
+                        (5, 2) => Some(f64::NAN),
+                        (6, 0) => Some(f64::INFINITY),
+                        _ => Some(2.0 + ((t as f64 * 1.7 + i as f64).sin() + 1.0) * 1.5),
+                    })
+                    .collect();
+                let rep = shared.update(&controls, &z, &mut rng).unwrap();
+                let want = reference.update(&controls, &z, &mut ref_rng);
+                assert_eq!(rep, want, "tick {t}");
+                if rep.resampled {
+                    resampled += 1;
+                } else {
+                    kept += 1;
+                }
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(
+                    bits(shared.view().data),
+                    bits(reference.belief().data),
+                    "tick {t}"
+                );
+                shared.send(header(t)).unwrap();
+                shared.take_back().unwrap();
+            }
+            assert!(
+                resampled > 3 && kept > 3,
+                "{resampled} resampling and {kept} other ticks"
+            );
+        }
+    }
+
+    /// The check has teeth: an update that skips any one block of the belief (here the
+    /// update written into a buffer of its own and copied into the loan but for that
+    /// block) is caught, naming the block.
+    #[test]
+    fn an_update_that_skips_one_block_is_caught() {
+        let s = scenario();
+        let mut run = Run::new("-skip", 4);
+        let (filter, mut rng) = Filter::prior(&s, Method::Proposed);
+        let layout = filter.layout();
+        let prev = filter.belief().data.to_vec();
+        let mut stepper = filter.into_stepper();
+        let (publisher, _) = run.ipc.belief_publisher(layout.len()).unwrap();
+        let n_p = layout.n_particles;
+        let z = [Some(3.0), None, Some(f64::NAN), Some(4.0)];
+        for skip in 0..layout.len() / n_p {
+            let loan = publisher.loan_slice_uninit(layout.len()).unwrap();
+            let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                written_once(loan, layout, |out| {
+                    let mut full = vec![0.0; layout.len()];
+                    let rep = stepper.step_into(&prev, &mut full, &[0.0; 4], &z, &mut rng);
+                    for (i, (o, v)) in out.iter_mut().zip(&full).enumerate() {
+                        if i / n_p != skip {
+                            o.write(*v);
+                        }
+                    }
+                    rep
+                })
+            }));
+            let message = caught.expect_err("a skipped block must be caught");
+            let text = message.downcast_ref::<String>().cloned().unwrap_or_default();
+            assert!(
+                text.contains(&format!("block {skip} of the belief unwritten")),
+                "skipping block {skip}: {text}"
+            );
+        }
+        // And the same update without a skip passes.
+        let loan = publisher.loan_slice_uninit(layout.len()).unwrap();
+        let (loan, _) = written_once(loan, layout, |out| {
+            stepper.step_into(&prev, out, &[0.0; 4], &z, &mut rng)
+        });
+        assert_eq!(unwritten(loan.payload(), layout), None);
+    }
 }

@@ -2,9 +2,9 @@
 //! I: everything it must open, from [`swarmloc_common::wire`], so it can join the run
 //! and be indistinguishable from a simulated agent. The contract is `docs/wire.md`.
 
+use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{RECORDER_BUFFER, SAMPLE_BUFFER};
-use crate::runtime::options::RoleArgs;
-use swarmloc_common::Scenario;
+use crate::runtime::role::Role;
 use swarmloc_common::wire::{self, AgentSample, Control, Truth, names, type_names};
 
 /// How long the launcher waits after STOP for external agents to release their ports
@@ -17,7 +17,7 @@ pub const EXTERNAL_GRACE: std::time::Duration = std::time::Duration::from_secs(1
 pub fn waited_for(run_id: &str, i: usize) -> String {
     format!(
         "external agent {i} (no ready event {} on {})",
-        wire::ready_id::AGENT_BASE + i,
+        Role::Agent(i).ready_id(),
         names::ready(run_id)
     )
 }
@@ -28,25 +28,26 @@ pub fn remote_waited_for(i: usize, listen: &str) -> String {
 }
 
 /// The instructions printed for remote agent `i`: the command to run on its host.
-pub fn remote_instructions(role: &RoleArgs, i: usize, listen: &str, join_timeout_s: f64) -> String {
+pub fn remote_instructions(cfg: &RoleConfig, i: usize, listen: &str, join_timeout_s: f64) -> String {
     let mut cmd = format!(
         "swarmloc agent --id {i} --connect {listen} --run-id {}",
-        role.run_id
+        cfg.run_id()
     );
-    for a in role.scenario.to_args() {
+    for a in cfg.scenario_argv() {
         cmd.push(' ');
-        cmd.push_str(&a);
+        cmd.push_str(a);
     }
     format!(
         "remote agent {i}: join run {} over Zenoh within {join_timeout_s} s; on its host run\n  {cmd}\n  \
          (add `--shim stdio` for a driver behind a pipe, `--zenoh-config FILE` for TLS and a password)",
-        role.run_id
+        cfg.run_id()
     )
 }
 
 /// The instructions printed for external agent `i`.
-pub fn instructions(role: &RoleArgs, scenario: &Scenario, i: usize, join_timeout_s: f64) -> String {
-    let run_id = &role.run_id;
+pub fn instructions(cfg: &RoleConfig, i: usize, join_timeout_s: f64) -> String {
+    let run_id = cfg.run_id().as_str();
+    let scenario = cfg.scenario();
     let mut s = String::new();
     let mut line = |l: String| {
         s.push_str(&l);
@@ -99,12 +100,12 @@ pub fn instructions(role: &RoleArgs, scenario: &Scenario, i: usize, join_timeout
     line(format!(
         "  notify    {}: event id {} once every port above exists",
         names::ready(run_id),
-        wire::ready_id::AGENT_BASE + i
+        Role::Agent(i).ready_id()
     ));
     let mut cmd = format!("swarmloc agent --id {i} --shim stdio --run-id {run_id}");
-    for a in role.scenario.to_args() {
+    for a in cfg.scenario_argv() {
         cmd.push(' ');
-        cmd.push_str(&a);
+        cmd.push_str(a);
     }
     line(format!("  or, for a driver behind a pipe: {cmd}"));
     line(format!(

@@ -4,6 +4,8 @@
 //! every iceoryx2 file of the run.
 
 pub mod external;
+#[cfg(feature = "foxglove")]
+pub mod live;
 pub mod recorder;
 pub mod supervise;
 pub mod swarm;
@@ -12,12 +14,14 @@ use crate::args::{InputError, ScenarioArgs};
 use crate::output;
 use crate::progress::{Counted, Progress};
 use crate::runtime::cleanup::{files_with_prefix, remove_prefix, remove_stale_runs};
+use crate::runtime::config::{RoleConfig, RunId};
 use crate::runtime::launch::supervise::{Outcome, RestartPolicy, Restarts, is_lost};
 use crate::runtime::launch::swarm::{RemoteAgents, run_swarm};
-use crate::runtime::options::{RoleArgs, SwarmOptions};
+use crate::runtime::options::SwarmOptions;
 use crate::summary::{Summary, SwarmReport};
 use anyhow::{Context, Result, bail};
 use clap::Args;
+use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::AtomicUsize;
@@ -46,7 +50,7 @@ pub struct LaunchArgs {
     pub external_agent: Vec<usize>,
     /// Agents on other hosts, over Zenoh (README, "Two machines").
     #[command(flatten)]
-    pub ground: crate::runtime::remote::link::GroundArgs,
+    pub ground: crate::runtime::remote::options::GroundArgs,
     /// Pin the estimator, the planner and every agent process to CPU N (the launcher
     /// and its recorder stay free): they take turns in lockstep, and hand over faster
     /// on one core than by waking an idle one (BENCHMARKS.md, "Latency").
@@ -63,105 +67,209 @@ pub struct LaunchArgs {
     /// Also write run.mcap once the run is recorded (for Foxglove; see `swarmloc export mcap`).
     #[arg(long)]
     pub mcap: bool,
+    /// Serve the running swarm live to Foxglove over its WebSocket protocol on ADDR
+    /// (IP:PORT, default 127.0.0.1:8765; port 0 picks a free one). No authentication:
+    /// keep it on loopback and reach it through an SSH tunnel (README). Needs a build
+    /// with `--features foxglove`.
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub foxglove: Option<String>,
 }
 
-/// A fresh run id: this process's id (so a later launch can tell whether the run's
-/// launcher is still alive) and the clock.
-fn fresh_run_id() -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos());
-    format!("{}-{:x}", std::process::id(), nanos & 0xffff_ffff_ffff)
+/// A launch, checked: everything `launch` does is decided from this.
+pub struct LaunchPlan {
+    role: RoleConfig,
+    out: PathBuf,
+    join_timeout_s: f64,
+    /// Sorted, distinct, each < the agent count.
+    external: Vec<usize>,
+    /// Sorted, distinct, none external; with the `remote` feature only.
+    remote: Option<RemoteAgents>,
+    restarts: Restarts,
+    mcap: bool,
+    /// Where the live view listens (`--foxglove`; with the `foxglove` feature only).
+    live: Option<SocketAddr>,
 }
 
-pub fn run(args: &LaunchArgs) -> Result<()> {
-    let run_id = args.run_id.clone().unwrap_or_else(fresh_run_id);
-    let mut role = RoleArgs {
-        run_id: run_id.clone(),
-        scenario: args.scenario.clone(),
-        swarm: args.swarm.clone(),
-        cpu: args.pin_roles,
-        latency_dir: None,
-        resume: Default::default(),
-    };
-    let scenario = role.load()?;
-    role.check_cpu()?;
+/// `--foxglove`'s ADDR: an IP address and a port.
+fn parse_live_addr(addr: &str) -> Result<SocketAddr, InputError> {
+    addr.parse().map_err(|_| {
+        InputError(format!(
+            "`--foxglove` takes IP:PORT (e.g. 127.0.0.1:8765, or 0.0.0.0:8765 for every interface), got `{addr}`"
+        ))
+    })
+}
+
+/// The live view on `addr`, started, with the recorder's hook.
+#[cfg(feature = "foxglove")]
+fn start_live(
+    addr: Option<SocketAddr>,
+    scenario: &swarmloc_common::Scenario,
+    method: swarmloc_common::Method,
+) -> Result<Option<(live::LiveView, recorder::LiveHook)>> {
+    let Some(addr) = addr else { return Ok(None) };
+    let (view, tx) = live::LiveView::start(addr, scenario, method)?;
+    if !addr.ip().is_loopback() {
+        tracing::warn!(
+            "swarmloc launch: the live view listens on {addr}, beyond loopback, without authentication \
+             (README: reach it through an SSH tunnel instead)"
+        );
+    }
+    tracing::info!(
+        "swarmloc launch: live view on {} (Foxglove: Open connection)",
+        view.url()
+    );
+    let hook: recorder::LiveHook = Box::new(move |rec, inputs| {
+        tx.send(live::LiveTick {
+            row: rec.into(),
+            inputs: inputs.cloned(),
+        })
+    });
+    Ok(Some((view, hook)))
+}
+
+/// Without the feature the plan never holds an address ([`LaunchPlan::from_args`]).
+#[cfg(not(feature = "foxglove"))]
+fn start_live(
+    _addr: Option<SocketAddr>,
+    _scenario: &swarmloc_common::Scenario,
+    _method: swarmloc_common::Method,
+) -> Result<Option<((), recorder::LiveHook)>> {
+    Ok(None)
+}
+
+#[cfg(feature = "foxglove")]
+fn finish_live(view: Option<live::LiveView>) -> Result<Option<crate::summary::LiveReport>> {
+    view.map(live::LiveView::finish).transpose()
+}
+
+#[cfg(not(feature = "foxglove"))]
+fn finish_live(_view: Option<()>) -> Result<Option<crate::summary::LiveReport>> {
+    Ok(None)
+}
+
+/// Agent indices from the command line: sorted, distinct, each < `n_v`.
+fn agent_list(option: &str, given: &[usize], n_v: usize) -> Result<Vec<usize>> {
+    let mut v = given.to_vec();
+    v.sort_unstable();
+    v.dedup();
+    if let Some(&i) = v.iter().find(|&&i| i >= n_v) {
+        return Err(InputError(format!("`{option}` must be < {n_v} agents, got {i}")).into());
+    }
+    Ok(v)
+}
+
+impl LaunchPlan {
+    /// `swarmloc launch`'s command line, checked before any work.
+    pub fn from_args(args: &LaunchArgs) -> Result<Self> {
+        let run_id = match &args.run_id {
+            Some(id) => RunId::parse(id)?,
+            None => RunId::fresh(),
+        };
+        let role = RoleConfig::new(run_id, &args.scenario, &args.swarm, args.pin_roles)?;
+        let scenario = role.scenario();
+        if !(args.join_timeout_s.is_finite() && args.join_timeout_s > 0.0) {
+            return Err(InputError(format!(
+                "`--join-timeout-s` must be > 0, got {}",
+                args.join_timeout_s
+            ))
+            .into());
+        }
+        let live = match &args.foxglove {
+            None => None,
+            Some(addr) => {
+                crate::features::require(
+                    crate::features::FOXGLOVE,
+                    "foxglove",
+                    "`launch --foxglove` (the live view)",
+                )?;
+                Some(parse_live_addr(addr)?)
+            }
+        };
+        let n_v = scenario.n_agents();
+        let external = agent_list("--external-agent", &args.external_agent, n_v)?;
+        let remote = agent_list("--remote-agent", &args.ground.remote_agent, n_v)?;
+        if let Some(&i) = remote.iter().find(|i| external.contains(i)) {
+            return Err(InputError(format!(
+                "agent {i} cannot be both `--external-agent` and `--remote-agent`"
+            ))
+            .into());
+        }
+        let remote = if remote.is_empty() {
+            None
+        } else {
+            crate::features::require(
+                crate::features::REMOTE,
+                "remote",
+                "`launch --remote-agent` (agents on other hosts over Zenoh)",
+            )?;
+            let r = RemoteAgents {
+                agents: remote,
+                listen: args.ground.listen.clone().unwrap_or_default(),
+                zenoh_config: args.ground.ground_zenoh_config.clone(),
+            };
+            // A bad endpoint or configuration file is an input error, before anything starts.
+            #[cfg(feature = "remote")]
+            crate::runtime::remote::link::config(
+                r.zenoh_config.as_deref(),
+                crate::runtime::remote::link::End::Listen(&r.listen),
+            )?;
+            Some(r)
+        };
+        // The estimator's filter and the planner, and the belief samples in /dev/shm.
+        let shm = crate::resources::SHM_BELIEFS * crate::resources::belief_bytes(scenario);
+        crate::resources::check_fits(scenario, 1, shm, "`launch`")?;
+        let prefix = wire::iceoryx2_prefix(role.run_id().as_str());
+        if !files_with_prefix(&prefix).is_empty() {
+            return Err(InputError(format!(
+                "run id {} is in use (iceoryx2 files with prefix {prefix} exist)",
+                role.run_id()
+            ))
+            .into());
+        }
+        let out = args
+            .out
+            .clone()
+            .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "launch-"));
+        let role = role.with_latency_dir(out.join("latency"));
+        Ok(Self {
+            role,
+            out,
+            join_timeout_s: args.join_timeout_s,
+            external,
+            remote,
+            restarts: Restarts {
+                policy: args.restart,
+                max: args.max_restarts,
+                backoff: std::time::Duration::from_millis(20),
+            },
+            mcap: args.mcap,
+            live,
+        })
+    }
+}
+
+pub fn run(plan: &LaunchPlan) -> Result<()> {
+    let role = &plan.role;
+    let scenario = role.scenario();
+    let run_id = role.run_id();
     let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
     let processes = scenario.n_agents() + 2;
-    if args.swarm.adaptive_wait && processes > cores {
-        eprintln!(
+    if role.swarm().adaptive_wait() && processes > cores {
+        tracing::warn!(
             "launch: --adaptive-wait with {processes} processes on {cores} cores: spinning takes the \
              cores the working processes need (measured slower, BENCHMARKS.md)"
         );
     }
-    if !(args.join_timeout_s.is_finite() && args.join_timeout_s > 0.0) {
-        return Err(InputError(format!(
-            "`--join-timeout-s` must be > 0, got {}",
-            args.join_timeout_s
-        ))
-        .into());
-    }
-    let mut external = args.external_agent.clone();
-    external.sort_unstable();
-    external.dedup();
-    if let Some(&i) = external.iter().find(|&&i| i >= scenario.n_agents()) {
-        return Err(InputError(format!(
-            "`--external-agent` must be < {} agents, got {i}",
-            scenario.n_agents()
-        ))
-        .into());
-    }
-    let mut remote = args.ground.remote_agent.clone();
-    remote.sort_unstable();
-    remote.dedup();
-    if let Some(&i) = remote.iter().find(|&&i| i >= scenario.n_agents()) {
-        return Err(InputError(format!(
-            "`--remote-agent` must be < {} agents, got {i}",
-            scenario.n_agents()
-        ))
-        .into());
-    }
-    if let Some(&i) = remote.iter().find(|i| external.contains(i)) {
-        return Err(InputError(format!(
-            "agent {i} cannot be both `--external-agent` and `--remote-agent`"
-        ))
-        .into());
-    }
-    let listen = args.ground.listen.clone().unwrap_or_default();
-    let remote_agents = RemoteAgents {
-        agents: &remote,
-        listen: &listen,
-        zenoh_config: args.ground.ground_zenoh_config.as_deref(),
-    };
-    if !remote.is_empty() {
-        // A bad endpoint or configuration file is an input error, before anything starts.
-        crate::runtime::remote::link::config(
-            remote_agents.zenoh_config,
-            crate::runtime::remote::link::End::Listen(&listen),
-        )?;
-    }
-    // The estimator's filter and the planner, and the belief samples in /dev/shm.
-    let shm = crate::resources::SHM_BELIEFS * crate::resources::belief_bytes(&scenario);
-    crate::resources::check_fits(&scenario, 1, shm, "`launch`")?;
-    let prefix = wire::iceoryx2_prefix(&run_id);
-    if !files_with_prefix(&prefix).is_empty() {
-        return Err(InputError(format!(
-            "run id {run_id} is in use (iceoryx2 files with prefix {prefix} exist)"
-        ))
-        .into());
-    }
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "launch-"));
+    let prefix = wire::iceoryx2_prefix(run_id.as_str());
+    let out = &plan.out;
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("failed to create {}", logs.display()))?;
-    output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
-    output::write_file(&out, "run-id", &format!("{run_id}\n"))?;
-    role.latency_dir = Some(out.join("latency"));
+    output::write_file(out, "scenario.toml", &scenario.to_toml())?;
+    output::write_file(out, "run-id", &format!("{run_id}\n"))?;
+    let (live_view, live_hook) = start_live(plan.live, scenario, role.swarm().method())?.unzip();
     let removed = remove_stale_runs();
     if removed > 0 {
-        eprintln!("swarmloc launch: removed {removed} iceoryx2 files of dead runs");
+        tracing::info!("swarmloc launch: removed {removed} iceoryx2 files of dead runs");
     }
 
     let started = Instant::now();
@@ -175,23 +283,20 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
             unit: "ticks",
         },
     );
-    let restarts = Restarts {
-        policy: args.restart,
-        max: args.max_restarts,
-        backoff: std::time::Duration::from_millis(20),
-        start_ns: None,
-    };
     let rec = run_swarm(
-        &role,
-        &scenario,
-        &external,
-        (!remote.is_empty()).then_some(&remote_agents),
-        args.join_timeout_s,
-        restarts,
-        &out,
+        role,
+        &plan.external,
+        plan.remote.as_ref(),
+        plan.join_timeout_s,
+        plan.restarts,
+        out,
         &rows,
+        live_hook,
     );
     bar.finish();
+    // The recorder (and with it the live view's sender) is gone: the publisher ends
+    // after the last tick.
+    let live_report = finish_live(live_view)?;
     let rec = rec?;
     let acc = &rec.summary;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
@@ -202,9 +307,9 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
     let mut failed_children: Vec<String> = rec
         .statuses
         .iter()
-        .filter(|(r, s)| !s.is_some_and(|s| s.success()) && !is_lost(&rec.lost, r))
+        .filter(|(r, s)| !s.is_some_and(|s| s.success()) && !is_lost(&rec.lost, *r))
         .map(|(r, s)| match s {
-            Some(s) => format!("{r} ({s}, see {})", logs.join(format!("{r}.log")).display()),
+            Some(s) => format!("{r} ({s}, see {})", logs.join(r.log_file()).display()),
             None => format!("{r} (killed after it did not stop)"),
         })
         .collect();
@@ -224,18 +329,18 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
         );
     }
 
-    let method = args.swarm.method;
+    let method = role.swarm().method();
     // The ticks alone (from the row of tick 0 to the last), as `run` times its trial.
     let mut summary = Summary::new(
-        &scenario,
-        args.scenario.origin(),
+        scenario,
+        role.origin().to_string(),
         vec![acc.summary(method, rec.ticks_ms)],
     );
     let report = SwarmReport {
-        run_id: run_id.clone(),
-        external_agents: external.clone(),
-        remote_agents: remote.clone(),
-        sample_timeout_ms: args.swarm.sample_timeout_ms,
+        run_id: run_id.to_string(),
+        external_agents: plan.external.clone(),
+        remote_agents: plan.remote.as_ref().map_or_else(Vec::new, |r| r.agents.clone()),
+        sample_timeout_ms: role.swarm().sample_timeout_ms(),
         lost_agents: rec.lost.clone(),
         restarts: rec.restarts.clone(),
         missing_samples: rec.missing.clone(),
@@ -243,11 +348,12 @@ pub fn run(args: &LaunchArgs) -> Result<()> {
             .iter()
             .map(|&r| (r.name(), rec.rejected[r as usize]))
             .collect(),
+        live_view: live_report,
     };
     summary.swarm = Some(report.clone());
-    output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
-    if args.mcap {
-        crate::record::export::write_run_mcap(&out).context("failed to write run.mcap")?;
+    output::write_file(out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    if plan.mcap {
+        crate::record::export::write_run_mcap(out).context("failed to write run.mcap")?;
     }
     let m = &summary.methods[0];
     println!(

@@ -17,7 +17,7 @@ use crate::record::inputlog::{self, LogWriter, Record, TickInputs};
 use crate::runtime::ipc::RECORDER_BUFFER;
 use crate::runtime::latency::TickTiming;
 use crate::summary::{Missing, SummaryAcc};
-use crate::trace::{self, tick_record};
+use crate::trace::{self, TickRecord, tick_record};
 use anyhow::{Context, Result, bail};
 use nalgebra::Vector2;
 use std::collections::BTreeMap;
@@ -30,6 +30,10 @@ use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
 use swarmloc_common::scenario::START_GATE_CHI2;
 use swarmloc_common::wire::{Control, EstimateSummary, Truth};
+
+/// What takes each finished row and its tick's inputs (None at tick 0) besides the
+/// files: the live view's sender. It must not block.
+pub type LiveHook = Box<dyn FnMut(&TickRecord, Option<&TickInputs>) + Send>;
 
 /// What the recorder has of one tick so far.
 #[derive(Default)]
@@ -63,6 +67,8 @@ pub struct Recorder {
     pub timing: TickTiming,
     trace: std::io::BufWriter<std::fs::File>,
     inputs: Option<LogWriter>,
+    /// Where each finished row and its inputs also go (the live view).
+    live: Option<LiveHook>,
     /// When the rows of tick 0 and of the last tick were written.
     pub first_row: Option<Instant>,
     pub last_row: Option<Instant>,
@@ -95,6 +101,7 @@ impl Recorder {
             timing: Default::default(),
             trace,
             inputs: None,
+            live: None,
             first_row: None,
             last_row: None,
             rows_written: None,
@@ -115,6 +122,12 @@ impl Recorder {
             }
         }
         self
+    }
+
+    /// Also hands every finished row and the tick's inputs (None at tick 0) to `live`,
+    /// which must not block.
+    pub fn live(&mut self, live: Option<LiveHook>) {
+        self.live = live;
     }
 
     /// Also counts every row written into `rows` (a progress display reads it).
@@ -164,9 +177,10 @@ impl Recorder {
     /// Whether `tick` is one the recorder still waits for; logs why not.
     fn wanted(&self, tick: u32, what: &str) -> bool {
         if tick < self.next || tick > self.scenario.ticks {
-            eprintln!(
+            tracing::warn!(
                 "recorder: rejected {what} of tick {tick} (next {}, last {})",
-                self.next, self.scenario.ticks
+                self.next,
+                self.scenario.ticks
             );
             false
         } else {
@@ -176,7 +190,7 @@ impl Recorder {
 
     pub fn control(&mut self, c: &Control) {
         match c.validate(1, self.n_agents()) {
-            Err(e) => eprintln!("recorder: rejected a control: {e}"),
+            Err(e) => tracing::warn!("recorder: rejected a control: {e}"),
             // A control again for a tick already written: a restarted planner
             // replanned a belief it was sent again (the same control). Dropped quietly.
             Ok(()) if c.tick < self.next => {}
@@ -195,7 +209,7 @@ impl Recorder {
 
     pub fn truth(&mut self, t: &Truth) {
         match t.validate(self.n_agents()) {
-            Err(e) => eprintln!("recorder: rejected a true pose: {e}"),
+            Err(e) => tracing::warn!("recorder: rejected a true pose: {e}"),
             // A true pose that comes after its row was written (an agent without a
             // sample that tick) is dropped quietly: the row says NaN.
             Ok(_) if t.tick < self.next => {}
@@ -225,7 +239,7 @@ impl Recorder {
 
     pub fn estimate(&mut self, e: &EstimateSummary) {
         if let Err(err) = e.validate(self.n_agents()) {
-            eprintln!("recorder: rejected an estimate: {err}");
+            tracing::warn!("recorder: rejected an estimate: {err}");
         } else if self.wanted(e.tick, "an estimate") {
             self.pending.entry(e.tick).or_default().estimate = Some(Box::new(*e));
         }
@@ -288,32 +302,36 @@ impl Recorder {
             rec.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
             writeln!(self.trace, "{}", trace::trace_row(&rec))?;
             self.trace.flush()?;
-            if t > 0 {
+            let inputs = (t > 0).then(|| TickInputs {
+                method: self.method,
+                tick: t,
+                // A tick the planner skipped (realtime pace) had no command: NaN (the
+                // agents held the previous one; the samples below say which angle the
+                // filter used).
+                controls: p
+                    .commanded
+                    .as_ref()
+                    .map_or_else(|| vec![f64::NAN; n_v], |c| c.0.clone()),
+                samples: (0..n_v)
+                    .map(|i| inputlog::Sample {
+                        agent: i as u32,
+                        bank_rad: e.bank_rad[i],
+                        snr: if e.was_sampled(i) { e.snr[i] } else { f64::NAN },
+                    })
+                    .collect(),
+            });
+            if let Some(inputs) = &inputs {
                 for (i, m) in self.missing.iter_mut().enumerate() {
                     if !e.was_sampled(i) {
                         m.add(t);
                     }
                 }
                 if let Some(log) = &mut self.inputs {
-                    log.write(&Record::Tick(TickInputs {
-                        method: self.method,
-                        tick: t,
-                        // A tick the planner skipped (realtime pace) had no command:
-                        // NaN (the agents held the previous one; the samples below
-                        // say which angle the filter used).
-                        controls: p
-                            .commanded
-                            .as_ref()
-                            .map_or_else(|| vec![f64::NAN; n_v], |c| c.0.clone()),
-                        samples: (0..n_v)
-                            .map(|i| inputlog::Sample {
-                                agent: i as u32,
-                                bank_rad: e.bank_rad[i],
-                                snr: if e.was_sampled(i) { e.snr[i] } else { f64::NAN },
-                            })
-                            .collect(),
-                    }))?;
+                    log.write(&Record::Tick(inputs.clone()))?;
                 }
+            }
+            if let Some(live) = &mut self.live {
+                live(&rec, inputs.as_ref());
             }
             self.rejected = e.rejected;
             self.timing
@@ -467,7 +485,7 @@ mod tests {
 
     #[test]
     fn bad_messages_are_dropped_not_recorded() {
-        let (mut r, _d) = recorder(1);
+        let (mut r, d) = recorder(1);
         r.truth(&Truth::new(0, 5, [0.0; 3], 0));
         r.truth(&Truth::new(0, 0, [f64::NAN, 0.0, 0.0], 0));
         r.estimate(&EstimateSummary {
@@ -479,10 +497,19 @@ mod tests {
             sampled: 1 << 5,
             ..estimate(1, 2, &[])
         });
+        // None of them is held for a row...
         assert!(
-            r.pending
-                .values()
-                .all(|p| p.truth.is_empty() && p.estimate.is_none())
+            r.pending.is_empty(),
+            "held for ticks {:?}",
+            r.pending.keys().collect::<Vec<_>>()
         );
+        // ...and the good messages of tick 0 then make its row alone.
+        feed(&mut r, 0);
+        assert!(!r.flush_ready().unwrap());
+        assert_eq!(r.summary.rows, 1);
+        let rows = rows(&d);
+        assert_eq!(rows.len(), 1);
+        assert_eq!(rows[0][0], "0");
+        assert!(rows[0].iter().all(|v| v != "NaN"), "{:?}", rows[0]);
     }
 }

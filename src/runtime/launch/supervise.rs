@@ -3,13 +3,14 @@
 //! starts the ticks, notices who exits while the swarm runs (a lost agent carries on
 //! without it, any other role fails the run), and at the end stops everyone.
 
+use crate::runtime::config::{Resume, RoleConfig};
 use crate::runtime::ipc::IxContext;
 use crate::runtime::latency::mono_ns;
 use crate::runtime::launch::external;
 use crate::runtime::lifecycle::{WAKE_PERIOD, Woke, drain, wait};
-use crate::runtime::options::{ResumeArgs, RoleArgs};
+use crate::runtime::role::Role;
 use crate::summary::{LostAgent, Restart};
-use anyhow::{Context, Result, anyhow, bail};
+use anyhow::{Context, Result, bail};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
@@ -25,14 +26,20 @@ pub enum Outcome {
     Failed(anyhow::Error),
 }
 
+/// How the start barrier ended (its failures are errors).
+enum Barrier {
+    /// Every member joined and START went out.
+    Started,
+    /// A signal came first.
+    Interrupted,
+}
+
 /// How each started process ended: `None` when it had to be killed.
-pub type Statuses = Vec<(String, Option<ExitStatus>)>;
+pub type Statuses = Vec<(Role, Option<ExitStatus>)>;
 
 /// A started process of the swarm.
 struct Proc {
-    role: String,
-    /// The agent index of an agent process.
-    agent: Option<usize>,
+    role: Role,
     child: Child,
     status: Option<ExitStatus>,
 }
@@ -77,16 +84,14 @@ pub struct Restarts {
     pub max: u32,
     /// The first back-off; it doubles for each restart that made no progress.
     pub backoff: Duration,
-    /// When the run started (CLOCK_MONOTONIC ns), for a restarted estimator's
-    /// realtime clock; set at START.
-    pub start_ns: Option<u64>,
 }
 
 /// A restarted role that has not yet caught up.
 struct Recovering {
-    role: String,
-    ready_id: usize,
-    /// Whether its ready event came (then START and the resend request went out).
+    role: Role,
+    /// What it is sent once it joined: RESEND (the estimator) or REPUBLISH (the planner).
+    catch_up: usize,
+    /// Whether its ready event came (then START and `catch_up` went out).
     joined: bool,
     noticed: Instant,
     /// The next tick to be written when it died: recovered once it is passed.
@@ -95,29 +100,37 @@ struct Recovering {
     entry: usize,
 }
 
+/// A member of the swarm the barrier waits for, and how to name it when it is missing.
+struct Member {
+    role: Role,
+    name: String,
+}
+
 /// The members of a swarm and its started processes.
 pub struct Supervisor {
-    /// The ready ids the barrier waits for, with how to name each one that is missing.
-    members: Vec<(usize, String)>,
+    members: Vec<Member>,
     procs: Vec<Proc>,
+    /// What every started process is started with.
+    cfg: RoleConfig,
     logs: PathBuf,
     join_timeout_s: f64,
     /// Agent processes that exited while the swarm ran.
-    pub lost: Vec<LostAgent>,
+    lost: Vec<LostAgent>,
     restarts: Restarts,
-    /// Every restart, in order.
-    pub restarted: Vec<Restart>,
+    /// When the run started (CLOCK_MONOTONIC ns), for a restarted estimator's
+    /// realtime clock; set at START.
+    start_ns: Option<u64>,
+    /// Every restart, in order, with the role restarted.
+    restarted: Vec<(Role, Restart)>,
     recovering: Vec<Recovering>,
-    /// How to start each role again: its argv (after the executable).
-    argv: Vec<(String, Vec<String>)>,
     /// The run directory (the restarted estimator reads its input log).
     out: PathBuf,
 }
 
-/// Whether the process named `role` is one of the `lost` agents (its exit status is
+/// Whether the process of `role` is one of the `lost` agents (its exit status is
 /// reported as a loss, not as a failure of the run).
-pub fn is_lost(lost: &[LostAgent], role: &str) -> bool {
-    lost.iter().any(|l| role == format!("agent-{}", l.agent))
+pub fn is_lost(lost: &[LostAgent], role: Role) -> bool {
+    role.agent().is_some_and(|i| lost.iter().any(|l| l.agent == i))
 }
 
 /// The last lines of a log, for error messages.
@@ -128,79 +141,65 @@ fn log_tail(path: &Path) -> String {
 }
 
 impl Supervisor {
-    /// The swarm of `n_v` agents, of which `external` are spoken for by processes the
-    /// launcher does not start.
+    /// The swarm of `cfg`, of which the agents `not_started` are spoken for by
+    /// processes the launcher does not start.
     pub fn new(
-        run_id: &str,
-        n_v: usize,
-        external: &[usize],
+        cfg: &RoleConfig,
+        not_started: &[usize],
         out: &Path,
         join_timeout_s: f64,
         restarts: Restarts,
     ) -> Self {
-        let mut members: Vec<(usize, String)> = vec![
-            (wire::ready_id::ESTIMATOR, "estimator".into()),
-            (wire::ready_id::PLANNER, "planner".into()),
-        ];
+        let n_v = cfg.scenario().n_agents();
+        let mut members: Vec<Member> = Role::CORE
+            .iter()
+            .map(|&role| Member {
+                role,
+                name: role.to_string(),
+            })
+            .collect();
         for i in 0..n_v {
-            let name = if external.contains(&i) {
-                external::waited_for(run_id, i)
+            let name = if not_started.contains(&i) {
+                external::waited_for(cfg.run_id().as_str(), i)
             } else {
-                format!("agent-{i}")
+                Role::Agent(i).to_string()
             };
-            members.push((wire::ready_id::AGENT_BASE + i, name));
+            members.push(Member {
+                role: Role::Agent(i),
+                name,
+            });
         }
         Self {
             members,
             procs: Vec::with_capacity(n_v + 2),
+            cfg: cfg.clone(),
             logs: out.join("logs"),
             join_timeout_s,
             lost: Vec::new(),
             restarts,
+            start_ns: None,
             restarted: Vec::new(),
             recovering: Vec::new(),
-            argv: Vec::new(),
             out: out.to_path_buf(),
         }
     }
 
-    /// Names the member with `ready_id` as `name` when the barrier reports it missing.
-    pub fn name_member(&mut self, ready_id: usize, name: String) {
-        if let Some(m) = self.members.iter_mut().find(|m| m.0 == ready_id) {
-            m.1 = name;
+    /// Names `role` as `name` when the barrier reports it missing.
+    pub fn name_member(&mut self, role: Role, name: String) {
+        if let Some(m) = self.members.iter_mut().find(|m| m.role == role) {
+            m.name = name;
         }
     }
 
-    /// Starts the estimator, the planner and every agent that is not external, each
+    /// Starts the estimator, the planner and every agent not in `not_started`, each
     /// with its log under `logs/`, and lists them in `logs/pids.txt`.
-    pub fn spawn_all(&mut self, role: &RoleArgs, n_v: usize, external: &[usize]) -> Result<()> {
-        let mut common = vec!["--run-id".to_string(), role.run_id.clone()];
-        common.extend(role.swarm.to_args());
-        common.extend(role.scenario.to_args());
-        if let Some(cpu) = role.cpu {
-            common.extend(["--cpu".into(), cpu.to_string()]);
-        }
-        if let Some(d) = &role.latency_dir {
-            common.extend(["--latency-dir".into(), d.display().to_string()]);
-        }
-        let mut list: Vec<(String, Option<usize>, Vec<String>)> = vec![
-            ("estimator".into(), None, vec!["estimator".into()]),
-            ("planner".into(), None, vec!["planner".into()]),
-        ];
-        for i in (0..n_v).filter(|i| !external.contains(i)) {
-            list.push((
-                format!("agent-{i}"),
-                Some(i),
-                vec!["agent".into(), "--id".into(), i.to_string()],
-            ));
-        }
-        for (name, agent, mut argv) in list {
-            argv.extend(common.iter().cloned());
-            let child = self.spawn(&name, &argv, false)?;
-            self.argv.push((name.clone(), argv));
+    pub fn spawn_all(&mut self, not_started: &[usize]) -> Result<()> {
+        let n_v = self.cfg.scenario().n_agents();
+        let agents = (0..n_v).filter(|i| !not_started.contains(i)).map(Role::Agent);
+        for role in Role::CORE.into_iter().chain(agents) {
+            let child = self.spawn(role, &self.cfg.child_command(role, None), false)?;
             self.procs.push(Proc {
-                role: name,
-                agent,
+                role,
                 child,
                 status: None,
             });
@@ -210,9 +209,9 @@ impl Supervisor {
 
     /// Starts `role` with `argv`, its output into `logs/<role>.log` (appended to when
     /// `again`), and lists it in `logs/pids.txt`.
-    fn spawn(&self, role: &str, argv: &[String], again: bool) -> Result<Child> {
+    fn spawn(&self, role: Role, argv: &[String], again: bool) -> Result<Child> {
         let exe = std::env::current_exe().context("failed to find this executable")?;
-        let log_path = self.logs.join(format!("{role}.log"));
+        let log_path = self.logs.join(role.log_file());
         let log = std::fs::OpenOptions::new()
             .create(true)
             .append(again)
@@ -238,11 +237,24 @@ impl Supervisor {
         Ok(child)
     }
 
-    /// Starts crashed role `k` again, if the policy allows: the estimator with what it
-    /// needs to rebuild its state. An error when the role is given up.
+    /// Starts crashed process `k` (the estimator or the planner) again, if the policy
+    /// allows: the estimator with what it needs to rebuild its state. An error when
+    /// the role is given up.
     fn restart(&mut self, k: usize, status: ExitStatus, progress: &Progress) -> Result<()> {
-        let role = self.procs[k].role.clone();
-        let count = self.restarted.iter().filter(|r| r.role == role).count() as u32;
+        let role = self.procs[k].role;
+        let (resume, catch_up) = match role {
+            Role::Estimator => (
+                Some(Resume {
+                    from: self.out.clone(),
+                    rejected: progress.rejected,
+                    start_ns: self.start_ns,
+                }),
+                wire::lifecycle::RESEND,
+            ),
+            Role::Planner => (None, wire::lifecycle::REPUBLISH),
+            Role::Agent(i) => bail!("agent {i}'s process is not restarted by the launcher"),
+        };
+        let count = self.restarted.iter().filter(|(r, _)| *r == role).count() as u32;
         if self.restarts.policy == RestartPolicy::Never {
             bail!("the {role} process exited early ({status}); not restarted (`--restart never`)");
         }
@@ -258,50 +270,34 @@ impl Supervisor {
             .restarted
             .iter()
             .rev()
-            .take_while(|r| r.role == role && r.recovery_ms.is_none())
+            .take_while(|(r, e)| *r == role && e.recovery_ms.is_none())
             .count() as u32;
         std::thread::sleep(self.restarts.backoff * 2u32.saturating_pow(stalled.min(6)));
-        let mut argv = self
-            .argv
-            .iter()
-            .find(|(r, _)| *r == role)
-            .map(|(_, a)| a.clone())
-            .unwrap_or_default();
-        if role == "estimator" {
-            let resume = ResumeArgs {
-                resume_from: Some(self.out.clone()),
-                resume_rejected: progress.rejected.to_vec(),
-                resume_start_ns: self.restarts.start_ns,
-            };
-            argv.extend(resume.to_args());
-        }
-        let ready_id = if role == "estimator" {
-            wire::ready_id::ESTIMATOR
-        } else {
-            wire::ready_id::PLANNER
-        };
-        eprintln!(
+        tracing::warn!(
             "swarmloc launch: the {role} process exited ({status}) after tick {}; restarting it ({} of at most {})",
             progress.next_tick.saturating_sub(1),
             count + 1,
             self.restarts.max
         );
-        let child = self.spawn(&role, &argv, true)?;
+        let argv = self.cfg.child_command(role, resume.as_ref());
+        let child = self.spawn(role, &argv, true)?;
         self.procs[k] = Proc {
-            role: role.clone(),
-            agent: None,
+            role,
             child,
             status: None,
         };
-        self.restarted.push(Restart {
-            role: role.clone(),
-            exit: status.to_string(),
-            after_tick: progress.next_tick.saturating_sub(1),
-            recovery_ms: None,
-        });
+        self.restarted.push((
+            role,
+            Restart {
+                role: role.to_string(),
+                exit: status.to_string(),
+                after_tick: progress.next_tick.saturating_sub(1),
+                recovery_ms: None,
+            },
+        ));
         self.recovering.push(Recovering {
             role,
-            ready_id,
+            catch_up,
             joined: false,
             noticed: Instant::now(),
             next_tick: progress.next_tick,
@@ -310,48 +306,121 @@ impl Supervisor {
         Ok(())
     }
 
+    /// The processes that exited since the last call, with their exit status.
+    fn newly_exited(&mut self) -> Result<Vec<(usize, ExitStatus)>> {
+        let mut exited = Vec::new();
+        for (k, p) in self.procs.iter_mut().enumerate() {
+            let known = p.status.is_some();
+            if let Some(s) = p.poll()?
+                && !known
+            {
+                exited.push((k, s));
+            }
+        }
+        Ok(exited)
+    }
+
     /// The barrier, the start and the loop until the run is complete: after every
-    /// wake-up `record` is called with the agents whose process just exited, and says
-    /// how far the record is.
+    /// wake-up of the running swarm `record` is called with the agents whose process
+    /// just exited, and says how far the record is.
     pub fn drive(
         &mut self,
         waitset: &WaitSet<ipc::Service>,
         lifecycle: &Notifier<ipc::Service>,
         ready: &Listener<ipc::Service>,
-        mut record: impl FnMut(&[usize]) -> Result<Progress>,
+        record: impl FnMut(&[usize]) -> Result<Progress>,
     ) -> Outcome {
-        let r = (|| -> Result<Outcome> {
-            let mut joined = vec![false; self.members.len()];
-            let join_deadline = Instant::now() + Duration::from_secs_f64(self.join_timeout_s);
-            let mut started = false;
-            loop {
-                if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
+        match self.barrier(waitset, lifecycle, ready) {
+            Ok(Barrier::Started) => self
+                .running(waitset, lifecycle, ready, record)
+                .unwrap_or_else(Outcome::Failed),
+            Ok(Barrier::Interrupted) => Outcome::Interrupted,
+            Err(e) => Outcome::Failed(e),
+        }
+    }
+
+    /// Waits until every member has joined, then sends START. Any process that exits
+    /// before is an error naming it, with the end of its log.
+    fn barrier(
+        &mut self,
+        waitset: &WaitSet<ipc::Service>,
+        lifecycle: &Notifier<ipc::Service>,
+        ready: &Listener<ipc::Service>,
+    ) -> Result<Barrier> {
+        let mut joined = vec![false; self.members.len()];
+        let join_deadline = Instant::now() + Duration::from_secs_f64(self.join_timeout_s);
+        loop {
+            if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
+                return Ok(Barrier::Interrupted);
+            }
+            if let Some(&(k, s)) = self.newly_exited()?.first() {
+                // Ctrl-C in a terminal reaches the whole process group: a child may
+                // exit on it before this process sees its own signal.
+                if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
+                    return Ok(Barrier::Interrupted);
+                }
+                let role = self.procs[k].role;
+                let tail = log_tail(&self.logs.join(role.log_file()));
+                let tail = if tail.is_empty() {
+                    String::new()
+                } else {
+                    format!(":\n    {tail}")
+                };
+                bail!("the {role} process exited early ({s}){tail}");
+            }
+            for id in drain(ready)? {
+                if let Some(k) = self.members.iter().position(|m| m.role.ready_id() == id) {
+                    joined[k] = true;
+                }
+            }
+            if joined.iter().all(|&j| j) {
+                lifecycle
+                    .notify_with_custom_event_id(EventId::new(wire::lifecycle::START))
+                    .ix("failed to start the swarm")?;
+                self.start_ns = Some(mono_ns());
+                return Ok(Barrier::Started);
+            }
+            if Instant::now() >= join_deadline {
+                let missing: Vec<&str> = self
+                    .members
+                    .iter()
+                    .zip(&joined)
+                    .filter(|(_, j)| !**j)
+                    .map(|(m, _)| m.name.as_str())
+                    .collect();
+                bail!(
+                    "not every process joined within {} s; missing: {}",
+                    self.join_timeout_s,
+                    missing.join(", ")
+                );
+            }
+        }
+    }
+
+    /// The running swarm, until every row is recorded: a crashed estimator or planner
+    /// is restarted, an agent whose process exits is lost and the swarm carries on.
+    fn running(
+        &mut self,
+        waitset: &WaitSet<ipc::Service>,
+        lifecycle: &Notifier<ipc::Service>,
+        ready: &Listener<ipc::Service>,
+        mut record: impl FnMut(&[usize]) -> Result<Progress>,
+    ) -> Result<Outcome> {
+        loop {
+            if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
+                return Ok(Outcome::Interrupted);
+            }
+            for (k, s) in self.newly_exited()? {
+                // As in the barrier: a signal may reach a child first.
+                if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
                     return Ok(Outcome::Interrupted);
                 }
-                for k in 0..self.procs.len() {
-                    let p = &mut self.procs[k];
-                    let known = p.status.is_some();
-                    let Some(s) = p.poll()? else { continue };
-                    if known {
-                        continue;
-                    }
-                    // Ctrl-C in a terminal reaches the whole process group: a child
-                    // may exit on it before this process sees its own signal.
-                    if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
-                        return Ok(Outcome::Interrupted);
-                    }
-                    if p.agent.is_none() && started {
-                        // The estimator or the planner: record what came (a dead
-                        // estimator's last estimates are in), then start it again.
-                        let progress = record(&[])?;
-                        self.restart(k, s, &progress)?;
-                        continue;
-                    }
-                    if let (Some(i), true) = (p.agent, started) {
+                match self.procs[k].role {
+                    Role::Agent(i) => {
                         // A lost UAV: the estimator stops waiting for it after one
                         // sample deadline, and the swarm carries on.
                         let after = record(&[i])?.next_tick.saturating_sub(1);
-                        eprintln!(
+                        tracing::warn!(
                             "swarmloc launch: lost agent {i}: its process exited after tick {after} ({s}); \
                              the swarm carries on without it"
                         );
@@ -361,85 +430,51 @@ impl Supervisor {
                             noticed_after_tick: after,
                             rejoined_after_tick: None,
                         });
-                        continue;
                     }
-                    let tail = log_tail(&self.logs.join(format!("{}.log", p.role)));
-                    let tail = if tail.is_empty() {
-                        String::new()
-                    } else {
-                        format!(":\n    {tail}")
-                    };
-                    return Err(anyhow!("the {} process exited early ({s}){tail}", p.role));
-                }
-                let ids = drain(ready)?;
-                if started {
-                    for id in ids {
-                        if let Some(r) = self.recovering.iter_mut().find(|r| r.ready_id == id && !r.joined) {
-                            // A restarted role joined: START again (running processes
-                            // ignore it), and what it needs to catch up.
-                            r.joined = true;
-                            let ask = if r.role == "estimator" {
-                                wire::lifecycle::RESEND
-                            } else {
-                                wire::lifecycle::REPUBLISH
-                            };
-                            for id in [wire::lifecycle::START, ask] {
-                                lifecycle
-                                    .notify_with_custom_event_id(EventId::new(id))
-                                    .ix("failed to notify a restart")?;
-                            }
-                        } else if let Some(m) = self.members.iter().find(|m| m.0 == id) {
-                            // A restarted external agent announces itself again.
-                            eprintln!("swarmloc launch: {} joined the running swarm", m.1);
-                        }
+                    Role::Estimator | Role::Planner => {
+                        // Record what came (a dead estimator's last estimates are
+                        // in), then start it again.
+                        let progress = record(&[])?;
+                        self.restart(k, s, &progress)?;
                     }
-                } else {
-                    for id in ids {
-                        if let Some(k) = self.members.iter().position(|m| m.0 == id) {
-                            joined[k] = true;
-                        }
-                    }
-                    if joined.iter().all(|&j| j) {
-                        lifecycle
-                            .notify_with_custom_event_id(EventId::new(wire::lifecycle::START))
-                            .ix("failed to start the swarm")?;
-                        self.restarts.start_ns = Some(mono_ns());
-                        started = true;
-                    } else if Instant::now() >= join_deadline {
-                        let missing: Vec<&str> = self
-                            .members
-                            .iter()
-                            .zip(&joined)
-                            .filter(|(_, j)| !**j)
-                            .map(|(m, _)| m.1.as_str())
-                            .collect();
-                        bail!(
-                            "not every process joined within {} s; missing: {}",
-                            self.join_timeout_s,
-                            missing.join(", ")
-                        );
-                    }
-                    continue;
-                }
-                let progress = record(&[])?;
-                // A restarted role has recovered once it joined and a row past the one
-                // it died at is written (a row can come before it joins: the dead
-                // planner's last control may still close a tick).
-                let restarted = &mut self.restarted;
-                self.recovering.retain(|r| {
-                    if r.joined && progress.next_tick > r.next_tick {
-                        restarted[r.entry].recovery_ms = Some(r.noticed.elapsed().as_secs_f64() * 1e3);
-                        false
-                    } else {
-                        true
-                    }
-                });
-                if progress.done {
-                    return Ok(Outcome::Complete);
                 }
             }
-        })();
-        r.unwrap_or_else(Outcome::Failed)
+            for id in drain(ready)? {
+                if let Some(r) = self
+                    .recovering
+                    .iter_mut()
+                    .find(|r| r.role.ready_id() == id && !r.joined)
+                {
+                    // A restarted role joined: START again (running processes ignore
+                    // it), and what it needs to catch up.
+                    r.joined = true;
+                    for id in [wire::lifecycle::START, r.catch_up] {
+                        lifecycle
+                            .notify_with_custom_event_id(EventId::new(id))
+                            .ix("failed to notify a restart")?;
+                    }
+                } else if let Some(m) = self.members.iter().find(|m| m.role.ready_id() == id) {
+                    // A restarted external agent announces itself again.
+                    tracing::info!("swarmloc launch: {} joined the running swarm", m.name);
+                }
+            }
+            let progress = record(&[])?;
+            // A restarted role has recovered once it joined and a row past the one it
+            // died at is written (a row can come before it joins: the dead planner's
+            // last control may still close a tick).
+            let restarted = &mut self.restarted;
+            self.recovering.retain(|r| {
+                if r.joined && progress.next_tick > r.next_tick {
+                    restarted[r.entry].1.recovery_ms = Some(r.noticed.elapsed().as_secs_f64() * 1e3);
+                    false
+                } else {
+                    true
+                }
+            });
+            if progress.done {
+                return Ok(Outcome::Complete);
+            }
+        }
     }
 
     /// Stop: tells everyone, gives them a moment, then kills whoever is left.
@@ -470,6 +505,10 @@ impl Supervisor {
                 statuses.push((p.role, p.status));
             }
         }
-        Ok((statuses, self.lost, self.restarted))
+        Ok((
+            statuses,
+            self.lost,
+            self.restarted.into_iter().map(|(_, r)| r).collect(),
+        ))
     }
 }

@@ -4,13 +4,15 @@
 //! the run is complete, and stops the processes. Everything that holds iceoryx2
 //! resources lives in [`run_swarm`], so all of it is dropped when it returns.
 
+use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, RECORDER_BUFFER, Sub};
 use crate::runtime::launch::external::{self, EXTERNAL_GRACE};
-use crate::runtime::launch::recorder::Recorder;
+use crate::runtime::launch::recorder::{LiveHook, Recorder};
 use crate::runtime::launch::supervise::{Outcome, Progress, Restarts, Statuses, Supervisor, is_lost};
 use crate::runtime::lifecycle::{Woke, drain, wait};
-use crate::runtime::options::RoleArgs;
+#[cfg(feature = "remote")]
 use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
+use crate::runtime::role::Role;
 use crate::summary::{LostAgent, Missing, Restart, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
@@ -18,7 +20,6 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicUsize;
 use std::time::{Duration, Instant};
-use swarmloc_common::Scenario;
 use swarmloc_common::wire::{self, Truth};
 
 /// After STOP and the launcher's own processes are gone: waits until no other process
@@ -31,7 +32,7 @@ fn wait_for_external_agents(ipc: &Ipc) -> Result<()> {
             return Ok(());
         }
         if Instant::now() >= deadline {
-            eprintln!(
+            tracing::warn!(
                 "swarmloc launch: {left} external process(es) still hold ports {} s after STOP; \
                  removing the run's files anyway",
                 EXTERNAL_GRACE.as_secs_f64()
@@ -77,14 +78,15 @@ impl SwarmRun {
 }
 
 /// Agents on other hosts, and the one endpoint the ground station listens on for them.
-pub struct RemoteAgents<'a> {
+pub struct RemoteAgents {
     /// Sorted, none of them external.
-    pub agents: &'a [usize],
-    pub listen: &'a str,
-    pub zenoh_config: Option<&'a Path>,
+    pub agents: Vec<usize>,
+    pub listen: String,
+    pub zenoh_config: Option<std::path::PathBuf>,
 }
 
 /// What the launcher knows of each remote agent's link while the swarm runs.
+#[cfg(feature = "remote")]
 #[derive(Default)]
 struct Links {
     /// Remote agents whose link closed while the swarm ran, in order.
@@ -93,12 +95,13 @@ struct Links {
     down: std::collections::BTreeMap<usize, usize>,
 }
 
+#[cfg(feature = "remote")]
 impl Links {
     /// Applies what the bridge said; `after` is the last tick written.
     fn apply(&mut self, e: LinkEvent, after: u32, recorder: &mut Recorder) {
         match e {
             LinkEvent::Left(i) if !self.down.contains_key(&i) => {
-                eprintln!(
+                tracing::warn!(
                     "swarmloc launch: lost agent {i}: its link closed after tick {after} (remote, over Zenoh); \
                      the swarm carries on without it"
                 );
@@ -113,7 +116,7 @@ impl Links {
             }
             LinkEvent::Joined(i) => {
                 if let Some(k) = self.down.remove(&i) {
-                    eprintln!("swarmloc launch: remote agent {i} rejoined after tick {after}");
+                    tracing::info!("swarmloc launch: remote agent {i} rejoined after tick {after}");
                     recorder.agent_back(i);
                     self.lost[k].rejoined_after_tick = Some(after);
                 }
@@ -123,21 +126,42 @@ impl Links {
     }
 }
 
+/// The bridge relays STOP, waits for the remote agents to leave, and closes; the
+/// agents lost are the processes' and the links'.
+#[cfg(feature = "remote")]
+fn finish_links(
+    bridge: Option<Bridge>,
+    links: Links,
+    mut lost: Vec<LostAgent>,
+    outcome: &mut Outcome,
+) -> Vec<LostAgent> {
+    if let Some(b) = bridge
+        && let Err(e) = b.finish()
+        && matches!(outcome, Outcome::Complete)
+    {
+        *outcome = Outcome::Failed(e.context("the bridge to the remote agents failed"));
+    }
+    lost.extend(links.lost);
+    lost
+}
+
 /// Runs the swarm of `role` (with `external` agents spoken for from outside, and
 /// `remote` ones on other hosts) and records it into `out`.
+// The live view's hook made it eight; each is a separate part of the launch plan.
 #[allow(clippy::too_many_arguments)]
 pub fn run_swarm(
-    role: &RoleArgs,
-    scenario: &Scenario,
+    role: &RoleConfig,
     external: &[usize],
     remote: Option<&RemoteAgents>,
     join_timeout_s: f64,
     restarts: Restarts,
     out: &Path,
     rows_written: &Arc<AtomicUsize>,
+    live: Option<LiveHook>,
 ) -> Result<SwarmRun> {
+    let scenario = role.scenario();
     let n_v = scenario.n_agents();
-    let mut ipc = Ipc::new(&role.run_id, n_v, "launcher")?;
+    let mut ipc = Ipc::new(role.run_id().as_str(), n_v, "launcher")?;
     let lifecycle = ipc.lifecycle_notifier()?;
     let ready = ipc.ready_listener()?;
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
@@ -160,56 +184,57 @@ pub fn run_swarm(
         return Ok(SwarmRun::interrupted_before_start(n_v));
     }
     // Every agent this launcher does not start: external ones and remote ones.
-    let remote_agents = remote.map_or(&[][..], |r| r.agents);
+    let remote_agents = remote.map_or(&[][..], |r| &r.agents[..]);
     let mut not_started: Vec<usize> = external.iter().chain(remote_agents).copied().collect();
     not_started.sort_unstable();
-    let mut recorder = Recorder::new(scenario, role.swarm.method, &out.join("trace.csv"))?
+    let mut recorder = Recorder::new(scenario, role.swarm().method(), &out.join("trace.csv"))?
         .count_rows(Arc::clone(rows_written))
         .check_starts(&not_started);
     recorder.log_inputs(out)?;
+    recorder.live(live);
     // The remote agents' ports are the bridge's: open before anyone is told to join.
+    #[cfg(feature = "remote")]
     let bridge = match remote {
         None => None,
         Some(r) => Some(Bridge::start(&BridgeSpec {
-            run_id: &role.run_id,
+            run_id: role.run_id().as_str(),
             n_agents: n_v,
-            remote: r.agents,
-            listen: r.listen,
-            zenoh_config: r.zenoh_config,
-            latency_dir: role.latency_dir.clone(),
+            remote: &r.agents,
+            listen: &r.listen,
+            zenoh_config: r.zenoh_config.as_deref(),
+            latency_dir: role.latency_dir().map(Path::to_path_buf),
             grace: EXTERNAL_GRACE,
         })?),
     };
 
     for &i in external {
-        println!("{}", external::instructions(role, scenario, i, join_timeout_s));
+        println!("{}", external::instructions(role, i, join_timeout_s));
     }
     if let Some(r) = remote {
-        for &i in r.agents {
+        for &i in &r.agents {
             println!(
                 "{}",
-                external::remote_instructions(role, i, r.listen, join_timeout_s)
+                external::remote_instructions(role, i, &r.listen, join_timeout_s)
             );
         }
     }
     std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")?;
 
-    let mut supervisor = Supervisor::new(&role.run_id, n_v, &not_started, out, join_timeout_s, restarts);
+    let mut supervisor = Supervisor::new(role, &not_started, out, join_timeout_s, restarts);
     if let Some(r) = remote {
-        for &i in r.agents {
-            supervisor.name_member(
-                wire::ready_id::AGENT_BASE + i,
-                external::remote_waited_for(i, r.listen),
-            );
+        for &i in &r.agents {
+            supervisor.name_member(Role::Agent(i), external::remote_waited_for(i, &r.listen));
         }
     }
+    #[cfg(feature = "remote")]
     let mut links = Links::default();
-    let outcome = match supervisor.spawn_all(role, n_v, &not_started) {
+    let outcome = match supervisor.spawn_all(&not_started) {
         Err(e) => Outcome::Failed(e),
         Ok(()) => supervisor.drive(&waitset, &lifecycle, &ready, |gone| {
             for &i in gone {
                 recorder.agent_gone(i);
             }
+            #[cfg(feature = "remote")]
             if let Some(b) = &bridge {
                 let after = recorder.next_tick().saturating_sub(1);
                 while let Ok(e) = b.events.try_recv() {
@@ -245,16 +270,10 @@ pub fn run_swarm(
             })
         }),
     };
-    let (statuses, mut lost, restarted) = supervisor.stop(&lifecycle)?;
+    let (statuses, lost, restarted) = supervisor.stop(&lifecycle)?;
     let mut outcome = outcome;
-    // The bridge relays STOP, waits for the remote agents to leave, and closes.
-    if let Some(b) = bridge
-        && let Err(e) = b.finish()
-        && matches!(outcome, Outcome::Complete)
-    {
-        outcome = Outcome::Failed(e.context("the bridge to the remote agents failed"));
-    }
-    lost.extend(links.lost);
+    #[cfg(feature = "remote")]
+    let lost = finish_links(bridge, links, lost, &mut outcome);
     if !external.is_empty() {
         wait_for_external_agents(&ipc)?;
     }
@@ -263,7 +282,7 @@ pub fn run_swarm(
     if matches!(outcome, Outcome::Complete)
         && statuses
             .iter()
-            .all(|(r, s)| s.is_some_and(|s| s.success()) || is_lost(&lost, r))
+            .all(|(r, s)| s.is_some_and(|s| s.success()) || is_lost(&lost, *r))
         && let Err(e) = crate::runtime::latency::write_json(out, scenario, &recorder.timing)
     {
         outcome = Outcome::Failed(e);

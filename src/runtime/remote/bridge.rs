@@ -222,7 +222,9 @@ impl Dropped {
     fn add(&mut self, kind: &'static str, detail: &str) {
         let n = self.counts.entry(kind).or_insert(0);
         if *n == 0 {
-            eprintln!("swarmloc launch: bridge dropped {detail} ({kind}; further ones are only counted)");
+            tracing::warn!(
+                "swarmloc launch: bridge dropped {detail} ({kind}; further ones are only counted)"
+            );
         }
         *n += 1;
     }
@@ -340,7 +342,7 @@ fn up_thread(
         }
     }
     for (kind, n) in &dropped.counts {
-        eprintln!("swarmloc launch: the bridge dropped {n} message(s): {kind}");
+        tracing::warn!("swarmloc launch: the bridge dropped {n} message(s): {kind}");
     }
     probe.write()
 }

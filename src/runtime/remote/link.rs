@@ -1,6 +1,6 @@
-//! The Zenoh side of a swarm across hosts: the options, the session's configuration
-//! and the key expressions. A remote agent and the ground station's bridge
-//! (`bridge.rs`) both use it; nothing here knows iceoryx2.
+//! The Zenoh side of a swarm across hosts: the session's configuration and the key
+//! expressions. A remote agent and the ground station's bridge (`bridge.rs`) both use
+//! it; nothing here knows iceoryx2.
 //!
 //! Key expressions are the iceoryx2 service names of the run (`swarmloc/<run-id>/…`,
 //! `swarmloc_common::wire::names`), so one run's keys never match another's. A
@@ -11,8 +11,6 @@
 
 use crate::args::InputError;
 use anyhow::{Result, anyhow};
-use clap::Args;
-use std::path::PathBuf;
 use std::time::Duration;
 use zenoh::Wait;
 
@@ -23,40 +21,6 @@ pub const DEFAULT_LEASE: Duration = Duration::from_millis(2000);
 
 /// Zenoh's own default lease (ms), as `get_json` prints it.
 const ZENOH_DEFAULT_LEASE_MS: &str = "10000";
-
-/// How a remote agent reaches its ground station.
-#[derive(Debug, Clone, Default, Args)]
-pub struct RemoteAgentArgs {
-    /// Fly from this host over Zenoh: the ground station's endpoint (`launch
-    /// --listen`), e.g. `tcp/192.168.1.10:7447` or `tls/ground.example:7447`.
-    #[arg(long, value_name = "ENDPOINT")]
-    pub connect: Option<String>,
-    /// A Zenoh configuration file (JSON5) for TLS and user/password authentication;
-    /// the endpoint, the mode and scouting are set from the command line over it.
-    #[arg(long, value_name = "FILE", requires = "connect")]
-    pub zenoh_config: Option<PathBuf>,
-    /// How long the agent waits for its ground station (first contact, or after a
-    /// lost link) before it gives up with an error (s).
-    #[arg(long, value_name = "S", default_value_t = 30.0, requires = "connect")]
-    pub link_timeout_s: f64,
-}
-
-/// The ground station's side: which agents fly elsewhere and where it listens.
-#[derive(Debug, Clone, Default, Args)]
-pub struct GroundArgs {
-    /// Agent I flies on another host and joins over Zenoh (`swarmloc agent --id I
-    /// --connect ENDPOINT`); the launcher relays it to the local services. Repeatable.
-    #[arg(long, value_name = "I", requires = "listen")]
-    pub remote_agent: Vec<usize>,
-    /// The one endpoint the ground station listens on for remote agents, e.g.
-    /// `tcp/192.168.1.10:7447` (nothing else: no scouting, no other listener).
-    #[arg(long, value_name = "ENDPOINT", requires = "remote_agent")]
-    pub listen: Option<String>,
-    /// A Zenoh configuration file (JSON5) for TLS and user/password authentication
-    /// (README, "Two machines").
-    #[arg(long = "zenoh-config", value_name = "FILE", requires = "listen")]
-    pub ground_zenoh_config: Option<PathBuf>,
-}
 
 /// Which end of the link a session is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -206,15 +170,6 @@ pub fn agent_key<'k>(run_id: &str, key: &'k str) -> Option<(usize, &'k str)> {
         .strip_prefix("/agent/")?;
     let (i, tail) = rest.split_once('/')?;
     Some((i.parse().ok()?, tail))
-}
-
-/// What a link timeout must be.
-pub fn check_timeout(option: &str, s: f64) -> Result<Duration> {
-    if s.is_finite() && s > 0.0 {
-        Ok(Duration::from_secs_f64(s))
-    } else {
-        Err(InputError(format!("`{option}` must be a finite number > 0, got {s}")).into())
-    }
 }
 
 #[cfg(test)]

@@ -7,8 +7,11 @@ use crate::models::{MotionModel, Pose, SensorModel};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
+mod geometry;
+mod validate;
+
 /// The embedded default scenario, as TOML.
-pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../scenarios/default.toml");
+pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../scenarios/default.toml");
 
 /// The most agents any scenario may have (the wire types have fixed-size arrays).
 pub const MAX_AGENTS: usize = 64;
@@ -272,19 +275,27 @@ impl Default for Lookahead {
     }
 }
 
-fn invalid(field: &'static str, requirement: &'static str, got: impl ToString) -> ScenarioError {
-    ScenarioError::Invalid {
-        field,
-        requirement,
-        got: got.to_string(),
-    }
-}
+/// A parsed scenario not yet validated: its fields may change, and
+/// [`ScenarioDraft::validate`] is the one way to a [`Scenario`] from it.
+#[derive(Debug, Clone)]
+pub struct ScenarioDraft(Scenario);
 
-fn positive(field: &'static str, v: f64) -> Result<(), ScenarioError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, "must be finite and > 0", v))
+impl ScenarioDraft {
+    /// The embedded default, to be changed before it is validated.
+    pub fn default_paper() -> Self {
+        Scenario::parse_toml(DEFAULT_SCENARIO_TOML, "<embedded default>")
+            .expect("the embedded default scenario parses")
+    }
+
+    /// The fields, to change.
+    pub fn fields(&mut self) -> &mut Scenario {
+        &mut self.0
+    }
+
+    /// The scenario, if every field is in its domain; the error names the first bad field.
+    pub fn validate(self) -> Result<Scenario, ScenarioError> {
+        self.0.validate()?;
+        Ok(self.0)
     }
 }
 
@@ -297,6 +308,12 @@ impl Scenario {
 
     /// Parses and validates a scenario; `origin` names the source in errors.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self, ScenarioError> {
+        Self::parse_toml(text, origin)?.validate()
+    }
+
+    /// Parses a scenario without validating it, for a caller that changes fields
+    /// (command-line overrides) before it validates once ([`ScenarioDraft::validate`]).
+    pub fn parse_toml(text: &str, origin: &str) -> Result<ScenarioDraft, ScenarioError> {
         let s: Scenario = toml::from_str(text).map_err(|e| {
             let at = e
                 .span()
@@ -310,283 +327,12 @@ impl Scenario {
                 message: e.message().trim().replace('\n', " "),
             }
         })?;
-        s.validate()?;
-        Ok(s)
+        Ok(ScenarioDraft(s))
     }
 
     /// The scenario as TOML (what a run records next to its results).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a scenario always serializes")
-    }
-
-    /// Checks every field's domain; the error names the first bad field.
-    pub fn validate(&self) -> Result<(), ScenarioError> {
-        if self.ticks == 0 {
-            return Err(invalid("ticks", "must be > 0", self.ticks));
-        }
-        let r = &self.region;
-        for (f, v) in [
-            ("region.x_min_m", r.x_min_m),
-            ("region.x_max_m", r.x_max_m),
-            ("region.y_min_m", r.y_min_m),
-            ("region.y_max_m", r.y_max_m),
-        ] {
-            if !v.is_finite() {
-                return Err(invalid(f, "must be finite", v));
-            }
-        }
-        if !((r.x_max_m - r.x_min_m).is_finite() && (r.y_max_m - r.y_min_m).is_finite()) {
-            return Err(invalid(
-                "region",
-                "must have a finite width and height",
-                "an overflowing span",
-            ));
-        }
-        if r.x_max_m <= r.x_min_m {
-            return Err(invalid("region.x_max_m", "must be > region.x_min_m", r.x_max_m));
-        }
-        if r.y_max_m <= r.y_min_m {
-            return Err(invalid("region.y_max_m", "must be > region.y_min_m", r.y_max_m));
-        }
-        if self.agents.count == 0 || self.agents.count > MAX_AGENTS {
-            return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
-        }
-        self.validate_field_options()?;
-        if let Some(l) = &self.lookahead {
-            if !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below)) {
-                return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
-            }
-            if !(1..=MAX_HORIZON).contains(&l.horizon) {
-                return Err(invalid("lookahead.horizon", "must be in 1..=3", l.horizon));
-            }
-        }
-        positive("motion.speed_mps", self.motion.speed_mps)?;
-        positive("motion.gravity_mps2", self.motion.gravity_mps2)?;
-        positive("motion.dt_s", self.motion.dt_s)?;
-        positive("motion.r_min_m", self.motion.r_min_m)?;
-        positive("sensor.alpha", self.sensor.alpha)?;
-        positive("sensor.beta", self.sensor.beta)?;
-        positive("sensor.noise_var", self.sensor.noise_var)?;
-        if !(self.sensor.gamma.is_finite() && self.sensor.gamma >= 1.0) {
-            return Err(invalid(
-                "sensor.gamma",
-                "must be finite and >= 1",
-                self.sensor.gamma,
-            ));
-        }
-        for (f, v) in ["noise.p0_sigma[0]", "noise.p0_sigma[1]", "noise.p0_sigma[2]"]
-            .into_iter()
-            .zip(self.noise.p0_sigma)
-        {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(invalid(f, "must be finite and >= 0", v));
-            }
-        }
-        if !(self.noise.level.is_finite() && self.noise.level >= 0.0) {
-            return Err(invalid(
-                "noise.level",
-                "must be finite and >= 0",
-                self.noise.level,
-            ));
-        }
-        if self.filter.particles == 0 || self.filter.particles > MAX_PARTICLES {
-            return Err(invalid(
-                "filter.particles",
-                "must be in 1..=10000000",
-                self.filter.particles,
-            ));
-        }
-        if !(self.filter.resample_ratio.is_finite() && (0.0..=1.0).contains(&self.filter.resample_ratio)) {
-            return Err(invalid(
-                "filter.resample_ratio",
-                "must be in [0, 1]",
-                self.filter.resample_ratio,
-            ));
-        }
-        if self.planner.actions == 0 || self.planner.actions > MAX_ACTIONS {
-            return Err(invalid(
-                "planner.actions",
-                "must be in 1..=64",
-                self.planner.actions,
-            ));
-        }
-        if self.planner.max_joint_actions == 0 {
-            return Err(invalid(
-                "planner.max_joint_actions",
-                "must be > 0",
-                self.planner.max_joint_actions,
-            ));
-        }
-        let fits = (self.planner.actions as u64)
-            .checked_pow(self.agents.count as u32)
-            .is_some_and(|n| n <= self.planner.max_joint_actions);
-        if self.planner.search == PlannerSearch::Exhaustive && !fits {
-            return Err(invalid(
-                "planner.search",
-                "can be \"exhaustive\" only while actions^agents.count <= planner.max_joint_actions",
-                format!(
-                    "\"exhaustive\" with {}^{} joint actions",
-                    self.planner.actions, self.agents.count
-                ),
-            ));
-        }
-        Ok(())
-    }
-
-    /// The optional field-test settings: starts, start covariance, fixed target.
-    fn validate_field_options(&self) -> Result<(), ScenarioError> {
-        let r = &self.region;
-        let inside =
-            |x: f64, y: f64| (r.x_min_m..=r.x_max_m).contains(&x) && (r.y_min_m..=r.y_max_m).contains(&y);
-        let starts = &self.agents.start;
-        if !starts.is_empty() && starts.len() != self.agents.count {
-            return Err(invalid(
-                "agents.start",
-                "must list one start per agent (agents.count)",
-                format!("{} starts for {} agents", starts.len(), self.agents.count),
-            ));
-        }
-        for (i, st) in starts.iter().enumerate() {
-            if !(st.x_m.is_finite() && st.y_m.is_finite() && inside(st.x_m, st.y_m)) {
-                return Err(invalid(
-                    "agents.start",
-                    "must lie inside the region",
-                    format!("({}, {}) for agent {i}", st.x_m, st.y_m),
-                ));
-            }
-            if !st.heading_rad.is_finite() {
-                return Err(invalid(
-                    "agents.start.heading_rad",
-                    "must be finite",
-                    format!("{} for agent {i}", st.heading_rad),
-                ));
-            }
-        }
-        if let Some(c) = &self.agents.start_cov {
-            let m = Matrix3::from_fn(|i, j| c[i][j]);
-            let symmetric = (0..3).all(|i| (0..3).all(|j| m[(i, j)] == m[(j, i)]));
-            if !(m.iter().all(|v| v.is_finite()) && symmetric && m.cholesky().is_some()) {
-                return Err(invalid(
-                    "agents.start_cov",
-                    "must be a finite, symmetric, positive-definite 3x3 matrix",
-                    format!("{c:?}"),
-                ));
-            }
-        }
-        if let Some(t) = &self.target
-            && !(t.x_m.is_finite() && t.y_m.is_finite() && inside(t.x_m, t.y_m))
-        {
-            return Err(invalid(
-                "target",
-                "must lie inside the region",
-                format!("({}, {})", t.x_m, t.y_m),
-            ));
-        }
-        Ok(())
-    }
-
-    /// How far `pose` is from agent `agent_idx`'s start under its prior: the squared
-    /// Mahalanobis distance under Σ0 + diag([`START_FLOOR_SIGMA`]²) (the floor stands
-    /// for rounding, so a known start still admits its own value), with the heading
-    /// difference wrapped to [−π, π). Compare with [`START_GATE_CHI2`].
-    pub fn start_distance2(&self, agent_idx: usize, pose: &Pose) -> f64 {
-        let start = self.initial_poses()[agent_idx];
-        let mut d = pose - start;
-        d.z = crate::models::wrap_angle(d.z);
-        let [fx, fy, fz] = START_FLOOR_SIGMA;
-        let cov = self.start_cov() + Matrix3::from_diagonal(&Vector3::new(fx * fx, fy * fy, fz * fz));
-        cov.cholesky().map_or(f64::INFINITY, |c| d.dot(&c.solve(&d)))
-    }
-
-    /// Σ0, the prior covariance of every agent's starting pose (zero: a known start).
-    pub fn start_cov(&self) -> Matrix3<f64> {
-        self.agents
-            .start_cov
-            .map_or_else(Matrix3::zeros, |c| Matrix3::from_fn(|i, j| c[i][j]))
-    }
-
-    pub fn n_agents(&self) -> usize {
-        self.agents.count
-    }
-
-    pub fn motion_model(&self) -> MotionModel {
-        MotionModel {
-            speed_mps: self.motion.speed_mps,
-            gravity_mps2: self.motion.gravity_mps2,
-            dt_s: self.motion.dt_s,
-        }
-    }
-
-    pub fn sensor_model(&self) -> SensorModel {
-        let c = &self.sensor;
-        SensorModel::new(c.alpha, c.beta, c.gamma, c.noise_var)
-    }
-
-    /// u_max = atan(V² / (g r_min)).
-    pub fn max_bank_rad(&self) -> f64 {
-        self.motion_model().max_bank_rad(self.motion.r_min_m)
-    }
-
-    /// The bank-angle action set: `planner.actions` angles evenly spaced over
-    /// [−u_max, u_max], ascending (one action: straight flight).
-    pub fn action_set(&self) -> Vec<f64> {
-        let n = self.planner.actions;
-        let u_max = self.max_bank_rad();
-        if n == 1 {
-            return vec![0.0];
-        }
-        (0..n)
-            .map(|j| -u_max + 2.0 * u_max * j as f64 / (n - 1) as f64)
-            .collect()
-    }
-
-    /// P0 = diag(σx², σy², σψ²).
-    pub fn p0(&self) -> Matrix3<f64> {
-        let [sx, sy, sp] = self.noise.p0_sigma;
-        Matrix3::from_diagonal(&Vector3::new(sx * sx, sy * sy, sp * sp))
-    }
-
-    /// The true motion noise covariance P = level · P0.
-    pub fn motion_noise_cov(&self) -> Matrix3<f64> {
-        self.p0() * self.noise.level
-    }
-
-    /// Standard deviations of the true motion noise, √(level · P0ᵢᵢ).
-    pub fn motion_noise_std(&self) -> Vector3<f64> {
-        self.motion_noise_cov().diagonal().map(f64::sqrt)
-    }
-
-    /// Initial poses: `[[agents.start]]` when given; otherwise evenly spaced along the
-    /// region's boundary, counter-clockwise from (x_min, y_min), each heading to the
-    /// centre.
-    pub fn initial_poses(&self) -> Vec<Pose> {
-        if !self.agents.start.is_empty() {
-            return self
-                .agents
-                .start
-                .iter()
-                .map(|s| Pose::new(s.x_m, s.y_m, s.heading_rad))
-                .collect();
-        }
-        let r = &self.region;
-        let (w, h) = (r.x_max_m - r.x_min_m, r.y_max_m - r.y_min_m);
-        let perimeter = 2.0 * (w + h);
-        let (cx, cy) = ((r.x_min_m + r.x_max_m) / 2.0, (r.y_min_m + r.y_max_m) / 2.0);
-        (0..self.n_agents())
-            .map(|i| {
-                let s = perimeter * i as f64 / self.n_agents() as f64;
-                let (x, y) = if s < w {
-                    (r.x_min_m + s, r.y_min_m)
-                } else if s < w + h {
-                    (r.x_max_m, r.y_min_m + (s - w))
-                } else if s < 2.0 * w + h {
-                    (r.x_max_m - (s - w - h), r.y_max_m)
-                } else {
-                    (r.x_min_m, r.y_max_m - (s - 2.0 * w - h))
-                };
-                Pose::new(x, y, (cy - y).atan2(cx - x))
-            })
-            .collect()
     }
 }
 
@@ -682,7 +428,7 @@ mod tests {
         }
     }
 
-    const FIELD: &str = include_str!("../scenarios/field.toml");
+    const FIELD: &str = include_str!("../../scenarios/field.toml");
 
     #[test]
     fn the_example_field_scenario_parses_and_round_trips() {

@@ -39,12 +39,18 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use swarmloc_common::bench_wire::{PingHeader, STOP};
 
+mod figure;
+mod over_iceoryx2;
+mod over_socket;
+#[cfg(feature = "remote")]
+pub mod over_zenoh;
+
+use figure::plot_ipc;
+use over_iceoryx2::{ix_ports, ix_receive, ix_send};
+use over_socket::{Frame, read_frame, write_frame};
+
 /// 100 000 particles × (3 + 9 · 4 agents) f64.
 pub const BELIEF_100K_BYTES: usize = 100_000 * 39 * 8;
-/// The most bytes a socket frame may claim.
-const MAX_FRAME: usize = 64 << 20;
-/// How long a wait blocks before it looks again (a dead peer is then noticed).
-const WAKE: Duration = Duration::from_millis(100);
 /// How long the peer may take to answer before the benchmark gives up.
 const PEER_TIMEOUT: Duration = Duration::from_secs(20);
 
@@ -71,7 +77,7 @@ pub struct IpcArgs {
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// `zenoh`: the Zenoh column alone (the remote agents' link), a ping-pong over
-    /// `--listen` (`bench::ipc_zenoh`); iceoryx2 and the socket are the default run.
+    /// `--listen` (`bench::ipc::over_zenoh`); iceoryx2 and the socket are the default run.
     #[arg(long, value_enum, requires = "listen")]
     pub transport: Option<Transport>,
     /// With `--transport zenoh`: the endpoint this side listens on (e.g.
@@ -146,144 +152,10 @@ pub struct IpcReport {
     pub sizes: Vec<SizeResult>,
 }
 
-type Ping = (Publisher<ipc::Service, [f64], PingHeader>, Notifier<ipc::Service>);
-type Pong = (
-    Subscriber<ipc::Service, [f64], PingHeader>,
-    Listener<ipc::Service>,
-);
-
-/// The two pub-sub services and their events, opened with the same sizes by both
-/// sides: one publisher, one subscriber, a buffer of one, no history.
-struct IxPorts {
-    _node: Node<ipc::Service>,
-    tx: Ping,
-    rx: Pong,
-}
-
-fn ix_ports(prefix: &str, max_len: usize, parent: bool) -> Result<IxPorts> {
-    quiet_iceoryx2();
-    let config = prefix_config(prefix)?;
-    let node = NodeBuilder::new()
-        .config(&config)
-        .create::<ipc::Service>()
-        .ix("failed to create a node")?;
-    let (out_name, in_name) = if parent {
-        ("ping", "pong")
-    } else {
-        ("pong", "ping")
-    };
-    let pubsub = |name: &str| {
-        node.service_builder(&ServiceName::new(name).ix("service name")?)
-            .publish_subscribe::<[f64]>()
-            .user_header::<PingHeader>()
-            .max_publishers(1)
-            .max_subscribers(1)
-            .history_size(0)
-            .subscriber_max_buffer_size(1)
-            .subscriber_max_borrowed_samples(1)
-            .open_or_create()
-            .ix(&format!("failed to open the service {name}"))
-    };
-    let event = |name: &str| {
-        node.service_builder(&ServiceName::new(&format!("{name}-event")).ix("service name")?)
-            .event()
-            .open_or_create()
-            .ix(&format!("failed to open the event service {name}"))
-    };
-    let publisher = pubsub(out_name)?
-        .publisher_builder()
-        .initial_max_slice_len(max_len)
-        .max_loaned_samples(1)
-        .create()
-        .ix("failed to create a publisher")?;
-    let notifier = event(out_name)?
-        .notifier_builder()
-        .create()
-        .ix("failed to create a notifier")?;
-    let subscriber = pubsub(in_name)?
-        .subscriber_builder()
-        .create()
-        .ix("failed to create a subscriber")?;
-    let listener = event(in_name)?
-        .listener_builder()
-        .create()
-        .ix("failed to create a listener")?;
-    Ok(IxPorts {
-        _node: node,
-        tx: (publisher, notifier),
-        rx: (subscriber, listener),
-    })
-}
-
-/// Sends `len` values with `header`, written in place; returns the instant just
-/// before `send`, after the write.
-fn ix_send(tx: &Ping, len: usize, header: PingHeader, spin: bool) -> Result<Instant> {
-    let mut s = tx.0.loan_slice_uninit(len).ix("failed to loan")?;
-    *s.user_header_mut() = header;
-    let s = s.write_from_fn(|i| i as f64);
-    let t = Instant::now();
-    s.send().ix("failed to send")?;
-    if !spin {
-        tx.1.notify().ix("failed to notify")?;
-    }
-    Ok(t)
-}
-
-/// Waits for the next message; returns its header and length and the instant it was
-/// in hand.
-fn ix_receive(
-    rx: &Pong,
-    spin: bool,
-    alive: &mut dyn FnMut() -> Result<()>,
-) -> Result<(PingHeader, usize, Instant)> {
-    let start = Instant::now();
-    loop {
-        if let Some(s) = rx.0.receive().ix("failed to receive")? {
-            let t = Instant::now();
-            return Ok((*s.user_header(), s.payload().len(), t));
-        }
-        if !spin {
-            rx.1.timed_wait(|_| {}, WAKE).ix("waiting failed")?;
-        }
-        if start.elapsed() > PEER_TIMEOUT {
-            bail!("the echo process did not answer within {PEER_TIMEOUT:?}");
-        }
-        alive()?;
-    }
-}
-
-#[derive(Debug, Serialize, Deserialize)]
-struct Frame {
-    seq: u64,
-    turnaround_ns: u64,
-    payload: Vec<f64>,
-}
-
-fn write_frame(stream: &mut UnixStream, buf: &mut Vec<u8>, frame: &Frame) -> Result<()> {
-    buf.clear();
-    codec::encode_into(frame, buf);
-    stream.write_all(&(buf.len() as u64).to_le_bytes())?;
-    stream.write_all(buf)?;
-    Ok(())
-}
-
-fn read_frame(stream: &mut UnixStream, buf: &mut Vec<u8>) -> Result<Frame> {
-    let mut len = [0u8; 8];
-    stream.read_exact(&mut len)?;
-    let len = u64::from_le_bytes(len) as usize;
-    if len > MAX_FRAME {
-        bail!("a socket frame claims {len} bytes");
-    }
-    buf.resize(len, 0);
-    stream.read_exact(buf)?;
-    let (frame, _) = codec::decode::<Frame, MAX_FRAME>(buf).map_err(|e| anyhow!("bad socket frame: {e}"))?;
-    Ok(frame)
-}
-
 /// The echo process: answers every ping with a payload of the same length.
 pub fn echo(args: &EchoArgs) -> Result<()> {
     match args.transport {
-        Transport::Zenoh => bail!("the Zenoh echo is `bench::ipc_zenoh::echo`"),
+        Transport::Zenoh => bail!("the Zenoh echo is `bench::ipc::over_zenoh::echo`"),
         Transport::Iceoryx2 => {
             let p = ix_ports(&args.name, args.max_len, false)?;
             // Say "my subscriber exists" (seq 0): a ping sent earlier would be lost.
@@ -378,7 +250,7 @@ fn iterations_for(bytes: usize, iterations: usize) -> (usize, usize) {
     ((n / 10).max(5), n)
 }
 
-/// The iceoryx2 and socket columns (`--transport zenoh` is `bench::ipc_zenoh`).
+/// The iceoryx2 and socket columns (`--transport zenoh` is `bench::ipc::over_zenoh`).
 pub fn run(args: &IpcArgs) -> Result<()> {
     if args.sizes.is_empty() || args.sizes.contains(&0) || args.sizes.iter().any(|&s| s > 32 << 20) {
         return Err(InputError("`--sizes` must list sizes from 1 byte to 32 MiB".into()).into());
@@ -539,95 +411,4 @@ pub fn run(args: &IpcArgs) -> Result<()> {
         println!("output: {}", out.display());
     }
     Ok(())
-}
-
-fn draw_ipc<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &IpcReport) -> DrawResult
-where
-    DB::ErrorType: 'static,
-{
-    root.fill(&WHITE)?;
-    let bytes = |s: &SizeResult| s.bytes as f64;
-    let (x0, x1) = r
-        .sizes
-        .iter()
-        .map(bytes)
-        .fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
-    let ys = r.sizes.iter().flat_map(|s| {
-        [
-            s.iceoryx2.p50_us,
-            s.iceoryx2.p99_us,
-            s.socket.p50_us,
-            s.socket.p99_us,
-        ]
-    });
-    let (y0, y1) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
-    let mut chart = ChartBuilder::on(&root)
-        .caption(
-            format!("One-way latency against payload size ({})", r.wakeup),
-            (FONT, 24),
-        )
-        .margin(15)
-        .x_label_area_size(45)
-        .y_label_area_size(70)
-        .build_cartesian_2d(
-            (x0 / 1.5..x1 * 1.5).log_scale(),
-            (y0.max(1e-3) / 1.5..y1 * 1.5).log_scale(),
-        )?;
-    let (xf, yf) = (
-        TickFormat::for_axis(chart.as_coord_spec().x_spec(), Scale::Log),
-        TickFormat::for_axis(chart.as_coord_spec().y_spec(), Scale::Log),
-    );
-    chart
-        .configure_mesh()
-        .x_desc("payload")
-        .y_desc("one-way latency [µs]")
-        .x_labels(AXIS_LABELS)
-        .y_labels(AXIS_LABELS)
-        // Significant digits do not depend on the unit: scale, then label.
-        .x_label_formatter(&|v| match *v {
-            v if v >= 1e6 => format!("{} MB", xf.label(v / 1e6)),
-            v if v >= 1e3 => format!("{} kB", xf.label(v / 1e3)),
-            v => format!("{} B", xf.label(v)),
-        })
-        .y_label_formatter(&|v| yf.label(*v))
-        .label_style((FONT, 14))
-        .axis_desc_style((FONT, 16))
-        .draw()?;
-    let ix_color = RGBColor(31, 119, 180);
-    let sock_color = RGBColor(214, 39, 40);
-    type Pick = fn(&SizeResult) -> f64;
-    let series: [(&str, RGBAColor, Pick, u32); 4] = [
-        ("iceoryx2 p50", ix_color.to_rgba(), |s| s.iceoryx2.p50_us, 3),
-        ("iceoryx2 p99", ix_color.mix(0.5), |s| s.iceoryx2.p99_us, 1),
-        (
-            "socket + bincode p50",
-            sock_color.to_rgba(),
-            |s| s.socket.p50_us,
-            3,
-        ),
-        (
-            "socket + bincode p99",
-            sock_color.mix(0.5),
-            |s| s.socket.p99_us,
-            1,
-        ),
-    ];
-    for (label, c, pick, w) in series {
-        let pts = r.sizes.iter().map(|s| (bytes(s), pick(s))).collect();
-        labelled_line(&mut chart, pts, c, w, label, true)?;
-    }
-    legend(&mut chart, SeriesLabelPosition::UpperLeft, 15)?;
-    root.present()?;
-    Ok(())
-}
-
-/// `ipc.png` and `ipc.svg`: latency against payload size, log-log.
-pub fn plot_ipc(dir: &Path, report: &IpcReport) -> Result<()> {
-    both_formats(
-        dir,
-        "ipc",
-        (1200, 800),
-        |r| draw_ipc(r, report),
-        |r| draw_ipc(r, report),
-    )
 }

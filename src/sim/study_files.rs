@@ -1,0 +1,83 @@
+//! What a finished study writes (`table1.csv`, `table1.md`, `errors.csv`,
+//! `trials.csv`, `scenario.toml`, the snapshot CSVs, `study.json`, the figures), for
+//! `montecarlo` and `montecarlo merge` alike, so a merged study is written by the
+//! same code from the same values as an unsharded one.
+
+use crate::output;
+use crate::sim::study::{StudyPlan, TrialResult};
+use crate::sim::{plot, report};
+use anyhow::Result;
+use serde::Serialize;
+use std::path::Path;
+use swarmloc_common::Method;
+
+/// `study.json`.
+#[derive(Debug, Serialize)]
+pub struct StudyInfo {
+    pub swarmloc_version: &'static str,
+    pub scenario_origin: String,
+    pub levels: Vec<f64>,
+    pub methods: Vec<Method>,
+    pub trials_per_level: usize,
+    pub base_seed: u64,
+    pub n_particles: usize,
+    pub ticks: u32,
+    pub jobs: usize,
+    pub cores: usize,
+    pub finished_runs: usize,
+    pub planned_runs: usize,
+    pub interrupted: bool,
+    /// Unsharded: the study's wall time. Merged: the span from the first shard's
+    /// start to the last one's end.
+    pub wall_s: f64,
+    /// Merged studies only: each shard's threads, cores and times.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub shards: Option<ShardTimes>,
+}
+
+/// The shards a merged study came from.
+#[derive(Debug, Serialize)]
+pub struct ShardTimes {
+    pub count: usize,
+    /// The sum of the shards' wall times.
+    pub wall_s_sum: f64,
+    pub each: Vec<ShardTime>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ShardTime {
+    pub index: usize,
+    pub jobs: usize,
+    pub cores: usize,
+    pub started_unix_s: f64,
+    pub wall_s: f64,
+}
+
+/// Writes every file of a study into `out` and returns `table1.md`.
+pub fn write_study(
+    out: &Path,
+    plan: &StudyPlan,
+    results: &[TrialResult],
+    snapshot_csvs: &[(&str, String)],
+    info: &StudyInfo,
+) -> Result<String> {
+    let table = report::table1(plan, results);
+    let md = report::table1_md(plan, &table, results);
+    output::write_file(out, "table1.csv", &report::table1_csv(&table))?;
+    output::write_file(out, "table1.md", &md)?;
+    output::write_file(
+        out,
+        "errors.csv",
+        &report::errors_csv(&report::curves(plan, results)),
+    )?;
+    output::write_file(out, "trials.csv", &report::trials_csv(plan, results))?;
+    output::write_file(out, "scenario.toml", &plan.scenario.to_toml())?;
+    for (name, text) in snapshot_csvs {
+        output::write_file(out, name, text)?;
+    }
+    output::write_file(out, "study.json", &serde_json::to_string_pretty(info)?)?;
+    if !results.is_empty() {
+        plot::plot_dir(out)?;
+    }
+    Ok(md)
+}
