@@ -65,8 +65,8 @@ pub enum BenchCommand {
 
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
-        Command::Run(a) => sim::run::run(&a),
-        Command::Score(a) => sim::score::run(&a),
+        Command::Run(a) => sim::run::run(&sim::run::RunConfig::from_args(&a)?),
+        Command::Score(a) => sim::score::run(&sim::score::ScoreConfig::from_args(&a)?),
         Command::Launch(a) => runtime::launch::run(&runtime::launch::LaunchPlan::from_args(&a)?),
         Command::Agent(a) => runtime::agent::run(&runtime::agent::AgentConfig::from_args(&a)?),
         Command::Estimator(a) => runtime::estimator::run(&RoleConfig::from_args(&a)?),
@@ -76,8 +76,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Replay(a) => record::replay::run(&a),
         Command::Export(c) => record::export::run(&c),
         Command::Bench(BenchCommand::Ipc(a)) => bench::run_ipc(&a),
-        Command::Bench(BenchCommand::Latency(a)) => bench::latency::run(&a),
-        Command::Bench(BenchCommand::Planner(a)) => bench::planner::run(&a),
+        Command::Bench(BenchCommand::Latency(a)) => bench::latency::run(&bench::latency::LatencyConfig::from_args(&a)?),
+        Command::Bench(BenchCommand::Planner(a)) => bench::planner::run(&bench::planner::PlannerStudyConfig::from_args(&a)?),
         Command::Bench(BenchCommand::IpcEcho(a)) => bench::ipc_echo(&a),
     }
 }

@@ -18,7 +18,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
 use swarmloc_agent::SimAgent;
-use swarmloc_common::{BeliefView, Method};
+use swarmloc_common::{BeliefView, Method, Scenario};
 
 #[derive(Debug, Clone, Args)]
 pub struct LatencyArgs {
@@ -46,30 +46,71 @@ pub struct LatencyArgs {
     pub out: Option<PathBuf>,
 }
 
-pub fn run(args: &LatencyArgs) -> Result<()> {
-    if args.agents == 0 || args.particles == 0 || args.ticks == 0 {
-        return Err(InputError("`--agents`, `--particles` and `--ticks` must be > 0".into()).into());
+/// `bench latency`'s options, validated: the scenario both sides run, checked before
+/// the swarm starts, and the `launch` command line built from it in one place.
+pub struct LatencyConfig {
+    scenario: Scenario,
+    out: PathBuf,
+    spin: bool,
+    adaptive_wait: bool,
+    pin_roles: Option<usize>,
+    json: bool,
+}
+
+impl LatencyConfig {
+    /// Validates `args` once: positive counts and a scenario that validates.
+    pub fn from_args(args: &LatencyArgs) -> Result<Self> {
+        if args.agents == 0 || args.particles == 0 || args.ticks == 0 {
+            return Err(InputError("`--agents`, `--particles` and `--ticks` must be > 0".into()).into());
+        }
+        // The default scenario with these counts, its seed, the proposed method: what
+        // `launch` runs by default.
+        let scenario = ScenarioBaseArgs {
+            particles: Some(args.particles),
+            agents: Some(args.agents),
+            ticks: Some(args.ticks),
+            ..ScenarioBaseArgs::default()
+        }
+        .load_with_noise(None)?;
+        Ok(Self {
+            scenario,
+            out: args
+                .out
+                .clone()
+                .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "bench-latency-")),
+            spin: args.spin,
+            adaptive_wait: args.adaptive_wait,
+            pin_roles: args.pin_roles,
+            json: args.json,
+        })
     }
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "bench-latency-"));
-    let exe = std::env::current_exe().context("cannot find the swarmloc executable")?;
-    let mut cmd = Command::new(exe);
-    cmd.args(["launch", "--pace", "asap", "--out"])
-        .arg(&out)
-        .args(["--agents", &args.agents.to_string()])
-        .args(["--particles", &args.particles.to_string()])
-        .args(["--ticks", &args.ticks.to_string()]);
-    if args.spin {
-        cmd.arg("--spin");
+
+    /// The `swarmloc launch` that runs this scenario as a swarm.
+    fn launch_command(&self) -> Result<Command> {
+        let exe = std::env::current_exe().context("cannot find the swarmloc executable")?;
+        let s = &self.scenario;
+        let mut cmd = Command::new(exe);
+        cmd.args(["launch", "--pace", "asap", "--out"])
+            .arg(&self.out)
+            .args(["--agents", &s.n_agents().to_string()])
+            .args(["--particles", &s.filter.particles.to_string()])
+            .args(["--ticks", &s.ticks.to_string()]);
+        if self.spin {
+            cmd.arg("--spin");
+        }
+        if self.adaptive_wait {
+            cmd.arg("--adaptive-wait");
+        }
+        if let Some(cpu) = self.pin_roles {
+            cmd.args(["--pin-roles", &cpu.to_string()]);
+        }
+        Ok(cmd)
     }
-    if args.adaptive_wait {
-        cmd.arg("--adaptive-wait");
-    }
-    if let Some(cpu) = args.pin_roles {
-        cmd.args(["--pin-roles", &cpu.to_string()]);
-    }
+}
+
+pub fn run(cfg: &LatencyConfig) -> Result<()> {
+    let out = &cfg.out;
+    let mut cmd = cfg.launch_command()?;
     let launched = cmd
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -88,11 +129,11 @@ pub fn run(args: &LatencyArgs) -> Result<()> {
         std::fs::read_to_string(&path).with_context(|| format!("failed to read {}", path.display()))?;
     let mut report: LatencyReport =
         serde_json::from_str(&text).with_context(|| format!("bad {}", path.display()))?;
-    report.in_process = Some(in_process(args, &report)?);
+    report.in_process = Some(in_process(&cfg.scenario, &report));
     let text = serde_json::to_string_pretty(&report)?;
-    output::write_file(&out, "latency.json", &text)?;
-    plot_latency(&out, &report).context("failed to draw latency.png")?;
-    if args.json {
+    output::write_file(out, "latency.json", &text)?;
+    plot_latency(out, &report).context("failed to draw latency.png")?;
+    if cfg.json {
         println!("{text}");
     } else {
         print!("{}", String::from_utf8_lossy(&launched.stdout));
@@ -123,20 +164,13 @@ impl Observer for TickClock {
 /// counts, its seed, the proposed method, which `launch` runs by default): `swarmloc
 /// run`'s loop, the PCRB left out (the swarm does not compute it), so the two compare
 /// like with like ([`latency::IN_PROCESS_REFERENCE`]).
-fn in_process(args: &LatencyArgs, swarm: &LatencyReport) -> Result<InProcess> {
-    let scenario = ScenarioBaseArgs {
-        particles: Some(args.particles),
-        agents: Some(args.agents),
-        ticks: Some(args.ticks),
-        ..ScenarioBaseArgs::default()
-    }
-    .load_with_noise(None)?;
+fn in_process(scenario: &Scenario, swarm: &LatencyReport) -> InProcess {
     let mut clock = TickClock {
         last: None,
         period: new_hist(),
     };
-    run_method_with(&scenario, Method::Proposed, &mut clock, Bound::Skipped);
-    Ok(InProcess::of(swarm, &clock.period))
+    run_method_with(scenario, Method::Proposed, &mut clock, Bound::Skipped);
+    InProcess::of(swarm, &clock.period)
 }
 
 fn draw_latency<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &LatencyReport) -> DrawResult

@@ -174,40 +174,66 @@ impl Observer for Collector {
     }
 }
 
-fn validate(args: &PlannerStudyArgs, base: &Scenario) -> Result<()> {
-    let bad = |m: String| -> Result<()> { Err(InputError(m).into()) };
-    args.levels.validate()?;
-    if args.agents.is_empty() || args.methods.is_empty() {
-        return bad("`--agents` and `--methods` must each list at least one value".into());
-    }
-    if args.trials == 0 || args.ticks == 0 || args.particles == Some(0) || args.jobs == Some(0) {
-        return bad("`--trials`, `--ticks`, `--particles` and `--jobs` must be > 0".into());
-    }
-    for &n in &args.agents {
-        let fits = (base.planner.actions as u64)
-            .checked_pow(n as u32)
-            .is_some_and(|j| j <= base.planner.max_joint_actions);
-        if n == 0 || n > swarmloc_common::scenario::MAX_AGENTS || !fits {
-            return bad(format!(
-                "`--agents` must be in 1..=64 with actions^agents <= planner.max_joint_actions ({}), got {n}",
-                base.planner.max_joint_actions
-            ));
+/// `bench planner`'s options, validated once; the study reads only this.
+pub struct PlannerStudyConfig {
+    agents: Vec<usize>,
+    levels: Vec<f64>,
+    methods: Vec<Method>,
+    trials: usize,
+    ticks: u32,
+    particles: Option<usize>,
+    threads: usize,
+    out: PathBuf,
+}
+
+impl PlannerStudyConfig {
+    /// Validates `args` against the default scenario's action set and joint-action cap.
+    pub fn from_args(args: &PlannerStudyArgs) -> Result<Self> {
+        let base = Scenario::default_paper();
+        let bad = |m: String| -> Result<Self> { Err(InputError(m).into()) };
+        args.levels.validate()?;
+        if args.agents.is_empty() || args.methods.is_empty() {
+            return bad("`--agents` and `--methods` must each list at least one value".into());
         }
+        if args.trials == 0 || args.ticks == 0 || args.particles == Some(0) || args.jobs == Some(0) {
+            return bad("`--trials`, `--ticks`, `--particles` and `--jobs` must be > 0".into());
+        }
+        for &n in &args.agents {
+            let fits = (base.planner.actions as u64)
+                .checked_pow(n as u32)
+                .is_some_and(|j| j <= base.planner.max_joint_actions);
+            if n == 0 || n > swarmloc_common::scenario::MAX_AGENTS || !fits {
+                return bad(format!(
+                    "`--agents` must be in 1..=64 with actions^agents <= planner.max_joint_actions ({}), got {n}",
+                    base.planner.max_joint_actions
+                ));
+            }
+        }
+        Ok(Self {
+            agents: args.agents.clone(),
+            levels: args.levels.noise.clone(),
+            methods: args.methods.clone(),
+            trials: args.trials,
+            ticks: args.ticks,
+            particles: args.particles,
+            threads: args
+                .jobs
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+            out: args
+                .out
+                .clone()
+                .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "bench-planner-")),
+        })
     }
-    Ok(())
 }
 
 /// The study (see the module doc): runs, prints the summary table and writes the files.
-pub fn run(args: &PlannerStudyArgs) -> Result<()> {
+pub fn run(args: &PlannerStudyConfig) -> Result<()> {
     let base = Scenario::default_paper();
-    validate(args, &base)?;
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "bench-planner-"));
+    let out = &args.out;
     let mut jobs = Vec::new();
     for &n in &args.agents {
-        for &level in &args.levels.noise {
+        for &level in &args.levels {
             for &method in &args.methods {
                 for seed in 0..args.trials as u64 {
                     jobs.push((n, level, method, seed));
@@ -215,9 +241,7 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
             }
         }
     }
-    let threads = args
-        .jobs
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let threads = args.threads;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
@@ -227,7 +251,7 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
         jobs.len(),
         args.ticks,
         args.agents.len(),
-        args.levels.noise.len(),
+        args.levels.len(),
         args.methods.len(),
         args.trials,
         threads
@@ -295,7 +319,7 @@ pub fn run(args: &PlannerStudyArgs) -> Result<()> {
     )
     .unwrap();
     print!("{summary}");
-    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     std::fs::write(out.join("summary.md"), &summary).context("failed to write summary.md")?;
     std::fs::write(out.join("cases.csv"), cases_csv(&cases)).context("failed to write cases.csv")?;
     println!("output: {}", out.display());
@@ -383,7 +407,7 @@ fn pct(a: usize, n: usize) -> f64 {
     100.0 * a as f64 / n.max(1) as f64
 }
 
-fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usize) -> String {
+fn summary_md(args: &PlannerStudyConfig, cases: &[Case], wall_s: f64, threads: usize) -> String {
     let mut s = String::new();
     let degenerate = |n: usize| {
         cases
@@ -399,7 +423,7 @@ fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usi
          *gap*: (max − its score) / (max − min) over the joint actions, mean over the misses and max over all; \
          *all tied*: beliefs whose max − min is at most 1e-8 (ten tie tolerances). \
          *µs*: mean wall time of one plan (indicative: {} threads share the machine).\n",
-        args.levels.noise,
+        args.levels,
         args.methods.iter().map(|m| m.name()).collect::<Vec<_>>().join(", "),
         args.trials,
         args.trials - 1,
@@ -469,15 +493,15 @@ fn summary_md(args: &PlannerStudyArgs, cases: &[Case], wall_s: f64, threads: usi
     }
     writeln!(s, "\nExact-argmax share by noise level (all beliefs):\n").unwrap();
     write!(s, "| agents | search |").unwrap();
-    for l in &args.levels.noise {
+    for l in &args.levels {
         write!(s, " {l} |").unwrap();
     }
     writeln!(s).unwrap();
-    writeln!(s, "|---:|---|{}", "---:|".repeat(args.levels.noise.len())).unwrap();
+    writeln!(s, "|---:|---|{}", "---:|".repeat(args.levels.len())).unwrap();
     for &n in &args.agents {
         for search in SEARCHES {
             write!(s, "| {n} | {search} |").unwrap();
-            for &l in &args.levels.noise {
+            for &l in &args.levels {
                 let t = tally(
                     cases
                         .iter()
@@ -509,7 +533,7 @@ mod tests {
             jobs: Some(1),
             out: Some(dir.path().to_path_buf()),
         };
-        run(&args).unwrap();
+        run(&PlannerStudyConfig::from_args(&args).unwrap()).unwrap();
         let csv = std::fs::read_to_string(dir.path().join("cases.csv")).unwrap();
         let rows: Vec<&str> = csv.lines().skip(1).collect();
         assert_eq!(rows.len(), 2 * 4 * SEARCHES.len());
@@ -538,7 +562,7 @@ mod tests {
             jobs: None,
             out: None,
         };
-        let e = run(&args).unwrap_err();
+        let e = PlannerStudyConfig::from_args(&args).err().expect("8 agents is refused");
         assert!(e.chain().any(|c| c.is::<InputError>()), "{e:#}");
     }
 }

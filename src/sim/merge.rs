@@ -7,7 +7,7 @@
 use crate::args::InputError;
 use crate::sim::shard::{self, Manifest, ROWS};
 use crate::sim::study::{SNAPSHOT_TICKS, StudyPlan, TrialResult, jobs_of};
-use crate::sim::study_files::{ShardTime, ShardTimes, StudyInfo, write_study};
+use crate::sim::study_files::{ShardTime, ShardTimes, StudyInfo, StudyRun, write_study};
 use anyhow::Result;
 use clap::Args;
 use std::collections::HashSet;
@@ -162,23 +162,16 @@ pub fn run(opts: &MergeOptions) -> Result<()> {
         .iter()
         .map(|(_, m)| m.started_unix_s + m.wall_s)
         .fold(f64::NEG_INFINITY, f64::max);
-    let total = plan.levels.len() * plan.trials * plan.methods.len();
-    let info = StudyInfo {
-        swarmloc_version: env!("CARGO_PKG_VERSION"),
-        scenario_origin: m0.scenario_origin.clone(),
-        levels: plan.levels.clone(),
-        methods: plan.methods.clone(),
-        trials_per_level: plan.trials,
-        base_seed: plan.base_seed,
-        n_particles: plan.scenario.filter.particles,
-        ticks: plan.scenario.ticks,
-        jobs: m0.jobs,
-        cores: m0.cores,
-        finished_runs: results.len(),
-        planned_runs: total,
-        interrupted: false,
-        wall_s: end - start,
-        shards: Some(ShardTimes {
+    let info = StudyInfo::new(
+        &plan,
+        m0.scenario_origin.clone(),
+        StudyRun {
+            jobs: m0.jobs,
+            cores: m0.cores,
+            finished_runs: results.len(),
+            interrupted: false,
+            wall_s: end - start,
+            shards: Some(ShardTimes {
             count: shards.len(),
             wall_s_sum: shards.iter().map(|(_, m)| m.wall_s).sum(),
             each: shards
@@ -191,8 +184,9 @@ pub fn run(opts: &MergeOptions) -> Result<()> {
                     wall_s: m.wall_s,
                 })
                 .collect(),
-        }),
-    };
+            }),
+        },
+    );
     let md = write_study(&opts.out, &plan, &results, &snapshots, &info)?;
     println!("{md}");
     println!(

@@ -9,7 +9,7 @@ use crate::sim::merge::{self, MergeArgs, MergeOptions};
 use crate::sim::report;
 use crate::sim::shard::{self, Shard, ShardRun};
 use crate::sim::study::{SNAPSHOT_TICKS, StudyPlan, run_snapshots, run_study};
-use crate::sim::study_files::{StudyInfo, write_study};
+use crate::sim::study_files::{StudyInfo, StudyRun, write_study};
 use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
@@ -216,23 +216,18 @@ fn study(opts: &StudyOptions) -> Result<()> {
     bar.finish();
     let wall_s = start.elapsed().as_secs_f64();
 
-    let info = StudyInfo {
-        swarmloc_version: env!("CARGO_PKG_VERSION"),
-        scenario_origin: opts.origin.clone(),
-        levels: plan.levels.clone(),
-        methods: plan.methods.clone(),
-        trials_per_level: plan.trials,
-        base_seed: plan.base_seed,
-        n_particles: plan.scenario.filter.particles,
-        ticks: plan.scenario.ticks,
-        jobs,
-        cores,
-        finished_runs: results.len(),
-        planned_runs: total,
-        interrupted: stop.load(Ordering::SeqCst),
-        wall_s,
-        shards: None,
-    };
+    let info = StudyInfo::new(
+        plan,
+        opts.origin.clone(),
+        StudyRun {
+            jobs,
+            cores,
+            finished_runs: results.len(),
+            interrupted: stop.load(Ordering::SeqCst),
+            wall_s,
+            shards: None,
+        },
+    );
     let md = write_study(out, plan, &results, &report::snapshot_csvs(&snapshots), &info)?;
 
     println!("{md}");

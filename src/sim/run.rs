@@ -115,42 +115,68 @@ fn write_input_log(dir: &std::path::Path, scenario: &Scenario, runs: &[MethodRun
     Ok(())
 }
 
-pub fn run(args: &RunArgs) -> Result<()> {
-    let scenario = args.scenario.load()?;
-    if let Some(t) = args.dump_belief.filter(|&t| t > scenario.ticks) {
-        return Err(InputError(format!(
-            "`--dump-belief` must be <= ticks ({}), got {t}",
-            scenario.ticks
-        ))
-        .into());
+/// `run`'s options, validated: the scenario after its overrides, and a belief dump
+/// tick that the trial reaches.
+#[derive(Debug, Clone)]
+pub struct RunConfig {
+    scenario: Scenario,
+    origin: String,
+    methods: Vec<Method>,
+    out: PathBuf,
+    dump_belief: Option<u32>,
+    mcap: bool,
+}
+
+impl RunConfig {
+    /// Validates `args` once; nothing after reads them.
+    pub fn from_args(args: &RunArgs) -> Result<Self> {
+        let scenario = args.scenario.load()?;
+        if let Some(t) = args.dump_belief.filter(|&t| t > scenario.ticks) {
+            return Err(InputError(format!(
+                "`--dump-belief` must be <= ticks ({}), got {t}",
+                scenario.ticks
+            ))
+            .into());
+        }
+        crate::resources::check_fits(&scenario, args.method.0.len() as u64, 0, "`run`")?;
+        Ok(Self {
+            origin: args.scenario.origin(),
+            scenario,
+            methods: args.method.0.clone(),
+            out: args
+                .out
+                .clone()
+                .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), "")),
+            dump_belief: args.dump_belief,
+            mcap: args.mcap,
+        })
     }
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), ""));
-    crate::resources::check_fits(&scenario, args.method.0.len() as u64, 0, "`run`")?;
-    let results = run_methods(&scenario, &args.method.0, args.dump_belief);
+}
+
+pub fn run(cfg: &RunConfig) -> Result<()> {
+    let (scenario, out) = (&cfg.scenario, &cfg.out);
+    let results = run_methods(scenario, &cfg.methods, cfg.dump_belief);
     let runs: Vec<MethodRun> = results.iter().map(|(r, _, _)| r.clone()).collect();
     let records: Vec<&[trace::TickRecord]> = runs.iter().map(|r| &r.records[..]).collect();
-    output::write_file(&out, "trace.csv", &trace::trace_csv(&records))?;
-    write_input_log(&out, &scenario, &runs)?;
-    output::write_file(&out, "scenario.toml", &scenario.to_toml())?;
-    for ((run, _, dump), tick) in results.iter().zip(std::iter::repeat(args.dump_belief)) {
+    output::write_file(out, "trace.csv", &trace::trace_csv(&records))?;
+    write_input_log(out, scenario, &runs)?;
+    output::write_file(out, "scenario.toml", &scenario.to_toml())?;
+    for ((run, _, dump), tick) in results.iter().zip(std::iter::repeat(cfg.dump_belief)) {
         if let (Some(json), Some(t)) = (dump, tick) {
-            output::write_file(&out, &format!("belief-{}-t{t}.json", run.method), json)?;
+            output::write_file(out, &format!("belief-{}-t{t}.json", run.method), json)?;
         }
     }
     let summary = Summary::new(
-        &scenario,
-        args.scenario.origin(),
+        scenario,
+        cfg.origin.clone(),
         results
             .iter()
             .map(|(r, ms, _)| MethodSummary::of(r.method, &r.records, *ms))
             .collect(),
     );
-    output::write_file(&out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
-    if args.mcap {
-        export::write_run_mcap(&out).context("failed to write run.mcap")?;
+    output::write_file(out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
+    if cfg.mcap {
+        export::write_run_mcap(out).context("failed to write run.mcap")?;
     }
     println!(
         "swarmloc run: seed {}, noise {} x P0, {} particles, {} agents, {} ticks",

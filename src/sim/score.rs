@@ -6,7 +6,8 @@ use clap::{Args, ValueEnum};
 use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
-use swarmloc_common::Method;
+use swarmloc_common::belief::Belief;
+use swarmloc_common::{Method, Scenario};
 use swarmloc_common::belief::BeliefJson;
 use swarmloc_planner::{Evaluator, Planner, PlannerConfig, joint_action, select_argmax};
 
@@ -35,21 +36,41 @@ struct ScoreOutput {
     elapsed_us: f64,
 }
 
-pub fn run(args: &ScoreArgs) -> Result<()> {
-    let text = std::fs::read_to_string(&args.belief)
-        .map_err(|e| InputError(format!("cannot read belief file {}: {e}", args.belief.display())))?;
-    let (_, belief) =
-        BeliefJson::parse(&text).map_err(|e| InputError(format!("{}: {e}", args.belief.display())))?;
-    let mut scenario_args = args.scenario.clone();
-    scenario_args.base.agents = Some(belief.layout.n_agents);
-    scenario_args.base.particles = Some(belief.layout.n_particles);
-    let scenario = scenario_args.load()?;
+/// `score`'s options, validated: the belief file read and parsed, and the scenario
+/// with the belief's particle and agent counts.
+pub struct ScoreConfig {
+    belief: Belief,
+    scenario: Scenario,
+    evaluator: Evaluator,
+}
+
+impl ScoreConfig {
+    /// Reads and validates the belief file and the scenario once.
+    pub fn from_args(args: &ScoreArgs) -> Result<Self> {
+        let text = std::fs::read_to_string(&args.belief)
+            .map_err(|e| InputError(format!("cannot read belief file {}: {e}", args.belief.display())))?;
+        let (_, belief) =
+            BeliefJson::parse(&text).map_err(|e| InputError(format!("{}: {e}", args.belief.display())))?;
+        let mut scenario_args = args.scenario.clone();
+        scenario_args.base.agents = Some(belief.layout.n_agents);
+        scenario_args.base.particles = Some(belief.layout.n_particles);
+        let scenario = scenario_args.load()?;
+        let evaluator = match args.evaluator {
+            EvaluatorChoice::Fast => Evaluator::Fast,
+            EvaluatorChoice::Reference => Evaluator::Reference,
+        };
+        Ok(Self {
+            belief,
+            scenario,
+            evaluator,
+        })
+    }
+}
+
+pub fn run(cfg: &ScoreConfig) -> Result<()> {
+    let (belief, evaluator) = (&cfg.belief, cfg.evaluator);
     // The scenario's noise level sets P in Σ̄ = F Σ Fᵀ + P (level 0: PF-only).
-    let mut planner = Planner::new(PlannerConfig::new(&scenario, Method::Proposed));
-    let evaluator = match args.evaluator {
-        EvaluatorChoice::Fast => Evaluator::Fast,
-        EvaluatorChoice::Reference => Evaluator::Reference,
-    };
+    let mut planner = Planner::new(PlannerConfig::new(&cfg.scenario, Method::Proposed));
     let view = belief.view();
     let start = Instant::now();
     let scores = planner

@@ -35,6 +35,39 @@ pub struct StudyInfo {
     pub shards: Option<ShardTimes>,
 }
 
+/// How the study ran: threads, cores, how many of its runs finished, and its time.
+pub struct StudyRun {
+    pub jobs: usize,
+    pub cores: usize,
+    pub finished_runs: usize,
+    pub interrupted: bool,
+    pub wall_s: f64,
+    pub shards: Option<ShardTimes>,
+}
+
+impl StudyInfo {
+    /// `study.json` of `plan`, run as `run` says, its scenario named `scenario_origin`.
+    pub fn new(plan: &StudyPlan, scenario_origin: String, run: StudyRun) -> Self {
+        Self {
+            swarmloc_version: env!("CARGO_PKG_VERSION"),
+            scenario_origin,
+            levels: plan.levels.clone(),
+            methods: plan.methods.clone(),
+            trials_per_level: plan.trials,
+            base_seed: plan.base_seed,
+            n_particles: plan.scenario.filter.particles,
+            ticks: plan.scenario.ticks,
+            jobs: run.jobs,
+            cores: run.cores,
+            finished_runs: run.finished_runs,
+            planned_runs: plan.levels.len() * plan.trials * plan.methods.len(),
+            interrupted: run.interrupted,
+            wall_s: run.wall_s,
+            shards: run.shards,
+        }
+    }
+}
+
 /// The shards a merged study came from.
 #[derive(Debug, Serialize)]
 pub struct ShardTimes {
