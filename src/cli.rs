@@ -76,8 +76,12 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Replay(a) => record::replay::run(&a),
         Command::Export(c) => record::export::run(&c),
         Command::Bench(BenchCommand::Ipc(a)) => bench::run_ipc(&a),
-        Command::Bench(BenchCommand::Latency(a)) => bench::latency::run(&bench::latency::LatencyConfig::from_args(&a)?),
-        Command::Bench(BenchCommand::Planner(a)) => bench::planner::run(&bench::planner::PlannerStudyConfig::from_args(&a)?),
+        Command::Bench(BenchCommand::Latency(a)) => {
+            bench::latency::run(&bench::latency::LatencyConfig::from_args(&a)?)
+        }
+        Command::Bench(BenchCommand::Planner(a)) => {
+            bench::planner::run(&bench::planner::PlannerStudyConfig::from_args(&a)?)
+        }
         Command::Bench(BenchCommand::IpcEcho(a)) => bench::ipc_echo(&a),
     }
 }

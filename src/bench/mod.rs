@@ -12,21 +12,17 @@ use ipc::Transport;
 
 /// `swarmloc bench ipc`: iceoryx2 against the socket, or `--transport zenoh` alone.
 pub fn run_ipc(args: &ipc::IpcArgs) -> Result<()> {
+    let cfg = ipc::IpcConfig::from_args(args)?;
     match (args.transport, &args.listen) {
         #[cfg(feature = "remote")]
-        (Some(Transport::Zenoh), Some(listen)) => ipc::over_zenoh::run(
-            &args.sizes,
-            args.iterations,
-            listen,
-            args.echo_netns.as_deref(),
-            args.out.as_deref(),
-            args.json,
-        ),
+        (Some(Transport::Zenoh), Some(listen)) => {
+            ipc::over_zenoh::run(&cfg, listen, args.echo_netns.as_deref())
+        }
         #[cfg(not(feature = "remote"))]
         (Some(Transport::Zenoh), Some(_)) => {
             Err(crate::features::missing("remote", "`bench ipc --transport zenoh`").into())
         }
-        (None, None) => ipc::run(args),
+        (None, None) => ipc::run(&cfg),
         _ => Err(InputError(
             "`--transport` takes only `zenoh`, with `--listen` (iceoryx2 and the socket are the default run)"
                 .into(),

@@ -562,7 +562,9 @@ mod tests {
             jobs: None,
             out: None,
         };
-        let e = PlannerStudyConfig::from_args(&args).err().expect("8 agents is refused");
+        let e = PlannerStudyConfig::from_args(&args)
+            .err()
+            .expect("8 agents is refused");
         assert!(e.chain().any(|c| c.is::<InputError>()), "{e:#}");
     }
 }

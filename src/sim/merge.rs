@@ -172,18 +172,18 @@ pub fn run(opts: &MergeOptions) -> Result<()> {
             interrupted: false,
             wall_s: end - start,
             shards: Some(ShardTimes {
-            count: shards.len(),
-            wall_s_sum: shards.iter().map(|(_, m)| m.wall_s).sum(),
-            each: shards
-                .iter()
-                .map(|(_, m)| ShardTime {
-                    index: m.shard_index,
-                    jobs: m.jobs,
-                    cores: m.cores,
-                    started_unix_s: m.started_unix_s,
-                    wall_s: m.wall_s,
-                })
-                .collect(),
+                count: shards.len(),
+                wall_s_sum: shards.iter().map(|(_, m)| m.wall_s).sum(),
+                each: shards
+                    .iter()
+                    .map(|(_, m)| ShardTime {
+                        index: m.shard_index,
+                        jobs: m.jobs,
+                        cores: m.cores,
+                        started_unix_s: m.started_unix_s,
+                        wall_s: m.wall_s,
+                    })
+                    .collect(),
             }),
         },
     );

@@ -7,8 +7,8 @@ use serde::Serialize;
 use std::path::PathBuf;
 use std::time::Instant;
 use swarmloc_common::belief::Belief;
-use swarmloc_common::{Method, Scenario};
 use swarmloc_common::belief::BeliefJson;
+use swarmloc_common::{Method, Scenario};
 use swarmloc_planner::{Evaluator, Planner, PlannerConfig, joint_action, select_argmax};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -97,6 +97,34 @@ pub enum Transport {
     Zenoh,
 }
 
+/// `bench ipc`'s options, validated once, for either transport.
+pub struct IpcConfig {
+    pub(crate) sizes: Vec<usize>,
+    pub(crate) iterations: usize,
+    pub(crate) spin: bool,
+    pub(crate) json: bool,
+    pub(crate) out: Option<PathBuf>,
+}
+
+impl IpcConfig {
+    /// Sizes from 1 byte to 32 MiB, at least one round trip.
+    pub fn from_args(args: &IpcArgs) -> Result<Self> {
+        if args.sizes.is_empty() || args.sizes.contains(&0) || args.sizes.iter().any(|&s| s > 32 << 20) {
+            return Err(InputError("`--sizes` must list sizes from 1 byte to 32 MiB".into()).into());
+        }
+        if args.iterations == 0 {
+            return Err(InputError("`--iterations` must be > 0".into()).into());
+        }
+        Ok(Self {
+            sizes: args.sizes.clone(),
+            iterations: args.iterations,
+            spin: args.spin,
+            json: args.json,
+            out: args.out.clone(),
+        })
+    }
+}
+
 /// The echo process (started by `bench ipc`, not meant to be run by hand).
 #[derive(Debug, Clone, Args)]
 pub struct EchoArgs {
@@ -251,13 +279,7 @@ fn iterations_for(bytes: usize, iterations: usize) -> (usize, usize) {
 }
 
 /// The iceoryx2 and socket columns (`--transport zenoh` is `bench::ipc::over_zenoh`).
-pub fn run(args: &IpcArgs) -> Result<()> {
-    if args.sizes.is_empty() || args.sizes.contains(&0) || args.sizes.iter().any(|&s| s > 32 << 20) {
-        return Err(InputError("`--sizes` must list sizes from 1 byte to 32 MiB".into()).into());
-    }
-    if args.iterations == 0 {
-        return Err(InputError("`--iterations` must be > 0".into()).into());
-    }
+pub fn run(args: &IpcConfig) -> Result<()> {
     let lens: Vec<usize> = args.sizes.iter().map(|b| b.div_ceil(8)).collect();
     let max_len = *lens.iter().max().expect("sizes are not empty");
     let nanos = std::time::SystemTime::now()

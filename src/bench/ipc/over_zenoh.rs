@@ -8,7 +8,6 @@
 //! first 8 the sequence number. The session configuration is the remote link's
 //! (`runtime::remote::link::config`: peer, one endpoint, no scouting).
 
-use crate::args::InputError;
 use crate::bench::ipc::Latency;
 use crate::output;
 use crate::runtime::remote::link::{self, End};
@@ -110,20 +109,8 @@ impl Drop for EchoChild {
 }
 
 /// The Zenoh ping-pong at every size; writes `ipc-zenoh.json` into `out`.
-pub fn run(
-    sizes: &[usize],
-    iterations: usize,
-    listen: &str,
-    echo_netns: Option<&str>,
-    out: Option<&std::path::Path>,
-    json: bool,
-) -> Result<()> {
-    if sizes.is_empty() || sizes.contains(&0) || sizes.iter().any(|&s| s > 32 << 20) {
-        return Err(InputError("`--sizes` must list sizes from 1 byte to 32 MiB".into()).into());
-    }
-    if iterations == 0 {
-        return Err(InputError("`--iterations` must be > 0".into()).into());
-    }
+pub fn run(cfg: &super::IpcConfig, listen: &str, echo_netns: Option<&str>) -> Result<()> {
+    let (sizes, iterations, out, json) = (&cfg.sizes[..], cfg.iterations, cfg.out.as_deref(), cfg.json);
     let s = session(End::Listen(listen))?;
     let pings = publisher(&s, PING)?;
     let pongs = s
