@@ -30,6 +30,9 @@ pub enum Command {
     /// Start a swarm of processes (estimator, planner, one per agent) over iceoryx2 and
     /// record its trial.
     Launch(runtime::launch::LaunchArgs),
+    /// Watch a running swarm on this host, read-only: ticks, missing and rejected
+    /// samples, the estimate's hop latency.
+    Monitor(runtime::monitor::MonitorArgs),
     /// Process role: one simulated UAV (started by `launch`).
     Agent(runtime::agent::AgentArgs),
     /// Process role: the filter (started by `launch`).
@@ -68,6 +71,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Run(a) => sim::run::run(&a),
         Command::Score(a) => sim::score::run(&a),
         Command::Launch(a) => runtime::launch::run(&runtime::launch::LaunchPlan::from_args(&a)?),
+        Command::Monitor(a) => runtime::monitor::run(&a),
         Command::Agent(a) => runtime::agent::run(&runtime::agent::AgentConfig::from_args(&a)?),
         Command::Estimator(a) => runtime::estimator::run(&RoleConfig::from_args(&a)?),
         Command::Planner(a) => runtime::planner::run(&RoleConfig::from_args(&a)?),

@@ -138,15 +138,23 @@ impl Shim {
     }
 }
 
+/// When [`be_agent2`] calls its hook at a tick: before or after the honest sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum When {
+    Before,
+    After,
+}
+
 /// The test process as external agent 2, with an agent's ports, answering each
 /// control with the simulated agent's recording (`samples`, `poses`) until STOP;
-/// `extra` is called before the honest sample of each tick t ≥ 1 and may send more
-/// samples. Returns the ports, still open: dropping them releases them.
-fn be_agent2(
+/// `extra` is called before and after the honest sample of each tick t ≥ 1 and may
+/// send more samples (or ready events, with the lifecycle). Returns the ports, still
+/// open: dropping them releases them.
+pub(crate) fn be_agent2(
     run_id: &str,
     samples: &ByTick,
     poses: &ByTick,
-    mut extra: impl FnMut(u32, &dyn Fn(AgentSample)),
+    mut extra: impl FnMut(u32, When, &dyn Fn(AgentSample), &swarmloc::runtime::lifecycle::Lifecycle),
 ) -> Box<dyn std::any::Any> {
     use swarmloc::runtime::lifecycle::Lifecycle;
     let mut ipc = Ipc::new(run_id, 4, "agent-2").unwrap();
@@ -176,10 +184,11 @@ fn be_agent2(
         }
         while let Some(c) = controls.receive().unwrap() {
             let t = c.payload().tick;
-            extra(t, &send);
+            extra(t, When::Before, &send, &life);
             let (u, z) = &samples[&t];
             truth(t);
             send(AgentSample::new(t, 2, u.parse().unwrap(), z.parse().unwrap(), 0));
+            extra(t, When::After, &send, &life);
         }
         assert!(
             start.elapsed() < std::time::Duration::from_secs(60),
@@ -202,7 +211,10 @@ fn hostile_samples_are_rejected_counted_by_reason_and_change_nothing() {
 
     let run_id = format!("hostile-{}", std::process::id());
     let launcher = launch_external(shimmed.path(), &run_id, &SMALL);
-    let ports = be_agent2(&run_id, &samples, &poses, |t, send| {
+    let ports = be_agent2(&run_id, &samples, &poses, |t, when, send, _| {
+        if when == When::After {
+            return;
+        }
         if t == 5 {
             // Before the honest sample of tick 5, while tick 5 is open.
             let ok = AgentSample::new(5, 2, 0.0, 1.0, 0);
@@ -319,7 +331,7 @@ fn stop_waits_for_an_external_agent_to_release_its_ports() {
     let (samples, poses) = simulated_agent2(sim.path());
     let run_id = format!("grace-{}", std::process::id());
     let mut launcher = launch_external(d.path(), &run_id, &SMALL);
-    let ports = be_agent2(&run_id, &samples, &poses, |_, _| {});
+    let ports = be_agent2(&run_id, &samples, &poses, |_, _, _, _| {});
     // STOP seen; the ports stay open 300 ms longer (within the launcher's 1 s grace).
     std::thread::sleep(std::time::Duration::from_millis(300));
     assert!(
@@ -462,7 +474,8 @@ fn a_short_soak_keeps_every_processs_memory_flat() {
 /// An external agent that only ever sends samples with the wrong protocol version or
 /// another agent's index: each is rejected with a logged reason (once per reason), the
 /// estimator stops waiting for it after one deadline, and the swarm finishes without
-/// its measurements.
+/// its measurements; the launch then fails, naming the agent that never sent one
+/// valid sample (its trace and summary are written).
 #[test]
 fn a_shim_speaking_the_wrong_protocol_is_rejected_and_the_swarm_carries_on_without_it() {
     use swarmloc::runtime::lifecycle::Lifecycle;
@@ -477,6 +490,7 @@ fn a_shim_speaking_the_wrong_protocol_is_rejected_and_the_swarm_carries_on_witho
     let life = Lifecycle::new(&mut ipc).unwrap();
     let controls = ipc.control_subscriber(4).unwrap();
     let samples = ipc.sample_publisher(2).unwrap();
+    let truths = ipc.truth_publisher(2).unwrap();
     let notifier = ipc.agents_notifier().unwrap();
     life.announce(wire::ready_id::AGENT_BASE + 2).unwrap();
     let (mut wrong_version, mut wrong_index) = (0u32, 0u32);
@@ -504,9 +518,16 @@ fn a_shim_speaking_the_wrong_protocol_is_rejected_and_the_swarm_carries_on_witho
         );
         std::thread::sleep(std::time::Duration::from_millis(1));
     }
-    drop((samples, notifier, controls, life, ipc));
+    drop((samples, truths, notifier, controls, life, ipc));
     let out = launcher.wait_with_output().unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!(
+            "external agent 2 never sent a valid sample in {ticks} ticks"
+        )),
+        "{err}"
+    );
     assert_eq!(
         read(&d.path().join("trace.csv")).lines().count() as u32,
         ticks + 2
@@ -531,5 +552,170 @@ fn a_shim_speaking_the_wrong_protocol_is_rejected_and_the_swarm_carries_on_witho
         "{log}"
     );
     assert_eq!(log.matches("no sample from agent 2").count(), 1, "{log}");
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// Agent 2's process sends the ready events of the estimator, the planner and agent 1
+/// mid-run: none of them holds those roles' ports, so none is believed; each is one
+/// warning line, and nothing else changes.
+#[test]
+fn ready_events_from_the_wrong_process_are_ignored_with_one_warning_each() {
+    let (sim, d) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let run_id = format!("wrongready-{}", std::process::id());
+    let launcher = launch_external(d.path(), &run_id, &SMALL);
+    let ports = be_agent2(&run_id, &samples, &poses, |t, when, _, life| {
+        if t == 5 && when == When::After {
+            for id in [0, 1, wire::ready_id::AGENT_BASE + 1] {
+                life.announce(id).unwrap();
+            }
+        }
+    });
+    drop(ports);
+    let out = launcher.wait_with_output().unwrap();
+    let err = stderr(&out);
+    assert!(out.status.success(), "{err}");
+    assert!(!err.contains("joined the running swarm"), "{err}");
+    let ignored: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("ignored a ready event"))
+        .collect();
+    assert_eq!(ignored.len(), 3, "{err}");
+    for who in ["the estimator (id 0)", "the planner (id 1)", "agent-1 (id 3)"] {
+        assert!(ignored.iter().any(|l| l.contains(who)), "{who}: {err}");
+    }
+    assert_eq!(
+        read(&d.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// A stranger takes agent 2's sample slot before the real agent and sends agent 2's
+/// ready event: it is not believed (the stranger holds none of agent 2's other ports),
+/// the real agent is refused the slot, naming the stranger, and the launch fails at
+/// its join timeout naming agent 2 and the stranger; the swarm never starts, and the
+/// launch leaves nothing behind.
+#[test]
+fn a_stranger_holding_an_agents_slot_fails_the_launch_naming_the_agent_and_the_holder() {
+    let d = tempdir();
+    let out_dir = d.path().join("run");
+    let run_id = format!("slot-{}", std::process::id());
+    let mut args = SMALL.to_vec();
+    args.extend(["--join-timeout-s", "3"]);
+    let launcher = launch_external(&out_dir, &run_id, &args);
+    let mut stranger = Ipc::new(&run_id, 4, "stranger").unwrap();
+    let slot = stranger.sample_publisher(2).unwrap();
+    // Its ready event; the notifier goes (the real agent needs one of the n + 2).
+    let ready = stranger.ready_notifier().unwrap();
+    ready
+        .notify_with_custom_event_id(iceoryx2::prelude::EventId::new(wire::ready_id::AGENT_BASE + 2))
+        .unwrap();
+    drop(ready);
+    let real = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
+        .args(SMALL)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let me = std::process::id();
+    assert!(!real.status.success());
+    assert!(
+        stderr(&real).contains(&format!("already has its one publisher, alive (pid {me})")),
+        "{}",
+        stderr(&real)
+    );
+    let out = launcher.wait_with_output().unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("ignored a ready event for external agent 2 (id 4)"),
+        "{err}"
+    );
+    let error = err.lines().find(|l| l.starts_with("swarmloc: error")).unwrap();
+    assert!(error.contains("missing: external agent 2"), "{error}");
+    assert!(
+        error.contains(&format!(
+            "its sample slot is held by pid {me} (node \"stranger\")"
+        )),
+        "{error}"
+    );
+    assert!(!err.contains("joined the running swarm"), "{err}");
+    assert!(!out_dir.exists(), "the launch left its output directory behind");
+    drop((slot, stranger));
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// Resumes a stopped process when dropped (a failing test must not leave it stopped).
+struct Resume(u32);
+
+impl Drop for Resume {
+    fn drop(&mut self) {
+        let _ = Command::new("kill").args(["-CONT", &self.0.to_string()]).status();
+    }
+}
+
+/// The flood: right after tick 10 closed, before control 11 exists (the planner is
+/// held with SIGSTOP, so it cannot be published), agent 2 sends three samples for tick
+/// 11. Tick 11 is not open until its control is: each is a future tick, and the real
+/// sample of tick 11, after the control, is the one the filter uses. The trace equals
+/// the all-simulated run byte for byte.
+#[test]
+fn samples_sent_before_their_ticks_control_are_future_ticks_and_change_nothing() {
+    let (sim, d) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let run_id = format!("flood-{}", std::process::id());
+    let launcher = launch_external(d.path(), &run_id, &SMALL);
+    let mut held: Option<Resume> = None;
+    let wait_for = |what: &str, ok: &dyn Fn() -> bool| {
+        let start = std::time::Instant::now();
+        // A guard against a hang (the old gate never logs the rejection), not a timing
+        // assertion: the trace comparison below is the verdict.
+        while !ok() && start.elapsed() < std::time::Duration::from_secs(10) {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        if !ok() {
+            eprintln!("gave up waiting for {what}");
+        }
+    };
+    let ports = be_agent2(&run_id, &samples, &poses, |t, when, send, _| match (t, when) {
+        (10, When::Before) => {
+            let pids = read(&d.path().join("logs/pids.txt"));
+            let planner = pids
+                .lines()
+                .find(|l| l.ends_with(" planner"))
+                .and_then(|l| l.split(' ').next())
+                .unwrap()
+                .parse()
+                .unwrap();
+            crate::launch::signal(planner, "-STOP");
+            held = Some(Resume(planner));
+        }
+        (10, When::After) => {
+            // Header and ticks 0..=10: tick 10 closed.
+            wait_for("the row of tick 10", &|| {
+                std::fs::read_to_string(d.path().join("trace.csv")).is_ok_and(|t| t.lines().count() >= 12)
+            });
+            for snr in [1.0, 2.0, 3.0] {
+                send(AgentSample::new(11, 2, 0.0, snr, 0));
+            }
+            wait_for("the estimator's rejection", &|| {
+                std::fs::read_to_string(d.path().join("logs/estimator.log"))
+                    .is_ok_and(|l| l.contains("(future_tick): tick 11"))
+            });
+            held = None;
+        }
+        _ => {}
+    });
+    drop(held);
+    drop(ports);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_same_trace_and_replays(d.path(), sim.path());
+    let sum = summary(d.path());
+    let rejected = &sum["swarm"]["rejected_samples"];
+    assert_eq!(rejected["future_tick"], 3, "{rejected}");
+    assert_eq!(rejected["duplicate"], 0, "{rejected}");
+    assert_eq!(sum["swarm"]["missing_samples"][2]["count"], 0);
     assert!(iceoryx2_files(&run_id).is_empty());
 }

@@ -471,3 +471,123 @@ fn pinned_roles_run_on_the_cpu_given_and_give_the_same_trace() {
         Some(2)
     );
 }
+
+/// A launch that fails before its swarm starts (here: the external agent never joins)
+/// removes its iceoryx2 files and what it wrote to the output directory (the directory
+/// itself when it created it, else only its own files), so the same command with the
+/// same run id runs at once.
+#[test]
+fn a_launch_that_fails_before_the_start_removes_what_it_created() {
+    let d = tempdir();
+    let fresh = d.path().join("fresh");
+    let existing = d.path().join("existing");
+    std::fs::create_dir(&existing).unwrap();
+    std::fs::write(existing.join("keep.txt"), "mine\n").unwrap();
+    let run_id = format!("failed-{}", std::process::id());
+    for out in [&fresh, &existing] {
+        let o = s(out);
+        let mut a = vec![
+            "launch",
+            "--out",
+            &o,
+            "--run-id",
+            &run_id,
+            "--external-agent",
+            "2",
+        ];
+        a.extend(["--join-timeout-s", "1"]);
+        a.extend_from_slice(&SMALL);
+        let r = swarmloc(&a);
+        assert_eq!(r.status.code(), Some(1), "{}", stderr(&r));
+        assert!(stderr(&r).contains("not every process joined"), "{}", stderr(&r));
+        assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+    }
+    assert!(!fresh.exists(), "the failed launch left {}", fresh.display());
+    let left: Vec<_> = std::fs::read_dir(&existing)
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert_eq!(left, ["keep.txt"]);
+    // The corrected command: the same run id, every agent simulated.
+    let o = s(&fresh);
+    let mut a = vec!["launch", "--out", &o, "--run-id", &run_id];
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
+/// A run id whose iceoryx2 files a live process holds is in use, and the error names
+/// the process; once that process is dead, its files are leftovers: the next launch
+/// removes them with a one-line note and runs.
+#[test]
+fn a_run_id_is_in_use_only_while_a_live_process_holds_it() {
+    let d = tempdir();
+    let run_id = format!("leftover-{}", std::process::id());
+    // An agent started by hand, without a launcher: it creates the run's services.
+    let mut agent = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["agent", "--id", "0", "--run-id", &run_id])
+        .args(SMALL)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let start = Instant::now();
+    while iceoryx2_files(&run_id).is_empty() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the agent created no files"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let o = s(d.path());
+    let mut a = vec!["launch", "--out", &o, "--run-id", &run_id];
+    a.extend_from_slice(&SMALL);
+    let r = swarmloc(&a);
+    assert_eq!(r.status.code(), Some(2), "{}", stderr(&r));
+    let err = stderr(&r);
+    assert!(
+        err.contains(&format!(
+            "run id {run_id} is in use by a live process: pid {} (node \"agent-0\")",
+            agent.id()
+        )),
+        "{err}"
+    );
+    agent.kill().unwrap();
+    agent.wait().unwrap();
+    assert!(
+        !iceoryx2_files(&run_id).is_empty(),
+        "a killed agent cleans nothing"
+    );
+    let r = swarmloc_ok(&a);
+    let err = stderr(&r);
+    let notes: Vec<&str> = err
+        .lines()
+        .filter(|l| l.contains("iceoryx2 files of a dead run"))
+        .collect();
+    assert_eq!(notes.len(), 1, "{err}");
+    assert!(notes[0].contains(&format!("run id {run_id}: removed")), "{err}");
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
+/// The integrator's case: the ground station's endpoint is an address this host does
+/// not have (os error 99), so the launch fails before the swarm starts; it leaves no
+/// iceoryx2 file and no output directory, and the corrected command runs at once.
+#[cfg(feature = "remote")]
+#[test]
+fn a_launch_whose_listen_endpoint_fails_frees_its_run_id() {
+    let d = tempdir();
+    let out = d.path().join("ground");
+    let o = s(&out);
+    let run_id = format!("listen-{}", std::process::id());
+    let mut a = vec!["launch", "--out", &o, "--run-id", &run_id];
+    a.extend(["--remote-agent", "2", "--listen", "tcp/192.0.2.1:7447"]);
+    a.extend_from_slice(&SMALL);
+    let r = swarmloc(&a);
+    assert_eq!(r.status.code(), Some(1), "{}", stderr(&r));
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+    assert!(!out.exists(), "the failed launch left {}", out.display());
+    let mut a = vec!["launch", "--out", &o, "--run-id", &run_id];
+    a.extend_from_slice(&SMALL);
+    swarmloc_ok(&a);
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}

@@ -12,6 +12,7 @@ mod layout;
 mod live;
 mod mcap;
 mod montecarlo;
+mod observers;
 mod pyshim;
 #[cfg(feature = "remote")]
 mod remote;

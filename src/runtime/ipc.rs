@@ -4,6 +4,7 @@
 //! agent count, are listed in docs/wire.md.
 
 use anyhow::{Result, anyhow};
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -22,6 +23,14 @@ pub const RECORDER_BUFFER: usize = 256;
 /// Belief-sized samples the belief publisher preallocates in `/dev/shm`
 /// ([`crate::resources::SHM_BELIEFS`], which says why 5).
 pub const BELIEF_SAMPLES: usize = crate::resources::SHM_BELIEFS as usize;
+
+/// Room the run's services leave for observers (a `swarmloc monitor`, a probe, the
+/// iceoryx2 command-line tool), beyond every process of the run: this many more nodes
+/// on every service, subscribers on `control` and `estimate` (what a monitor reads),
+/// and listeners on `lifecycle`, `control/event` and `estimate/event`. Up to this many
+/// observers never take a slot a role needs; `swarmloc monitor` opens only `estimate`,
+/// which no agent opens, so it never takes an agent's slot at all (docs/wire.md).
+pub const OBSERVERS: usize = 8;
 
 /// The estimator's queue per agent's samples: one per tick is all a well-behaved
 /// agent sends; the rest is room for a burst of bad ones (dropped oldest first).
@@ -104,13 +113,17 @@ impl Ipc {
     }
 
     /// How many processes other than this one have a live node in the run (an
-    /// external agent that has not yet released its ports, say).
+    /// external agent that has not yet released its ports, say); observers
+    /// ([`MONITOR_NODE`]) do not count.
     pub fn other_live_nodes(&self) -> Result<usize> {
         let me = *self.node.id();
         let mut n = 0;
         Node::<ipc::Service>::list(self.node.config(), |state| {
             if let NodeState::Alive(v) = &state
                 && *v.id() != me
+                && v.details()
+                    .as_ref()
+                    .is_none_or(|d| d.name().as_str() != MONITOR_NODE)
             {
                 n += 1;
             }
@@ -120,9 +133,86 @@ impl Ipc {
         Ok(n)
     }
 
-    /// Every process of a run: launcher, estimator, planner, agents.
+    /// How `node` is named in messages: `pid P ("node name")`.
+    pub fn describe(&self, node: &UniqueNodeId) -> String {
+        describe_node_id(self.node.config(), node)
+    }
+
+    /// Every process of a run (launcher, estimator, planner, agents) and
+    /// [`OBSERVERS`] more.
     fn max_nodes(&self) -> usize {
-        self.n_agents + 3
+        self.n_agents + 3 + OBSERVERS
+    }
+
+    /// Listeners of `lifecycle` and `control/event`, subscribers of `control`: the
+    /// estimator, the planner, every agent (the launcher's recorder takes the
+    /// estimator's place on `control/event`'s count), and [`OBSERVERS`].
+    fn fan_out(&self) -> usize {
+        self.n_agents + 2 + OBSERVERS
+    }
+
+    /// An open that failed: when the service has no node slot left, the message names
+    /// the limit and the processes that hold the slots.
+    fn open_error<E: std::error::Error + Send + Sync + 'static>(
+        &self,
+        name: &str,
+        pattern: MessagingPattern,
+        e: E,
+    ) -> anyhow::Error {
+        let full = format!("{e:?}");
+        let kind = match pattern {
+            MessagingPattern::Event => "event service",
+            _ => "service",
+        };
+        if !full.contains("ExceedsMaxNumberOfNodes") {
+            return anyhow::Error::new(e).context(format!("failed to open the {kind} {name}"));
+        }
+        let (limit, holders) = match Self::service_name(name).ok().and_then(|n| {
+            ipc::Service::details(&n, self.node.config(), pattern)
+                .ok()
+                .flatten()
+        }) {
+            Some(d) => {
+                let limit = match pattern {
+                    MessagingPattern::Event => d.static_details.event().max_nodes(),
+                    _ => d.static_details.publish_subscribe().max_nodes(),
+                };
+                let holders: Vec<String> = d
+                    .dynamic_details
+                    .map(|dd| dd.nodes.iter().map(describe_state).collect())
+                    .unwrap_or_default();
+                (limit, holders.join(", "))
+            }
+            None => (self.max_nodes(), "(not visible)".to_string()),
+        };
+        anyhow!(
+            "failed to open the {kind} {name}: its limit of {limit} nodes (max_nodes: the run's \
+             processes and {OBSERVERS} observers) is reached; held by {holders} ({full})"
+        )
+    }
+
+    /// A subscriber on `f` (service `name`) with a queue of `buffer`; when the
+    /// service's subscribers are all taken, the error names the limit and the holders.
+    fn subscriber<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        f: &PubSubFactory<ipc::Service, T, ()>,
+        name: &str,
+        buffer: usize,
+    ) -> Result<Sub<T>> {
+        f.subscriber_builder().buffer_size(buffer).create().map_err(|e| {
+            let mut holders = Vec::new();
+            f.dynamic_config().list_subscribers(|d| {
+                holders.push(self.describe(&d.node_id));
+                CallbackProgression::Continue
+            });
+            port_error(
+                name,
+                "subscribers",
+                f.static_config().max_subscribers(),
+                &holders,
+                e,
+            )
+        })
     }
 
     fn service_name(name: &str) -> Result<ServiceName> {
@@ -147,7 +237,7 @@ impl Ipc {
             .subscriber_max_buffer_size(max_buffer)
             .subscriber_max_borrowed_samples(2)
             .open_or_create()
-            .ix(&format!("failed to open the service {name}"))?;
+            .map_err(|e| self.open_error(name, MessagingPattern::PublishSubscribe, e))?;
         Ok(f)
     }
 
@@ -166,7 +256,7 @@ impl Ipc {
             .max_nodes(self.max_nodes())
             .event_id_max_value((self.n_agents + wire::ready_id::AGENT_BASE).max(wire::lifecycle::MAX_ID))
             .open_or_create()
-            .ix(&format!("failed to open the event service {name}"))?;
+            .map_err(|e| self.open_error(name, MessagingPattern::Event, e))?;
         Ok(f)
     }
 
@@ -176,10 +266,15 @@ impl Ipc {
         max_notifiers: usize,
         max_listeners: usize,
     ) -> Result<Notifier<ipc::Service>> {
-        self.event(name, max_notifiers, max_listeners)?
-            .notifier_builder()
-            .create()
-            .ix(&format!("failed to create a notifier on {name}"))
+        let f = self.event(name, max_notifiers, max_listeners)?;
+        f.notifier_builder().create().map_err(|e| {
+            let mut holders = Vec::new();
+            f.dynamic_config().list_notifiers(|d| {
+                holders.push(self.describe(&d.node_id));
+                CallbackProgression::Continue
+            });
+            port_error(name, "notifiers", f.static_config().max_notifiers(), &holders, e)
+        })
     }
 
     fn listener(
@@ -188,21 +283,26 @@ impl Ipc {
         max_notifiers: usize,
         max_listeners: usize,
     ) -> Result<Listener<ipc::Service>> {
-        self.event(name, max_notifiers, max_listeners)?
-            .listener_builder()
-            .create()
-            .ix(&format!("failed to create a listener on {name}"))
+        let f = self.event(name, max_notifiers, max_listeners)?;
+        f.listener_builder().create().map_err(|e| {
+            let mut holders = Vec::new();
+            f.dynamic_config().list_listeners(|d| {
+                holders.push(self.describe(&d.node_id));
+                CallbackProgression::Continue
+            });
+            port_error(name, "listeners", f.static_config().max_listeners(), &holders, e)
+        })
     }
 
     // One function per service, so every process opens it with the same sizes.
 
     /// Launcher → every process: start and stop.
     pub fn lifecycle_listener(&mut self) -> Result<Listener<ipc::Service>> {
-        let n = self.n_agents + 2;
+        let n = self.fan_out();
         self.listener(&names::lifecycle(&self.run_id.clone()), 1, n)
     }
     pub fn lifecycle_notifier(&mut self) -> Result<Notifier<ipc::Service>> {
-        let n = self.n_agents + 2;
+        let n = self.fan_out();
         self.notifier(&names::lifecycle(&self.run_id.clone()), 1, n)
     }
     /// Every process → launcher: "my ports exist".
@@ -216,9 +316,9 @@ impl Ipc {
     }
 
     /// Subscribers: every agent, the estimator and the recorder (which may fall
-    /// [`RECORDER_BUFFER`] ticks behind).
+    /// [`RECORDER_BUFFER`] ticks behind), and [`OBSERVERS`].
     fn control_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::Control, ()>> {
-        let subs = self.n_agents + 2;
+        let subs = self.fan_out();
         self.pubsub(&names::control(&self.run_id.clone()), 1, subs, RECORDER_BUFFER)
     }
     pub fn control_publisher(&mut self) -> Result<(Pub<wire::Control>, Notifier<ipc::Service>)> {
@@ -227,7 +327,7 @@ impl Ipc {
             .publisher_builder()
             .create()
             .ix("failed to create the control publisher")?;
-        let n = self.n_agents + 2;
+        let n = self.fan_out();
         Ok((
             p,
             self.notifier(&names::control_event(&self.run_id.clone()), 1, n)?,
@@ -238,14 +338,11 @@ impl Ipc {
     /// controls when something else wakes them, so a control wakes n processes, not
     /// n + 2, on a machine with fewer cores than processes.
     pub fn control_subscriber(&mut self, buffer: usize) -> Result<Sub<wire::Control>> {
-        self.control_service()?
-            .subscriber_builder()
-            .buffer_size(buffer)
-            .create()
-            .ix("failed to create the control subscriber")
+        let f = self.control_service()?;
+        self.subscriber(&f, &names::control(&self.run_id), buffer)
     }
     pub fn control_listener(&mut self) -> Result<Listener<ipc::Service>> {
-        let n = self.n_agents + 2;
+        let n = self.fan_out();
         self.listener(&names::control_event(&self.run_id.clone()), 1, n)
     }
 
@@ -265,21 +362,16 @@ impl Ipc {
         sole_publisher(&self.node, &f, &names::sample(&self.run_id, i))
     }
     pub fn sample_subscriber(&mut self, i: usize, buffer: usize) -> Result<Sub<wire::AgentSample>> {
-        self.sample_service(i)?
-            .subscriber_builder()
-            .buffer_size(buffer)
-            .create()
-            .ix("failed to create a sample subscriber")
+        let f = self.sample_service(i)?;
+        self.subscriber(&f, &names::sample(&self.run_id, i), buffer)
     }
     pub fn truth_publisher(&mut self, i: usize) -> Result<Pub<wire::Truth>> {
         let f = self.truth_service(i)?;
         sole_publisher(&self.node, &f, &names::truth(&self.run_id, i))
     }
     pub fn truth_subscriber(&mut self, i: usize) -> Result<Sub<wire::Truth>> {
-        self.truth_service(i)?
-            .subscriber_builder()
-            .create()
-            .ix("failed to create a truth subscriber")
+        let f = self.truth_service(i)?;
+        self.subscriber(&f, &names::truth(&self.run_id, i), RECORDER_BUFFER)
     }
     /// The event paired with every agent's sample and truth: agents notify (with
     /// room for as many restarted notifiers), the estimator listens.
@@ -298,22 +390,36 @@ impl Ipc {
     /// services it uses itself) before it prints what an external agent must open, so
     /// every service an agent opens exists once the banner is out: an opener that only
     /// opens (the Python shim) needs no retry.
+    /// The launcher also keeps the services whose publishers prove who joined
+    /// ([`HeldServices::publishers`]).
     pub fn hold_agent_services(&mut self) -> Result<HeldServices> {
         let samples = (0..self.n_agents)
             .map(|i| self.sample_service(i))
             .collect::<Result<_>>()?;
+        let truths = (0..self.n_agents)
+            .map(|i| self.truth_service(i))
+            .collect::<Result<_>>()?;
         let n = self.n_agents;
         let agents_event = self.event(&names::agents_event(&self.run_id.clone()), 2 * n, 1)?;
-        let control_event = self.event(&names::control_event(&self.run_id.clone()), 1, n + 2)?;
+        let fan_out = self.fan_out();
+        let control_event = self.event(&names::control_event(&self.run_id.clone()), 1, fan_out)?;
         Ok(HeldServices {
-            _samples: samples,
+            samples,
+            truths,
+            control: self.control_service()?,
+            estimate: self.estimate_service()?,
             _events: [agents_event, control_event],
         })
     }
 
-    /// Estimator → recorder.
+    /// Estimator → recorder, and up to [`OBSERVERS`] monitors.
     fn estimate_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::EstimateSummary, ()>> {
-        self.pubsub(&names::estimate(&self.run_id.clone()), 1, 1, RECORDER_BUFFER)
+        self.pubsub(
+            &names::estimate(&self.run_id.clone()),
+            1,
+            1 + OBSERVERS,
+            RECORDER_BUFFER,
+        )
     }
     pub fn estimate_publisher(&mut self) -> Result<(Pub<wire::EstimateSummary>, Notifier<ipc::Service>)> {
         let p = self
@@ -323,18 +429,15 @@ impl Ipc {
             .ix("failed to create the estimate publisher")?;
         Ok((
             p,
-            self.notifier(&names::estimate_event(&self.run_id.clone()), 1, 1)?,
+            self.notifier(&names::estimate_event(&self.run_id.clone()), 1, 1 + OBSERVERS)?,
         ))
     }
     pub fn estimate_subscriber(&mut self) -> Result<(Sub<wire::EstimateSummary>, Listener<ipc::Service>)> {
-        let s = self
-            .estimate_service()?
-            .subscriber_builder()
-            .create()
-            .ix("failed to create the estimate subscriber")?;
+        let f = self.estimate_service()?;
+        let s = self.subscriber(&f, &names::estimate(&self.run_id), RECORDER_BUFFER)?;
         Ok((
             s,
-            self.listener(&names::estimate_event(&self.run_id.clone()), 1, 1)?,
+            self.listener(&names::estimate_event(&self.run_id.clone()), 1, 1 + OBSERVERS)?,
         ))
     }
 
@@ -401,8 +504,153 @@ impl Ipc {
 
 /// Services kept open by [`Ipc::hold_agent_services`].
 pub struct HeldServices {
-    _samples: Vec<PubSubFactory<ipc::Service, wire::AgentSample, ()>>,
+    samples: Vec<PubSubFactory<ipc::Service, wire::AgentSample, ()>>,
+    truths: Vec<PubSubFactory<ipc::Service, wire::Truth, ()>>,
+    control: PubSubFactory<ipc::Service, wire::Control, ()>,
+    estimate: PubSubFactory<ipc::Service, wire::EstimateSummary, ()>,
     _events: [EventFactory<ipc::Service>; 2],
+}
+
+/// A port whose holder says which process speaks for a role.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RolePort {
+    /// Agent i's sample publisher.
+    Sample(usize),
+    /// Agent i's true-pose publisher.
+    Truth(usize),
+    /// The planner's control publisher.
+    Control,
+    /// The estimator's estimate publisher.
+    Estimate,
+    /// A control subscriber (every agent, the estimator, the recorder).
+    ControlSubscriber,
+}
+
+impl HeldServices {
+    /// The nodes that hold `port` now (dead ones included until they are cleaned up).
+    pub fn holders(&self, port: RolePort) -> Vec<UniqueNodeId> {
+        let mut v = Vec::new();
+        let mut push = |id: UniqueNodeId| {
+            v.push(id);
+            CallbackProgression::Continue
+        };
+        match port {
+            RolePort::Sample(i) => self.samples[i]
+                .dynamic_config()
+                .list_publishers(|d| push(d.node_id)),
+            RolePort::Truth(i) => self.truths[i]
+                .dynamic_config()
+                .list_publishers(|d| push(d.node_id)),
+            RolePort::Control => self.control.dynamic_config().list_publishers(|d| push(d.node_id)),
+            RolePort::Estimate => self
+                .estimate
+                .dynamic_config()
+                .list_publishers(|d| push(d.node_id)),
+            RolePort::ControlSubscriber => self
+                .control
+                .dynamic_config()
+                .list_subscribers(|d| push(d.node_id)),
+        }
+        v
+    }
+}
+
+/// The node name of `swarmloc monitor`: an observer, not a member of the run.
+pub const MONITOR_NODE: &str = "monitor";
+
+/// The process id of the node `id`, if iceoryx2 can tell.
+pub fn pid_of(id: &UniqueNodeId) -> Option<u32> {
+    id.pid::<ipc::Service>().ok().map(|p| p.value() as u32)
+}
+
+/// How a node (from [`Node::list`] or a service's node list) is named in messages.
+pub fn describe_state(state: &NodeState<ipc::Service>) -> String {
+    let named = |id: &UniqueNodeId, details: &Option<iceoryx2::node::NodeDetails>, dead: bool| {
+        let pid = details
+            .as_ref()
+            .map(|d| d.process_id().value() as u32)
+            .or_else(|| pid_of(id));
+        let mut s = match pid {
+            Some(p) => format!("pid {p}"),
+            None => format!("node {}", id.value()),
+        };
+        if let Some(d) = details {
+            s.push_str(&format!(" (node {:?})", d.name().as_str()));
+        }
+        if dead {
+            s.push_str(", dead");
+        }
+        s
+    };
+    match state {
+        NodeState::Alive(v) => named(v.id(), v.details(), false),
+        NodeState::Dead(v) => named(v.id(), v.details(), true),
+        NodeState::Inaccessible(id) | NodeState::Undefined(id) => named(id, &None, false),
+    }
+}
+
+/// How node `id` of the run with `config` is named in messages: `pid P (node "name")`.
+pub fn describe_node_id(config: &Config, id: &UniqueNodeId) -> String {
+    let mut found = None;
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if state.node_id() == id {
+            found = Some(describe_state(&state));
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    });
+    found.unwrap_or_else(|| match pid_of(id) {
+        Some(p) => format!("pid {p}"),
+        None => format!("node {}", id.value()),
+    })
+}
+
+/// The live processes in run `run_id` (nodes alive, or of another user), as
+/// `pid P (node "name")`; dead nodes are not listed.
+pub fn live_nodes(run_id: &str) -> Result<Vec<String>> {
+    quiet_iceoryx2();
+    let config = run_config(run_id)?;
+    let mut live = Vec::new();
+    Node::<ipc::Service>::list(&config, |state| {
+        match &state {
+            // A process killed a moment ago can still look alive: its pid says.
+            NodeState::Alive(v) => {
+                let pid = v
+                    .details()
+                    .as_ref()
+                    .map(|d| d.process_id().value() as u32)
+                    .or_else(|| pid_of(v.id()));
+                if pid.is_none_or(|p| std::path::Path::new(&format!("/proc/{p}")).exists()) {
+                    live.push(describe_state(&state));
+                }
+            }
+            NodeState::Inaccessible(_) => live.push(format!("{} (another user's)", describe_state(&state))),
+            NodeState::Dead(_) | NodeState::Undefined(_) => {}
+        }
+        CallbackProgression::Continue
+    })
+    .ix("failed to list the run's nodes")?;
+    Ok(live)
+}
+
+/// A port that could not be created: when the service's `limit` of `what` (publishers,
+/// subscribers, listeners, notifiers) is reached, the message names it and the holders.
+fn port_error<E: std::error::Error + Send + Sync + 'static>(
+    name: &str,
+    what: &str,
+    limit: usize,
+    holders: &[String],
+    e: E,
+) -> anyhow::Error {
+    let full = format!("{e:?}");
+    if full.contains("ExceedsMaxSupported") {
+        anyhow!(
+            "failed to join {name}: its limit of {limit} {what} is reached; held by {} ({full})",
+            holders.join(", ")
+        )
+    } else {
+        anyhow::Error::new(e).context(format!("failed to create a port on {name}"))
+    }
 }
 
 /// The one publisher of an agent's service (`name`): iceoryx2 refuses a second while

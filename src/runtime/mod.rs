@@ -6,7 +6,8 @@
 //! - [`estimator`]: assembles each tick's samples and updates the filter;
 //! - [`planner`]: plans on the belief in place and publishes the controls;
 //! - [`launch`]: starts them, supervises them and records the trial from the wire;
-//! - [`remote`]: agents on other hosts, over Zenoh, relayed by the launcher.
+//! - [`remote`]: agents on other hosts, over Zenoh, relayed by the launcher;
+//! - [`monitor`]: a read-only observer of a running swarm.
 //!
 //! Beneath them: the options every process takes ([`options`], read once into the
 //! validated [`config`]), the process roles ([`role`]), the services and
@@ -22,6 +23,7 @@ pub mod ipc;
 pub mod latency;
 pub mod launch;
 pub mod lifecycle;
+pub mod monitor;
 pub mod options;
 pub mod planner;
 pub mod remote;

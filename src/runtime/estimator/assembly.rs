@@ -190,14 +190,31 @@ impl TickAssembly {
         }
     }
 
+    /// Whether `s` is for the open tick while its control is not in: the estimator
+    /// then reads the controls once more before it judges `s` (an honest agent sent it
+    /// after the control, so the control is in its queue by then).
+    pub fn awaits_control(&self, s: &AgentSample) -> bool {
+        self.started() && s.tick == self.tick + 1 && !self.commanded_open()
+    }
+
+    /// Whether the open tick's control is in. A restarted estimator, until its first
+    /// close, takes the open tick's samples without it: they answer its RESEND, and the
+    /// control may have reached only the estimator that died.
+    fn commanded_open(&self) -> bool {
+        self.commanded.is_some() || self.resumed_at.is_some()
+    }
+
     /// A sample arrived on agent `channel`'s service; true if it was admitted for the
-    /// open tick. `log` gets the first rejection of each reason and the rejoins.
+    /// open tick. A sample for the open tick before its control is in is a future tick
+    /// (the control of t is the only sign that t is open). `log` gets the first
+    /// rejection of each reason and the rejoins.
     pub fn sample(&mut self, channel: usize, s: &AgentSample, log: &mut dyn FnMut(String)) -> bool {
         let open = self.tick + 1;
         if self.resumed_at.is_some_and(|k| s.tick <= k) && s.agent_idx as usize == channel {
             return false;
         }
-        match self.gate.admit(channel, s, open) {
+        let commanded = self.commanded_open();
+        match self.gate.admit(channel, s, open, commanded) {
             Ok(()) => {
                 self.slots[channel] = Some((s.bank_rad, s.snr));
                 if self.lost[channel] {
@@ -348,12 +365,8 @@ mod tests {
     fn a_tick_closes_once_its_control_and_every_sample_are_in() {
         let (mut a, t0) = asap(2);
         assert_eq!(a.poll(t0), Poll::Wait(IDLE_WAIT), "no control yet");
-        assert!(a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()));
-        assert!(
-            matches!(a.poll(t0), Poll::Wait(_)),
-            "samples before the control wait"
-        );
         a.control(&control(1, 2, 0.2), t0, &mut quiet());
+        assert!(a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()));
         assert_eq!(
             a.poll(t0),
             Poll::Wait(TIMEOUT),
@@ -469,6 +482,33 @@ mod tests {
         );
     }
 
+    /// The flood: samples for tick 2 right after tick 1 closed, before control 2. They
+    /// are future ticks; the real sample, after control 2, is the one used.
+    #[test]
+    fn a_sample_before_its_ticks_control_is_rejected_and_the_real_one_is_used() {
+        let (mut a, t0) = asap(1);
+        assert!(
+            !a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()),
+            "before control 1"
+        );
+        a.control(&control(1, 1, 0.1), t0, &mut quiet());
+        assert!(a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()));
+        a.close(&mut quiet());
+        let flood = sample(2, 0, 0.3, 99.0);
+        assert!(a.awaits_control(&flood));
+        for _ in 0..3 {
+            assert!(!a.sample(0, &flood, &mut quiet()), "tick 2 is not open");
+        }
+        a.control(&control(2, 1, 0.2), t0, &mut quiet());
+        assert!(!a.awaits_control(&flood));
+        assert!(a.sample(0, &sample(2, 0, 0.2, 6.0), &mut quiet()));
+        a.close(&mut quiet());
+        assert_eq!(a.closed().samples, &[Some(6.0)]);
+        let r = a.rejected();
+        assert_eq!(r[Rejection::FutureTick as usize], 4);
+        assert_eq!(r[Rejection::Duplicate as usize], 0);
+    }
+
     #[test]
     fn controls_for_other_ticks_are_ignored() {
         let (mut a, t0) = asap(1);
@@ -487,6 +527,7 @@ mod tests {
         let t0 = Instant::now();
         assert_eq!(a.poll(t0), Poll::Idle, "not started");
         a.start(t0);
+        a.control(&control(1, 1, 0.1), t0, &mut quiet());
         assert!(a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet()));
         assert_eq!(
             a.poll(t0 + p / 2),

@@ -5,7 +5,9 @@
 //!
 //! The checks run in a fixed order and the first that fails names the reason: version,
 //! agent index (and the service it came on), finiteness, the bank-angle limit, a
-//! duplicate of the last admitted tick, then the tick itself (past or future).
+//! duplicate of the last admitted tick, then the tick itself (past or future). A tick
+//! is open only once its control is in (docs/wire.md: the control of t is the only sign
+//! that t is open): before, a sample for it is a future tick.
 
 use swarmloc_common::wire::{AgentSample, PROTOCOL_VERSION, REJECTION_KINDS, Rejection};
 
@@ -42,15 +44,18 @@ impl SampleGate {
     }
 
     /// Checks `s`, received on agent `channel`'s service while tick `open` is being
-    /// assembled; a rejection is counted. `Err` carries the reason and, the first time
-    /// that reason is seen, a message to log (later ones are only counted).
+    /// assembled, `commanded` once its control is in (before, `open` is not yet open
+    /// and a sample for it is a future tick); a rejection is counted. `Err` carries
+    /// the reason and, the first time that reason is seen, a message to log (later
+    /// ones are only counted).
     pub fn admit(
         &mut self,
         channel: usize,
         s: &AgentSample,
         open: u32,
+        commanded: bool,
     ) -> Result<(), (Rejection, Option<String>)> {
-        let r = self.check(channel, s, open);
+        let r = self.check(channel, s, open, commanded);
         match r {
             Ok(()) => {
                 self.last[channel] = s.tick;
@@ -77,7 +82,7 @@ impl SampleGate {
         }
     }
 
-    fn check(&self, channel: usize, s: &AgentSample, open: u32) -> Result<(), Rejection> {
+    fn check(&self, channel: usize, s: &AgentSample, open: u32, commanded: bool) -> Result<(), Rejection> {
         if s.version != PROTOCOL_VERSION {
             return Err(Rejection::Version);
         }
@@ -96,6 +101,7 @@ impl SampleGate {
         match s.tick.cmp(&open) {
             std::cmp::Ordering::Less => Err(Rejection::PastTick),
             std::cmp::Ordering::Greater => Err(Rejection::FutureTick),
+            std::cmp::Ordering::Equal if !commanded => Err(Rejection::FutureTick),
             std::cmp::Ordering::Equal => Ok(()),
         }
     }
@@ -127,21 +133,37 @@ mod tests {
             (AgentSample { tick: 5, ..ok }, Rejection::FutureTick),
         ];
         for (s, why) in cases {
-            assert_eq!(g.admit(1, &s, 4).unwrap_err().0, why, "{s:?}");
+            assert_eq!(g.admit(1, &s, 4, true).unwrap_err().0, why, "{s:?}");
         }
         // A second of the same reason is counted, not worded again.
-        let (why, msg) = g.admit(1, &AgentSample { tick: 9, ..ok }, 4).unwrap_err();
+        let (why, msg) = g.admit(1, &AgentSample { tick: 9, ..ok }, 4, true).unwrap_err();
         assert_eq!((why, msg), (Rejection::FutureTick, None));
-        assert!(g.admit(1, &AgentSample { bank_rad: -0.5, ..ok }, 4).is_ok());
+        assert!(g.admit(1, &AgentSample { bank_rad: -0.5, ..ok }, 4, true).is_ok());
         // Sent again, even after the tick closed: a duplicate.
-        assert_eq!(g.admit(1, &ok, 4).unwrap_err().0, Rejection::Duplicate);
-        assert_eq!(g.admit(1, &ok, 5).unwrap_err().0, Rejection::Duplicate);
+        assert_eq!(g.admit(1, &ok, 4, true).unwrap_err().0, Rejection::Duplicate);
+        assert_eq!(g.admit(1, &ok, 5, true).unwrap_err().0, Rejection::Duplicate);
         assert_eq!(
-            g.admit(5, &AgentSample { agent_idx: 5, ..ok }, 4).unwrap_err().0,
+            g.admit(5, &AgentSample { agent_idx: 5, ..ok }, 4, true)
+                .unwrap_err()
+                .0,
             Rejection::AgentIndex
         );
         assert_eq!(g.rejected, [1, 3, 2, 1, 1, 2, 2, 0]);
-        let (_, first) = g.admit(0, &AgentSample { version: 7, ..ok }, 4).unwrap_err();
+        let (_, first) = g
+            .admit(0, &AgentSample { version: 7, ..ok }, 4, true)
+            .unwrap_err();
         assert!(first.is_none());
+    }
+
+    #[test]
+    fn a_sample_for_a_tick_whose_control_is_not_in_is_a_future_tick() {
+        let mut g = SampleGate::new(1, 0.5);
+        let s = AgentSample::new(4, 0, 0.1, 2.0, 0);
+        // Tick 3 closed, control 4 not yet published: 4 is not open.
+        assert_eq!(g.admit(0, &s, 4, false).unwrap_err().0, Rejection::FutureTick);
+        // Control 4 in: the next sample of tick 4 is the first, not a duplicate.
+        assert!(g.admit(0, &AgentSample { snr: 3.0, ..s }, 4, true).is_ok());
+        assert_eq!(g.rejected[Rejection::FutureTick as usize], 1);
+        assert_eq!(g.rejected[Rejection::Duplicate as usize], 0);
     }
 }

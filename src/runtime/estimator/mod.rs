@@ -300,6 +300,14 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
                 continue;
             }
             while let Some(s) = sub.receive().ix("failed to receive a sample")? {
+                // A sample for the open tick before its control: an honest agent sent it
+                // after the control, which is then in the queue; a sample sent before
+                // (a tick opened early) finds none and is a future tick.
+                if asm.awaits_control(s.payload()) {
+                    while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
+                        asm.control(c.payload(), Instant::now(), &mut say);
+                    }
+                }
                 if asm.sample(i, s.payload(), &mut say) {
                     probe.hop("sample", s.payload().stamp_ns);
                 }

@@ -13,7 +13,7 @@ pub mod swarm;
 use crate::args::{InputError, ScenarioArgs};
 use crate::output;
 use crate::progress::{Counted, Progress};
-use crate::runtime::cleanup::{files_with_prefix, remove_prefix, remove_stale_runs};
+use crate::runtime::cleanup::{files_with_prefix, remove_paths, remove_prefix, remove_stale_runs};
 use crate::runtime::config::{RoleConfig, RunId};
 use crate::runtime::launch::supervise::{Outcome, RestartPolicy, Restarts, is_lost};
 use crate::runtime::launch::swarm::{RemoteAgents, run_swarm};
@@ -218,14 +218,7 @@ impl LaunchPlan {
         // The estimator's filter and the planner, and the belief samples in /dev/shm.
         let shm = crate::resources::SHM_BELIEFS * crate::resources::belief_bytes(scenario);
         crate::resources::check_fits(scenario, 1, shm, "`launch`")?;
-        let prefix = wire::iceoryx2_prefix(role.run_id().as_str());
-        if !files_with_prefix(&prefix).is_empty() {
-            return Err(InputError(format!(
-                "run id {} is in use (iceoryx2 files with prefix {prefix} exist)",
-                role.run_id()
-            ))
-            .into());
-        }
+        claim_run_id(role.run_id())?;
         let out = args
             .out
             .clone()
@@ -248,7 +241,99 @@ impl LaunchPlan {
     }
 }
 
+/// Makes sure no live process holds run id `run_id`: its iceoryx2 files, if any, are
+/// then what a dead run left behind (a launch that failed, a killed launcher), and are
+/// removed with a one-line note. A live process in the run is an input error naming it.
+fn claim_run_id(run_id: &RunId) -> Result<()> {
+    let prefix = wire::iceoryx2_prefix(run_id.as_str());
+    let leftovers = files_with_prefix(&prefix);
+    if leftovers.is_empty() {
+        return Ok(());
+    }
+    let live = crate::runtime::ipc::live_nodes(run_id.as_str())?;
+    if !live.is_empty() {
+        return Err(InputError(format!(
+            "run id {run_id} is in use by a live process: {} (iceoryx2 files with prefix {prefix} exist)",
+            live.join(", ")
+        ))
+        .into());
+    }
+    let n = remove_paths(&leftovers);
+    tracing::warn!(
+        "swarmloc launch: run id {run_id}: removed {n} iceoryx2 files of a dead run (no live process held them)"
+    );
+    Ok(())
+}
+
+/// What a launch created in its output directory, so that a launch that fails before
+/// the swarm starts can remove it (what was there before stays).
+struct Created {
+    out: PathBuf,
+    /// `None`: the directory did not exist; else its entries before the launch.
+    before: Option<std::collections::BTreeSet<std::ffi::OsString>>,
+}
+
+impl Created {
+    fn snapshot(out: &Path) -> Self {
+        let before = std::fs::read_dir(out)
+            .ok()
+            .map(|rd| rd.flatten().map(|e| e.file_name()).collect());
+        Self {
+            out: out.to_path_buf(),
+            before,
+        }
+    }
+
+    /// Removes what the launch added; true if anything went.
+    fn remove(&self) -> bool {
+        match &self.before {
+            None => std::fs::remove_dir_all(&self.out).is_ok(),
+            Some(before) => {
+                let Ok(rd) = std::fs::read_dir(&self.out) else {
+                    return false;
+                };
+                let mut any = false;
+                for e in rd.flatten() {
+                    if before.contains(&e.file_name()) {
+                        continue;
+                    }
+                    let p = e.path();
+                    let r = if p.is_dir() {
+                        std::fs::remove_dir_all(&p)
+                    } else {
+                        std::fs::remove_file(&p)
+                    };
+                    any |= r.is_ok();
+                }
+                any
+            }
+        }
+    }
+}
+
+/// `swarmloc launch`. Every failure removes the run's iceoryx2 files; a failure before
+/// the swarm started (START) also removes what the launch wrote into its output
+/// directory (or the directory, if it created it), so the corrected command can run at
+/// once. Once the swarm has started, the partial trace and the logs stay.
 pub fn run(plan: &LaunchPlan) -> Result<()> {
+    let created = Created::snapshot(&plan.out);
+    let mut started = false;
+    let r = launch(plan, &mut started);
+    if r.is_err() {
+        // Every port of the run is dropped by now; external processes that still hold
+        // some find their files gone (they are told nothing else: the run failed).
+        remove_prefix(&wire::iceoryx2_prefix(plan.role.run_id().as_str()));
+        if !started && created.remove() {
+            tracing::info!(
+                "swarmloc launch: the swarm never started; removed what this launch wrote to {}",
+                plan.out.display()
+            );
+        }
+    }
+    r
+}
+
+fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
     let role = &plan.role;
     let scenario = role.scenario();
     let run_id = role.run_id();
@@ -298,6 +383,7 @@ pub fn run(plan: &LaunchPlan) -> Result<()> {
     // after the last tick.
     let live_report = finish_live(live_view)?;
     let rec = rec?;
+    *swarm_started = rec.started;
     let acc = &rec.summary;
     let wall_ms = started.elapsed().as_secs_f64() * 1e3;
     // Every port and node of the run is dropped now; the library leaves its
@@ -320,6 +406,7 @@ pub fn run(plan: &LaunchPlan) -> Result<()> {
             "interrupted: the swarm was stopped after tick {} (trace.csv holds every finished tick)",
             acc.rows.saturating_sub(1)
         ),
+        Outcome::Failed(e) if !rec.started => return Err(e.context("the swarm did not start")),
         Outcome::Failed(e) => return Err(e.context(format!("the swarm failed; logs in {}", logs.display()))),
     }
     if !failed_children.is_empty() {
@@ -397,5 +484,28 @@ pub fn run(plan: &LaunchPlan) -> Result<()> {
         );
     }
     println!("output: {}", out.display());
+    // An agent spoken for from outside that never got one sample through the gate
+    // took part in nothing: a process holding its slot without being it, a driver
+    // that never answers, one speaking the wrong protocol.
+    let silent: Vec<String> = plan
+        .external
+        .iter()
+        .map(|&i| (i, "external"))
+        .chain(
+            plan.remote
+                .iter()
+                .flat_map(|r| r.agents.iter().map(|&i| (i, "remote"))),
+        )
+        .filter(|&(i, _)| scenario.ticks > 0 && report.missing_samples[i].count >= scenario.ticks)
+        .map(|(i, kind)| format!("{kind} agent {i}"))
+        .collect();
+    if !silent.is_empty() {
+        bail!(
+            "{} never sent a valid sample in {} ticks (summary.json: swarm.rejected_samples; \
+             logs/estimator.log has the first rejection of each reason)",
+            silent.join(", "),
+            scenario.ticks
+        );
+    }
     Ok(())
 }

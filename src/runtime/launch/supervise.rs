@@ -4,13 +4,14 @@
 //! without it, any other role fails the run), and at the end stops everyone.
 
 use crate::runtime::config::{Resume, RoleConfig};
-use crate::runtime::ipc::IxContext;
+use crate::runtime::ipc::{HeldServices, Ipc, IxContext, RolePort, pid_of};
 use crate::runtime::latency::mono_ns;
 use crate::runtime::launch::external;
 use crate::runtime::lifecycle::{WAKE_PERIOD, Woke, drain, wait};
 use crate::runtime::role::Role;
 use crate::summary::{LostAgent, Restart};
 use anyhow::{Context, Result, bail};
+use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
@@ -104,6 +105,76 @@ struct Recovering {
 struct Member {
     role: Role,
     name: String,
+    /// Who speaks for it.
+    kind: Kind,
+    /// The process that joined for it last (the holder of its ports).
+    joined_pid: Option<u32>,
+}
+
+/// Who speaks for a member of the swarm.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// A process this launcher started.
+    Started,
+    /// A process on this host the launcher did not start (`--external-agent`).
+    External,
+    /// The launcher's own bridge, for an agent on another host (`--remote-agent`).
+    Remote,
+}
+
+/// What the holders of a role's ports say about a `ready` event for it.
+enum Verdict {
+    /// The process holding every port of the role: its ready is believed.
+    Joined(u32),
+    /// Not (yet) proven, with the reason.
+    Unproven(String),
+    /// Another live process holds a slot of the role: it can never join while that
+    /// process lives.
+    Taken(String),
+}
+
+/// What the launcher can see of who holds a role's ports: the services it keeps open
+/// ([`HeldServices`]) and the run's node list.
+pub struct Proof<'a> {
+    pub held: &'a HeldServices,
+    pub ipc: &'a Ipc,
+}
+
+/// Whether process `pid` is alive.
+fn alive(pid: u32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
+}
+
+impl Proof<'_> {
+    /// The live processes that hold `port`: pid and node.
+    fn holders(&self, port: RolePort) -> Vec<(u32, UniqueNodeId)> {
+        self.held
+            .holders(port)
+            .into_iter()
+            .filter_map(|id| pid_of(&id).map(|p| (p, id)))
+            .filter(|(p, _)| alive(*p))
+            .collect()
+    }
+}
+
+/// A port of `role` as named in messages.
+fn port_name(port: RolePort) -> String {
+    match port {
+        RolePort::Sample(_) => "sample slot".into(),
+        RolePort::Truth(_) => "true-pose slot".into(),
+        RolePort::Control => "control publisher".into(),
+        RolePort::Estimate => "estimate publisher".into(),
+        RolePort::ControlSubscriber => "control subscription".into(),
+    }
+}
+
+/// The one-publisher ports whose holder is the process of `role`.
+fn role_ports(role: Role) -> Vec<RolePort> {
+    match role {
+        Role::Estimator => vec![RolePort::Estimate],
+        Role::Planner => vec![RolePort::Control],
+        Role::Agent(i) => vec![RolePort::Sample(i), RolePort::Truth(i)],
+    }
 }
 
 /// The members of a swarm and its started processes.
@@ -156,17 +227,21 @@ impl Supervisor {
             .map(|&role| Member {
                 role,
                 name: role.to_string(),
+                kind: Kind::Started,
+                joined_pid: None,
             })
             .collect();
         for i in 0..n_v {
-            let name = if not_started.contains(&i) {
-                external::waited_for(cfg.run_id().as_str(), i)
+            let (name, kind) = if not_started.contains(&i) {
+                (external::waited_for(cfg.run_id().as_str(), i), Kind::External)
             } else {
-                Role::Agent(i).to_string()
+                (Role::Agent(i).to_string(), Kind::Started)
             };
             members.push(Member {
                 role: Role::Agent(i),
                 name,
+                kind,
+                joined_pid: None,
             });
         }
         Self {
@@ -189,6 +264,111 @@ impl Supervisor {
         if let Some(m) = self.members.iter_mut().find(|m| m.role == role) {
             m.name = name;
         }
+    }
+
+    /// Agent `i` is spoken for by this launcher's bridge to another host.
+    pub fn remote_member(&mut self, i: usize, name: String) {
+        if let Some(m) = self.members.iter_mut().find(|m| m.role == Role::Agent(i)) {
+            m.name = name;
+            m.kind = Kind::Remote;
+        }
+    }
+
+    /// Whether START went out.
+    pub fn started(&self) -> bool {
+        self.start_ns.is_some()
+    }
+
+    /// How a member is named in a log line: `the estimator`, `agent-1`,
+    /// `external agent 2`, `remote agent 3`.
+    fn label(&self, k: usize) -> String {
+        let m = &self.members[k];
+        match (m.kind, m.role) {
+            (Kind::External, Role::Agent(i)) => format!("external agent {i}"),
+            (Kind::Remote, Role::Agent(i)) => format!("remote agent {i}"),
+            (_, Role::Agent(_)) => m.role.to_string(),
+            _ => format!("the {}", m.role),
+        }
+    }
+
+    /// The pid of the live process this launcher started for `role`.
+    fn started_pid(&self, role: Role) -> Option<u32> {
+        self.procs
+            .iter()
+            .find(|p| p.role == role && p.status.is_none())
+            .map(|p| p.child.id())
+    }
+
+    /// Who holds the ports of member `k`: its ready is believed only from the process
+    /// that holds them all (the one the launcher started, this process's bridge for a
+    /// remote agent, or for an external agent one process with its sample and
+    /// true-pose slots and a control subscription).
+    fn judge(&self, k: usize, proof: &Proof) -> Verdict {
+        let m = &self.members[k];
+        let expected = match m.kind {
+            Kind::Started => match self.started_pid(m.role) {
+                Some(p) => Some(p),
+                None => return Verdict::Unproven("its process is not running".into()),
+            },
+            Kind::Remote => Some(std::process::id()),
+            Kind::External => None,
+        };
+        let mut pid = expected;
+        let mut first: Option<(RolePort, UniqueNodeId)> = None;
+        for port in role_ports(m.role) {
+            let holders = proof.holders(port);
+            let mine = |p: u32| pid.is_none_or(|q| q == p);
+            if let Some((_, who)) = holders.iter().find(|(p, _)| !mine(*p)) {
+                let whose = match (expected, pid) {
+                    (Some(e), _) => format!("not by its process (pid {e})"),
+                    (None, Some(q)) => format!("while another of its slots is held by pid {q}"),
+                    (None, None) => String::new(),
+                };
+                return Verdict::Taken(format!(
+                    "its {} is taken by {}, {whose}",
+                    port_name(port),
+                    proof.ipc.describe(who)
+                ));
+            }
+            match holders.first() {
+                Some((p, id)) => {
+                    pid = Some(*p);
+                    first.get_or_insert((port, *id));
+                }
+                None => {
+                    return Verdict::Unproven(match (expected, first) {
+                        (Some(e), _) => {
+                            format!("its process (pid {e}) does not hold its {} yet", port_name(port))
+                        }
+                        (None, Some((held, id))) => format!(
+                            "its {} is held by {}, which does not hold its {}",
+                            port_name(held),
+                            proof.ipc.describe(&id),
+                            port_name(port)
+                        ),
+                        (None, None) => format!("no process holds its {}", port_name(port)),
+                    });
+                }
+            }
+        }
+        let Some(pid) = pid else {
+            return Verdict::Unproven("no process holds its ports".into());
+        };
+        if m.kind == Kind::External
+            && !proof
+                .holders(RolePort::ControlSubscriber)
+                .iter()
+                .any(|(p, _)| *p == pid)
+        {
+            let who = proof
+                .holders(role_ports(m.role)[0])
+                .first()
+                .map_or_else(|| format!("pid {pid}"), |(_, w)| proof.ipc.describe(w));
+            return Verdict::Unproven(format!(
+                "its slots are held by {who}, which has no control subscription"
+            ));
+        }
+        Verdict::Joined(pid)
     }
 
     /// Starts the estimator, the planner and every agent not in `not_started`, each
@@ -328,11 +508,12 @@ impl Supervisor {
         waitset: &WaitSet<ipc::Service>,
         lifecycle: &Notifier<ipc::Service>,
         ready: &Listener<ipc::Service>,
+        proof: &Proof,
         record: impl FnMut(&[usize]) -> Result<Progress>,
     ) -> Outcome {
-        match self.barrier(waitset, lifecycle, ready) {
+        match self.barrier(waitset, lifecycle, ready, proof) {
             Ok(Barrier::Started) => self
-                .running(waitset, lifecycle, ready, record)
+                .running(waitset, lifecycle, ready, proof, record)
                 .unwrap_or_else(Outcome::Failed),
             Ok(Barrier::Interrupted) => Outcome::Interrupted,
             Err(e) => Outcome::Failed(e),
@@ -340,18 +521,30 @@ impl Supervisor {
     }
 
     /// Waits until every member has joined, then sends START. Any process that exits
-    /// before is an error naming it, with the end of its log.
+    /// before is an error naming it, with the end of its log; so is a slot of a member
+    /// that another live process holds. A ready event is believed only from the
+    /// process that holds the member's ports ([`Self::judge`]); any other is ignored
+    /// with a one-line warning.
     fn barrier(
         &mut self,
         waitset: &WaitSet<ipc::Service>,
         lifecycle: &Notifier<ipc::Service>,
         ready: &Listener<ipc::Service>,
+        proof: &Proof,
     ) -> Result<Barrier> {
         let mut joined = vec![false; self.members.len()];
         let join_deadline = Instant::now() + Duration::from_secs_f64(self.join_timeout_s);
         loop {
             if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
                 return Ok(Barrier::Interrupted);
+            }
+            // A slot taken by another process: the member can never join.
+            for k in 0..self.members.len() {
+                if !joined[k]
+                    && let Verdict::Taken(why) = self.judge(k, proof)
+                {
+                    bail!("{} cannot join: {why}", self.label(k));
+                }
             }
             if let Some(&(k, s)) = self.newly_exited()?.first() {
                 // Ctrl-C in a terminal reaches the whole process group: a child may
@@ -369,8 +562,19 @@ impl Supervisor {
                 bail!("the {role} process exited early ({s}){tail}");
             }
             for id in drain(ready)? {
-                if let Some(k) = self.members.iter().position(|m| m.role.ready_id() == id) {
-                    joined[k] = true;
+                let Some(k) = self.members.iter().position(|m| m.role.ready_id() == id) else {
+                    tracing::warn!("swarmloc launch: ignored a ready event with id {id}: no member has it");
+                    continue;
+                };
+                match self.judge(k, proof) {
+                    Verdict::Joined(pid) => {
+                        joined[k] = true;
+                        self.members[k].joined_pid = Some(pid);
+                    }
+                    Verdict::Unproven(why) | Verdict::Taken(why) => tracing::warn!(
+                        "swarmloc launch: ignored a ready event for {} (id {id}): {why}",
+                        self.label(k)
+                    ),
                 }
             }
             if joined.iter().all(|&j| j) {
@@ -381,12 +585,18 @@ impl Supervisor {
                 return Ok(Barrier::Started);
             }
             if Instant::now() >= join_deadline {
-                let missing: Vec<&str> = self
+                let missing: Vec<String> = self
                     .members
                     .iter()
                     .zip(&joined)
-                    .filter(|(_, j)| !**j)
-                    .map(|(m, _)| m.name.as_str())
+                    .enumerate()
+                    .filter(|(_, (_, j))| !**j)
+                    .map(|(k, (m, _))| match self.judge(k, proof) {
+                        Verdict::Unproven(why) if m.kind != Kind::Started && why.contains(" held by ") => {
+                            format!("{}; {why}", m.name)
+                        }
+                        _ => m.name.clone(),
+                    })
                     .collect();
                 bail!(
                     "not every process joined within {} s; missing: {}",
@@ -404,6 +614,7 @@ impl Supervisor {
         waitset: &WaitSet<ipc::Service>,
         lifecycle: &Notifier<ipc::Service>,
         ready: &Listener<ipc::Service>,
+        proof: &Proof,
         mut record: impl FnMut(&[usize]) -> Result<Progress>,
     ) -> Result<Outcome> {
         loop {
@@ -440,23 +651,7 @@ impl Supervisor {
                 }
             }
             for id in drain(ready)? {
-                if let Some(r) = self
-                    .recovering
-                    .iter_mut()
-                    .find(|r| r.role.ready_id() == id && !r.joined)
-                {
-                    // A restarted role joined: START again (running processes ignore
-                    // it), and what it needs to catch up.
-                    r.joined = true;
-                    for id in [wire::lifecycle::START, r.catch_up] {
-                        lifecycle
-                            .notify_with_custom_event_id(EventId::new(id))
-                            .ix("failed to notify a restart")?;
-                    }
-                } else if let Some(m) = self.members.iter().find(|m| m.role.ready_id() == id) {
-                    // A restarted external agent announces itself again.
-                    tracing::info!("swarmloc launch: {} joined the running swarm", m.name);
-                }
+                self.ready_while_running(id, lifecycle, proof)?;
             }
             let progress = record(&[])?;
             // A restarted role has recovered once it joined and a row past the one it
@@ -475,6 +670,55 @@ impl Supervisor {
                 return Ok(Outcome::Complete);
             }
         }
+    }
+
+    /// A ready event while the swarm runs. Believed from a restarted role's new
+    /// process (START again, which running processes ignore, and what it needs to
+    /// catch up), from a new process of an external agent, and from the bridge for a
+    /// remote agent whose link came back; any other is ignored with a one-line warning.
+    fn ready_while_running(
+        &mut self,
+        id: usize,
+        lifecycle: &Notifier<ipc::Service>,
+        proof: &Proof,
+    ) -> Result<()> {
+        let Some(k) = self.members.iter().position(|m| m.role.ready_id() == id) else {
+            tracing::warn!("swarmloc launch: ignored a ready event with id {id}: no member has it");
+            return Ok(());
+        };
+        let role = self.members[k].role;
+        let verdict = self.judge(k, proof);
+        let label = self.label(k);
+        let ignore = |why: &str| {
+            tracing::warn!("swarmloc launch: ignored a ready event for {label} (id {id}): {why}");
+        };
+        let pid = match verdict {
+            Verdict::Joined(pid) => pid,
+            Verdict::Unproven(why) | Verdict::Taken(why) => {
+                ignore(&why);
+                return Ok(());
+            }
+        };
+        if let Some(r) = self.recovering.iter_mut().find(|r| r.role == role && !r.joined) {
+            r.joined = true;
+            self.members[k].joined_pid = Some(pid);
+            for id in [wire::lifecycle::START, r.catch_up] {
+                lifecycle
+                    .notify_with_custom_event_id(EventId::new(id))
+                    .ix("failed to notify a restart")?;
+            }
+            return Ok(());
+        }
+        match self.members[k].kind {
+            Kind::External if self.members[k].joined_pid != Some(pid) => {
+                self.members[k].joined_pid = Some(pid);
+                tracing::info!("swarmloc launch: {label} joined the running swarm (pid {pid})");
+            }
+            // The bridge relays a remote agent's link each time it comes up.
+            Kind::Remote => {}
+            _ => ignore(&format!("pid {pid} joined for it already and runs")),
+        }
+        Ok(())
     }
 
     /// Stop: tells everyone, gives them a moment, then kills whoever is left.

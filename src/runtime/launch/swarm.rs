@@ -8,11 +8,10 @@ use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, RECORDER_BUFFER, Sub};
 use crate::runtime::launch::external::{self, EXTERNAL_GRACE};
 use crate::runtime::launch::recorder::{LiveHook, Recorder};
-use crate::runtime::launch::supervise::{Outcome, Progress, Restarts, Statuses, Supervisor, is_lost};
+use crate::runtime::launch::supervise::{Outcome, Progress, Proof, Restarts, Statuses, Supervisor, is_lost};
 use crate::runtime::lifecycle::{Woke, drain, wait};
 #[cfg(feature = "remote")]
 use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
-use crate::runtime::role::Role;
 use crate::summary::{LostAgent, Missing, Restart, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
@@ -60,6 +59,8 @@ pub struct SwarmRun {
     pub restarts: Vec<Restart>,
     /// From the row of tick 0 to the last row (ms): the ticks alone.
     pub ticks_ms: f64,
+    /// Whether START went out (every member joined).
+    pub started: bool,
 }
 
 impl SwarmRun {
@@ -73,6 +74,7 @@ impl SwarmRun {
             lost: Vec::new(),
             restarts: Vec::new(),
             ticks_ms: 0.0,
+            started: false,
         }
     }
 }
@@ -170,7 +172,7 @@ pub fn run_swarm(
     let control_sub = ipc.control_subscriber(RECORDER_BUFFER)?;
     // With the services above, every service an agent opens exists before anyone is
     // told to open it.
-    let _held = ipc.hold_agent_services()?;
+    let held = ipc.hold_agent_services()?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .ix("failed to create a waitset")?;
@@ -223,14 +225,18 @@ pub fn run_swarm(
     let mut supervisor = Supervisor::new(role, &not_started, out, join_timeout_s, restarts);
     if let Some(r) = remote {
         for &i in &r.agents {
-            supervisor.name_member(Role::Agent(i), external::remote_waited_for(i, &r.listen));
+            supervisor.remote_member(i, external::remote_waited_for(i, &r.listen));
         }
     }
     #[cfg(feature = "remote")]
     let mut links = Links::default();
+    let proof = Proof {
+        held: &held,
+        ipc: &ipc,
+    };
     let outcome = match supervisor.spawn_all(&not_started) {
         Err(e) => Outcome::Failed(e),
-        Ok(()) => supervisor.drive(&waitset, &lifecycle, &ready, |gone| {
+        Ok(()) => supervisor.drive(&waitset, &lifecycle, &ready, &proof, |gone| {
             for &i in gone {
                 recorder.agent_gone(i);
             }
@@ -270,6 +276,7 @@ pub fn run_swarm(
             })
         }),
     };
+    let started = supervisor.started();
     let (statuses, lost, restarted) = supervisor.stop(&lifecycle)?;
     let mut outcome = outcome;
     #[cfg(feature = "remote")]
@@ -300,5 +307,6 @@ pub fn run_swarm(
         lost,
         restarts: restarted,
         ticks_ms,
+        started,
     })
 }

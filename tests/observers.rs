@@ -1,0 +1,164 @@
+//! Room for observers: a run's services leave [`OBSERVERS`] node and port slots beyond
+//! its processes, so probes (the iceoryx2 command-line tool, a script that opens a
+//! service) lock no agent out; `swarmloc monitor` watches a run read-only; and a join
+//! refused on a full service says which limit and who holds it.
+
+use crate::faults::be_agent2;
+use crate::launch::iceoryx2_files;
+use crate::util::*;
+use iceoryx2::prelude::*;
+use std::io::BufRead;
+use std::process::{Command, Stdio};
+use swarmloc::runtime::ipc::{Ipc, OBSERVERS, run_config};
+use swarmloc_common::wire::{self, names};
+
+/// An observer as a probe is one: a node of its own that opens `control` (and, with
+/// `lifecycle`, that service too) asking for no sizes, with a subscriber (and a
+/// listener).
+fn probe(run_id: &str, k: usize, lifecycle: bool) -> Result<Box<dyn std::any::Any>, String> {
+    let config = run_config(run_id).unwrap();
+    let node = NodeBuilder::new()
+        .name(&NodeName::new(&format!("probe-{k}")).unwrap())
+        .config(&config)
+        .create::<ipc::Service>()
+        .map_err(|e| format!("{e:?}"))?;
+    let life = if lifecycle {
+        let life = node
+            .service_builder(&ServiceName::new(&names::lifecycle(run_id)).unwrap())
+            .event()
+            .open()
+            .map_err(|e| format!("{e:?}"))?;
+        let listener = life.listener_builder().create().map_err(|e| format!("{e:?}"))?;
+        Some((listener, life))
+    } else {
+        None
+    };
+    let control = node
+        .service_builder(&ServiceName::new(&names::control(run_id)).unwrap())
+        .publish_subscribe::<wire::Control>()
+        .open()
+        .map_err(|e| format!("{e:?}"))?;
+    let sub = control
+        .subscriber_builder()
+        .buffer_size(4)
+        .create()
+        .map_err(|e| format!("{e:?}"))?;
+    Ok(Box::new((sub, control, life, node)))
+}
+
+/// Eight probes hold `lifecycle` and `control` before agent 2 joins: it joins all the
+/// same and the trace equals the all-simulated run byte for byte.
+#[test]
+fn eight_observers_on_the_runs_services_lock_no_agent_out() {
+    let (sim, d) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let run_id = format!("probes-{}", std::process::id());
+    let launcher = launch_external(d.path(), &run_id, &SMALL);
+    let probes: Vec<_> = (0..OBSERVERS)
+        .map(|k| probe(&run_id, k, true).unwrap_or_else(|e| panic!("probe {k}: {e}")))
+        .collect();
+    let ports = be_agent2(&run_id, &samples, &poses, |_, _, _, _| {});
+    drop(probes);
+    drop(ports);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        read(&d.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// Probes fill `control` until it refuses one (whichever of the run's processes they
+/// lock out); agent 2 then cannot join, and its error names the limit (max_nodes, 15
+/// for 4 agents) and the processes holding the slots.
+#[test]
+fn a_join_refused_on_a_full_service_names_the_limit_and_its_holders() {
+    let d = tempdir();
+    let run_id = format!("full-{}", std::process::id());
+    let mut args = SMALL.to_vec();
+    args.extend(["--join-timeout-s", "2"]);
+    let launcher = launch_external(d.path(), &run_id, &args);
+    let mut probes = Vec::new();
+    while let Ok(p) = probe(&run_id, probes.len(), false) {
+        probes.push(p);
+        assert!(probes.len() <= 15, "control took more than its 15 nodes");
+    }
+    assert!(probes.len() >= OBSERVERS, "{} probes", probes.len());
+    let mut agent = Ipc::new(&run_id, 4, "agent-2").unwrap();
+    let Err(e) = agent.control_subscriber(4) else {
+        panic!("agent 2 joined a full service")
+    };
+    let e = format!("{e:#}");
+    assert!(
+        e.contains(&format!("failed to open the service {}", names::control(&run_id))),
+        "{e}"
+    );
+    assert!(
+        e.contains("its limit of 15 nodes (max_nodes: the run's processes and 8 observers) is reached"),
+        "{e}"
+    );
+    assert!(
+        e.contains(&format!("pid {} (node \"probe-0\")", std::process::id())),
+        "{e}"
+    );
+    assert!(e.contains("(node \"launcher\")"), "{e}");
+    drop(agent);
+    drop(probes);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(!out.status.success());
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// `swarmloc monitor` watches a run from before agent 2 joins to its end: it prints
+/// the ticks as they close, takes no slot an agent needs (agent 2 joins after it) and
+/// changes nothing (the trace equals the all-simulated run byte for byte); it ends
+/// with the run.
+#[test]
+fn the_monitor_watches_a_run_live_and_takes_no_agents_slot() {
+    let (sim, d) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let run_id = format!("monitor-{}", std::process::id());
+    let launcher = launch_external(d.path(), &run_id, &SMALL);
+    let mut monitor = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["monitor", &run_id, "--interval-ms", "20"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut lines = std::io::BufReader::new(monitor.stdout.take().unwrap()).lines();
+    let first = lines.next().unwrap().unwrap();
+    assert!(first.contains(&format!("watching run {run_id}")), "{first}");
+    let reader = std::thread::spawn(move || lines.map(Result::unwrap).collect::<Vec<String>>());
+    let ports = be_agent2(&run_id, &samples, &poses, |_, _, _, _| {});
+    drop(ports);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(!stderr(&out).contains("still hold ports"), "{}", stderr(&out));
+    // The monitor ends with the run (a guard against a hang, not a timing assertion).
+    let start = std::time::Instant::now();
+    while monitor.try_wait().unwrap().is_none() {
+        if start.elapsed() > std::time::Duration::from_secs(30) {
+            let _ = monitor.kill();
+            panic!("the monitor outlived the run");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    assert!(monitor.wait().unwrap().success());
+    let printed = reader.join().unwrap();
+    let ticks: Vec<u32> = printed
+        .iter()
+        .filter_map(|l| l.strip_prefix("tick ")?.split(':').next()?.parse().ok())
+        .collect();
+    assert!(!ticks.is_empty(), "{printed:?}");
+    assert!(ticks.windows(2).all(|w| w[0] < w[1]), "{printed:?}");
+    assert!(
+        printed.last().unwrap().contains(&format!("run {run_id} ended")),
+        "{printed:?}"
+    );
+    assert_eq!(
+        read(&d.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
