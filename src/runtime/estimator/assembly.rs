@@ -444,6 +444,7 @@ mod tests {
         assert_eq!(a.poll(t0 + TIMEOUT), Poll::Ready);
         a.close(&mut quiet());
         let mut said = Vec::new();
+        a.control(&control(4, 2, 0.0), t0, &mut quiet());
         assert!(a.sample(1, &sample(4, 1, 0.0, 4.0), &mut |m| said.push(m)));
         assert_eq!(said, ["agent 1 is back with its sample of tick 4"]);
     }
