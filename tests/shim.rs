@@ -100,9 +100,9 @@ fn an_external_agent_that_never_joins_fails_the_launch_naming_it() {
         .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
         .collect();
     assert!(left.is_empty(), "{left:?}");
-    // The simulated agents were started, the external one was not.
-    let pids = read(&d.path().join("logs/pids.txt"));
-    assert!(pids.contains("agent-0") && pids.contains("agent-2") && !pids.contains("agent-1"));
+    // The swarm never started: what the launch wrote (logs, the trace's header) is gone.
+    let written: Vec<_> = std::fs::read_dir(d.path()).unwrap().flatten().collect();
+    assert!(written.is_empty(), "{written:?}");
 }
 
 #[test]
