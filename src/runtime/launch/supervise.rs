@@ -539,10 +539,8 @@ impl Supervisor {
                 return Ok(Barrier::Interrupted);
             }
             // A slot taken by another process: the member can never join.
-            for k in 0..self.members.len() {
-                if !joined[k]
-                    && let Verdict::Taken(why) = self.judge(k, proof)
-                {
+            for (k, _) in joined.iter().enumerate().filter(|(_, j)| !**j) {
+                if let Verdict::Taken(why) = self.judge(k, proof) {
                     bail!("{} cannot join: {why}", self.label(k));
                 }
             }
