@@ -105,7 +105,14 @@ pub(crate) fn wait_for_rows(dir: &Path, rows: usize, child: &mut Child) {
             return;
         }
         if let Some(st) = child.try_wait().unwrap() {
-            panic!("the launch ended early: {st}");
+            let mut err = String::new();
+            if let Some(mut e) = child.stderr.take() {
+                let _ = std::io::Read::read_to_string(&mut e, &mut err);
+            }
+            panic!(
+                "the launch ended early: {st}
+{err}"
+            );
         }
         // A guard against a hang, not a timing assertion.
         assert!(start.elapsed() < Duration::from_secs(120), "no progress");

@@ -32,7 +32,14 @@ fn wait_for_replacement(dir: &Path, role: &str, pid: u32, child: &mut std::proce
     let start = std::time::Instant::now();
     while newest(dir, role) == pid {
         if let Some(st) = child.try_wait().unwrap() {
-            panic!("the launch ended before {role} {pid} was replaced: {st}");
+            let mut err = String::new();
+            if let Some(mut e) = child.stderr.take() {
+                let _ = std::io::Read::read_to_string(&mut e, &mut err);
+            }
+            panic!(
+                "the launch ended before {role} {pid} was replaced: {st}
+{err}"
+            );
         }
         // A guard against a hang, not a timing assertion.
         assert!(
