@@ -31,7 +31,7 @@ pub enum Command {
     /// record its trial.
     Launch(runtime::launch::LaunchArgs),
     /// Watch a running swarm on this host, read-only: ticks, missing and rejected
-    /// samples, the estimate's hop latency.
+    /// samples, how old the newest estimate is when read.
     Monitor(runtime::monitor::MonitorArgs),
     /// Process role: one simulated UAV (started by `launch`).
     Agent(runtime::agent::AgentArgs),

@@ -1,7 +1,8 @@
 //! `swarmloc monitor RUN_ID`: a read-only observer of a running swarm on this host. It
 //! prints, a few times a second, the newest tick the estimator closed, the agents
-//! without a sample at it, the samples rejected since the last line by reason, and how
-//! old the estimate was when it arrived (the estimator → monitor hop).
+//! without a sample at it, the samples rejected since the last line by reason, how old
+//! that estimate was when the monitor read it (the estimator → monitor hop plus up to
+//! one `--interval-ms` of polling), and the filter update's time.
 //!
 //! It opens one service, `estimate`, as a subscriber: no agent opens that service, so
 //! a monitor never takes a node or port slot an agent needs; the estimator and the
@@ -67,7 +68,7 @@ fn line(e: &EstimateSummary, last_rejected: &[u32; wire::REJECTION_KINDS], now_n
         .collect();
     format!(
         "tick {}: n_eff {:.1}, target ({:.1}, {:.1}) m, no sample from [{}], rejected since last line: {}, \
-         estimate hop {:.0} µs, filter update {:.0} µs",
+         estimate {:.0} µs old, filter update {:.0} µs",
         e.tick,
         e.n_eff,
         e.target_mean[0],
