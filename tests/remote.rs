@@ -250,13 +250,18 @@ fn secured_configs(dir: &Path, ground_ip: &str, password: &str) -> (PathBuf, Pat
     (ground, remote)
 }
 
-/// A child's stderr, collected as it comes.
-struct Collected(Arc<Mutex<String>>);
+/// A child's stderr, collected as it comes by a thread of its own.
+struct Collected {
+    text: Arc<Mutex<String>>,
+    /// Set by that thread once the pipe reached its end (every writer closed it).
+    done: Arc<std::sync::atomic::AtomicBool>,
+}
 
 impl Collected {
     fn of(child: &mut Child) -> Self {
         let text = Arc::new(Mutex::new(String::new()));
-        let t = Arc::clone(&text);
+        let done = Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let (t, d) = (Arc::clone(&text), Arc::clone(&done));
         let err = child.stderr.take().unwrap();
         std::thread::spawn(move || {
             for line in BufReader::new(err).lines().map_while(Result::ok) {
@@ -264,15 +269,29 @@ impl Collected {
                 g.push_str(&line);
                 g.push('\n');
             }
+            d.store(true, Ordering::SeqCst);
         });
         if let Some(out) = child.stdout.take() {
             std::thread::spawn(move || std::io::copy(&mut BufReader::new(out), &mut std::io::sink()));
         }
-        Collected(text)
+        Collected { text, done }
     }
 
+    /// What came so far (the child may still be writing).
     fn text(&self) -> String {
-        self.0.lock().unwrap().clone()
+        self.text.lock().unwrap().clone()
+    }
+
+    /// Everything the child wrote, for a child that has ended: waits until the
+    /// reading thread has reached the end of the pipe (at most 20 s, in case a
+    /// process the child left behind still holds it), so nothing the child wrote last
+    /// is missing. Reading [`Self::text`] right after `wait()` raced that thread.
+    fn all(&self) -> String {
+        let start = Instant::now();
+        while !self.done.load(Ordering::SeqCst) && start.elapsed() < Duration::from_secs(20) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.text()
     }
 
     /// Waits until `what` appears `times` times (a guard against a hang, not a
@@ -281,7 +300,7 @@ impl Collected {
         let start = Instant::now();
         while self.text().matches(what).count() < times {
             if let Some(st) = child.try_wait().unwrap() {
-                panic!("ended ({st}) before {what:?} x{times}:\n{}", self.text());
+                panic!("ended ({st}) before {what:?} x{times}:\n{}", self.all());
             }
             assert!(
                 start.elapsed() < Duration::from_secs(90),
@@ -369,10 +388,10 @@ fn a_remote_agent_in_another_namespace_flies_the_run_byte_for_byte() {
     assert!(
         st.success(),
         "launch: {}\nagent: {}",
-        ground_err.text(),
-        agent_err.text()
+        ground_err.all(),
+        agent_err.all()
     );
-    assert!(agent.wait().unwrap().success(), "agent: {}", agent_err.text());
+    assert!(agent.wait().unwrap().success(), "agent: {}", agent_err.all());
 
     assert!(
         read(&l.path().join("trace.csv")) == ran,
@@ -487,9 +506,9 @@ fn a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins() {
     ground_err.wait_for("remote agent 2 rejoined", 2, &mut ground);
 
     let st = ground.wait().unwrap();
-    let err = ground_err.text();
-    assert!(st.success(), "launch: {err}\nagent: {}", second_err.text());
-    assert!(second.wait().unwrap().success(), "agent: {}", second_err.text());
+    let err = ground_err.all();
+    assert!(st.success(), "launch: {err}\nagent: {}", second_err.all());
+    assert!(second.wait().unwrap().success(), "agent: {}", second_err.all());
     assert_eq!(read(&shm2), "", "the remote host's /dev/shm");
 
     let sum = summary(l.path());
@@ -560,13 +579,13 @@ fn a_wrong_password_is_refused() {
     );
     let agent_err = Collected::of(&mut agent);
     assert!(!ground.wait().unwrap().success());
-    let err = ground_err.text();
+    let err = ground_err.all();
     assert!(
         err.contains(&format!("missing: remote agent 2 (no link on {ep})")),
         "{err}"
     );
     assert!(!agent.wait().unwrap().success());
-    let aerr = agent_err.text();
+    let aerr = agent_err.all();
     assert!(
         aerr.contains("no ground station at") && !aerr.contains("linked to the ground"),
         "{aerr}"
@@ -721,12 +740,12 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     put(names::sample(&run_id, 2), &[0u8; 39]);
     session.close().wait().unwrap();
 
-    assert!(ground.wait().unwrap().success(), "{}", ground_err.text());
-    assert!(agent.wait().unwrap().success(), "{}", agent_err.text());
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(agent.wait().unwrap().success(), "{}", agent_err.all());
     let rejected = &summary(d.path())["swarm"]["rejected_samples"];
     assert_eq!(rejected["version"], 1, "{rejected}");
     assert_eq!(rejected["agent_index"], 0, "{rejected}");
-    let err = ground_err.text();
+    let err = ground_err.all();
     assert!(err.contains("bridge dropped a message on swarmloc/"), "{err}");
     assert!(err.contains("(not a remote agent;"), "{err}");
     assert!(
@@ -802,7 +821,7 @@ fn a_remote_stdio_shim_answering_with_the_recording_reproduces_the_trace() {
     });
     assert!(shim_out.status.success(), "{}", stderr(&shim_out));
     assert_eq!(asked, (0..=20).collect::<Vec<u32>>());
-    assert!(launcher.wait().unwrap().success(), "{}", launcher_err.text());
+    assert!(launcher.wait().unwrap().success(), "{}", launcher_err.all());
     assert_same_trace_and_replays(shimmed.path(), sim.path());
 }
 
@@ -827,8 +846,56 @@ fn the_python_shim_over_zenoh_replaying_the_recording_reproduces_the_trace() {
         .output()
         .unwrap();
     let shim_err = stderr(&shim);
-    assert!(shim.status.success(), "{shim_err}\n{}", launcher_err.text());
+    assert!(shim.status.success(), "{shim_err}\n{}", launcher_err.all());
     assert!(shim_err.contains("agent-2: stopped after tick 20"), "{shim_err}");
-    assert!(launcher.wait().unwrap().success(), "{}", launcher_err.text());
+    assert!(launcher.wait().unwrap().success(), "{}", launcher_err.all());
     assert_same_trace_and_replays(shimmed.path(), sim.path());
+}
+
+/// Issue 26, item 6: a restarted remote agent (loopback) rejoins at the current tick.
+/// It flies the ticks it missed without sending their samples (the estimator closed
+/// them), so nothing it sends is rejected as a past tick or a duplicate, and the
+/// estimator uses it again (loopback; no root needed).
+#[test]
+fn a_restarted_remote_agent_rejoins_at_the_current_tick_without_replaying_the_past() {
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 55000 + std::process::id() % 5000);
+    let run_id = format!("zr-{}", std::process::id());
+    let scenario = ["--particles", "200", "--ticks", "150", "--seed", "4"];
+    let swarm = ["--pace", "realtime", "--time-scale", "10"];
+    let dd = s(d.path());
+    let (mut ground, ground_err) = ground_station(&dd, &run_id, &ep, &[&scenario[..], &swarm[..]].concat());
+    let agent = || {
+        let mut c = Command::new(BIN);
+        c.args(["agent", "--id", "2", "--connect", &ep, "--run-id", &run_id])
+            .args(scenario)
+            .args(swarm);
+        piped(c)
+    };
+    let mut first = agent();
+    let first_err = Collected::of(&mut first);
+    crate::launch::wait_for_rows(d.path(), 10, &mut ground);
+    first.kill().unwrap();
+    let _ = first.wait();
+    drop(first_err);
+    ground_err.wait_for("lost agent 2", 1, &mut ground);
+    let mut second = agent();
+    let second_err = Collected::of(&mut second);
+    ground_err.wait_for("remote agent 2 rejoined", 1, &mut ground);
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(second.wait().unwrap().success(), "{}", second_err.all());
+    let sum = summary(d.path());
+    let rejected = &sum["swarm"]["rejected_samples"];
+    assert_eq!(rejected["past_tick"], 0, "{rejected}");
+    assert_eq!(rejected["duplicate"], 0, "{rejected}");
+    let lost = sum["swarm"]["lost_agents"].as_array().unwrap();
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert!(lost[0]["rejoined_after_tick"].is_u64(), "{lost:?}");
+    // Used again after the rejoin: its missing ticks end before the last tick.
+    let missing = &sum["swarm"]["missing_samples"][2];
+    let ranges = missing["ranges"].as_array().unwrap();
+    assert!(
+        ranges.last().unwrap()[1].as_u64().unwrap() < 150,
+        "agent 2 was not used again: {missing}"
+    );
 }

@@ -7,12 +7,14 @@ mod bench;
 mod faults;
 mod field;
 mod launch;
+mod liveness;
 mod layout;
 #[cfg(feature = "foxglove")]
 mod live;
 mod mcap;
 mod montecarlo;
 mod pyshim;
+mod recorder;
 #[cfg(feature = "remote")]
 mod remote;
 mod replay;

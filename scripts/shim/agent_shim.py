@@ -49,14 +49,18 @@ class LIFECYCLE:  # noqa: N801 (mirrors wire::lifecycle)
     REPUBLISH = 4  # for the estimator only
 
 
-# The Rust roles open the pub-sub services with these subscriber buffer limits
-# (src/runtime/ipc.rs RECORDER_BUFFER, SAMPLE_BUFFER) and 2 borrowed samples.
-RECORDER_BUFFER = 256
+# The Rust roles open the control and truth services with these subscriber buffer
+# limits (src/runtime/ipc.rs RECORDER_TOPIC_BUFFER, SAMPLE_BUFFER) and 2 borrowed samples.
+RECORDER_BUFFER = 260
 SAMPLE_BUFFER = 16
 # The agent's own control subscriber buffer (`ipc.control_subscriber(4)` in agent.rs).
 CONTROL_BUFFER = 4
 # How often the loop wakes at the latest (src/runtime/lifecycle.rs WAKE_PERIOD).
 WAKE_PERIOD_MS = 100
+# The launcher's iceoryx2 node name, and how often the shim looks for it in the run's
+# node list (src/runtime/ipc.rs LAUNCHER_NODE, src/runtime/lifecycle.rs LauncherWatch).
+LAUNCHER_NODE = "launcher"
+LAUNCHER_CHECK_PERIOD_S = 0.25
 
 
 def iceoryx2_prefix(run_id: str) -> str:
@@ -333,7 +337,9 @@ class Flight:
         if not self.prior_sent:
             # START can reach this agent after the first control, which implies it.
             self._send_prior()
-        # Ticks the planner skipped (--pace realtime) are flown with the held command.
+        # Ticks the planner skipped (--pace realtime), or missed over a link that was
+        # down, are flown with the held command, each with its true pose; only the
+        # control's own tick gets a sample (the estimator closed the earlier ones).
         while self.tick < c.tick:
             bank = c.bank_rad[self.i] if self.tick + 1 == c.tick else self.held
             a = self.driver.step(self.tick + 1, bank)
@@ -341,9 +347,10 @@ class Flight:
             self.tick += 1
             self.held = bank
             self.publish_truth(self.tick, a.true_pose)
-            s = AgentSample(PROTOCOL_VERSION, self.tick, self.i, 0, a.bank_rad, a.snr, now_ns())
-            self.publish_sample(s)
-            self.last_sample = s
+            if self.tick == c.tick:
+                s = AgentSample(PROTOCOL_VERSION, self.tick, self.i, 0, a.bank_rad, a.snr, now_ns())
+                self.publish_sample(s)
+                self.last_sample = s
         return True
 
 
@@ -378,6 +385,11 @@ class Shim:
             .create(iox2.ServiceType.Ipc)
         )
         n, run = self.n_agents, self.run_id
+        self.launcher = self.launcher_pid()
+        if self.launcher is None:
+            raise DriverError(
+                f"no launcher runs the run {run} (start this shim after `swarmloc launch` has printed what to open)"
+            )
         # The sizes of src/runtime/ipc.rs: the swarm created every service with them, and
         # `open` fails (naming the service) if the swarm was created for other sizes.
         lifecycle = self._event(names.lifecycle(run), 1, n + 2)
@@ -400,6 +412,17 @@ class Shim:
         )
         self._keep(self.waitset.attach_notification(self.life_listener))
         self._keep(self.waitset.attach_notification(self.control_listener))
+
+    def launcher_pid(self) -> Optional[int]:
+        """The pid of the run's live launcher (its node alive in the run's node list),
+        or None: iceoryx2 sees a node as dead as soon as its process is."""
+        iox2 = self.iox2
+        for state in iox2.Node.list(iox2.ServiceType.Ipc, self.node.config):
+            if isinstance(state, iox2.NodeState.Alive):
+                details = state._0.details
+                if details is not None and details.name.as_str() == LAUNCHER_NODE:
+                    return details.process_id
+        return None
 
     def _sole_publisher(self, service, name: str):
         """The one publisher an agent's service allows: a second live one is refused. A
@@ -487,12 +510,23 @@ class Shim:
                         self._publish_truth, self.sample_pub.send_copy)
         started = stopped = False
         timeout = iox2.Duration.from_millis(WAKE_PERIOD_MS)
+        next_check = time.monotonic() + LAUNCHER_CHECK_PERIOD_S
         while True:
             _, result = self.waitset.wait_and_process_with_timeout(timeout)
             if self._stop_signal or result in (iox2.WaitSetRunResult.Interrupt, iox2.WaitSetRunResult.TerminationRequest):
                 print(f"{self.name}: terminated by a signal after tick {flight.tick}", file=sys.stderr)
                 return flight.tick
-            for a in self.life_listener.try_wait():
+            events = list(self.life_listener.try_wait())
+            # A launcher gone without STOP (killed, crashed): end with an error. One
+            # that sent STOP and then ended is not one.
+            if time.monotonic() >= next_check and not any(a.id.as_value == LIFECYCLE.STOP for a in events):
+                next_check = time.monotonic() + LAUNCHER_CHECK_PERIOD_S
+                if self.launcher_pid() != self.launcher:
+                    raise DriverError(
+                        f"the launcher (pid {self.launcher}) is gone: it ended without STOP "
+                        f"(its iceoryx2 node is no longer alive)"
+                    )
+            for a in events:
                 eid = a.id.as_value
                 if eid == LIFECYCLE.START:
                     started = True

@@ -8,7 +8,9 @@ does (src/runtime/agent/remote.rs), with the wire types, checks and drivers of
 payloads: docs/wire.md, "Over Zenoh". It declares its subscriptions, then its
 liveliness token `swarmloc/<run-id>/agent/<i>/link` (its ready event), answers each
 control through its driver, publishes `Truth` and `AgentSample` of the tick, and exits
-on STOP, SIGINT or SIGTERM, or after `--link-timeout-s` without the ground station.
+on STOP, SIGINT or SIGTERM, after `--link-timeout-s` without the ground station, or
+at once (status 1) when a ground station it was linked to is gone (its endpoint
+refuses connections: the launcher ended without STOP).
 
 Exit codes: 0 after STOP or a signal, 1 when the driver or the link fails, 2 for bad
 command-line input (including a malformed replay file).
@@ -42,15 +44,81 @@ from agent_shim import (  # noqa: E402 (the shared wire, beside this file)
 )
 
 WAKE_PERIOD_S = 0.1
+# Without the ground station: how often its endpoint is probed, and how long a probe
+# waits (src/runtime/agent/remote.rs PROBE_PERIOD, src/runtime/remote/link.rs PROBE_TIMEOUT).
+PROBE_PERIOD_S = 0.5
+PROBE_TIMEOUT_S = 0.5
+
+
+def reach(endpoint: str):
+    """What a plain TCP connection to the endpoint's address finds, as
+    `runtime::remote::link::reach`: "listening", "refused", "unreachable", "timed out"
+    or "unknown", and a clause for an error message."""
+    import errno
+    import socket
+
+    proto, _, rest = endpoint.partition("/")
+    addr = rest.split("?")[0].split("#")[0]
+    host, _, port = addr.rpartition(":")
+    host = host.strip("[]")
+    if proto not in ("tcp", "tls") or not port.isdigit():
+        return "unknown", f"{endpoint} cannot be probed"
+    try:
+        with socket.create_connection((host, int(port)), timeout=PROBE_TIMEOUT_S):
+            pass
+        return "listening", (
+            f"a process listens at {endpoint} but no Zenoh session opened: the ground station refused this end "
+            "(a wrong user name or password, a certificate authority it does not trust, or `tcp/` against a "
+            '`tls/` listener: README, "Troubleshooting a link")'
+        )
+    except ConnectionRefusedError:
+        return "refused", (
+            f"connection refused at {endpoint}: nothing listens there (the launcher is not started, has ended, "
+            "or listens on another address)"
+        )
+    except socket.timeout:
+        return "timed out", (
+            f"no answer from {endpoint} within {PROBE_TIMEOUT_S} s (its host is down, or a firewall drops the connection)"
+        )
+    except OSError as e:
+        if e.errno in (errno.EHOSTUNREACH, errno.ENETUNREACH):
+            return "unreachable", f"{endpoint} is unreachable ({e.strerror})"
+        return "unknown", f"{endpoint}: {e}"
 # The lease the Rust ends set when the configuration file leaves Zenoh's 10 s.
 DEFAULT_LEASE_MS = 2000
 
 
+# The file names a Zenoh configuration may hold; relative ones are resolved against
+# the configuration file's directory (src/runtime/remote/link.rs PATH_KEYS).
+PATH_KEYS = [
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/connect_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/auth/usrpwd/dictionary_file",
+    "transport/auth/pubkey/public_key_file",
+    "transport/auth/pubkey/private_key_file",
+    "transport/auth/pubkey/known_keys_file",
+]
+
+
 def config(connect: str, path):
     """The remote end's Zenoh configuration, as `runtime::remote::link::config`."""
+    import json
+
     import zenoh
 
     c = zenoh.Config.from_file(path) if path else zenoh.Config()
+    if path:
+        base = os.path.dirname(os.path.abspath(path))
+        for key in PATH_KEYS:
+            try:
+                value = json.loads(c.get_json(key))
+            except Exception:  # not set
+                continue
+            if isinstance(value, str) and value and not os.path.isabs(value):
+                c.insert_json5(key, json.dumps(os.path.join(base, value)))
     for key, value in [
         ("mode", '"peer"'),
         ("scouting/multicast/enabled", "false"),
@@ -119,6 +187,8 @@ class ZenohShim:
                         self._publish_truth, lambda s: self.sample_pub.put(bytes(s)))
         started = stopped = False
         ground, gone_since = False, time.monotonic()
+        # Once linked, a ground station that nothing listens for any more is gone.
+        linked_once, next_probe, last_reach = False, time.monotonic(), None
         while True:
             msgs = []
             try:
@@ -134,6 +204,7 @@ class ZenohShim:
             for kind, value in msgs:
                 if kind == "ground":
                     if value and not ground:
+                        linked_once, last_reach = True, None
                         print(f"{self.name}: linked to the ground station at {self.args.connect}", file=sys.stderr)
                     if not value and ground:
                         print(f"{self.name}: lost the ground station at {self.args.connect}", file=sys.stderr)
@@ -155,9 +226,19 @@ class ZenohShim:
                     controls.append(Control.from_buffer_copy(value))
                 else:
                     print(f"{self.name}: rejected a control of {len(value)} bytes", file=sys.stderr)
-            if not ground and time.monotonic() - gone_since > self.args.link_timeout_s:
+            if not ground and not stopped and time.monotonic() >= next_probe:
+                kind, why = reach(self.args.connect)
+                next_probe = time.monotonic() + PROBE_PERIOD_S
+                if linked_once and kind == "refused":
+                    raise DriverError(
+                        f"the ground station at {self.args.connect} is gone: its link closed and nothing listens "
+                        "there any more (connection refused); its launcher ended without STOP"
+                    )
+                last_reach = why
+            if not ground and not stopped and time.monotonic() - gone_since > self.args.link_timeout_s:
+                why = f": {last_reach}" if last_reach else ""
                 raise DriverError(
-                    f"no ground station at {self.args.connect} for {self.args.link_timeout_s} s (`--link-timeout-s`)"
+                    f"no ground station at {self.args.connect} for {self.args.link_timeout_s} s (`--link-timeout-s`){why}"
                 )
             if stopped:
                 print(f"{self.name}: stopped after tick {flight.tick}", file=sys.stderr)

@@ -7,6 +7,7 @@ use anyhow::{Result, anyhow};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -15,9 +16,43 @@ use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFac
 use std::fmt::Debug;
 use swarmloc_common::wire::{self, names};
 
-/// What the recorder may fall behind by, in ticks, before the oldest message of a topic
-/// it reads is dropped (and the run fails loudly).
+/// The estimates the recorder (the launcher) may have unread before the estimator waits
+/// for it: the `estimate` service has no safe overflow and its publisher retries until
+/// the recorder has room (backpressure), so the swarm waits for a slow recorder
+/// instead of dropping a tick. One estimate per tick, so this is in ticks.
 pub const RECORDER_BUFFER: usize = 256;
+
+/// The recorder's queues of controls and true poses (which keep safe overflow: their
+/// publishers are the planner and the agents, external ones among them) are this many
+/// deeper than its queue of estimates. With the estimator held at
+/// [`RECORDER_BUFFER`] unread estimates, the agents and the planner are at most one
+/// tick past it (tick t + 1 needs belief t, sent after estimate t), and the recorder
+/// reads every control and true pose after each estimate it takes: at most
+/// [`RECORDER_BUFFER`] + 1 of each can be unread, so none is ever overwritten.
+pub const RECORDER_TOPIC_BUFFER: usize = RECORDER_BUFFER + 4;
+
+/// How long the estimator waits for the recorder before it says so (once per wait).
+pub const RECORDER_WAIT_WARNING: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// How often and how long the estimator's estimate publisher waited for the recorder
+/// (shared with its backpressure handler).
+#[derive(Debug, Default)]
+pub struct RecorderWaits {
+    waits: std::sync::atomic::AtomicU64,
+    /// Whether the wait under way was reported.
+    warned: std::sync::atomic::AtomicBool,
+}
+
+impl RecorderWaits {
+    /// How many sends found the recorder's queue full so far.
+    pub fn count(&self) -> u64 {
+        self.waits.load(std::sync::atomic::Ordering::Relaxed)
+    }
+}
+
+/// The launcher's iceoryx2 node name: processes it did not start watch for it
+/// (`lifecycle::LauncherWatch`).
+pub const LAUNCHER_NODE: &str = "launcher";
 
 /// Belief-sized samples the belief publisher preallocates in `/dev/shm`
 /// ([`crate::resources::SHM_BELIEFS`], which says why 5).
@@ -136,7 +171,18 @@ impl Ipc {
         max_subscribers: usize,
         max_buffer: usize,
     ) -> Result<PubSubFactory<ipc::Service, T, ()>> {
-        let f = self
+        self.pubsub_with(name, max_publishers, max_subscribers, max_buffer, Overflow::DropOldest)
+    }
+
+    fn pubsub_with<T: Debug + ZeroCopySend + 'static>(
+        &mut self,
+        name: &str,
+        max_publishers: usize,
+        max_subscribers: usize,
+        max_buffer: usize,
+        overflow: Overflow,
+    ) -> Result<PubSubFactory<ipc::Service, T, ()>> {
+        let mut b = self
             .node
             .service_builder(&Self::service_name(name)?)
             .publish_subscribe::<T>()
@@ -145,7 +191,11 @@ impl Ipc {
             .max_nodes(self.max_nodes())
             .history_size(0)
             .subscriber_max_buffer_size(max_buffer)
-            .subscriber_max_borrowed_samples(2)
+            .subscriber_max_borrowed_samples(2);
+        if overflow == Overflow::Wait {
+            b = b.enable_safe_overflow(false);
+        }
+        let f = b
             .open_or_create()
             .ix(&format!("failed to open the service {name}"))?;
         Ok(f)
@@ -216,10 +266,11 @@ impl Ipc {
     }
 
     /// Subscribers: every agent, the estimator and the recorder (which may fall
-    /// [`RECORDER_BUFFER`] ticks behind).
+    /// [`RECORDER_BUFFER`] ticks behind, and reads from a queue of
+    /// [`RECORDER_TOPIC_BUFFER`]).
     fn control_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::Control, ()>> {
         let subs = self.n_agents + 2;
-        self.pubsub(&names::control(&self.run_id.clone()), 1, subs, RECORDER_BUFFER)
+        self.pubsub(&names::control(&self.run_id.clone()), 1, subs, RECORDER_TOPIC_BUFFER)
     }
     pub fn control_publisher(&mut self) -> Result<(Pub<wire::Control>, Notifier<ipc::Service>)> {
         let p = self
@@ -258,7 +309,7 @@ impl Ipc {
     }
     /// Agent i's true pose: subscribed by the recorder only; one publisher, as for samples.
     fn truth_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::Truth, ()>> {
-        self.pubsub(&names::truth(&self.run_id.clone(), i), 1, 1, RECORDER_BUFFER)
+        self.pubsub(&names::truth(&self.run_id.clone(), i), 1, 1, RECORDER_TOPIC_BUFFER)
     }
     pub fn sample_publisher(&mut self, i: usize) -> Result<Pub<wire::AgentSample>> {
         let f = self.sample_service(i)?;
@@ -311,19 +362,62 @@ impl Ipc {
         })
     }
 
-    /// Estimator → recorder.
+    /// Estimator → recorder, without safe overflow: a full queue makes the estimator
+    /// wait ([`Self::estimate_publisher`]), it never drops an estimate.
     fn estimate_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::EstimateSummary, ()>> {
-        self.pubsub(&names::estimate(&self.run_id.clone()), 1, 1, RECORDER_BUFFER)
+        self.pubsub_with(
+            &names::estimate(&self.run_id.clone()),
+            1,
+            1,
+            RECORDER_BUFFER,
+            Overflow::Wait,
+        )
     }
-    pub fn estimate_publisher(&mut self) -> Result<(Pub<wire::EstimateSummary>, Notifier<ipc::Service>)> {
+    /// The estimator's publisher of estimates: when the recorder has
+    /// [`RECORDER_BUFFER`] of them unread, a send waits (iceoryx2's backoff: spins,
+    /// then sleeps) until the recorder takes one, saying so after
+    /// [`RECORDER_WAIT_WARNING`]; the swarm waits with it, since the next belief goes
+    /// out after the estimate. A send fails instead if this process's parent (the
+    /// launcher, whose recorder it waits for) is gone. The waits are counted in the
+    /// returned [`RecorderWaits`].
+    pub fn estimate_publisher(
+        &mut self,
+    ) -> Result<(
+        Pub<wire::EstimateSummary>,
+        Notifier<ipc::Service>,
+        std::sync::Arc<RecorderWaits>,
+    )> {
+        let waits = std::sync::Arc::new(RecorderWaits::default());
+        let w = std::sync::Arc::clone(&waits);
+        let parent = std::os::unix::process::parent_id();
         let p = self
             .estimate_service()?
             .publisher_builder()
+            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+            .set_backpressure_handler(move |info: &BackpressureInfo| {
+                use std::sync::atomic::Ordering::Relaxed;
+                if info.retries == 0 {
+                    w.waits.fetch_add(1, Relaxed);
+                    w.warned.store(false, Relaxed);
+                }
+                if std::os::unix::process::parent_id() != parent {
+                    tracing::error!("the launcher (pid {parent}) is gone: not waiting for its recorder");
+                    return BackpressureAction::DiscardDataAndFail;
+                }
+                if info.elapsed_time >= RECORDER_WAIT_WARNING && !w.warned.swap(true, Relaxed) {
+                    tracing::warn!(
+                        "waiting for the recorder: it has {RECORDER_BUFFER} estimates unread (the launcher is \
+                         busy or stopped); the swarm waits rather than drop a tick"
+                    );
+                }
+                BackpressureAction::Retry
+            })
             .create()
             .ix("failed to create the estimate publisher")?;
         Ok((
             p,
             self.notifier(&names::estimate_event(&self.run_id.clone()), 1, 1)?,
+            waits,
         ))
     }
     pub fn estimate_subscriber(&mut self) -> Result<(Sub<wire::EstimateSummary>, Listener<ipc::Service>)> {
@@ -397,6 +491,15 @@ impl Ipc {
             self.listener(&names::belief_event(&self.run_id.clone()), 1, 1)?,
         ))
     }
+}
+
+/// What a publish-subscribe service does when a subscriber's queue is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Overflow {
+    /// The oldest unread sample is replaced (iceoryx2's safe overflow, its default).
+    DropOldest,
+    /// The publisher waits until the subscriber has room (no safe overflow).
+    Wait,
 }
 
 /// Services kept open by [`Ipc::hold_agent_services`].

@@ -1,11 +1,12 @@
 //! How a process of the runtime waits and lives: its waitset, the launcher's start and
 //! stop events, the watch on its parent, and the line it ends with.
 
-use crate::runtime::ipc::{Ipc, IxContext};
+use crate::runtime::ipc::{Ipc, IxContext, LAUNCHER_NODE};
 use crate::runtime::latency::Probe;
 use anyhow::{Result, anyhow};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use std::time::Duration;
@@ -187,11 +188,90 @@ impl Default for ParentWatch {
     }
 }
 
+/// How often a process that the launcher did not start looks for the launcher's node.
+pub const LAUNCHER_CHECK_PERIOD: Duration = Duration::from_millis(250);
+
+/// The pid of the run's live launcher (its iceoryx2 node, [`LAUNCHER_NODE`], alive in
+/// the run's node list), if there is one.
+pub fn live_launcher(config: &Config) -> Result<Option<u32>> {
+    let mut pid = None;
+    Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Alive(v) = &state
+            && v.details().as_ref().is_some_and(|d| d.name().as_str() == LAUNCHER_NODE)
+            && let Ok(p) = v.id().pid::<ipc::Service>()
+        {
+            pid = Some(p.value() as u32);
+            return CallbackProgression::Stop;
+        }
+        CallbackProgression::Continue
+    })
+    .ix("failed to list the run's nodes")?;
+    Ok(pid)
+}
+
+/// Notices a launcher that is gone without STOP (killed, crashed). A process the
+/// launcher started watches its parent id ([`ParentWatch`], at every poll); any other
+/// (an external agent, `agent --shim stdio`) looks every [`LAUNCHER_CHECK_PERIOD`] for
+/// the launcher's node in the run's iceoryx2 node list: iceoryx2 sees a node as dead
+/// as soon as its process is (the node's lock is the kernel's), so either way the
+/// process ends within a few hundred milliseconds with an error naming the launcher.
+pub enum LauncherWatch {
+    Parent(ParentWatch),
+    Node {
+        config: Config,
+        pid: u32,
+        next: std::cell::Cell<std::time::Instant>,
+    },
+}
+
+impl LauncherWatch {
+    /// The watch of a process of run `run_id` on `ipc`; an error if the run has no
+    /// live launcher (a process started before it, or after it ended).
+    pub fn new(ipc: &Ipc) -> Result<Self> {
+        let config = ipc.node.config().clone();
+        let Some(pid) = live_launcher(&config)? else {
+            return Err(anyhow!(
+                "no launcher runs the run {} (start this process after `swarmloc launch` has printed what to open)",
+                ipc.run_id
+            ));
+        };
+        if pid == std::os::unix::process::parent_id() {
+            return Ok(Self::Parent(ParentWatch::new()));
+        }
+        Ok(Self::Node {
+            config,
+            pid,
+            next: std::cell::Cell::new(std::time::Instant::now() + LAUNCHER_CHECK_PERIOD),
+        })
+    }
+
+    pub fn check(&self) -> Result<()> {
+        match self {
+            Self::Parent(p) => p.check(),
+            Self::Node { config, pid, next } => {
+                let now = std::time::Instant::now();
+                if now < next.get() {
+                    return Ok(());
+                }
+                next.set(now + LAUNCHER_CHECK_PERIOD);
+                if live_launcher(config)? == Some(*pid) {
+                    Ok(())
+                } else {
+                    Err(anyhow!(
+                        "the launcher (pid {pid}) is gone: it ended without STOP (its iceoryx2 node is no \
+                         longer alive)"
+                    ))
+                }
+            }
+        }
+    }
+}
+
 /// The common frame of every role: lifecycle listener, ready notifier, parent watch.
 pub struct Lifecycle {
     pub listener: Listener<ipc::Service>,
     ready: Notifier<ipc::Service>,
-    parent: ParentWatch,
+    launcher: LauncherWatch,
     started: std::cell::Cell<bool>,
     stop: std::cell::Cell<bool>,
     resend: std::cell::Cell<bool>,
@@ -203,7 +283,7 @@ impl Lifecycle {
         Ok(Self {
             listener: ipc.lifecycle_listener()?,
             ready: ipc.ready_notifier()?,
-            parent: ParentWatch::new(),
+            launcher: LauncherWatch::new(ipc)?,
             started: std::cell::Cell::new(false),
             stop: std::cell::Cell::new(false),
             resend: std::cell::Cell::new(false),
@@ -241,10 +321,14 @@ impl Lifecycle {
         Ok(())
     }
 
-    /// Reads start/stop events and checks the launcher is still there.
+    /// Reads start/stop events and, unless STOP came, checks the launcher is still
+    /// there (a launcher that sent STOP and then ended is not an error).
     pub fn poll(&self) -> Result<()> {
-        self.parent.check()?;
-        for id in drain(&self.listener)? {
+        let ids = drain(&self.listener)?;
+        if !self.stop.get() && !ids.contains(&wire::lifecycle::STOP) {
+            self.launcher.check()?;
+        }
+        for id in ids {
             match id {
                 wire::lifecycle::START => self.started.set(true),
                 wire::lifecycle::STOP => self.stop.set(true),

@@ -1,8 +1,9 @@
 //! The loop of every agent process, simulated or a shim: per control of tick t, fly
 //! the tick with the [`Vehicle`], then publish its true pose and its sample {t, I,
 //! applied bank angle, SNR} and notify. A control that skips ticks (a planner behind
-//! under `--pace realtime`) is preceded by steps that hold the last command, so the
-//! true world still moves one step per tick.
+//! under `--pace realtime`, a remote agent whose link was down) is preceded by steps
+//! that hold the last command, so the true world still moves one step per tick; those
+//! steps publish their true poses but no samples (the estimator has closed them).
 
 use crate::args::InputError;
 use crate::runtime::config::RoleConfig;
@@ -382,17 +383,23 @@ pub fn fly_over(cfg: &AgentConfig, link: &mut dyn AgentLink, vehicle: &mut dyn V
                 link.publish_truth(truth(0, vehicle.start()?))?;
                 prior_sent = true;
             }
-            // Ticks the planner skipped (it fell behind under `--pace realtime`) are
-            // flown with the command held from before, one step per tick.
+            // Ticks the planner skipped (it fell behind under `--pace realtime`), or
+            // that this agent missed (a link that was down, a restart), are flown with
+            // the command held from before, one step per tick, each with its true
+            // pose. Only the control's own tick gets a sample: the control of t means
+            // the estimator closed t − 1, so a sample of an earlier tick could only be
+            // rejected (`past_tick`). The agent starts again at the current tick.
             while tick < c.tick {
                 let bank = if tick + 1 == c.tick { c.bank_rad[i] } else { held };
                 let step = vehicle.step(tick + 1, bank)?;
                 tick += 1;
                 held = bank;
                 link.publish_truth(truth(tick, step.true_pose))?;
-                let s = AgentSample::new(tick, i, step.applied_bank_rad, step.snr, mono_ns());
-                link.publish_sample(s)?;
-                last_sample = Some(s);
+                if tick == c.tick {
+                    let s = AgentSample::new(tick, i, step.applied_bank_rad, step.snr, mono_ns());
+                    link.publish_sample(s)?;
+                    last_sample = Some(s);
+                }
             }
             link.notify()?;
         }

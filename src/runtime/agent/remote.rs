@@ -23,6 +23,9 @@ use swarmloc_common::wire::{AgentSample, Control, Truth, lifecycle, names};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
+/// How often an agent without its ground station probes the endpoint.
+const PROBE_PERIOD: std::time::Duration = std::time::Duration::from_millis(500);
+
 /// What the ground station sent, in arrival order.
 enum Down {
     Control(Box<Control>),
@@ -49,6 +52,13 @@ struct ZenohLink {
     /// Whether the ground station's token is there, and since when it is not.
     ground: bool,
     ground_gone_since: Instant,
+    /// Whether the ground station's token was ever there: once it was, a ground
+    /// station that nothing listens for any more is gone, not late.
+    linked_once: bool,
+    /// While the token is not there: when the endpoint is probed next, and what the
+    /// last probe found (`link::reach`).
+    next_probe: Instant,
+    reach: Option<link::Reach>,
     timeout: std::time::Duration,
     terminate: Arc<AtomicBool>,
 }
@@ -65,7 +75,7 @@ impl ZenohLink {
         let (tx, rx) = mpsc::channel();
         let zerr = |what: &str| {
             let what = what.to_string();
-            move |e: zenoh::Error| anyhow!("{what}: {e}")
+            move |e: zenoh::Error| anyhow!("{what}: {}", link::user_message(&e.to_string()))
         };
         let who = name.to_string();
         let t = tx.clone();
@@ -126,6 +136,9 @@ impl ZenohLink {
             resend: false,
             ground: false,
             ground_gone_since: Instant::now(),
+            linked_once: false,
+            next_probe: Instant::now(),
+            reach: None,
             timeout,
             terminate,
         })
@@ -142,6 +155,8 @@ impl ZenohLink {
             Down::Ground(up) => {
                 if up != self.ground {
                     if up {
+                        self.linked_once = true;
+                        self.reach = None;
                         tracing::info!("{}: linked to the ground station at {}", self.name, self.endpoint);
                     } else {
                         tracing::warn!("{}: lost the ground station at {}", self.name, self.endpoint);
@@ -161,7 +176,7 @@ impl AgentLink for ZenohLink {
             .liveliness()
             .declare_token(self.token_key.clone())
             .wait()
-            .map_err(|e| anyhow!("failed to declare the agent's liveliness token: {e}"))?;
+            .map_err(|e| anyhow!("failed to declare the agent's liveliness token: {}", link::user_message(&e.to_string())))?;
         self.token = Some(token);
         Ok(())
     }
@@ -186,10 +201,35 @@ impl AgentLink for ZenohLink {
         Ok(Woke::Look)
     }
 
+    /// Without the ground station's token: probes its endpoint every
+    /// [`PROBE_PERIOD`]. A ground station this agent was linked to and that nothing
+    /// listens for any more (connection refused) is gone: its launcher ended without
+    /// STOP, and the agent ends at once, with an error. Anything else (no route, no
+    /// answer: a link outage) is waited for up to `--link-timeout-s`, and the error
+    /// then says what the last probe found.
     fn poll(&mut self) -> Result<()> {
-        if !self.ground && self.ground_gone_since.elapsed() > self.timeout {
+        if self.ground || self.stopped {
+            return Ok(());
+        }
+        if Instant::now() >= self.next_probe {
+            let r = link::reach(&self.endpoint);
+            self.next_probe = Instant::now() + PROBE_PERIOD;
+            if self.linked_once && r == link::Reach::Refused {
+                bail!(
+                    "the ground station at {} is gone: its link closed and nothing listens there any more \
+                     (connection refused); its launcher ended without STOP",
+                    self.endpoint
+                );
+            }
+            self.reach = Some(r);
+        }
+        if self.ground_gone_since.elapsed() > self.timeout {
+            let why = self
+                .reach
+                .as_ref()
+                .map_or_else(String::new, |r| format!(": {}", r.explain(&self.endpoint)));
             bail!(
-                "no ground station at {} for {} s (`--link-timeout-s`)",
+                "no ground station at {} for {} s (`--link-timeout-s`){why}",
                 self.endpoint,
                 self.timeout.as_secs_f64()
             );
@@ -217,14 +257,14 @@ impl AgentLink for ZenohLink {
         self.truth_pub
             .put(bytemuck::bytes_of(&t))
             .wait()
-            .map_err(|e| anyhow!("failed to publish the true pose: {e}"))
+            .map_err(|e| anyhow!("failed to publish the true pose: {}", link::user_message(&e.to_string())))
     }
 
     fn publish_sample(&mut self, s: AgentSample) -> Result<()> {
         self.sample_pub
             .put(bytemuck::bytes_of(&s))
             .wait()
-            .map_err(|e| anyhow!("failed to publish the sample: {e}"))
+            .map_err(|e| anyhow!("failed to publish the sample: {}", link::user_message(&e.to_string())))
     }
 
     /// The ground station's bridge notifies the estimator for each sample it relays.

@@ -15,7 +15,7 @@ pub mod resume;
 pub mod shared;
 
 use crate::runtime::config::RoleConfig;
-use crate::runtime::ipc::{Ipc, IxContext, Pub, SAMPLE_BUFFER, agent_of_sample_event};
+use crate::runtime::ipc::{Ipc, IxContext, Pub, RecorderWaits, SAMPLE_BUFFER, agent_of_sample_event};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::role::Role;
@@ -59,6 +59,10 @@ struct Outputs {
     estimate_notifier: Notifier<ipc::Service>,
     /// The recorder is woken every this many ticks (and at the last).
     estimate_every: u32,
+    /// How often the estimate's send found the recorder's queue full (backpressure),
+    /// and how long those sends took in all.
+    recorder_waits: std::sync::Arc<RecorderWaits>,
+    waited: Duration,
 }
 
 /// Under `--pace asap` the recorder (the launcher) is woken for every this many
@@ -112,9 +116,14 @@ impl Outputs {
             bank_rad,
             snr,
         };
+        // Waits while the recorder has a full queue (`Ipc::estimate_publisher`).
+        let (waits, t_send) = (self.recorder_waits.count(), Instant::now());
         self.estimate_pub
             .send_copy(summary)
             .ix("failed to publish the estimate")?;
+        if self.recorder_waits.count() != waits {
+            self.waited += t_send.elapsed();
+        }
         if last || tick.is_multiple_of(self.estimate_every) {
             self.estimate_notifier.notify().ix("failed to notify")?;
         }
@@ -178,7 +187,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let layout = filter.layout();
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let own_belief_sub = ipc.belief_self_subscriber()?;
-    let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
+    let (estimate_pub, estimate_notifier, recorder_waits) = ipc.estimate_publisher()?;
     let sample_subs = (0..n_v)
         .map(|i| ipc.sample_subscriber(i, SAMPLE_BUFFER))
         .collect::<Result<Vec<_>>>()?;
@@ -205,6 +214,8 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         } else {
             1
         },
+        recorder_waits,
+        waited: Duration::ZERO,
     };
 
     let waitset = lifecycle::waitset()?;
@@ -336,6 +347,14 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         publish_time += t_publish.elapsed();
         timeout = asm.wait_after_close(Instant::now());
     };
+    if out.recorder_waits.count() > 0 {
+        tracing::info!(
+            "estimator: waited for the recorder {} time(s), {:.1} ms in all (it had {} estimates unread)",
+            out.recorder_waits.count(),
+            out.waited.as_secs_f64() * 1e3,
+            crate::runtime::ipc::RECORDER_BUFFER
+        );
+    }
     lifecycle::finish(
         "estimator",
         ending,

@@ -3,7 +3,7 @@
 //! and be indistinguishable from a simulated agent. The contract is `docs/wire.md`.
 
 use crate::runtime::config::RoleConfig;
-use crate::runtime::ipc::{RECORDER_BUFFER, SAMPLE_BUFFER};
+use crate::runtime::ipc::{RECORDER_TOPIC_BUFFER, SAMPLE_BUFFER};
 use crate::runtime::role::Role;
 use swarmloc_common::wire::{self, AgentSample, Control, Truth, names, type_names};
 
@@ -88,7 +88,7 @@ pub fn instructions(cfg: &RoleConfig, i: usize, join_timeout_s: f64) -> String {
         std::mem::size_of::<AgentSample>()
     ));
     line(format!(
-        "  publish   {}: pub-sub {} ({} B), agent_idx {i}; its only publisher (subscriber buffer {RECORDER_BUFFER}); ψ unused, any finite value",
+        "  publish   {}: pub-sub {} ({} B), agent_idx {i}; its only publisher (subscriber buffer {RECORDER_TOPIC_BUFFER}); ψ unused, any finite value",
         names::truth(run_id, i),
         type_names::TRUTH,
         std::mem::size_of::<Truth>()

@@ -14,7 +14,6 @@
 
 use crate::args::InputError;
 use crate::record::inputlog::{self, LogWriter, Record, TickInputs};
-use crate::runtime::ipc::RECORDER_BUFFER;
 use crate::runtime::latency::TickTiming;
 use crate::summary::{Missing, SummaryAcc};
 use crate::trace::{self, TickRecord, tick_record};
@@ -266,12 +265,11 @@ impl Recorder {
         while self.next <= self.scenario.ticks {
             let t = self.next;
             if !self.complete(t) {
-                // Lockstep: a later estimate means this tick's was lost.
+                // Lockstep: a later estimate means this tick's was lost. The estimator
+                // waits for a recorder with a full queue (`ipc::estimate_publisher`),
+                // so this is a defect, never load: fail rather than write a hole.
                 if self.pending.range(t + 1..).any(|(_, q)| q.estimate.is_some()) {
-                    bail!(
-                        "the recorder lost a message of tick {t} (it fell more than {} ticks behind)",
-                        RECORDER_BUFFER
-                    );
+                    bail!("the recorder lost a message of tick {t} (the estimate of a later tick came first)");
                 }
                 break;
             }

@@ -5,7 +5,7 @@
 //! resources lives in [`run_swarm`], so all of it is dropped when it returns.
 
 use crate::runtime::config::RoleConfig;
-use crate::runtime::ipc::{Ipc, IxContext, RECORDER_BUFFER, Sub};
+use crate::runtime::ipc::{Ipc, IxContext, RECORDER_TOPIC_BUFFER, Sub};
 use crate::runtime::launch::external::{self, EXTERNAL_GRACE};
 use crate::runtime::launch::recorder::{LiveHook, Recorder};
 use crate::runtime::launch::supervise::{Outcome, Progress, Restarts, Statuses, Supervisor, is_lost};
@@ -161,13 +161,13 @@ pub fn run_swarm(
 ) -> Result<SwarmRun> {
     let scenario = role.scenario();
     let n_v = scenario.n_agents();
-    let mut ipc = Ipc::new(role.run_id().as_str(), n_v, "launcher")?;
+    let mut ipc = Ipc::new(role.run_id().as_str(), n_v, crate::runtime::ipc::LAUNCHER_NODE)?;
     let lifecycle = ipc.lifecycle_notifier()?;
     let ready = ipc.ready_listener()?;
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
     // Read when an estimate wakes the launcher (a tick's control precedes its estimate).
-    let control_sub = ipc.control_subscriber(RECORDER_BUFFER)?;
+    let control_sub = ipc.control_subscriber(RECORDER_TOPIC_BUFFER)?;
     // With the services above, every service an agent opens exists before anyone is
     // told to open it.
     let _held = ipc.hold_agent_services()?;

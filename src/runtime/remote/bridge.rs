@@ -97,7 +97,7 @@ impl Bridge {
         let session = link::open(config, end)?;
         let run = spec.run_id.to_string();
         let (tx, rx) = mpsc::channel::<Up>();
-        let zerr = |what: &'static str| move |e: zenoh::Error| anyhow!("{what}: {e}");
+        let zerr = |what: &'static str| move |e: zenoh::Error| anyhow!("{what}: {}", link::user_message(&e.to_string()));
         let mut subs = Vec::new();
         for tail in ["sample", "truth"] {
             let t = tx.clone();
@@ -379,7 +379,7 @@ fn down_thread(
     let put = |p: &zenoh::pubsub::Publisher<'static>, bytes: &[u8], what: &str| {
         p.put(bytes.to_vec())
             .wait()
-            .map_err(|e| anyhow!("failed to relay {what}: {e}"))
+            .map_err(|e| anyhow!("failed to relay {what}: {}", link::user_message(&e.to_string())))
     };
     loop {
         // The stop flag comes after STOP was notified: one more look relays it.

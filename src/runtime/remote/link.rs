@@ -45,13 +45,17 @@ pub fn check_endpoint(option: &str, endpoint: &str) -> Result<()> {
 /// [`DEFAULT_LEASE`] unless the file sets another than Zenoh's default.
 pub fn config(file: Option<&std::path::Path>, end: End) -> Result<zenoh::Config> {
     let mut c = match file {
-        Some(f) => zenoh::Config::from_file(f).map_err(|e| {
-            InputError(format!(
-                "the Zenoh config {} cannot be used: {}",
-                f.display(),
-                e.to_string().replace('\n', " ")
-            ))
-        })?,
+        Some(f) => {
+            let mut c = zenoh::Config::from_file(f).map_err(|e| {
+                InputError(format!(
+                    "the Zenoh config {} cannot be used: {}",
+                    f.display(),
+                    user_message(&e.to_string())
+                ))
+            })?;
+            resolve_paths(&mut c, f)?;
+            c
+        }
         None => zenoh::Config::default(),
     };
     // A file that leaves Zenoh's default lease (10 s) gets the shorter one.
@@ -96,6 +100,68 @@ pub fn config(file: Option<&std::path::Path>, end: End) -> Result<zenoh::Config>
     Ok(c)
 }
 
+/// The file names a Zenoh configuration may hold (TLS certificates and keys, the
+/// user/password dictionary, the public-key files): each one given as a relative path
+/// is resolved against the configuration file's directory, not the working directory.
+pub const PATH_KEYS: [&str; 9] = [
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/connect_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/auth/usrpwd/dictionary_file",
+    "transport/auth/pubkey/public_key_file",
+    "transport/auth/pubkey/private_key_file",
+    "transport/auth/pubkey/known_keys_file",
+];
+
+/// Makes every relative path of [`PATH_KEYS`] in `c` relative to `file`'s directory.
+fn resolve_paths(c: &mut zenoh::Config, file: &std::path::Path) -> Result<()> {
+    let dir = file.parent().unwrap_or(std::path::Path::new(""));
+    for key in PATH_KEYS {
+        let Ok(v) = c.get_json(key) else { continue };
+        let Ok(serde_json::Value::String(p)) = serde_json::from_str::<serde_json::Value>(&v) else {
+            continue;
+        };
+        let path = std::path::Path::new(&p);
+        if p.is_empty() || path.is_absolute() {
+            continue;
+        }
+        let resolved = dir.join(path);
+        c.insert_json5(key, &json_str(&resolved.to_string_lossy()))
+            .map_err(|e| anyhow!("failed to set the Zenoh option {key}: {}", user_message(&e.to_string())))?;
+    }
+    Ok(())
+}
+
+/// A Zenoh error's text as a user reads it: one line, without the source locations
+/// Zenoh's errors carry (`at /root/.cargo/registry/src/…/usrpwd.rs:76.`), which name
+/// a file in the build machine's cargo registry and nothing about the problem.
+pub fn user_message(text: &str) -> String {
+    let one_line = text.replace('\n', " ");
+    let mut out = String::with_capacity(one_line.len());
+    let mut rest = one_line.as_str();
+    while let Some(k) = rest.find(" at ") {
+        let (before, after) = rest.split_at(k);
+        let tail = &after[4..];
+        let end = tail.find(char::is_whitespace).unwrap_or(tail.len());
+        let token = tail[..end].trim_end_matches(['.', ',', ')']);
+        let is_location = token
+            .rsplit_once(':')
+            .is_some_and(|(file, line)| file.ends_with(".rs") && !line.is_empty() && line.bytes().all(|b| b.is_ascii_digit()));
+        out.push_str(before);
+        if is_location {
+            // Drop " at FILE.rs:LINE" and keep what followed it (a period, a bracket).
+            rest = &tail[token.len()..];
+        } else {
+            out.push_str(" at ");
+            rest = tail;
+        }
+    }
+    out.push_str(rest);
+    out.trim().to_string()
+}
+
 /// A JSON string literal.
 fn json_str(s: &str) -> String {
     serde_json::Value::String(s.to_string()).to_string()
@@ -108,7 +174,7 @@ pub fn open(config: zenoh::Config, end: End) -> Result<zenoh::Session> {
             End::Listen(ep) => format!("failed to listen on {ep}"),
             End::Connect(ep) => format!("failed to open the link to {ep}"),
         };
-        anyhow!("{what}: {}", e.to_string().replace('\n', " "))
+        anyhow!("{what}: {}", user_message(&e.to_string()))
     })
 }
 
@@ -120,7 +186,84 @@ pub fn publisher(session: &zenoh::Session, key: String) -> Result<zenoh::pubsub:
         .congestion_control(zenoh::qos::CongestionControl::Block)
         .express(true)
         .wait()
-        .map_err(|e| anyhow!("failed to declare a publisher: {e}"))
+        .map_err(|e| anyhow!("failed to declare a publisher: {}", user_message(&e.to_string())))
+}
+
+/// What a plain TCP connection to an endpoint's address finds (`tcp/` and `tls/`
+/// endpoints both run over TCP): the one thing a remote end can learn about a ground
+/// station it has no Zenoh session with, since Zenoh retries a refused or failed
+/// connection without saying why.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Reach {
+    /// The connection opened: a process listens there (so a session that does not
+    /// open was refused by it: authentication or TLS).
+    Listening,
+    /// Refused: the host answered, nothing listens on that port.
+    Refused,
+    /// No route to the host or its network (the error says which).
+    Unreachable(String),
+    /// No answer in time: a host that is down, or a firewall that drops.
+    TimedOut,
+    /// Not known: the address does not resolve, or another error (it says which).
+    Unknown(String),
+}
+
+impl Reach {
+    /// One clause for an error message: what was found at `endpoint`.
+    pub fn explain(&self, endpoint: &str) -> String {
+        match self {
+            Reach::Listening => format!(
+                "a process listens at {endpoint} but no Zenoh session opened: the ground station refused this end \
+                 (a wrong user name or password, a certificate authority it does not trust, or `tcp/` against a \
+                 `tls/` listener: README, \"Troubleshooting a link\")"
+            ),
+            Reach::Refused => format!(
+                "connection refused at {endpoint}: nothing listens there (the launcher is not started, has ended, \
+                 or listens on another address)"
+            ),
+            Reach::Unreachable(e) => format!("{endpoint} is unreachable ({e})"),
+            Reach::TimedOut => format!(
+                "no answer from {endpoint} within {} s (its host is down, or a firewall drops the connection)",
+                PROBE_TIMEOUT.as_secs_f64()
+            ),
+            Reach::Unknown(e) => format!("{endpoint}: {e}"),
+        }
+    }
+}
+
+/// How long [`reach`] waits for a TCP connection.
+pub const PROBE_TIMEOUT: Duration = Duration::from_millis(500);
+
+/// Opens (and closes at once) a TCP connection to `endpoint`'s address, at most
+/// [`PROBE_TIMEOUT`]: whether anything listens there, and if not why.
+pub fn reach(endpoint: &str) -> Reach {
+    use std::net::ToSocketAddrs;
+    let Ok(ep) = endpoint.parse::<zenoh::config::EndPoint>() else {
+        return Reach::Unknown("not a Zenoh endpoint".into());
+    };
+    let proto = ep.protocol();
+    if !matches!(proto.as_str(), "tcp" | "tls") {
+        return Reach::Unknown(format!("a {} endpoint cannot be probed", proto.as_str()));
+    }
+    let addr = ep.address();
+    let addrs = match addr.as_str().to_socket_addrs() {
+        Ok(a) => a.collect::<Vec<_>>(),
+        Err(e) => return Reach::Unknown(format!("{} does not resolve: {e}", addr.as_str())),
+    };
+    let Some(a) = addrs.first() else {
+        return Reach::Unknown(format!("{} resolves to no address", addr.as_str()));
+    };
+    match std::net::TcpStream::connect_timeout(a, PROBE_TIMEOUT) {
+        Ok(_) => Reach::Listening,
+        Err(e) => match e.kind() {
+            std::io::ErrorKind::ConnectionRefused => Reach::Refused,
+            std::io::ErrorKind::TimedOut | std::io::ErrorKind::WouldBlock => Reach::TimedOut,
+            std::io::ErrorKind::HostUnreachable | std::io::ErrorKind::NetworkUnreachable => {
+                Reach::Unreachable(e.to_string())
+            }
+            _ => Reach::Unknown(e.to_string()),
+        },
+    }
 }
 
 /// The bytes of an event.
@@ -198,6 +341,43 @@ mod tests {
         assert_eq!(back, s);
         let e = decode::<wire::AgentSample>("a sample", &[0u8; 39]).unwrap_err();
         assert_eq!(e, "a sample of 39 bytes, expected 40");
+    }
+
+    #[test]
+    fn source_locations_are_cut_from_zenoh_errors() {
+        assert_eq!(
+            user_message(
+                "Invalid user-password dictionary file: No such file or directory (os error 2) at \
+                 /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/zenoh-transport-1.10.2/src/unicast/\
+                 establishment/ext/auth/usrpwd.rs:76."
+            ),
+            "Invalid user-password dictionary file: No such file or directory (os error 2)."
+        );
+        assert_eq!(user_message("a\nb at c.rs:1, d at home"), "a b, d at home");
+        assert_eq!(user_message("listening at tcp/1.2.3.4:5"), "listening at tcp/1.2.3.4:5");
+    }
+
+    #[test]
+    fn relative_paths_in_a_config_file_are_relative_to_the_file() {
+        let d = tempfile::tempdir().unwrap();
+        let f = d.path().join("ground.json5");
+        std::fs::write(
+            &f,
+            r#"{ transport: { link: { tls: { listen_certificate: "ground.pem", listen_private_key: "/abs/ground.key" } },
+                auth: { usrpwd: { dictionary_file: "sub/users.txt" } } } }"#,
+        )
+        .unwrap();
+        let c = config(Some(&f), End::Listen("tls/127.0.0.1:7447")).unwrap();
+        let get = |k: &str| serde_json::from_str::<String>(&c.get_json(k).unwrap()).unwrap();
+        assert_eq!(
+            get("transport/link/tls/listen_certificate"),
+            d.path().join("ground.pem").to_string_lossy()
+        );
+        assert_eq!(get("transport/link/tls/listen_private_key"), "/abs/ground.key");
+        assert_eq!(
+            get("transport/auth/usrpwd/dictionary_file"),
+            d.path().join("sub/users.txt").to_string_lossy()
+        );
     }
 
     #[test]
