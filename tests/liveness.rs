@@ -36,10 +36,7 @@ fn wait_at_most(mut child: Child, limit: Duration, what: &str) -> Output {
         if start.elapsed() > limit {
             let _ = child.kill();
             let out = child.wait_with_output().unwrap();
-            panic!(
-                "{what} still ran {limit:?} after its launcher was killed:\n{}",
-                stderr(&out)
-            );
+            panic!("{what} still ran after {limit:?}:\n{}", stderr(&out));
         }
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -62,7 +59,10 @@ fn kill_launcher_and_expect(mut launcher: Child, shim: Child, want: &str, what: 
     let out = wait_at_most(shim, Duration::from_secs(30), what);
     let took = killed.elapsed();
     let err = stderr(&out);
-    eprintln!("{what} ended {:.2} s after its launcher was killed", took.as_secs_f64());
+    eprintln!(
+        "{what} ended {:.2} s after its launcher was killed",
+        took.as_secs_f64()
+    );
     assert!(!out.status.success(), "{what} exited 0: {err}");
     assert!(err.contains(want), "{what}: {err}");
     err
@@ -108,7 +108,7 @@ fn answer_straight(shim: &mut Child) -> std::thread::JoinHandle<u32> {
 fn a_stdio_shim_exits_with_an_error_when_its_launcher_is_killed() {
     let d = tempdir();
     let run_id = format!("live-stdio-{}", std::process::id());
-    let launcher = launch_external(d.path(), &run_id, &LONG);
+    let mut launcher = launch_external(d.path(), &run_id, &LONG);
     let mut shim = Command::new(BIN)
         .args(["agent", "--id", "2", "--shim", "stdio", "--run-id", &run_id])
         .args(LONG)
@@ -118,7 +118,6 @@ fn a_stdio_shim_exits_with_an_error_when_its_launcher_is_killed() {
         .spawn()
         .unwrap();
     let answered = answer_straight(&mut shim);
-    let mut launcher = launcher;
     wait_for_rows(d.path(), 3, &mut launcher);
     kill_launcher_and_expect(launcher, shim, "is gone", "the stdio shim");
     assert!(answered.join().unwrap() >= 3);
@@ -135,7 +134,9 @@ fn the_python_shim_exits_with_an_error_when_its_launcher_is_killed() {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/shim/agent_shim.py");
     let shim = Command::new(&python)
         .arg(&script)
-        .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "3000"])
+        .args([
+            "--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "3000",
+        ])
         .args(["--replay", &s(&replay)])
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -149,7 +150,22 @@ fn the_python_shim_exits_with_an_error_when_its_launcher_is_killed() {
 /// A shim started for a run no launcher runs says so and exits 1 at once.
 #[test]
 fn a_stdio_shim_without_a_launcher_says_so() {
-    let out = swarmloc(&["agent", "--id", "2", "--shim", "stdio", "--run-id", "nobody-runs-this"]);
+    let shim = Command::new(BIN)
+        .args([
+            "agent",
+            "--id",
+            "2",
+            "--shim",
+            "stdio",
+            "--run-id",
+            "nobody-runs-this",
+        ])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_at_most(shim, Duration::from_secs(30), "a shim without a launcher");
     assert!(!out.status.success());
     assert!(
         stderr(&out).contains("no launcher runs the run nobody-runs-this"),
@@ -205,8 +221,17 @@ mod over_zenoh {
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/shim/agent_shim_zenoh.py");
         let shim = Command::new(&python)
             .arg(&script)
-            .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "3000"])
-            .args(["--connect", &ep, "--replay", &s(&replay), "--link-timeout-s", "120"])
+            .args([
+                "--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "3000",
+            ])
+            .args([
+                "--connect",
+                &ep,
+                "--replay",
+                &s(&replay),
+                "--link-timeout-s",
+                "120",
+            ])
             .stdout(Stdio::null())
             .stderr(Stdio::piped())
             .spawn()

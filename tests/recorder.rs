@@ -61,12 +61,7 @@ fn load() -> String {
 fn assert_complete(out: &Output, dir: &std::path::Path, want: &str) {
     assert!(out.status.success(), "launch failed: {}", stderr(out));
     let got = read(&dir.join("trace.csv"));
-    assert_eq!(
-        got.lines().count(),
-        want.lines().count(),
-        "rows: {}",
-        stderr(out)
-    );
+    assert_eq!(got.lines().count(), want.lines().count(), "rows: {}", stderr(out));
     assert!(got == want, "the launched trace differs from run's");
     assert_eq!(iceoryx2_files(&run_id_of(dir)), Vec::<PathBuf>::new());
 }
@@ -76,7 +71,16 @@ fn assert_complete(out: &Output, dir: &std::path::Path, want: &str) {
 /// recorder has 256 estimates unread, and the run completes with `run`'s trace.
 #[test]
 fn a_stopped_recorder_makes_the_swarm_wait_and_loses_no_tick() {
-    let args = ["--particles", "100", "--ticks", "2000", "--seed", "3", "--method", "proposed"];
+    let args = [
+        "--particles",
+        "100",
+        "--ticks",
+        "2000",
+        "--seed",
+        "3",
+        "--method",
+        "proposed",
+    ];
     let (l, r) = (tempdir(), tempdir());
     let ran = run_trace(&args, r.path());
     let mut launcher = spawn_launch(&args, l.path());
@@ -97,7 +101,16 @@ fn a_stopped_recorder_makes_the_swarm_wait_and_loses_no_tick() {
 #[test]
 #[ignore = "long: 5 000 ticks beside a CPU hog, about 2 minutes on 2 loaded cores; .ci/run includes it"]
 fn a_5000_tick_launch_beside_a_cpu_hog_records_every_tick() {
-    let args = ["--particles", "100", "--ticks", "5000", "--seed", "6", "--method", "proposed"];
+    let args = [
+        "--particles",
+        "100",
+        "--ticks",
+        "5000",
+        "--seed",
+        "6",
+        "--method",
+        "proposed",
+    ];
     let (l, r) = (tempdir(), tempdir());
     let ran = run_trace(&args, r.path());
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());

@@ -899,3 +899,118 @@ fn a_restarted_remote_agent_rejoins_at_the_current_tick_without_replaying_the_pa
         "agent 2 was not used again: {missing}"
     );
 }
+
+/// Issue 26, item 5: a relative path in a Zenoh config file is relative to the file,
+/// not to the working directory; a file it names that is missing is named in a
+/// one-line input error; and no message carries a source location of the cargo
+/// registry (`at …/usrpwd.rs:76`). Loopback; no root needed.
+#[test]
+fn zenoh_config_paths_are_relative_to_the_file_and_errors_name_no_source_file() {
+    let d = tempdir();
+    std::fs::write(d.path().join("users.txt"), "agent2:secret\n").unwrap();
+    let good = d.path().join("ground.json5");
+    std::fs::write(
+        &good,
+        r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } } }"#,
+    )
+    .unwrap();
+    let bad = d.path().join("bad.json5");
+    std::fs::write(
+        &bad,
+        r#"{ transport: { auth: { usrpwd: { dictionary_file: "nope.txt" } } } }"#,
+    )
+    .unwrap();
+    let ep = format!("tcp/127.0.0.1:{}", 60000 + std::process::id() % 5000);
+    let launch = |cfg: &Path, out: &str| {
+        Command::new(BIN)
+            .current_dir("/")
+            .args(["launch", "--out", out, "--remote-agent", "1", "--listen", &ep])
+            .args(["--join-timeout-s", "1", "--zenoh-config", &s(cfg)])
+            .args(SMALL)
+            .output()
+            .unwrap()
+    };
+    // Started from another directory, the config's users.txt is found: the launch
+    // gets as far as waiting for the agent.
+    let out = launch(&good, &s(&d.path().join("a")));
+    let err = stderr(&out);
+    assert!(err.contains("missing: remote agent 1"), "{err}");
+    let out = launch(&bad, &s(&d.path().join("b")));
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("transport/auth/usrpwd/dictionary_file = \"nope.txt\"")
+            && err.contains(&s(&d.path().join("nope.txt"))),
+        "{err}"
+    );
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(!err.contains(".rs:") && !err.contains(".cargo"), "{err}");
+}
+
+/// Issue 26, item 5: an agent that finds no ground station says what it found at the
+/// endpoint: nothing listening (connection refused), or a listener that refused its
+/// session (here: a ground station that wants a password the agent does not give).
+/// Loopback; no root needed.
+#[test]
+fn an_agent_without_a_ground_station_says_what_it_found_at_the_endpoint() {
+    let base = 61000 + std::process::id() % 4000;
+    let closed = format!("tcp/127.0.0.1:{base}");
+    let out = Command::new(BIN)
+        .args([
+            "agent",
+            "--id",
+            "1",
+            "--connect",
+            &closed,
+            "--run-id",
+            "nobody-zn",
+        ])
+        .args(["--link-timeout-s", "2"])
+        .args(SMALL)
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!("connection refused at {closed}: nothing listens there")),
+        "{err}"
+    );
+
+    let d = tempdir();
+    std::fs::write(d.path().join("users.txt"), "agent1:secret\n").unwrap();
+    let cfg = d.path().join("ground.json5");
+    std::fs::write(
+        &cfg,
+        r#"{ transport: { auth: { usrpwd: { dictionary_file: "users.txt" } } } }"#,
+    )
+    .unwrap();
+    let ep = format!("tcp/127.0.0.1:{}", base + 1);
+    let run_id = format!("zpw-{}", std::process::id());
+    let mut c = Command::new(BIN);
+    c.args(["launch", "--out", &s(&d.path().join("out")), "--run-id", &run_id])
+        .args(["--remote-agent", "1", "--listen", &ep, "--zenoh-config", &s(&cfg)])
+        .args(["--join-timeout-s", "8"])
+        .args(SMALL);
+    let mut ground = piped(c);
+    let ground_err = Collected::of(&mut ground);
+    let out = Command::new(BIN)
+        .args(["agent", "--id", "1", "--connect", &ep, "--run-id", &run_id])
+        .args(["--link-timeout-s", "3"])
+        .args(SMALL)
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert!(!out.status.success());
+    assert!(
+        err.contains(&format!(
+            "a process listens at {ep} but no Zenoh session opened: the ground station refused this end"
+        )),
+        "{err}"
+    );
+    assert!(!ground.wait().unwrap().success());
+    assert!(
+        ground_err.all().contains("missing: remote agent 1"),
+        "{}",
+        ground_err.all()
+    );
+}

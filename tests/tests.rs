@@ -7,10 +7,10 @@ mod bench;
 mod faults;
 mod field;
 mod launch;
-mod liveness;
 mod layout;
 #[cfg(feature = "foxglove")]
 mod live;
+mod liveness;
 mod mcap;
 mod montecarlo;
 mod pyshim;

@@ -7,9 +7,9 @@ use anyhow::{Result, anyhow};
 use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
@@ -171,7 +171,13 @@ impl Ipc {
         max_subscribers: usize,
         max_buffer: usize,
     ) -> Result<PubSubFactory<ipc::Service, T, ()>> {
-        self.pubsub_with(name, max_publishers, max_subscribers, max_buffer, Overflow::DropOldest)
+        self.pubsub_with(
+            name,
+            max_publishers,
+            max_subscribers,
+            max_buffer,
+            Overflow::DropOldest,
+        )
     }
 
     fn pubsub_with<T: Debug + ZeroCopySend + 'static>(
@@ -270,7 +276,12 @@ impl Ipc {
     /// [`RECORDER_TOPIC_BUFFER`]).
     fn control_service(&mut self) -> Result<PubSubFactory<ipc::Service, wire::Control, ()>> {
         let subs = self.n_agents + 2;
-        self.pubsub(&names::control(&self.run_id.clone()), 1, subs, RECORDER_TOPIC_BUFFER)
+        self.pubsub(
+            &names::control(&self.run_id.clone()),
+            1,
+            subs,
+            RECORDER_TOPIC_BUFFER,
+        )
     }
     pub fn control_publisher(&mut self) -> Result<(Pub<wire::Control>, Notifier<ipc::Service>)> {
         let p = self
@@ -309,7 +320,12 @@ impl Ipc {
     }
     /// Agent i's true pose: subscribed by the recorder only; one publisher, as for samples.
     fn truth_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::Truth, ()>> {
-        self.pubsub(&names::truth(&self.run_id.clone(), i), 1, 1, RECORDER_TOPIC_BUFFER)
+        self.pubsub(
+            &names::truth(&self.run_id.clone(), i),
+            1,
+            1,
+            RECORDER_TOPIC_BUFFER,
+        )
     }
     pub fn sample_publisher(&mut self, i: usize) -> Result<Pub<wire::AgentSample>> {
         let f = self.sample_service(i)?;

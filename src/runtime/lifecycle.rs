@@ -4,9 +4,9 @@
 use crate::runtime::ipc::{Ipc, IxContext, LAUNCHER_NODE};
 use crate::runtime::latency::Probe;
 use anyhow::{Result, anyhow};
+use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use std::time::Duration;
@@ -197,7 +197,9 @@ pub fn live_launcher(config: &Config) -> Result<Option<u32>> {
     let mut pid = None;
     Node::<ipc::Service>::list(config, |state| {
         if let NodeState::Alive(v) = &state
-            && v.details().as_ref().is_some_and(|d| d.name().as_str() == LAUNCHER_NODE)
+            && v.details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == LAUNCHER_NODE)
             && let Ok(p) = v.id().pid::<ipc::Service>()
         {
             pid = Some(p.value() as u32);

@@ -176,7 +176,12 @@ impl AgentLink for ZenohLink {
             .liveliness()
             .declare_token(self.token_key.clone())
             .wait()
-            .map_err(|e| anyhow!("failed to declare the agent's liveliness token: {}", link::user_message(&e.to_string())))?;
+            .map_err(|e| {
+                anyhow!(
+                    "failed to declare the agent's liveliness token: {}",
+                    link::user_message(&e.to_string())
+                )
+            })?;
         self.token = Some(token);
         Ok(())
     }
@@ -254,17 +259,21 @@ impl AgentLink for ZenohLink {
     }
 
     fn publish_truth(&mut self, t: Truth) -> Result<()> {
-        self.truth_pub
-            .put(bytemuck::bytes_of(&t))
-            .wait()
-            .map_err(|e| anyhow!("failed to publish the true pose: {}", link::user_message(&e.to_string())))
+        self.truth_pub.put(bytemuck::bytes_of(&t)).wait().map_err(|e| {
+            anyhow!(
+                "failed to publish the true pose: {}",
+                link::user_message(&e.to_string())
+            )
+        })
     }
 
     fn publish_sample(&mut self, s: AgentSample) -> Result<()> {
-        self.sample_pub
-            .put(bytemuck::bytes_of(&s))
-            .wait()
-            .map_err(|e| anyhow!("failed to publish the sample: {}", link::user_message(&e.to_string())))
+        self.sample_pub.put(bytemuck::bytes_of(&s)).wait().map_err(|e| {
+            anyhow!(
+                "failed to publish the sample: {}",
+                link::user_message(&e.to_string())
+            )
+        })
     }
 
     /// The ground station's bridge notifies the estimator for each sample it relays.

@@ -269,7 +269,9 @@ impl Recorder {
                 // waits for a recorder with a full queue (`ipc::estimate_publisher`),
                 // so this is a defect, never load: fail rather than write a hole.
                 if self.pending.range(t + 1..).any(|(_, q)| q.estimate.is_some()) {
-                    bail!("the recorder lost a message of tick {t} (the estimate of a later tick came first)");
+                    bail!(
+                        "the recorder lost a message of tick {t} (the estimate of a later tick came first)"
+                    );
                 }
                 break;
             }

@@ -97,7 +97,9 @@ impl Bridge {
         let session = link::open(config, end)?;
         let run = spec.run_id.to_string();
         let (tx, rx) = mpsc::channel::<Up>();
-        let zerr = |what: &'static str| move |e: zenoh::Error| anyhow!("{what}: {}", link::user_message(&e.to_string()));
+        let zerr = |what: &'static str| {
+            move |e: zenoh::Error| anyhow!("{what}: {}", link::user_message(&e.to_string()))
+        };
         let mut subs = Vec::new();
         for tail in ["sample", "truth"] {
             let t = tx.clone();

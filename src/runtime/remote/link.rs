@@ -123,13 +123,31 @@ fn resolve_paths(c: &mut zenoh::Config, file: &std::path::Path) -> Result<()> {
         let Ok(serde_json::Value::String(p)) = serde_json::from_str::<serde_json::Value>(&v) else {
             continue;
         };
-        let path = std::path::Path::new(&p);
-        if p.is_empty() || path.is_absolute() {
+        if p.is_empty() {
             continue;
         }
-        let resolved = dir.join(path);
+        let path = std::path::Path::new(&p);
+        let resolved = if path.is_absolute() {
+            path.to_path_buf()
+        } else {
+            dir.join(path)
+        };
+        if !resolved.is_file() {
+            return Err(InputError(format!(
+                "the Zenoh config {} names {key} = {p:?}, but {} is not a file (relative paths are relative to \
+                 the config file's directory)",
+                file.display(),
+                resolved.display()
+            ))
+            .into());
+        }
         c.insert_json5(key, &json_str(&resolved.to_string_lossy()))
-            .map_err(|e| anyhow!("failed to set the Zenoh option {key}: {}", user_message(&e.to_string())))?;
+            .map_err(|e| {
+                anyhow!(
+                    "failed to set the Zenoh option {key}: {}",
+                    user_message(&e.to_string())
+                )
+            })?;
     }
     Ok(())
 }
@@ -146,13 +164,17 @@ pub fn user_message(text: &str) -> String {
         let tail = &after[4..];
         let end = tail.find(char::is_whitespace).unwrap_or(tail.len());
         let token = tail[..end].trim_end_matches(['.', ',', ')']);
-        let is_location = token
-            .rsplit_once(':')
-            .is_some_and(|(file, line)| file.ends_with(".rs") && !line.is_empty() && line.bytes().all(|b| b.is_ascii_digit()));
+        let is_location = token.rsplit_once(':').is_some_and(|(file, line)| {
+            file.ends_with(".rs") && !line.is_empty() && line.bytes().all(|b| b.is_ascii_digit())
+        });
         out.push_str(before);
         if is_location {
-            // Drop " at FILE.rs:LINE" and keep what followed it (a period, a bracket).
+            // Drop " at FILE.rs:LINE" and keep what followed it (a bracket; a period
+            // unless one ends the text before).
             rest = &tail[token.len()..];
+            if out.ends_with('.') {
+                rest = rest.strip_prefix('.').unwrap_or(rest);
+            }
         } else {
             out.push_str(" at ");
             rest = tail;
@@ -353,18 +375,33 @@ mod tests {
             ),
             "Invalid user-password dictionary file: No such file or directory (os error 2)."
         );
+        assert_eq!(
+            user_message("gone (os error 2). at src/a.rs:7."),
+            "gone (os error 2)."
+        );
         assert_eq!(user_message("a\nb at c.rs:1, d at home"), "a b, d at home");
-        assert_eq!(user_message("listening at tcp/1.2.3.4:5"), "listening at tcp/1.2.3.4:5");
+        assert_eq!(
+            user_message("listening at tcp/1.2.3.4:5"),
+            "listening at tcp/1.2.3.4:5"
+        );
     }
 
     #[test]
     fn relative_paths_in_a_config_file_are_relative_to_the_file() {
         let d = tempfile::tempdir().unwrap();
         let f = d.path().join("ground.json5");
+        let key = tempfile::NamedTempFile::new().unwrap();
+        let key_path = key.path().to_string_lossy().into_owned();
+        std::fs::create_dir(d.path().join("sub")).unwrap();
+        for name in ["ground.pem", "sub/users.txt"] {
+            std::fs::write(d.path().join(name), "x").unwrap();
+        }
         std::fs::write(
             &f,
-            r#"{ transport: { link: { tls: { listen_certificate: "ground.pem", listen_private_key: "/abs/ground.key" } },
-                auth: { usrpwd: { dictionary_file: "sub/users.txt" } } } }"#,
+            format!(
+                r#"{{ transport: {{ link: {{ tls: {{ listen_certificate: "ground.pem", listen_private_key: {key_path:?} }} }},
+                    auth: {{ usrpwd: {{ dictionary_file: "sub/users.txt" }} }} }} }}"#
+            ),
         )
         .unwrap();
         let c = config(Some(&f), End::Listen("tls/127.0.0.1:7447")).unwrap();
@@ -373,10 +410,20 @@ mod tests {
             get("transport/link/tls/listen_certificate"),
             d.path().join("ground.pem").to_string_lossy()
         );
-        assert_eq!(get("transport/link/tls/listen_private_key"), "/abs/ground.key");
+        assert_eq!(get("transport/link/tls/listen_private_key"), key_path);
         assert_eq!(
             get("transport/auth/usrpwd/dictionary_file"),
             d.path().join("sub/users.txt").to_string_lossy()
+        );
+        // A file that is not there is named, with where it was looked for.
+        std::fs::remove_file(d.path().join("sub/users.txt")).unwrap();
+        let e = config(Some(&f), End::Listen("tls/127.0.0.1:7447"))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("transport/auth/usrpwd/dictionary_file = \"sub/users.txt\"")
+                && e.contains("is not a file"),
+            "{e}"
         );
     }
 
