@@ -91,7 +91,7 @@ fn answer_straight(shim: &mut Child) -> std::thread::JoinHandle<u32> {
             let req: serde_json::Value = serde_json::from_str(&line).unwrap();
             let t = req["tick"].as_u64().unwrap();
             let answer = if t == 0 {
-                format!("{{\"tick\":0}}")
+                "{\"tick\":0}".to_string()
             } else {
                 format!("{{\"tick\":{t},\"bank_rad\":0,\"snr\":1}}")
             };

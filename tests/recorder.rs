@@ -99,7 +99,7 @@ fn a_stopped_recorder_makes_the_swarm_wait_and_loses_no_tick() {
 /// this 2-core machine: load 8 and more) finishes with a complete `trace.csv`
 /// identical to `run`'s.
 #[test]
-#[ignore = "long: 5 000 ticks beside a CPU hog, about 2 minutes on 2 loaded cores; .ci/run includes it"]
+#[ignore = "loads every core with busy loops (about 20 s here), slowing the tests beside it; .ci/run includes it"]
 fn a_5000_tick_launch_beside_a_cpu_hog_records_every_tick() {
     let args = [
         "--particles",
@@ -119,6 +119,7 @@ fn a_5000_tick_launch_beside_a_cpu_hog_records_every_tick() {
     let out = wait_at_most(launcher, Duration::from_secs(900), "the launch beside the hog");
     let load = load();
     drop(hog);
+    eprintln!("load average beside the hog: {load}");
     assert!(out.status.success(), "load {load}: {}", stderr(&out));
     assert_complete(&out, l.path(), &ran);
 }

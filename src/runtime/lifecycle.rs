@@ -220,7 +220,8 @@ pub fn live_launcher(config: &Config) -> Result<Option<u32>> {
 pub enum LauncherWatch {
     Parent(ParentWatch),
     Node {
-        config: Config,
+        /// Boxed: the run's iceoryx2 configuration is some 5 kB.
+        config: Box<Config>,
         pid: u32,
         next: std::cell::Cell<std::time::Instant>,
     },
@@ -241,7 +242,7 @@ impl LauncherWatch {
             return Ok(Self::Parent(ParentWatch::new()));
         }
         Ok(Self::Node {
-            config,
+            config: Box::new(config),
             pid,
             next: std::cell::Cell::new(std::time::Instant::now() + LAUNCHER_CHECK_PERIOD),
         })
