@@ -99,7 +99,7 @@ fn a_stopped_recorder_makes_the_swarm_wait_and_loses_no_tick() {
 /// this 2-core machine: load 8 and more) finishes with a complete `trace.csv`
 /// identical to `run`'s.
 #[test]
-#[ignore = "loads every core with busy loops (about 20 s here), slowing the tests beside it; .ci/run includes it"]
+#[ignore = "run alone: its CPU hog (every core, about 20 s) makes the realtime tests beside it miss deadlines; .ci/run runs it after the suite"]
 fn a_5000_tick_launch_beside_a_cpu_hog_records_every_tick() {
     let args = [
         "--particles",
@@ -113,9 +113,12 @@ fn a_5000_tick_launch_beside_a_cpu_hog_records_every_tick() {
     ];
     let (l, r) = (tempdir(), tempdir());
     let ran = run_trace(&args, r.path());
+    // The recorder is what is under test: no sample may miss its deadline, however
+    // starved its agent (a missing sample would change the trace for another reason).
+    let launch_args = [&args[..], &["--sample-timeout-ms", "120000"]].concat();
     let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
     let hog = CpuHog::new(4 * cores.max(2));
-    let launcher = spawn_launch(&args, l.path());
+    let launcher = spawn_launch(&launch_args, l.path());
     let out = wait_at_most(launcher, Duration::from_secs(900), "the launch beside the hog");
     let load = load();
     drop(hog);

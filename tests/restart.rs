@@ -227,3 +227,58 @@ fn a_realtime_run_counts_the_ticks_missed_while_the_estimator_restarts_and_repla
     swarmloc_ok(&["replay", &s(d.path())]);
     assert!(iceoryx2_files(&run_id_of(d.path())).is_empty());
 }
+
+/// Issue 26, item 9: a restarted estimator starts from its newest checkpoint (every
+/// 256 ticks: the belief and the stream's position) and replays only the input log
+/// after it, and the run still writes the uninterrupted run's trace byte for byte.
+#[test]
+fn a_restarted_estimator_resumes_from_its_checkpoint_and_changes_no_byte() {
+    let args = [
+        "--ticks",
+        "1000",
+        "--particles",
+        "200",
+        "--seed",
+        "9",
+        "--method",
+        "proposed",
+    ];
+    let (l, r) = (tempdir(), tempdir());
+    let ran = crate::launch::run_trace(&args, r.path());
+    let mut launcher = spawn_launch(&args, l.path());
+    wait_for_rows(l.path(), 700, &mut launcher);
+    let pid = newest(l.path(), "estimator");
+    signal(pid, "-KILL");
+    wait_for_replacement(l.path(), "estimator", pid, &mut launcher);
+    // A guard against a hang, not a timing assertion.
+    let start = std::time::Instant::now();
+    while launcher.try_wait().unwrap().is_none() {
+        if start.elapsed() > std::time::Duration::from_secs(300) {
+            let _ = launcher.kill();
+            panic!("the launch did not end");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert!(
+        read(&l.path().join("trace.csv")) == ran,
+        "the restarted run's trace differs"
+    );
+    let log = read(&l.path().join("logs/estimator.log"));
+    let line = log
+        .lines()
+        .find(|l| l.contains("resumed from the checkpoint of tick"))
+        .unwrap_or_else(|| panic!("no checkpoint used:\n{log}"));
+    let tick: u32 = line
+        .split("checkpoint of tick ")
+        .nth(1)
+        .and_then(|r| r.split(',').next())
+        .and_then(|t| t.parse().ok())
+        .unwrap_or_else(|| panic!("{line}"));
+    assert!(tick >= 512 && tick % 256 == 0, "{line}");
+    assert_eq!(
+        iceoryx2_files(&run_id_of(l.path())),
+        Vec::<std::path::PathBuf>::new()
+    );
+}

@@ -385,11 +385,6 @@ class Shim:
             .create(iox2.ServiceType.Ipc)
         )
         n, run = self.n_agents, self.run_id
-        self.launcher = self.launcher_pid()
-        if self.launcher is None:
-            raise DriverError(
-                f"no launcher runs the run {run} (start this shim after `swarmloc launch` has printed what to open)"
-            )
         # The sizes of src/runtime/ipc.rs: the swarm created every service with them, and
         # `open` fails (naming the service) if the swarm was created for other sizes.
         lifecycle = self._event(names.lifecycle(run), 1, n + 2)
@@ -412,6 +407,13 @@ class Shim:
         )
         self._keep(self.waitset.attach_notification(self.life_listener))
         self._keep(self.waitset.attach_notification(self.control_listener))
+        # The services exist (`open` above fails without a swarm); their launcher must
+        # be alive too (a killed one leaves them behind).
+        self.launcher = self.launcher_pid()
+        if self.launcher is None:
+            raise DriverError(
+                f"no launcher runs the run {run} (start this shim after `swarmloc launch` has printed what to open)"
+            )
 
     def launcher_pid(self) -> Optional[int]:
         """The pid of the run's live launcher (its node alive in the run's node list),

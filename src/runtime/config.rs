@@ -227,6 +227,8 @@ pub struct RoleConfig {
     cpu: Option<usize>,
     latency_dir: Option<PathBuf>,
     resume: Option<Resume>,
+    /// Where the estimator writes its checkpoints (`estimator::resume`).
+    checkpoint_dir: Option<PathBuf>,
 }
 
 impl RoleConfig {
@@ -236,6 +238,7 @@ impl RoleConfig {
         let mut c = Self::new(run_id, &a.scenario, &a.swarm, a.cpu)?;
         c.latency_dir = a.latency_dir.clone();
         c.resume = Resume::from_args(&a.resume)?;
+        c.checkpoint_dir = a.resume.checkpoint_dir.clone();
         Ok(c)
     }
 
@@ -270,6 +273,7 @@ impl RoleConfig {
             cpu,
             latency_dir: None,
             resume: None,
+            checkpoint_dir: None,
         })
     }
 
@@ -278,6 +282,17 @@ impl RoleConfig {
     pub fn with_latency_dir(mut self, dir: PathBuf) -> Self {
         self.latency_dir = Some(dir);
         self
+    }
+
+    /// The estimator writes its checkpoints into `dir` (the run directory).
+    pub fn with_checkpoint_dir(mut self, dir: PathBuf) -> Self {
+        self.checkpoint_dir = Some(dir);
+        self
+    }
+
+    /// Where the estimator writes its checkpoints, if anywhere.
+    pub fn checkpoint_dir(&self) -> Option<&Path> {
+        self.checkpoint_dir.as_deref()
     }
 
     pub fn run_id(&self) -> &RunId {
@@ -327,6 +342,9 @@ impl RoleConfig {
         }
         if let Some(r) = resume {
             a.extend(r.to_args());
+        }
+        if let (Role::Estimator, Some(d)) = (role, &self.checkpoint_dir) {
+            a.extend(["--checkpoint-dir".into(), d.display().to_string()]);
         }
         a
     }

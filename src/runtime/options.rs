@@ -79,4 +79,7 @@ pub struct ResumeArgs {
     /// When the run started (CLOCK_MONOTONIC ns): realtime ticks keep counting from it.
     #[arg(long, value_name = "NS", hide = true)]
     pub resume_start_ns: Option<u64>,
+    /// Where the estimator writes its checkpoints (the run directory; set by `launch`).
+    #[arg(long, hide = true)]
+    pub checkpoint_dir: Option<PathBuf>,
 }

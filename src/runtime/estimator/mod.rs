@@ -176,10 +176,12 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             (f, r, None)
         }
         Some(resume) => {
+            let t = Instant::now();
             let (f, r, rep) = resume::rebuild(scenario, method, &resume.from)?;
             tracing::info!(
-                "estimator: restarted; rebuilt the filter to tick {} from the input log",
-                rep.tick
+                "estimator: restarted; rebuilt the filter to tick {} from the input log in {:.1} ms",
+                rep.tick,
+                t.elapsed().as_secs_f64() * 1e3
             );
             (f, r, Some(rep))
         }
@@ -260,6 +262,11 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
     // The sample queues to look at after a wake.
     let mut look = vec![true; n_v];
+    // Checkpoints (`resume`), for the methods whose filter is its belief and stream.
+    let checkpoint_dir = cfg
+        .checkpoint_dir()
+        .filter(|_| resume::checkpoints(scenario, method));
+    let mut checkpointing: Option<std::thread::JoinHandle<Result<()>>> = None;
     let ending = loop {
         if waiter.wait(&waitset, timeout)? == Woke::Terminate {
             break Ending::Terminated;
@@ -345,8 +352,34 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         }
         probe.compute("estimates", t.estimates);
         publish_time += t_publish.elapsed();
+        if let Some(dir) = checkpoint_dir
+            && tick.is_multiple_of(resume::CHECKPOINT_EVERY)
+            && tick < scenario.ticks
+        {
+            // The belief just sent and the stream after the tick; written off the
+            // tick's path (one write at a time).
+            let cp = resume::Checkpoint {
+                tick,
+                word_pos: est_rng.get_word_pos(),
+                data: out.belief.view().data.to_vec(),
+            };
+            if let Some(w) = checkpointing.take()
+                && let Ok(Err(e)) = w.join()
+            {
+                tracing::warn!("estimator: {e:#}");
+            }
+            let (dir, scen) = (dir.to_path_buf(), scenario.clone());
+            checkpointing = Some(std::thread::spawn(move || {
+                resume::write_checkpoint(&dir, &scen, method, &cp)
+            }));
+        }
         timeout = asm.wait_after_close(Instant::now());
     };
+    if let Some(w) = checkpointing.take()
+        && let Ok(Err(e)) = w.join()
+    {
+        tracing::warn!("estimator: {e:#}");
+    }
     if out.recorder_waits.count() > 0 {
         tracing::info!(
             "estimator: waited for the recorder {} time(s), {:.1} ms in all (it had {} estimates unread)",

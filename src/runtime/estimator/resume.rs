@@ -2,15 +2,148 @@
 //! the filter used at every finished tick, so replaying it through the same filter
 //! with the same seeded stream gives the exact filter of the estimator that died, and
 //! the log's sampled ticks give its tick assembly (who was lost, whom to plan for).
+//!
+//! Replaying from the prior costs about 0.1 ms per tick reached, so the estimator
+//! also checkpoints every [`CHECKPOINT_EVERY`] ticks: the belief after the tick and
+//! the word position of its random stream, the filter's whole state for the methods
+//! without a move step (`proposed`, `pf-only`; `lookahead`'s move step keeps the whole
+//! history, so it replays from the prior). A restarted estimator starts from the
+//! newest checkpoint the input log has reached and replays only the ticks after it,
+//! through the same functions, so the state is the same bits.
 
 use crate::record::inputlog::{self, Record};
 use crate::runtime::estimator::assembly::Replayed;
-use anyhow::{Result, bail};
-use std::path::Path;
+use anyhow::{Context, Result, bail};
+use std::path::{Path, PathBuf};
+use swarmloc_common::belief::Belief;
 use swarmloc_common::rng::StreamRng;
-use swarmloc_common::{Method, Scenario};
-use swarmloc_estimator::Filter;
+use swarmloc_common::{Method, Scenario, wire};
+use swarmloc_estimator::{Filter, FilterConfig};
 use swarmloc_planner::ActiveAgents;
+
+/// The estimator checkpoints after every tick that is a multiple of this.
+pub const CHECKPOINT_EVERY: u32 = 256;
+
+/// The first bytes of a checkpoint file (format 1).
+const CHECKPOINT_MAGIC: &[u8; 8] = b"SWLCKPT1";
+
+/// Header bytes before the belief's values: magic, tick (u32), method code (u32),
+/// seed (u64), agent count (u32), value count (u64), word position (u128).
+const CHECKPOINT_HEADER: usize = 8 + 4 + 4 + 8 + 4 + 8 + 16;
+
+/// The filter's state after a tick: the belief and where its random stream is.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Checkpoint {
+    pub tick: u32,
+    /// `ChaCha20Rng::get_word_pos` of the estimator's stream after the tick.
+    pub word_pos: u128,
+    /// The belief after the tick (the filter's structure-of-arrays slice).
+    pub data: Vec<f64>,
+}
+
+/// Whether the filter of `method` is its belief and its stream alone (no move step).
+pub fn checkpoints(scenario: &Scenario, method: Method) -> bool {
+    FilterConfig::new(scenario, method).move_step.is_none()
+}
+
+/// The two files checkpoints alternate between, under the run directory's `logs/`:
+/// one the input log has reached is there even while the newer one is written, or
+/// while the recorder is behind the estimator.
+fn checkpoint_path(dir: &Path, tick: u32) -> PathBuf {
+    dir.join("logs").join(format!(
+        "estimator-checkpoint-{}.bin",
+        (tick / CHECKPOINT_EVERY) % 2
+    ))
+}
+
+/// Writes `cp` of a run of `scenario` and `method` into `dir` (a temporary file renamed
+/// over the older checkpoint of its pair, so a crash mid-write leaves the old one).
+pub fn write_checkpoint(dir: &Path, scenario: &Scenario, method: Method, cp: &Checkpoint) -> Result<()> {
+    let path = checkpoint_path(dir, cp.tick);
+    let mut bytes = Vec::with_capacity(CHECKPOINT_HEADER + 8 * cp.data.len());
+    bytes.extend_from_slice(CHECKPOINT_MAGIC);
+    bytes.extend_from_slice(&cp.tick.to_le_bytes());
+    bytes.extend_from_slice(&wire::method_code(method).to_le_bytes());
+    bytes.extend_from_slice(&scenario.seed.to_le_bytes());
+    bytes.extend_from_slice(&(scenario.n_agents() as u32).to_le_bytes());
+    bytes.extend_from_slice(&(cp.data.len() as u64).to_le_bytes());
+    bytes.extend_from_slice(&cp.word_pos.to_le_bytes());
+    for v in &cp.data {
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    let tmp = path.with_extension("tmp");
+    std::fs::create_dir_all(path.parent().unwrap_or(dir))
+        .with_context(|| format!("failed to create {}", dir.display()))?;
+    std::fs::write(&tmp, &bytes).with_context(|| format!("failed to write {}", tmp.display()))?;
+    std::fs::rename(&tmp, &path).with_context(|| format!("failed to write {}", path.display()))
+}
+
+/// The checkpoint in `path`, if it is one of this run (`scenario`, `method`, `len`
+/// values); why not otherwise.
+fn read_checkpoint(
+    path: &Path,
+    scenario: &Scenario,
+    method: Method,
+    len: usize,
+) -> Result<Checkpoint, String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    if bytes.len() < CHECKPOINT_HEADER || &bytes[..8] != CHECKPOINT_MAGIC {
+        return Err("not a checkpoint of this format".into());
+    }
+    let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"));
+    let u64_at = |o: usize| u64::from_le_bytes(bytes[o..o + 8].try_into().expect("8 bytes"));
+    let (tick, code, seed, n_agents) = (u32_at(8), u32_at(12), u64_at(16), u32_at(24));
+    let n_values = u64_at(28);
+    let word_pos = u128::from_le_bytes(bytes[36..52].try_into().expect("16 bytes"));
+    if code != wire::method_code(method) || seed != scenario.seed || n_agents as usize != scenario.n_agents()
+    {
+        return Err(format!(
+            "of method code {code}, seed {seed}, {n_agents} agents, not this run's"
+        ));
+    }
+    if n_values != len as u64 || bytes.len() != CHECKPOINT_HEADER + 8 * len {
+        return Err(format!(
+            "of {n_values} values in {} bytes, expected {len}",
+            bytes.len()
+        ));
+    }
+    let data: Vec<f64> = bytes[CHECKPOINT_HEADER..]
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect();
+    if data.iter().any(|v| !v.is_finite()) {
+        return Err("with a value that is not finite".into());
+    }
+    Ok(Checkpoint { tick, word_pos, data })
+}
+
+/// The newest checkpoint in `dir` of this run at or before `last` (the input log's
+/// last tick); unusable files are logged and passed over (the log is replayed).
+fn newest_checkpoint(
+    dir: &Path,
+    scenario: &Scenario,
+    method: Method,
+    len: usize,
+    last: u32,
+) -> Option<Checkpoint> {
+    [0, CHECKPOINT_EVERY]
+        .into_iter()
+        .filter_map(|t| {
+            let path = checkpoint_path(dir, t);
+            if !path.exists() {
+                return None;
+            }
+            match read_checkpoint(&path, scenario, method, len) {
+                Ok(cp) => Some(cp),
+                Err(e) => {
+                    tracing::warn!("estimator: ignoring the checkpoint {}: {e}", path.display());
+                    None
+                }
+            }
+        })
+        .filter(|cp| cp.tick >= 1 && cp.tick <= last)
+        .max_by_key(|cp| cp.tick)
+}
 
 /// The filter, its stream and the assembly state after the last tick of the input log
 /// in `dir` (written by the launcher's recorder for `scenario` and `method`).
@@ -19,6 +152,30 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
     let records = inputlog::read(dir)?;
     let mut header = false;
     let (mut filter, mut rng) = Filter::prior(scenario, method);
+    // Start from the newest checkpoint the log has reached, if there is one.
+    let last = records
+        .iter()
+        .filter_map(|r| match r {
+            Record::Tick(t) => Some(t.tick),
+            Record::Header { .. } => None,
+        })
+        .max()
+        .unwrap_or(0);
+    let checkpoint = checkpoints(scenario, method)
+        .then(|| newest_checkpoint(dir, scenario, method, filter.layout().len(), last))
+        .flatten();
+    let from = checkpoint.as_ref().map_or(0, |cp| cp.tick);
+    if let Some(cp) = checkpoint {
+        let layout = filter.layout();
+        filter = Filter::from_belief(
+            FilterConfig::new(scenario, method),
+            Belief {
+                layout,
+                data: cp.data,
+            },
+        );
+        rng.set_word_pos(cp.word_pos);
+    }
     let mut r = Replayed {
         tick: 0,
         last_sampled: vec![0; n_v],
@@ -54,7 +211,10 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
                     );
                 }
                 let (controls, samples) = t.filter_inputs(n_v);
-                filter.update(&controls, &samples, &mut rng);
+                // Ticks up to the checkpoint are in its belief already.
+                if t.tick > from {
+                    filter.update(&controls, &samples, &mut rng);
+                }
                 r.tick = t.tick;
                 for (i, z) in samples.iter().enumerate() {
                     r.sampled_at_last[i] = z.is_some();
@@ -71,6 +231,12 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
     }
     if !header {
         bail!("the input log in {} has no header", dir.display());
+    }
+    if from > 0 {
+        tracing::info!(
+            "estimator: resumed from the checkpoint of tick {from}, replayed {} tick(s) of the input log",
+            r.tick.saturating_sub(from)
+        );
     }
     Ok((filter, rng, r))
 }

@@ -231,6 +231,7 @@ impl LaunchPlan {
             .clone()
             .unwrap_or_else(|| output::fresh_run_dir(Path::new("runs"), "launch-"));
         let role = role.with_latency_dir(out.join("latency"));
+        let role = role.with_checkpoint_dir(out.to_path_buf());
         Ok(Self {
             role,
             out,
