@@ -276,7 +276,7 @@ fn a_restarted_estimator_resumes_from_its_checkpoint_and_changes_no_byte() {
         .and_then(|r| r.split(',').next())
         .and_then(|t| t.parse().ok())
         .unwrap_or_else(|| panic!("{line}"));
-    assert!(tick >= 512 && tick % 256 == 0, "{line}");
+    assert!(tick >= 512 && tick.is_multiple_of(256), "{line}");
     assert_eq!(
         iceoryx2_files(&run_id_of(l.path())),
         Vec::<std::path::PathBuf>::new()
