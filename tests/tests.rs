@@ -10,10 +10,12 @@ mod launch;
 mod layout;
 #[cfg(feature = "foxglove")]
 mod live;
+mod liveness;
 mod mcap;
 mod montecarlo;
 mod observers;
 mod pyshim;
+mod recorder;
 #[cfg(feature = "remote")]
 mod remote;
 mod replay;

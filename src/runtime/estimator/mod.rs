@@ -15,7 +15,7 @@ pub mod resume;
 pub mod shared;
 
 use crate::runtime::config::RoleConfig;
-use crate::runtime::ipc::{Ipc, IxContext, Pub, SAMPLE_BUFFER, agent_of_sample_event};
+use crate::runtime::ipc::{Ipc, IxContext, Pub, RecorderWaits, SAMPLE_BUFFER, agent_of_sample_event};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::role::Role;
@@ -59,6 +59,10 @@ struct Outputs {
     estimate_notifier: Notifier<ipc::Service>,
     /// The recorder is woken every this many ticks (and at the last).
     estimate_every: u32,
+    /// How often the estimate's send found the recorder's queue full (backpressure),
+    /// and how long those sends took in all.
+    recorder_waits: std::sync::Arc<RecorderWaits>,
+    waited: Duration,
 }
 
 /// Under `--pace asap` the recorder (the launcher) is woken for every this many
@@ -112,9 +116,14 @@ impl Outputs {
             bank_rad,
             snr,
         };
+        // Waits while the recorder has a full queue (`Ipc::estimate_publisher`).
+        let (waits, t_send) = (self.recorder_waits.count(), Instant::now());
         self.estimate_pub
             .send_copy(summary)
             .ix("failed to publish the estimate")?;
+        if self.recorder_waits.count() != waits {
+            self.waited += t_send.elapsed();
+        }
         if last || tick.is_multiple_of(self.estimate_every) {
             self.estimate_notifier.notify().ix("failed to notify")?;
         }
@@ -167,10 +176,12 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             (f, r, None)
         }
         Some(resume) => {
+            let t = Instant::now();
             let (f, r, rep) = resume::rebuild(scenario, method, &resume.from)?;
             tracing::info!(
-                "estimator: restarted; rebuilt the filter to tick {} from the input log",
-                rep.tick
+                "estimator: restarted; rebuilt the filter to tick {} from the input log in {:.1} ms",
+                rep.tick,
+                t.elapsed().as_secs_f64() * 1e3
             );
             (f, r, Some(rep))
         }
@@ -178,7 +189,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let layout = filter.layout();
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let own_belief_sub = ipc.belief_self_subscriber()?;
-    let (estimate_pub, estimate_notifier) = ipc.estimate_publisher()?;
+    let (estimate_pub, estimate_notifier, recorder_waits) = ipc.estimate_publisher()?;
     let sample_subs = (0..n_v)
         .map(|i| ipc.sample_subscriber(i, SAMPLE_BUFFER))
         .collect::<Result<Vec<_>>>()?;
@@ -205,6 +216,8 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         } else {
             1
         },
+        recorder_waits,
+        waited: Duration::ZERO,
     };
 
     let waitset = lifecycle::waitset()?;
@@ -249,6 +262,11 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
     // The sample queues to look at after a wake.
     let mut look = vec![true; n_v];
+    // Checkpoints (`resume`), for the methods whose filter is its belief and stream.
+    let checkpoint_dir = cfg
+        .checkpoint_dir()
+        .filter(|_| resume::checkpoints(scenario, method));
+    let mut checkpointing: Option<std::thread::JoinHandle<Result<()>>> = None;
     let ending = loop {
         if waiter.wait(&waitset, timeout)? == Woke::Terminate {
             break Ending::Terminated;
@@ -342,8 +360,42 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         }
         probe.compute("estimates", t.estimates);
         publish_time += t_publish.elapsed();
+        if let Some(dir) = checkpoint_dir
+            && tick.is_multiple_of(resume::CHECKPOINT_EVERY)
+            && tick < scenario.ticks
+        {
+            // The belief just sent and the stream after the tick; written off the
+            // tick's path (one write at a time).
+            let cp = resume::Checkpoint {
+                tick,
+                word_pos: est_rng.get_word_pos(),
+                data: out.belief.view().data.to_vec(),
+            };
+            if let Some(w) = checkpointing.take()
+                && let Ok(Err(e)) = w.join()
+            {
+                tracing::warn!("estimator: {e:#}");
+            }
+            let (dir, scen) = (dir.to_path_buf(), scenario.clone());
+            checkpointing = Some(std::thread::spawn(move || {
+                resume::write_checkpoint(&dir, &scen, method, &cp)
+            }));
+        }
         timeout = asm.wait_after_close(Instant::now());
     };
+    if let Some(w) = checkpointing.take()
+        && let Ok(Err(e)) = w.join()
+    {
+        tracing::warn!("estimator: {e:#}");
+    }
+    if out.recorder_waits.count() > 0 {
+        tracing::info!(
+            "estimator: waited for the recorder {} time(s), {:.1} ms in all (it had {} estimates unread)",
+            out.recorder_waits.count(),
+            out.waited.as_secs_f64() * 1e3,
+            crate::runtime::ipc::RECORDER_BUFFER
+        );
+    }
     lifecycle::finish(
         "estimator",
         ending,
