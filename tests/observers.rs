@@ -162,3 +162,39 @@ fn the_monitor_watches_a_run_live_and_takes_no_agents_slot() {
     );
     assert!(iceoryx2_files(&run_id).is_empty());
 }
+
+/// An observer of `estimate` that stops reading (a suspended monitor, a probe that only
+/// subscribes) fills its queue of one at once: the estimator waits only for the
+/// recorder, so this observer loses estimates and the run is unchanged.
+#[test]
+fn an_observer_that_stops_reading_estimates_stalls_nothing() {
+    let (sim, d) = (tempdir(), tempdir());
+    let (samples, poses) = simulated_agent2(sim.path());
+    let run_id = format!("stalled-{}", std::process::id());
+    let launcher = launch_external(d.path(), &run_id, &SMALL);
+    let config = run_config(&run_id).unwrap();
+    let node = NodeBuilder::new()
+        .name(&NodeName::new("stalled-observer").unwrap())
+        .config(&config)
+        .create::<ipc::Service>()
+        .unwrap();
+    let estimate = node
+        .service_builder(&ServiceName::new(&names::estimate(&run_id)).unwrap())
+        .publish_subscribe::<wire::EstimateSummary>()
+        .enable_safe_overflow(false)
+        .open()
+        .unwrap();
+    let unread = estimate.subscriber_builder().buffer_size(1).create().unwrap();
+    // The launcher's deadline (`launch_external`'s join timeout and the asap pace's
+    // timeout) ends a stalled run; the test then fails on its status.
+    let ports = be_agent2(&run_id, &samples, &poses, |_, _, _, _| {});
+    drop(ports);
+    let out = launcher.wait_with_output().unwrap();
+    assert!(out.status.success(), "{}", stderr(&out));
+    assert_eq!(
+        read(&d.path().join("trace.csv")),
+        read(&sim.path().join("trace.csv"))
+    );
+    drop((unread, estimate, node));
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
