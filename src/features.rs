@@ -11,6 +11,10 @@ pub const REMOTE: bool = cfg!(feature = "remote");
 /// --foxglove`) is compiled in.
 pub const FOXGLOVE: bool = cfg!(feature = "foxglove");
 
+/// Whether the `mavlink` feature (`agent --shim mavlink`, an autopilot over
+/// MAVLink) is compiled in.
+pub const MAVLINK: bool = cfg!(feature = "mavlink");
+
 /// The input error for `what`, which needs `feature`.
 pub fn missing(feature: &str, what: &str) -> InputError {
     InputError(format!(

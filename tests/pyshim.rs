@@ -37,13 +37,16 @@ fn run_logged(cmd: &mut Command, what: &str) -> Result<Output, String> {
     }
 }
 
-/// What the test venv holds: the shim's iceoryx2 and the independent MCAP reader of
-/// the MCAP tests.
-const PACKAGES: [&str; 4] = [
+/// What the test venv holds: the shim's iceoryx2, the independent MCAP reader of the
+/// MCAP tests, and the MAVLink tests' JSBSim vehicle with pymavlink.
+const PACKAGES: [&str; 6] = [
     "iceoryx2==0.10.0",
     "mcap==1.6.0",
     "mcap-protobuf-support==0.6.0",
     "eclipse-zenoh==1.10.2",
+    // The MAVLink tests' vehicle (scripts/vehicle/) and its log decoder.
+    "jsbsim==1.3.3",
+    "pymavlink==2.4.50",
 ];
 
 /// Whether `python` has every package of [`PACKAGES`] at its version.

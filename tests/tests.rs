@@ -8,6 +8,8 @@ mod faults;
 mod field;
 mod launch;
 mod layout;
+#[cfg(feature = "mavlink")]
+mod mavlink;
 #[cfg(feature = "foxglove")]
 mod live;
 mod mcap;

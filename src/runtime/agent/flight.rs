@@ -8,6 +8,7 @@ use crate::args::InputError;
 use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
 use crate::runtime::latency::{Probe, mono_ns};
+use crate::runtime::agent::mavlink::{MavlinkArgs, MavlinkConfig};
 use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::options::RoleArgs;
 use crate::runtime::remote::options::RemoteAgentArgs;
@@ -34,6 +35,9 @@ pub struct AgentArgs {
     /// With `--connect`: fly from another host, over Zenoh to the ground station.
     #[command(flatten)]
     pub link: RemoteAgentArgs,
+    /// With `--shim mavlink`: the autopilot's link.
+    #[command(flatten)]
+    pub mavlink: MavlinkArgs,
 }
 
 /// How a remote agent reaches its ground station, checked.
@@ -66,6 +70,7 @@ pub struct AgentConfig {
     id: usize,
     shim: Option<ShimKind>,
     link: Option<LinkConfig>,
+    mavlink: Option<MavlinkConfig>,
 }
 
 impl AgentConfig {
@@ -99,11 +104,27 @@ impl AgentConfig {
         if i >= n_v {
             return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
         }
+        let mavlink = MavlinkConfig::from_args(&args.mavlink)?;
+        match (args.shim, &mavlink) {
+            (Some(ShimKind::Mavlink), None) => {
+                return Err(InputError("`--shim mavlink` needs `--mavlink ADDR` (the vehicle's address)".into()).into());
+            }
+            (Some(ShimKind::Mavlink), Some(_)) => crate::features::require(
+                crate::features::MAVLINK,
+                "mavlink",
+                "`agent --shim mavlink` (a vehicle over MAVLink)",
+            )?,
+            (_, Some(_)) => {
+                return Err(InputError("`--mavlink` is the address of `--shim mavlink`: add `--shim mavlink`".into()).into());
+            }
+            (_, None) => {}
+        }
         Ok(Self {
             role,
             id: i,
             shim: args.shim,
             link,
+            mavlink,
         })
     }
 
@@ -127,6 +148,10 @@ impl AgentConfig {
     /// The Zenoh link of a remote agent (`--connect`).
     pub fn link(&self) -> Option<&LinkConfig> {
         self.link.as_ref()
+    }
+    /// The autopilot's link (`--shim mavlink`).
+    pub fn mavlink(&self) -> Option<&MavlinkConfig> {
+        self.mavlink.as_ref()
     }
 }
 
@@ -180,6 +205,8 @@ impl AgentPorts {
 pub enum ShimKind {
     /// JSON lines on stdin/stdout.
     Stdio,
+    /// An autopilot over MAVLink (`--mavlink ADDR`; the `mavlink` feature).
+    Mavlink,
 }
 
 /// What a vehicle did in one tick.

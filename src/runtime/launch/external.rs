@@ -109,6 +109,10 @@ pub fn instructions(cfg: &RoleConfig, i: usize, join_timeout_s: f64) -> String {
     }
     line(format!("  or, for a driver behind a pipe: {cmd}"));
     line(format!(
+        "  or, for an autopilot over MAVLink (docs/mavlink.md): {}",
+        cmd.replacen("--shim stdio", "--shim mavlink --mavlink ADDR", 1)
+    ));
+    line(format!(
         "  after STOP, release every port within {} s (the launcher then removes the run's files)",
         EXTERNAL_GRACE.as_secs_f64()
     ));

@@ -1,0 +1,361 @@
+#!/usr/bin/env python3
+"""A fixed-wing vehicle to fly `swarmloc agent --shim mavlink` against: JSBSim's
+six-degree-of-freedom flight dynamics (c172x by default) behind MAVLink 2, speaking as
+ArduPlane does in GUIDED (docs/mavlink.md).
+
+- HEARTBEAT at 1 Hz (wall time) as a fixed wing (MAV_TYPE_FIXED_WING,
+  MAV_AUTOPILOT_ARDUPILOTMEGA), custom mode 5 (FBWA: wings level) until a ground
+  station sends MAV_CMD_DO_SET_MODE with custom mode 15 (GUIDED), which it ACKs.
+- In GUIDED, SET_ATTITUDE_TARGET's quaternion gives the roll setpoint, limited to
+  --roll-limit-deg; a setpoint older than --guided-timeout-s (simulated time) is
+  dropped and the wings are levelled, as ArduPlane's guided_timeout does.
+- Inner loops at JSBSim's 120 Hz: roll on the ailerons (PID on roll, damped by the
+  roll rate),
+  height on the elevator (a pitch command from the height error), airspeed on the
+  throttle (PI). The speed and height held are the scenario's speed and
+  --altitude-m.
+- Telemetry: ATTITUDE and LOCAL_POSITION_NED at 10 Hz of simulated time, and the
+  target's SNR as NAMED_VALUE_FLOAT `SNR` (what a companion radio would send): the
+  scenario's sensor model at the true pose and the scenario's target, plus seeded
+  Gaussian noise of the scenario's variance.
+- LOCAL_POSITION_NED's origin is the scenario's origin (x east = NED y, y north =
+  NED x), so the pose at time 0 is the agent's `[[agents.start]]`.
+
+Two clocks:
+- `--clock lockstep` (the project's simulator convention, docs/mavlink.md): the
+  vehicle stands at time_boot_ms 0 until a SET_ATTITUDE_TARGET stamped T > its clock
+  comes; it then flies to exactly T (T·120/1000 steps of 1/120 s) under that
+  setpoint, sending ATTITUDE every 100 ms of simulated time on the way, and at T
+  the end-of-step report: ATTITUDE, LOCAL_POSITION_NED, then NAMED_VALUE_FLOAT SNR,
+  all stamped T. A setpoint stamped T again (the shim's repeats) re-sends that
+  report; one stamped earlier is stale and ignored. Same seed, same commands: the
+  same bytes.
+- `--clock free --speedup K`: K simulated seconds per wall second, telemetry at its
+  own rates, setpoints applied when they come (time_boot_ms ignored).
+
+Usage (the shim listens with `--mavlink udpin:127.0.0.1:14550`):
+  jsbsim_vehicle.py --scenario common/scenarios/jsbsim-c172.toml --agent 2 \\
+      --mavlink udpout:127.0.0.1:14550 --clock lockstep
+"""
+
+import argparse
+import math
+import os
+import sys
+import time
+
+try:
+    import tomllib
+except ImportError:  # Python < 3.11
+    import tomli as tomllib
+
+os.environ.setdefault("MAVLINK20", "1")
+
+import numpy as np  # noqa: E402  (jsbsim's own dependency)
+
+try:
+    import jsbsim  # noqa: E402
+    from pymavlink import mavutil  # noqa: E402
+except ImportError as e:
+    sys.exit(f"jsbsim_vehicle: {e}: install jsbsim==1.3.3 and pymavlink==2.4.50 (scripts/vehicle/README.md)")
+
+FT = 0.3048
+GUIDED = 15
+FBWA = 5
+# JSBSim steps at 120 Hz; telemetry every 12 steps (100 ms).
+RATE_HZ = 120
+TELEMETRY_STEPS = 12
+# WGS-84 radii at the equator, where the vehicle's initial condition is: metres per
+# radian of latitude (meridional) and of longitude.
+R_NORTH = 6335439.0
+R_EAST = 6378137.0
+
+
+def wrap(a):
+    """An angle in [-pi, pi), as the project's wrap_angle."""
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def clip(v, lo, hi):
+    return lo if v < lo else hi if v > hi else v
+
+
+class Scenario:
+    """What the vehicle needs of a swarmloc scenario TOML."""
+
+    def __init__(self, path, agent, seed):
+        with open(path, "rb") as f:
+            s = tomllib.load(f)
+        try:
+            m, se = s["motion"], s["sensor"]
+            self.speed = float(m["speed_mps"])
+            self.g = float(m["gravity_mps2"])
+            self.dt = float(m["dt_s"])
+            self.r_min = float(m["r_min_m"])
+            self.alpha, self.beta = float(se["alpha"]), float(se["beta"])
+            self.gamma, self.noise_var = float(se["gamma"]), float(se["noise_var"])
+            starts = s["agents"]["start"]
+            t = s["target"]
+        except KeyError as e:
+            sys.exit(f"jsbsim_vehicle: {path}: no {e} (the vehicle needs [motion], [sensor], "
+                     "[[agents.start]] and a fixed [target])")
+        if not 0 <= agent < len(starts):
+            sys.exit(f"jsbsim_vehicle: --agent must be < {len(starts)} agents, got {agent}")
+        st = starts[agent]
+        self.x0, self.y0, self.psi0 = float(st["x_m"]), float(st["y_m"]), float(st["heading_rad"])
+        self.target = (float(t["x_m"]), float(t["y_m"]))
+        self.seed = int(s.get("seed", 0)) if seed is None else seed
+        self.u_max = math.atan(self.speed ** 2 / (self.g * self.r_min))
+
+    def snr(self, x, y, psi):
+        """h = alpha gamma^(-phi^2) / (d^2 + beta), phi = wrap(bearing - psi)."""
+        dx, dy = self.target[0] - x, self.target[1] - y
+        phi = wrap(math.atan2(dy, dx) - psi)
+        return self.alpha * math.exp(-(phi * phi) * math.log(self.gamma)) / (dx * dx + dy * dy + self.beta)
+
+
+class Aircraft:
+    """JSBSim with ArduPlane-like inner loops."""
+
+    def __init__(self, sc, args):
+        self.sc = sc
+        f = jsbsim.FGFDMExec(None)
+        f.set_debug_level(0)
+        if not f.load_model(args.aircraft):
+            sys.exit(f"jsbsim_vehicle: JSBSim has no aircraft {args.aircraft!r}")
+        f["ic/h-sl-ft"] = args.altitude_m / FT
+        f["ic/vt-kts"] = sc.speed / 0.514444
+        # Heading: the scenario's psi (counter-clockwise from east) as a compass yaw.
+        f["ic/psi-true-deg"] = math.degrees(wrap(math.pi / 2 - sc.psi0)) % 360.0
+        f["ic/lat-geod-deg"] = 0.0
+        f["ic/long-gc-deg"] = 0.0
+        f.run_ic()
+        f["propulsion/set-running"] = -1
+        f["fcs/mixture-cmd-norm"] = 1.0
+        f["fcs/throttle-cmd-norm"] = 0.7
+        f["simulation/do_simple_trim"] = 1
+        self.f = f
+        self.h0 = args.altitude_m
+        self.lat0 = f["position/lat-geod-rad"]
+        self.lon0 = f["position/long-gc-rad"]
+        self.throttle_trim = f["fcs/throttle-cmd-norm"]
+        self.elevator_trim = f["fcs/elevator-cmd-norm"]
+        self.roll_limit = math.radians(args.roll_limit_deg)
+        self.throttle_i = 0.0
+        self.roll_i = 0.0
+        self.roll_cmd = 0.0
+        self.steps = 0
+
+    def ms(self):
+        return (self.steps * 1000) // RATE_HZ
+
+    def step(self):
+        f = self.f
+        phi, p = f["attitude/phi-rad"], f["velocities/p-rad_sec"]
+        theta, q = f["attitude/theta-rad"], f["velocities/q-rad_sec"]
+        vt = f["velocities/vt-fps"] * FT
+        h = f["position/h-sl-ft"] * FT
+        hdot = f["velocities/h-dot-fps"] * FT
+        # Roll: a PID loop on the ailerons (positive aileron: right wing down); the
+        # integral takes out the propeller's rolling moment.
+        roll_cmd = clip(self.roll_cmd, -self.roll_limit, self.roll_limit)
+        err_roll = roll_cmd - phi
+        self.roll_i = clip(self.roll_i + 0.6 * err_roll / RATE_HZ, -0.3, 0.3)
+        f["fcs/aileron-cmd-norm"] = clip(1.6 * err_roll + self.roll_i - 0.25 * p, -1.0, 1.0)
+        # Height: a pitch command from the height error, a PD pitch loop on the
+        # elevator (positive elevator: nose down), more pitch in a bank.
+        theta_cmd = clip(0.01 * (self.h0 - h) - 0.02 * hdot, -0.15, 0.2)
+        theta_cmd += 0.5 * (1.0 / max(math.cos(phi), 0.5) - 1.0)
+        f["fcs/elevator-cmd-norm"] = clip(self.elevator_trim - 3.0 * (theta_cmd - theta) + 0.8 * q, -1.0, 1.0)
+        # Airspeed: PI on the throttle.
+        err = self.sc.speed - vt
+        self.throttle_i = clip(self.throttle_i + 0.02 * err / RATE_HZ, -0.5, 0.5)
+        f["fcs/throttle-cmd-norm"] = clip(self.throttle_trim + 0.08 * err + self.throttle_i, 0.0, 1.0)
+        f.run()
+        self.steps += 1
+
+    def pose(self):
+        """(north, east, down) from the scenario's origin, (roll, pitch, yaw), rates."""
+        f = self.f
+        dn = (f["position/lat-geod-rad"] - self.lat0) * R_NORTH
+        de = (f["position/long-gc-rad"] - self.lon0) * R_EAST
+        north, east = self.sc.y0 + dn, self.sc.x0 + de
+        down = -(f["position/h-sl-ft"] * FT - self.h0)
+        att = (f["attitude/phi-rad"], f["attitude/theta-rad"], wrap(f["attitude/psi-rad"]))
+        rates = (f["velocities/p-rad_sec"], f["velocities/q-rad_sec"], f["velocities/r-rad_sec"])
+        vel = (f["velocities/v-north-fps"] * FT, f["velocities/v-east-fps"] * FT, f["velocities/v-down-fps"] * FT)
+        return (north, east, down), att, rates, vel
+
+
+class Vehicle:
+    def __init__(self, args):
+        self.args = args
+        self.sc = Scenario(args.scenario, args.agent, args.seed)
+        self.ac = Aircraft(self.sc, args)
+        self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.sc.seed, 0x5A4E, args.agent])))
+        self.link = mavutil.mavlink_connection(
+            args.mavlink, source_system=args.sysid, source_component=1, dialect="common"
+        )
+        self.mav = self.link.mav
+        self.mode = FBWA
+        self.setpoint_ms = 0  # simulated time of the last setpoint (ms)
+        self.have_setpoint = False
+        self.report = None  # (T, snr) of the last end-of-step report
+        self.next_heartbeat = 0.0
+        self.steps_flown = 0
+
+    # --- telemetry -------------------------------------------------------------
+    def heartbeat(self):
+        m = mavutil.mavlink
+        base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_SAFETY_ARMED
+        if self.mode == GUIDED:
+            base |= m.MAV_MODE_FLAG_GUIDED_ENABLED
+        self.mav.heartbeat_send(m.MAV_TYPE_FIXED_WING, m.MAV_AUTOPILOT_ARDUPILOTMEGA, base, self.mode,
+                                m.MAV_STATE_ACTIVE)
+
+    def attitude(self, ms):
+        _, (r, p, y), (pr, qr, rr), _ = self.ac.pose()
+        self.mav.attitude_send(ms, r, p, y, pr, qr, rr)
+
+    def position(self, ms):
+        (n, e, d), _, _, (vn, ve, vd) = self.ac.pose()
+        self.mav.local_position_ned_send(ms, n, e, d, vn, ve, vd)
+
+    def measure(self):
+        """The SNR at the true pose now, with the next seeded noise draw."""
+        (n, e, _), (_, _, yaw), _, _ = self.ac.pose()
+        h = self.sc.snr(e, n, wrap(math.pi / 2 - yaw))
+        return h + math.sqrt(self.sc.noise_var) * self.rng.standard_normal()
+
+    def snr(self, ms, value):
+        self.mav.named_value_float_send(ms, self.args.snr_name.encode(), value)
+
+    def end_report(self):
+        t, z = self.report
+        self.attitude(t)
+        self.position(t)
+        self.snr(t, z)
+
+    # --- commands --------------------------------------------------------------
+    def handle(self, msg):
+        m = mavutil.mavlink
+        kind = msg.get_type()
+        if kind == "COMMAND_LONG" and msg.command == m.MAV_CMD_DO_SET_MODE:
+            mode = int(round(msg.param2))
+            if self.args.refuse_guided or mode not in (GUIDED, FBWA):
+                result = m.MAV_RESULT_DENIED
+            else:
+                self.mode, result = mode, m.MAV_RESULT_ACCEPTED
+            self.mav.command_ack_send(m.MAV_CMD_DO_SET_MODE, result)
+        elif kind == "SET_ATTITUDE_TARGET":
+            if msg.type_mask & m.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+                return
+            w, x, y, z = msg.q
+            roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+            if self.mode == GUIDED:
+                self.ac.roll_cmd = roll
+            if self.args.clock == "lockstep":
+                self.lockstep(msg.time_boot_ms)
+            else:
+                self.setpoint_ms = self.ac.ms()
+                self.have_setpoint = True
+
+    def guided_timeout(self):
+        """ArduPlane's guided_timeout: an old setpoint is dropped, wings level."""
+        if self.mode != GUIDED or (self.ac.ms() - self.setpoint_ms) > 1000 * self.args.guided_timeout_s:
+            self.ac.roll_cmd = 0.0
+
+    def fly_steps(self, n, stamp_every=TELEMETRY_STEPS):
+        for _ in range(n):
+            self.ac.step()
+            self.steps_flown += 1
+            if self.ac.steps % stamp_every == 0:
+                self.attitude(self.ac.ms())
+                if self.args.clock == "free":
+                    self.position(self.ac.ms())
+                    if self.ac.steps % (2 * stamp_every) == 0:
+                        self.snr(self.ac.ms(), self.measure())
+
+    def lockstep(self, t_ms):
+        clock = self.ac.ms()
+        if t_ms < clock:
+            return  # stale
+        if t_ms == clock:
+            if self.report is not None and self.report[0] == t_ms:
+                self.end_report()
+            return
+        self.setpoint_ms = t_ms
+        target_steps = (t_ms * RATE_HZ + 500) // 1000
+        # Telemetry inside the step; the report at T is the end-of-step one.
+        for _ in range(target_steps - self.ac.steps):
+            self.ac.step()
+            self.steps_flown += 1
+            if self.ac.steps % TELEMETRY_STEPS == 0 and self.ac.steps != target_steps:
+                self.attitude(self.ac.ms())
+        self.report = (t_ms, self.measure())
+        self.end_report()
+
+    # --- main loop ---------------------------------------------------------------
+    def run(self):
+        args = self.args
+        started = time.monotonic()
+        wall_last = started
+        sim_debt = 0.0
+        while True:
+            now = time.monotonic()
+            if now >= self.next_heartbeat:
+                self.heartbeat()
+                if self.args.clock == "lockstep" and self.ac.steps == 0:
+                    # Standing at time 0: the pose at tick 0, until the first step.
+                    self.attitude(0)
+                    self.position(0)
+                self.next_heartbeat = now + 1.0
+            if args.exit_after_s and now - started > args.exit_after_s:
+                return
+            msg = self.link.recv_match(blocking=True, timeout=0.02 if args.clock == "free" else 0.1)
+            if msg is not None and msg.get_type() != "BAD_DATA":
+                self.handle(msg)
+                # Whatever else is queued, before flying on.
+                while (msg := self.link.recv_match(blocking=False)) is not None:
+                    if msg.get_type() != "BAD_DATA":
+                        self.handle(msg)
+            if args.clock == "free":
+                now = time.monotonic()
+                sim_debt += (now - wall_last) * args.speedup * RATE_HZ
+                wall_last = now
+                n = int(sim_debt)
+                sim_debt -= n
+                self.guided_timeout()
+                self.fly_steps(n)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", required=True, help="the swarm's scenario TOML")
+    ap.add_argument("--agent", type=int, required=True, help="which agent's start this vehicle flies from")
+    ap.add_argument("--seed", type=int, help="the SNR noise seed (default: the scenario's seed)")
+    ap.add_argument("--mavlink", default="udpout:127.0.0.1:14550", help="pymavlink address of the ground station")
+    ap.add_argument("--sysid", type=int, default=1)
+    ap.add_argument("--clock", choices=["lockstep", "free"], default="lockstep")
+    ap.add_argument("--speedup", type=float, default=1.0, help="with --clock free: simulated s per wall s")
+    ap.add_argument("--aircraft", default="c172x", help="a JSBSim aircraft (c172x, c172p, J3Cub, ...)")
+    ap.add_argument("--altitude-m", type=float, default=450.0, help="the height held (m above sea level)")
+    ap.add_argument("--roll-limit-deg", type=float, help="the bank limit (default: the scenario's u_max)")
+    ap.add_argument("--guided-timeout-s", type=float, default=3.0)
+    ap.add_argument("--snr-name", default="SNR")
+    ap.add_argument("--refuse-guided", action="store_true", help="deny DO_SET_MODE (to test the shim)")
+    ap.add_argument("--exit-after-s", type=float, default=0.0, help="exit after this many wall seconds (0: never)")
+    args = ap.parse_args()
+    if args.roll_limit_deg is None:
+        sc = Scenario(args.scenario, args.agent, args.seed)
+        args.roll_limit_deg = math.degrees(sc.u_max)
+    if args.clock == "free" and not (args.speedup > 0 and math.isfinite(args.speedup)):
+        sys.exit(f"jsbsim_vehicle: --speedup must be > 0, got {args.speedup}")
+    try:
+        Vehicle(args).run()
+    except KeyboardInterrupt:
+        pass
+
+
+if __name__ == "__main__":
+    main()
