@@ -188,3 +188,33 @@ fn the_live_views_server_is_compiled_only_by_the_foxglove_feature() {
     let added: BTreeSet<&String> = live.difference(&default).collect();
     assert_eq!(added.into_iter().collect::<Vec<_>>(), ["tokio"]);
 }
+
+/// The MAVLink crate is the binary's alone, only with its `mavlink` feature, without
+/// its default features and with only the dialect and transports the shim uses.
+#[test]
+fn mavlink_is_compiled_only_by_the_binarys_mavlink_feature() {
+    let ws = workspace();
+    let features = ws["swarmloc"]["features"].as_object().unwrap();
+    assert_eq!(features["mavlink"], serde_json::json!(["dep:mavlink"]));
+    let dep = ws["swarmloc"]["dependencies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|d| d["name"] == "mavlink")
+        .expect("the binary depends on mavlink");
+    assert_eq!(dep["optional"], true, "{dep}");
+    assert_eq!(dep["uses_default_features"], false, "{dep}");
+    assert_eq!(
+        dep["features"],
+        serde_json::json!(["std", "dialect-common", "transport-udp", "transport-tcp", "transport-direct-serial"]),
+        "{dep}"
+    );
+    let is_mavlink = |n: &String| n.starts_with("mavlink");
+    let default = normal_closure(&ws, "swarmloc");
+    assert!(!default.iter().any(is_mavlink), "the default build compiles mavlink");
+    let with = closure_with(&ws, "swarmloc", &["mavlink"]);
+    assert!(with.iter().any(is_mavlink), "`mavlink` compiles mavlink");
+    for krate in ["swarmloc-estimator", "swarmloc-planner", "swarmloc-agent", "swarmloc-common"] {
+        assert!(!normal_closure(&ws, krate).iter().any(is_mavlink), "{krate} compiles mavlink");
+    }
+}

@@ -48,12 +48,12 @@ impl Drop for Killed {
     }
 }
 
-/// The JSBSim vehicle of agent `agent`, sending to the shim on `port`.
-fn vehicle(port: u16, agent: usize, extra: &[&str]) -> Killed {
+/// The JSBSim vehicle of agent `agent` (`extra` has its `--mavlink`).
+fn vehicle(agent: usize, extra: &[&str]) -> Killed {
     let child = Command::new(python())
         .arg(root().join("scripts/vehicle/jsbsim_vehicle.py"))
         .args(["--scenario", &scenario(), "--agent", &agent.to_string()])
-        .args(["--seed", "3", "--mavlink", &format!("udpout:127.0.0.1:{port}")])
+        .args(["--seed", "3"])
         // Its own deadline: a vehicle left behind ends by itself.
         .args(["--exit-after-s", "300"])
         .args(extra)
@@ -64,11 +64,11 @@ fn vehicle(port: u16, agent: usize, extra: &[&str]) -> Killed {
     Killed(Some(child))
 }
 
-/// `swarmloc agent --id 2 --shim mavlink` on `port` (udpin), in run `run_id`.
-fn shim(run_id: &str, port: u16, extra: &[&str]) -> Child {
+/// `swarmloc agent --id I --shim mavlink` in run `run_id` (`extra` has its
+/// `--mavlink`).
+fn shim(run_id: &str, i: usize, extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["agent", "--id", "2", "--shim", "mavlink", "--run-id", run_id])
-        .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
+        .args(["agent", "--id", &i.to_string(), "--shim", "mavlink", "--run-id", run_id])
         .args(["--scenario", &scenario()])
         .args(TRIAL)
         .args(extra)
@@ -78,35 +78,199 @@ fn shim(run_id: &str, port: u16, extra: &[&str]) -> Child {
         .expect("the shim starts")
 }
 
-/// One lockstep flight of the JSBSim vehicle as agent 2 beside three simulated
-/// agents; returns the run directory's trace and the shim's stderr.
-fn fly_lockstep(dir: &Path, tag: &str, tlog: Option<&Path>) -> (String, String) {
+/// How the shim reaches its vehicle.
+#[derive(Clone, Copy, PartialEq)]
+enum Link {
+    Udp,
+    /// Through a relay that drops 5 % of the datagrams each way.
+    Lossy,
+    /// A serial line at 57 600 baud through a pseudo-terminal pair (socat).
+    Serial,
+}
+
+/// A UDP relay between the vehicle (which sends to `front`) and the shim (on
+/// `shim_port`), dropping one datagram in `1/p` each way from a seeded generator;
+/// returns its port and the (forwarded, dropped) counts once stopped.
+struct Relay {
+    port: u16,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    threads: Vec<std::thread::JoinHandle<(u64, u64)>>,
+}
+
+impl Relay {
+    fn start(shim_port: u16, drop_fraction: f64) -> Self {
+        use std::net::UdpSocket;
+        use std::sync::atomic::{AtomicBool, Ordering};
+        use std::sync::{Arc, Mutex};
+        let front = UdpSocket::bind("127.0.0.1:0").unwrap();
+        let back = UdpSocket::bind("127.0.0.1:0").unwrap();
+        for sock in [&front, &back] {
+            sock.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+        }
+        let port = front.local_addr().unwrap().port();
+        let vehicle_addr = Arc::new(Mutex::new(None));
+        let stop = Arc::new(AtomicBool::new(false));
+        let shim_addr: std::net::SocketAddr = format!("127.0.0.1:{shim_port}").parse().unwrap();
+        let mut threads = Vec::new();
+        for (dir, seed) in [(0, 0x9E37_79B9_7F4A_7C15u64), (1, 0xD1B5_4A32_D192_ED03)] {
+            let (front, back) = (front.try_clone().unwrap(), back.try_clone().unwrap());
+            let (vehicle_addr, stop) = (vehicle_addr.clone(), stop.clone());
+            threads.push(std::thread::spawn(move || {
+                let mut x = seed;
+                let (mut forwarded, mut dropped) = (0, 0);
+                let mut buf = [0u8; 2048];
+                while !stop.load(Ordering::Relaxed) {
+                    let got = if dir == 0 { front.recv_from(&mut buf) } else { back.recv_from(&mut buf) };
+                    let Ok((n, from)) = got else { continue };
+                    // xorshift64: the drop decisions of a run.
+                    x ^= x << 13;
+                    x ^= x >> 7;
+                    x ^= x << 17;
+                    if (x >> 11) as f64 / (1u64 << 53) as f64 <= drop_fraction {
+                        dropped += 1;
+                        continue;
+                    }
+                    forwarded += 1;
+                    if dir == 0 {
+                        *vehicle_addr.lock().unwrap() = Some(from);
+                        let _ = back.send_to(&buf[..n], shim_addr);
+                    } else if let Some(v) = *vehicle_addr.lock().unwrap() {
+                        let _ = front.send_to(&buf[..n], v);
+                    }
+                }
+                (forwarded, dropped)
+            }));
+        }
+        Self { port, stop, threads }
+    }
+
+    /// (forwarded, dropped) of each direction: vehicle → shim, shim → vehicle.
+    fn stop(self) -> Vec<(u64, u64)> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.threads.into_iter().map(|t| t.join().unwrap()).collect()
+    }
+}
+
+/// A socat pseudo-terminal pair in `dir`: (vehicle's end, shim's end).
+fn pty_pair(dir: &Path) -> (Killed, PathBuf, PathBuf) {
+    let (a, b) = (dir.join("pty-vehicle"), dir.join("pty-shim"));
+    let socat = Command::new("socat")
+        .arg(format!("pty,raw,echo=0,link={}", a.display()))
+        .arg(format!("pty,raw,echo=0,link={}", b.display()))
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("socat starts (Debian's socat package; .ci/run installs it)");
+    let k = Killed(Some(socat));
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !(a.exists() && b.exists()) {
+        assert!(Instant::now() < deadline, "socat made no pseudo-terminals");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (k, a, b)
+}
+
+/// What one flight gave: the trace, each shim's stderr, and the relay's counts.
+struct Flight {
+    trace: String,
+    shims: Vec<String>,
+    relay: Vec<(u64, u64)>,
+}
+
+/// One flight of JSBSim vehicles as `agents` of the swarm (the others simulated):
+/// lockstep, or free-running at `--speedup K` under `--pace realtime --time-scale K`.
+fn fly(dir: &Path, tag: &str, agents: &[usize], free: Option<f64>, link: Link, tlog: Option<&Path>) -> Flight {
     let run_id = format!("mav-{tag}-{}", std::process::id());
-    let port = free_port();
     let deadline = Instant::now() + Duration::from_secs(240);
     let mut extra = vec!["--scenario".to_string(), scenario(), "--join-timeout-s".into(), "60".into()];
     extra.extend(TRIAL.iter().map(|a| a.to_string()));
+    if let Some(k) = free {
+        extra.extend(["--pace".into(), "realtime".into(), "--time-scale".into(), k.to_string()]);
+    }
+    for &i in agents.iter().filter(|&&i| i != 2) {
+        extra.extend(["--external-agent".into(), i.to_string()]);
+    }
     let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
     let launcher = launch_external(dir, &run_id, &extra);
-    let v = vehicle(port, 2, &["--clock", "lockstep"]);
-    let mut shim_extra = vec!["--mavlink-lockstep".to_string()];
-    if let Some(t) = tlog {
-        shim_extra.extend(["--mavlink-tlog".to_string(), s(t)]);
+    let mut vehicles = Vec::new();
+    let mut shims = Vec::new();
+    let mut relay = None;
+    let mut _socat = None;
+    for &i in agents {
+        let mut vehicle_args: Vec<String> = match free {
+            None => vec!["--clock".into(), "lockstep".into()],
+            Some(k) => vec!["--clock".into(), "free".into(), "--speedup".into(), k.to_string()],
+        };
+        let mut shim_args: Vec<String> = Vec::new();
+        if free.is_none() {
+            shim_args.push("--mavlink-lockstep".into());
+        }
+        if let (Some(t), 2) = (tlog, i) {
+            shim_args.extend(["--mavlink-tlog".into(), s(t)]);
+        }
+        // The vehicle's address and the shim's.
+        let (vehicle_addr, shim_addr) = match link {
+            Link::Udp => {
+                let port = free_port();
+                (format!("udpout:127.0.0.1:{port}"), format!("udpin:127.0.0.1:{port}"))
+            }
+            Link::Lossy => {
+                let port = free_port();
+                let r = Relay::start(port, 0.05);
+                let pair = (format!("udpout:127.0.0.1:{}", r.port), format!("udpin:127.0.0.1:{port}"));
+                relay = Some(r);
+                pair
+            }
+            Link::Serial => {
+                let (k, a, b) = pty_pair(dir);
+                _socat = Some(k);
+                (s(&a), format!("serial:{}:57600", b.display()))
+            }
+        };
+        vehicle_args.extend(["--mavlink".into(), vehicle_addr, "--baud".into(), "57600".into()]);
+        let vehicle_args: Vec<&str> = vehicle_args.iter().map(String::as_str).collect();
+        vehicles.push(vehicle(i, &vehicle_args));
+        shim_args.extend(["--mavlink".into(), shim_addr]);
+        let shim_args: Vec<&str> = shim_args.iter().map(String::as_str).collect();
+        shims.push(shim(&run_id, i, &shim_args));
     }
-    let shim_extra: Vec<&str> = shim_extra.iter().map(String::as_str).collect();
-    let agent = shim(&run_id, port, &shim_extra);
-    let (agent_out, launched) = wait_launcher_then_agent(launcher, agent);
+    // Wait for the launcher, then for each shim (killed 30 s after the launcher).
+    let launched = launcher.wait_with_output().unwrap();
+    let mut shim_outs = Vec::new();
+    for mut sh in shims {
+        let until = Instant::now() + Duration::from_secs(30);
+        while sh.try_wait().unwrap().is_none() && Instant::now() < until {
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = sh.kill();
+        shim_outs.push(sh.wait_with_output().unwrap());
+    }
+    let vehicle_errs: Vec<String> = vehicles.into_iter().map(|v| stderr(&v.finish())).collect();
+    let relay = relay.map(Relay::stop).unwrap_or_default();
     assert!(Instant::now() < deadline, "the flight took longer than 240 s");
-    let vehicle_out = v.finish();
-    let agent_err = stderr(&agent_out);
+    let shim_errs: Vec<String> = shim_outs.iter().map(stderr).collect();
     assert!(
         launched.status.success(),
-        "launch: {}\nshim: {agent_err}\nvehicle: {}",
-        stderr(&launched),
-        stderr(&vehicle_out)
+        "launch: {}\nshims: {shim_errs:?}\nvehicles: {vehicle_errs:?}",
+        stderr(&launched)
     );
-    assert!(agent_out.status.success(), "shim: {agent_err}");
-    (read(&dir.join("trace.csv")), agent_err)
+    for (o, e) in shim_outs.iter().zip(&shim_errs) {
+        assert!(o.status.success(), "shim: {e}");
+    }
+    Flight {
+        trace: read(&dir.join("trace.csv")),
+        shims: shim_errs,
+        relay,
+    }
+}
+
+/// The ticks of agent `i`'s samples in the run directory's input log.
+fn sample_ticks(dir: &Path, i: usize) -> Vec<u32> {
+    read(&dir.join("inputs.csv"))
+        .lines()
+        .filter(|l| l.contains(&format!(",sample,{i},")))
+        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
+        .collect()
 }
 
 /// Per tick of `trace`, agent 2's true (x, y).
@@ -127,18 +291,13 @@ fn agent2_track(trace: &str) -> Vec<(f64, f64)> {
 fn a_jsbsim_vehicle_flies_agent_2_in_lockstep_and_two_flights_give_the_same_trace() {
     let (a, b, sim) = (tempdir(), tempdir(), tempdir());
     let tlog = a.path().join("agent2.tlog");
-    let (first, shim_err) = fly_lockstep(a.path(), "a", Some(&tlog));
-    let (second, _) = fly_lockstep(b.path(), "b", None);
-    assert!(first == second, "two lockstep flights gave different traces");
+    let first = fly(a.path(), "a", &[2], None, Link::Udp, Some(&tlog));
+    let second = fly(b.path(), "b", &[2], None, Link::Udp, None);
+    assert!(first.trace == second.trace, "two lockstep flights gave different traces");
+    let (first, shim_err) = (first.trace, first.shims[0].clone());
 
     // Every tick has agent 2's sample, from the vehicle.
-    let inputs = read(&a.path().join("inputs.csv"));
-    let ticks: Vec<u32> = inputs
-        .lines()
-        .filter(|l| l.contains(",sample,2,"))
-        .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
-        .collect();
-    assert_eq!(ticks, (1..=20).collect::<Vec<_>>(), "{inputs}");
+    assert_eq!(sample_ticks(a.path(), 2), (1..=20).collect::<Vec<_>>());
     swarmloc_ok(&["replay", &s(a.path())]);
 
     // The aircraft flew: 45 m/s for 20 s from its start, not the kinematic track of a
@@ -147,7 +306,7 @@ fn a_jsbsim_vehicle_flies_agent_2_in_lockstep_and_two_flights_give_the_same_trac
     assert_eq!(track.len(), 21);
     assert_eq!(track[0], (500.0, -1400.0));
     let flown: f64 = track.windows(2).map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)).sum();
-    assert!((20.0 * 40.0..20.0 * 50.0).contains(&flown), "flew {flown} m in 20 s");
+    assert!((20.0 * 40.0..20.0 * 50.0).contains(&flown), "flew {flown} m in 20 s: {track:?}");
     let d = s(sim.path());
     let mut args = vec!["run", "--method", "proposed", "--scenario"];
     let sc = scenario();
@@ -185,7 +344,10 @@ fn without_a_heartbeat_the_mavlink_shim_fails_naming_the_address() {
     let port = free_port();
     let run_id = format!("mav-nohb-{}", std::process::id());
     let started = Instant::now();
-    let out = shim(&run_id, port, &["--mavlink-timeout-s", "1"]).wait_with_output().unwrap();
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let out = shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "1"])
+        .wait_with_output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     let err = stderr(&out);
     assert!(
@@ -202,8 +364,12 @@ fn without_a_heartbeat_the_mavlink_shim_fails_naming_the_address() {
 fn a_vehicle_that_refuses_guided_is_a_clear_error() {
     let port = free_port();
     let run_id = format!("mav-refuse-{}", std::process::id());
-    let _v = vehicle(port, 2, &["--clock", "lockstep", "--refuse-guided"]);
-    let out = shim(&run_id, port, &["--mavlink-timeout-s", "30"]).wait_with_output().unwrap();
+    let to = format!("udpout:127.0.0.1:{port}");
+    let _v = vehicle(2, &["--clock", "lockstep", "--refuse-guided", "--mavlink", &to]);
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let out = shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "30"])
+        .wait_with_output()
+        .unwrap();
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     let err = stderr(&out);
     assert!(
@@ -231,4 +397,53 @@ fn the_mavlink_options_are_checked() {
         assert_eq!(out.status.code(), Some(2), "{a:?}: {}", stderr(&out));
         assert!(stderr(&out).contains(want), "{a:?}: {}", stderr(&out));
     }
+}
+
+#[test]
+fn four_jsbsim_vehicles_fly_the_whole_swarm_in_lockstep() {
+    let d = tempdir();
+    let f = fly(d.path(), "four", &[0, 1, 2, 3], None, Link::Udp, None);
+    for i in 0..4 {
+        assert_eq!(sample_ticks(d.path(), i), (1..=20).collect::<Vec<_>>(), "agent {i}");
+    }
+    assert_eq!(agent2_track(&f.trace)[0], (500.0, -1400.0));
+    swarmloc_ok(&["replay", &s(d.path())]);
+}
+
+#[test]
+fn a_free_running_vehicle_at_a_speed_up_has_a_sample_every_tick_under_realtime_pace() {
+    let d = tempdir();
+    let f = fly(d.path(), "free", &[2], Some(2.0), Link::Udp, None);
+    assert_eq!(sample_ticks(d.path(), 2), (1..=20).collect::<Vec<_>>(), "{:?}", f.shims);
+    let track = agent2_track(&f.trace);
+    let flown: f64 = track.windows(2).map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)).sum();
+    // About 45 m of the vehicle's time per tick, give or take the wall clock's jitter.
+    assert!((20.0 * 30.0..20.0 * 60.0).contains(&flown), "flew {flown} m in 20 ticks");
+}
+
+#[test]
+fn a_serial_link_through_a_pseudo_terminal_pair_at_57600_baud_flies_the_same_trace() {
+    let (udp, serial) = (tempdir(), tempdir());
+    let a = fly(udp.path(), "udp", &[2], None, Link::Udp, None);
+    let b = fly(serial.path(), "serial", &[2], None, Link::Serial, None);
+    assert!(a.trace == b.trace, "the serial flight differs from the UDP one");
+}
+
+#[test]
+fn a_lossy_link_dropping_5_percent_each_way_still_finishes_and_reports_the_loss() {
+    let d = tempdir();
+    let f = fly(d.path(), "lossy", &[2], None, Link::Lossy, None);
+    let (up, down) = (f.relay[0], f.relay[1]);
+    assert!(up.1 > 0 && down.1 > 0, "the relay dropped nothing: {:?}", f.relay);
+    // The shim counts what its sequence numbers say was lost, about the relay's count.
+    let err = &f.shims[0];
+    let lost: u64 = err
+        .split("MAVLink messages from the vehicle, ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no loss report: {err}"));
+    assert!(lost > 0 && lost <= up.1, "shim: {lost} lost, relay dropped {}", up.1);
+    // Lost setpoints and reports are made good by the repeats: most ticks have a sample.
+    assert!(sample_ticks(d.path(), 2).len() >= 15, "{err}");
 }

@@ -39,7 +39,7 @@ fn run_logged(cmd: &mut Command, what: &str) -> Result<Output, String> {
 
 /// What the test venv holds: the shim's iceoryx2, the independent MCAP reader of the
 /// MCAP tests, and the MAVLink tests' JSBSim vehicle with pymavlink.
-const PACKAGES: [&str; 6] = [
+const PACKAGES: [&str; 7] = [
     "iceoryx2==0.10.0",
     "mcap==1.6.0",
     "mcap-protobuf-support==0.6.0",
@@ -47,6 +47,8 @@ const PACKAGES: [&str; 6] = [
     // The MAVLink tests' vehicle (scripts/vehicle/) and its log decoder.
     "jsbsim==1.3.3",
     "pymavlink==2.4.50",
+    // pymavlink's serial links (the vehicle's end of the pseudo-terminal pair).
+    "pyserial==3.5",
 ];
 
 /// Whether `python` has every package of [`PACKAGES`] at its version.
@@ -60,6 +62,7 @@ fn has_packages(python: &Path) -> bool {
             let module = match name {
                 "eclipse-zenoh" => "zenoh",
                 "mcap-protobuf-support" => "mcap_protobuf",
+                "pyserial" => "serial",
                 other => other,
             };
             format!("import {module}; assert m.version('{name}') == '{version}'")

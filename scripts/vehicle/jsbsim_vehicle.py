@@ -31,7 +31,10 @@ Two clocks:
   report; one stamped earlier is stale and ignored. Same seed, same commands: the
   same bytes.
 - `--clock free --speedup K`: K simulated seconds per wall second, telemetry at its
-  own rates, setpoints applied when they come (time_boot_ms ignored).
+  own rates (SNR at 5 Hz), setpoints applied when they come (time_boot_ms ignored).
+  The clock starts at the first setpoint (until then it stands at time 0 like the
+  lockstep vehicle, so that its tick-0 pose is the scenario's start; a real aircraft
+  is already flying, docs/mavlink.md).
 
 Usage (the shim listens with `--mavlink udpin:127.0.0.1:14550`):
   jsbsim_vehicle.py --scenario common/scenarios/jsbsim-c172.toml --agent 2 \\
@@ -160,7 +163,8 @@ class Aircraft:
         # integral takes out the propeller's rolling moment.
         roll_cmd = clip(self.roll_cmd, -self.roll_limit, self.roll_limit)
         err_roll = roll_cmd - phi
-        self.roll_i = clip(self.roll_i + 0.6 * err_roll / RATE_HZ, -0.3, 0.3)
+        if abs(err_roll) < 0.1:  # anti-windup: integrate near the setpoint only
+            self.roll_i = clip(self.roll_i + 0.6 * err_roll / RATE_HZ, -0.3, 0.3)
         f["fcs/aileron-cmd-norm"] = clip(1.6 * err_roll + self.roll_i - 0.25 * p, -1.0, 1.0)
         # Height: a pitch command from the height error, a PD pitch loop on the
         # elevator (positive elevator: nose down), more pitch in a bank.
@@ -194,7 +198,7 @@ class Vehicle:
         self.ac = Aircraft(self.sc, args)
         self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.sc.seed, 0x5A4E, args.agent])))
         self.link = mavutil.mavlink_connection(
-            args.mavlink, source_system=args.sysid, source_component=1, dialect="common"
+            args.mavlink, baud=args.baud, source_system=args.sysid, source_component=1, dialect="common"
         )
         self.mav = self.link.mav
         self.mode = FBWA
@@ -305,7 +309,7 @@ class Vehicle:
             now = time.monotonic()
             if now >= self.next_heartbeat:
                 self.heartbeat()
-                if self.args.clock == "lockstep" and self.ac.steps == 0:
+                if self.ac.steps == 0:
                     # Standing at time 0: the pose at tick 0, until the first step.
                     self.attitude(0)
                     self.position(0)
@@ -319,7 +323,10 @@ class Vehicle:
                 while (msg := self.link.recv_match(blocking=False)) is not None:
                     if msg.get_type() != "BAD_DATA":
                         self.handle(msg)
-            if args.clock == "free":
+            if args.clock == "free" and not self.have_setpoint:
+                # Standing at time 0 until the first setpoint: the mission starts there.
+                wall_last = time.monotonic()
+            elif args.clock == "free":
                 now = time.monotonic()
                 sim_debt += (now - wall_last) * args.speedup * RATE_HZ
                 wall_last = now
@@ -335,6 +342,7 @@ def main():
     ap.add_argument("--agent", type=int, required=True, help="which agent's start this vehicle flies from")
     ap.add_argument("--seed", type=int, help="the SNR noise seed (default: the scenario's seed)")
     ap.add_argument("--mavlink", default="udpout:127.0.0.1:14550", help="pymavlink address of the ground station")
+    ap.add_argument("--baud", type=int, default=57600, help="for a serial device")
     ap.add_argument("--sysid", type=int, default=1)
     ap.add_argument("--clock", choices=["lockstep", "free"], default="lockstep")
     ap.add_argument("--speedup", type=float, default=1.0, help="with --clock free: simulated s per wall s")

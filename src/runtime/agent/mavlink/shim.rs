@@ -44,10 +44,12 @@ pub const COMPONENT_ID: u8 = 190;
 pub const SETPOINT_PERIOD: Duration = Duration::from_millis(100);
 /// How often the shim's own HEARTBEAT goes out.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
-/// How far past u_max a reported bank is taken as an overshoot of the roll loop and
-/// clamped to ±u_max (the model's action space); beyond it, the value is passed on for
-/// the estimator's gate to reject.
-pub const OVERSHOOT: f64 = 1.2;
+/// The largest reported bank taken as an overshoot of the roll loop and clamped to
+/// ±u_max (the model's action space): 60°, past any fixed wing's roll limit. Beyond
+/// it the value is absurd and is passed on for the estimator's gate to reject. (A
+/// rejected sample makes the agent lost, and under `--pace asap` the rest of the
+/// swarm does not wait for it again: an overshoot must not be rejected.)
+pub const ABSURD_BANK_RAD: f64 = std::f64::consts::FRAC_PI_3;
 /// Free-running, the part of a tick the sample covers: the tick's telemetry must reach
 /// the estimator before the tick's end under `--pace realtime`, so the shim closes it
 /// at 3/4 of dt of the vehicle's time after the command (the SNR is then measured a
@@ -468,8 +470,8 @@ impl MavlinkVehicle {
     }
 
     /// The bank angle applied over (`from_ms`, `to_ms`] from the `ATTITUDE` rolls of
-    /// that window ([`frames::equivalent_bank`]), with a roll-loop overshoot clamped
-    /// to ±u_max; NaN without a report.
+    /// that window ([`frames::equivalent_bank`]), with a roll-loop overshoot (up to
+    /// [`ABSURD_BANK_RAD`]) clamped to ±u_max; NaN without a report.
     fn applied_bank(&self, from_ms: u32, to_ms: u32) -> f64 {
         let banks: Vec<f64> = self
             .tm
@@ -481,7 +483,7 @@ impl MavlinkVehicle {
         let Some(u) = frames::equivalent_bank(&banks) else {
             return f64::NAN;
         };
-        if u.abs() > self.u_max && u.abs() <= OVERSHOOT * self.u_max {
+        if u.abs() > self.u_max && u.abs() <= ABSURD_BANK_RAD {
             self.u_max.copysign(u)
         } else {
             u
@@ -574,11 +576,18 @@ impl Vehicle for MavlinkVehicle {
             Some((ms, z)) if ms > start_ms => z,
             _ => f64::NAN,
         };
-        Ok(Step {
+        let step = Step {
             applied_bank_rad: self.applied_bank(start_ms, end_ms),
             snr,
             true_pose: self.true_pose(),
-        })
+        };
+        tracing::debug!(
+            "{}: tick {tick}: commanded {bank}, applied {}, SNR {snr}, pose {:?}",
+            self.name,
+            step.applied_bank_rad,
+            step.true_pose
+        );
+        Ok(step)
     }
 
     fn joins_running_swarms(&self) -> bool {
