@@ -206,15 +206,32 @@ fn mavlink_is_compiled_only_by_the_binarys_mavlink_feature() {
     assert_eq!(dep["uses_default_features"], false, "{dep}");
     assert_eq!(
         dep["features"],
-        serde_json::json!(["std", "dialect-common", "transport-udp", "transport-tcp", "transport-direct-serial"]),
+        serde_json::json!([
+            "std",
+            "dialect-common",
+            "transport-udp",
+            "transport-tcp",
+            "transport-direct-serial"
+        ]),
         "{dep}"
     );
     let is_mavlink = |n: &String| n.starts_with("mavlink");
     let default = normal_closure(&ws, "swarmloc");
-    assert!(!default.iter().any(is_mavlink), "the default build compiles mavlink");
+    assert!(
+        !default.iter().any(is_mavlink),
+        "the default build compiles mavlink"
+    );
     let with = closure_with(&ws, "swarmloc", &["mavlink"]);
     assert!(with.iter().any(is_mavlink), "`mavlink` compiles mavlink");
-    for krate in ["swarmloc-estimator", "swarmloc-planner", "swarmloc-agent", "swarmloc-common"] {
-        assert!(!normal_closure(&ws, krate).iter().any(is_mavlink), "{krate} compiles mavlink");
+    for krate in [
+        "swarmloc-estimator",
+        "swarmloc-planner",
+        "swarmloc-agent",
+        "swarmloc-common",
+    ] {
+        assert!(
+            !normal_closure(&ws, krate).iter().any(is_mavlink),
+            "{krate} compiles mavlink"
+        );
     }
 }

@@ -68,7 +68,15 @@ fn vehicle(agent: usize, extra: &[&str]) -> Killed {
 /// `--mavlink`).
 fn shim(run_id: &str, i: usize, extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["agent", "--id", &i.to_string(), "--shim", "mavlink", "--run-id", run_id])
+        .args([
+            "agent",
+            "--id",
+            &i.to_string(),
+            "--shim",
+            "mavlink",
+            "--run-id",
+            run_id,
+        ])
         .args(["--scenario", &scenario()])
         .args(TRIAL)
         .args(extra)
@@ -120,7 +128,11 @@ impl Relay {
                 let (mut forwarded, mut dropped) = (0, 0);
                 let mut buf = [0u8; 2048];
                 while !stop.load(Ordering::Relaxed) {
-                    let got = if dir == 0 { front.recv_from(&mut buf) } else { back.recv_from(&mut buf) };
+                    let got = if dir == 0 {
+                        front.recv_from(&mut buf)
+                    } else {
+                        back.recv_from(&mut buf)
+                    };
                     let Ok((n, from)) = got else { continue };
                     // xorshift64: the drop decisions of a run.
                     x ^= x << 13;
@@ -179,13 +191,30 @@ struct Flight {
 
 /// One flight of JSBSim vehicles as `agents` of the swarm (the others simulated):
 /// lockstep, or free-running at `--speedup K` under `--pace realtime --time-scale K`.
-fn fly(dir: &Path, tag: &str, agents: &[usize], free: Option<f64>, link: Link, tlog: Option<&Path>) -> Flight {
+fn fly(
+    dir: &Path,
+    tag: &str,
+    agents: &[usize],
+    free: Option<f64>,
+    link: Link,
+    tlog: Option<&Path>,
+) -> Flight {
     let run_id = format!("mav-{tag}-{}", std::process::id());
     let deadline = Instant::now() + Duration::from_secs(240);
-    let mut extra = vec!["--scenario".to_string(), scenario(), "--join-timeout-s".into(), "60".into()];
+    let mut extra = vec![
+        "--scenario".to_string(),
+        scenario(),
+        "--join-timeout-s".into(),
+        "60".into(),
+    ];
     extra.extend(TRIAL.iter().map(|a| a.to_string()));
     if let Some(k) = free {
-        extra.extend(["--pace".into(), "realtime".into(), "--time-scale".into(), k.to_string()]);
+        extra.extend([
+            "--pace".into(),
+            "realtime".into(),
+            "--time-scale".into(),
+            k.to_string(),
+        ]);
     }
     for &i in agents.iter().filter(|&&i| i != 2) {
         extra.extend(["--external-agent".into(), i.to_string()]);
@@ -212,12 +241,18 @@ fn fly(dir: &Path, tag: &str, agents: &[usize], free: Option<f64>, link: Link, t
         let (vehicle_addr, shim_addr) = match link {
             Link::Udp => {
                 let port = free_port();
-                (format!("udpout:127.0.0.1:{port}"), format!("udpin:127.0.0.1:{port}"))
+                (
+                    format!("udpout:127.0.0.1:{port}"),
+                    format!("udpin:127.0.0.1:{port}"),
+                )
             }
             Link::Lossy => {
                 let port = free_port();
                 let r = Relay::start(port, 0.05);
-                let pair = (format!("udpout:127.0.0.1:{}", r.port), format!("udpin:127.0.0.1:{port}"));
+                let pair = (
+                    format!("udpout:127.0.0.1:{}", r.port),
+                    format!("udpin:127.0.0.1:{port}"),
+                );
                 relay = Some(r);
                 pair
             }
@@ -293,7 +328,10 @@ fn a_jsbsim_vehicle_flies_agent_2_in_lockstep_and_two_flights_give_the_same_trac
     let tlog = a.path().join("agent2.tlog");
     let first = fly(a.path(), "a", &[2], None, Link::Udp, Some(&tlog));
     let second = fly(b.path(), "b", &[2], None, Link::Udp, None);
-    assert!(first.trace == second.trace, "two lockstep flights gave different traces");
+    assert!(
+        first.trace == second.trace,
+        "two lockstep flights gave different traces"
+    );
     let (first, shim_err) = (first.trace, first.shims[0].clone());
 
     // Every tick has agent 2's sample, from the vehicle.
@@ -305,8 +343,14 @@ fn a_jsbsim_vehicle_flies_agent_2_in_lockstep_and_two_flights_give_the_same_trac
     let track = agent2_track(&first);
     assert_eq!(track.len(), 21);
     assert_eq!(track[0], (500.0, -1400.0));
-    let flown: f64 = track.windows(2).map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)).sum();
-    assert!((20.0 * 40.0..20.0 * 50.0).contains(&flown), "flew {flown} m in 20 s: {track:?}");
+    let flown: f64 = track
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .sum();
+    assert!(
+        (20.0 * 40.0..20.0 * 50.0).contains(&flown),
+        "flew {flown} m in 20 s: {track:?}"
+    );
     let d = s(sim.path());
     let mut args = vec!["run", "--method", "proposed", "--scenario"];
     let sc = scenario();
@@ -333,8 +377,21 @@ fn a_jsbsim_vehicle_flies_agent_2_in_lockstep_and_two_flights_give_the_same_trac
     let text = String::from_utf8_lossy(&dump.stdout);
     let decoded: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
     assert!(!text.contains("BAD_DATA"), "{text}");
-    assert_eq!(decoded.len() as u64, wrote, "mavlogdump decoded {} of {wrote}", decoded.len());
-    for kind in ["HEARTBEAT", "COMMAND_LONG", "COMMAND_ACK", "SET_ATTITUDE_TARGET", "ATTITUDE", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT"] {
+    assert_eq!(
+        decoded.len() as u64,
+        wrote,
+        "mavlogdump decoded {} of {wrote}",
+        decoded.len()
+    );
+    for kind in [
+        "HEARTBEAT",
+        "COMMAND_LONG",
+        "COMMAND_ACK",
+        "SET_ATTITUDE_TARGET",
+        "ATTITUDE",
+        "LOCAL_POSITION_NED",
+        "NAMED_VALUE_FLOAT",
+    ] {
         assert!(text.contains(&format!("{kind} {{")), "no {kind} in the tlog");
     }
 }
@@ -357,7 +414,11 @@ fn without_a_heartbeat_the_mavlink_shim_fails_naming_the_address() {
         "{err}"
     );
     // Within the timeout, give or take a loaded machine; never the 10 s default.
-    assert!(started.elapsed() < Duration::from_secs(9), "{:?}", started.elapsed());
+    assert!(
+        started.elapsed() < Duration::from_secs(9),
+        "{:?}",
+        started.elapsed()
+    );
 }
 
 #[test]
@@ -383,11 +444,24 @@ fn a_vehicle_that_refuses_guided_is_a_clear_error() {
 #[test]
 fn the_mavlink_options_are_checked() {
     for (args, want) in [
-        (vec!["--shim", "mavlink"], "`--shim mavlink` needs `--mavlink ADDR`"),
-        (vec!["--shim", "mavlink", "--mavlink", "udp:1.2.3.4:5"], "`--mavlink` must be udpin:HOST:PORT"),
+        (
+            vec!["--shim", "mavlink"],
+            "`--shim mavlink` needs `--mavlink ADDR`",
+        ),
+        (
+            vec!["--shim", "mavlink", "--mavlink", "udp:1.2.3.4:5"],
+            "`--mavlink` must be udpin:HOST:PORT",
+        ),
         (vec!["--mavlink", "udpin:0.0.0.0:14550"], "add `--shim mavlink`"),
         (
-            vec!["--shim", "mavlink", "--mavlink", "udpin:0.0.0.0:1", "--mavlink-snr-name", "MUCHTOOLONG"],
+            vec![
+                "--shim",
+                "mavlink",
+                "--mavlink",
+                "udpin:0.0.0.0:1",
+                "--mavlink-snr-name",
+                "MUCHTOOLONG",
+            ],
             "1 to 10 ASCII",
         ),
     ] {
@@ -404,7 +478,11 @@ fn four_jsbsim_vehicles_fly_the_whole_swarm_in_lockstep() {
     let d = tempdir();
     let f = fly(d.path(), "four", &[0, 1, 2, 3], None, Link::Udp, None);
     for i in 0..4 {
-        assert_eq!(sample_ticks(d.path(), i), (1..=20).collect::<Vec<_>>(), "agent {i}");
+        assert_eq!(
+            sample_ticks(d.path(), i),
+            (1..=20).collect::<Vec<_>>(),
+            "agent {i}"
+        );
     }
     assert_eq!(agent2_track(&f.trace)[0], (500.0, -1400.0));
     swarmloc_ok(&["replay", &s(d.path())]);
@@ -414,11 +492,22 @@ fn four_jsbsim_vehicles_fly_the_whole_swarm_in_lockstep() {
 fn a_free_running_vehicle_at_a_speed_up_has_a_sample_every_tick_under_realtime_pace() {
     let d = tempdir();
     let f = fly(d.path(), "free", &[2], Some(2.0), Link::Udp, None);
-    assert_eq!(sample_ticks(d.path(), 2), (1..=20).collect::<Vec<_>>(), "{:?}", f.shims);
+    assert_eq!(
+        sample_ticks(d.path(), 2),
+        (1..=20).collect::<Vec<_>>(),
+        "{:?}",
+        f.shims
+    );
     let track = agent2_track(&f.trace);
-    let flown: f64 = track.windows(2).map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1)).sum();
+    let flown: f64 = track
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .sum();
     // About 45 m of the vehicle's time per tick, give or take the wall clock's jitter.
-    assert!((20.0 * 30.0..20.0 * 60.0).contains(&flown), "flew {flown} m in 20 ticks");
+    assert!(
+        (20.0 * 30.0..20.0 * 60.0).contains(&flown),
+        "flew {flown} m in 20 ticks"
+    );
 }
 
 #[test]
@@ -443,7 +532,11 @@ fn a_lossy_link_dropping_5_percent_each_way_still_finishes_and_reports_the_loss(
         .and_then(|r| r.split(' ').next())
         .and_then(|n| n.parse().ok())
         .unwrap_or_else(|| panic!("no loss report: {err}"));
-    assert!(lost > 0 && lost <= up.1, "shim: {lost} lost, relay dropped {}", up.1);
+    assert!(
+        lost > 0 && lost <= up.1,
+        "shim: {lost} lost, relay dropped {}",
+        up.1
+    );
     // Lost setpoints and reports are made good by the repeats: most ticks have a sample.
     assert!(sample_ticks(d.path(), 2).len() >= 15, "{err}");
 }

@@ -8,10 +8,10 @@ mod faults;
 mod field;
 mod launch;
 mod layout;
-#[cfg(feature = "mavlink")]
-mod mavlink;
 #[cfg(feature = "foxglove")]
 mod live;
+#[cfg(feature = "mavlink")]
+mod mavlink;
 mod mcap;
 mod montecarlo;
 mod pyshim;

@@ -44,6 +44,7 @@ Usage (the shim listens with `--mavlink udpin:127.0.0.1:14550`):
 import argparse
 import math
 import os
+import signal
 import sys
 import time
 
@@ -207,6 +208,15 @@ class Vehicle:
         self.report = None  # (T, snr) of the last end-of-step report
         self.next_heartbeat = 0.0
         self.steps_flown = 0
+        # Lockstep: the wall time spent flying and reporting the steps, and how many.
+        self.step_time = 0.0
+        self.ticks = 0
+
+    def stats(self):
+        if self.ticks:
+            sim = self.ac.steps / RATE_HZ
+            print(f"jsbsim_vehicle: {self.ticks} lockstep ticks, {1000 * self.step_time / self.ticks:.3f} ms "
+                  f"each (flying and reporting), {sim / self.step_time:.0f}x real time", file=sys.stderr, flush=True)
 
     # --- telemetry -------------------------------------------------------------
     def heartbeat(self):
@@ -289,6 +299,7 @@ class Vehicle:
                 self.end_report()
             return
         self.setpoint_ms = t_ms
+        started = time.perf_counter()
         target_steps = (t_ms * RATE_HZ + 500) // 1000
         # Telemetry inside the step; the report at T is the end-of-step one.
         for _ in range(target_steps - self.ac.steps):
@@ -298,6 +309,8 @@ class Vehicle:
                 self.attitude(self.ac.ms())
         self.report = (t_ms, self.measure())
         self.end_report()
+        self.step_time += time.perf_counter() - started
+        self.ticks += 1
 
     # --- main loop ---------------------------------------------------------------
     def run(self):
@@ -359,10 +372,17 @@ def main():
         args.roll_limit_deg = math.degrees(sc.u_max)
     if args.clock == "free" and not (args.speedup > 0 and math.isfinite(args.speedup)):
         sys.exit(f"jsbsim_vehicle: --speedup must be > 0, got {args.speedup}")
+    v = Vehicle(args)
+
+    def stop(*_):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
     try:
-        Vehicle(args).run()
+        v.run()
     except KeyboardInterrupt:
         pass
+    v.stats()
 
 
 if __name__ == "__main__":

@@ -5,10 +5,10 @@
 //! true world still moves one step per tick.
 
 use crate::args::InputError;
+use crate::runtime::agent::mavlink::{MavlinkArgs, MavlinkConfig};
 use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
 use crate::runtime::latency::{Probe, mono_ns};
-use crate::runtime::agent::mavlink::{MavlinkArgs, MavlinkConfig};
 use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
 use crate::runtime::options::RoleArgs;
 use crate::runtime::remote::options::RemoteAgentArgs;
@@ -107,7 +107,10 @@ impl AgentConfig {
         let mavlink = MavlinkConfig::from_args(&args.mavlink)?;
         match (args.shim, &mavlink) {
             (Some(ShimKind::Mavlink), None) => {
-                return Err(InputError("`--shim mavlink` needs `--mavlink ADDR` (the vehicle's address)".into()).into());
+                return Err(InputError(
+                    "`--shim mavlink` needs `--mavlink ADDR` (the vehicle's address)".into(),
+                )
+                .into());
             }
             (Some(ShimKind::Mavlink), Some(_)) => crate::features::require(
                 crate::features::MAVLINK,
@@ -115,7 +118,10 @@ impl AgentConfig {
                 "`agent --shim mavlink` (a vehicle over MAVLink)",
             )?,
             (_, Some(_)) => {
-                return Err(InputError("`--mavlink` is the address of `--shim mavlink`: add `--shim mavlink`".into()).into());
+                return Err(InputError(
+                    "`--mavlink` is the address of `--shim mavlink`: add `--shim mavlink`".into(),
+                )
+                .into());
             }
             (_, None) => {}
         }

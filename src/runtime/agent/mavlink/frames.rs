@@ -90,14 +90,18 @@ mod tests {
     fn headings_map_the_compass_onto_the_scenario() {
         // (yaw clockwise from north, ψ counter-clockwise from east)
         for (yaw, psi) in [
-            (0.0, FRAC_PI_2),        // north
-            (FRAC_PI_2, 0.0),        // east
-            (PI, -FRAC_PI_2),        // south
-            (-FRAC_PI_2, -PI),       // west (ψ wraps to −π)
-            (FRAC_PI_4, FRAC_PI_4),  // north-east
+            (0.0, FRAC_PI_2),              // north
+            (FRAC_PI_2, 0.0),              // east
+            (PI, -FRAC_PI_2),              // south
+            (-FRAC_PI_2, -PI),             // west (ψ wraps to −π)
+            (FRAC_PI_4, FRAC_PI_4),        // north-east
             (-FRAC_PI_4, 3.0 * FRAC_PI_4), // north-west
         ] {
-            assert!(close(heading_from_yaw(yaw), psi), "yaw {yaw}: {}", heading_from_yaw(yaw));
+            assert!(
+                close(heading_from_yaw(yaw), psi),
+                "yaw {yaw}: {}",
+                heading_from_yaw(yaw)
+            );
             assert!(close(wrap_angle(yaw_from_heading(psi) - yaw), 0.0), "psi {psi}");
         }
     }

@@ -103,13 +103,11 @@ impl MavlinkConfig {
 
 /// `ADDR` is one of [`FORMS`], with a port or a baud rate that is a number.
 fn check_address(address: &str) -> Result<(), InputError> {
-    let bad = |why: &str| {
-        InputError(format!(
-            "`--mavlink` must be {FORMS}, got {address:?}: {why}"
-        ))
-    };
+    let bad = |why: &str| InputError(format!("`--mavlink` must be {FORMS}, got {address:?}: {why}"));
     let (kind, rest) = address.split_once(':').ok_or_else(|| bad("no `KIND:`"))?;
-    let (host, last) = rest.rsplit_once(':').ok_or_else(|| bad("no `:PORT` or `:BAUD`"))?;
+    let (host, last) = rest
+        .rsplit_once(':')
+        .ok_or_else(|| bad("no `:PORT` or `:BAUD`"))?;
     if host.is_empty() {
         return Err(bad("no host or port name"));
     }
@@ -158,9 +156,19 @@ mod tests {
             ("14550", "no `KIND:`"),
         ] {
             let e = MavlinkConfig::from_args(&args(bad)).unwrap_err().0;
-            assert!(e.contains(why) && e.contains("`--mavlink` must be") && e.contains(bad), "{bad}: {e}");
+            assert!(
+                e.contains(why) && e.contains("`--mavlink` must be") && e.contains(bad),
+                "{bad}: {e}"
+            );
         }
-        assert!(MavlinkConfig::from_args(&MavlinkArgs { mavlink: None, ..args("x") }).unwrap().is_none());
+        assert!(
+            MavlinkConfig::from_args(&MavlinkArgs {
+                mavlink: None,
+                ..args("x")
+            })
+            .unwrap()
+            .is_none()
+        );
     }
 
     #[test]
@@ -169,11 +177,21 @@ mod tests {
             mavlink_snr_name: "ELEVENCHARS".into(),
             ..args("udpin:0.0.0.0:1")
         };
-        assert!(MavlinkConfig::from_args(&long).unwrap_err().0.contains("1 to 10 ASCII"));
+        assert!(
+            MavlinkConfig::from_args(&long)
+                .unwrap_err()
+                .0
+                .contains("1 to 10 ASCII")
+        );
         let never = MavlinkArgs {
             mavlink_timeout_s: f64::INFINITY,
             ..args("udpin:0.0.0.0:1")
         };
-        assert!(MavlinkConfig::from_args(&never).unwrap_err().0.contains("--mavlink-timeout-s"));
+        assert!(
+            MavlinkConfig::from_args(&never)
+                .unwrap_err()
+                .0
+                .contains("--mavlink-timeout-s")
+        );
     }
 }

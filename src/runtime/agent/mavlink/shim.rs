@@ -21,13 +21,13 @@ use super::frames;
 use super::options::{LINK_LOST, MavlinkConfig};
 use super::tlog::Tlog;
 use crate::runtime::agent::flight::{Step, Vehicle};
-use anyhow::{Context, Result, bail};
 use ::mavlink::dialects::common::{
     ATTITUDE_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd,
     MavMessage, MavModeFlag, MavResult, MavState, MavType, SET_ATTITUDE_TARGET_DATA,
 };
 use ::mavlink::error::MessageReadError;
 use ::mavlink::{Connectable, ConnectionAddress, MavConnection, MavHeader, MavlinkVersion};
+use anyhow::{Context, Result, bail};
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
@@ -183,6 +183,9 @@ pub struct MavlinkVehicle {
     dt_ms: u32,
     u_max: f64,
     started: Instant,
+    /// The ticks flown and the wall time they took (setpoint to last report).
+    ticks: u64,
+    step_time: Duration,
 }
 
 impl MavlinkVehicle {
@@ -242,6 +245,8 @@ impl MavlinkVehicle {
             dt_ms: (dt_s * 1000.0).round() as u32,
             u_max,
             started: now,
+            ticks: 0,
+            step_time: Duration::ZERO,
         };
         v.spawn_sender()?;
         v.wait_heartbeat()?;
@@ -316,7 +321,12 @@ impl MavlinkVehicle {
                     );
                 }
             }
-            MavMessage::ATTITUDE(ATTITUDE_DATA { time_boot_ms, roll, yaw, .. }) => {
+            MavMessage::ATTITUDE(ATTITUDE_DATA {
+                time_boot_ms,
+                roll,
+                yaw,
+                ..
+            }) => {
                 clock(time_boot_ms);
                 let a = &mut self.tm.attitudes;
                 if a.back().is_none_or(|b| b.0 != time_boot_ms) {
@@ -529,6 +539,21 @@ impl Vehicle for MavlinkVehicle {
     /// the tick: under lockstep the vehicle's SNR stamped t·dt, otherwise an
     /// `ATTITUDE` [`FREE_WINDOW`]·dt after the vehicle's clock at the command.
     fn step(&mut self, tick: u32, bank: f64) -> Result<Step> {
+        let began = Instant::now();
+        let step = self.fly_tick(tick, bank)?;
+        self.ticks += 1;
+        self.step_time += began.elapsed();
+        Ok(step)
+    }
+
+    fn joins_running_swarms(&self) -> bool {
+        true
+    }
+}
+
+impl MavlinkVehicle {
+    /// [`Vehicle::step`] without its bookkeeping.
+    fn fly_tick(&mut self, tick: u32, bank: f64) -> Result<Step> {
         // Whatever came since the last tick first.
         self.pump(Duration::ZERO);
         let roll = frames::roll_from_bank(bank) as f32;
@@ -589,24 +614,36 @@ impl Vehicle for MavlinkVehicle {
         );
         Ok(step)
     }
-
-    fn joins_running_swarms(&self) -> bool {
-        true
-    }
 }
 
 impl Drop for MavlinkVehicle {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         let (n, lost) = (self.tm.received, self.tm.lost_msgs);
-        let pct = if n + lost > 0 { 100.0 * lost as f64 / (n + lost) as f64 } else { 0.0 };
+        let pct = if n + lost > 0 {
+            100.0 * lost as f64 / (n + lost) as f64
+        } else {
+            0.0
+        };
+        if self.ticks > 0 {
+            tracing::info!(
+                "{}: {} ticks, {:.3} ms each from the setpoint to the tick's last report",
+                self.name,
+                self.ticks,
+                self.step_time.as_secs_f64() * 1e3 / self.ticks as f64
+            );
+        }
         tracing::info!(
             "{}: received {n} MAVLink messages from the vehicle, {lost} lost on the way ({pct:.1} %, from its sequence numbers)",
             self.name
         );
         if let Some(t) = &self.tlog {
             let n = t.finish();
-            tracing::info!("{}: wrote {n} MAVLink messages to {}", self.name, t.path().display());
+            tracing::info!(
+                "{}: wrote {n} MAVLink messages to {}",
+                self.name,
+                t.path().display()
+            );
         }
     }
 }

@@ -2,9 +2,9 @@
 //! the UNIX time in microseconds as an 8-byte big-endian integer, then the MAVLink
 //! packet. Both directions go into one file, in the order they were sent or decoded.
 
-use anyhow::{Context, Result};
 use ::mavlink::MavHeader;
 use ::mavlink::dialects::common::MavMessage;
+use anyhow::{Context, Result};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
