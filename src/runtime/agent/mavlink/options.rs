@@ -150,7 +150,8 @@ mod tests {
         }
         for (bad, why) in [
             ("udp:1.2.3.4:5", "unknown kind"),
-            ("udpin:1.2.3.4", "no host or port name"),
+            ("udpin:1.2.3.4", "no `:PORT` or `:BAUD`"),
+            ("udpin::5", "no host or port name"),
             ("udpin:1.2.3.4:99999", "the port"),
             ("serial:/dev/ttyS0:fast", "baud"),
             ("14550", "no `KIND:`"),

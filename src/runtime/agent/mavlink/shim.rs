@@ -107,7 +107,6 @@ pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8)) -> MavMes
             | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
             | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
             | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE,
-        ..Default::default()
     })
 }
 
@@ -340,11 +339,9 @@ impl MavlinkVehicle {
                 clock(p.time_boot_ms);
                 self.tm.position = Some((p.time_boot_ms, f64::from(p.x), f64::from(p.y)));
             }
-            MavMessage::NAMED_VALUE_FLOAT(n) => {
-                if n.name.to_str().is_ok_and(|s| s == self.cfg.snr_name()) {
-                    clock(n.time_boot_ms);
-                    self.tm.snr = Some((n.time_boot_ms, f64::from(n.value)));
-                }
+            MavMessage::NAMED_VALUE_FLOAT(n) if n.name.to_str().is_ok_and(|s| s == self.cfg.snr_name()) => {
+                clock(n.time_boot_ms);
+                self.tm.snr = Some((n.time_boot_ms, f64::from(n.value)));
             }
             MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_MODE => {
                 self.tm.mode_ack = Some(a.result);
