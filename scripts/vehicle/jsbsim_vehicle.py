@@ -46,6 +46,7 @@ import math
 import os
 import signal
 import sys
+import tempfile
 import time
 
 try:
@@ -123,9 +124,15 @@ class Aircraft:
 
     def __init__(self, sc, args):
         self.sc = sc
+        # The c172x's model writes a CSV log into the working directory it was loaded
+        # in: load it in a scratch directory, not the caller's.
+        cwd = os.getcwd()
+        os.chdir(tempfile.mkdtemp(prefix="jsbsim-vehicle-"))
         f = jsbsim.FGFDMExec(None)
         f.set_debug_level(0)
-        if not f.load_model(args.aircraft):
+        ok = f.load_model(args.aircraft)
+        os.chdir(cwd)
+        if not ok:
             sys.exit(f"jsbsim_vehicle: JSBSim has no aircraft {args.aircraft!r}")
         f["ic/h-sl-ft"] = args.altitude_m / FT
         f["ic/vt-kts"] = sc.speed / 0.514444
