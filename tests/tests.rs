@@ -11,6 +11,8 @@ mod layout;
 #[cfg(feature = "foxglove")]
 mod live;
 mod liveness;
+#[cfg(feature = "mavlink")]
+mod mavlink;
 mod mcap;
 mod montecarlo;
 mod observers;

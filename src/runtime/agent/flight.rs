@@ -6,6 +6,7 @@
 //! steps publish their true poses but no samples (the estimator has closed them).
 
 use crate::args::InputError;
+use crate::runtime::agent::mavlink::{MavlinkArgs, MavlinkConfig};
 use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
 use crate::runtime::latency::{Probe, mono_ns};
@@ -35,6 +36,9 @@ pub struct AgentArgs {
     /// With `--connect`: fly from another host, over Zenoh to the ground station.
     #[command(flatten)]
     pub link: RemoteAgentArgs,
+    /// With `--shim mavlink`: the autopilot's link.
+    #[command(flatten)]
+    pub mavlink: MavlinkArgs,
 }
 
 /// How a remote agent reaches its ground station, checked.
@@ -67,6 +71,7 @@ pub struct AgentConfig {
     id: usize,
     shim: Option<ShimKind>,
     link: Option<LinkConfig>,
+    mavlink: Option<MavlinkConfig>,
 }
 
 impl AgentConfig {
@@ -100,11 +105,33 @@ impl AgentConfig {
         if i >= n_v {
             return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
         }
+        let mavlink = MavlinkConfig::from_args(&args.mavlink)?;
+        match (args.shim, &mavlink) {
+            (Some(ShimKind::Mavlink), None) => {
+                return Err(InputError(
+                    "`--shim mavlink` needs `--mavlink ADDR` (the vehicle's address)".into(),
+                )
+                .into());
+            }
+            (Some(ShimKind::Mavlink), Some(_)) => crate::features::require(
+                crate::features::MAVLINK,
+                "mavlink",
+                "`agent --shim mavlink` (a vehicle over MAVLink)",
+            )?,
+            (_, Some(_)) => {
+                return Err(InputError(
+                    "`--mavlink` is the address of `--shim mavlink`: add `--shim mavlink`".into(),
+                )
+                .into());
+            }
+            (_, None) => {}
+        }
         Ok(Self {
             role,
             id: i,
             shim: args.shim,
             link,
+            mavlink,
         })
     }
 
@@ -128,6 +155,10 @@ impl AgentConfig {
     /// The Zenoh link of a remote agent (`--connect`).
     pub fn link(&self) -> Option<&LinkConfig> {
         self.link.as_ref()
+    }
+    /// The autopilot's link (`--shim mavlink`).
+    pub fn mavlink(&self) -> Option<&MavlinkConfig> {
+        self.mavlink.as_ref()
     }
 }
 
@@ -181,6 +212,8 @@ impl AgentPorts {
 pub enum ShimKind {
     /// JSON lines on stdin/stdout.
     Stdio,
+    /// An autopilot over MAVLink (`--mavlink ADDR`; the `mavlink` feature).
+    Mavlink,
 }
 
 /// What a vehicle did in one tick.
