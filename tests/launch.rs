@@ -528,21 +528,15 @@ fn a_launch_that_fails_before_the_start_removes_what_it_created() {
 /// removes them with a one-line note and runs.
 #[test]
 fn a_run_id_is_in_use_only_while_a_live_process_holds_it() {
-    let d = tempdir();
+    let (d, first_out) = (tempdir(), tempdir());
     let run_id = format!("leftover-{}", std::process::id());
-    // An agent started by hand, without a launcher: it creates the run's services.
-    let mut agent = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["agent", "--id", "0", "--run-id", &run_id])
-        .args(SMALL)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    // A launcher waiting for its external agent holds the run's files.
+    let mut first = launch_external(first_out.path(), &run_id, &SMALL);
     let start = Instant::now();
     while iceoryx2_files(&run_id).is_empty() {
         assert!(
             start.elapsed() < Duration::from_secs(60),
-            "the agent created no files"
+            "the first launcher created no files"
         );
         std::thread::sleep(Duration::from_millis(10));
     }
@@ -554,18 +548,28 @@ fn a_run_id_is_in_use_only_while_a_live_process_holds_it() {
     let err = stderr(&r);
     assert!(
         err.contains(&format!(
-            "run id {run_id} is in use by a live process: pid {} (node \"agent-0\")",
-            agent.id()
+            "run id {run_id} is in use by a live process: pid {} (node \"launcher\")",
+            first.id()
         )),
         "{err}"
     );
-    agent.kill().unwrap();
-    agent.wait().unwrap();
+    // Killed, the launcher cleans nothing; its roles see it gone and exit.
+    first.kill().unwrap();
+    first.wait().unwrap();
     assert!(
         !iceoryx2_files(&run_id).is_empty(),
-        "a killed agent cleans nothing"
+        "a killed launcher cleans nothing"
     );
-    let r = swarmloc_ok(&a);
+    // Until its roles have noticed (within 2 s each), the run id is still in use.
+    let start = Instant::now();
+    let r = loop {
+        let r = swarmloc(&a);
+        if r.status.code() != Some(2) || start.elapsed() > Duration::from_secs(30) {
+            break r;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    assert!(r.status.success(), "{}", stderr(&r));
     let err = stderr(&r);
     let notes: Vec<&str> = err
         .lines()
