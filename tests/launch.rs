@@ -546,11 +546,10 @@ fn a_run_id_is_in_use_only_while_a_live_process_holds_it() {
     let r = swarmloc(&a);
     assert_eq!(r.status.code(), Some(2), "{}", stderr(&r));
     let err = stderr(&r);
+    // The holders are listed in node order: the launcher, and the roles it started.
     assert!(
-        err.contains(&format!(
-            "run id {run_id} is in use by a live process: pid {} (node \"launcher\")",
-            first.id()
-        )),
+        err.contains(&format!("run id {run_id} is in use by a live process: pid "))
+            && err.contains(&format!("pid {} (node \"launcher\")", first.id())),
         "{err}"
     );
     // Killed, the launcher cleans nothing; its roles see it gone and exit.
