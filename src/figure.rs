@@ -31,11 +31,29 @@ pub fn both_formats(
     register_font();
     let png_path = dir.join(format!("{stem}.png"));
     let svg_path = dir.join(format!("{stem}.svg"));
-    png(BitMapBackend::new(&png_path, size).into_drawing_area())
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    png(BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area())
         .map_err(|e| anyhow!("drawing {}: {e}", png_path.display()))?;
+    write_png(&png_path, size, &rgb).map_err(|e| anyhow!("writing {}: {e}", png_path.display()))?;
     svg(SVGBackend::new(&svg_path, size).into_drawing_area())
         .map_err(|e| anyhow!("drawing {}: {e}", svg_path.display()))?;
     Ok(())
+}
+
+/// Writes an 8-bit RGB image as PNG with the settings of `image` 0.24's default
+/// `PngEncoder` (fast compression, adaptive filtering from `Sub`), which plotters used
+/// to write the figures: the same `png` crate and settings give the same bytes.
+fn write_png(path: &Path, (w, h): (u32, u32), rgb: &[u8]) -> std::result::Result<(), png::EncodingError> {
+    let file = std::io::BufWriter::new(std::fs::File::create(path)?);
+    let mut enc = png::Encoder::new(file, w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    enc.set_compression(png::Compression::Fast);
+    enc.set_filter(png::FilterType::Sub);
+    enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+    let mut writer = enc.write_header()?;
+    writer.write_image_data(rgb)?;
+    writer.finish()
 }
 
 /// A labelled line of `width` px, with its legend entry (and a dot on every point when
