@@ -13,13 +13,14 @@
 use crate::args::{InputError, NoiseLevels};
 use crate::output;
 use crate::sim::trial::{Observer, run_method};
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use swarmloc_agent::SimAgent;
+use swarmloc_common::scenario::ScenarioDraft;
 use swarmloc_common::{BeliefView, Method, PlannerSearch, Scenario};
 use swarmloc_planner::{
     Evaluator, FOLD_MARGIN, FastEvaluator, Moments, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax,
@@ -229,14 +230,30 @@ impl PlannerStudyConfig {
 
 /// The study (see the module doc): runs, prints the summary table and writes the files.
 pub fn run(args: &PlannerStudyConfig) -> Result<()> {
-    let base = Scenario::default_paper();
     let out = &args.out;
+    // Each job's scenario is the embedded default with the job's counts, level and
+    // seed, validated once here (a bad combination is an error before any work).
+    let scenario_of = |n: usize, level: f64, seed: u64| -> Result<Scenario> {
+        let mut draft = ScenarioDraft::default_paper();
+        let f = draft.fields();
+        f.agents.count = n;
+        f.noise.level = level;
+        f.seed = seed;
+        f.ticks = args.ticks;
+        if let Some(p) = args.particles {
+            f.filter.particles = p;
+        }
+        draft.validate().map_err(|e| anyhow!("bench planner: {e}"))
+    };
     let mut jobs = Vec::new();
     for &n in &args.agents {
         for &level in &args.levels {
+            let scenarios = (0..args.trials as u64)
+                .map(|seed| scenario_of(n, level, seed))
+                .collect::<Result<Vec<_>>>()?;
             for &method in &args.methods {
-                for seed in 0..args.trials as u64 {
-                    jobs.push((n, level, method, seed));
+                for (seed, s) in scenarios.iter().enumerate() {
+                    jobs.push((n, level, method, seed as u64, s.clone()));
                 }
             }
         }
@@ -259,16 +276,9 @@ pub fn run(args: &PlannerStudyConfig) -> Result<()> {
     let start = Instant::now();
     let results = pool.install(|| {
         jobs.par_iter()
-            .map(|&(n, level, method, seed)| {
-                let mut s = base.clone();
-                s.agents.count = n;
-                s.noise.level = level;
-                s.seed = seed;
-                s.ticks = args.ticks;
-                if let Some(p) = args.particles {
-                    s.filter.particles = p;
-                }
-                let cfg = PlannerConfig::new(&s, method);
+            .map(|(n, level, method, seed, s)| {
+                let (n, level, method, seed) = (*n, *level, *method, *seed);
+                let cfg = PlannerConfig::new(s, method);
                 let with = |search| {
                     let mut c = cfg.clone();
                     c.search = search;
@@ -286,7 +296,7 @@ pub fn run(args: &PlannerStudyConfig) -> Result<()> {
                     key: (n, level, method, seed),
                     cases: Vec::new(),
                 };
-                run_method(&s, method, &mut collector);
+                run_method(s, method, &mut collector);
                 let check = Check {
                     beliefs: collector.cases.len() / SEARCHES.len(),
                     rescored: collector.default.exact_rescores(),
