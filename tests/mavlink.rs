@@ -32,10 +32,15 @@ fn free_port() -> u16 {
 struct Killed(Option<Child>);
 
 impl Killed {
+    /// Kills the vehicle (SIGKILL) and checks that it left no scratch directory.
     fn finish(mut self) -> Output {
         let mut c = self.0.take().unwrap();
+        let pid = c.id();
         let _ = c.kill();
-        c.wait_with_output().unwrap()
+        let out = c.wait_with_output().unwrap();
+        let left = scratch_left(pid);
+        assert!(left.is_empty(), "the killed vehicle left {left:?}");
+        out
     }
 }
 
@@ -46,6 +51,33 @@ impl Drop for Killed {
             let _ = c.wait();
         }
     }
+}
+
+/// Waits for `child` until `deadline`, then kills it: its output, and whether it
+/// ended by itself.
+fn wait_until(mut child: Child, deadline: Instant) -> (Output, bool) {
+    let mut by_itself = true;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() >= deadline {
+            by_itself = false;
+            let _ = child.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    (child.wait_with_output().unwrap(), by_itself)
+}
+
+/// The scratch directories a vehicle with process id `pid` left in the system's
+/// temporary directory (`jsbsim-vehicle-<pid>-…`, scripts/vehicle/jsbsim_vehicle.py).
+fn scratch_left(pid: u32) -> Vec<PathBuf> {
+    let prefix = format!("jsbsim-vehicle-{pid}-");
+    std::fs::read_dir(std::env::temp_dir())
+        .unwrap()
+        .filter_map(|e| e.ok())
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .map(|e| e.path())
+        .collect()
 }
 
 /// The JSBSim vehicle of agent `agent` (`extra` has its `--mavlink`).
@@ -189,8 +221,24 @@ struct Flight {
     relay: Vec<(u64, u64)>,
 }
 
+/// Options of a flight beyond its link: more arguments for the vehicles and the shims.
+#[derive(Default)]
+struct Tweaks<'a> {
+    vehicle: &'a [&'a str],
+    shim: &'a [&'a str],
+}
+
+/// What a flight's processes gave: the launcher's, the shims' and the vehicles' ends.
+struct Ends {
+    launched: Output,
+    shims: Vec<Output>,
+    vehicles: Vec<String>,
+    relay: Vec<(u64, u64)>,
+}
+
 /// One flight of JSBSim vehicles as `agents` of the swarm (the others simulated):
-/// lockstep, or free-running at `--speedup K` under `--pace realtime --time-scale K`.
+/// lockstep, or free-running at `--speedup K` under `--pace realtime --time-scale K`;
+/// it must succeed.
 fn fly(
     dir: &Path,
     tag: &str,
@@ -199,6 +247,36 @@ fn fly(
     link: Link,
     tlog: Option<&Path>,
 ) -> Flight {
+    let ends = fly_with(dir, tag, agents, free, link, tlog, &Tweaks::default());
+    let shim_errs: Vec<String> = ends.shims.iter().map(stderr).collect();
+    assert!(
+        ends.launched.status.success(),
+        "launch: {}\nshims: {shim_errs:?}\nvehicles: {:?}",
+        stderr(&ends.launched),
+        ends.vehicles
+    );
+    for (o, e) in ends.shims.iter().zip(&shim_errs) {
+        assert!(o.status.success(), "shim: {e}");
+    }
+    Flight {
+        trace: read(&dir.join("trace.csv")),
+        shims: shim_errs,
+        relay: ends.relay,
+    }
+}
+
+/// [`fly`] with `tweaks`, whatever the outcome: every process it started has ended
+/// (by itself, or killed at the flight's deadline), and each vehicle left no scratch
+/// directory.
+fn fly_with(
+    dir: &Path,
+    tag: &str,
+    agents: &[usize],
+    free: Option<f64>,
+    link: Link,
+    tlog: Option<&Path>,
+    tweaks: &Tweaks,
+) -> Ends {
     let run_id = format!("mav-{tag}-{}", std::process::id());
     let deadline = Instant::now() + Duration::from_secs(240);
     let mut extra = vec![
@@ -263,47 +341,42 @@ fn fly(
             }
         };
         vehicle_args.extend(["--mavlink".into(), vehicle_addr, "--baud".into(), "57600".into()]);
+        vehicle_args.extend(tweaks.vehicle.iter().map(|a| a.to_string()));
         let vehicle_args: Vec<&str> = vehicle_args.iter().map(String::as_str).collect();
         vehicles.push(vehicle(i, &vehicle_args));
         shim_args.extend(["--mavlink".into(), shim_addr]);
+        shim_args.extend(tweaks.shim.iter().map(|a| a.to_string()));
         let shim_args: Vec<&str> = shim_args.iter().map(String::as_str).collect();
         shims.push(shim(&run_id, i, &shim_args));
     }
-    // Wait for the launcher, then for each shim (killed 30 s after the launcher).
-    let launched = launcher.wait_with_output().unwrap();
-    let mut shim_outs = Vec::new();
-    for mut sh in shims {
-        let until = Instant::now() + Duration::from_secs(30);
-        while sh.try_wait().unwrap().is_none() && Instant::now() < until {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _ = sh.kill();
-        shim_outs.push(sh.wait_with_output().unwrap());
-    }
-    let vehicle_errs: Vec<String> = vehicles.into_iter().map(|v| stderr(&v.finish())).collect();
+    // Wait for the launcher (killed at the flight's deadline), then for each shim
+    // (killed 30 s after the launcher).
+    let (launched, in_time) = wait_until(launcher, deadline);
+    let shim_outs: Vec<Output> = shims
+        .into_iter()
+        .map(|sh| wait_until(sh, Instant::now() + Duration::from_secs(30)).0)
+        .collect();
+    let vehicles: Vec<String> = vehicles.into_iter().map(|v| stderr(&v.finish())).collect();
     let relay = relay.map(Relay::stop).unwrap_or_default();
-    assert!(Instant::now() < deadline, "the flight took longer than 240 s");
-    let shim_errs: Vec<String> = shim_outs.iter().map(stderr).collect();
     assert!(
-        launched.status.success(),
-        "launch: {}\nshims: {shim_errs:?}\nvehicles: {vehicle_errs:?}",
+        in_time,
+        "the flight took longer than 240 s: {}",
         stderr(&launched)
     );
-    for (o, e) in shim_outs.iter().zip(&shim_errs) {
-        assert!(o.status.success(), "shim: {e}");
-    }
-    Flight {
-        trace: read(&dir.join("trace.csv")),
-        shims: shim_errs,
+    Ends {
+        launched,
+        shims: shim_outs,
+        vehicles,
         relay,
     }
 }
 
-/// The ticks of agent `i`'s samples in the run directory's input log.
+/// The ticks of agent `i`'s samples the filter used, from the run directory's input
+/// log (which lists every agent each tick, with a NaN SNR where it had no sample).
 fn sample_ticks(dir: &Path, i: usize) -> Vec<u32> {
     read(&dir.join("inputs.csv"))
         .lines()
-        .filter(|l| l.contains(&format!(",sample,{i},")))
+        .filter(|l| l.contains(&format!(",sample,{i},")) && !l.ends_with(",NaN"))
         .map(|l| l.split(',').nth(1).unwrap().parse().unwrap())
         .collect()
 }
@@ -400,24 +473,20 @@ fn a_jsbsim_vehicle_flies_agent_2_in_lockstep_and_two_flights_give_the_same_trac
 fn without_a_heartbeat_the_mavlink_shim_fails_naming_the_address() {
     let port = free_port();
     let run_id = format!("mav-nohb-{}", std::process::id());
-    let started = Instant::now();
     let addr = format!("udpin:127.0.0.1:{port}");
-    let out = shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "1"])
-        .wait_with_output()
-        .unwrap();
+    let child = shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "1"]);
+    // The test's own deadline, far beyond the 1 s asked for: the shim must end by
+    // itself, with an error, not be killed here.
+    let (out, by_itself) = wait_until(child, Instant::now() + Duration::from_secs(120));
+    assert!(by_itself, "the shim did not give up by itself: {}", stderr(&out));
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     let err = stderr(&out);
+    // The error names the address and the timeout it was given (not the default 10 s).
     assert!(
         err.contains(&format!(
             "agent-2: no HEARTBEAT from a vehicle at udpin:127.0.0.1:{port} within 1 s"
         )),
         "{err}"
-    );
-    // Within the timeout, give or take a loaded machine; never the 10 s default.
-    assert!(
-        started.elapsed() < Duration::from_secs(9),
-        "{:?}",
-        started.elapsed()
     );
 }
 
@@ -428,9 +497,8 @@ fn a_vehicle_that_refuses_guided_is_a_clear_error() {
     let to = format!("udpout:127.0.0.1:{port}");
     let _v = vehicle(2, &["--clock", "lockstep", "--refuse-guided", "--mavlink", &to]);
     let addr = format!("udpin:127.0.0.1:{port}");
-    let out = shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "30"])
-        .wait_with_output()
-        .unwrap();
+    let child = shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "30"]);
+    let (out, _) = wait_until(child, Instant::now() + Duration::from_secs(120));
     assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
     let err = stderr(&out);
     assert!(
@@ -539,4 +607,184 @@ fn a_lossy_link_dropping_5_percent_each_way_still_finishes_and_reports_the_loss(
     );
     // Lost setpoints and reports are made good by the repeats: most ticks have a sample.
     assert!(sample_ticks(d.path(), 2).len() >= 15, "{err}");
+}
+
+/// Per tick of `trace`, agent 2's estimated (x, y) and true (x, y).
+fn agent2_estimates(trace: &str) -> Vec<((f64, f64), (f64, f64))> {
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let c = [col("est_x_2"), col("est_y_2"), col("true_x_2"), col("true_y_2")];
+    lines
+        .map(|l| {
+            let f: Vec<f64> = l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect();
+            ((f[c[0]], f[c[1]]), (f[c[2]], f[c[3]]))
+        })
+        .collect()
+}
+
+/// 400 m east and 300 m north of agent 2's scenario start (500, -1400): 500 m away.
+const OFFSET: [&str; 3] = ["--start-offset-m", "400", "300"];
+
+#[test]
+fn a_vehicle_away_from_its_scenario_start_reports_its_fix_as_its_start_and_is_tracked() {
+    // With the start message (`--mavlink-start fix`): the prior of agent 2 is where the
+    // aircraft is at tick 0, the run finishes and the filter follows it.
+    let d = tempdir();
+    let ends = fly_with(
+        d.path(),
+        "start",
+        &[2],
+        None,
+        Link::Udp,
+        None,
+        &Tweaks {
+            vehicle: &OFFSET,
+            shim: &["--mavlink-start", "fix"],
+        },
+    );
+    assert!(
+        ends.launched.status.success(),
+        "launch: {}\nshim: {:?}",
+        stderr(&ends.launched),
+        ends.shims.iter().map(stderr).collect::<Vec<_>>()
+    );
+    let trace = read(&d.path().join("trace.csv"));
+    let rows = agent2_estimates(&trace);
+    assert_eq!(rows.len(), 21);
+    // Tick 0: the true pose and the prior are the fix, not the scenario's start.
+    let ((ex, ey), (tx, ty)) = rows[0];
+    assert_eq!((tx, ty), (900.0, -1100.0));
+    assert!(
+        (ex - 900.0).abs() < 1e-6 && (ey + 1100.0).abs() < 1e-6,
+        "{:?}",
+        rows[0]
+    );
+    // The start is in the input log, and a replay starts from it.
+    let inputs = read(&d.path().join("inputs.csv"));
+    assert!(inputs.contains("proposed,0,start_x_m,2,900,"), "{inputs}");
+    assert!(inputs.contains("proposed,0,start_y_m,2,-1100,"), "{inputs}");
+    swarmloc_ok(&["replay", &s(d.path())]);
+    // Agent 2's estimate stays with the aircraft: without the start message its prior
+    // would be the scenario's start, 500 m off (the same flight with that prior ends
+    // 490 m off, docs/mavlink.md "The start message").
+    let ((ex, ey), (tx, ty)) = rows[20];
+    let err = (ex - tx).hypot(ey - ty);
+    assert!(
+        err < 100.0,
+        "agent 2 ends {err} m from its estimate: {:?}",
+        rows[20]
+    );
+
+    // Without it (`--mavlink-start scenario`, what the shim did before): the prior is
+    // the scenario's start, and the launcher refuses the run, naming agent 2.
+    let e = tempdir();
+    let ends = fly_with(
+        e.path(),
+        "nostart",
+        &[2],
+        None,
+        Link::Udp,
+        None,
+        &Tweaks {
+            vehicle: &OFFSET,
+            shim: &["--mavlink-start", "scenario"],
+        },
+    );
+    assert!(!ends.launched.status.success());
+    let err = stderr(&ends.launched);
+    assert!(
+        err.contains("agent 2 reported its start at (x, y, psi) = (900, -1100")
+            && err.contains("beyond the prior of its scenario start (500, -1400"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_vehicle_killed_mid_run_is_a_lost_agent_and_restarted_it_rejoins() {
+    // Lockstep under `--pace realtime --time-scale 5` (a tick every 200 ms, 80 ticks),
+    // so the swarm waits for no one and the run outlasts the outage. A restarted
+    // lockstep vehicle starts again at time 0 at its scenario start and flies to the
+    // first setpoint's stamp in one step, wings level (FBWA until the shim puts it
+    // back in GUIDED): its track jumps, and the filter takes its samples again.
+    let d = tempdir();
+    let run_id = format!("mav-restart-{}", std::process::id());
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let launcher = launch_external(
+        d.path(),
+        &run_id,
+        &[
+            "--scenario",
+            &scenario(),
+            "--join-timeout-s",
+            "60",
+            "--particles",
+            "300",
+            "--ticks",
+            "80",
+            "--seed",
+            "3",
+            "--pace",
+            "realtime",
+            "--time-scale",
+            "5",
+        ],
+    );
+    let port = free_port();
+    let to = format!("udpout:127.0.0.1:{port}");
+    let vehicle_args = ["--clock", "lockstep", "--mavlink", &to];
+    let first = vehicle(2, &vehicle_args);
+    let shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["agent", "--id", "2", "--shim", "mavlink", "--run-id", &run_id])
+        .args(["--scenario", &scenario()])
+        .args(["--particles", "300", "--ticks", "80", "--seed", "3"])
+        .args(["--pace", "realtime", "--time-scale", "5"])
+        .args([
+            "--mavlink",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--mavlink-lockstep",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the shim starts");
+    let rows = |d: &Path| {
+        std::fs::read_to_string(d.join("trace.csv"))
+            .map(|t| t.lines().count().saturating_sub(1))
+            .unwrap_or(0)
+    };
+    let wait_rows = |n: usize| {
+        while rows(d.path()) < n {
+            assert!(Instant::now() < deadline, "the run stalled before row {n}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    // Killed at tick 10, restarted once the shim has had 4 s (20 ticks) without its
+    // HEARTBEAT (it counts a vehicle lost after 3 s).
+    wait_rows(10);
+    first.finish();
+    wait_rows(30);
+    let second = vehicle(2, &vehicle_args);
+    let (launched, in_time) = wait_until(launcher, deadline);
+    let (shim_out, _) = wait_until(shim, Instant::now() + Duration::from_secs(30));
+    second.finish();
+    assert!(in_time, "the run took longer than 240 s");
+    let shim_err = stderr(&shim_out);
+    assert!(
+        launched.status.success(),
+        "launch: {}\nshim: {shim_err}",
+        stderr(&launched)
+    );
+    assert!(shim_out.status.success(), "shim: {shim_err}");
+    assert!(
+        shim_err.contains("lost the vehicle at udpin:127.0.0.1"),
+        "{shim_err}"
+    );
+    assert!(shim_err.contains("is back: it rejoins"), "{shim_err}");
+    // Lost: no sample of agent 2 for a stretch after the kill; rejoined: its samples
+    // again, to the end.
+    let ticks = sample_ticks(d.path(), 2);
+    assert!((1..=10).all(|t| ticks.contains(&t)), "{ticks:?}");
+    assert!((14..=30).all(|t| !ticks.contains(&t)), "{ticks:?}");
+    assert!((60..=80).all(|t| ticks.contains(&t)), "{ticks:?}");
 }

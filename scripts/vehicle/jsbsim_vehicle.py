@@ -44,6 +44,7 @@ Usage (the shim listens with `--mavlink udpin:127.0.0.1:14550`):
 import argparse
 import math
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -70,6 +71,8 @@ FBWA = 5
 # JSBSim steps at 120 Hz; telemetry every 12 steps (100 ms).
 RATE_HZ = 120
 TELEMETRY_STEPS = 12
+# Scratch directories (where JSBSim is set up) are named after the vehicle's pid.
+SCRATCH_PREFIX = "jsbsim-vehicle-"
 # WGS-84 radii at the equator, where the vehicle's initial condition is: metres per
 # radian of latitude (meridional) and of longitude.
 R_NORTH = 6335439.0
@@ -85,10 +88,36 @@ def clip(v, lo, hi):
     return lo if v < lo else hi if v > hi else v
 
 
+def remove_stale_scratch(parent):
+    """Removes the scratch directories of vehicles that are gone: one killed while it
+    was being set up (named after its pid, which is no longer alive), and those of
+    older versions of this script, which never removed theirs (no pid in the name;
+    an hour old or more)."""
+    try:
+        names = os.listdir(parent)
+    except OSError:
+        return
+    for name in names:
+        if not name.startswith(SCRATCH_PREFIX):
+            continue
+        path = os.path.join(parent, name)
+        pid = name[len(SCRATCH_PREFIX):].split("-")[0]
+        if pid.isdigit() and "-" in name[len(SCRATCH_PREFIX):]:
+            if int(pid) == os.getpid() or os.path.exists(f"/proc/{pid}"):
+                continue
+        else:
+            try:
+                if time.time() - os.path.getmtime(path) < 3600:
+                    continue
+            except OSError:
+                continue
+        shutil.rmtree(path, ignore_errors=True)
+
+
 class Scenario:
     """What the vehicle needs of a swarmloc scenario TOML."""
 
-    def __init__(self, path, agent, seed):
+    def __init__(self, path, agent, seed, offset=(0.0, 0.0)):
         with open(path, "rb") as f:
             s = tomllib.load(f)
         try:
@@ -107,7 +136,10 @@ class Scenario:
         if not 0 <= agent < len(starts):
             sys.exit(f"jsbsim_vehicle: --agent must be < {len(starts)} agents, got {agent}")
         st = starts[agent]
-        self.x0, self.y0, self.psi0 = float(st["x_m"]), float(st["y_m"]), float(st["heading_rad"])
+        # --start-offset-m moves the aircraft off its scenario start (east, north).
+        self.x0 = float(st["x_m"]) + offset[0]
+        self.y0 = float(st["y_m"]) + offset[1]
+        self.psi0 = float(st["heading_rad"])
         self.target = (float(t["x_m"]), float(t["y_m"]))
         self.seed = int(s.get("seed", 0)) if seed is None else seed
         self.u_max = math.atan(self.speed ** 2 / (self.g * self.r_min))
@@ -124,16 +156,29 @@ class Aircraft:
 
     def __init__(self, sc, args):
         self.sc = sc
-        # The c172x's model writes a CSV log into the working directory it was loaded
-        # in: load it in a scratch directory, not the caller's.
+        # The c172x's model writes a CSV log into the working directory it is set up
+        # in: set it up in a scratch directory, not the caller's, and remove that
+        # directory as soon as the files are open (Linux keeps an open file of a
+        # removed directory), so a vehicle killed at any later point, SIGKILL
+        # included, leaves nothing behind; what a kill during the set-up itself left
+        # is removed by the next vehicle (remove_stale_scratch).
         cwd = os.getcwd()
-        os.chdir(tempfile.mkdtemp(prefix="jsbsim-vehicle-"))
-        f = jsbsim.FGFDMExec(None)
-        f.set_debug_level(0)
-        ok = f.load_model(args.aircraft)
-        os.chdir(cwd)
+        scratch = tempfile.mkdtemp(prefix=f"{SCRATCH_PREFIX}{os.getpid()}-", dir=args.scratch_dir)
+        os.chdir(scratch)
+        try:
+            f = jsbsim.FGFDMExec(None)
+            f.set_debug_level(0)
+            ok = f.load_model(args.aircraft)
+            if ok:
+                self.init(f, sc, args)
+        finally:
+            os.chdir(cwd)
+            shutil.rmtree(scratch, ignore_errors=True)
         if not ok:
             sys.exit(f"jsbsim_vehicle: JSBSim has no aircraft {args.aircraft!r}")
+
+    def init(self, f, sc, args):
+        """The initial condition, trimmed, and the loops' state."""
         f["ic/h-sl-ft"] = args.altitude_m / FT
         f["ic/vt-kts"] = sc.speed / 0.514444
         # Heading: the scenario's psi (counter-clockwise from east) as a compass yaw.
@@ -202,7 +247,7 @@ class Aircraft:
 class Vehicle:
     def __init__(self, args):
         self.args = args
-        self.sc = Scenario(args.scenario, args.agent, args.seed)
+        self.sc = Scenario(args.scenario, args.agent, args.seed, args.start_offset_m)
         self.ac = Aircraft(self.sc, args)
         self.rng = np.random.Generator(np.random.PCG64(np.random.SeedSequence([self.sc.seed, 0x5A4E, args.agent])))
         self.link = mavutil.mavlink_connection(
@@ -373,12 +418,21 @@ def main():
     ap.add_argument("--snr-name", default="SNR")
     ap.add_argument("--refuse-guided", action="store_true", help="deny DO_SET_MODE (to test the shim)")
     ap.add_argument("--exit-after-s", type=float, default=0.0, help="exit after this many wall seconds (0: never)")
+    ap.add_argument("--start-offset-m", type=float, nargs=2, default=(0.0, 0.0), metavar=("EAST", "NORTH"),
+                    help="start this far (m) from the agent's [[agents.start]] (an aircraft not at its "
+                         "scenario start: its fix at tick 0 is then its start message, docs/mavlink.md)")
+    ap.add_argument("--scratch-dir", default=None,
+                    help="where JSBSim is set up, in a directory removed once set up (default: the system's "
+                         "temporary directory)")
     args = ap.parse_args()
     if args.roll_limit_deg is None:
         sc = Scenario(args.scenario, args.agent, args.seed)
         args.roll_limit_deg = math.degrees(sc.u_max)
     if args.clock == "free" and not (args.speedup > 0 and math.isfinite(args.speedup)):
         sys.exit(f"jsbsim_vehicle: --speedup must be > 0, got {args.speedup}")
+    if not all(math.isfinite(v) for v in args.start_offset_m):
+        sys.exit(f"jsbsim_vehicle: --start-offset-m must be two finite numbers, got {args.start_offset_m}")
+    remove_stale_scratch(args.scratch_dir or tempfile.gettempdir())
     v = Vehicle(args)
 
     def stop(*_):

@@ -1,7 +1,9 @@
 //! The input log of a run: every control and every agent sample, per tick, which is
-//! all the estimator and the planner consumed. Two forms in the run directory:
-//! `inputs.bin` (a sequence of bincode-2 records: a header per method, then one
-//! record per tick, appended as they happen) and `inputs.csv` (the same, readable).
+//! all the estimator and the planner consumed, and the starts agents reported (the
+//! wire's `AgentStart`, the prior of those agents in place of the scenario's). Two
+//! forms in the run directory: `inputs.bin` (a sequence of bincode-2 records: a
+//! header per method, then a start record per reported start, then one record per
+//! tick, appended as they happen) and `inputs.csv` (the same, readable).
 //!
 //! The binary form goes through [`crate::record::codec`], the one module that names
 //! bincode.
@@ -62,7 +64,7 @@ pub fn methods(records: &[Record], dir: &Path) -> Result<Vec<Method>> {
         .iter()
         .filter_map(|r| match r {
             Record::Header { method, .. } => Some(*method),
-            Record::Tick(_) => None,
+            Record::Tick(_) | Record::Start { .. } => None,
         })
         .collect();
     if methods.is_empty() {
@@ -80,6 +82,37 @@ pub enum Record {
         n_agents: u32,
     },
     Tick(TickInputs),
+    /// Agent `agent` reported its own start (x, y, ψ): the prior of its EKFs instead
+    /// of the scenario's start. Written before the first tick, only when an agent
+    /// reported one (a log without starts has the bytes it always had).
+    Start {
+        method: Method,
+        agent: u32,
+        pose: [f64; 3],
+    },
+}
+
+/// `scenario` with the starts that `records` of `method` hold: the scenario the
+/// estimator built its prior from ([`swarmloc_common::Scenario::with_start`]).
+pub fn effective_scenario(
+    scenario: &swarmloc_common::Scenario,
+    records: &[Record],
+    method: Method,
+) -> swarmloc_common::Scenario {
+    let mut s = scenario.clone();
+    for r in records {
+        if let Record::Start {
+            method: m,
+            agent,
+            pose,
+        } = r
+            && *m == method
+            && (*agent as usize) < s.n_agents()
+        {
+            s = s.with_start(*agent as usize, &swarmloc_common::Pose::from(*pose));
+        }
+    }
+    s
 }
 
 mod codec {
@@ -125,6 +158,12 @@ impl LogWriter {
         self.bin
             .write_all(&codec::encode(r))
             .context("failed to write inputs.bin")?;
+        if let Record::Start { method, agent, pose } = r {
+            // One row per coordinate, the value in the fifth column.
+            for (kind, v) in ["start_x_m", "start_y_m", "start_heading_rad"].iter().zip(pose) {
+                writeln!(self.csv, "{method},0,{kind},{agent},{v},")?;
+            }
+        }
         if let Record::Tick(t) = r {
             for (i, u) in t.controls.iter().enumerate() {
                 writeln!(self.csv, "{},{},control,{i},{u},", t.method, t.tick)?;
@@ -208,8 +247,32 @@ mod tests {
 
     #[test]
     fn records_round_trip_through_the_binary_form() {
-        let r = sample_records();
+        let mut r = sample_records();
         assert_eq!(decode_all(&encode_all(&r)).unwrap(), r);
+        r.insert(
+            1,
+            Record::Start {
+                method: Method::Proposed,
+                agent: 1,
+                pose: [300.0, -1200.5, 1.25],
+            },
+        );
+        assert_eq!(decode_all(&encode_all(&r)).unwrap(), r);
+    }
+
+    #[test]
+    fn a_start_record_moves_that_agents_prior_for_its_method_only() {
+        let mut r = sample_records();
+        r.push(Record::Start {
+            method: Method::Proposed,
+            agent: 1,
+            pose: [3.0, -4.0, 0.5],
+        });
+        let s = swarmloc_common::Scenario::default_paper();
+        let moved = effective_scenario(&s, &r, Method::Proposed).initial_poses();
+        assert_eq!(moved[1], swarmloc_common::Pose::new(3.0, -4.0, 0.5));
+        assert_eq!(moved[0], s.initial_poses()[0]);
+        assert_eq!(effective_scenario(&s, &r, Method::PfOnly), s);
     }
 
     #[test]

@@ -219,7 +219,10 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
             .collect();
         let recorded =
             recorded_estimates(&trace, method, scenario.n_agents()).context("reading trace.csv")?;
-        let r = replay_method(&scenario, method, &ticks, &recorded);
+        // The prior the estimator built: the scenario's starts, with those the agents
+        // reported (start records) in their place.
+        let prior = inputlog::effective_scenario(&scenario, &records, method);
+        let r = replay_method(&prior, method, &ticks, &recorded);
         match &r.first_mismatch {
             None => println!(
                 "{method}: {} ticks replayed; every control and estimate matches the recording",

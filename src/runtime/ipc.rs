@@ -71,6 +71,39 @@ pub const OBSERVERS: usize = 8;
 /// agent sends; the rest is room for a burst of bad ones (dropped oldest first).
 pub const SAMPLE_BUFFER: usize = 16;
 
+/// The queue of an agent's start service: one start per run is all an agent sends.
+pub const START_BUFFER: usize = 4;
+
+/// The estimator's ports on the agents' start services.
+pub struct StartPorts {
+    services: Vec<PubSubFactory<ipc::Service, wire::AgentStart, ()>>,
+    subs: Vec<Sub<wire::AgentStart>>,
+}
+
+impl StartPorts {
+    /// Per agent, whether a process holds the publisher of its start service now: an
+    /// agent that reports its own start opens it before it says ready, so at START
+    /// this says whose start the estimator waits for.
+    pub fn reporting(&self) -> Vec<bool> {
+        self.services
+            .iter()
+            .map(|f| {
+                let mut any = false;
+                f.dynamic_config().list_publishers(|_| {
+                    any = true;
+                    CallbackProgression::Stop
+                });
+                any
+            })
+            .collect()
+    }
+
+    /// Agent i's start subscription.
+    pub fn subscriber(&self, i: usize) -> &Sub<wire::AgentStart> {
+        &self.subs[i]
+    }
+}
+
 /// The `agents/event` id agent i notifies with once its sample is out: 1 + i, so the
 /// estimator looks at that agent's sample queue alone. Id 0 (a plain `notify()`, what
 /// the bridge and outside shims send) and any other id make it look at every queue.
@@ -439,6 +472,33 @@ impl Ipc {
     pub fn truth_subscriber(&mut self, i: usize) -> Result<Sub<wire::Truth>> {
         let f = self.truth_service(i)?;
         self.subscriber(&f, &names::truth(&self.run_id, i), RECORDER_TOPIC_BUFFER)
+    }
+    /// Agent i's start (docs/wire.md, "The start message"): one publisher, agent i's
+    /// process when it reports its own start; subscribed by the estimator (with room
+    /// for a restarted one before its dead predecessor is cleaned up) and the
+    /// recorder. One message per run: a queue of [`START_BUFFER`].
+    fn start_service(&mut self, i: usize) -> Result<PubSubFactory<ipc::Service, wire::AgentStart, ()>> {
+        self.pubsub(&names::start(&self.run_id.clone(), i), 1, 3, START_BUFFER)
+    }
+    pub fn start_publisher(&mut self, i: usize) -> Result<Pub<wire::AgentStart>> {
+        let f = self.start_service(i)?;
+        sole_publisher(&self.node, &f, &names::start(&self.run_id, i))
+    }
+    pub fn start_subscriber(&mut self, i: usize) -> Result<Sub<wire::AgentStart>> {
+        let f = self.start_service(i)?;
+        self.subscriber(&f, &names::start(&self.run_id, i), START_BUFFER)
+    }
+    /// The estimator's subscriptions to every agent's start, with the services, whose
+    /// publishers say which agents report a start ([`StartPorts::reporting`]).
+    pub fn start_ports(&mut self) -> Result<StartPorts> {
+        let mut services = Vec::new();
+        let mut subs = Vec::new();
+        for i in 0..self.n_agents {
+            let f = self.start_service(i)?;
+            subs.push(self.subscriber(&f, &names::start(&self.run_id, i), START_BUFFER)?);
+            services.push(f);
+        }
+        Ok(StartPorts { services, subs })
     }
     /// The event paired with every agent's sample and truth: agents notify (with
     /// room for as many restarted notifiers), the estimator listens.

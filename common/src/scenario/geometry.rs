@@ -16,6 +16,32 @@ impl Scenario {
         cov.cholesky().map_or(f64::INFINITY, |c| d.dot(&c.solve(&d)))
     }
 
+    /// This scenario with agent `agent_idx` starting at `pose` and every other agent
+    /// where it started before: the prior the estimator builds when that agent
+    /// reported its own start (the wire's `AgentStart`), a replay and a restarted
+    /// estimator too (the input log's start records). The other agents' starts, and so
+    /// their priors, keep their bits.
+    pub fn with_start(&self, agent_idx: usize, pose: &Pose) -> Scenario {
+        let mut s = self.clone();
+        s.agents.start = self
+            .initial_poses()
+            .iter()
+            .map(|p| Start {
+                x_m: p.x,
+                y_m: p.y,
+                heading_rad: p.z,
+            })
+            .collect();
+        if let Some(st) = s.agents.start.get_mut(agent_idx) {
+            *st = Start {
+                x_m: pose.x,
+                y_m: pose.y,
+                heading_rad: pose.z,
+            };
+        }
+        s
+    }
+
     /// Σ0, the prior covariance of every agent's starting pose (zero: a known start).
     pub fn start_cov(&self) -> Matrix3<f64> {
         self.agents

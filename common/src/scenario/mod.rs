@@ -359,6 +359,23 @@ mod tests {
     }
 
     #[test]
+    fn a_reported_start_moves_that_agent_alone_and_keeps_the_others_bits() {
+        let s = Scenario::default_paper();
+        let reported = Pose::new(3.5, -7.25, 0.5);
+        let moved = s.with_start(2, &reported);
+        let (before, after) = (s.initial_poses(), moved.initial_poses());
+        assert_eq!(after[2], reported);
+        for i in [0, 1, 3] {
+            assert_eq!(
+                after[i].map(f64::to_bits),
+                before[i].map(f64::to_bits),
+                "agent {i}"
+            );
+        }
+        assert!(moved.validate().is_ok());
+    }
+
+    #[test]
     fn four_agents_start_at_the_corners_heading_to_the_centre() {
         let s = Scenario::default_paper();
         let p = s.initial_poses();

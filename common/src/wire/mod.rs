@@ -257,6 +257,67 @@ impl Truth {
     }
 }
 
+/// Agent → estimator (and the recorder): where agent `agent_idx` is at tick 0, from
+/// its own last position fix before the swarm goes GPS-denied (a real aircraft that
+/// is already flying when the swarm starts). The estimator reads it once, before
+/// tick 0, as that agent's prior mean in place of the scenario's `[[agents.start]]`
+/// (with the scenario's start covariance); the recorder logs it in the input log, so
+/// a replay and a restarted estimator start from the same prior. Only an agent that
+/// holds a publisher on its start service before it says ready sends one, and the
+/// estimator waits only for those (docs/wire.md, "The start message").
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[repr(C)]
+#[type_name("swarmloc::AgentStart")]
+pub struct AgentStart {
+    pub version: u32,
+    /// Always 0: the tick whose prior this is.
+    pub tick: u32,
+    pub agent_idx: u32,
+    pub reserved: u32,
+    pub stamp_ns: u64,
+    /// x (m), y (m), ψ (rad), all finite.
+    pub pose: [f64; 3],
+}
+
+/// The largest |x| or |y| a start may have (m): far beyond any field, short of what
+/// makes the filter's arithmetic lose metres.
+pub const MAX_START_M: f64 = 1.0e7;
+
+impl AgentStart {
+    pub fn new(agent_idx: usize, pose: [f64; 3], stamp_ns: u64) -> Self {
+        Self {
+            version: PROTOCOL_VERSION,
+            tick: 0,
+            agent_idx: agent_idx as u32,
+            reserved: 0,
+            stamp_ns,
+            pose,
+        }
+    }
+
+    /// Checks a start expected from agent `agent_idx`: the version, tick 0, the agent
+    /// index, and a finite pose within [`MAX_START_M`] of the origin.
+    pub fn validate(&self, agent_idx: usize, n_agents: usize) -> Result<(), WireError> {
+        check_version(self.version)?;
+        check_tick(self.tick, 0)?;
+        let i = check_agent("agent index", self.agent_idx, n_agents)?;
+        if i != agent_idx {
+            return Err(WireError::Agent {
+                what: "agent index (on another agent's service)",
+                got: u64::from(self.agent_idx),
+                n_agents,
+            });
+        }
+        check_finite("pose", &self.pose)?;
+        if self.pose[..2].iter().any(|v| v.abs() > MAX_START_M) {
+            return Err(WireError::NotFinite {
+                field: "pose (beyond 1e7 m)",
+            });
+        }
+        Ok(())
+    }
+}
+
 /// Estimator → recorder: what the belief after `tick` says, enough to rebuild a trace
 /// row without shipping the particles, and what the filter used to get there (the
 /// recorder logs those inputs, so a replay feeds the filter exactly what it had).
@@ -471,6 +532,7 @@ mod tests {
         );
         assert_eq!(std::mem::size_of::<EstimateSummary>(), 2176);
         assert_eq!(std::mem::size_of::<BeliefHeader>(), 40);
+        assert_eq!(std::mem::size_of::<AgentStart>(), 48);
     }
 
     #[test]
@@ -613,6 +675,43 @@ mod tests {
             bytemuck::bytes_of(&v),
             48,
             "020000000700000002000000000000000807060504030201000000000000f03f00000000000000c0000000000000e03f",
+        );
+    }
+
+    #[test]
+    fn agent_start_golden_bytes() {
+        let v = AgentStart::new(2, [1.0, -2.0, 0.5], STAMP);
+        assert_golden(
+            bytemuck::bytes_of(&v),
+            48,
+            "020000000000000002000000000000000807060504030201000000000000f03f00000000000000c0000000000000e03f",
+        );
+        assert_eq!(std::mem::offset_of!(AgentStart, pose), 24);
+    }
+
+    #[test]
+    fn a_start_is_checked_for_its_agent_tick_and_pose() {
+        let s = AgentStart::new(1, [300.0, -1200.0, 1.2], 0);
+        assert!(s.validate(1, 4).is_ok());
+        assert!(s.validate(2, 4).is_err());
+        assert!(s.validate(1, 1).is_err());
+        assert!(AgentStart { tick: 1, ..s }.validate(1, 4).is_err());
+        assert!(AgentStart { version: 1, ..s }.validate(1, 4).is_err());
+        assert!(
+            AgentStart {
+                pose: [f64::NAN, 0.0, 0.0],
+                ..s
+            }
+            .validate(1, 4)
+            .is_err()
+        );
+        assert!(
+            AgentStart {
+                pose: [0.0, 2e7, 0.0],
+                ..s
+            }
+            .validate(1, 4)
+            .is_err()
         );
     }
 

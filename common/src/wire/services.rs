@@ -3,7 +3,7 @@
 //! service names.
 
 #[cfg(doc)]
-use super::{AgentSample, BeliefHeader, Control, EstimateSummary, Truth};
+use super::{AgentSample, AgentStart, BeliefHeader, Control, EstimateSummary, Truth};
 
 /// The type names iceoryx2 checks when a process opens a service: the
 /// `#[type_name]` of each payload above (kept equal by hand; a peer in another
@@ -12,6 +12,7 @@ pub mod type_names {
     pub const AGENT_SAMPLE: &str = "swarmloc::AgentSample";
     pub const CONTROL: &str = "swarmloc::Control";
     pub const TRUTH: &str = "swarmloc::Truth";
+    pub const AGENT_START: &str = "swarmloc::AgentStart";
     pub const ESTIMATE_SUMMARY: &str = "swarmloc::EstimateSummary";
     pub const BELIEF_HEADER: &str = "swarmloc::BeliefHeader";
 }
@@ -79,6 +80,11 @@ pub mod names {
     /// Pub-sub [`super::Truth`] of agent `i`: agent i → recorder.
     pub fn truth(run_id: &str, i: usize) -> String {
         n(run_id, &format!("agent/{i}/truth"))
+    }
+    /// Pub-sub [`super::AgentStart`] of agent `i`: agent i → estimator and recorder,
+    /// once, at the start (only from an agent that reports its own start).
+    pub fn start(run_id: &str, i: usize) -> String {
+        n(run_id, &format!("agent/{i}/start"))
     }
     /// Event paired with every agent's [`sample`] and [`truth`]: agents → estimator.
     pub fn agents_event(run_id: &str) -> String {

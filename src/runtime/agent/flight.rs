@@ -14,13 +14,13 @@ use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERI
 use crate::runtime::options::RoleArgs;
 use crate::runtime::remote::options::RemoteAgentArgs;
 use crate::runtime::role::Role;
-use anyhow::Result;
+use anyhow::{Result, bail};
 use clap::Args;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
 use swarmloc_common::Scenario;
-use swarmloc_common::wire::{AgentSample, Control, Truth};
+use swarmloc_common::wire::{AgentSample, AgentStart, Control, Truth};
 
 #[derive(Debug, Clone, Args)]
 pub struct AgentArgs {
@@ -105,7 +105,25 @@ impl AgentConfig {
         if i >= n_v {
             return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
         }
-        let mavlink = MavlinkConfig::from_args(&args.mavlink)?;
+        let mut mavlink = MavlinkConfig::from_args(&args.mavlink)?;
+        if link.is_some()
+            && let Some(m) = &mut mavlink
+            && m.reports_start()
+        {
+            // The Zenoh link carries no start message yet (docs/mavlink.md).
+            if args.mavlink.mavlink_start.is_some() {
+                return Err(InputError(
+                    "`--mavlink-start fix` is not carried over `--connect` (Zenoh) yet: use \
+                     `--mavlink-start scenario` (the scenario's start is the prior)"
+                        .into(),
+                )
+                .into());
+            }
+            tracing::info!(
+                "agent: over `--connect` the prior is the scenario's start (the Zenoh link carries no start message)"
+            );
+            m.keep_scenario_start();
+        }
         match (args.shim, &mavlink) {
             (Some(ShimKind::Mavlink), None) => {
                 return Err(InputError(
@@ -160,6 +178,11 @@ impl AgentConfig {
     pub fn mavlink(&self) -> Option<&MavlinkConfig> {
         self.mavlink.as_ref()
     }
+    /// Whether this agent reports its own start (a MAVLink vehicle's fix at tick 0,
+    /// docs/wire.md "The start message") instead of flying from the scenario's.
+    pub fn reports_start(&self) -> bool {
+        self.mavlink.as_ref().is_some_and(MavlinkConfig::reports_start)
+    }
 }
 
 /// What every agent process opens, simulated or a shim: the same ports with the same
@@ -175,6 +198,9 @@ pub struct AgentPorts {
     pub control_listener: Listener<ipc::Service>,
     pub sample_pub: Pub<AgentSample>,
     pub truth_pub: Pub<Truth>,
+    /// With [`AgentConfig::reports_start`]: its start's publisher, open before the
+    /// ready, so the estimator knows at START to wait for it.
+    pub start_pub: Option<Pub<AgentStart>>,
     pub notifier: Notifier<ipc::Service>,
 }
 
@@ -191,6 +217,11 @@ impl AgentPorts {
         let control_listener = ipc.control_listener()?;
         let sample_pub = ipc.sample_publisher(i)?;
         let truth_pub = ipc.truth_publisher(i)?;
+        let start_pub = if cfg.reports_start() {
+            Some(ipc.start_publisher(i)?)
+        } else {
+            None
+        };
         let notifier = ipc.agents_notifier()?;
         Ok(Self {
             scenario,
@@ -202,6 +233,7 @@ impl AgentPorts {
             control_listener,
             sample_pub,
             truth_pub,
+            start_pub,
             notifier,
         })
     }
@@ -259,6 +291,10 @@ pub trait AgentLink {
     fn receive_control(&mut self) -> Result<Option<Control>>;
     fn publish_truth(&mut self, t: Truth) -> Result<()>;
     fn publish_sample(&mut self, s: AgentSample) -> Result<()>;
+    /// Sends this agent's start (before its tick-0 true pose), once.
+    fn publish_start(&mut self, _s: AgentStart) -> Result<()> {
+        bail!("this link carries no start message")
+    }
     /// Wakes the estimator after samples or a true pose went out.
     fn notify(&mut self) -> Result<()>;
 }
@@ -315,6 +351,13 @@ impl AgentLink for LocalLink<'_> {
             .ix("failed to publish the sample")?;
         Ok(())
     }
+    fn publish_start(&mut self, s: AgentStart) -> Result<()> {
+        let Some(p) = &self.ports.start_pub else {
+            bail!("this agent opened no start port")
+        };
+        p.send_copy(s).ix("failed to publish the start")?;
+        Ok(())
+    }
     fn notify(&mut self) -> Result<()> {
         let id = iceoryx2::prelude::EventId::new(crate::runtime::ipc::sample_event_id(self.ports.i));
         self.ports
@@ -369,7 +412,19 @@ pub fn fly_over(cfg: &AgentConfig, link: &mut dyn AgentLink, vehicle: &mut dyn V
             break Ending::Stopped;
         }
         if link.started() && !prior_sent {
-            link.publish_truth(truth(0, vehicle.start()?))?;
+            let pose = vehicle.start()?;
+            if cfg.reports_start() {
+                // The last fix before the swarm goes GPS-denied: this agent's prior
+                // (the estimator waits for it before tick 0).
+                let Some(p) = pose else {
+                    bail!(
+                        "{name}: the vehicle gave no position fix at the start, so there is no start to report \
+                         (`--mavlink-start scenario` flies from the scenario's start)"
+                    );
+                };
+                link.publish_start(AgentStart::new(i, p, mono_ns()))?;
+            }
+            link.publish_truth(truth(0, pose))?;
             link.notify()?;
             prior_sent = true;
         }
@@ -412,7 +467,9 @@ pub fn fly_over(cfg: &AgentConfig, link: &mut dyn AgentLink, vehicle: &mut dyn V
             }
             if !prior_sent {
                 // The launcher notifies one process after another: the start can reach
-                // this agent after the first control, which implies it.
+                // this agent after the first control, which implies it. (Not for an
+                // agent that reports its start: the estimator waits for that start
+                // before its prior, so no control comes before START.)
                 link.publish_truth(truth(0, vehicle.start()?))?;
                 prior_sent = true;
             }

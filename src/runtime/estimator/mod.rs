@@ -13,6 +13,7 @@ pub mod assembly;
 pub mod gate;
 pub mod resume;
 pub mod shared;
+pub mod starts;
 
 use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, Pub, RecorderWaits, SAMPLE_BUFFER, agent_of_sample_event};
@@ -194,6 +195,9 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         .map(|i| ipc.sample_subscriber(i, SAMPLE_BUFFER))
         .collect::<Result<Vec<_>>>()?;
     let agents_listener = ipc.agents_listener()?;
+    // The starts that agents report: read once, at START, before the prior goes out.
+    let start_ports = ipc.start_ports()?;
+    let mut start_wait = starts::StartWait::default();
     // Controls are read whenever a sample or the wake period wakes this process: a
     // tick's samples follow its control, so it is in by then.
     let control_sub = ipc.control_subscriber(4)?;
@@ -276,6 +280,23 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             break Ending::Stopped;
         }
         if life.started() && !asm.started() {
+            let Some(reported) = start_wait.poll(&start_ports, n_v, Instant::now())? else {
+                // An agent's start wakes this loop through `agents/event`.
+                drain(&agents_listener)?;
+                timeout = starts::START_POLL;
+                continue;
+            };
+            if !reported.is_empty() {
+                let mut with_starts = scenario.clone();
+                for (i, pose) in &reported {
+                    with_starts = with_starts.with_start(*i, &swarmloc_common::Pose::from(*pose));
+                }
+                // The same draws from the same stream: only those agents' EKF means move.
+                let (prior, rng) = Filter::prior(&with_starts, method);
+                out.belief.replace_prior(prior)?;
+                est_rng = rng;
+                timeout = WAKE_PERIOD;
+            }
             asm.start(Instant::now());
             let none = vec![None; n_v];
             let used = Used {

@@ -151,13 +151,15 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
     let n_v = scenario.n_agents();
     let records = inputlog::read(dir)?;
     let mut header = false;
-    let (mut filter, mut rng) = Filter::prior(scenario, method);
+    // The prior of the estimator that died: the starts agents reported are in the log.
+    let (mut filter, mut rng) =
+        Filter::prior(&inputlog::effective_scenario(scenario, &records, method), method);
     // Start from the newest checkpoint the log has reached, if there is one.
     let last = records
         .iter()
         .filter_map(|r| match r {
             Record::Tick(t) => Some(t.tick),
-            Record::Header { .. } => None,
+            Record::Header { .. } | Record::Start { .. } => None,
         })
         .max()
         .unwrap_or(0);
@@ -227,6 +229,8 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
                 }
                 r.controls = controls;
             }
+            // Taken into the prior above.
+            Record::Start { .. } => {}
         }
     }
     if !header {

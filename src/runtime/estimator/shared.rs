@@ -68,6 +68,20 @@ impl SharedBelief {
         }
     }
 
+    /// Replaces the filter before its first belief went out: the prior, rebuilt once
+    /// the starts that agents reported are in (docs/wire.md, "The start message").
+    pub fn replace_prior(&mut self, filter: Filter) -> Result<()> {
+        match &mut self.state {
+            Some(State::Own(f)) if self.pending.is_none() && filter.layout() == self.layout => {
+                *f = filter;
+                Ok(())
+            }
+            _ => Err(anyhow!(
+                "the prior can be replaced only before the first belief is sent"
+            )),
+        }
+    }
+
     /// Belief t once updated, else the last belief sent (or the filter's own).
     pub fn view(&self) -> BeliefView<'_> {
         let data = match (&self.pending, &self.state) {

@@ -28,7 +28,7 @@ use std::time::Instant;
 use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
 use swarmloc_common::scenario::START_GATE_CHI2;
-use swarmloc_common::wire::{Control, EstimateSummary, Truth};
+use swarmloc_common::wire::{AgentStart, Control, EstimateSummary, Truth};
 
 /// What takes each finished row and its tick's inputs (None at tick 0) besides the
 /// files: the live view's sender. It must not block.
@@ -78,6 +78,9 @@ pub struct Recorder {
     check_start: Vec<bool>,
     /// The first agent whose start was beyond its prior: fails the run.
     start_mismatch: Option<String>,
+    /// The starts agents reported (`AgentStart`), by agent: the estimator's prior of
+    /// those agents, logged as start records with the row of tick 0.
+    reported: BTreeMap<usize, [f64; 3]>,
 }
 
 impl Recorder {
@@ -106,6 +109,7 @@ impl Recorder {
             rows_written: None,
             check_start: vec![false; scenario.n_agents()],
             start_mismatch: None,
+            reported: BTreeMap::new(),
         })
     }
 
@@ -206,6 +210,21 @@ impl Recorder {
         }
     }
 
+    /// Agent `i`'s reported start (its `agent/<i>/start` service): the first valid one
+    /// before the row of tick 0 is what the estimator, which takes the first valid one
+    /// before tick 0, built that agent's prior from. Its tick-0 pose is then checked
+    /// against this start, not the scenario's.
+    pub fn start(&mut self, i: usize, s: &AgentStart) {
+        if let Err(e) = s.validate(i, self.n_agents()) {
+            tracing::warn!("recorder: rejected a start of agent {i}: {e}");
+        } else if self.next > 0 {
+            tracing::warn!("recorder: ignored a start of agent {i} after tick 0");
+        } else if let std::collections::btree_map::Entry::Vacant(v) = self.reported.entry(i) {
+            v.insert(s.pose);
+            self.scenario = self.scenario.with_start(i, &swarmloc_common::Pose::from(s.pose));
+        }
+    }
+
     pub fn truth(&mut self, t: &Truth) {
         match t.validate(self.n_agents()) {
             Err(e) => tracing::warn!("recorder: rejected a true pose: {e}"),
@@ -222,10 +241,20 @@ impl Recorder {
                         let s = self.scenario.initial_poses()[i];
                         self.start_mismatch = Some(format!(
                             "agent {i} reported its start at (x, y, psi) = ({}, {}, {}), beyond the prior of its \
-                             scenario start ({}, {}, {}): squared Mahalanobis distance {d2:.1} > \
+                             {} start ({}, {}, {}): squared Mahalanobis distance {d2:.1} > \
                              {START_GATE_CHI2} (chi-square, 3 dof, 99.9 %); fix `[[agents.start]]` or \
                              `agents.start_cov`",
-                            pose.x, pose.y, pose.z, s.x, s.y, s.z
+                            pose.x,
+                            pose.y,
+                            pose.z,
+                            if self.reported.contains_key(&i) {
+                                "reported"
+                            } else {
+                                "scenario"
+                            },
+                            s.x,
+                            s.y,
+                            s.z
                         ));
                     }
                 }
@@ -320,6 +349,17 @@ impl Recorder {
                     })
                     .collect(),
             });
+            if t == 0
+                && let Some(log) = &mut self.inputs
+            {
+                for (&agent, &pose) in &self.reported {
+                    log.write(&Record::Start {
+                        method: self.method,
+                        agent: agent as u32,
+                        pose,
+                    })?;
+                }
+            }
             if let Some(inputs) = &inputs {
                 for (i, m) in self.missing.iter_mut().enumerate() {
                     if !e.was_sampled(i) {
@@ -459,6 +499,42 @@ mod tests {
                 .any(|l| l.starts_with("proposed,2,sample,1,") && l.ends_with("NaN")),
             "{log}"
         );
+    }
+
+    #[test]
+    fn a_reported_start_is_logged_once_before_the_first_tick_and_a_late_one_is_not() {
+        let (mut r, d) = recorder(1);
+        let start = AgentStart::new(1, [3.0, -4.0, 0.5], 0);
+        r.start(
+            1,
+            &AgentStart {
+                agent_idx: 0,
+                ..start
+            },
+        );
+        r.start(1, &start);
+        r.start(1, &AgentStart::new(1, [9.0, 9.0, 0.0], 0));
+        feed(&mut r, 0);
+        assert!(!r.flush_ready().unwrap());
+        r.start(0, &AgentStart::new(0, [1.0, 1.0, 0.0], 0));
+        feed(&mut r, 1);
+        assert!(r.flush_ready().unwrap());
+        let log = std::fs::read_to_string(d.path().join(inputlog::CSV_NAME)).unwrap();
+        let starts: Vec<&str> = log.lines().filter(|l| l.contains(",start_")).collect();
+        assert_eq!(
+            starts,
+            [
+                "proposed,0,start_x_m,1,3,",
+                "proposed,0,start_y_m,1,-4,",
+                "proposed,0,start_heading_rad,1,0.5,"
+            ]
+        );
+        let records = inputlog::read(d.path()).unwrap();
+        assert!(
+            matches!(records[1], Record::Start { agent: 1, .. }),
+            "{records:?}"
+        );
+        assert!(matches!(records[2], Record::Tick(_)), "{records:?}");
     }
 
     #[test]

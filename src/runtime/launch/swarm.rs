@@ -19,7 +19,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicUsize;
 use std::time::{Duration, Instant};
-use swarmloc_common::wire::{self, Truth};
+use swarmloc_common::wire::{self, AgentStart, Truth};
 
 /// After STOP and the launcher's own processes are gone: waits until no other process
 /// has a live node in the run, at most [`EXTERNAL_GRACE`].
@@ -167,6 +167,10 @@ pub fn run_swarm(
     let lifecycle = ipc.lifecycle_notifier()?;
     let ready = ipc.ready_listener()?;
     let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
+    // The starts agents report (before their tick-0 true pose, and before the estimate
+    // of tick 0, which the estimator sends once it has them).
+    let start_subs: Vec<Sub<AgentStart>> =
+        (0..n_v).map(|i| ipc.start_subscriber(i)).collect::<Result<_>>()?;
     let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
     // Read when an estimate wakes the launcher (a tick's control precedes its estimate).
     let control_sub = ipc.control_subscriber(RECORDER_TOPIC_BUFFER)?;
@@ -259,6 +263,11 @@ pub fn run_swarm(
                 }
                 while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
                     recorder.control(s.payload());
+                }
+                for (i, sub) in start_subs.iter().enumerate() {
+                    while let Some(s) = sub.receive().ix("failed to receive a start")? {
+                        recorder.start(i, s.payload());
+                    }
                 }
                 for sub in &truth_subs {
                     while let Some(s) = sub.receive().ix("failed to receive a true pose")? {

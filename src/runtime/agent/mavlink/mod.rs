@@ -11,4 +11,4 @@ pub mod shim;
 #[cfg(feature = "mavlink")]
 mod tlog;
 
-pub use options::{MavlinkArgs, MavlinkConfig};
+pub use options::{MavlinkArgs, MavlinkConfig, StartFrom};

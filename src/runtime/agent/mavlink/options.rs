@@ -38,6 +38,21 @@ pub struct MavlinkArgs {
     /// as Mission Planner and MAVProxy write it.
     #[arg(long, value_name = "FILE", requires = "mavlink")]
     pub mavlink_tlog: Option<PathBuf>,
+    /// The agent's prior: `fix`, the vehicle's position fix at tick 0 (its last
+    /// LOCAL_POSITION_NED and ATTITUDE yaw), sent to the estimator as the agent's start
+    /// message; `scenario`, the scenario's `[[agents.start]]`. Default: `fix`, but
+    /// `scenario` with `--mavlink-lockstep` (a lockstep vehicle starts there).
+    #[arg(long, value_enum, value_name = "FROM", requires = "mavlink")]
+    pub mavlink_start: Option<StartFrom>,
+}
+
+/// Where a MAVLink agent's prior comes from (`--mavlink-start`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum StartFrom {
+    /// The vehicle's fix at tick 0, reported as the agent's start.
+    Fix,
+    /// The scenario's start.
+    Scenario,
 }
 
 /// The MAVLink shim's configuration, checked.
@@ -48,6 +63,7 @@ pub struct MavlinkConfig {
     snr_name: String,
     timeout: Duration,
     tlog: Option<PathBuf>,
+    reports_start: bool,
 }
 
 /// The address forms `--mavlink` takes.
@@ -78,6 +94,11 @@ impl MavlinkConfig {
             snr_name: name.clone(),
             timeout: Duration::from_secs_f64(s),
             tlog: args.mavlink_tlog.clone(),
+            reports_start: match args.mavlink_start {
+                Some(StartFrom::Fix) => true,
+                Some(StartFrom::Scenario) => false,
+                None => !args.mavlink_lockstep,
+            },
         }))
     }
 
@@ -98,6 +119,14 @@ impl MavlinkConfig {
     }
     pub fn tlog(&self) -> Option<&Path> {
         self.tlog.as_deref()
+    }
+    /// Whether the vehicle's fix at tick 0 goes to the estimator as the agent's start.
+    pub fn reports_start(&self) -> bool {
+        self.reports_start
+    }
+    /// Flies from the scenario's start instead (a link that carries no start).
+    pub fn keep_scenario_start(&mut self) {
+        self.reports_start = false;
     }
 }
 
@@ -135,7 +164,26 @@ mod tests {
             mavlink_snr_name: "SNR".into(),
             mavlink_timeout_s: 10.0,
             mavlink_tlog: None,
+            mavlink_start: None,
         }
+    }
+
+    #[test]
+    fn a_free_running_vehicle_reports_its_start_and_a_lockstep_one_does_not_unless_asked() {
+        let cfg = |lockstep, start| {
+            MavlinkConfig::from_args(&MavlinkArgs {
+                mavlink_lockstep: lockstep,
+                mavlink_start: start,
+                ..args("udpin:0.0.0.0:1")
+            })
+            .unwrap()
+            .unwrap()
+            .reports_start()
+        };
+        assert!(cfg(false, None));
+        assert!(!cfg(true, None));
+        assert!(cfg(true, Some(StartFrom::Fix)));
+        assert!(!cfg(false, Some(StartFrom::Scenario)));
     }
 
     #[test]

@@ -507,9 +507,12 @@ impl MavlinkVehicle {
 }
 
 impl Vehicle for MavlinkVehicle {
-    /// The pose at tick 0: the vehicle's first fix (waited for at most the timeout);
-    /// unknown without one.
+    /// The pose at tick 0: the vehicle's newest fix (the first is waited for at most
+    /// the timeout); unknown without one. With `--mavlink-start fix` it is also the
+    /// agent's start, its prior.
     fn start(&mut self) -> Result<Option<[f64; 3]>> {
+        // The newest fix: whatever came since the connection first.
+        self.pump(Duration::ZERO);
         let deadline = Instant::now() + self.cfg.timeout();
         while self.true_pose().is_none() && Instant::now() < deadline {
             self.pump(Duration::from_millis(50));
