@@ -90,8 +90,9 @@ fn heartbeat() -> MavMessage {
     })
 }
 
-/// The setpoint of one tick: `roll` (rad) in the quaternion, body rates and throttle
-/// ignored (the autopilot holds speed and height itself).
+/// The setpoint of one tick: `roll` (rad) in the quaternion, the rest left to the
+/// autopilot (it holds speed and height itself), in ArduPlane's reading of
+/// `type_mask` ([`ARDUPLANE_ROLL_ONLY`]).
 pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8)) -> MavMessage {
     let q = frames::quaternion_from_roll(f64::from(roll)).map(|c| c as f32);
     MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
@@ -103,12 +104,19 @@ pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8)) -> MavMes
         thrust: 0.0,
         target_system: target.0,
         target_component: target.1,
-        type_mask: AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE
-            | AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE,
+        type_mask: ARDUPLANE_ROLL_ONLY,
     })
 }
+
+/// `type_mask` bit 0 alone. ArduPlane's `SET_ATTITUDE_TARGET` handler
+/// (`GCS_MAVLINK_Plane::handle_set_attitude_target`) reads bits 0, 1 and 2 as "take
+/// roll, pitch, yaw from `q`" and bit 6 as "take `thrust`", for 3 s after each message
+/// (`ModeGuided::update`); so bit 0 alone forces the roll and leaves pitch (the height
+/// loop) and the throttle (the speed loop) to the autopilot. The mask by the letter of
+/// the MAVLink definition (rates and throttle ignored, 0b0100_0111) would make
+/// ArduPlane force pitch 0 and 0 % throttle.
+pub const ARDUPLANE_ROLL_ONLY: AttitudeTargetTypemask =
+    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE;
 
 /// `MAV_CMD_DO_SET_MODE` to ArduPlane's GUIDED.
 fn set_guided(target: (u8, u8)) -> MavMessage {
