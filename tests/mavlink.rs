@@ -666,8 +666,9 @@ fn a_vehicle_away_from_its_scenario_start_reports_its_fix_as_its_start_and_is_tr
     assert!(inputs.contains("proposed,0,start_y_m,2,-1100,"), "{inputs}");
     swarmloc_ok(&["replay", &s(d.path())]);
     // Agent 2's estimate stays with the aircraft: without the start message its prior
-    // would be the scenario's start, 500 m off (the same flight with that prior ends
-    // 490 m off, docs/mavlink.md "The start message").
+    // would be the scenario's start, 500 m off (the same flight with that prior, the
+    // launcher's start check disabled by hand, ends 577 m off; with it, 24.7 m:
+    // docs/mavlink.md "The start message").
     let ((ex, ey), (tx, ty)) = rows[20];
     let err = (ex - tx).hypot(ey - ty);
     assert!(
