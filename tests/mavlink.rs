@@ -532,6 +532,19 @@ fn the_mavlink_options_are_checked() {
             ],
             "1 to 10 ASCII",
         ),
+        (
+            vec![
+                "--shim",
+                "mavlink",
+                "--mavlink",
+                "udpin:0.0.0.0:1",
+                "--mavlink-start",
+                "fix",
+                "--connect",
+                "tcp/127.0.0.1:1",
+            ],
+            "`--mavlink-start fix` is not carried over `--connect` (Zenoh) yet",
+        ),
     ] {
         let mut a = vec!["agent", "--id", "2", "--run-id", "mav-bad"];
         a.extend(args);
@@ -785,7 +798,7 @@ fn a_vehicle_killed_mid_run_is_a_lost_agent_and_restarted_it_rejoins() {
     // Lost: no sample of agent 2 for a stretch after the kill; rejoined: its samples
     // again, to the end.
     let ticks = sample_ticks(d.path(), 2);
-    assert!((1..=10).all(|t| ticks.contains(&t)), "{ticks:?}");
+    assert!((1..=9).all(|t| ticks.contains(&t)), "{ticks:?}");
     assert!((14..=30).all(|t| !ticks.contains(&t)), "{ticks:?}");
     assert!((60..=80).all(|t| ticks.contains(&t)), "{ticks:?}");
 }

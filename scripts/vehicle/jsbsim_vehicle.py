@@ -260,15 +260,20 @@ class Vehicle:
         self.report = None  # (T, snr) of the last end-of-step report
         self.next_heartbeat = 0.0
         self.steps_flown = 0
-        # Lockstep: the wall time spent flying and reporting the steps, and how many.
+        # Lockstep: the wall time spent flying and reporting the steps, and how many;
+        # and the time from the read of a step's setpoint (pymavlink's receive and
+        # parse) to the step's start.
         self.step_time = 0.0
         self.ticks = 0
+        self.read_time = 0.0
+        self.read_started = time.perf_counter()
 
     def stats(self):
         if self.ticks:
             sim = self.ac.steps / RATE_HZ
             print(f"jsbsim_vehicle: {self.ticks} lockstep ticks, {1000 * self.step_time / self.ticks:.3f} ms "
-                  f"each (flying and reporting), {sim / self.step_time:.0f}x real time", file=sys.stderr, flush=True)
+                  f"each (flying and reporting), {sim / self.step_time:.0f}x real time; reading each step's "
+                  f"setpoint {1000 * self.read_time / self.ticks:.3f} ms", file=sys.stderr, flush=True)
 
     # --- telemetry -------------------------------------------------------------
     def heartbeat(self):
@@ -352,6 +357,7 @@ class Vehicle:
             return
         self.setpoint_ms = t_ms
         started = time.perf_counter()
+        self.read_time += started - self.read_started
         target_steps = (t_ms * RATE_HZ + 500) // 1000
         # Telemetry inside the step; the report at T is the end-of-step one.
         for _ in range(target_steps - self.ac.steps):
@@ -381,13 +387,14 @@ class Vehicle:
                 self.next_heartbeat = now + 1.0
             if args.exit_after_s and now - started > args.exit_after_s:
                 return
-            msg = self.link.recv_match(blocking=True, timeout=0.02 if args.clock == "free" else 0.1)
-            if msg is not None and msg.get_type() != "BAD_DATA":
-                self.handle(msg)
-                # Whatever else is queued, before flying on.
-                while (msg := self.link.recv_match(blocking=False)) is not None:
-                    if msg.get_type() != "BAD_DATA":
-                        self.handle(msg)
+            # Wait for data, then read what came (pymavlink: receive and parse), from
+            # when the data is there.
+            self.link.select(0.02 if args.clock == "free" else 0.1)
+            self.read_started = time.perf_counter()
+            while (msg := self.link.recv_match(blocking=False)) is not None:
+                if msg.get_type() != "BAD_DATA":
+                    self.handle(msg)
+                self.read_started = time.perf_counter()
             if args.clock == "free" and not self.have_setpoint:
                 # Standing at time 0 until the first setpoint: the mission starts there.
                 wall_last = time.monotonic()

@@ -40,8 +40,13 @@ pub const ARDUPLANE_GUIDED: u32 = 15;
 /// component id.
 pub const SYSTEM_ID: u32 = 255;
 pub const COMPONENT_ID: u8 = 190;
-/// How often the setpoint is repeated between ticks.
+/// How long after its last send the setpoint is sent again (10 Hz): between ticks
+/// free-running, so that GUIDED's timeout never lapses; under lockstep only while a
+/// tick waits for its report (a lost datagram), never as a duplicate of a setpoint
+/// just sent or of a tick already reported.
 pub const SETPOINT_PERIOD: Duration = Duration::from_millis(100);
+/// How often the sender thread looks whether a repeat or a HEARTBEAT is due.
+const SENDER_POLL: Duration = Duration::from_millis(10);
 /// How often the shim's own HEARTBEAT goes out.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 /// The largest reported bank taken as an overshoot of the roll loop and clamped to
@@ -60,8 +65,8 @@ const KEEP_ATTITUDES: usize = 4096;
 
 type Conn = ::mavlink::Connection<MavMessage>;
 
-/// The setpoint the sender thread repeats.
-type Setpoint = Arc<Mutex<Option<MavMessage>>>;
+/// The setpoint the sender thread repeats, and when it last went out.
+type Setpoint = Arc<Mutex<Option<(MavMessage, Instant)>>>;
 
 /// Sends `msg` with this shim's header and the next sequence number, and logs it.
 fn send(conn: &Conn, seq: &AtomicU8, tlog: Option<&Tlog>, msg: &MavMessage) {
@@ -155,8 +160,9 @@ struct Telemetry {
     attitudes: VecDeque<(u32, f64, f64)>,
     /// (`time_boot_ms`, north, east) of the last `LOCAL_POSITION_NED`.
     position: Option<(u32, f64, f64)>,
-    /// (`time_boot_ms`, value) of the last SNR.
+    /// (`time_boot_ms`, value) of the last SNR, and when the reader thread received it.
     snr: Option<(u32, f64)>,
+    snr_at: Option<Instant>,
     /// The latest `time_boot_ms` the vehicle reported.
     clock_ms: Option<u32>,
     /// The custom mode of its last HEARTBEAT.
@@ -175,7 +181,8 @@ pub struct MavlinkVehicle {
     name: String,
     cfg: MavlinkConfig,
     conn: Arc<Conn>,
-    rx: Receiver<(MavHeader, MavMessage)>,
+    /// What the reader thread received, with when it did.
+    rx: Receiver<(MavHeader, MavMessage, Instant)>,
     seq: Arc<AtomicU8>,
     tlog: Option<Arc<Tlog>>,
     stop: Arc<AtomicBool>,
@@ -190,9 +197,11 @@ pub struct MavlinkVehicle {
     dt_ms: u32,
     u_max: f64,
     started: Instant,
-    /// The ticks flown and the wall time they took (setpoint to last report).
+    /// The ticks flown and the wall time they took (setpoint to last report), and of
+    /// that, the hand-off of the tick's last report from the reader thread to this one.
     ticks: u64,
     step_time: Duration,
+    handoff: Duration,
 }
 
 impl MavlinkVehicle {
@@ -215,7 +224,7 @@ impl MavlinkVehicle {
                                 if let Some(t) = &tlog {
                                     t.write(h, &m);
                                 }
-                                if tx.send((h, m)).is_err() {
+                                if tx.send((h, m, Instant::now())).is_err() {
                                     break;
                                 }
                             }
@@ -254,6 +263,7 @@ impl MavlinkVehicle {
             started: now,
             ticks: 0,
             step_time: Duration::ZERO,
+            handoff: Duration::ZERO,
         };
         v.spawn_sender()?;
         v.wait_heartbeat()?;
@@ -262,7 +272,7 @@ impl MavlinkVehicle {
     }
 
     /// The thread that sends the shim's HEARTBEAT at 1 Hz and repeats the setpoint
-    /// every [`SETPOINT_PERIOD`] (10 Hz).
+    /// [`SETPOINT_PERIOD`] after it last went out (10 Hz).
     fn spawn_sender(&self) -> Result<()> {
         let (conn, stop, seq, tlog, setpoint) = (
             self.conn.clone(),
@@ -281,11 +291,17 @@ impl MavlinkVehicle {
                         send(&conn, &seq, tlog.as_deref(), &heartbeat());
                         next_heartbeat = now + HEARTBEAT_PERIOD;
                     }
-                    let sp = setpoint.lock().unwrap_or_else(|p| p.into_inner()).clone();
-                    if let Some(m) = sp {
+                    let due = match setpoint.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
+                        Some((m, at)) if now.duration_since(*at) >= SETPOINT_PERIOD => {
+                            *at = now;
+                            Some(m.clone())
+                        }
+                        _ => None,
+                    };
+                    if let Some(m) = due {
                         send(&conn, &seq, tlog.as_deref(), &m);
                     }
-                    std::thread::sleep(SETPOINT_PERIOD);
+                    std::thread::sleep(SENDER_POLL);
                 }
             })
             .context("cannot start the MAVLink sender")?;
@@ -297,7 +313,7 @@ impl MavlinkVehicle {
     }
 
     /// Takes in one message from the vehicle (the vehicle's system only, once known).
-    fn absorb(&mut self, h: MavHeader, msg: MavMessage) {
+    fn absorb(&mut self, h: MavHeader, msg: MavMessage, at: Instant) {
         if self.target != (0, 0) && h.system_id != u32::from(self.target.0) {
             return;
         }
@@ -350,6 +366,7 @@ impl MavlinkVehicle {
             MavMessage::NAMED_VALUE_FLOAT(n) if n.name.to_str().is_ok_and(|s| s == self.cfg.snr_name()) => {
                 clock(n.time_boot_ms);
                 self.tm.snr = Some((n.time_boot_ms, f64::from(n.value)));
+                self.tm.snr_at = Some(at);
             }
             MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_MODE => {
                 self.tm.mode_ack = Some(a.result);
@@ -361,10 +378,10 @@ impl MavlinkVehicle {
     /// Takes in what came within `wait`; whether anything came.
     fn pump(&mut self, wait: Duration) -> bool {
         match self.rx.recv_timeout(wait) {
-            Ok((h, m)) => {
-                self.absorb(h, m);
-                while let Ok((h, m)) = self.rx.try_recv() {
-                    self.absorb(h, m);
+            Ok((h, m, at)) => {
+                self.absorb(h, m, at);
+                while let Ok((h, m, at)) = self.rx.try_recv() {
+                    self.absorb(h, m, at);
                 }
                 true
             }
@@ -387,7 +404,7 @@ impl MavlinkVehicle {
                 );
             }
             match self.rx.recv_timeout(left) {
-                Ok((h, MavMessage::HEARTBEAT(hb))) if hb.mavtype != MavType::MAV_TYPE_GCS => {
+                Ok((h, MavMessage::HEARTBEAT(hb), _)) if hb.mavtype != MavType::MAV_TYPE_GCS => {
                     self.target = (h.system_id as u8, h.component_id);
                     self.tm.mode = Some(hb.custom_mode);
                     self.last_heartbeat = Instant::now();
@@ -403,7 +420,7 @@ impl MavlinkVehicle {
                     );
                     return Ok(());
                 }
-                Ok((h, m)) => self.absorb(h, m),
+                Ok((h, m, at)) => self.absorb(h, m, at),
                 Err(_) => {}
             }
         }
@@ -576,7 +593,7 @@ impl MavlinkVehicle {
         };
         let setpoint = attitude_target(stamp, roll, self.target);
         self.send(&setpoint);
-        *self.setpoint.lock().unwrap_or_else(|p| p.into_inner()) = Some(setpoint);
+        *self.setpoint.lock().unwrap_or_else(|p| p.into_inner()) = Some((setpoint, Instant::now()));
         if self.check_lost() {
             return Ok(self.missing());
         }
@@ -604,6 +621,13 @@ impl MavlinkVehicle {
                 return Ok(self.missing());
             }
             self.pump(Duration::from_millis(20));
+        }
+        if self.cfg.lockstep() {
+            // Reported: nothing to make good until the next tick's setpoint.
+            *self.setpoint.lock().unwrap_or_else(|p| p.into_inner()) = None;
+            if let Some(at) = self.tm.snr_at {
+                self.handoff += at.elapsed();
+            }
         }
         let snr = match self.tm.snr {
             Some((ms, z)) if ms > start_ms => z,
@@ -634,11 +658,14 @@ impl Drop for MavlinkVehicle {
             0.0
         };
         if self.ticks > 0 {
+            let per_tick = |d: Duration| d.as_secs_f64() * 1e3 / self.ticks as f64;
             tracing::info!(
-                "{}: {} ticks, {:.3} ms each from the setpoint to the tick's last report",
+                "{}: {} ticks, {:.3} ms each from the setpoint to the tick's last report ({:.3} ms of it \
+                 from the reader thread's receipt of that report to the tick's end)",
                 self.name,
                 self.ticks,
-                self.step_time.as_secs_f64() * 1e3 / self.ticks as f64
+                per_tick(self.step_time),
+                per_tick(self.handoff)
             );
         }
         tracing::info!(
