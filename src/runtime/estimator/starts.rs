@@ -17,6 +17,9 @@ pub const START_TIMEOUT: Duration = Duration::from_secs(30);
 /// `agents/event` after its start and its tick-0 true pose).
 pub const START_POLL: Duration = Duration::from_millis(10);
 
+/// A start an agent reported: its index and its pose (x, y, ψ).
+pub type Reported = (usize, [f64; 3]);
+
 /// The wait for the reported starts, begun at START.
 #[derive(Debug, Default)]
 pub struct StartWait {
@@ -34,7 +37,7 @@ impl StartWait {
         ports: &StartPorts,
         n_agents: usize,
         now: Instant,
-    ) -> Result<Option<Vec<(usize, [f64; 3])>>> {
+    ) -> Result<Option<Vec<Reported>>> {
         let wanted = self
             .wanted
             .get_or_insert_with(|| ports.reporting().into_iter().map(|r| r.then_some(None)).collect());
