@@ -244,3 +244,63 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
     }
     Ok((filter, rng, r))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::inputlog::{LogWriter, Sample, TickInputs};
+
+    /// The belief's values, as bits.
+    fn bits(f: &Filter) -> Vec<u64> {
+        f.belief().data.iter().map(|v| v.to_bits()).collect()
+    }
+
+    #[test]
+    fn a_restarted_estimator_builds_its_prior_from_the_logged_start() {
+        let mut s = Scenario::default_paper();
+        s.filter.particles = 50;
+        let method = Method::Proposed;
+        let start = [3.0, -4.0, 0.5];
+        let tick = TickInputs {
+            method,
+            tick: 1,
+            controls: vec![0.01, -0.01, 0.0, 0.02],
+            samples: (0..4)
+                .map(|i| Sample {
+                    agent: i,
+                    bank_rad: 0.0,
+                    snr: 2.5 + f64::from(i),
+                })
+                .collect(),
+        };
+        let d = tempfile::tempdir().unwrap();
+        let mut log = LogWriter::create(d.path()).unwrap();
+        log.write(&Record::Header {
+            format: inputlog::FORMAT,
+            method,
+            seed: s.seed,
+            n_agents: 4,
+        })
+        .unwrap();
+        log.write(&Record::Start {
+            method,
+            agent: 2,
+            pose: start,
+        })
+        .unwrap();
+        log.write(&Record::Tick(tick.clone())).unwrap();
+        drop(log);
+        let (rebuilt, _, rep) = rebuild(&s, method, d.path()).unwrap();
+        assert_eq!(rep.tick, 1);
+        // What the estimator that died did: the prior with agent 2's start, one update.
+        let (mut want, mut rng) =
+            Filter::prior(&s.with_start(2, &swarmloc_common::Pose::from(start)), method);
+        let (controls, samples) = tick.filter_inputs(4);
+        want.update(&controls, &samples, &mut rng);
+        assert_eq!(bits(&rebuilt), bits(&want));
+        // Not the scenario's prior.
+        let (mut plain, mut rng) = Filter::prior(&s, method);
+        plain.update(&controls, &samples, &mut rng);
+        assert_ne!(bits(&rebuilt), bits(&plain));
+    }
+}
