@@ -802,3 +802,56 @@ fn a_vehicle_killed_mid_run_is_a_lost_agent_and_restarted_it_rejoins() {
     assert!((14..=30).all(|t| !ticks.contains(&t)), "{ticks:?}");
     assert!((60..=80).all(|t| ticks.contains(&t)), "{ticks:?}");
 }
+
+#[test]
+fn a_jsbsim_vehicle_flies_agent_2_over_zenoh_and_gives_the_local_flights_trace() {
+    // The same lockstep flight as agent 2 on this host, but with the shim as a remote
+    // agent (`--connect`) of a ground station (`--remote-agent 2 --listen`) over Zenoh
+    // on loopback: the trace is byte for byte the local flight's.
+    let (local, remote) = (tempdir(), tempdir());
+    let want = fly(local.path(), "zlocal", &[2], None, Link::Udp, None).trace;
+    let run_id = format!("mav-zenoh-{}", std::process::id());
+    let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let ep = format!("tcp/127.0.0.1:{}", tcp.local_addr().unwrap().port());
+    drop(tcp);
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["launch", "--out", &s(remote.path()), "--run-id", &run_id])
+        .args(["--remote-agent", "2", "--listen", &ep, "--join-timeout-s", "60"])
+        .args(["--scenario", &scenario()])
+        .args(TRIAL)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the ground station starts");
+    let port = free_port();
+    let to = format!("udpout:127.0.0.1:{port}");
+    let v = vehicle(2, &["--clock", "lockstep", "--mavlink", &to]);
+    let agent = shim(
+        &run_id,
+        2,
+        &[
+            "--mavlink",
+            &format!("udpin:127.0.0.1:{port}"),
+            "--mavlink-lockstep",
+            "--connect",
+            &ep,
+        ],
+    );
+    let (launched, in_time) = wait_until(launcher, deadline);
+    let (agent_out, _) = wait_until(agent, Instant::now() + Duration::from_secs(30));
+    v.finish();
+    assert!(in_time, "the flight took longer than 240 s");
+    assert!(
+        launched.status.success(),
+        "launch: {}\nshim: {}",
+        stderr(&launched),
+        stderr(&agent_out)
+    );
+    assert!(agent_out.status.success(), "shim: {}", stderr(&agent_out));
+    assert_eq!(sample_ticks(remote.path(), 2), (1..=20).collect::<Vec<_>>());
+    assert!(
+        read(&remote.path().join("trace.csv")) == want,
+        "the flight over Zenoh differs from the local one"
+    );
+}
