@@ -855,3 +855,148 @@ fn a_jsbsim_vehicle_flies_agent_2_over_zenoh_and_gives_the_local_flights_trace()
         "the flight over Zenoh differs from the local one"
     );
 }
+
+/// Per tick of `trace`, the (x, y) of `col_x`, `col_y`.
+fn track(trace: &str, col_x: &str, col_y: &str) -> Vec<(f64, f64)> {
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let (x, y) = (col(col_x), col(col_y));
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            (f[x].parse().unwrap(), f[y].parse().unwrap())
+        })
+        .collect()
+}
+
+/// The acceptance flight of issue 25: a vehicle this project did not write
+/// (`tests/vehicles/independent_plane.py`, written clean-room from docs/mavlink.md and
+/// ArduPlane's conventions alone, its own point-mass dynamics with roll lag, speed lost
+/// in turns and height wander; not JSBSim) flies agent 2 of the whole jsbsim-c172
+/// mission in a realtime launch at a speed-up of 10. It was written when the shim sent
+/// the MAVLink definition's `type_mask`, and reads the mask as it understood
+/// ArduPlane to, so it flies with `--mavlink-type-mask definition`.
+#[test]
+fn a_vehicle_written_from_the_docs_alone_flies_agent_2_in_a_realtime_launch_and_converges() {
+    let d = tempdir();
+    let run_id = format!("mav-indep-{}", std::process::id());
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let k = "10";
+    let scen = scenario();
+    let launcher = launch_external(
+        d.path(),
+        &run_id,
+        &[
+            "--scenario",
+            &scen,
+            "--seed",
+            "3",
+            "--join-timeout-s",
+            "60",
+            "--pace",
+            "realtime",
+            "--time-scale",
+            k,
+        ],
+    );
+    let port = free_port();
+    let vehicle = Killed(Some(
+        Command::new(python())
+            .arg(root().join("tests/vehicles/independent_plane.py"))
+            .args(["--scenario", &scen, "--agent", "2", "--seed", "3"])
+            .args(["--clock", "free", "--speedup", k, "--max-wall-s", "240"])
+            .args(["--mavlink", &format!("udpout:127.0.0.1:{port}")])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("the vehicle starts"),
+    ));
+    let shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["agent", "--id", "2", "--shim", "mavlink", "--run-id", &run_id])
+        .args(["--scenario", &scen, "--seed", "3"])
+        .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
+        .args(["--mavlink-type-mask", "definition"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the shim starts");
+    let (launched, in_time) = wait_until(launcher, deadline);
+    let (shim_out, _) = wait_until(shim, Instant::now() + Duration::from_secs(30));
+    let vehicle_err = stderr(&vehicle.finish());
+    assert!(
+        in_time,
+        "the flight took longer than 240 s: {}",
+        stderr(&launched)
+    );
+    assert!(
+        launched.status.success() && shim_out.status.success(),
+        "launch: {}\nshim: {}\nvehicle: {vehicle_err}",
+        stderr(&launched),
+        stderr(&shim_out)
+    );
+    let trace = read(&d.path().join("trace.csv"));
+    let rows = trace.lines().count() - 1;
+    assert_eq!(rows, 151, "ticks 0..=150");
+    // Realtime on a shared machine may miss a few ticks' samples, not many.
+    let sampled = sample_ticks(d.path(), 2).len();
+    assert!(sampled >= 135, "agent 2 had a sample at {sampled} of 150 ticks");
+    // The vehicle flies the commands: where agent 2 was commanded a clear bank, the
+    // bank it reports flying has that sign (a vehicle that dropped the setpoints would
+    // fly straight, and its track would still be estimated well).
+    let inputs = read(&d.path().join("inputs.csv"));
+    let bank_of = |kind: &str| -> std::collections::BTreeMap<u32, f64> {
+        inputs
+            .lines()
+            .filter(|l| l.contains(&format!(",{kind},2,")))
+            .map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                (f[1].parse().unwrap(), f[4].parse().unwrap())
+            })
+            .collect()
+    };
+    let (commanded, applied) = (bank_of("control"), bank_of("sample"));
+    let turns: Vec<(f64, f64)> = commanded
+        .iter()
+        .filter(|(_, c)| c.abs() > 0.1)
+        .filter_map(|(t, c)| applied.get(t).filter(|a| a.is_finite()).map(|a| (*c, *a)))
+        .collect();
+    let followed = turns
+        .iter()
+        .filter(|(c, a)| c.signum() == a.signum() && a.abs() > 0.02)
+        .count();
+    assert!(
+        turns.len() >= 20 && followed * 10 >= turns.len() * 8,
+        "agent 2 flew the sign of {followed} of {} clear bank commands",
+        turns.len()
+    );
+    let target_err = track(&trace, "tick", "target_err_m");
+    let err = |i: usize| target_err[i].1;
+    assert!(
+        err(150) < 0.5 * err(0),
+        "the target estimate did not converge: {:.0} m at tick 0, {:.0} m at tick 150",
+        err(0),
+        err(150)
+    );
+    // Agent 2's estimate follows the aircraft: its error stays a small part of the
+    // 6.75 km it flies (a wrong sign of roll or heading would put it kilometres off).
+    let est = track(&trace, "est_x_2", "est_y_2");
+    let flown = agent2_track(&trace);
+    // A tick whose truth did not come in time (free-running, loaded machine) is NaN.
+    let path: f64 = flown
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .filter(|d| d.is_finite())
+        .sum();
+    let worst = est
+        .iter()
+        .zip(&flown)
+        .map(|(e, t)| (e.0 - t.0).hypot(e.1 - t.1))
+        .filter(|d| d.is_finite())
+        .fold(0.0, f64::max);
+    assert!(path > 5000.0, "agent 2 flew only {path:.0} m");
+    assert!(
+        worst < 0.1 * path,
+        "agent 2's estimate was up to {worst:.0} m off over a {path:.0} m flight"
+    );
+}

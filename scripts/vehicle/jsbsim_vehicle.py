@@ -319,7 +319,12 @@ class Vehicle:
                 self.mode, result = mode, m.MAV_RESULT_ACCEPTED
             self.mav.command_ack_send(m.MAV_CMD_DO_SET_MODE, result)
         elif kind == "SET_ATTITUDE_TARGET":
-            if msg.type_mask & m.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            # ArduPlane's reading of type_mask (GCS_MAVLINK_Plane::handle_set_attitude_target):
+            # inverted, a = inv & 0b10000111; the roll is taken if a & 0b10000001 (or a is
+            # 0b10000000). So both the shim's 198 (roll alone) and the definition's 71
+            # (every angle: this vehicle holds its height itself and ignores q's pitch) work.
+            a = (msg.type_mask ^ 0xFF) & 0b10000111
+            if not (a & 0b10000001 or a == 0b10000000):
                 return
             w, x, y, z = msg.q
             roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))

@@ -44,6 +44,28 @@ pub struct MavlinkArgs {
     /// `scenario` with `--mavlink-lockstep` (a lockstep vehicle starts there).
     #[arg(long, value_enum, value_name = "FROM", requires = "mavlink")]
     pub mavlink_start: Option<StartFrom>,
+    /// How the vehicle reads SET_ATTITUDE_TARGET's `type_mask`: `arduplane` (its
+    /// handler's own reading: the shim sends 198, which ArduPlane takes as "roll from
+    /// q, nothing else"), or `definition` (the MAVLink definition's: the shim sends 71,
+    /// "attitude from q, no rates, no thrust"; ArduPlane reads 71 as "roll, pitch and
+    /// yaw from q", forcing pitch 0). docs/mavlink.md, "A real Pixhawk".
+    #[arg(
+        long,
+        value_enum,
+        value_name = "READING",
+        default_value = "arduplane",
+        requires = "mavlink"
+    )]
+    pub mavlink_type_mask: MaskReading,
+}
+
+/// Whose reading of `type_mask` the setpoints are written for (`--mavlink-type-mask`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MaskReading {
+    /// ArduPlane's `GCS_MAVLINK_Plane::handle_set_attitude_target`.
+    Arduplane,
+    /// The letter of the MAVLink definition (ATTITUDE_TARGET_TYPEMASK).
+    Definition,
 }
 
 /// Where a MAVLink agent's prior comes from (`--mavlink-start`).
@@ -64,6 +86,7 @@ pub struct MavlinkConfig {
     timeout: Duration,
     tlog: Option<PathBuf>,
     reports_start: bool,
+    mask: MaskReading,
 }
 
 /// The address forms `--mavlink` takes.
@@ -99,6 +122,7 @@ impl MavlinkConfig {
                 Some(StartFrom::Scenario) => false,
                 None => !args.mavlink_lockstep,
             },
+            mask: args.mavlink_type_mask,
         }))
     }
 
@@ -119,6 +143,10 @@ impl MavlinkConfig {
     }
     pub fn tlog(&self) -> Option<&Path> {
         self.tlog.as_deref()
+    }
+    /// Whose reading of `type_mask` the setpoints are written for.
+    pub fn mask_reading(&self) -> MaskReading {
+        self.mask
     }
     /// Whether the vehicle's fix at tick 0 goes to the estimator as the agent's start.
     pub fn reports_start(&self) -> bool {
@@ -165,6 +193,7 @@ mod tests {
             mavlink_timeout_s: 10.0,
             mavlink_tlog: None,
             mavlink_start: None,
+            mavlink_type_mask: MaskReading::Arduplane,
         }
     }
 

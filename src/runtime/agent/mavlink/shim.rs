@@ -18,7 +18,7 @@
 //!   when it rejoins at the current tick (put back in GUIDED if it left it).
 
 use super::frames;
-use super::options::{LINK_LOST, MavlinkConfig};
+use super::options::{LINK_LOST, MaskReading, MavlinkConfig};
 use super::tlog::Tlog;
 use crate::runtime::agent::flight::{Step, Vehicle};
 use ::mavlink::dialects::common::{
@@ -96,9 +96,8 @@ fn heartbeat() -> MavMessage {
 }
 
 /// The setpoint of one tick: `roll` (rad) in the quaternion, the rest left to the
-/// autopilot (it holds speed and height itself), in ArduPlane's reading of
-/// `type_mask` ([`ARDUPLANE_ROLL_ONLY`]).
-pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8)) -> MavMessage {
+/// autopilot (it holds speed and height itself), with the `type_mask` of `reading`.
+pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8), reading: MaskReading) -> MavMessage {
     let q = frames::quaternion_from_roll(f64::from(roll)).map(|c| c as f32);
     MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
         time_boot_ms,
@@ -109,19 +108,53 @@ pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8)) -> MavMes
         thrust: 0.0,
         target_system: target.0,
         target_component: target.1,
-        type_mask: ARDUPLANE_ROLL_ONLY,
+        type_mask: match reading {
+            MaskReading::Arduplane => ARDUPLANE_ROLL_ONLY,
+            MaskReading::Definition => DEFINITION_ATTITUDE_ONLY,
+        },
     })
 }
 
-/// `type_mask` bit 0 alone. ArduPlane's `SET_ATTITUDE_TARGET` handler
-/// (`GCS_MAVLINK_Plane::handle_set_attitude_target`) reads bits 0, 1 and 2 as "take
-/// roll, pitch, yaw from `q`" and bit 6 as "take `thrust`", for 3 s after each message
-/// (`ModeGuided::update`); so bit 0 alone forces the roll and leaves pitch (the height
-/// loop) and the throttle (the speed loop) to the autopilot. The mask by the letter of
-/// the MAVLink definition (rates and throttle ignored, 0b0100_0111) would make
-/// ArduPlane force pitch 0 and 0 % throttle.
+/// 198 = 2 + 4 + 64 + 128: "roll from `q`, nothing else" as ArduPlane reads it.
+/// ArduPlane's handler (`GCS_MAVLINK_Plane::handle_set_attitude_target`, ArduPilot's
+/// sources in the search index, 4.x) inverts the mask, keeps `a = inverted & 0b1000_0111`
+/// and forces the roll if `a & 0b1000_0001 != 0`, the pitch if `a & 0b1000_0010 != 0`,
+/// the yaw if `a & 0b1000_0100 != 0` (or `a == 0b1000_0000`, "all angles"), and the
+/// throttle if `inverted & 0b0100_0000 != 0`. Each angle test includes bit 7 (the
+/// attitude used), so any mask with bit 7 clear forces all three angles; only with
+/// ATTITUDE_IGNORE set do the rate bits pick angles: bit 0 clear (roll) with bits 1, 2
+/// and 6 set (pitch, yaw, throttle left alone) forces the roll alone and leaves pitch
+/// (the height loop) and throttle (the speed loop) to TECS. `attitude_mask_forces`
+/// below transcribes that reading, and its test pins this value.
 pub const ARDUPLANE_ROLL_ONLY: AttitudeTargetTypemask =
-    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE;
+    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE);
+
+/// 71 = 1 + 2 + 4 + 64: by the MAVLink definition, the attitude in `q` with the body
+/// rates and the thrust ignored (a vehicle that reads the definition, such as PX4).
+/// ArduPlane reads it as "roll, pitch and yaw from `q`": pitch 0.
+pub const DEFINITION_ATTITUDE_ONLY: AttitudeTargetTypemask =
+    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
+        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE);
+
+/// What ArduPlane forces from a `SET_ATTITUDE_TARGET` with this `type_mask`: (roll,
+/// pitch, yaw, throttle), as its handler's bit tests read it ([`ARDUPLANE_ROLL_ONLY`]).
+#[cfg(test)]
+fn attitude_mask_forces(type_mask: u8) -> (bool, bool, bool, bool) {
+    let inverted = type_mask ^ 0xFF;
+    let a = inverted & 0b1000_0111;
+    let all = a == 0b1000_0000;
+    (
+        a & 0b1000_0001 != 0 || all,
+        a & 0b1000_0010 != 0 || all,
+        a & 0b1000_0100 != 0 || all,
+        inverted & 0b0100_0000 != 0,
+    )
+}
 
 /// `MAV_CMD_DO_SET_MODE` to ArduPlane's GUIDED.
 fn set_guided(target: (u8, u8)) -> MavMessage {
@@ -591,7 +624,7 @@ impl MavlinkVehicle {
             let window = (f64::from(self.dt_ms) * FREE_WINDOW).round() as u32;
             (now, now.saturating_add(window), own)
         };
-        let setpoint = attitude_target(stamp, roll, self.target);
+        let setpoint = attitude_target(stamp, roll, self.target, self.cfg.mask_reading());
         self.send(&setpoint);
         *self.setpoint.lock().unwrap_or_else(|p| p.into_inner()) = Some((setpoint, Instant::now()));
         if self.check_lost() {
@@ -679,6 +712,38 @@ impl Drop for MavlinkVehicle {
                 self.name,
                 t.path().display()
             );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn arduplane_reads_the_shims_mask_as_roll_alone_and_the_definitions_as_every_angle() {
+        assert_eq!(ARDUPLANE_ROLL_ONLY.bits(), 198);
+        assert_eq!(
+            attitude_mask_forces(ARDUPLANE_ROLL_ONLY.bits()),
+            (true, false, false, false)
+        );
+        assert_eq!(DEFINITION_ATTITUDE_ONLY.bits(), 71);
+        assert_eq!(
+            attitude_mask_forces(DEFINITION_ATTITUDE_ONLY.bits()),
+            (true, true, true, false)
+        );
+        // Bit 0 alone (the shim's mask for a few hours of 2026-12-18): every angle, and
+        // the throttle forced to the message's thrust, 0.
+        assert_eq!(attitude_mask_forces(1), (true, true, true, true));
+    }
+
+    #[test]
+    fn the_setpoint_carries_the_mask_of_the_chosen_reading() {
+        for (reading, bits) in [(MaskReading::Arduplane, 198), (MaskReading::Definition, 71)] {
+            match attitude_target(1000, 0.2, (1, 1), reading) {
+                MavMessage::SET_ATTITUDE_TARGET(d) => assert_eq!(d.type_mask.bits(), bits),
+                m => panic!("not a SET_ATTITUDE_TARGET: {m:?}"),
+            }
         }
     }
 }
