@@ -236,8 +236,9 @@ fn a_realtime_run_counts_the_ticks_missed_while_the_estimator_restarts_and_repla
 }
 
 /// Issue 26, item 9: a restarted estimator starts from its newest checkpoint (every
-/// 256 ticks: the belief and the stream's position) and replays only the input log
-/// after it, and the run still writes the uninterrupted run's trace byte for byte.
+/// 64 ticks: the belief, the stream's position, the assembly's state), reads only the
+/// input log after it (the recorder's index gives the offset) and replays those ticks,
+/// and the run still writes the uninterrupted run's trace byte for byte.
 #[test]
 fn a_restarted_estimator_resumes_from_its_checkpoint_and_changes_no_byte() {
     let args = [
@@ -283,7 +284,16 @@ fn a_restarted_estimator_resumes_from_its_checkpoint_and_changes_no_byte() {
         .and_then(|r| r.split(',').next())
         .and_then(|t| t.parse().ok())
         .unwrap_or_else(|| panic!("{line}"));
-    assert!(tick >= 512 && tick.is_multiple_of(256), "{line}");
+    assert!(tick >= 640 && tick.is_multiple_of(64), "{line}");
+    // It read the log from the checkpoint's offset on: a small part of it.
+    let (at, bytes): (u64, u64) = line
+        .split("read from byte ")
+        .nth(1)
+        .and_then(|r| r.split_once(": "))
+        .and_then(|(a, b)| Some((a.parse().ok()?, b.split(' ').next()?.parse().ok()?)))
+        .unwrap_or_else(|| panic!("no offset in {line}"));
+    let total = std::fs::metadata(l.path().join("inputs.bin")).unwrap().len();
+    assert!(at > 0 && bytes < total / 4, "{line} (inputs.bin: {total} bytes)");
     assert_eq!(
         iceoryx2_files(&run_id_of(l.path())),
         Vec::<std::path::PathBuf>::new()

@@ -25,6 +25,16 @@ impl ActiveAgents {
         }
     }
 
+    /// The state [`Self::missed`] gave (a checkpoint's).
+    pub fn from_missed(missed: Vec<u32>) -> Self {
+        Self { missed }
+    }
+
+    /// Per agent, consecutive ticks without a used sample: the whole state.
+    pub fn missed(&self) -> &[u32] {
+        &self.missed
+    }
+
     /// One update: `sampled[i]` whether agent i's sample was used.
     pub fn update(&mut self, sampled: impl IntoIterator<Item = bool>) {
         for (m, s) in self.missed.iter_mut().zip(sampled) {

@@ -103,7 +103,17 @@ mod codec {
 pub struct LogWriter {
     bin: std::io::BufWriter<std::fs::File>,
     csv: std::io::BufWriter<std::fs::File>,
+    /// Bytes of `inputs.bin` written so far.
+    offset: u64,
+    /// The offset index ([`LogWriter::with_index`]), and its tick step.
+    index: Option<(std::io::BufWriter<std::fs::File>, u32)>,
 }
+
+/// The offset index of an input log: after every `every`-th tick's record is in
+/// `inputs.bin` (flushed), the byte offset where the next record starts, as a
+/// little-endian `u64`; entry k (from 0) is for tick (k + 1) · `every`. A reader seeks
+/// there instead of decoding the log from its start ([`read_tail`]).
+pub const INDEX_ENTRY: u64 = 8;
 
 impl LogWriter {
     pub fn create(dir: &Path) -> Result<Self> {
@@ -116,15 +126,26 @@ impl LogWriter {
         let mut w = Self {
             bin: open(BIN_NAME)?,
             csv: open(CSV_NAME)?,
+            offset: 0,
+            index: None,
         };
         writeln!(w.csv, "method,tick,kind,agent,bank_rad,snr")?;
         Ok(w)
     }
 
+    /// Also writes the offset index of the log into `path`, one entry every `every`
+    /// ticks ([`INDEX_ENTRY`]).
+    pub fn with_index(mut self, path: &Path, every: u32) -> Result<Self> {
+        let f =
+            std::fs::File::create(path).with_context(|| format!("failed to create {}", path.display()))?;
+        self.index = Some((std::io::BufWriter::new(f), every.max(1)));
+        Ok(self)
+    }
+
     pub fn write(&mut self, r: &Record) -> Result<()> {
-        self.bin
-            .write_all(&codec::encode(r))
-            .context("failed to write inputs.bin")?;
+        let bytes = codec::encode(r);
+        self.bin.write_all(&bytes).context("failed to write inputs.bin")?;
+        self.offset += bytes.len() as u64;
         if let Record::Tick(t) = r {
             for (i, u) in t.controls.iter().enumerate() {
                 writeln!(self.csv, "{},{},control,{i},{u},", t.method, t.tick)?;
@@ -138,9 +159,70 @@ impl LogWriter {
             }
             self.bin.flush().context("failed to flush inputs.bin")?;
             self.csv.flush().context("failed to flush inputs.csv")?;
+            // The entry goes in once the record is in the file: an entry is never
+            // ahead of the log.
+            if let Some((index, every)) = &mut self.index
+                && t.tick.is_multiple_of(*every)
+            {
+                index
+                    .write_all(&self.offset.to_le_bytes())
+                    .and_then(|()| index.flush())
+                    .context("failed to write the input log's index")?;
+            }
         }
         Ok(())
     }
+}
+
+/// The offset in `inputs.bin` where the record after tick `tick` starts, from the
+/// index in `index` written every `every` ticks; `None` when the index has no entry
+/// for it yet (or `tick` is not a multiple of `every`).
+pub fn indexed_offset(index: &Path, every: u32, tick: u32) -> Option<u64> {
+    use std::io::{Read, Seek, SeekFrom};
+    if every == 0 || tick == 0 || !tick.is_multiple_of(every) {
+        return None;
+    }
+    let at = u64::from(tick / every - 1) * INDEX_ENTRY;
+    let mut f = std::fs::File::open(index).ok()?;
+    f.seek(SeekFrom::Start(at)).ok()?;
+    let mut b = [0u8; INDEX_ENTRY as usize];
+    f.read_exact(&mut b).ok()?;
+    Some(u64::from_le_bytes(b))
+}
+
+/// The first record of `inputs.bin` in `dir` (its header), read without the rest.
+pub fn read_first(dir: &Path) -> Result<Record> {
+    use std::io::Read;
+    let p = dir.join(BIN_NAME);
+    let mut bytes = Vec::new();
+    std::fs::File::open(&p)
+        .and_then(|f| f.take(4096).read_to_end(&mut bytes))
+        .with_context(|| format!("cannot read {}", p.display()))?;
+    let (r, _) =
+        codec::decode(&bytes).map_err(|e| anyhow::anyhow!("inputs.bin: bad record at byte 0: {e}"))?;
+    if let Record::Header { format, .. } = &r
+        && *format != FORMAT
+    {
+        bail!("inputs.bin: format {format} at byte 0, this swarmloc reads format {FORMAT}");
+    }
+    Ok(r)
+}
+
+/// Every record of `inputs.bin` in `dir` from byte `offset` on (the start of a record,
+/// from [`indexed_offset`]), read without what comes before it; and how many bytes
+/// that was. An error names the offset where decoding failed.
+pub fn read_tail(dir: &Path, offset: u64) -> Result<(Vec<Record>, usize)> {
+    use std::io::{Read, Seek, SeekFrom};
+    let p = dir.join(BIN_NAME);
+    let mut bytes = Vec::new();
+    std::fs::File::open(&p)
+        .and_then(|mut f| {
+            f.seek(SeekFrom::Start(offset))?;
+            f.read_to_end(&mut bytes)
+        })
+        .with_context(|| format!("cannot read {}", p.display()))?;
+    let records = decode_all(&bytes).map_err(|e| anyhow::anyhow!("{e:#} (after byte {offset})"))?;
+    Ok((records, bytes.len()))
 }
 
 /// Every record of `bytes`; an error names the byte offset where decoding failed.

@@ -94,6 +94,37 @@ pub struct Replayed {
     pub active: Option<ActiveAgents>,
 }
 
+impl Replayed {
+    /// Before the first tick, for `n_v` agents.
+    pub fn start(n_v: usize) -> Self {
+        Self {
+            tick: 0,
+            last_sampled: vec![0; n_v],
+            sampled_at_last: vec![true; n_v],
+            controls: vec![0.0; n_v],
+            active: Some(ActiveAgents::new(n_v)),
+        }
+    }
+
+    /// After tick `tick`, at which the filter used `controls` and `samples`: the one
+    /// step both a replay of the input log and the running estimator take (its
+    /// checkpoints hold this state), so both reach the same state.
+    pub fn advance(&mut self, tick: u32, controls: &[f64], samples: &[Option<f64>]) {
+        self.tick = tick;
+        for (i, z) in samples.iter().enumerate() {
+            self.sampled_at_last[i] = z.is_some();
+            if z.is_some() {
+                self.last_sampled[i] = tick;
+            }
+        }
+        if let Some(a) = &mut self.active {
+            a.update(samples.iter().map(Option::is_some));
+        }
+        self.controls.clear();
+        self.controls.extend_from_slice(controls);
+    }
+}
+
 impl TickAssembly {
     /// `n_v` agents, ticks 1..=`last_tick`, bank angles up to ±`u_max_rad`; `period` is
     /// the realtime tick (`None`: asap, with the `sample_timeout` after the control).

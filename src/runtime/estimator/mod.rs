@@ -166,22 +166,37 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let method = cfg.swarm().method();
     let pace = cfg.swarm().pace();
     let n_v = scenario.n_agents();
+    // A restarted estimator rebuilds its state (`resume`) on a thread of its own while
+    // this one joins the run's services: the two take about as long (a node's creation
+    // cleans up the dead estimator's node and ports).
+    let t_start = Instant::now();
+    let rebuilding = cfg.resume().map(|resume| {
+        let (scenario, from) = (scenario.clone(), resume.from.clone());
+        std::thread::spawn(move || {
+            let t = Instant::now();
+            resume::rebuild(&scenario, method, &from).map(|r| (r, t.elapsed()))
+        })
+    });
     let mut ipc = Ipc::new(cfg.run_id().as_str(), n_v, &Role::Estimator.to_string())?;
     let life = Lifecycle::new(&mut ipc)?;
     // The same prior and estimator stream as `swarmloc run`; a restarted estimator
     // replays the run's input log through them to where the one that died was.
-    let (filter, mut est_rng, replayed) = match cfg.resume() {
+    let (filter, mut est_rng, replayed) = match rebuilding {
         None => {
             let (f, r) = Filter::prior(scenario, method);
             (f, r, None)
         }
-        Some(resume) => {
-            let t = Instant::now();
-            let (f, r, rep) = resume::rebuild(scenario, method, &resume.from)?;
+        Some(h) => {
+            let joined = t_start.elapsed();
+            let ((f, r, rep), took) = h
+                .join()
+                .map_err(|_| anyhow::anyhow!("the estimator's rebuild panicked"))??;
             tracing::info!(
-                "estimator: restarted; rebuilt the filter to tick {} from the input log in {:.1} ms",
+                "estimator: restarted; rebuilt the filter to tick {} from the input log in {:.1} ms (joining \
+                 the run's services took {:.1} ms beside it)",
                 rep.tick,
-                t.elapsed().as_secs_f64() * 1e3
+                took.as_secs_f64() * 1e3,
+                joined.as_secs_f64() * 1e3
             );
             (f, r, Some(rep))
         }
@@ -224,6 +239,9 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &agents_listener])?;
     life.announce(Role::Estimator.ready_id())?;
 
+    // What the assembly derives from the ticks so far, for the checkpoints: the same
+    // steps a replay of the log takes (`assembly::Replayed::advance`).
+    let mut derived = replayed.clone().unwrap_or_else(|| assembly::Replayed::start(n_v));
     let mut asm = match (replayed, cfg.resume()) {
         (Some(rep), Some(resume)) => {
             let rejected = resume.rejected;
@@ -267,6 +285,9 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         .checkpoint_dir()
         .filter(|_| resume::checkpoints(scenario, method));
     let mut checkpointing: Option<std::thread::JoinHandle<Result<()>>> = None;
+    // What the checkpoints cost the ticks that took them (the copy of the belief and
+    // the writer's start; the write is the writer's).
+    let (mut checkpoints, mut checkpoints_skipped, mut checkpoint_time) = (0u32, 0u32, Duration::ZERO);
     let ending = loop {
         if waiter.wait(&waitset, timeout)? == Woke::Terminate {
             break Ending::Terminated;
@@ -345,6 +366,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         let rep = out.belief.update(closed.controls, closed.samples, &mut est_rng)?;
         let t_publish = Instant::now();
         let (tick, d_update) = (closed.tick, t_publish - t_update);
+        derived.advance(tick, closed.controls, closed.samples);
         update_time += d_update;
         probe.compute("filter_update", d_update);
         let used = Used {
@@ -365,21 +387,31 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             && tick < scenario.ticks
         {
             // The belief just sent and the stream after the tick; written off the
-            // tick's path (one write at a time).
-            let cp = resume::Checkpoint {
-                tick,
-                word_pos: est_rng.get_word_pos(),
-                data: out.belief.view().data.to_vec(),
-            };
-            if let Some(w) = checkpointing.take()
-                && let Ok(Err(e)) = w.join()
-            {
-                tracing::warn!("estimator: {e:#}");
+            // tick's path, one write at a time: while the last one is still being
+            // written (a loaded machine), this tick's is skipped rather than waited
+            // for (a restart then starts from an older one).
+            if checkpointing.as_ref().is_some_and(|w| !w.is_finished()) {
+                checkpoints_skipped += 1;
+            } else {
+                let t_cp = Instant::now();
+                if let Some(w) = checkpointing.take()
+                    && let Ok(Err(e)) = w.join()
+                {
+                    tracing::warn!("estimator: {e:#}");
+                }
+                let cp = resume::Checkpoint {
+                    tick,
+                    word_pos: est_rng.get_word_pos(),
+                    data: out.belief.view().data.to_vec(),
+                    replayed: derived.clone(),
+                };
+                let (dir, scen) = (dir.to_path_buf(), scenario.clone());
+                checkpointing = Some(std::thread::spawn(move || {
+                    resume::write_checkpoint(&dir, &scen, method, &cp)
+                }));
+                checkpoint_time += t_cp.elapsed();
+                checkpoints += 1;
             }
-            let (dir, scen) = (dir.to_path_buf(), scenario.clone());
-            checkpointing = Some(std::thread::spawn(move || {
-                resume::write_checkpoint(&dir, &scen, method, &cp)
-            }));
         }
         timeout = asm.wait_after_close(Instant::now());
     };
@@ -387,6 +419,13 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         && let Ok(Err(e)) = w.join()
     {
         tracing::warn!("estimator: {e:#}");
+    }
+    if checkpoints > 0 {
+        tracing::info!(
+            "estimator: wrote {checkpoints} checkpoint(s), {:.1} µs of the tick each on average; skipped \
+             {checkpoints_skipped} (the last still being written)",
+            checkpoint_time.as_secs_f64() * 1e6 / f64::from(checkpoints)
+        );
     }
     if out.recorder_waits.count() > 0 {
         tracing::info!(

@@ -4,12 +4,16 @@
 //! the log's sampled ticks give its tick assembly (who was lost, whom to plan for).
 //!
 //! Replaying from the prior costs about 0.1 ms per tick reached, so the estimator
-//! also checkpoints every [`CHECKPOINT_EVERY`] ticks: the belief after the tick and
-//! the word position of its random stream, the filter's whole state for the methods
-//! without a move step (`proposed`, `pf-only`; `lookahead`'s move step keeps the whole
-//! history, so it replays from the prior). A restarted estimator starts from the
-//! newest checkpoint the input log has reached and replays only the ticks after it,
-//! through the same functions, so the state is the same bits.
+//! also checkpoints every [`CHECKPOINT_EVERY`] ticks: the belief after the tick, the
+//! word position of its random stream and the assembly's state ([`Replayed`]), the
+//! filter's whole state for the methods without a move step (`proposed`, `pf-only`;
+//! `lookahead`'s move step keeps the whole history, so it replays from the prior). The
+//! recorder indexes the input log at the same ticks (`logs/inputs-index.bin`: where the
+//! record after the tick starts). A restarted estimator starts from the newest
+//! checkpoint the index has reached, reads the log's header and only the records after
+//! that offset, and replays them through the same functions, so the state is the same
+//! bits and what it reads and replays is bounded by [`CHECKPOINT_EVERY`] ticks, not by
+//! the run's length.
 
 use crate::record::inputlog::{self, Record};
 use crate::runtime::estimator::assembly::Replayed;
@@ -21,17 +25,27 @@ use swarmloc_common::{Method, Scenario, wire};
 use swarmloc_estimator::{Filter, FilterConfig};
 use swarmloc_planner::ActiveAgents;
 
-/// The estimator checkpoints after every tick that is a multiple of this.
-pub const CHECKPOINT_EVERY: u32 = 256;
+/// The estimator checkpoints after every tick that is a multiple of this, and the
+/// recorder indexes the input log at the same ticks.
+pub const CHECKPOINT_EVERY: u32 = 64;
 
-/// The first bytes of a checkpoint file (format 1).
-const CHECKPOINT_MAGIC: &[u8; 8] = b"SWLCKPT1";
+/// The input log's offset index, under the run directory's `logs/`.
+pub const INDEX_NAME: &str = "inputs-index.bin";
 
-/// Header bytes before the belief's values: magic, tick (u32), method code (u32),
+/// The first bytes of a checkpoint file (format 2: with the assembly's state).
+const CHECKPOINT_MAGIC: &[u8; 8] = b"SWLCKPT2";
+
+/// Header bytes before the per-agent state: magic, tick (u32), method code (u32),
 /// seed (u64), agent count (u32), value count (u64), word position (u128).
 const CHECKPOINT_HEADER: usize = 8 + 4 + 4 + 8 + 4 + 8 + 16;
 
-/// The filter's state after a tick: the belief and where its random stream is.
+/// Bytes per agent after the header: last sampled tick (u32), sampled at the tick
+/// (u8), ticks missed in a row (u32), the bank angle used (f64). The belief's values
+/// (f64) follow.
+const CHECKPOINT_PER_AGENT: usize = 4 + 1 + 4 + 8;
+
+/// The filter's state after a tick: the belief, where its random stream is, and what
+/// the tick assembly derives from the ticks so far.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Checkpoint {
     pub tick: u32,
@@ -39,6 +53,13 @@ pub struct Checkpoint {
     pub word_pos: u128,
     /// The belief after the tick (the filter's structure-of-arrays slice).
     pub data: Vec<f64>,
+    /// The assembly's state after the tick (`replayed.tick == tick`).
+    pub replayed: Replayed,
+}
+
+/// Where the recorder writes the input log's index for a run directory `dir`.
+pub fn index_path(dir: &Path) -> PathBuf {
+    dir.join("logs").join(INDEX_NAME)
 }
 
 /// Whether the filter of `method` is its belief and its stream alone (no move step).
@@ -56,11 +77,36 @@ fn checkpoint_path(dir: &Path, tick: u32) -> PathBuf {
     ))
 }
 
+/// Removes the checkpoints an earlier run left in `dir` (a reused output directory):
+/// a restarted estimator of this run must never find one of another run.
+pub fn remove_checkpoints(dir: &Path) {
+    for t in [0, CHECKPOINT_EVERY] {
+        let p = checkpoint_path(dir, t);
+        let _ = std::fs::remove_file(p.with_extension("tmp"));
+        let _ = std::fs::remove_file(p);
+    }
+}
+
 /// Writes `cp` of a run of `scenario` and `method` into `dir` (a temporary file renamed
 /// over the older checkpoint of its pair, so a crash mid-write leaves the old one).
 pub fn write_checkpoint(dir: &Path, scenario: &Scenario, method: Method, cp: &Checkpoint) -> Result<()> {
     let path = checkpoint_path(dir, cp.tick);
-    let mut bytes = Vec::with_capacity(CHECKPOINT_HEADER + 8 * cp.data.len());
+    let n_v = scenario.n_agents();
+    let r = &cp.replayed;
+    let missed = r.active.as_ref().map(|a| a.missed().to_vec());
+    if r.tick != cp.tick
+        || r.last_sampled.len() != n_v
+        || r.sampled_at_last.len() != n_v
+        || r.controls.len() != n_v
+        || missed.as_ref().is_none_or(|m| m.len() != n_v)
+    {
+        bail!(
+            "a checkpoint of tick {} with an assembly state of another shape",
+            cp.tick
+        );
+    }
+    let missed = missed.unwrap_or_default();
+    let mut bytes = Vec::with_capacity(CHECKPOINT_HEADER + n_v * CHECKPOINT_PER_AGENT + 8 * cp.data.len());
     bytes.extend_from_slice(CHECKPOINT_MAGIC);
     bytes.extend_from_slice(&cp.tick.to_le_bytes());
     bytes.extend_from_slice(&wire::method_code(method).to_le_bytes());
@@ -68,6 +114,12 @@ pub fn write_checkpoint(dir: &Path, scenario: &Scenario, method: Method, cp: &Ch
     bytes.extend_from_slice(&(scenario.n_agents() as u32).to_le_bytes());
     bytes.extend_from_slice(&(cp.data.len() as u64).to_le_bytes());
     bytes.extend_from_slice(&cp.word_pos.to_le_bytes());
+    for i in 0..n_v {
+        bytes.extend_from_slice(&r.last_sampled[i].to_le_bytes());
+        bytes.push(u8::from(r.sampled_at_last[i]));
+        bytes.extend_from_slice(&missed[i].to_le_bytes());
+        bytes.extend_from_slice(&r.controls[i].to_le_bytes());
+    }
     for v in &cp.data {
         bytes.extend_from_slice(&v.to_le_bytes());
     }
@@ -101,31 +153,57 @@ fn read_checkpoint(
             "of method code {code}, seed {seed}, {n_agents} agents, not this run's"
         ));
     }
-    if n_values != len as u64 || bytes.len() != CHECKPOINT_HEADER + 8 * len {
+    let n_v = n_agents as usize;
+    let values_at = CHECKPOINT_HEADER + n_v * CHECKPOINT_PER_AGENT;
+    if n_values != len as u64 || bytes.len() != values_at + 8 * len {
         return Err(format!(
             "of {n_values} values in {} bytes, expected {len}",
             bytes.len()
         ));
     }
-    let data: Vec<f64> = bytes[CHECKPOINT_HEADER..]
+    let mut r = Replayed::start(n_v);
+    let mut missed = vec![0; n_v];
+    r.tick = tick;
+    for i in 0..n_v {
+        let o = CHECKPOINT_HEADER + i * CHECKPOINT_PER_AGENT;
+        r.last_sampled[i] = u32_at(o);
+        r.sampled_at_last[i] = match bytes[o + 4] {
+            0 => false,
+            1 => true,
+            b => return Err(format!("with a flag of {b} for agent {i}")),
+        };
+        missed[i] = u32_at(o + 5);
+        r.controls[i] = f64::from_le_bytes(bytes[o + 9..o + 17].try_into().expect("8 bytes"));
+        if r.last_sampled[i] > tick || !r.controls[i].is_finite() {
+            return Err(format!("with an assembly state for agent {i} that no run has"));
+        }
+    }
+    r.active = Some(ActiveAgents::from_missed(missed));
+    let data: Vec<f64> = bytes[values_at..]
         .chunks_exact(8)
         .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
         .collect();
     if data.iter().any(|v| !v.is_finite()) {
         return Err("with a value that is not finite".into());
     }
-    Ok(Checkpoint { tick, word_pos, data })
+    Ok(Checkpoint {
+        tick,
+        word_pos,
+        data,
+        replayed: r,
+    })
 }
 
-/// The newest checkpoint in `dir` of this run at or before `last` (the input log's
-/// last tick); unusable files are logged and passed over (the log is replayed).
+/// The newest checkpoint in `dir` of this run that the input log's index has reached,
+/// with the offset of the log's record after it; unusable files are logged and passed
+/// over (the log is then replayed from further back).
 fn newest_checkpoint(
     dir: &Path,
     scenario: &Scenario,
     method: Method,
     len: usize,
-    last: u32,
-) -> Option<Checkpoint> {
+) -> Option<(Checkpoint, u64)> {
+    let index = index_path(dir);
     [0, CHECKPOINT_EVERY]
         .into_iter()
         .filter_map(|t| {
@@ -141,48 +219,55 @@ fn newest_checkpoint(
                 }
             }
         })
-        .filter(|cp| cp.tick >= 1 && cp.tick <= last)
-        .max_by_key(|cp| cp.tick)
+        .filter_map(|cp| {
+            let at = inputlog::indexed_offset(&index, CHECKPOINT_EVERY, cp.tick)?;
+            Some((cp, at))
+        })
+        .max_by_key(|(cp, _)| cp.tick)
 }
 
 /// The filter, its stream and the assembly state after the last tick of the input log
 /// in `dir` (written by the launcher's recorder for `scenario` and `method`).
 pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filter, StreamRng, Replayed)> {
     let n_v = scenario.n_agents();
-    let records = inputlog::read(dir)?;
-    let mut header = false;
     let (mut filter, mut rng) = Filter::prior(scenario, method);
-    // Start from the newest checkpoint the log has reached, if there is one.
-    let last = records
-        .iter()
-        .filter_map(|r| match r {
-            Record::Tick(t) => Some(t.tick),
-            Record::Header { .. } => None,
-        })
-        .max()
-        .unwrap_or(0);
+    // Start from the newest checkpoint the log's index has reached, if there is one:
+    // then only the log's header and its records after the checkpoint are read.
     let checkpoint = checkpoints(scenario, method)
-        .then(|| newest_checkpoint(dir, scenario, method, filter.layout().len(), last))
+        .then(|| newest_checkpoint(dir, scenario, method, filter.layout().len()))
         .flatten();
-    let from = checkpoint.as_ref().map_or(0, |cp| cp.tick);
-    if let Some(cp) = checkpoint {
-        let layout = filter.layout();
-        filter = Filter::from_belief(
-            FilterConfig::new(scenario, method),
-            Belief {
-                layout,
-                data: cp.data,
-            },
-        );
-        rng.set_word_pos(cp.word_pos);
-    }
-    let mut r = Replayed {
-        tick: 0,
-        last_sampled: vec![0; n_v],
-        sampled_at_last: vec![true; n_v],
-        controls: vec![0.0; n_v],
-        active: Some(ActiveAgents::new(n_v)),
+    let (records, from, read) = match checkpoint {
+        Some((cp, at)) => {
+            let (mut tail, bytes) = inputlog::read_tail(dir, at)?;
+            if let Some(Record::Tick(t)) = tail.first()
+                && t.tick != cp.tick + 1
+            {
+                bail!(
+                    "the input log in {} has tick {} at byte {at}, where its index puts the record after tick {}",
+                    dir.display(),
+                    t.tick,
+                    cp.tick
+                );
+            }
+            tail.insert(0, inputlog::read_first(dir)?);
+            let layout = filter.layout();
+            filter = Filter::from_belief(
+                FilterConfig::new(scenario, method),
+                Belief {
+                    layout,
+                    data: cp.data,
+                },
+            );
+            rng.set_word_pos(cp.word_pos);
+            (tail, Some((cp.tick, cp.replayed)), Some((at, bytes)))
+        }
+        None => (inputlog::read(dir)?, None, None),
     };
+    let (mut r, first) = match from {
+        Some((tick, replayed)) => (replayed, tick),
+        None => (Replayed::start(n_v), 0),
+    };
+    let mut header = false;
     for rec in &records {
         match rec {
             Record::Header {
@@ -211,32 +296,182 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
                     );
                 }
                 let (controls, samples) = t.filter_inputs(n_v);
-                // Ticks up to the checkpoint are in its belief already.
-                if t.tick > from {
-                    filter.update(&controls, &samples, &mut rng);
-                }
-                r.tick = t.tick;
-                for (i, z) in samples.iter().enumerate() {
-                    r.sampled_at_last[i] = z.is_some();
-                    if z.is_some() {
-                        r.last_sampled[i] = t.tick;
-                    }
-                }
-                if let Some(a) = &mut r.active {
-                    a.update(samples.iter().map(Option::is_some));
-                }
-                r.controls = controls;
+                filter.update(&controls, &samples, &mut rng);
+                r.advance(t.tick, &controls, &samples);
             }
         }
     }
     if !header {
         bail!("the input log in {} has no header", dir.display());
     }
-    if from > 0 {
+    if let Some((at, bytes)) = read {
         tracing::info!(
-            "estimator: resumed from the checkpoint of tick {from}, replayed {} tick(s) of the input log",
-            r.tick.saturating_sub(from)
+            "estimator: resumed from the checkpoint of tick {first}, replayed {} tick(s) of the input log \
+             (read from byte {at}: {bytes} bytes)",
+            r.tick.saturating_sub(first)
         );
     }
     Ok((filter, rng, r))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::record::inputlog::{LogWriter, Sample, TickInputs};
+
+    fn scenario() -> Scenario {
+        let mut s = Scenario::default_paper();
+        s.filter.particles = 200;
+        s
+    }
+
+    /// Per tick: the controls, and agent 1 silent at some ticks and from tick 150 on.
+    fn inputs(t: u32) -> (Vec<f64>, Vec<Option<f64>>) {
+        let controls = vec![0.02, -0.03 + 0.0001 * f64::from(t % 9), 0.0, 0.033];
+        let z = (0..4)
+            .map(|i| {
+                (!(i == 1 && (t % 11 == 4 || t >= 150))).then(|| 3.0 + f64::from((t * 7 + i) % 13) * 0.25)
+            })
+            .collect();
+        (controls, z)
+    }
+
+    /// Issue 26, item 9: a restarted estimator reads only the log's header and its
+    /// records after the newest indexed checkpoint, and reaches the uninterrupted
+    /// filter, stream and assembly state bit for bit. The log before the checkpoint is
+    /// overwritten with garbage here: reading it would fail.
+    #[test]
+    fn a_rebuild_reads_only_the_log_after_its_checkpoint_and_gives_the_same_bits() {
+        let s = scenario();
+        let method = Method::Proposed;
+        let d = tempfile::tempdir().unwrap();
+        std::fs::create_dir(d.path().join("logs")).unwrap();
+        let mut log = LogWriter::create(d.path())
+            .unwrap()
+            .with_index(&index_path(d.path()), CHECKPOINT_EVERY)
+            .unwrap();
+        log.write(&Record::Header {
+            format: inputlog::FORMAT,
+            method,
+            seed: s.seed,
+            n_agents: 4,
+        })
+        .unwrap();
+        let (mut filter, mut rng) = Filter::prior(&s, method);
+        let mut derived = Replayed::start(4);
+        let last = 2 * CHECKPOINT_EVERY + 29;
+        for t in 1..=last {
+            let (controls, z) = inputs(t);
+            filter.update(&controls, &z, &mut rng);
+            derived.advance(t, &controls, &z);
+            log.write(&Record::Tick(TickInputs {
+                method,
+                tick: t,
+                controls: controls.clone(),
+                samples: (0..4)
+                    .map(|i| Sample {
+                        agent: i as u32,
+                        bank_rad: controls[i],
+                        snr: z[i].unwrap_or(f64::NAN),
+                    })
+                    .collect(),
+            }))
+            .unwrap();
+            if t.is_multiple_of(CHECKPOINT_EVERY) {
+                let cp = Checkpoint {
+                    tick: t,
+                    word_pos: rng.get_word_pos(),
+                    data: filter.belief().data.to_vec(),
+                    replayed: derived.clone(),
+                };
+                write_checkpoint(d.path(), &s, method, &cp).unwrap();
+            }
+        }
+        drop(log);
+        // Garbage over every record between the header and the checkpoint's offset.
+        let at =
+            inputlog::indexed_offset(&index_path(d.path()), CHECKPOINT_EVERY, 2 * CHECKPOINT_EVERY).unwrap();
+        let bin = d.path().join(inputlog::BIN_NAME);
+        let mut bytes = std::fs::read(&bin).unwrap();
+        let header_len = inputlog::encode_all(&[inputlog::read_first(d.path()).unwrap()]).len();
+        bytes[header_len..at as usize].fill(0xff);
+        std::fs::write(&bin, &bytes).unwrap();
+        assert!(
+            inputlog::read(d.path()).is_err(),
+            "the garbage must make a full read fail"
+        );
+
+        let (rebuilt, rebuilt_rng, r) = rebuild(&s, method, d.path()).unwrap();
+        assert_eq!(rebuilt.belief().data, filter.belief().data);
+        assert_eq!(rebuilt_rng.get_word_pos(), rng.get_word_pos());
+        assert_eq!(r, derived);
+        assert_eq!(r.tick, last);
+        assert!(!r.sampled_at_last[1] && r.last_sampled[1] < 150);
+    }
+
+    /// A checkpoint the index has not reached (the recorder is behind) is passed over
+    /// for the older one; without any, the log is replayed from the start.
+    #[test]
+    fn a_checkpoint_past_the_indexed_log_is_not_used() {
+        let s = scenario();
+        let method = Method::PfOnly;
+        let d = tempfile::tempdir().unwrap();
+        std::fs::create_dir(d.path().join("logs")).unwrap();
+        let mut log = LogWriter::create(d.path())
+            .unwrap()
+            .with_index(&index_path(d.path()), CHECKPOINT_EVERY)
+            .unwrap();
+        log.write(&Record::Header {
+            format: inputlog::FORMAT,
+            method,
+            seed: s.seed,
+            n_agents: 4,
+        })
+        .unwrap();
+        let (mut filter, mut rng) = Filter::prior(&s, method);
+        let mut derived = Replayed::start(4);
+        let mut reference = None;
+        for t in 1..=2 * CHECKPOINT_EVERY {
+            let (controls, z) = inputs(t);
+            filter.update(&controls, &z, &mut rng);
+            derived.advance(t, &controls, &z);
+            if t.is_multiple_of(CHECKPOINT_EVERY) {
+                let cp = Checkpoint {
+                    tick: t,
+                    word_pos: rng.get_word_pos(),
+                    data: filter.belief().data.to_vec(),
+                    replayed: derived.clone(),
+                };
+                write_checkpoint(d.path(), &s, method, &cp).unwrap();
+            }
+            // The recorder stops 10 ticks short of the second checkpoint.
+            if t <= 2 * CHECKPOINT_EVERY - 10 {
+                log.write(&Record::Tick(TickInputs {
+                    method,
+                    tick: t,
+                    controls: controls.clone(),
+                    samples: (0..4)
+                        .map(|i| Sample {
+                            agent: i as u32,
+                            bank_rad: controls[i],
+                            snr: z[i].unwrap_or(f64::NAN),
+                        })
+                        .collect(),
+                }))
+                .unwrap();
+                reference = Some((filter.belief().data.to_vec(), rng.get_word_pos(), derived.clone()));
+            }
+        }
+        drop(log);
+        let (data, pos, r_ref) = reference.unwrap();
+        let (rebuilt, rebuilt_rng, r) = rebuild(&s, method, d.path()).unwrap();
+        assert_eq!(rebuilt.belief().data, data);
+        assert_eq!(rebuilt_rng.get_word_pos(), pos);
+        assert_eq!(r, r_ref);
+        // Without the index, from the prior: the same.
+        std::fs::remove_file(index_path(d.path())).unwrap();
+        let (rebuilt, _, r) = rebuild(&s, method, d.path()).unwrap();
+        assert_eq!(rebuilt.belief().data, data);
+        assert_eq!(r, r_ref);
+    }
 }

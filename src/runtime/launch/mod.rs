@@ -350,6 +350,7 @@ fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
     let out = &plan.out;
     let logs = out.join("logs");
     std::fs::create_dir_all(&logs).with_context(|| format!("failed to create {}", logs.display()))?;
+    crate::runtime::estimator::resume::remove_checkpoints(out);
     output::write_file(out, "scenario.toml", &scenario.to_toml())?;
     output::write_file(out, "run-id", &format!("{run_id}\n"))?;
     let (live_view, live_hook) = start_live(plan.live, scenario, role.swarm().method())?.unzip();

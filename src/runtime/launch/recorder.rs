@@ -149,6 +149,16 @@ impl Recorder {
         Ok(())
     }
 
+    /// Also indexes the input log into `index` every `every` ticks (where the record
+    /// after the tick starts): a restarted estimator seeks there
+    /// (`estimator::resume`). After [`Self::log_inputs`].
+    pub fn index_inputs(&mut self, index: &Path, every: u32) -> Result<()> {
+        if let Some(log) = self.inputs.take() {
+            self.inputs = Some(log.with_index(index, every)?);
+        }
+        Ok(())
+    }
+
     fn n_agents(&self) -> usize {
         self.scenario.n_agents()
     }

@@ -193,7 +193,14 @@ pub fn run_swarm(
         .count_rows(Arc::clone(rows_written))
         .check_starts(&not_started);
     recorder.log_inputs(out)?;
+    recorder.index_inputs(
+        &crate::runtime::estimator::resume::index_path(out),
+        crate::runtime::estimator::resume::CHECKPOINT_EVERY,
+    )?;
     recorder.live(live);
+    // The ready events the bridge relays (the launcher believes no other for a remote
+    // agent).
+    let relayed = Arc::new(RelayedReadies::new(n_v));
     // The remote agents' ports are the bridge's: open before anyone is told to join.
     #[cfg(feature = "remote")]
     let bridge = match remote {
