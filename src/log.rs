@@ -1,8 +1,11 @@
 //! The process's one log subscriber, set up in `main`: `tracing` events to stderr
 //! (for a role started by `launch`, stderr is its `logs/<role>.log`): this crate's at
-//! `info` and above, its dependencies' (iceoryx2 logs on its own) at `warn`, unless
+//! `info` and above, its dependencies' (iceoryx2 logs on its own) at `warn` (Zenoh's
+//! handshake and TLS lines not at all: `default_filter`), unless
 //! `RUST_LOG` says otherwise (`RUST_LOG=debug`,
 //! `RUST_LOG=swarmloc::runtime::estimator=trace,info`: targets and levels, no regex).
+//! With the `remote` feature a second layer reads Zenoh's events about links that did
+//! not open, at debug, whatever the filter (`runtime::remote::refusal`).
 //! The libraries log nothing; a command's results go to stdout, its one-line error to
 //! stderr (`cli::main`).
 
@@ -21,6 +24,11 @@ pub enum Audience {
 fn default_filter() -> Targets {
     Targets::new()
         .with_target("swarmloc", LevelFilter::INFO)
+        // Zenoh's own lines about a link that did not open (a source path of the cargo
+        // registry in each, and a hint about file limits that misleads): swarmloc says
+        // what they mean once, naming the cause (`runtime::remote::refusal`).
+        .with_target("zenoh_transport::unicast::establishment", LevelFilter::OFF)
+        .with_target("zenoh_link_tls", LevelFilter::OFF)
         .with_default(LevelFilter::WARN)
 }
 
@@ -40,6 +48,23 @@ fn filter() -> Targets {
     }
 }
 
+/// Zenoh's events about links that did not open, whatever the filter says: they are
+/// how either end of a link learns why (`runtime::remote::refusal`).
+fn capture<S>() -> Option<impl tracing_subscriber::Layer<S>>
+where
+    S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
+{
+    #[cfg(feature = "remote")]
+    {
+        use crate::runtime::remote::refusal::Capture;
+        Some(Capture.with_filter(Capture::filter()))
+    }
+    #[cfg(not(feature = "remote"))]
+    {
+        None::<tracing_subscriber::layer::Identity>
+    }
+}
+
 /// Installs the subscriber for `audience` (a second call is a no-op).
 pub fn init(audience: Audience) {
     let fmt = tracing_subscriber::fmt::layer()
@@ -48,9 +73,11 @@ pub fn init(audience: Audience) {
     let r = match audience {
         Audience::LogFile => tracing_subscriber::registry()
             .with(fmt.with_filter(filter()))
+            .with(capture())
             .try_init(),
         Audience::Terminal => tracing_subscriber::registry()
             .with(fmt.without_time().with_filter(filter()))
+            .with(capture())
             .try_init(),
     };
     // Already installed (a test calling `cli::run` twice): keep the first.

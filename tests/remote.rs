@@ -1003,8 +1003,8 @@ fn an_agent_without_a_ground_station_says_what_it_found_at_the_endpoint() {
     assert!(!out.status.success());
     assert!(
         err.contains(&format!(
-            "a process listens at {ep} but no Zenoh session opened: the ground station refused this end"
-        )),
+            "a process listens at {ep} but no Zenoh session opened: "
+        )) && err.contains("the ground station refused this agent's user name or password"),
         "{err}"
     );
     assert!(!ground.wait().unwrap().success());
@@ -1013,4 +1013,222 @@ fn an_agent_without_a_ground_station_says_what_it_found_at_the_endpoint() {
         "{}",
         ground_err.all()
     );
+}
+
+/// A ground station on loopback listening on `listen` with `ground_cfg`, and remote
+/// agent 1 connecting to `connect` with `agent_cfg`, a link that is refused: both
+/// fail (the agent after its link timeout, the ground station after its join
+/// timeout), and this returns their stderr (ground station, agent).
+fn refused_link(
+    dir: &Path,
+    listen: &str,
+    ground_cfg: &Path,
+    connect: &str,
+    agent_cfg: &Path,
+) -> (String, String) {
+    let port = listen.rsplit(':').next().unwrap();
+    let run_id = format!("zr-{}-{port}", std::process::id());
+    let mut c = Command::new(BIN);
+    c.args(["launch", "--out", &s(&dir.join("out")), "--run-id", &run_id])
+        .args([
+            "--remote-agent",
+            "1",
+            "--listen",
+            listen,
+            "--zenoh-config",
+            &s(ground_cfg),
+        ])
+        .args(["--join-timeout-s", "10"])
+        .args(SMALL);
+    let mut ground = piped(c);
+    let ground_err = Collected::of(&mut ground);
+    let mut a = Command::new(BIN);
+    a.args(["agent", "--id", "1", "--connect", connect, "--run-id", &run_id])
+        .args(["--link-timeout-s", "6", "--zenoh-config", &s(agent_cfg)])
+        .args(SMALL);
+    let mut agent = piped(a);
+    let agent_err = Collected::of(&mut agent);
+    let limit = Duration::from_secs(60);
+    assert!(!wait_at_most(agent, limit, "the agent").status.success());
+    assert!(!wait_at_most(ground, limit, "the ground station").status.success());
+    (ground_err.all(), agent_err.all())
+}
+
+/// The secured example configuration for a ground station on 127.0.0.1 (TLS and a
+/// password), a remote config with `password`, and the agent's config without the
+/// certificate authority (only the password).
+fn loopback_secured(dir: &Path, password: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let (ground, remote) = secured_configs(dir, "127.0.0.1", password);
+    let no_ca = dir.join("no-ca.json5");
+    std::fs::write(
+        &no_ca,
+        format!(r#"{{ transport: {{ auth: {{ usrpwd: {{ user: "agent2", password: {password:?} }} }} }} }}"#),
+    )
+    .unwrap();
+    (ground, remote, no_ca)
+}
+
+/// Issue 26, item 5: a wrong password names itself on both sides: the ground station
+/// says it refused a wrong password (it alone can know that), the agent that the
+/// ground station refused its user name or password. On main both said only
+/// "missing: remote agent 1 (no link on …)" and "no ground station at … for 6 s".
+/// Loopback; `openssl` makes the certificates.
+#[test]
+fn a_wrong_password_names_itself_at_the_ground_station_and_the_agent() {
+    let d = tempdir();
+    let (ground, remote, _) = loopback_secured(d.path(), "not-the-password");
+    let ep = format!("tls/127.0.0.1:{}", 10000 + std::process::id() % 2000);
+    let (gerr, aerr) = refused_link(d.path(), &ep, &ground, &ep, &remote);
+    assert!(
+        gerr.contains(&format!(
+            "missing: remote agent 1 (no link on {ep}); the ground station refused links there"
+        )) && gerr.contains("a wrong password"),
+        "{gerr}"
+    );
+    assert!(
+        gerr.contains("refused a remote agent's link: a wrong password"),
+        "{gerr}"
+    );
+    assert!(
+        aerr.contains("the ground station refused this agent's user name or password"),
+        "{aerr}"
+    );
+    assert!(!gerr.contains(".rs:") && !aerr.contains(".rs:"), "{gerr}\n{aerr}");
+}
+
+/// Issue 26, item 5: an agent without the certificate authority names the failed
+/// certificate check; the ground station says the agent aborted TLS over its
+/// certificate. Loopback; `openssl` makes the certificates.
+#[test]
+fn an_agent_without_the_certificate_authority_names_the_certificate_on_both_sides() {
+    let d = tempdir();
+    let (ground, _, no_ca) = loopback_secured(d.path(), "change-me");
+    let ep = format!("tls/127.0.0.1:{}", 12000 + std::process::id() % 2000);
+    let (gerr, aerr) = refused_link(d.path(), &ep, &ground, &ep, &no_ca);
+    assert!(
+        aerr.contains("this agent does not trust the ground station's certificate"),
+        "{aerr}"
+    );
+    assert!(
+        gerr.contains("the ground station refused links there") && gerr.contains("the agent aborted TLS"),
+        "{gerr}"
+    );
+}
+
+/// Issue 26, item 5: an agent dialling `tcp/` to a `tls/` listener: the ground station
+/// says a connection did not speak TLS, the agent that its handshake got no Zenoh
+/// answer. Loopback; `openssl` makes the certificates.
+#[test]
+fn plain_tcp_against_a_tls_listener_names_itself_on_both_sides() {
+    let d = tempdir();
+    let (ground, remote, _) = loopback_secured(d.path(), "change-me");
+    let port = 14000 + std::process::id() % 2000;
+    let (listen, connect) = (format!("tls/127.0.0.1:{port}"), format!("tcp/127.0.0.1:{port}"));
+    let (gerr, aerr) = refused_link(d.path(), &listen, &ground, &connect, &remote);
+    assert!(
+        gerr.contains("the ground station refused links there") && gerr.contains("does not speak TLS"),
+        "{gerr}"
+    );
+    assert!(aerr.contains("did not answer the Zenoh handshake"), "{aerr}");
+}
+
+/// Issue 26, item 5: the Python Zenoh shim checks the files its config names as the
+/// Rust side does: a missing one is a one-line error (exit 2) naming the key and the
+/// path it looked at, relative to the config file (run from another directory).
+#[test]
+fn the_python_zenoh_shim_names_a_missing_file_of_its_config() {
+    let python = crate::pyshim::python();
+    let d = tempdir();
+    let cfg = d.path().join("remote.json5");
+    std::fs::write(
+        &cfg,
+        r#"{ transport: { link: { tls: { root_ca_certificate: "ca.pem" } } } }"#,
+    )
+    .unwrap();
+    let replay = d.path().join("replay.csv");
+    std::fs::write(&replay, "tick,bank_rad,snr\n").unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/shim/agent_shim_zenoh.py");
+    let out = Command::new(&python)
+        .current_dir("/")
+        .arg(&script)
+        .args(["--run-id", "pyz-cfg", "--id", "1", "--agents", "4"])
+        .args(["--connect", "tls/127.0.0.1:9", "--replay", &s(&replay)])
+        .args(["--zenoh-config", &s(&cfg), "--link-timeout-s", "2"])
+        .output()
+        .unwrap();
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(
+        err.contains("transport/link/tls/root_ca_certificate = \"ca.pem\"")
+            && err.contains(&format!("{} is not a file", s(&d.path().join("ca.pem")))),
+        "{err}"
+    );
+}
+
+/// Issue 26, item 3's gap: remote agent 2's ports are held by the launcher's own
+/// bridge, so a ready event for it from any process on the ground station's host
+/// passed the port check. It is now believed only when the bridge relayed it (the
+/// agent's liveliness token came over the bridge's Zenoh session): a forged one, sent
+/// here once the launcher's bridge is up, is ignored with a warning, the swarm never
+/// starts and the launch fails at its join timeout naming agent 2. On main
+/// the first forged event started the swarm without agent 2. Loopback.
+#[test]
+fn a_remote_agents_ready_event_from_a_local_process_is_not_believed() {
+    use iceoryx2::prelude::EventId;
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 16000 + std::process::id() % 2000);
+    let run_id = format!("zforge-{}", std::process::id());
+    let mut c = Command::new(BIN);
+    c.args(["launch", "--out", &s(d.path()), "--run-id", &run_id])
+        .args(["--remote-agent", "2", "--listen", &ep, "--join-timeout-s", "4"])
+        .args(SMALL);
+    let mut ground = c.stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().unwrap();
+    let out = ground.stdout.take().unwrap();
+    let waiting = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let w = Arc::clone(&waiting);
+    std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            if line.contains("remote agent 2: join run") {
+                w.store(true, Ordering::SeqCst);
+            }
+        }
+    });
+    let err = Collected::of(&mut ground);
+    let start = Instant::now();
+    let mut forger = None;
+    let mut sent = 0;
+    while ground.try_wait().unwrap().is_none() {
+        if start.elapsed() > Duration::from_secs(60) {
+            let _ = ground.kill();
+            panic!("the launch did not end:\n{}", err.text());
+        }
+        if waiting.load(Ordering::SeqCst) && forger.is_none() {
+            // Once: the launcher's ready listener exists (the bridge is up), and the
+            // event waits in it for the barrier. The notifier goes at once (the run's
+            // processes need the ready service's n + 2).
+            let mut ipc = swarmloc::runtime::ipc::Ipc::new(&run_id, 4, "forger").unwrap();
+            let n = ipc.ready_notifier().unwrap();
+            n.notify_with_custom_event_id(EventId::new(swarmloc_common::wire::ready_id::AGENT_BASE + 2))
+                .unwrap();
+            drop(n);
+            sent += 1;
+            forger = Some(ipc);
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(forger);
+    assert!(!ground.wait().unwrap().success());
+    let err = err.all();
+    assert!(sent > 0, "no ready event was sent:\n{err}");
+    assert!(
+        err.contains(&format!("missing: remote agent 2 (no link on {ep})")),
+        "{err}"
+    );
+    assert!(
+        err.contains("ignored a ready event for") && err.contains("the bridge did not relay it"),
+        "{err}"
+    );
+    assert!(!err.contains("never sent"), "{err}");
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
 }

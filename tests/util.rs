@@ -253,3 +253,80 @@ pub fn assert_same_trace_and_replays(shimmed: &Path, sim: &Path) {
     );
     swarmloc_ok(&["replay", &s(shimmed)]);
 }
+
+/// Waits for `child` at most `limit` (a guard against a hang, not a timing
+/// assertion); a child still running then is killed and the test fails, quoting its
+/// stderr.
+pub fn wait_at_most(mut child: Child, limit: std::time::Duration, what: &str) -> Output {
+    let start = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!("{what} still ran after {limit:?}:\n{}", stderr(&out));
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    child.wait_with_output().unwrap()
+}
+
+/// A node of its own in run `run_id`, named `name`, as an observer (a probe, a
+/// monitor) makes one: the run's iceoryx2 configuration, nothing else.
+pub fn observer_node(
+    run_id: &str,
+    name: &str,
+) -> Result<iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>, String> {
+    use iceoryx2::prelude::*;
+    let config = swarmloc::runtime::ipc::run_config(run_id).map_err(|e| format!("{e:#}"))?;
+    NodeBuilder::new()
+        .name(&NodeName::new(name).map_err(|e| format!("{e:?}"))?)
+        .config(&config)
+        .create::<ipc::Service>()
+        .map_err(|e| format!("{e:?}"))
+}
+
+/// A launch of [`SMALL`] with agent 2 external (`launch_external`), for this test
+/// process to play (`faults::be_agent2`), beside the all-simulated run it must equal.
+pub struct Agent2Run {
+    pub sim: tempfile::TempDir,
+    pub dir: tempfile::TempDir,
+    pub samples: ByTick,
+    pub poses: ByTick,
+    pub run_id: String,
+    /// The launcher, until [`Self::assert_unchanged`] waits for it.
+    pub launcher: Option<Child>,
+}
+
+impl Agent2Run {
+    /// The all-simulated run, then the launch (run id `<name>-<pid>`).
+    pub fn start(name: &str) -> Self {
+        let (sim, dir) = (tempdir(), tempdir());
+        let (samples, poses) = simulated_agent2(sim.path());
+        let run_id = format!("{name}-{}", std::process::id());
+        let launcher = launch_external(dir.path(), &run_id, &SMALL);
+        Self {
+            sim,
+            dir,
+            samples,
+            poses,
+            run_id,
+            launcher: Some(launcher),
+        }
+    }
+
+    /// Waits for the launcher (agent 2's ports released before) and checks that the
+    /// run changed nothing: it succeeded, its `trace.csv` is the all-simulated run's
+    /// byte for byte, and no iceoryx2 file of it is left. Its stderr.
+    pub fn assert_unchanged(&mut self) -> String {
+        let launcher = self.launcher.take().expect("the launcher is waited for once");
+        let out = wait_at_most(launcher, std::time::Duration::from_secs(120), "the launcher");
+        let err = stderr(&out);
+        assert!(out.status.success(), "{err}");
+        assert_eq!(
+            read(&self.dir.path().join("trace.csv")),
+            read(&self.sim.path().join("trace.csv"))
+        );
+        assert!(crate::launch::iceoryx2_files(&self.run_id).is_empty());
+        err
+    }
+}

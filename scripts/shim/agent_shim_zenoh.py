@@ -103,13 +103,24 @@ PATH_KEYS = [
 ]
 
 
+class ConfigError(Exception):
+    """A Zenoh configuration that cannot be used (exit 2, one line)."""
+
+
 def config(connect: str, path):
-    """The remote end's Zenoh configuration, as `runtime::remote::link::config`."""
+    """The remote end's Zenoh configuration, as `runtime::remote::link::config`: a file
+    it names that is not there is a ConfigError naming the key and the path."""
     import json
 
     import zenoh
 
-    c = zenoh.Config.from_file(path) if path else zenoh.Config()
+    if path:
+        try:
+            c = zenoh.Config.from_file(path)
+        except Exception as e:
+            raise ConfigError(f"the Zenoh config {path} cannot be used: {' '.join(str(e).split())}") from None
+    else:
+        c = zenoh.Config()
     if path:
         base = os.path.dirname(os.path.abspath(path))
         for key in PATH_KEYS:
@@ -117,8 +128,15 @@ def config(connect: str, path):
                 value = json.loads(c.get_json(key))
             except Exception:  # not set
                 continue
-            if isinstance(value, str) and value and not os.path.isabs(value):
-                c.insert_json5(key, json.dumps(os.path.join(base, value)))
+            if not (isinstance(value, str) and value):
+                continue
+            resolved = value if os.path.isabs(value) else os.path.join(base, value)
+            if not os.path.isfile(resolved):
+                raise ConfigError(
+                    f"the Zenoh config {path} names {key} = {json.dumps(value)}, but {resolved} is not a file "
+                    "(relative paths are relative to the config file's directory)"
+                )
+            c.insert_json5(key, json.dumps(resolved))
     for key, value in [
         ("mode", '"peer"'),
         ("scouting/multicast/enabled", "false"),
@@ -286,6 +304,9 @@ def main(argv=None) -> int:
         shim.open()
         shim.run()
         return 0
+    except ConfigError as e:
+        print(f"{name}: {e}", file=sys.stderr)
+        return 2
     except DriverError as e:
         print(f"{name}: {e}", file=sys.stderr)
         return 1

@@ -229,10 +229,21 @@ impl AgentLink for ZenohLink {
             self.reach = Some(r);
         }
         if self.ground_gone_since.elapsed() > self.timeout {
-            let why = self
-                .reach
-                .as_ref()
-                .map_or_else(String::new, |r| format!(": {}", r.explain(&self.endpoint)));
+            // What this end's Zenoh said about its attempts (authentication, TLS) says
+            // more than the probe: a listener is there, and why it refused.
+            let zenoh_said = (self.reach == Some(link::Reach::Listening))
+                .then(|| crate::runtime::remote::refusal::summary(false))
+                .flatten();
+            let why = match zenoh_said {
+                Some(z) => format!(
+                    ": a process listens at {} but no Zenoh session opened: {z} (README, \"Troubleshooting a link\")",
+                    self.endpoint
+                ),
+                None => self
+                    .reach
+                    .as_ref()
+                    .map_or_else(String::new, |r| format!(": {}", r.explain(&self.endpoint))),
+            };
             bail!(
                 "no ground station at {} for {} s (`--link-timeout-s`){why}",
                 self.endpoint,

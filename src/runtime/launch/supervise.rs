@@ -111,6 +111,35 @@ struct Member {
     joined_pid: Option<u32>,
 }
 
+/// What the ground station's Zenoh refused so far, as one clause (`None`: nothing, or
+/// no `remote` feature).
+fn link_refusals() -> Option<String> {
+    #[cfg(feature = "remote")]
+    {
+        crate::runtime::remote::refusal::summary(true)
+    }
+    #[cfg(not(feature = "remote"))]
+    {
+        None
+    }
+}
+
+/// One warning for each kind of link the ground station's Zenoh refused, when it is
+/// first seen (a remote agent with a wrong password, without the CA, or on `tcp/`
+/// against a `tls/` listener).
+fn warn_link_refusals() {
+    #[cfg(feature = "remote")]
+    for (kind, seen) in crate::runtime::remote::refusal::take_new() {
+        if kind.at_listener() {
+            tracing::warn!(
+                "swarmloc launch: refused a remote agent's link: {} [Zenoh: {}]",
+                kind.explain(),
+                seen.last
+            );
+        }
+    }
+}
+
 /// Who speaks for a member of the swarm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
@@ -538,6 +567,7 @@ impl Supervisor {
             if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
                 return Ok(Barrier::Interrupted);
             }
+            warn_link_refusals();
             // A slot taken by another process: the member can never join.
             for (k, _) in joined.iter().enumerate().filter(|(_, j)| !**j) {
                 if let Verdict::Taken(why) = self.judge(k, proof) {
@@ -593,6 +623,10 @@ impl Supervisor {
                         Verdict::Unproven(why) if m.kind != Kind::Started && why.contains(" held by ") => {
                             format!("{}; {why}", m.name)
                         }
+                        _ if m.kind == Kind::Remote => match link_refusals() {
+                            Some(r) => format!("{}; the ground station refused links there: {r}", m.name),
+                            None => m.name.clone(),
+                        },
                         _ => m.name.clone(),
                     })
                     .collect();
@@ -648,6 +682,7 @@ impl Supervisor {
                     }
                 }
             }
+            warn_link_refusals();
             for id in drain(ready)? {
                 self.ready_while_running(id, lifecycle, proof)?;
             }

@@ -10,3 +10,5 @@ pub mod bridge;
 #[cfg(feature = "remote")]
 pub mod link;
 pub mod options;
+#[cfg(feature = "remote")]
+pub mod refusal;
