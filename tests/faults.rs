@@ -560,11 +560,8 @@ fn a_shim_speaking_the_wrong_protocol_is_rejected_and_the_swarm_carries_on_witho
 /// warning line, and nothing else changes.
 #[test]
 fn ready_events_from_the_wrong_process_are_ignored_with_one_warning_each() {
-    let (sim, d) = (tempdir(), tempdir());
-    let (samples, poses) = simulated_agent2(sim.path());
-    let run_id = format!("wrongready-{}", std::process::id());
-    let launcher = launch_external(d.path(), &run_id, &SMALL);
-    let ports = be_agent2(&run_id, &samples, &poses, |t, when, _, life| {
+    let mut run = Agent2Run::start("wrongready");
+    let ports = be_agent2(&run.run_id, &run.samples, &run.poses, |t, when, _, life| {
         if t == 5 && when == When::After {
             for id in [0, 1, wire::ready_id::AGENT_BASE + 1] {
                 life.announce(id).unwrap();
@@ -572,9 +569,7 @@ fn ready_events_from_the_wrong_process_are_ignored_with_one_warning_each() {
         }
     });
     drop(ports);
-    let out = launcher.wait_with_output().unwrap();
-    let err = stderr(&out);
-    assert!(out.status.success(), "{err}");
+    let err = run.assert_unchanged();
     assert!(!err.contains("joined the running swarm"), "{err}");
     let ignored: Vec<&str> = err
         .lines()
@@ -584,11 +579,6 @@ fn ready_events_from_the_wrong_process_are_ignored_with_one_warning_each() {
     for who in ["the estimator (id 0)", "the planner (id 1)", "agent-1 (id 3)"] {
         assert!(ignored.iter().any(|l| l.contains(who)), "{who}: {err}");
     }
-    assert_eq!(
-        read(&d.path().join("trace.csv")),
-        read(&sim.path().join("trace.csv"))
-    );
-    assert!(iceoryx2_files(&run_id).is_empty());
 }
 
 /// A stranger takes agent 2's sample slot before the real agent and sends agent 2's
@@ -717,5 +707,55 @@ fn samples_sent_before_their_ticks_control_are_future_ticks_and_change_nothing()
     assert_eq!(rejected["future_tick"], 3, "{rejected}");
     assert_eq!(rejected["duplicate"], 0, "{rejected}");
     assert_eq!(sum["swarm"]["missing_samples"][2]["count"], 0);
+    assert!(iceoryx2_files(&run_id).is_empty());
+}
+
+/// Issue 26 (noticed): a driver slower than the swarm that misses one deadline. Under
+/// `--pace asap` the swarm stops waiting for it and closes ticks faster than it can
+/// fly the ones it missed (it flies each, without samples, to rejoin at the current
+/// tick), so it never rejoins: asap assumes its agents keep up, and a dead agent must
+/// cost one deadline (docs/wire.md, "The sample deadline"). Under `--pace realtime`,
+/// the pace for a vehicle that can fall behind, the same driver catches up and
+/// rejoins: its missing samples stop long before the run's end.
+#[test]
+fn a_slow_driver_that_missed_a_deadline_rejoins_under_realtime_pace() {
+    let d = tempdir();
+    let run_id = format!("slowdrv-{}", std::process::id());
+    let args = [
+        "--particles",
+        "100",
+        "--ticks",
+        "150",
+        "--seed",
+        "4",
+        "--pace",
+        "realtime",
+        "--time-scale",
+        "25",
+    ];
+    let launcher = launch_external(d.path(), &run_id, &args);
+    let mut shim = Shim::start(&run_id, &args);
+    while let Some((t, u)) = shim.request() {
+        // 10 ms a tick (of 40), and one stall of 200 ms at tick 5.
+        std::thread::sleep(std::time::Duration::from_millis(if t == 5 { 200 } else { 10 }));
+        shim.answer(&match u {
+            None => format!("{{\"tick\":{t}}}"),
+            Some(u) => format!("{{\"tick\":{t},\"bank_rad\":{u},\"snr\":1.5}}"),
+        });
+    }
+    let _ = wait_at_most(shim.child, std::time::Duration::from_secs(60), "the shim");
+    let out = wait_at_most(launcher, std::time::Duration::from_secs(120), "the launcher");
+    assert!(out.status.success(), "{}", stderr(&out));
+    let sum = summary(d.path());
+    let m = &sum["swarm"]["missing_samples"][2];
+    let ranges = m["ranges"].as_array().unwrap();
+    assert!(
+        ranges.first().is_some_and(|r| r[0].as_u64().unwrap() <= 6),
+        "the stall misses tick 5 or 6: {m}"
+    );
+    // Back well before the end: most ticks have its sample.
+    assert!(m["count"].as_u64().unwrap() < 75, "it never caught up: {m}");
+    let log = read(&d.path().join("logs/estimator.log"));
+    assert!(log.contains("agent 2 is back"), "{log}");
     assert!(iceoryx2_files(&run_id).is_empty());
 }

@@ -12,7 +12,14 @@
 //! only predict, with the commanded bank angle) and as lost: it is not waited for
 //! again until a sample of it arrives, so a lost agent costs one deadline, not one per
 //! tick, and a restarted one rejoins at the tick its next sample is for. A late sample
-//! of a lost agent (one for a tick already closed) also says it is alive again.
+//! of a lost agent (one for a tick already closed) also says it is alive again, and an
+//! agent whose late samples come while a tick is open (one answering every control in
+//! turn) is missing at that close but not lost: it is catching up, and a swarm that
+//! stopped waiting would run ahead of it again between its late samples. Invalid
+//! samples, duplicates and future ticks say nothing (an agent that only sends those
+//! still costs one deadline). An agent that sends nothing while it flies the ticks it
+//! missed looks dead until its next sample: under asap a slow one may never rejoin
+//! (docs/wire.md, "The sample deadline").
 
 use crate::runtime::estimator::gate::SampleGate;
 use std::time::{Duration, Instant};
@@ -67,6 +74,9 @@ pub struct TickAssembly {
     slots: Vec<Option<(f64, f64)>>,
     /// Agents not waited for: no sample at a close, and none since.
     lost: Vec<bool>,
+    /// Agents a late sample (a past tick) came from while the open tick was open: alive
+    /// and catching up, so missing at its close but not lost.
+    catching_up: Vec<bool>,
     /// The control of the open tick, and when it arrived.
     commanded: Option<(Vec<f64>, Instant)>,
     controls: Vec<f64>,
@@ -145,6 +155,7 @@ impl TickAssembly {
             tick: 0,
             slots: vec![None; n_v],
             lost: vec![false; n_v],
+            catching_up: vec![false; n_v],
             commanded: None,
             controls: vec![0.0; n_v],
             samples: vec![None; n_v],
@@ -268,6 +279,15 @@ impl TickAssembly {
                     ));
                     self.lost[channel] = false;
                 }
+                // An agent working through the controls it fell behind on sends one
+                // late sample after another: not lost at this close either, or the
+                // swarm would run ahead of it again (under asap faster than it can
+                // follow) each time it missed a deadline.
+                if why == Rejection::PastTick && s.agent_idx as usize == channel {
+                    if let Some(c) = self.catching_up.get_mut(channel) {
+                        *c = true;
+                    }
+                }
                 false
             }
         }
@@ -321,7 +341,7 @@ impl TickAssembly {
                         self.controls[i] = c[i];
                     }
                     self.samples[i] = None;
-                    if !self.lost[i] {
+                    if !self.lost[i] && !self.catching_up[i] {
                         log(format!(
                             "tick {open}: no sample from agent {i} by the deadline; \
                              not waiting for it until it sends one"
@@ -334,6 +354,7 @@ impl TickAssembly {
         self.tick = open;
         self.resumed_at = None;
         self.slots.fill(None);
+        self.catching_up.fill(false);
         self.commanded = None;
         self.active.update(self.samples.iter().map(Option::is_some));
         open
@@ -446,6 +467,64 @@ mod tests {
         a.close(&mut |m| said.push(m));
         assert!(said.is_empty(), "a lost agent is reported once: {said:?}");
         assert_eq!(a.active_mask(), 0b01);
+    }
+
+    /// Issue 26 (noticed): an agent behind on its controls (a slow driver after one
+    /// missed deadline) sends late sample after late sample. Each says it is alive, so
+    /// the tick it arrives in still waits for it at its close, and the next one too:
+    /// it is missing but not lost, and the swarm no longer runs ahead of it between
+    /// its late samples (under asap faster than it could ever follow). On main it was
+    /// lost again at each such close and the next tick closed without waiting.
+    #[test]
+    fn an_agent_catching_up_with_late_samples_is_missing_but_still_waited_for() {
+        let (mut a, t0) = asap(2);
+        a.control(&control(1, 2, 0.2), t0, &mut quiet());
+        a.sample(0, &sample(1, 0, 0.1, 5.0), &mut quiet());
+        a.close(&mut quiet());
+        // Tick 2 closes at once: agent 1 is lost.
+        a.control(&control(2, 2, 0.2), t0, &mut quiet());
+        a.sample(0, &sample(2, 0, 0.1, 5.0), &mut quiet());
+        assert_eq!(a.poll(t0), Poll::Ready);
+        a.close(&mut quiet());
+        // Tick 3: agent 1's late sample of tick 1 comes (it is back), then tick 2's;
+        // tick 3 closes at its deadline without it.
+        a.control(&control(3, 2, 0.2), t0, &mut quiet());
+        assert!(!a.sample(1, &sample(1, 1, 0.2, 4.0), &mut quiet()));
+        a.sample(0, &sample(3, 0, 0.1, 5.0), &mut quiet());
+        assert_eq!(a.poll(t0), Poll::Wait(TIMEOUT), "waited for once it is back");
+        assert!(!a.sample(1, &sample(2, 1, 0.2, 4.0), &mut quiet()));
+        assert_eq!(a.poll(t0 + TIMEOUT), Poll::Ready);
+        let mut said = Vec::new();
+        a.close(&mut |m| said.push(m));
+        assert_eq!(a.closed().samples, &[Some(5.0), None], "missing at tick 3");
+        assert!(said.is_empty(), "not lost again: {said:?}");
+        // Tick 4 still waits for it, and its sample of tick 4 is used.
+        let t1 = t0 + TIMEOUT;
+        a.control(&control(4, 2, 0.2), t1, &mut quiet());
+        a.sample(0, &sample(4, 0, 0.1, 5.0), &mut quiet());
+        assert_eq!(a.poll(t1), Poll::Wait(TIMEOUT), "still waited for");
+        assert!(!a.sample(1, &sample(3, 1, 0.2, 4.0), &mut quiet()));
+        assert!(a.sample(1, &sample(4, 1, 0.2, 4.5), &mut quiet()));
+        assert_eq!(a.poll(t1), Poll::Ready);
+        a.close(&mut quiet());
+        assert_eq!(a.closed().samples, &[Some(5.0), Some(4.5)]);
+        // An agent that sends only invalid samples is lost all the same: one deadline.
+        a.control(&control(5, 2, 0.2), t1, &mut quiet());
+        a.sample(0, &sample(5, 0, 0.1, 5.0), &mut quiet());
+        assert!(
+            !a.sample(1, &sample(5, 1, 9.0, 4.0), &mut quiet()),
+            "over the bank limit"
+        );
+        assert_eq!(a.poll(t1 + TIMEOUT), Poll::Ready);
+        let mut said = Vec::new();
+        a.close(&mut |m| said.push(m));
+        assert!(
+            said.iter().any(|m| m.contains("no sample from agent 1")),
+            "{said:?}"
+        );
+        a.control(&control(6, 2, 0.2), t1, &mut quiet());
+        a.sample(0, &sample(6, 0, 0.1, 5.0), &mut quiet());
+        assert_eq!(a.poll(t1), Poll::Ready, "lost: not waited for");
     }
 
     #[test]
