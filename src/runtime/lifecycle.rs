@@ -380,6 +380,38 @@ pub fn finish(
     Ok(())
 }
 
+/// Per agent, the ready events the bridge relayed and the launcher has not yet taken:
+/// the bridge adds one (before it notifies) when remote agent i's liveliness token
+/// comes over its Zenoh session, which only a session that passed the ground station's
+/// authentication can declare. Memory of this process: no other process can add one.
+#[derive(Debug)]
+pub struct RelayedReadies(Vec<std::sync::atomic::AtomicU32>);
+
+impl RelayedReadies {
+    pub fn new(n_agents: usize) -> Self {
+        Self(
+            (0..n_agents)
+                .map(|_| std::sync::atomic::AtomicU32::new(0))
+                .collect(),
+        )
+    }
+
+    /// The bridge is about to relay remote agent `i`'s ready event.
+    pub fn add(&self, i: usize) {
+        if let Some(c) = self.0.get(i) {
+            c.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        }
+    }
+
+    /// Whether the bridge relayed a ready event for agent `i` since the last call
+    /// (iceoryx2 may fold several events of one id into one: all are taken).
+    pub fn take(&self, i: usize) -> bool {
+        self.0
+            .get(i)
+            .is_some_and(|c| c.swap(0, std::sync::atomic::Ordering::SeqCst) > 0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

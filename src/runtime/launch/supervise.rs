@@ -7,7 +7,7 @@ use crate::runtime::config::{Resume, RoleConfig};
 use crate::runtime::ipc::{HeldServices, Ipc, IxContext, RolePort, pid_of};
 use crate::runtime::latency::mono_ns;
 use crate::runtime::launch::external;
-use crate::runtime::lifecycle::{WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::lifecycle::{RelayedReadies, WAKE_PERIOD, Woke, drain, wait};
 use crate::runtime::role::Role;
 use crate::summary::{LostAgent, Restart};
 use anyhow::{Context, Result, bail};
@@ -163,10 +163,13 @@ enum Verdict {
 }
 
 /// What the launcher can see of who holds a role's ports: the services it keeps open
-/// ([`HeldServices`]) and the run's node list.
+/// ([`HeldServices`]) and the run's node list; and, for the remote agents (whose ports
+/// the launcher's own bridge holds, so any local process's ready event for them would
+/// pass the port check), the ready events the bridge itself relayed.
 pub struct Proof<'a> {
     pub held: &'a HeldServices,
     pub ipc: &'a Ipc,
+    pub relayed: &'a RelayedReadies,
 }
 
 /// Whether process `pid` is alive.
@@ -594,6 +597,16 @@ impl Supervisor {
                     tracing::warn!("swarmloc launch: ignored a ready event with id {id}: no member has it");
                     continue;
                 };
+                if let (Kind::Remote, Role::Agent(i)) = (self.members[k].kind, self.members[k].role)
+                    && !proof.relayed.take(i)
+                {
+                    tracing::warn!(
+                        "swarmloc launch: ignored a ready event for {} (id {id}): the bridge did not relay it (no \
+                         link of remote agent {i} came up over Zenoh; another process on this host sent it)",
+                        self.label(k)
+                    );
+                    continue;
+                }
                 match self.judge(k, proof) {
                     Verdict::Joined(pid) => {
                         joined[k] = true;

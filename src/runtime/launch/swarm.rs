@@ -9,6 +9,7 @@ use crate::runtime::ipc::{Ipc, IxContext, RECORDER_TOPIC_BUFFER, Sub};
 use crate::runtime::launch::external::{self, EXTERNAL_GRACE};
 use crate::runtime::launch::recorder::{LiveHook, Recorder};
 use crate::runtime::launch::supervise::{Outcome, Progress, Proof, Restarts, Statuses, Supervisor, is_lost};
+use crate::runtime::lifecycle::RelayedReadies;
 use crate::runtime::lifecycle::{Woke, drain, wait};
 #[cfg(feature = "remote")]
 use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
@@ -213,6 +214,7 @@ pub fn run_swarm(
             zenoh_config: r.zenoh_config.as_deref(),
             latency_dir: role.latency_dir().map(Path::to_path_buf),
             grace: EXTERNAL_GRACE,
+            relayed: Arc::clone(&relayed),
         })?),
     };
 
@@ -240,6 +242,7 @@ pub fn run_swarm(
     let proof = Proof {
         held: &held,
         ipc: &ipc,
+        relayed: &relayed,
     };
     let outcome = match supervisor.spawn_all(&not_started) {
         Err(e) => Outcome::Failed(e),

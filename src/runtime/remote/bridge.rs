@@ -16,7 +16,7 @@
 
 use crate::runtime::ipc::{Ipc, IxContext, Pub};
 use crate::runtime::latency::{Probe, mono_ns};
-use crate::runtime::lifecycle::{self, WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::lifecycle::{self, RelayedReadies, WAKE_PERIOD, Woke, drain, wait};
 use crate::runtime::remote::link::{self, End};
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
@@ -56,6 +56,9 @@ pub struct BridgeSpec<'a> {
     pub latency_dir: Option<PathBuf>,
     /// How long the bridge waits after STOP for the remote agents to leave.
     pub grace: Duration,
+    /// Where it counts each ready event it relays (the launcher's proof that a remote
+    /// agent's ready came from this bridge, not from another local process).
+    pub relayed: Arc<RelayedReadies>,
 }
 
 /// Messages from Zenoh's callbacks to the up thread.
@@ -154,7 +157,7 @@ impl Bridge {
         let up = {
             let (run, n, remote) = (run.clone(), spec.n_agents, spec.remote.to_vec());
             let (stop, last) = (Arc::clone(&stop), Arc::clone(&last_control));
-            let (dir, grace) = (spec.latency_dir.clone(), spec.grace);
+            let (dir, grace, relayed) = (spec.latency_dir.clone(), spec.grace, Arc::clone(&spec.relayed));
             std::thread::Builder::new()
                 .name("bridge-up".into())
                 .spawn(move || {
@@ -163,6 +166,7 @@ impl Bridge {
                         ready: ready_tx,
                         grace,
                         latency_dir: dir,
+                        relayed,
                     };
                     up_thread(&run, n, &remote, rx, ends, &stop, &last)
                 })
@@ -239,6 +243,7 @@ struct UpEnds {
     ready: Sender<Result<()>>,
     grace: Duration,
     latency_dir: Option<PathBuf>,
+    relayed: Arc<RelayedReadies>,
 }
 
 fn up_thread(
@@ -255,6 +260,7 @@ fn up_thread(
         ready,
         grace,
         latency_dir,
+        relayed,
     } = ends;
     let opened = (|| -> Result<_> {
         let mut ipc = Ipc::new(run, n, "bridge-up")?;
@@ -302,6 +308,7 @@ fn up_thread(
                 }
                 if up {
                     alive.insert(agent);
+                    relayed.add(agent);
                     ready_notifier
                         .notify_with_custom_event_id(EventId::new(wire::ready_id::AGENT_BASE + agent))
                         .ix("failed to relay a remote agent's ready event")?;
