@@ -9,7 +9,7 @@ use crate::launch::{iceoryx2_files, wait_for_rows};
 use crate::util::*;
 use std::io::{BufRead, BufReader, Write};
 use std::path::Path;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 const BIN: &str = env!("CARGO_BIN_EXE_swarmloc");
@@ -27,21 +27,6 @@ const LONG: [&str; 10] = [
     "--time-scale",
     "20",
 ];
-
-/// Waits for `child` at most `limit`; a child still running then is killed and the
-/// test fails, quoting its stderr.
-fn wait_at_most(mut child: Child, limit: Duration, what: &str) -> Output {
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            let out = child.wait_with_output().unwrap();
-            panic!("{what} still ran after {limit:?}:\n{}", stderr(&out));
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    child.wait_with_output().unwrap()
-}
 
 /// Removes what a killed launcher left of run `run_id`.
 fn remove_run_files(run_id: &str) {

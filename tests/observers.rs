@@ -9,19 +9,14 @@ use crate::util::*;
 use iceoryx2::prelude::*;
 use std::io::BufRead;
 use std::process::{Command, Stdio};
-use swarmloc::runtime::ipc::{Ipc, OBSERVERS, run_config};
+use swarmloc::runtime::ipc::{Ipc, OBSERVERS};
 use swarmloc_common::wire::{self, names};
 
 /// An observer as a probe is one: a node of its own that opens `control` (and, with
 /// `lifecycle`, that service too) asking for no sizes, with a subscriber (and a
 /// listener).
 fn probe(run_id: &str, k: usize, lifecycle: bool) -> Result<Box<dyn std::any::Any>, String> {
-    let config = run_config(run_id).unwrap();
-    let node = NodeBuilder::new()
-        .name(&NodeName::new(&format!("probe-{k}")).unwrap())
-        .config(&config)
-        .create::<ipc::Service>()
-        .map_err(|e| format!("{e:?}"))?;
+    let node = observer_node(run_id, &format!("probe-{k}"))?;
     let life = if lifecycle {
         let life = node
             .service_builder(&ServiceName::new(&names::lifecycle(run_id)).unwrap())
@@ -50,23 +45,14 @@ fn probe(run_id: &str, k: usize, lifecycle: bool) -> Result<Box<dyn std::any::An
 /// same and the trace equals the all-simulated run byte for byte.
 #[test]
 fn eight_observers_on_the_runs_services_lock_no_agent_out() {
-    let (sim, d) = (tempdir(), tempdir());
-    let (samples, poses) = simulated_agent2(sim.path());
-    let run_id = format!("probes-{}", std::process::id());
-    let launcher = launch_external(d.path(), &run_id, &SMALL);
+    let mut run = Agent2Run::start("probes");
     let probes: Vec<_> = (0..OBSERVERS)
-        .map(|k| probe(&run_id, k, true).unwrap_or_else(|e| panic!("probe {k}: {e}")))
+        .map(|k| probe(&run.run_id, k, true).unwrap_or_else(|e| panic!("probe {k}: {e}")))
         .collect();
-    let ports = be_agent2(&run_id, &samples, &poses, |_, _, _, _| {});
+    let ports = be_agent2(&run.run_id, &run.samples, &run.poses, |_, _, _, _| {});
     drop(probes);
     drop(ports);
-    let out = launcher.wait_with_output().unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert_eq!(
-        read(&d.path().join("trace.csv")),
-        read(&sim.path().join("trace.csv"))
-    );
-    assert!(iceoryx2_files(&run_id).is_empty());
+    run.assert_unchanged();
 }
 
 /// Probes fill `control` until it refuses one (whichever of the run's processes they
@@ -116,10 +102,8 @@ fn a_join_refused_on_a_full_service_names_the_limit_and_its_holders() {
 /// with the run.
 #[test]
 fn the_monitor_watches_a_run_live_and_takes_no_agents_slot() {
-    let (sim, d) = (tempdir(), tempdir());
-    let (samples, poses) = simulated_agent2(sim.path());
-    let run_id = format!("monitor-{}", std::process::id());
-    let launcher = launch_external(d.path(), &run_id, &SMALL);
+    let mut run = Agent2Run::start("monitor");
+    let run_id = run.run_id.clone();
     let mut monitor = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
         .args(["monitor", &run_id, "--interval-ms", "20"])
         .stdout(Stdio::piped())
@@ -130,11 +114,10 @@ fn the_monitor_watches_a_run_live_and_takes_no_agents_slot() {
     let first = lines.next().unwrap().unwrap();
     assert!(first.contains(&format!("watching run {run_id}")), "{first}");
     let reader = std::thread::spawn(move || lines.map(Result::unwrap).collect::<Vec<String>>());
-    let ports = be_agent2(&run_id, &samples, &poses, |_, _, _, _| {});
+    let ports = be_agent2(&run_id, &run.samples, &run.poses, |_, _, _, _| {});
     drop(ports);
-    let out = launcher.wait_with_output().unwrap();
-    assert!(out.status.success(), "{}", stderr(&out));
-    assert!(!stderr(&out).contains("still hold ports"), "{}", stderr(&out));
+    let err = run.assert_unchanged();
+    assert!(!err.contains("still hold ports"), "{err}");
     // The monitor ends with the run (a guard against a hang, not a timing assertion).
     let start = std::time::Instant::now();
     while monitor.try_wait().unwrap().is_none() {
@@ -156,11 +139,6 @@ fn the_monitor_watches_a_run_live_and_takes_no_agents_slot() {
         printed.last().unwrap().contains(&format!("run {run_id} ended")),
         "{printed:?}"
     );
-    assert_eq!(
-        read(&d.path().join("trace.csv")),
-        read(&sim.path().join("trace.csv"))
-    );
-    assert!(iceoryx2_files(&run_id).is_empty());
 }
 
 /// An observer of `estimate` that stops reading (a suspended monitor, a probe that only
@@ -168,16 +146,9 @@ fn the_monitor_watches_a_run_live_and_takes_no_agents_slot() {
 /// recorder, so this observer loses estimates and the run is unchanged.
 #[test]
 fn an_observer_that_stops_reading_estimates_stalls_nothing() {
-    let (sim, d) = (tempdir(), tempdir());
-    let (samples, poses) = simulated_agent2(sim.path());
-    let run_id = format!("stalled-{}", std::process::id());
-    let launcher = launch_external(d.path(), &run_id, &SMALL);
-    let config = run_config(&run_id).unwrap();
-    let node = NodeBuilder::new()
-        .name(&NodeName::new("stalled-observer").unwrap())
-        .config(&config)
-        .create::<ipc::Service>()
-        .unwrap();
+    let mut run = Agent2Run::start("stalled");
+    let run_id = run.run_id.clone();
+    let node = observer_node(&run_id, "stalled-observer").unwrap();
     let estimate = node
         .service_builder(&ServiceName::new(&names::estimate(&run_id)).unwrap())
         .publish_subscribe::<wire::EstimateSummary>()
@@ -187,14 +158,16 @@ fn an_observer_that_stops_reading_estimates_stalls_nothing() {
     let unread = estimate.subscriber_builder().buffer_size(1).create().unwrap();
     // The launcher's deadline (`launch_external`'s join timeout and the asap pace's
     // timeout) ends a stalled run; the test then fails on its status.
-    let ports = be_agent2(&run_id, &samples, &poses, |_, _, _, _| {});
+    let ports = be_agent2(&run_id, &run.samples, &run.poses, |_, _, _, _| {});
     drop(ports);
-    let out = launcher.wait_with_output().unwrap();
+    // The observer stays until the launcher ended; the run's files are checked after.
+    let launcher = run.launcher.take().unwrap();
+    let out = wait_at_most(launcher, std::time::Duration::from_secs(120), "the launcher");
     assert!(out.status.success(), "{}", stderr(&out));
-    assert_eq!(
-        read(&d.path().join("trace.csv")),
-        read(&sim.path().join("trace.csv"))
-    );
     drop((unread, estimate, node));
+    assert_eq!(
+        read(&run.dir.path().join("trace.csv")),
+        read(&run.sim.path().join("trace.csv"))
+    );
     assert!(iceoryx2_files(&run_id).is_empty());
 }

@@ -7,22 +7,7 @@ use crate::launch::{iceoryx2_files, run_id_of, run_trace, signal, spawn_launch, 
 use crate::util::*;
 use std::path::PathBuf;
 use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
-
-/// Waits for `child` at most `limit` (a guard against a hang, not a timing
-/// assertion): killed and reported if it is still running then.
-fn wait_at_most(mut child: Child, limit: Duration, what: &str) -> Output {
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            let out = child.wait_with_output().unwrap();
-            panic!("{what} did not end within {limit:?}: {}", stderr(&out));
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    child.wait_with_output().unwrap()
-}
+use std::time::Duration;
 
 /// Busy loops that keep every core loaded; killed when dropped.
 struct CpuHog(Vec<Child>);
