@@ -283,10 +283,11 @@ impl TickAssembly {
                 // late sample after another: not lost at this close either, or the
                 // swarm would run ahead of it again (under asap faster than it can
                 // follow) each time it missed a deadline.
-                if why == Rejection::PastTick && s.agent_idx as usize == channel {
-                    if let Some(c) = self.catching_up.get_mut(channel) {
-                        *c = true;
-                    }
+                if why == Rejection::PastTick
+                    && s.agent_idx as usize == channel
+                    && let Some(c) = self.catching_up.get_mut(channel)
+                {
+                    *c = true;
                 }
                 false
             }

@@ -114,10 +114,10 @@ pub fn write_checkpoint(dir: &Path, scenario: &Scenario, method: Method, cp: &Ch
     bytes.extend_from_slice(&(scenario.n_agents() as u32).to_le_bytes());
     bytes.extend_from_slice(&(cp.data.len() as u64).to_le_bytes());
     bytes.extend_from_slice(&cp.word_pos.to_le_bytes());
-    for i in 0..n_v {
+    for (i, m) in missed.iter().enumerate() {
         bytes.extend_from_slice(&r.last_sampled[i].to_le_bytes());
         bytes.push(u8::from(r.sampled_at_last[i]));
-        bytes.extend_from_slice(&missed[i].to_le_bytes());
+        bytes.extend_from_slice(&m.to_le_bytes());
         bytes.extend_from_slice(&r.controls[i].to_le_bytes());
     }
     for v in &cp.data {
@@ -164,7 +164,7 @@ fn read_checkpoint(
     let mut r = Replayed::start(n_v);
     let mut missed = vec![0; n_v];
     r.tick = tick;
-    for i in 0..n_v {
+    for (i, m) in missed.iter_mut().enumerate() {
         let o = CHECKPOINT_HEADER + i * CHECKPOINT_PER_AGENT;
         r.last_sampled[i] = u32_at(o);
         r.sampled_at_last[i] = match bytes[o + 4] {
@@ -172,7 +172,7 @@ fn read_checkpoint(
             1 => true,
             b => return Err(format!("with a flag of {b} for agent {i}")),
         };
-        missed[i] = u32_at(o + 5);
+        *m = u32_at(o + 5);
         r.controls[i] = f64::from_le_bytes(bytes[o + 9..o + 17].try_into().expect("8 bytes"));
         if r.last_sampled[i] > tick || !r.controls[i].is_finite() {
             return Err(format!("with an assembly state for agent {i} that no run has"));
