@@ -7,7 +7,7 @@ use crate::runtime::config::{Resume, RoleConfig};
 use crate::runtime::ipc::{HeldServices, Ipc, IxContext, RolePort, pid_of};
 use crate::runtime::latency::mono_ns;
 use crate::runtime::launch::external;
-use crate::runtime::lifecycle::{WAKE_PERIOD, Woke, drain, wait};
+use crate::runtime::lifecycle::{RelayedReadies, WAKE_PERIOD, Woke, drain, wait};
 use crate::runtime::role::Role;
 use crate::summary::{LostAgent, Restart};
 use anyhow::{Context, Result, bail};
@@ -111,6 +111,35 @@ struct Member {
     joined_pid: Option<u32>,
 }
 
+/// What the ground station's Zenoh refused so far, as one clause (`None`: nothing, or
+/// no `remote` feature).
+fn link_refusals() -> Option<String> {
+    #[cfg(feature = "remote")]
+    {
+        crate::runtime::remote::refusal::summary(true)
+    }
+    #[cfg(not(feature = "remote"))]
+    {
+        None
+    }
+}
+
+/// One warning for each kind of link the ground station's Zenoh refused, when it is
+/// first seen (a remote agent with a wrong password, without the CA, or on `tcp/`
+/// against a `tls/` listener).
+fn warn_link_refusals() {
+    #[cfg(feature = "remote")]
+    for (kind, seen) in crate::runtime::remote::refusal::take_new() {
+        if kind.at_listener() {
+            tracing::warn!(
+                "swarmloc launch: refused a remote agent's link: {} [Zenoh: {}]",
+                kind.explain(),
+                seen.last
+            );
+        }
+    }
+}
+
 /// Who speaks for a member of the swarm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
@@ -134,10 +163,13 @@ enum Verdict {
 }
 
 /// What the launcher can see of who holds a role's ports: the services it keeps open
-/// ([`HeldServices`]) and the run's node list.
+/// ([`HeldServices`]) and the run's node list; and, for the remote agents (whose ports
+/// the launcher's own bridge holds, so any local process's ready event for them would
+/// pass the port check), the ready events the bridge itself relayed.
 pub struct Proof<'a> {
     pub held: &'a HeldServices,
     pub ipc: &'a Ipc,
+    pub relayed: &'a RelayedReadies,
 }
 
 /// Whether process `pid` is alive.
@@ -538,6 +570,7 @@ impl Supervisor {
             if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
                 return Ok(Barrier::Interrupted);
             }
+            warn_link_refusals();
             // A slot taken by another process: the member can never join.
             for (k, _) in joined.iter().enumerate().filter(|(_, j)| !**j) {
                 if let Verdict::Taken(why) = self.judge(k, proof) {
@@ -564,6 +597,16 @@ impl Supervisor {
                     tracing::warn!("swarmloc launch: ignored a ready event with id {id}: no member has it");
                     continue;
                 };
+                if let (Kind::Remote, Role::Agent(i)) = (self.members[k].kind, self.members[k].role)
+                    && !proof.relayed.take(i)
+                {
+                    tracing::warn!(
+                        "swarmloc launch: ignored a ready event for {} (id {id}): the bridge did not relay it (no \
+                         link of remote agent {i} came up over Zenoh; another process on this host sent it)",
+                        self.label(k)
+                    );
+                    continue;
+                }
                 match self.judge(k, proof) {
                     Verdict::Joined(pid) => {
                         joined[k] = true;
@@ -593,6 +636,10 @@ impl Supervisor {
                         Verdict::Unproven(why) if m.kind != Kind::Started && why.contains(" held by ") => {
                             format!("{}; {why}", m.name)
                         }
+                        _ if m.kind == Kind::Remote => match link_refusals() {
+                            Some(r) => format!("{}; the ground station refused links there: {r}", m.name),
+                            None => m.name.clone(),
+                        },
                         _ => m.name.clone(),
                     })
                     .collect();
@@ -648,6 +695,7 @@ impl Supervisor {
                     }
                 }
             }
+            warn_link_refusals();
             for id in drain(ready)? {
                 self.ready_while_running(id, lifecycle, proof)?;
             }

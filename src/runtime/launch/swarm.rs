@@ -9,6 +9,7 @@ use crate::runtime::ipc::{Ipc, IxContext, RECORDER_TOPIC_BUFFER, Sub};
 use crate::runtime::launch::external::{self, EXTERNAL_GRACE};
 use crate::runtime::launch::recorder::{LiveHook, Recorder};
 use crate::runtime::launch::supervise::{Outcome, Progress, Proof, Restarts, Statuses, Supervisor, is_lost};
+use crate::runtime::lifecycle::RelayedReadies;
 use crate::runtime::lifecycle::{Woke, drain, wait};
 #[cfg(feature = "remote")]
 use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
@@ -197,7 +198,14 @@ pub fn run_swarm(
         .count_rows(Arc::clone(rows_written))
         .check_starts(&not_started);
     recorder.log_inputs(out)?;
+    recorder.index_inputs(
+        &crate::runtime::estimator::resume::index_path(out),
+        crate::runtime::estimator::resume::CHECKPOINT_EVERY,
+    )?;
     recorder.live(live);
+    // The ready events the bridge relays (the launcher believes no other for a remote
+    // agent).
+    let relayed = Arc::new(RelayedReadies::new(n_v));
     // The remote agents' ports are the bridge's: open before anyone is told to join.
     #[cfg(feature = "remote")]
     let bridge = match remote {
@@ -210,6 +218,7 @@ pub fn run_swarm(
             zenoh_config: r.zenoh_config.as_deref(),
             latency_dir: role.latency_dir().map(Path::to_path_buf),
             grace: EXTERNAL_GRACE,
+            relayed: Arc::clone(&relayed),
         })?),
     };
 
@@ -237,6 +246,7 @@ pub fn run_swarm(
     let proof = Proof {
         held: &held,
         ipc: &ipc,
+        relayed: &relayed,
     };
     let outcome = match supervisor.spawn_all(&not_started) {
         Err(e) => Outcome::Failed(e),
