@@ -182,7 +182,7 @@ impl Filter {
             let initial = (0..belief.layout.n_agents)
                 .map(|i| pack_agent(&view.mu(i, 0), &view.sigma(i, 0)))
                 .collect();
-            resample_move::History::new(n_p, initial)
+            resample_move::History::new(n_p, initial, &cfg.process_noise)
         });
         Self {
             core: Stepper {
@@ -439,7 +439,7 @@ impl Stepper {
             let z = samples
                 .iter()
                 .map(|z| z.filter(|z| z.is_finite()).unwrap_or(f64::NAN));
-            h.push(turns, z, &self.loglik);
+            h.push(motion, &self.cfg.process_noise, turns, z, &self.loglik);
         }
     }
 

@@ -27,11 +27,11 @@
 //! from the estimator's stream, in particle order, whatever happens.
 
 use crate::{LN_2PI, ekf_correct};
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand::{Rng, RngExt};
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
 use swarmloc_common::scenario::Region;
-use swarmloc_common::{MotionModel, SensorModel};
+use swarmloc_common::{MotionModel, Pose, SensorModel};
 
 /// The floor (m) under the random walk's step, per axis.
 pub const RW_FLOOR_M: f64 = 0.25;
@@ -47,10 +47,17 @@ pub(crate) struct History {
     turns: Vec<f64>,
     /// SNR per (tick, agent); NaN where the agent only predicted.
     z: Vec<f64>,
+    /// How many of `z` are not NaN.
+    samples: usize,
     /// Every agent's EKF at tick 0 (μ, Σ upper triangle), common to all particles.
     initial: Vec<[f64; AGENT_BLOCKS]>,
+    /// While every EKF is θ-independent ([`Static`]): the predicted poses the rerun
+    /// measures from, and the states at the end.
+    fixed: Option<Static>,
     /// Scratch: every agent's state during a rerun.
     pub(crate) state: Vec<[f64; AGENT_BLOCKS]>,
+    /// Scratch: the factors of a θ-independent rerun, per (tick, agent).
+    terms: Vec<f64>,
     /// Per particle: Σ_t log p(z_t | z_{1:t−1}, θ_k), the log of L(θ_k).
     pub(crate) cum_loglik: Vec<f64>,
     pub(crate) cum_scratch: Vec<f64>,
@@ -59,14 +66,94 @@ pub(crate) struct History {
     pub(crate) accepted: u64,
 }
 
+/// The EKF bank when it does not depend on θ: with Σ0 = 0 and P = 0 (the move at
+/// motion noise 0) every Σ̄ is +0, so Σ̃ = HΣ̄Hᵀ + R is R exactly and the gain is ±0:
+/// every EKF only dead-reckons, and a rerun for any θ is the sum of
+/// log N(z; h(μ̄_t, θ), R) over these stored μ̄_t, bit for bit what the full EKF
+/// arithmetic gives (`rerun_full`; tested). Kept only while that holds exactly: every
+/// Σ̄ all +0 (checked bit by bit each tick) and no μ̄ component ±0, where adding the
+/// ±0 correction could flip a sign.
+#[derive(Debug, Clone)]
+struct Static {
+    /// μ̄ per (tick, agent), as the filter predicted it.
+    mu_bar: Vec<[f64; 3]>,
+    /// Every agent's state after the last tick.
+    last: Vec<[f64; AGENT_BLOCKS]>,
+}
+
+/// The running sum of a rerun's log-likelihood factors, in the filter's order, and the
+/// early rejection test ([`History::rerun`]).
+struct Tally {
+    c_max: f64,
+    to_come: f64,
+    magnitude: f64,
+    total: f64,
+    tick: f64,
+    reject: Option<(f64, f64)>,
+}
+
+impl Tally {
+    fn new(r: f64, samples: usize, reject: Option<(f64, f64)>) -> Self {
+        Self {
+            c_max: -0.5 * (LN_2PI + r.ln()),
+            to_come: samples as f64,
+            magnitude: 0.0,
+            total: 0.0,
+            tick: 0.0,
+            reject,
+        }
+    }
+
+    /// Adds one factor; `false` once the MH test is sure to reject.
+    #[inline]
+    fn add(&mut self, loglik: f64) -> bool {
+        self.tick += loglik;
+        self.magnitude += loglik.abs();
+        self.to_come -= 1.0;
+        // After every sample: the bound on the final sum (the partial sum in the
+        // filter's order is only needed at the end).
+        if let Some((base, log_u)) = self.reject {
+            let bound = self.total + self.tick + self.c_max * self.to_come;
+            let margin =
+                1e-9 * (1.0 + self.magnitude + (self.c_max * self.to_come).abs() + base.abs() + log_u.abs());
+            // Not above ln u (a NaN included): the full test would reject.
+            if (bound + margin - base).partial_cmp(&log_u) != Some(std::cmp::Ordering::Greater) {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// Ends a tick.
+    #[inline]
+    fn end_tick(&mut self) {
+        self.total += self.tick;
+        self.tick = 0.0;
+    }
+}
+
+/// Whether every value is +0.0 (the bits of zero, not −0).
+fn all_plus_zero(v: &[f64]) -> bool {
+    v.iter().all(|x| x.to_bits() == 0)
+}
+
 impl History {
-    pub(crate) fn new(n_p: usize, initial: Vec<[f64; AGENT_BLOCKS]>) -> Self {
+    pub(crate) fn new(n_p: usize, initial: Vec<[f64; AGENT_BLOCKS]>, process_noise: &Matrix3<f64>) -> Self {
         let n_v = initial.len();
+        let fixed = (all_plus_zero(process_noise.as_slice())
+            && initial.iter().all(|st| all_plus_zero(&st[3..])))
+        .then(|| Static {
+            mu_bar: Vec::new(),
+            last: initial.clone(),
+        });
         Self {
             n_v,
             turns: Vec::new(),
             z: Vec::new(),
+            samples: 0,
+            fixed,
             state: initial.clone(),
+            terms: Vec::new(),
             initial,
             cum_loglik: vec![0.0; n_p],
             cum_scratch: vec![0.0; n_p],
@@ -79,14 +166,32 @@ impl History {
     /// each particle's log-likelihood of the tick.
     pub(crate) fn push(
         &mut self,
+        motion: &MotionModel,
+        process_noise: &Matrix3<f64>,
         turns: impl Iterator<Item = f64>,
         z: impl Iterator<Item = f64>,
         loglik: &[f64],
     ) {
+        let from = self.turns.len();
         self.turns.extend(turns);
         self.z.extend(z);
+        self.samples += self.z[from..].iter().filter(|z| !z.is_nan()).count();
         for (c, l) in self.cum_loglik.iter_mut().zip(loglik) {
             *c += l;
+        }
+        if let Some(f) = &mut self.fixed {
+            let mut still = true;
+            for (st, &turn) in f.last.iter_mut().zip(&self.turns[from..]) {
+                let (mu, sigma) = unpack_agent(st);
+                let (mu_bar, f_x) = motion.f_and_jacobian(&mu, turn);
+                let sigma_bar = motion.predict_cov(&f_x, &sigma, process_noise);
+                still &= all_plus_zero(sigma_bar.as_slice()) && mu_bar.iter().all(|&v| v != 0.0);
+                f.mu_bar.push([mu_bar.x, mu_bar.y, mu_bar.z]);
+                *st = pack_agent(&mu_bar, &sigma_bar);
+            }
+            if !still {
+                self.fixed = None;
+            }
         }
     }
 
@@ -101,7 +206,8 @@ impl History {
     /// Runs every agent's EKF for target `theta` from tick 0 over the stored inputs,
     /// with the filter's arithmetic in the filter's order (so a particle's own θ gives
     /// its stored states and log-likelihood bit for bit); returns log L(θ), the states
-    /// left in `self.state`.
+    /// left in `self.state`. While the EKFs do not depend on θ ([`Static`]) only the
+    /// measurement terms are computed, with the same bits.
     ///
     /// With `reject = Some((base, log_u))` it stops early, returning `None`, once
     /// log L(θ) − base ≤ log_u is certain, i.e. once the MH test would reject: each
@@ -119,22 +225,40 @@ impl History {
         &mut self,
         motion: &MotionModel,
         sensor: &SensorModel,
-        process_noise: &nalgebra::Matrix3<f64>,
+        process_noise: &Matrix3<f64>,
+        theta: &Vector2<f64>,
+        reject: Option<(f64, f64)>,
+    ) -> Option<f64> {
+        if self.fixed.is_some() {
+            self.rerun_static(sensor, theta, reject)
+        } else {
+            self.rerun_full(motion, sensor, process_noise, theta, reject)
+        }
+    }
+
+    /// Whether the EKFs are θ-independent so far ([`Static`]).
+    #[cfg(test)]
+    pub(crate) fn is_static(&self) -> bool {
+        self.fixed.is_some()
+    }
+
+    /// [`Self::rerun`] through the full EKF arithmetic.
+    pub(crate) fn rerun_full(
+        &mut self,
+        motion: &MotionModel,
+        sensor: &SensorModel,
+        process_noise: &Matrix3<f64>,
         theta: &Vector2<f64>,
         reject: Option<(f64, f64)>,
     ) -> Option<f64> {
         let r = sensor.noise_var();
-        let c_max = -0.5 * (LN_2PI + r.ln());
-        let mut to_come = self.z.iter().filter(|z| !z.is_nan()).count() as f64;
-        let mut magnitude = 0.0;
+        let mut tally = Tally::new(r, self.samples, reject);
         self.state.copy_from_slice(&self.initial);
-        let mut total = 0.0;
         for (turns, zs) in self
             .turns
             .chunks_exact(self.n_v)
             .zip(self.z.chunks_exact(self.n_v))
         {
-            let mut tick = 0.0;
             for ((st, &turn), &z) in self.state.iter_mut().zip(turns).zip(zs) {
                 let (mu, sigma) = unpack_agent(st);
                 let (mu_bar, f_x) = motion.f_and_jacobian(&mu, turn);
@@ -146,19 +270,56 @@ impl History {
                 let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
                 let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
                 *st = pack_agent(&c.mu, &c.sigma);
-                tick += c.loglik;
-                magnitude += c.loglik.abs();
-                to_come -= 1.0;
-                // After every sample: the bound on the final sum (the partial sum in the
-                // filter's order is only needed at the end).
-                if let Some((base, log_u)) = reject {
-                    let bound = total + tick + c_max * to_come;
-                    let margin =
-                        1e-9 * (1.0 + magnitude + (c_max * to_come).abs() + base.abs() + log_u.abs());
-                    // Not above ln u (a NaN included): the full test would reject.
-                    if (bound + margin - base).partial_cmp(&log_u) != Some(std::cmp::Ordering::Greater) {
-                        return None;
-                    }
+                if !tally.add(c.loglik) {
+                    return None;
+                }
+            }
+            tally.end_tick();
+        }
+        Some(tally.total)
+    }
+
+    /// [`Self::rerun`] while the EKFs are θ-independent: per sample h(μ̄, θ) and
+    /// [`ekf_correct`]'s log-likelihood with Σ̃ = R, the same expression. The factors
+    /// no longer depend on each other, so the early rejection takes them latest tick
+    /// first (the agents closest to the target, the most informative: a hopeless
+    /// proposal is stopped within a few samples instead of after most of the
+    /// history, where the early, flat factors leave the bound loose), and a rerun
+    /// that runs to the end adds them up in the filter's order, the result bit for bit.
+    /// The bound is that of [`Tally`] with the partial sum over the factors taken so
+    /// far, in any order: the same argument, the same margin.
+    fn rerun_static(
+        &mut self,
+        sensor: &SensorModel,
+        theta: &Vector2<f64>,
+        reject: Option<(f64, f64)>,
+    ) -> Option<f64> {
+        let f = self.fixed.as_ref().expect("a θ-independent bank");
+        let r = sensor.noise_var();
+        let (ln_s, inv_s) = (r.ln(), 1.0 / r);
+        let mut tally = Tally::new(r, self.samples, reject);
+        self.terms.resize(self.z.len(), 0.0);
+        for ((mu, &z), term) in f.mu_bar.iter().zip(&self.z).zip(self.terms.iter_mut()).rev() {
+            if z.is_nan() {
+                continue;
+            }
+            let innov = z - sensor.h(&Pose::new(mu[0], mu[1], mu[2]), theta);
+            *term = -0.5 * (LN_2PI + ln_s + innov * innov * inv_s);
+            if !tally.add(*term) {
+                return None;
+            }
+        }
+        self.state.copy_from_slice(&f.last);
+        let mut total = 0.0;
+        for (terms, zs) in self
+            .terms
+            .chunks_exact(self.n_v)
+            .zip(self.z.chunks_exact(self.n_v))
+        {
+            let mut tick = 0.0;
+            for (&term, z) in terms.iter().zip(zs) {
+                if !z.is_nan() {
+                    tick += term;
                 }
             }
             total += tick;
@@ -191,7 +352,7 @@ pub(crate) fn move_particles<R: Rng + ?Sized>(
     n_p: usize,
     motion: &MotionModel,
     sensor: &SensorModel,
-    process_noise: &nalgebra::Matrix3<f64>,
+    process_noise: &Matrix3<f64>,
     region: &Region,
     rng: &mut R,
 ) -> u64 {

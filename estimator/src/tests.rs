@@ -708,3 +708,86 @@ fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
     }
     assert_eq!(a.belief().data, b.belief().data);
 }
+
+/// At motion noise 0 (Σ0 = 0, P = 0) the EKFs do not depend on θ, and the rerun
+/// computes only the measurement terms: the same log-likelihood, EKF states and early
+/// decisions as the full EKF arithmetic, bit for bit, for the particles' own θ and for
+/// proposals, with missing samples; with motion noise the full arithmetic runs.
+#[test]
+fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
+    let mut s = small_scenario(200);
+    s.noise.level = 0.0;
+    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+        move_step: true,
+        move_below: 0.0,
+        horizon: 1,
+    });
+    let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
+    for t in 0..25 {
+        let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
+        let z: Vec<Option<f64>> = (0..4)
+            .map(|i| (i != 1 || t % 4 != 0).then_some(3.0 + i as f64 + 0.1 * t as f64))
+            .collect();
+        f.update(&u, &z, &mut r);
+    }
+    let cfg = f.core.cfg.clone();
+    let b = f.belief.clone();
+    let h = f.core.history.as_mut().unwrap();
+    assert!(h.is_static(), "Σ0 = 0 and P = 0: a θ-independent bank");
+    let mut g = rng(9);
+    let (mut stopped, mut checked) = (0, 0);
+    for k in 0..200 {
+        let own = b.view().theta(k);
+        let moved = own + Vector2::new(g.random::<f64>() - 0.5, g.random::<f64>() - 0.5) * 6.0;
+        for theta in [own, moved] {
+            let fast = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None);
+            let fast_state = h.state.clone();
+            let full = h.rerun_full(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None);
+            assert_eq!(fast.map(f64::to_bits), full.map(f64::to_bits), "particle {k}");
+            assert_eq!(fast_state, h.state, "particle {k}: EKF states");
+            if theta == own {
+                assert_eq!(full.unwrap().to_bits(), h.cum_loglik[k].to_bits());
+                for i in 0..4 {
+                    let (mu, sigma) = unpack_agent(&h.state[i]);
+                    assert_eq!((mu, sigma), (b.view().mu(i, k), b.view().sigma(i, k)));
+                }
+            }
+            // The early decisions (taken over the factors in another order) are those of
+            // the full rerun, and a rerun that is not stopped gives its bits.
+            let (base, whole) = (h.cum_loglik[k], full.unwrap());
+            for log_u in [
+                (1.0 - g.random::<f64>()).ln(),
+                whole - base - 1e-12,
+                whole - base,
+                whole - base + 1e-12,
+            ] {
+                let reject = Some((base, log_u));
+                let fast = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, reject);
+                let accept = |ll: Option<f64>| ll.is_some_and(|ll| log_u < ll - base);
+                assert_eq!(accept(fast), log_u < whole - base, "particle {k}, ln u {log_u}");
+                if let Some(ll) = fast {
+                    assert_eq!(ll.to_bits(), whole.to_bits());
+                }
+                stopped += u32::from(fast.is_none());
+                checked += 1;
+            }
+        }
+    }
+    assert!(
+        stopped > 0 && stopped < checked,
+        "{stopped} of {checked} stopped early"
+    );
+
+    let mut s = small_scenario(50);
+    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+        move_step: true,
+        move_below: 0.0,
+        horizon: 1,
+    });
+    let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
+    f.update(&[0.0; 4], &[Some(3.0); 4], &mut r);
+    assert!(
+        !f.core.history.as_ref().unwrap().is_static(),
+        "P > 0: θ-dependent EKFs"
+    );
+}
