@@ -14,6 +14,17 @@ fn small_scenario(particles: usize) -> Scenario {
     s
 }
 
+/// [`small_scenario`] with `lookahead`'s move step after every resampling.
+fn moving_scenario(particles: usize) -> Scenario {
+    let mut s = small_scenario(particles);
+    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+        move_step: true,
+        move_below: 0.0,
+        horizon: 1,
+    });
+    s
+}
+
 fn filter(s: &Scenario, method: Method, seed: u64) -> Filter {
     Filter::new(
         FilterConfig::new(s, method),
@@ -600,12 +611,7 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
 /// with motion noise, where the EKFs depend on θ.
 #[test]
 fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
-    let mut s = small_scenario(300);
-    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-        move_step: true,
-        move_below: 0.0,
-        horizon: 1,
-    });
+    let s = moving_scenario(300);
     let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
     for t in 0..12 {
         let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
@@ -636,13 +642,8 @@ fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
 /// most hopeless proposals within the first ticks.
 #[test]
 fn early_rejection_decides_as_the_full_rerun_does() {
-    let mut s = small_scenario(200);
+    let mut s = moving_scenario(200);
     s.noise.level = 2.0;
-    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-        move_step: true,
-        move_below: 0.0,
-        horizon: 1,
-    });
     let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
     for t in 0..30 {
         let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
@@ -715,13 +716,8 @@ fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
 /// proposals, with missing samples; with motion noise the full arithmetic runs.
 #[test]
 fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
-    let mut s = small_scenario(200);
+    let mut s = moving_scenario(200);
     s.noise.level = 0.0;
-    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-        move_step: true,
-        move_below: 0.0,
-        horizon: 1,
-    });
     let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
     for t in 0..25 {
         let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
@@ -778,12 +774,7 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
         "{stopped} of {checked} stopped early"
     );
 
-    let mut s = small_scenario(50);
-    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-        move_step: true,
-        move_below: 0.0,
-        horizon: 1,
-    });
+    let s = moving_scenario(50);
     let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
     f.update(&[0.0; 4], &[Some(3.0); 4], &mut r);
     assert!(
