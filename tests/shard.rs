@@ -5,36 +5,20 @@
 use crate::util::*;
 use std::path::{Path, PathBuf};
 
-/// A small study: 7 trials (so 7 shards hold one each), 2 levels, every method.
-const STUDY: [&str; 9] = [
-    "montecarlo",
-    "--trials",
-    "7",
-    "--noise",
-    "0,2",
-    "--particles",
-    "60",
-    "--ticks",
-    "20",
-];
+/// The arguments of the small study ([`SMALL_STUDY`], 7 trials) with `extra`.
+fn small(extra: &[&str]) -> Vec<String> {
+    study_args(SMALL_STUDY_TRIALS, &SMALL_STUDY, extra)
+}
 
 fn study(out: &Path, extra: &[&str]) {
-    let out = out.display().to_string();
-    let mut a = STUDY.to_vec();
-    a.extend_from_slice(extra);
-    a.extend_from_slice(&["--out", &out]);
-    swarmloc_ok(&a);
+    study_into(&small(extra), out);
 }
 
 fn shard(out: &Path, i: usize, n: usize, extra: &[&str]) -> std::process::Output {
     let spec = format!("{i}/{n}");
     let mut a: Vec<&str> = extra.to_vec();
     a.extend_from_slice(&["--shard", &spec]);
-    let out = out.display().to_string();
-    let mut full = STUDY.to_vec();
-    full.extend_from_slice(&a);
-    full.extend_from_slice(&["--out", &out]);
-    swarmloc_ok(&full)
+    study_into(&small(&a), out)
 }
 
 fn merge(out: &Path, shards: &[PathBuf]) -> std::process::Output {
@@ -57,49 +41,6 @@ fn shards(base: &Path, n: usize) -> Vec<PathBuf> {
             d
         })
         .collect()
-}
-
-/// `study.json` without what describes the machines and times rather than the study:
-/// the wall time, the threads and cores (a merge's are its first shard's) and the
-/// merge's `shards` section.
-fn study_json_without_times(dir: &Path) -> serde_json::Value {
-    let mut v: serde_json::Value = serde_json::from_str(&read(&dir.join("study.json"))).unwrap();
-    let o = v.as_object_mut().unwrap();
-    for k in ["wall_s", "jobs", "cores", "shards"] {
-        o.remove(k);
-    }
-    v
-}
-
-/// Every file of `a` is in `b` with the same bytes, and no other; `study.json` equal
-/// but for its times.
-pub fn assert_same_study(a: &Path, b: &Path) {
-    let names = |d: &Path| {
-        let mut v: Vec<String> = std::fs::read_dir(d)
-            .unwrap()
-            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
-            .collect();
-        v.sort();
-        v
-    };
-    assert_eq!(
-        names(a),
-        names(b),
-        "{} and {} hold other files",
-        a.display(),
-        b.display()
-    );
-    for n in names(a) {
-        if n == "study.json" {
-            assert_eq!(study_json_without_times(a), study_json_without_times(b));
-        } else {
-            let (x, y) = (
-                std::fs::read(a.join(&n)).unwrap(),
-                std::fs::read(b.join(&n)).unwrap(),
-            );
-            assert!(x == y, "{n} differs between {} and {}", a.display(), b.display());
-        }
-    }
 }
 
 #[test]
@@ -207,9 +148,8 @@ fn shard_options_are_checked() {
         (vec!["--shard", "0/8", "--out", &out], "8 shards for 7 trials"),
         (vec!["--shard", "0/3"], "needs `--out DIR`"),
     ] {
-        let mut a = STUDY.to_vec();
-        a.extend_from_slice(&args);
-        let o = swarmloc(&a);
+        let a = small(&args);
+        let o = swarmloc(&a.iter().map(String::as_str).collect::<Vec<_>>());
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
         assert!(stderr(&o).contains(msg), "{args:?}: {}", stderr(&o));
     }
@@ -233,26 +173,20 @@ fn a_shard_is_requeue_safe() {
 
     // Interrupt shard 1 of a slower study once some runs are logged.
     let s1 = d.path().join("slow-1");
+    // Seven trials at two levels, slower: 400 particles, 40 ticks, one worker.
+    let slow_options = [
+        "--noise",
+        "0,2",
+        "--particles",
+        "400",
+        "--ticks",
+        "40",
+        "--jobs",
+        "1",
+    ];
     let slow = |extra: &[&str], out: &Path| -> Vec<String> {
-        let mut a: Vec<String> = [
-            "montecarlo",
-            "--trials",
-            "7",
-            "--noise",
-            "0,2",
-            "--particles",
-            "400",
-            "--ticks",
-            "40",
-            "--jobs",
-            "1",
-        ]
-        .iter()
-        .map(|s| s.to_string())
-        .collect();
-        a.extend(extra.iter().map(|s| s.to_string()));
-        a.push("--out".into());
-        a.push(out.display().to_string());
+        let mut a = study_args(SMALL_STUDY_TRIALS, &slow_options, extra);
+        a.extend(["--out".to_string(), s(out)]);
         a
     };
     let run_ok = |a: Vec<String>| {

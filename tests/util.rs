@@ -253,3 +253,80 @@ pub fn assert_same_trace_and_replays(shimmed: &Path, sim: &Path) {
     );
     swarmloc_ok(&["replay", &s(shimmed)]);
 }
+
+/// The small study the shard and Slurm tests split, as options after `--trials`: two
+/// levels, every method, 60 particles, 20 ticks.
+pub const SMALL_STUDY: [&str; 8] = [
+    "--noise",
+    "0,2",
+    "--particles",
+    "60",
+    "--ticks",
+    "20",
+    "--methods",
+    "pf-only,proposed,lookahead",
+];
+
+/// Its trial count: 7, so that 7 shards hold one trial each.
+pub const SMALL_STUDY_TRIALS: &str = "7";
+
+/// `montecarlo --trials TRIALS`, `options`, then `extra`: the arguments of a study.
+pub fn study_args(trials: &str, options: &[&str], extra: &[&str]) -> Vec<String> {
+    ["montecarlo", "--trials", trials]
+        .iter()
+        .chain(options)
+        .chain(extra)
+        .map(|a| a.to_string())
+        .collect()
+}
+
+/// Runs `swarmloc` with `args` and `--out OUT`, and insists on success.
+pub fn study_into(args: &[String], out: &Path) -> Output {
+    let mut a: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = s(out);
+    a.extend_from_slice(&["--out", &out]);
+    swarmloc_ok(&a)
+}
+
+/// `study.json` without what describes the machines and times rather than the study:
+/// the wall time, the threads and cores (a merge's are its first shard's) and the
+/// merge's `shards` section.
+fn study_json_without_times(dir: &Path) -> serde_json::Value {
+    let mut v: serde_json::Value = serde_json::from_str(&read(&dir.join("study.json"))).unwrap();
+    let o = v.as_object_mut().unwrap();
+    for k in ["wall_s", "jobs", "cores", "shards"] {
+        o.remove(k);
+    }
+    v
+}
+
+/// Every file of study `a` is in study `b` with the same bytes, and no other;
+/// `study.json` equal but for its times.
+pub fn assert_same_study(a: &Path, b: &Path) {
+    let names = |d: &Path| {
+        let mut v: Vec<String> = std::fs::read_dir(d)
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        v.sort();
+        v
+    };
+    assert_eq!(
+        names(a),
+        names(b),
+        "{} and {} hold other files",
+        a.display(),
+        b.display()
+    );
+    for n in names(a) {
+        if n == "study.json" {
+            assert_eq!(study_json_without_times(a), study_json_without_times(b));
+        } else {
+            let (x, y) = (
+                std::fs::read(a.join(&n)).unwrap(),
+                std::fs::read(b.join(&n)).unwrap(),
+            );
+            assert!(x == y, "{n} differs between {} and {}", a.display(), b.display());
+        }
+    }
+}
