@@ -2,36 +2,46 @@
 //! munged, slurmctld and slurmd (no systemd; a private key, socket, ports and
 //! configuration in a temporary directory, nothing in /etc touched), submits the
 //! array of 3 shards and the merge job with `--dependency=afterok`, checks the merged
-//! study against the unsharded one byte for byte, and stops what it started.
+//! study against the unsharded one byte for byte, and stops what it started, leaving
+//! no process behind, not even a zombie.
 //!
 //! Needs root and Debian's `slurm-wlm` and `munge` (`.ci/run` installs them), so it is
 //! ignored by default and CI runs it with `--include-ignored`; run without root it fails.
 
-use crate::shard::assert_same_study;
 use crate::util::*;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 /// The whole test's deadline: past it, the cluster is torn down and the test fails.
 const DEADLINE: Duration = Duration::from_secs(240);
 
-const STUDY: [&str; 8] = [
-    "--noise",
-    "0,2",
-    "--particles",
-    "60",
-    "--ticks",
-    "20",
-    "--methods",
-    "pf-only,proposed,lookahead",
-];
+/// The daemons run in a PID namespace of their own (`unshare --pid --fork
+/// --mount-proc`) whose first process, this shell, starts them and then only waits.
+/// The daemons fork into the background and slurmd double-forks each slurmstepd, so
+/// they end up orphans: outside a namespace their parent is the machine's init, which
+/// in a container may never reap them (this test used to leave munged, slurmctld,
+/// slurmd and slurmstepd zombies behind). In the namespace the shell is their init and
+/// reaps them (bash waits for any child), and when it ends the kernel kills and reaps
+/// whatever is left inside; `unshare`, the test's own child, is waited for.
+/// Arguments: the munge directory, the host name, the test directory.
+const CLUSTER_SH: &str = r#"set -eu
+trap 'exit 0' TERM
+munged --force --socket="$1/munged.socket" --key-file="$1/munge.key" \
+    --pid-file="$1/munged.pid" --log-file="$1/munged.log" --seed-file="$1/munged.seed"
+slurmctld
+slurmd -N "$2"
+touch "$3/started"
+while :; do sleep 1; done
+"#;
 
-/// The daemons this test started, stopped (by their pid files) when dropped.
+/// The cluster this test started, torn down when dropped.
 struct Cluster {
     dir: PathBuf,
     conf: PathBuf,
     jobs: Vec<String>,
+    /// `unshare`, the parent of the namespace's first process.
+    ns: Child,
 }
 
 impl Cluster {
@@ -41,12 +51,59 @@ impl Cluster {
         c
     }
 
-    fn pid(&self, name: &str) -> Option<String> {
-        std::fs::read_to_string(self.dir.join(name))
-            .ok()
-            .map(|s| s.trim().to_string())
-            .filter(|s| !s.is_empty())
+    fn log(&self, name: &str) -> String {
+        std::fs::read_to_string(self.dir.join(name)).unwrap_or_default()
     }
+
+    /// The namespace's first process (the shell), by its pid outside: `unshare`'s
+    /// only child.
+    fn init_pid(&self) -> Option<u32> {
+        let id = self.ns.id();
+        std::fs::read_to_string(format!("/proc/{id}/task/{id}/children"))
+            .ok()?
+            .split_whitespace()
+            .next()?
+            .parse()
+            .ok()
+    }
+
+    /// Every process in the namespace now, as (pid outside, start time, name).
+    fn processes(&self) -> Vec<(u32, String, String)> {
+        let ns = |pid: &str, link: &str| std::fs::read_link(format!("/proc/{pid}/ns/{link}")).ok();
+        let Some(inside) = ns(&self.ns.id().to_string(), "pid_for_children") else {
+            return Vec::new();
+        };
+        let mut found = Vec::new();
+        for e in std::fs::read_dir("/proc").unwrap().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let Ok(pid) = name.parse::<u32>() else { continue };
+            if ns(&name, "pid").as_ref() != Some(&inside) {
+                continue;
+            }
+            if let Some((comm, start)) = proc_stat(pid) {
+                found.push((pid, start, comm));
+            }
+        }
+        found
+    }
+}
+
+/// (name, start time) of a process from `/proc/PID/stat`, while it has an entry there
+/// (a zombie has one too).
+fn proc_stat(pid: u32) -> Option<(String, String)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // pid (comm) state ppid …: the name may hold spaces, the fields after it do not.
+    let (head, rest) = stat.rsplit_once(')')?;
+    let comm = head.split_once('(')?.1.to_string();
+    // starttime is field 22; `rest` starts at field 3.
+    let start = rest.split_whitespace().nth(19)?.to_string();
+    Some((comm, start))
+}
+
+/// The state letter of a process (Z for a zombie), while it has an entry.
+fn proc_state(pid: u32) -> Option<String> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    Some(stat.rsplit_once(')')?.1.split_whitespace().next()?.to_string())
 }
 
 impl Drop for Cluster {
@@ -54,21 +111,27 @@ impl Drop for Cluster {
         if !self.jobs.is_empty() {
             let _ = self.cmd("scancel").args(&self.jobs).status();
         }
-        for name in ["slurmd.pid", "slurmctld.pid", "munge/munged.pid"] {
-            let Some(pid) = self.pid(name) else { continue };
-            let _ = Command::new("kill").args(["-TERM", &pid]).status();
+        // End the shell (TERM, then KILL), never `unshare` first: the shell would
+        // become an orphan of the machine's init, unreaped.
+        let signal = |sig: &str, pid: Option<u32>| {
+            if let Some(pid) = pid {
+                let _ = Command::new("kill").args([sig, &pid.to_string()]).status();
+            }
+        };
+        signal("-TERM", self.init_pid());
+        let gone = Instant::now() + Duration::from_secs(10);
+        while self.ns.try_wait().ok().flatten().is_none() && Instant::now() < gone {
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        if self.ns.try_wait().ok().flatten().is_none() {
+            signal("-KILL", self.init_pid());
             let gone = Instant::now() + Duration::from_secs(10);
-            while Path::new(&format!("/proc/{pid}")).exists() && Instant::now() < gone {
-                // A zombie of ours is gone too: its /proc entry has state Z.
-                if std::fs::read_to_string(format!("/proc/{pid}/stat"))
-                    .is_ok_and(|s| s.split_whitespace().nth(2) == Some("Z"))
-                {
-                    break;
-                }
+            while self.ns.try_wait().ok().flatten().is_none() && Instant::now() < gone {
                 std::thread::sleep(Duration::from_millis(50));
             }
-            let _ = Command::new("kill").args(["-KILL", &pid]).status();
         }
+        let _ = self.ns.kill();
+        let _ = self.ns.wait();
     }
 }
 
@@ -139,36 +202,49 @@ fn start_cluster(dir: &Path) -> Cluster {
         ),
     )
     .unwrap();
-    let cluster = Cluster {
+    let log = std::fs::File::create(dir.join("cluster.log")).unwrap();
+    let ns = Command::new("unshare")
+        .args([
+            "--pid",
+            "--fork",
+            "--mount-proc",
+            "--kill-child",
+            "bash",
+            "-c",
+            CLUSTER_SH,
+            "cluster",
+        ])
+        .arg(&munge)
+        .arg(&host)
+        .arg(dir)
+        .env("SLURM_CONF", &conf)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap_or_else(|e| panic!("unshare: cannot start: {e}"));
+    Cluster {
         dir: dir.to_path_buf(),
         conf,
         jobs: Vec::new(),
-    };
-    // munged refuses root without --force; its socket and key are this test's own.
-    run(
-        Command::new("munged")
-            .arg("--force")
-            .arg(format!("--socket={}", munge.join("munged.socket").display()))
-            .arg(format!("--key-file={}", key.display()))
-            .arg(format!("--pid-file={}", munge.join("munged.pid").display()))
-            .arg(format!("--log-file={}", munge.join("munged.log").display()))
-            .arg(format!("--seed-file={}", munge.join("munged.seed").display())),
-        "munged",
-    );
-    run(&mut cluster.cmd("slurmctld"), "slurmctld");
-    run(cluster.cmd("slurmd").args(["-N", &host]), "slurmd");
-    cluster
+        ns,
+    }
 }
 
-fn wait_for(deadline: Instant, what: &str, cluster: &Cluster, mut done: impl FnMut() -> bool) {
-    while !done() {
-        if Instant::now() > deadline {
-            let log = |n: &str| std::fs::read_to_string(cluster.dir.join(n)).unwrap_or_default();
+fn wait_for(deadline: Instant, what: &str, cluster: &mut Cluster, mut done: impl FnMut(&Cluster) -> bool) {
+    while !done(cluster) {
+        let ended = cluster.ns.try_wait().ok().flatten();
+        if Instant::now() > deadline || ended.is_some() {
             let tail = |s: String| s.lines().rev().take(15).collect::<Vec<_>>().join("\n");
+            let why = match ended {
+                Some(status) => format!("the cluster's namespace ended ({status})"),
+                None => "not within the test's deadline".to_string(),
+            };
             panic!(
-                "{what}: not within the test's deadline\nslurmctld.log (last lines, newest first):\n{}\nslurmd.log:\n{}",
-                tail(log("slurmctld.log")),
-                tail(log("slurmd.log"))
+                "{what}: {why}\ncluster.log:\n{}\nslurmctld.log (last lines, newest first):\n{}\nslurmd.log:\n{}",
+                cluster.log("cluster.log"),
+                tail(cluster.log("slurmctld.log")),
+                tail(cluster.log("slurmd.log"))
             );
         }
         std::thread::sleep(Duration::from_millis(200));
@@ -198,7 +274,7 @@ fn a_slurm_job_array_and_its_merge_equal_the_unsharded_study() {
     let deadline = Instant::now() + DEADLINE;
     let d = tempdir();
     let mut cluster = start_cluster(d.path());
-    wait_for(deadline, "the node to be idle", &cluster, || {
+    wait_for(deadline, "the node to be idle", &mut cluster, |cluster| {
         cluster
             .cmd("sinfo")
             .args(["-h", "-o", "%T"])
@@ -207,11 +283,7 @@ fn a_slurm_job_array_and_its_merge_equal_the_unsharded_study() {
     });
 
     let full = d.path().join("full");
-    let mut a = vec!["montecarlo", "--trials", "7"];
-    a.extend_from_slice(&STUDY);
-    let full_s = full.display().to_string();
-    a.extend_from_slice(&["--out", &full_s]);
-    swarmloc_ok(&a);
+    study_into(&study_args(SMALL_STUDY_TRIALS, &SMALL_STUDY, &[]), &full);
 
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/slurm/montecarlo.sbatch");
     let study = d.path().join("study");
@@ -227,8 +299,8 @@ fn a_slurm_job_array_and_its_merge_equal_the_unsharded_study() {
             .arg(&script)
             .args(["shard"])
             .arg(&study)
-            .args(["3", "7"])
-            .args(STUDY),
+            .args(["3", SMALL_STUDY_TRIALS])
+            .args(SMALL_STUDY),
         "sbatch of the array",
     );
     cluster.jobs.push(array.clone());
@@ -250,7 +322,7 @@ fn a_slurm_job_array_and_its_merge_equal_the_unsharded_study() {
         "sbatch of the merge",
     );
     cluster.jobs.push(merge.clone());
-    let state = |job: &str| {
+    let state = |cluster: &Cluster, job: &str| {
         let out = cluster
             .cmd("scontrol")
             .args(["show", "job", job])
@@ -261,13 +333,13 @@ fn a_slurm_job_array_and_its_merge_equal_the_unsharded_study() {
             .find_map(|w| w.strip_prefix("JobState=").map(str::to_string))
             .unwrap_or_default()
     };
-    wait_for(deadline, "the merge job to end", &cluster, || {
+    wait_for(deadline, "the merge job to end", &mut cluster, |cluster| {
         matches!(
-            state(&merge).as_str(),
+            state(cluster, &merge).as_str(),
             "COMPLETED" | "FAILED" | "CANCELLED" | "TIMEOUT" | "NODE_FAIL" | "OUT_OF_MEMORY"
         )
     });
-    let merged_state = state(&merge);
+    let merged_state = state(&cluster, &merge);
     let logs = || {
         let mut s = String::new();
         for i in 0..3 {
@@ -294,5 +366,22 @@ fn a_slurm_job_array_and_its_merge_equal_the_unsharded_study() {
     }
     assert_same_study(&full, &study.join("merged"));
     cluster.jobs.clear();
+
+    // The daemons ran in the cluster's namespace, and once it is torn down none of its
+    // processes is left, not even as a zombie.
+    let inside = cluster.processes();
+    let names: Vec<&str> = inside.iter().map(|(_, _, n)| n.as_str()).collect();
+    for daemon in ["munged", "slurmctld", "slurmd"] {
+        assert!(
+            names.contains(&daemon),
+            "{daemon} is not in the cluster's namespace: {names:?}"
+        );
+    }
     drop(cluster);
+    let left: Vec<String> = inside
+        .iter()
+        .filter(|(pid, start, _)| proc_stat(*pid).is_some_and(|(_, s)| s == *start))
+        .map(|(pid, _, name)| format!("{name} ({pid}, state {})", proc_state(*pid).unwrap_or_default()))
+        .collect();
+    assert!(left.is_empty(), "left behind: {left:?}");
 }
