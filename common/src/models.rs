@@ -138,6 +138,31 @@ pub struct Geometry {
     pub dlnrange_dxy: Vector2<f64>,
 }
 
+/// The action-independent part of one agent's EKF prediction under one particle, made
+/// from belief t − 1: μ̄'s position, Σ̄ = F Σ Fᵀ + P and the geometry from μ̄ to θ.
+/// The planner computes it for its objective and the filter's next update needs the
+/// same values bit for bit (the bank angle changes only μ̄'s heading), so the planner
+/// hands them on ([`Predictions`]) and the filter skips that part (`sin_cos`, `atan2`).
+#[derive(Debug, Clone, Copy)]
+pub struct Predicted {
+    /// The particle it was made for, and what it was made from: θx, θy, μ, Σ's upper
+    /// triangle (the filter uses it only where its own inputs are these).
+    pub k: usize,
+    pub input: [f64; 11],
+    /// μ̄'s position.
+    pub mu_bar_xy: [f64; 2],
+    pub sigma_bar: Matrix3<f64>,
+    pub geometry: Geometry,
+}
+
+/// Per agent, [`Predicted`] values in ascending particle order, and the models they
+/// were made with (the filter checks they are its own).
+#[derive(Debug, Clone, Default)]
+pub struct Predictions {
+    pub models: Option<(MotionModel, SensorModel, Matrix3<f64>)>,
+    pub per_agent: Vec<Vec<Predicted>>,
+}
+
 impl SensorModel {
     /// h = α γ^(−φ²) / (d² + β) with measurement noise variance R = `noise_var`.
     pub fn new(alpha: f64, beta: f64, gamma: f64, noise_var: f64) -> Self {

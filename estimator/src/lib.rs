@@ -17,6 +17,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::{Rng, RngExt};
 use std::mem::MaybeUninit;
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
+use swarmloc_common::models::{Predicted, Predictions};
 use swarmloc_common::rng::{Role, StreamRng, stream};
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
 
@@ -113,6 +114,8 @@ pub struct Stepper {
     /// The inputs so far and each particle's log-likelihood, for the move step (`None`
     /// without it).
     history: Option<resample_move::History>,
+    /// EKF predictions taken from the planner's so far ([`Filter::update_with`]).
+    shared_used: u64,
 }
 
 impl Filter {
@@ -191,6 +194,7 @@ impl Filter {
                 loglik: vec![0.0; n_p],
                 ancestors: vec![0; n_p],
                 history,
+                shared_used: 0,
             },
             scratch: vec![0.0; belief.data.len()],
             belief,
@@ -230,13 +234,29 @@ impl Filter {
         samples: &[Option<f64>],
         rng: &mut R,
     ) -> UpdateReport {
+        self.update_with(controls, samples, rng, None)
+    }
+
+    /// [`Self::update`] taking the action-independent part of each EKF prediction
+    /// (μ̄'s position, Σ̄, the geometry to θ) from `shared`, the planner's predictions of
+    /// this same belief, where they were made from the particle's own inputs with this
+    /// filter's models: the same values, so the same bits as [`Self::update`] (tested),
+    /// without their `sin_cos` and `atan2`.
+    pub fn update_with<R: Rng + ?Sized>(
+        &mut self,
+        controls: &[f64],
+        samples: &[Option<f64>],
+        rng: &mut R,
+        shared: Option<&Predictions>,
+    ) -> UpdateReport {
         let core = &mut self.core;
+        let shared = shared.filter(|p| core.shares(p));
         let n_p = core.layout.n_particles;
         let data = &mut self.belief.data;
         let (target, agents) = data.split_at_mut(TARGET_BLOCKS * n_p);
         let (theta_x, theta_y) = (&target[..n_p], &target[n_p..2 * n_p]);
         let cells = agents.chunks_exact_mut(AGENT_BLOCKS * n_p).map(InPlace);
-        let non_finite_samples = core.ekf_all(controls, samples, theta_x, theta_y, cells);
+        let non_finite_samples = core.ekf_all(controls, samples, theta_x, theta_y, cells, shared);
         core.record_inputs(controls, samples);
         let w = &mut target[2 * n_p..3 * n_p];
         let n_eff = match log_posterior(&mut core.loglik, w) {
@@ -269,6 +289,11 @@ impl Filter {
     /// (moves run, proposals accepted) so far by the move step.
     pub fn move_counts(&self) -> (u64, u64) {
         self.core.move_counts()
+    }
+
+    /// How many EKF predictions [`Self::update_with`] has taken from the planner's.
+    pub fn shared_predictions_used(&self) -> u64 {
+        self.core.shared_used
     }
 
     /// Each particle's log-likelihood of the whole history, log L(θ_k) (with the move
@@ -337,7 +362,7 @@ impl Stepper {
             .chunks_exact(block)
             .zip(next_agents.chunks_exact_mut(block))
             .map(|(src, dst)| Split { src, dst });
-        let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells);
+        let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells, None);
         self.record_inputs(controls, samples);
         // The weights of belief t are made in `loglik` and written out once.
         let w_prev = &prev_target[2 * n_p..];
@@ -452,6 +477,7 @@ impl Stepper {
         theta_x: &[f64],
         theta_y: &[f64],
         cells: impl Iterator<Item = C>,
+        shared: Option<&Predictions>,
     ) -> u32 {
         let (n_p, n_v) = (self.layout.n_particles, self.layout.n_agents);
         assert_eq!(controls.len(), n_v, "one control per agent");
@@ -466,7 +492,10 @@ impl Stepper {
                 .cfg
                 .motion
                 .turn_rad(if controls[i].is_finite() { controls[i] } else { 0.0 });
-            ekf_step_agent(
+            let shared = shared
+                .and_then(|p| p.per_agent.get(i))
+                .map_or(&[][..], Vec::as_slice);
+            self.shared_used += ekf_step_agent(
                 &self.cfg,
                 &mut agent,
                 n_p,
@@ -475,9 +504,17 @@ impl Stepper {
                 theta_x,
                 theta_y,
                 &mut self.loglik,
+                shared,
             );
         }
         non_finite_samples
+    }
+
+    /// Whether predictions made with these models are this filter's.
+    fn shares(&self, p: &Predictions) -> bool {
+        p.models.as_ref().is_some_and(|(m, s, q)| {
+            *m == self.cfg.motion && *s == self.cfg.sensor && *q == self.cfg.process_noise
+        })
     }
 
     /// Whether to resample at `n_eff`: N_eff < ratio · n_p.
@@ -654,12 +691,16 @@ fn ekf_step_agent<C: Cells>(
     theta_x: &[f64],
     theta_y: &[f64],
     loglik: &mut [f64],
-) {
+    shared: &[Predicted],
+) -> u64 {
     let r = cfg.sensor.noise_var();
+    let mut used = 0;
     // (θx, θy, μ, Σ upper triangle) of the previous particle, and its result.
     let mut prev_in = [f64::NAN; 2 + AGENT_BLOCKS];
     let mut prev_out = [0.0; AGENT_BLOCKS];
     let mut prev_ll = 0.0;
+    // The next of the planner's predictions not yet passed (ascending particles).
+    let mut next = 0;
     for k in 0..n_p {
         let mut input = [0.0; 2 + AGENT_BLOCKS];
         input[0] = theta_x[k];
@@ -669,14 +710,49 @@ fn ekf_step_agent<C: Cells>(
         }
         if input != prev_in {
             let (mu, sigma) = unpack_agent(input[2..].try_into().expect("nine agent values"));
-            // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P
-            let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
-            let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
+            while next < shared.len() && shared[next].k < k {
+                next += 1;
+            }
+            // The planner's prediction of this particle, if made from exactly these
+            // values (bits: `==` would take −0 for +0).
+            let planned = shared.get(next).filter(|p| {
+                p.k == k
+                    && p.input
+                        .iter()
+                        .zip(&input)
+                        .all(|(a, b)| a.to_bits() == b.to_bits())
+            });
+            // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P: the position, F and Σ̄ do not
+            // depend on the bank angle, only μ̄'s heading does.
+            used += u64::from(planned.is_some());
+            let (mu_bar, sigma_bar, geometry) = match planned {
+                Some(p) => (
+                    Pose::new(p.mu_bar_xy[0], p.mu_bar_xy[1], mu.z + turn_rad),
+                    p.sigma_bar,
+                    Some(p.geometry),
+                ),
+                None => {
+                    let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
+                    (
+                        mu_bar,
+                        cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise),
+                        None,
+                    )
+                }
+            };
             let (mu_new, sigma_new, ll) = match z {
                 None => (mu_bar, sigma_bar, 0.0),
                 Some(z) => {
                     let theta = Vector2::new(input[0], input[1]);
-                    let (mu_tilde, h_x) = cfg.sensor.h_and_jacobian(&mu_bar, &theta);
+                    let (mu_tilde, h_x) = match geometry {
+                        // What `h_and_jacobian` computes after its geometry.
+                        Some(g) => {
+                            let phi = cfg.sensor.off_boresight(&g, mu_bar.z);
+                            let h = cfg.sensor.h_from(&g, phi);
+                            (h, cfg.sensor.jacobian_from(&g, phi, h))
+                        }
+                        None => cfg.sensor.h_and_jacobian(&mu_bar, &theta),
+                    };
                     let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
                     (c.mu, c.sigma, c.loglik)
                 }
@@ -692,6 +768,7 @@ fn ekf_step_agent<C: Cells>(
             agent.set(c * n_p + k, v);
         }
     }
+    used
 }
 
 #[cfg(test)]

@@ -38,7 +38,7 @@ use crate::PlannerConfig;
 use nalgebra::Vector3;
 use swarmloc_common::BeliefView;
 use swarmloc_common::belief::AGENT_BLOCKS;
-use swarmloc_common::models::wrap_angle;
+use swarmloc_common::models::{Predicted, Predictions, wrap_angle};
 
 /// The values one agent's prediction under one particle reads: θx, θy and the agent's
 /// [`AGENT_BLOCKS`] (μ, Σ's upper triangle).
@@ -98,6 +98,8 @@ pub struct FastEvaluator {
     /// Σ̃ and ln Σ̃ of the agent at hand, at [a·G + g].
     pred_rows_s: Vec<f64>,
     pred_rows_ln_s: Vec<f64>,
+    /// The action-independent predictions of the last belief prepared, per agent.
+    shared: Predictions,
 }
 
 /// The action count with a single fused pass per agent ([`agent_pass`]; the default
@@ -163,16 +165,18 @@ pub(crate) fn dot(x: &[f64], y: &[f64]) -> f64 {
 }
 
 /// m = h, Σ̃ and ln Σ̃ for every action (heading change `turns[a]`) of one agent
-/// under one particle, `input` = (θx, θy, μ, Σ upper triangle).
+/// under particle `k`, `input` = (θx, θy, μ, Σ upper triangle); returns the
+/// action-independent part, which the filter's next update shares.
 #[inline]
 fn predict_into(
     cfg: &PlannerConfig,
     turns: &[f64],
+    k: usize,
     input: &[f64; INPUTS],
     pred_h: &mut [f64],
     pred_s: &mut [f64],
     pred_ln_s: &mut [f64],
-) {
+) -> Predicted {
     let theta = nalgebra::Vector2::new(input[0], input[1]);
     let (mu, sigma) =
         swarmloc_common::belief::unpack_agent(input[2..].try_into().expect("nine agent values"));
@@ -196,6 +200,13 @@ fn predict_into(
         pred_s[a] = s;
         pred_ln_s[a] = s.ln();
     }
+    Predicted {
+        k,
+        input: *input,
+        mu_bar_xy: [mu_bar.x, mu_bar.y],
+        sigma_bar,
+        geometry: g,
+    }
 }
 
 /// One agent's pass over the groups with N actions: a prediction where the agent's
@@ -213,6 +224,7 @@ fn agent_pass<const N: usize>(
     columns: &[&[f64]; INPUTS],
     m: &mut [f64],
     wm: &mut [f64],
+    shared: &mut Vec<Predicted>,
 ) -> [[f64; 3]; N] {
     let n_g = w.len();
     let mut acc = [[0.0f64; 3]; N];
@@ -221,7 +233,7 @@ fn agent_pass<const N: usize>(
         if changed[g] {
             let k = first[g];
             let input: [f64; INPUTS] = std::array::from_fn(|c| columns[c][k]);
-            predict_into(cfg, turns, &input, &mut h, &mut s, &mut l);
+            shared.push(predict_into(cfg, turns, k, &input, &mut h, &mut s, &mut l));
         }
         let wg = w[g];
         for r in 0..N {
@@ -297,15 +309,23 @@ impl FastEvaluator {
     }
 
     /// m = h and Σ̃ for every action of one (agent, particle), into `pred_*`.
-    fn predict(&mut self, cfg: &PlannerConfig, input: &[f64; INPUTS]) {
+    fn predict(&mut self, cfg: &PlannerConfig, k: usize, input: &[f64; INPUTS]) -> Predicted {
         predict_into(
             cfg,
             &self.turns,
+            k,
             input,
             &mut self.pred_h,
             &mut self.pred_s,
             &mut self.pred_ln_s,
-        );
+        )
+    }
+
+    /// The action-independent predictions the last prepared belief was scored with:
+    /// per agent, one for every particle whose inputs differ from its predecessor's
+    /// (see `Predictions`), for the filter's update of that same belief.
+    pub fn predictions(&self) -> &Predictions {
+        &self.shared
     }
 
     /// Computes every per-(agent, action) moment of `belief`, for every agent; cross
@@ -438,8 +458,16 @@ impl FastEvaluator {
         self.pred_rows_s.resize(per_agent, 0.0);
         self.pred_rows_ln_s.resize(per_agent, 0.0);
         let (tx, ty) = (belief.theta_x(), belief.theta_y());
+        self.shared.models = Some((cfg.motion, cfg.sensor, cfg.process_noise));
+        self.shared
+            .per_agent
+            .resize_with(belief.layout.n_agents, Vec::new);
+        for v in &mut self.shared.per_agent {
+            v.clear();
+        }
         for p in 0..m {
-            let base = belief.layout.agent_base(self.active[p]);
+            let agent = self.active[p];
+            let base = belief.layout.agent_base(agent);
             let blocks: [&[f64]; AGENT_BLOCKS] = std::array::from_fn(|c| belief.block(base + c));
             // Pass 1: m, Σ̃ and ln Σ̃ of every (action, group), at [a·G + g]. A group
             // whose values for this agent equal the previous group's (a resampled copy,
@@ -483,6 +511,7 @@ impl FastEvaluator {
                     &columns,
                     &mut self.m[range.clone()],
                     &mut self.wm[range],
+                    &mut self.shared.per_agent[agent],
                 );
                 for (a, [s1, s2, l]) in sums.into_iter().enumerate() {
                     (self.s1[p * n_a + a], self.s2[p * n_a + a], self.lsum[p * n_a + a]) = (s1, s2, l);
@@ -498,7 +527,8 @@ impl FastEvaluator {
                 for (v, b) in input[2..].iter_mut().zip(&blocks) {
                     *v = b[k];
                 }
-                self.predict(cfg, &input);
+                let shared = self.predict(cfg, k, &input);
+                self.shared.per_agent[agent].push(shared);
                 for a in 0..n_a {
                     let run = a * n_g + g0..a * n_g + g1;
                     self.m[p * per_agent + run.start..p * per_agent + run.end].fill(self.pred_h[a]);

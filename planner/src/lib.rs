@@ -229,6 +229,13 @@ impl Planner {
         &self.fast
     }
 
+    /// The action-independent predictions of the last plan, for the filter's update of
+    /// the belief planned for ([`swarmloc_common::models::Predictions`]); none after a
+    /// plan over a horizon.
+    pub fn predictions(&self) -> Option<&swarmloc_common::models::Predictions> {
+        (self.cfg.horizon == 1).then(|| self.fast.predictions())
+    }
+
     /// The search `plan_for` runs for `n_active` agents.
     pub fn search_for(&self, n_active: usize) -> Search {
         let fits = self

@@ -601,3 +601,51 @@ fn the_horizon_evaluator_matches_its_reference_at_h_2_and_3() {
         }
     }
 }
+
+/// The filter's update with the planner's predictions of the belief it planned for is
+/// the update without them, bit for bit, for every method, with and without motion
+/// noise, with missing samples, through resamplings and (`lookahead`) moves; and the
+/// predictions are used.
+#[test]
+fn the_filter_with_the_planners_predictions_updates_as_without_them() {
+    use swarmloc_agent::{SimAgent, true_target};
+    use swarmloc_common::Method;
+    use swarmloc_estimator::Filter;
+    for method in [Method::PfOnly, Method::Proposed, Method::Lookahead] {
+        for level in [0.0, 2.0] {
+            let mut s = Scenario::default_paper();
+            s.filter.particles = 300;
+            s.noise.level = level;
+            let (mut with, mut rw) = Filter::prior(&s, method);
+            let (mut without, mut ro) = Filter::prior(&s, method);
+            let mut planner = Planner::new(PlannerConfig::new(&s, method));
+            let target = true_target(&s, s.seed);
+            let mut agents: Vec<SimAgent> = (0..s.n_agents()).map(|i| SimAgent::new(&s, i, s.seed)).collect();
+            let mut shared = 0;
+            for tick in 0..40 {
+                let plan = planner.plan(&with.belief());
+                let samples: Vec<Option<f64>> = agents
+                    .iter_mut()
+                    .enumerate()
+                    .map(|(i, a)| {
+                        let z = a.step(plan.controls[i], &target);
+                        (tick % 5 != i).then_some(z)
+                    })
+                    .collect();
+                let p = planner.predictions().expect("horizon 1");
+                shared += p.per_agent.iter().map(Vec::len).sum::<usize>();
+                let a = with.update_with(&plan.controls, &samples, &mut rw, Some(p));
+                let b = without.update(&plan.controls, &samples, &mut ro);
+                assert_eq!(a, b, "{method:?} at {level}, tick {tick}");
+                let bits = |f: &Filter| f.belief().data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+                assert!(
+                    bits(&with) == bits(&without),
+                    "{method:?} at {level}, tick {tick}"
+                );
+            }
+            assert!(shared > 0, "{method:?} at {level}: no prediction made");
+            let used = with.shared_predictions_used() as usize;
+            assert_eq!(used, shared, "{method:?} at {level}: predictions made and used");
+        }
+    }
+}
