@@ -11,4 +11,6 @@ cd "$(dirname "$0")/.."
 hog=recorder::a_5000_tick_launch_beside_a_cpu_hog_records_every_tick
 cargo test --workspace --lib --bins --tests --examples --all-features -- --include-ignored --skip "$hog"
 cargo test --workspace --benches --all-features -- --include-ignored
-cargo test --all-features --test tests -- --include-ignored --exact "$hog"
+# `--workspace` as above, so that feature unification is the same and nothing is
+# rebuilt (without it this line rebuilt for 3 minutes of a clean-clone CI).
+cargo test --workspace --all-features --test tests -- --include-ignored --exact "$hog"

@@ -383,16 +383,7 @@ fn sample_ticks(dir: &Path, i: usize) -> Vec<u32> {
 
 /// Per tick of `trace`, agent 2's true (x, y).
 fn agent2_track(trace: &str) -> Vec<(f64, f64)> {
-    let mut lines = trace.lines();
-    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
-    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
-    let (x, y) = (col("true_x_2"), col("true_y_2"));
-    lines
-        .map(|l| {
-            let f: Vec<&str> = l.split(',').collect();
-            (f[x].parse().unwrap(), f[y].parse().unwrap())
-        })
-        .collect()
+    track(trace, "true_x_2", "true_y_2")
 }
 
 #[test]
