@@ -99,6 +99,11 @@ fn vehicle(agent: usize, extra: &[&str]) -> Killed {
 /// `swarmloc agent --id I --shim mavlink` in run `run_id` (`extra` has its
 /// `--mavlink`).
 fn shim(run_id: &str, i: usize, extra: &[&str]) -> Child {
+    shim_of(run_id, i, &TRIAL, extra)
+}
+
+/// [`shim`] in a trial given by `trial` (the scenario options after `--scenario`).
+fn shim_of(run_id: &str, i: usize, trial: &[&str], extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_swarmloc"))
         .args([
             "agent",
@@ -110,7 +115,7 @@ fn shim(run_id: &str, i: usize, extra: &[&str]) -> Child {
             run_id,
         ])
         .args(["--scenario", &scenario()])
-        .args(TRIAL)
+        .args(trial)
         .args(extra)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
@@ -903,15 +908,13 @@ fn a_vehicle_written_from_the_docs_alone_flies_agent_2_in_a_realtime_launch_and_
             .spawn()
             .expect("the vehicle starts"),
     ));
-    let shim = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["agent", "--id", "2", "--shim", "mavlink", "--run-id", &run_id])
-        .args(["--scenario", &scen, "--seed", "3"])
-        .args(["--mavlink", &format!("udpin:127.0.0.1:{port}")])
-        .args(["--mavlink-type-mask", "definition"])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the shim starts");
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let shim = shim_of(
+        &run_id,
+        2,
+        &["--seed", "3"],
+        &["--mavlink", &addr, "--mavlink-type-mask", "definition"],
+    );
     let (launched, in_time) = wait_until(launcher, deadline);
     let (shim_out, _) = wait_until(shim, Instant::now() + Duration::from_secs(30));
     let vehicle_err = stderr(&vehicle.finish());

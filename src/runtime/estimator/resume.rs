@@ -345,6 +345,39 @@ mod tests {
         (controls, z)
     }
 
+    /// An input log in `dir` indexed every [`CHECKPOINT_EVERY`] ticks, with its header.
+    fn indexed_log(dir: &Path, s: &Scenario, method: Method) -> LogWriter {
+        std::fs::create_dir(dir.join("logs")).unwrap();
+        let mut log = LogWriter::create(dir)
+            .unwrap()
+            .with_index(&index_path(dir), CHECKPOINT_EVERY)
+            .unwrap();
+        log.write(&Record::Header {
+            format: inputlog::FORMAT,
+            method,
+            seed: s.seed,
+            n_agents: 4,
+        })
+        .unwrap();
+        log
+    }
+
+    /// Tick `t`'s record: each agent applied its control; a silent one's SNR is NaN.
+    fn tick_record(method: Method, t: u32, controls: &[f64], z: &[Option<f64>]) -> Record {
+        Record::Tick(TickInputs {
+            method,
+            tick: t,
+            controls: controls.to_vec(),
+            samples: (0..z.len())
+                .map(|i| Sample {
+                    agent: i as u32,
+                    bank_rad: controls[i],
+                    snr: z[i].unwrap_or(f64::NAN),
+                })
+                .collect(),
+        })
+    }
+
     /// Issue 26, item 9: a restarted estimator reads only the log's header and its
     /// records after the newest indexed checkpoint, and reaches the uninterrupted
     /// filter, stream and assembly state bit for bit. The log before the checkpoint is
@@ -354,18 +387,7 @@ mod tests {
         let s = scenario();
         let method = Method::Proposed;
         let d = tempfile::tempdir().unwrap();
-        std::fs::create_dir(d.path().join("logs")).unwrap();
-        let mut log = LogWriter::create(d.path())
-            .unwrap()
-            .with_index(&index_path(d.path()), CHECKPOINT_EVERY)
-            .unwrap();
-        log.write(&Record::Header {
-            format: inputlog::FORMAT,
-            method,
-            seed: s.seed,
-            n_agents: 4,
-        })
-        .unwrap();
+        let mut log = indexed_log(d.path(), &s, method);
         let (mut filter, mut rng) = Filter::prior(&s, method);
         let mut derived = Replayed::start(4);
         let last = 2 * CHECKPOINT_EVERY + 29;
@@ -373,19 +395,7 @@ mod tests {
             let (controls, z) = inputs(t);
             filter.update(&controls, &z, &mut rng);
             derived.advance(t, &controls, &z);
-            log.write(&Record::Tick(TickInputs {
-                method,
-                tick: t,
-                controls: controls.clone(),
-                samples: (0..4)
-                    .map(|i| Sample {
-                        agent: i as u32,
-                        bank_rad: controls[i],
-                        snr: z[i].unwrap_or(f64::NAN),
-                    })
-                    .collect(),
-            }))
-            .unwrap();
+            log.write(&tick_record(method, t, &controls, &z)).unwrap();
             if t.is_multiple_of(CHECKPOINT_EVERY) {
                 let cp = Checkpoint {
                     tick: t,
@@ -425,18 +435,7 @@ mod tests {
         let s = scenario();
         let method = Method::PfOnly;
         let d = tempfile::tempdir().unwrap();
-        std::fs::create_dir(d.path().join("logs")).unwrap();
-        let mut log = LogWriter::create(d.path())
-            .unwrap()
-            .with_index(&index_path(d.path()), CHECKPOINT_EVERY)
-            .unwrap();
-        log.write(&Record::Header {
-            format: inputlog::FORMAT,
-            method,
-            seed: s.seed,
-            n_agents: 4,
-        })
-        .unwrap();
+        let mut log = indexed_log(d.path(), &s, method);
         let (mut filter, mut rng) = Filter::prior(&s, method);
         let mut derived = Replayed::start(4);
         let mut reference = None;
@@ -455,19 +454,7 @@ mod tests {
             }
             // The recorder stops 10 ticks short of the second checkpoint.
             if t <= 2 * CHECKPOINT_EVERY - 10 {
-                log.write(&Record::Tick(TickInputs {
-                    method,
-                    tick: t,
-                    controls: controls.clone(),
-                    samples: (0..4)
-                        .map(|i| Sample {
-                            agent: i as u32,
-                            bank_rad: controls[i],
-                            snr: z[i].unwrap_or(f64::NAN),
-                        })
-                        .collect(),
-                }))
-                .unwrap();
+                log.write(&tick_record(method, t, &controls, &z)).unwrap();
                 reference = Some((filter.belief().data.to_vec(), rng.get_word_pos(), derived.clone()));
             }
         }
