@@ -97,44 +97,97 @@ fn a_scenario_too_large_for_the_machine_is_refused_with_the_bytes() {
     }
 }
 
-/// Built without `remote` (the default build; `cargo test --workspace --all-targets`
-/// runs this, the all-features CI run has the feature): every command that needs Zenoh
-/// names the feature and how to rebuild, exit 2, before any work.
-#[cfg(not(feature = "remote"))]
+/// Every command that needs a feature names it and how to rebuild, exit 2, before any
+/// work, when the binary lacks the feature. Runs in every build: a build with the
+/// feature is told to act as one without it (`SWARMLOC_FEATURES_OFF`, src/features.rs),
+/// so the all-features CI build checks each refusal too.
 #[test]
-fn commands_that_need_the_remote_feature_name_it_when_it_is_off() {
+fn commands_that_need_a_feature_name_it_when_it_is_off() {
     let d = tempdir();
     let out = d.path().join("out").display().to_string();
-    for args in [
-        &[
-            "launch",
-            "--remote-agent",
-            "1",
-            "--listen",
-            "tcp/127.0.0.1:7447",
-            "--out",
-            &out,
-        ][..],
-        &[
-            "agent",
-            "--id",
-            "1",
-            "--run-id",
-            "x",
-            "--connect",
-            "tcp/127.0.0.1:7447",
-        ][..],
-        &[
-            "bench",
-            "ipc",
-            "--transport",
-            "zenoh",
-            "--listen",
-            "tcp/127.0.0.1:7447",
-        ][..],
-    ] {
-        expect_input_error(args, "needs the `remote` feature");
-        expect_input_error(args, "--features remote");
+    let cases: [(&str, &[&str]); 6] = [
+        (
+            "remote",
+            &[
+                "launch",
+                "--remote-agent",
+                "1",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+                "--out",
+                &out,
+            ],
+        ),
+        (
+            "remote",
+            &[
+                "agent",
+                "--id",
+                "1",
+                "--run-id",
+                "x",
+                "--connect",
+                "tcp/127.0.0.1:7447",
+            ],
+        ),
+        (
+            "remote",
+            &[
+                "bench",
+                "ipc",
+                "--transport",
+                "zenoh",
+                "--listen",
+                "tcp/127.0.0.1:7447",
+            ],
+        ),
+        (
+            "remote",
+            &[
+                "bench",
+                "ipc-echo",
+                "--transport",
+                "zenoh",
+                "--name",
+                "x",
+                "--max-len",
+                "64",
+            ],
+        ),
+        (
+            "foxglove",
+            &["launch", "--foxglove", "127.0.0.1:8765", "--out", &out],
+        ),
+        (
+            "mavlink",
+            &[
+                "agent",
+                "--id",
+                "1",
+                "--run-id",
+                "x",
+                "--shim",
+                "mavlink",
+                "--mavlink",
+                "udpin:127.0.0.1:14550",
+            ],
+        ),
+    ];
+    for (feature, args) in cases {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+            .args(args)
+            .env("SWARMLOC_FEATURES_OFF", format!("foo, {feature}"))
+            .output()
+            .expect("the swarmloc binary starts");
+        assert_eq!(run.status.code(), Some(2), "{args:?}: {}", stderr(&run));
+        let err = stderr(&run);
+        assert_eq!(err.trim_end().lines().count(), 1, "one line expected: {err}");
+        for needle in [
+            format!("needs the `{feature}` feature"),
+            format!("--features {feature}"),
+        ] {
+            assert!(err.contains(&needle), "{args:?}: {needle:?} not in {err:?}");
+        }
     }
     assert!(!d.path().join("out").exists(), "nothing is written");
 }

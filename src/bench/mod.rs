@@ -16,6 +16,11 @@ pub fn run_ipc(args: &ipc::IpcArgs) -> Result<()> {
     match (args.transport, &args.listen) {
         #[cfg(feature = "remote")]
         (Some(Transport::Zenoh), Some(listen)) => {
+            crate::features::require(
+                crate::features::remote(),
+                "remote",
+                "`bench ipc --transport zenoh`",
+            )?;
             ipc::over_zenoh::run(&cfg, listen, args.echo_netns.as_deref())
         }
         #[cfg(not(feature = "remote"))]
@@ -35,7 +40,14 @@ pub fn run_ipc(args: &ipc::IpcArgs) -> Result<()> {
 pub fn ipc_echo(args: &ipc::EchoArgs) -> Result<()> {
     match args.transport {
         #[cfg(feature = "remote")]
-        Transport::Zenoh => ipc::over_zenoh::echo(&args.name),
+        Transport::Zenoh => {
+            crate::features::require(
+                crate::features::remote(),
+                "remote",
+                "`bench ipc-echo --transport zenoh`",
+            )?;
+            ipc::over_zenoh::echo(&args.name)
+        }
         #[cfg(not(feature = "remote"))]
         Transport::Zenoh => {
             Err(crate::features::missing("remote", "`bench ipc-echo --transport zenoh`").into())

@@ -81,7 +81,7 @@ impl AgentConfig {
             None => None,
             Some(endpoint) => {
                 crate::features::require(
-                    crate::features::REMOTE,
+                    crate::features::remote(),
                     "remote",
                     "`agent --connect` (a remote agent over Zenoh)",
                 )?;
@@ -132,7 +132,7 @@ impl AgentConfig {
                 .into());
             }
             (Some(ShimKind::Mavlink), Some(_)) => crate::features::require(
-                crate::features::MAVLINK,
+                crate::features::mavlink(),
                 "mavlink",
                 "`agent --shim mavlink` (a vehicle over MAVLink)",
             )?,

@@ -178,7 +178,7 @@ impl LaunchPlan {
             None => None,
             Some(addr) => {
                 crate::features::require(
-                    crate::features::FOXGLOVE,
+                    crate::features::foxglove(),
                     "foxglove",
                     "`launch --foxglove` (the live view)",
                 )?;
@@ -198,7 +198,7 @@ impl LaunchPlan {
             None
         } else {
             crate::features::require(
-                crate::features::REMOTE,
+                crate::features::remote(),
                 "remote",
                 "`launch --remote-agent` (agents on other hosts over Zenoh)",
             )?;
