@@ -116,15 +116,16 @@ pub fn run(opts: &MergeOptions) -> Result<()> {
     }
     let scenario = Scenario::from_toml(&toml, &dir0.join("scenario.toml").display().to_string())
         .map_err(|e| refuse(format!("shard directory {}: {e}", dir0.display())))?;
-    let plan = StudyPlan {
-        base_seed: id.base_seed,
-        levels: id.levels.clone(),
-        methods: id.methods.clone(),
-        trials: id.trials_per_level,
-        snapshot_ticks: SNAPSHOT_TICKS.to_vec(),
+    let plan = StudyPlan::new(
         scenario,
-    };
-    if plan.scenario.to_toml() != toml {
+        id.levels.clone(),
+        id.methods.clone(),
+        id.trials_per_level,
+        id.base_seed,
+        SNAPSHOT_TICKS.to_vec(),
+    )
+    .map_err(|e| refuse(format!("shard directory {}: manifest.json: {e}", dir0.display())))?;
+    if plan.scenario().to_toml() != toml {
         anyhow::bail!("scenario.toml of {} does not read back to itself", dir0.display());
     }
     let mut results: Vec<TrialResult> = Vec::new();

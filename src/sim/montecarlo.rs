@@ -94,14 +94,15 @@ impl StudyOptions {
                 .into());
             }
         }
-        let plan = StudyPlan {
-            base_seed: scenario.seed,
-            levels: args.levels.noise.clone(),
-            methods: args.methods.clone(),
-            trials: args.trials,
-            snapshot_ticks: SNAPSHOT_TICKS.to_vec(),
-            scenario,
-        };
+        let plan = StudyPlan::new(
+            scenario.clone(),
+            args.levels.noise.clone(),
+            args.methods.clone(),
+            args.trials,
+            scenario.seed,
+            SNAPSHOT_TICKS.to_vec(),
+        )
+        .map_err(|e| InputError(e.to_string()))?;
         let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
         let a = &args.scenario;
         let rerun_options = [
@@ -156,7 +157,7 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
 /// The worker pool and the Ctrl-C flag of a study or shard.
 fn start_workers(opts: &StudyOptions) -> Result<(rayon::ThreadPool, Arc<AtomicBool>)> {
     // Each worker runs one trial at a time.
-    crate::resources::check_fits(&opts.plan.scenario, opts.jobs as u64, 0, "`montecarlo`")?;
+    crate::resources::check_fits(opts.plan.scenario(), opts.jobs as u64, 0, "`montecarlo`")?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.jobs)
         .build()
@@ -192,14 +193,14 @@ fn study(opts: &StudyOptions) -> Result<()> {
         });
     }
     let (jobs, cores, out) = (opts.jobs, opts.cores, &opts.out);
-    let total = plan.levels.len() * plan.trials * plan.methods.len();
+    let total = plan.levels().len() * plan.trials() * plan.methods().len();
     tracing::info!(
         "montecarlo: {} levels x {} trials x {} methods = {total} runs of {} ticks, {} particles, {jobs} threads",
-        plan.levels.len(),
-        plan.trials,
-        plan.methods.len(),
-        plan.scenario.ticks,
-        plan.scenario.filter.particles
+        plan.levels().len(),
+        plan.trials(),
+        plan.methods().len(),
+        plan.scenario().ticks,
+        plan.scenario().filter.particles
     );
     let start = Instant::now();
     let snapshots = pool.install(|| run_snapshots(plan));
@@ -242,7 +243,8 @@ fn study(opts: &StudyOptions) -> Result<()> {
     );
     println!(
         "reproduce trial j at level L alone: swarmloc run --seed $(({} + j)) --noise L{}",
-        plan.base_seed, opts.rerun_options
+        plan.base_seed(),
+        opts.rerun_options
     );
     println!("output: {}", out.display());
     Ok(())

@@ -40,7 +40,7 @@ fn stats_at(plan: &StudyPlan, results: &[TrialResult], l: usize, m: Method, tick
         .map(|r| (r.pcrb_target_m[tick], r.pcrb_agent_m[tick]))
         .unzip();
     Some(Stats {
-        noise: plan.levels[l],
+        noise: plan.levels()[l],
         method: m,
         trials: t.len(),
         target: quartiles(&t)?,
@@ -51,10 +51,10 @@ fn stats_at(plan: &StudyPlan, results: &[TrialResult], l: usize, m: Method, tick
 
 /// Table 1: the errors at the last tick, per level and method.
 pub fn table1(plan: &StudyPlan, results: &[TrialResult]) -> Vec<Stats> {
-    let last = plan.scenario.ticks as usize;
-    (0..plan.levels.len())
+    let last = plan.scenario().ticks as usize;
+    (0..plan.levels().len())
         .flat_map(|l| {
-            plan.methods
+            plan.methods()
                 .iter()
                 .filter_map(move |&m| stats_at(plan, results, l, m, last))
         })
@@ -64,9 +64,9 @@ pub fn table1(plan: &StudyPlan, results: &[TrialResult]) -> Vec<Stats> {
 /// The error curves: every tick, level and method.
 pub fn curves(plan: &StudyPlan, results: &[TrialResult]) -> Vec<CurvePoint> {
     let mut out = Vec::new();
-    for l in 0..plan.levels.len() {
-        for &m in &plan.methods {
-            for tick in 0..=plan.scenario.ticks {
+    for l in 0..plan.levels().len() {
+        for &m in plan.methods() {
+            for tick in 0..=plan.scenario().ticks {
                 if let Some(stats) = stats_at(plan, results, l, m, tick as usize) {
                     out.push(CurvePoint { tick, stats });
                 }
@@ -134,7 +134,7 @@ pub fn trials_csv(plan: &StudyPlan, results: &[TrialResult]) -> String {
         writeln!(
             out,
             "{},{},{},{},{},{},{},{}",
-            plan.levels[r.level_idx],
+            plan.levels()[r.level_idx],
             r.trial,
             plan.seed_of(r.trial),
             r.method,
@@ -173,16 +173,16 @@ fn fmt_or_dash(v: Option<f64>) -> String {
 /// `table1.md`: the paper's layout with its published means beside ours, then the
 /// paired differences.
 pub fn table1_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult]) -> String {
-    let s = &plan.scenario;
+    let s = plan.scenario();
     let mut out = String::new();
     writeln!(out, "# Table 1: estimation errors [m] at t = {}\n", s.ticks).unwrap();
     writeln!(
         out,
         "{} trials per level (seeds {}..{}), {} particles, {} agents; Q1 / mean / Q3 across trials; \
          (paper) is the mean published in Table 1 of Min, Park & Choi.\n",
-        plan.trials,
-        plan.base_seed,
-        plan.seed_of(plan.trials.saturating_sub(1)),
+        plan.trials(),
+        plan.base_seed(),
+        plan.seed_of(plan.trials().saturating_sub(1)),
         s.filter.particles,
         s.n_agents()
     )
@@ -208,18 +208,18 @@ pub fn table1_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult]) -> S
         )
         .unwrap();
     }
-    if plan.methods.contains(&Method::Proposed) && plan.methods.contains(&Method::PfOnly) {
+    if plan.methods().contains(&Method::Proposed) && plan.methods().contains(&Method::PfOnly) {
         out.push_str("\n## Paired difference, PF-only − proposed (same target, same noise)\n\n");
         out.push_str("Mean ± standard error over the trials both methods finished; *wins*: the share of trials in which the proposed method's error is lower.\n\n");
         out.push_str(
             "| noise [×P0] | pairs | target diff [m] | target wins | agent diff [m] | agent wins |\n",
         );
         out.push_str("|---:|---:|---:|---:|---:|---:|\n");
-        for (l, &noise) in plan.levels.iter().enumerate() {
+        for (l, &noise) in plan.levels().iter().enumerate() {
             let last = s.ticks as usize;
             let mut dt = Vec::new();
             let mut da = Vec::new();
-            for j in 0..plan.trials {
+            for j in 0..plan.trials() {
                 let find = |m| results_of(results, l, m).find(|r| r.trial == j);
                 if let (Some(p), Some(q)) = (find(Method::PfOnly), find(Method::Proposed)) {
                     dt.push(p.target_err_m[last] - q.target_err_m[last]);
@@ -258,7 +258,7 @@ fn rmse_pcrb_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult], out: 
     );
     out.push_str("|---:|---|---:|---:|---:|---:|---:|---:|\n");
     for r in rows {
-        let Some(l) = plan.levels.iter().position(|&n| n == r.noise) else {
+        let Some(l) = plan.levels().iter().position(|&n| n == r.noise) else {
             continue;
         };
         let rms = |f: fn(&TrialResult) -> f64| {

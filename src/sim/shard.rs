@@ -126,11 +126,11 @@ impl Identity {
             format: FORMAT.to_string(),
             swarmloc_version: env!("CARGO_PKG_VERSION").to_string(),
             binary_fnv1a64: binary_hash()?,
-            scenario_fnv1a64: fnv1a64(plan.scenario.to_toml().as_bytes()),
-            levels: plan.levels.clone(),
-            methods: plan.methods.clone(),
-            trials_per_level: plan.trials,
-            base_seed: plan.base_seed,
+            scenario_fnv1a64: fnv1a64(plan.scenario().to_toml().as_bytes()),
+            levels: plan.levels().to_vec(),
+            methods: plan.methods().to_vec(),
+            trials_per_level: plan.trials(),
+            base_seed: plan.base_seed(),
             shard_count,
         })
     }
@@ -316,7 +316,7 @@ pub fn parse_rows(plan: &StudyPlan, text: &str, markers: bool) -> Result<Vec<Tri
         Some((_, h)) if h == ROWS_HEADER => {}
         _ => return Err(format!("the first line is not `{ROWS_HEADER}`")),
     }
-    let ticks = plan.scenario.ticks as usize;
+    let ticks = plan.scenario().ticks as usize;
     let finished = |r: &TrialResult| r.target_err_m.len() == ticks + 1;
     let mut out = Vec::new();
     let mut cur: Option<TrialResult> = None;
@@ -386,7 +386,7 @@ fn parse_line(
     for (x, s) in v.iter_mut().zip(&f[4..]) {
         *x = s.parse().map_err(|_| "a value is not a number")?;
     }
-    if level >= plan.levels.len() || trial >= plan.trials || !plan.methods.contains(&method) {
+    if level >= plan.levels().len() || trial >= plan.trials() || !plan.methods().contains(&method) {
         return Err("a run that is not in the study");
     }
     let push = |r: &mut TrialResult| {
@@ -411,7 +411,7 @@ fn parse_line(
     let r = cur.as_mut().ok_or("a run does not start at tick 0")?;
     if (r.level_idx, r.trial, r.method) != (level, trial, method)
         || tick != r.target_err_m.len()
-        || tick > plan.scenario.ticks as usize
+        || tick > plan.scenario().ticks as usize
     {
         return Err("ticks out of order");
     }
@@ -421,7 +421,7 @@ fn parse_line(
 
 /// Sorts results into the study's (level, trial, method) order.
 pub fn sort_results(plan: &StudyPlan, results: &mut [TrialResult]) {
-    let m_idx = |m: Method| plan.methods.iter().position(|&x| x == m).unwrap_or(usize::MAX);
+    let m_idx = |m: Method| plan.methods().iter().position(|&x| x == m).unwrap_or(usize::MAX);
     results.sort_by_key(|r| (r.level_idx, r.trial, m_idx(r.method)));
 }
 
@@ -456,7 +456,7 @@ fn resume_from(s: &ShardRun, first_line: &str) -> Vec<TrialResult> {
         tracing::warn!("montecarlo: {PARTIAL} is of another study or shard; starting the shard afresh");
         return Vec::new();
     }
-    let wanted: HashSet<Job> = jobs_of(s.plan, &s.shard.trials(s.plan.trials))
+    let wanted: HashSet<Job> = jobs_of(s.plan, &s.shard.trials(s.plan.trials()))
         .into_iter()
         .collect();
     match parse_rows(s.plan, rest, true) {
@@ -515,7 +515,7 @@ pub fn run(s: &ShardRun) -> Result<()> {
     let first_line = format!("# {} shard {}", serde_json::to_string(&identity)?, s.shard.index);
     let kept = resume_from(s, &first_line);
     let kept_jobs: HashSet<Job> = kept.iter().map(|r| (r.level_idx, r.trial, r.method)).collect();
-    let trials = s.shard.trials(plan.trials);
+    let trials = s.shard.trials(plan.trials());
     let all = jobs_of(plan, &trials);
     let todo: Vec<Job> = all.iter().copied().filter(|j| !kept_jobs.contains(j)).collect();
     // The partial log: rewritten with what it keeps, then appended to run by run.
@@ -549,10 +549,10 @@ pub fn run(s: &ShardRun) -> Result<()> {
     tracing::info!(
         "montecarlo: shard {} of trials {} per level: {} trials x {} levels x {} methods = {} runs ({} kept from an earlier attempt), {} threads",
         s.shard,
-        plan.trials,
+        plan.trials(),
         trials.len(),
-        plan.levels.len(),
-        plan.methods.len(),
+        plan.levels().len(),
+        plan.methods().len(),
         all.len(),
         kept.len(),
         s.jobs
@@ -594,7 +594,7 @@ pub fn run(s: &ShardRun) -> Result<()> {
     let rows = rows_csv(&results);
     output::write_file(out, ROWS, &rows)?;
     files.push(FileSum::of(ROWS, &rows));
-    let toml = plan.scenario.to_toml();
+    let toml = plan.scenario().to_toml();
     output::write_file(out, "scenario.toml", &toml)?;
     files.push(FileSum::of("scenario.toml", &toml));
     for (name, text) in &snapshots {

@@ -5,36 +5,98 @@ use crate::sim::trial::{self, MethodRun, Observer};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use swarmloc_agent::SimAgent;
+use swarmloc_common::scenario::ScenarioError;
 use swarmloc_common::{BeliefView, Method, Scenario};
 
 /// The snapshot times of the paper's figure 2P.
 pub const SNAPSHOT_TICKS: [u32; 3] = [3, 17, 55];
 
-/// What a study runs.
+/// What a study runs: built once by [`StudyPlan::new`], which validates the scenario of
+/// every level; a trial's scenario is then its level's with the trial's seed.
 #[derive(Debug, Clone)]
 pub struct StudyPlan {
-    /// The base scenario; each trial overrides its noise level and seed.
-    pub scenario: Scenario,
-    pub levels: Vec<f64>,
-    pub methods: Vec<Method>,
-    pub trials: usize,
+    /// The base scenario (its noise level is not used: each level has its own).
+    scenario: Scenario,
+    levels: Vec<f64>,
+    /// The scenario of each level, validated, in `levels`' order.
+    at_level: Vec<Scenario>,
+    methods: Vec<Method>,
+    trials: usize,
     /// Trial j uses seed `base_seed + j` at every level and for every method.
-    pub base_seed: u64,
+    base_seed: u64,
     /// Ticks at which the snapshot trial keeps its belief.
-    pub snapshot_ticks: Vec<u32>,
+    snapshot_ticks: Vec<u32>,
 }
 
 impl StudyPlan {
+    /// The plan of `trials` trials of each method at each level; the error names the
+    /// first level whose scenario is invalid.
+    pub fn new(
+        scenario: Scenario,
+        levels: Vec<f64>,
+        methods: Vec<Method>,
+        trials: usize,
+        base_seed: u64,
+        snapshot_ticks: Vec<u32>,
+    ) -> Result<Self, ScenarioError> {
+        let at_level = levels
+            .iter()
+            .map(|&l| scenario.at_noise_level(l))
+            .collect::<Result<_, _>>()?;
+        Ok(Self {
+            scenario,
+            levels,
+            at_level,
+            methods,
+            trials,
+            base_seed,
+            snapshot_ticks,
+        })
+    }
+
+    /// The base scenario.
+    pub fn scenario(&self) -> &Scenario {
+        &self.scenario
+    }
+
+    /// The motion-noise levels, in the order the tables list them.
+    pub fn levels(&self) -> &[f64] {
+        &self.levels
+    }
+
+    pub fn methods(&self) -> &[Method] {
+        &self.methods
+    }
+
+    /// Trials per level.
+    pub fn trials(&self) -> usize {
+        self.trials
+    }
+
+    pub fn base_seed(&self) -> u64 {
+        self.base_seed
+    }
+
+    pub fn snapshot_ticks(&self) -> &[u32] {
+        &self.snapshot_ticks
+    }
+
     pub fn seed_of(&self, trial: usize) -> u64 {
         self.base_seed.wrapping_add(trial as u64)
     }
 
-    /// The scenario of one trial.
-    pub fn scenario_of(&self, level: f64, trial: usize) -> Scenario {
-        let mut s = self.scenario.clone();
-        s.noise.level = level;
-        s.seed = self.seed_of(trial);
-        s
+    /// The scenario of trial `trial` at level index `level`.
+    pub fn scenario_of(&self, level: usize, trial: usize) -> Scenario {
+        self.at_level[level].with_seed(self.seed_of(trial))
+    }
+
+    /// The index of the level whose trial 0 is snapshotted.
+    pub fn snapshot_level_idx(&self) -> usize {
+        let l = self.snapshot_level();
+        self.levels
+            .iter()
+            .position(|&v| v.to_bits() == l.to_bits())
+            .unwrap_or(0)
     }
 
     /// The level whose trial 0 is snapshotted: 2 × P0 as in the paper, else the nearest.
@@ -115,7 +177,7 @@ impl Observer for SnapshotObserver<'_> {
 
 /// Runs the snapshot trial (trial 0 at the snapshot level) of every method.
 pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
-    let scenario = plan.scenario_of(plan.snapshot_level(), 0);
+    let scenario = plan.scenario_of(plan.snapshot_level_idx(), 0);
     let mut ticks: Vec<u32> = plan
         .snapshot_ticks
         .iter()
@@ -126,7 +188,7 @@ pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
         // A study shorter than the first snapshot time still gets one: its last tick.
         ticks.push(scenario.ticks);
     }
-    plan.methods
+    plan.methods()
         .par_iter()
         .map(|&method| {
             let mut obs = SnapshotObserver {
@@ -151,18 +213,18 @@ pub type Job = (usize, usize, Method);
 /// The runs of these trials, in (level, trial, method) order: every level and every
 /// method of a trial, so a subset of trials keeps each trial's runs together.
 pub fn jobs_of(plan: &StudyPlan, trials: &[usize]) -> Vec<Job> {
-    (0..plan.levels.len())
+    (0..plan.levels().len())
         .flat_map(|l| {
             trials
                 .iter()
-                .flat_map(move |&j| plan.methods.iter().map(move |&m| (l, j, m)))
+                .flat_map(move |&j| plan.methods().iter().map(move |&m| (l, j, m)))
         })
         .collect()
 }
 
 /// Runs one (level, trial, method).
 pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job) -> TrialResult {
-    let run = trial::run_method(&plan.scenario_of(plan.levels[l], j), method, &mut ());
+    let run = trial::run_method(&plan.scenario_of(l, j), method, &mut ());
     TrialResult {
         level_idx: l,
         trial: j,
@@ -178,7 +240,7 @@ pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job) -> TrialResult {
 /// starting new trials once `stop` is set; `done` counts finished ones. Results come
 /// back in (level, trial, method) order, whatever order they finished in.
 pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &AtomicUsize) -> Vec<TrialResult> {
-    let trials: Vec<usize> = (0..plan.trials).collect();
+    let trials: Vec<usize> = (0..plan.trials()).collect();
     run_jobs(plan, &jobs_of(plan, &trials), stop, done, &|_| {})
 }
 
@@ -256,16 +318,41 @@ mod tests {
 
     #[test]
     fn snapshot_level_prefers_two() {
-        let mut plan = StudyPlan {
-            scenario: Scenario::default_paper(),
-            levels: vec![0.0, 1.0, 4.0],
-            methods: Method::ALL.to_vec(),
-            trials: 1,
-            base_seed: 0,
-            snapshot_ticks: vec![3],
+        let plan = |levels: Vec<f64>| {
+            StudyPlan::new(
+                Scenario::default_paper(),
+                levels,
+                Method::ALL.to_vec(),
+                1,
+                0,
+                vec![3],
+            )
+            .unwrap()
         };
-        assert_eq!(plan.snapshot_level(), 1.0);
-        plan.levels.push(2.0);
-        assert_eq!(plan.snapshot_level(), 2.0);
+        let p = plan(vec![0.0, 1.0, 4.0]);
+        assert_eq!((p.snapshot_level(), p.snapshot_level_idx()), (1.0, 1));
+        let p = plan(vec![0.0, 1.0, 4.0, 2.0]);
+        assert_eq!((p.snapshot_level(), p.snapshot_level_idx()), (2.0, 3));
+    }
+
+    #[test]
+    fn a_trials_scenario_is_its_levels_with_its_seed_and_a_bad_level_is_refused() {
+        let base = Scenario::default_paper();
+        let p = StudyPlan::new(
+            base.clone(),
+            vec![0.5, 3.0],
+            vec![Method::Proposed],
+            2,
+            40,
+            vec![3],
+        )
+        .unwrap();
+        let s = p.scenario_of(1, 1);
+        assert_eq!((s.noise.level, s.seed), (3.0, 41));
+        let mut want = base.clone();
+        (want.noise.level, want.seed) = (3.0, 41);
+        assert_eq!(s, want);
+        let e = StudyPlan::new(base, vec![1.0, -2.0], vec![Method::Proposed], 1, 0, vec![3]).unwrap_err();
+        assert!(e.to_string().contains("noise.level"), "{e}");
     }
 }

@@ -51,16 +51,16 @@ impl StudyInfo {
         Self {
             swarmloc_version: env!("CARGO_PKG_VERSION"),
             scenario_origin,
-            levels: plan.levels.clone(),
-            methods: plan.methods.clone(),
-            trials_per_level: plan.trials,
-            base_seed: plan.base_seed,
-            n_particles: plan.scenario.filter.particles,
-            ticks: plan.scenario.ticks,
+            levels: plan.levels().to_vec(),
+            methods: plan.methods().to_vec(),
+            trials_per_level: plan.trials(),
+            base_seed: plan.base_seed(),
+            n_particles: plan.scenario().filter.particles,
+            ticks: plan.scenario().ticks,
             jobs: run.jobs,
             cores: run.cores,
             finished_runs: run.finished_runs,
-            planned_runs: plan.levels.len() * plan.trials * plan.methods.len(),
+            planned_runs: plan.levels().len() * plan.trials() * plan.methods().len(),
             interrupted: run.interrupted,
             wall_s: run.wall_s,
             shards: run.shards,
@@ -104,7 +104,7 @@ pub fn write_study(
         &report::errors_csv(&report::curves(plan, results)),
     )?;
     output::write_file(out, "trials.csv", &report::trials_csv(plan, results))?;
-    output::write_file(out, "scenario.toml", &plan.scenario.to_toml())?;
+    output::write_file(out, "scenario.toml", &plan.scenario().to_toml())?;
     for (name, text) in snapshot_csvs {
         output::write_file(out, name, text)?;
     }

@@ -330,6 +330,19 @@ impl Scenario {
         Ok(ScenarioDraft(s))
     }
 
+    /// This scenario at motion-noise level `level` (one level of a study), validated
+    /// again: the error names `noise.level` when the level is out of its domain.
+    pub fn at_noise_level(&self, level: f64) -> Result<Scenario, ScenarioError> {
+        let mut draft = ScenarioDraft(self.clone());
+        draft.fields().noise.level = level;
+        draft.validate()
+    }
+
+    /// This scenario with seed `seed` (one trial of a study; every seed is valid).
+    pub fn with_seed(&self, seed: u64) -> Scenario {
+        Scenario { seed, ..self.clone() }
+    }
+
     /// The scenario as TOML (what a run records next to its results).
     pub fn to_toml(&self) -> String {
         toml::to_string(self).expect("a scenario always serializes")
