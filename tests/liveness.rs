@@ -160,6 +160,54 @@ fn a_stdio_shim_without_a_launcher_says_so() {
     remove_run_files("nobody-runs-this");
 }
 
+/// A process that a launcher started, but that joins only after that launcher died
+/// (killed while the process was starting), does not join the run another launcher now
+/// holds under the same run id: it would take a slot of a run it was not started for
+/// (seen as `launch::a_run_id_is_in_use_only_while_a_live_process_holds_it` failing
+/// under load, "its estimate publisher is taken by" the dead launcher's estimator).
+#[test]
+fn a_process_whose_launcher_died_before_it_joined_stays_out_of_the_next_run() {
+    let d = tempdir();
+    let run_id = format!("orphan-{}", std::process::id());
+    let mut launcher = launch_external(d.path(), &run_id, &["--ticks", "5", "--particles", "100"]);
+    // Agent 2, as a launcher that is not its parent (so: gone) would have started it.
+    let orphan = Command::new(BIN)
+        .args([
+            "agent",
+            "--id",
+            "2",
+            "--run-id",
+            &run_id,
+            "--ticks",
+            "5",
+            "--particles",
+            "100",
+        ])
+        .env("SWARMLOC_LAUNCHER_PID", launcher.id().to_string())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let out = wait_at_most(orphan, Duration::from_secs(30), "the orphaned agent");
+    let err = stderr(&out);
+    assert!(!out.status.success(), "the orphan joined: {err}");
+    assert!(
+        err.contains(&format!(
+            "the launcher (pid {}) that started this process is gone",
+            launcher.id()
+        )),
+        "{err}"
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        launcher.try_wait().unwrap().is_none(),
+        "the launcher is still waiting for its agent 2"
+    );
+    launcher.kill().unwrap();
+    launcher.wait().unwrap();
+    remove_run_files(&run_id);
+}
+
 #[cfg(feature = "remote")]
 mod over_zenoh {
     use super::*;

@@ -161,6 +161,7 @@ pub struct Ipc {
 
 impl Ipc {
     pub fn new(run_id: &str, n_agents: usize, node_name: &str) -> Result<Self> {
+        crate::runtime::lifecycle::check_starting_launcher(run_id)?;
         quiet_iceoryx2();
         let config = run_config(run_id)?;
         let node = NodeBuilder::new()

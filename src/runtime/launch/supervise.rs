@@ -433,6 +433,10 @@ impl Supervisor {
             .with_context(|| format!("failed to create {}", log_path.display()))?;
         let child = Command::new(&exe)
             .args(argv)
+            .env(
+                crate::runtime::lifecycle::LAUNCHER_PID_VAR,
+                std::process::id().to_string(),
+            )
             .stdin(Stdio::null())
             .stdout(log.try_clone()?)
             .stderr(log)
