@@ -159,6 +159,9 @@ pub struct Restart {
     pub exit: String,
     /// The last tick whose row was written when the launcher noticed.
     pub after_tick: u32,
+    /// From noticing the exit to the new process's proven ready event (ms): its
+    /// start, its node and ports, and its rebuild; `None` if it never joined.
+    pub joined_ms: Option<f64>,
     /// From noticing the exit to the next row written (ms); `None` if no row came
     /// before the run ended.
     pub recovery_ms: Option<f64>,

@@ -457,6 +457,7 @@ impl Supervisor {
     /// allows: the estimator with what it needs to rebuild its state. An error when
     /// the role is given up.
     fn restart(&mut self, k: usize, status: ExitStatus, progress: &Progress) -> Result<()> {
+        let noticed = Instant::now();
         let role = self.procs[k].role;
         let (resume, catch_up) = match role {
             Role::Estimator => (
@@ -481,14 +482,18 @@ impl Supervisor {
                 progress.next_tick.saturating_sub(1)
             );
         }
-        // Back off only while restarts make no progress (a crash loop).
+        // Back off only while restarts make no progress (a crash loop): a first restart
+        // starts at once, the next without a recovery between waits the backoff,
+        // doubling each time.
         let stalled = self
             .restarted
             .iter()
             .rev()
             .take_while(|(r, e)| *r == role && e.recovery_ms.is_none())
             .count() as u32;
-        std::thread::sleep(self.restarts.backoff * 2u32.saturating_pow(stalled.min(6)));
+        if stalled > 0 {
+            std::thread::sleep(self.restarts.backoff * 2u32.saturating_pow((stalled - 1).min(6)));
+        }
         tracing::warn!(
             "swarmloc launch: the {role} process exited ({status}) after tick {}; restarting it ({} of at most {})",
             progress.next_tick.saturating_sub(1),
@@ -508,6 +513,7 @@ impl Supervisor {
                 role: role.to_string(),
                 exit: status.to_string(),
                 after_tick: progress.next_tick.saturating_sub(1),
+                joined_ms: None,
                 recovery_ms: None,
             },
         ));
@@ -515,7 +521,7 @@ impl Supervisor {
             role,
             catch_up,
             joined: false,
-            noticed: Instant::now(),
+            noticed,
             next_tick: progress.next_tick,
             entry: self.restarted.len() - 1,
         });
@@ -751,6 +757,7 @@ impl Supervisor {
         };
         if let Some(r) = self.recovering.iter_mut().find(|r| r.role == role && !r.joined) {
             r.joined = true;
+            self.restarted[r.entry].1.joined_ms = Some(r.noticed.elapsed().as_secs_f64() * 1e3);
             self.members[k].joined_pid = Some(pid);
             for id in [wire::lifecycle::START, r.catch_up] {
                 lifecycle
