@@ -36,6 +36,13 @@ pub const IDLE_WAIT: Duration = Duration::from_millis(100);
 /// with them), so it polls the controls this often.
 const ALL_LOST_WAIT: Duration = Duration::from_millis(1);
 
+/// How often a restarted estimator looks for the open tick's control until its first
+/// close. The agents' resent samples can all be in before the control (the planner
+/// sends it again only once it has the belief this estimator sends again), and a
+/// control wakes nobody but the agents: without this the tick waited the idle wait
+/// (100 ms, one restart in five measured).
+const RESUMED_WAIT: Duration = Duration::from_millis(1);
+
 /// What the open tick waits for.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Poll {
@@ -383,6 +390,8 @@ impl TickAssembly {
     fn idle_wait(&self) -> Duration {
         if self.lost.iter().all(|&l| l) {
             ALL_LOST_WAIT
+        } else if self.resumed_at.is_some() {
+            RESUMED_WAIT
         } else {
             IDLE_WAIT
         }
@@ -412,6 +421,38 @@ mod tests {
 
     fn quiet() -> impl FnMut(String) {
         |_| {}
+    }
+
+    /// A restarted estimator that has every resent sample but not yet the control
+    /// looks for it again within a millisecond, not after the idle wait; after its first
+    /// close it waits as any estimator does.
+    #[test]
+    fn a_resumed_assembly_with_its_samples_in_looks_for_the_control_soon() {
+        let t0 = Instant::now();
+        let mut rep = Replayed::start(2);
+        rep.tick = 7;
+        rep.last_sampled = vec![7, 7];
+        let mut a = TickAssembly::resumed(
+            2,
+            100,
+            0.5,
+            None,
+            TIMEOUT,
+            rep,
+            [0; swarmloc_common::wire::REJECTION_KINDS],
+            t0,
+        );
+        assert!(a.sample(0, &sample(8, 0, 0.1, 5.0), &mut quiet()));
+        assert!(a.sample(1, &sample(8, 1, 0.1, 5.0), &mut quiet()));
+        assert_eq!(
+            a.poll(t0),
+            Poll::Wait(RESUMED_WAIT),
+            "the control is looked for soon"
+        );
+        a.control(&control(8, 2, 0.1), t0, &mut quiet());
+        assert_eq!(a.poll(t0), Poll::Ready);
+        a.close(&mut quiet());
+        assert_eq!(a.poll(t0), Poll::Wait(IDLE_WAIT), "resumed no more");
     }
 
     #[test]

@@ -101,6 +101,13 @@ struct Recovering {
     entry: usize,
 }
 
+/// How often the running swarm's launcher wakes at the latest. A dead process wakes
+/// nobody (its ticks just stop), so this bounds how late its exit is noticed and its
+/// restart begins; it also bounds a ready event whose wake-up was missed (seen once in
+/// ten restarts at tick 10 000: 100 ms more, with the wake period as the bound). Each
+/// wake costs a `try_wait` per child and a look at the queues.
+const EXIT_POLL: Duration = Duration::from_millis(10);
+
 /// A member of the swarm the barrier waits for, and how to name it when it is missing.
 struct Member {
     role: Role,
@@ -673,7 +680,7 @@ impl Supervisor {
         mut record: impl FnMut(&[usize]) -> Result<Progress>,
     ) -> Result<Outcome> {
         loop {
-            if wait(waitset, WAKE_PERIOD, false)? == Woke::Terminate {
+            if wait(waitset, EXIT_POLL, false)? == Woke::Terminate {
                 return Ok(Outcome::Interrupted);
             }
             for (k, s) in self.newly_exited()? {
