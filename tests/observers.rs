@@ -55,6 +55,37 @@ fn eight_observers_on_the_runs_services_lock_no_agent_out() {
     run.assert_unchanged();
 }
 
+/// Eight probes each hold a notifier of `ready` before agent 2 joins, and one sends
+/// agent 2's ready: the launcher ignores it (no ports of agent 2 are the probe's),
+/// agent 2 joins all the same and the trace equals the all-simulated run byte for byte.
+#[test]
+fn eight_ready_notifiers_of_other_processes_lock_no_agent_out() {
+    let mut run = Agent2Run::start("readies");
+    let probes: Vec<_> = (0..OBSERVERS)
+        .map(|k| {
+            let node = observer_node(&run.run_id, &format!("notifier-{k}")).unwrap();
+            let ready = node
+                .service_builder(&ServiceName::new(&names::ready(&run.run_id)).unwrap())
+                .event()
+                .open()
+                .unwrap_or_else(|e| panic!("probe {k} opens ready: {e:?}"));
+            let n = ready
+                .notifier_builder()
+                .create()
+                .unwrap_or_else(|e| panic!("probe {k}'s notifier: {e:?}"));
+            (n, ready, node)
+        })
+        .collect();
+    probes[0]
+        .0
+        .notify_with_custom_event_id(EventId::new(wire::ready_id::AGENT_BASE + 2))
+        .unwrap();
+    let ports = be_agent2(&run.run_id, &run.samples, &run.poses, |_, _, _, _| {});
+    drop(probes);
+    drop(ports);
+    run.assert_unchanged();
+}
+
 /// Probes fill `control` until it refuses one (whichever of the run's processes they
 /// lock out); agent 2 then cannot join, and its error names the limit (max_nodes, 15
 /// for 4 agents) and the processes holding the slots.
@@ -63,13 +94,23 @@ fn a_join_refused_on_a_full_service_names_the_limit_and_its_holders() {
     let d = tempdir();
     let run_id = format!("full-{}", std::process::id());
     let mut args = SMALL.to_vec();
-    args.extend(["--join-timeout-s", "2"]);
+    // Long enough for the probes on a loaded machine: a launcher that gave up first
+    // removes the run, and agent 2 would then make a new, empty service.
+    args.extend(["--join-timeout-s", "10"]);
     let launcher = launch_external(d.path(), &run_id, &args);
     let mut probes = Vec::new();
-    while let Ok(p) = probe(&run_id, probes.len(), false) {
-        probes.push(p);
+    let refused = loop {
+        match probe(&run_id, probes.len(), false) {
+            Ok(p) => probes.push(p),
+            Err(e) => break e,
+        }
         assert!(probes.len() <= 15, "control took more than its 15 nodes");
-    }
+    };
+    assert!(
+        refused.contains("Exceeds"),
+        "probe {} refused on no limit: {refused}",
+        probes.len()
+    );
     assert!(probes.len() >= OBSERVERS, "{} probes", probes.len());
     let mut agent = Ipc::new(&run_id, 4, "agent-2").unwrap();
     let Err(e) = agent.control_subscriber(4) else {

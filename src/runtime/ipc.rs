@@ -395,14 +395,20 @@ impl Ipc {
         let n = self.fan_out();
         self.notifier(&names::lifecycle(&self.run_id.clone()), 1, n)
     }
-    /// Every process → launcher: "my ports exist".
+    /// Every process → launcher: "my ports exist". Notifiers: the run's processes and
+    /// [`OBSERVERS`] more, so that a process with no business sending readies (a
+    /// probe, a script, the iceoryx2 tool) cannot take a role's slot; the launcher
+    /// believes a ready only from the process that holds that role's ports.
     pub fn ready_listener(&mut self) -> Result<Listener<ipc::Service>> {
-        let n = self.n_agents + 2;
+        let n = self.ready_notifiers();
         self.listener(&names::ready(&self.run_id.clone()), n, 1)
     }
     pub fn ready_notifier(&mut self) -> Result<Notifier<ipc::Service>> {
-        let n = self.n_agents + 2;
+        let n = self.ready_notifiers();
         self.notifier(&names::ready(&self.run_id.clone()), n, 1)
+    }
+    fn ready_notifiers(&self) -> usize {
+        self.n_agents + 2 + OBSERVERS
     }
 
     /// Subscribers: every agent, the estimator and the recorder (which may fall
