@@ -93,6 +93,19 @@ fn a_small_study_writes_every_table_and_figure() {
     }
 }
 
+/// A study of `lookahead` alone (neither of the paper's methods) finishes with every
+/// figure, its snapshots one row per method it ran (it wrote its tables, then exited 1
+/// with "no snapshot data").
+#[test]
+fn a_study_of_lookahead_alone_draws_its_own_snapshots() {
+    let d = tempdir();
+    small_study(d.path(), &["--methods", "lookahead"]);
+    for stem in ["snapshots", "target_error", "agent_error"] {
+        assert_figure(d.path(), stem);
+    }
+    assert!(read(&d.path().join("snapshots.svg")).contains("(lookahead)"));
+}
+
 #[test]
 fn plot_redraws_every_figure_from_the_csv_files_alone() {
     let d = tempdir();

@@ -253,11 +253,26 @@ where
     DB::ErrorType: 'static,
 {
     root.fill(&WHITE)?;
+    // The paper's two methods, one row each; a study of neither (`--methods
+    // lookahead`) gets a row per method it ran.
+    let mut methods: Vec<String> = ["pf-only", "proposed"]
+        .iter()
+        .map(|s| s.to_string())
+        .filter(|m| d.particles.keys().any(|k| &k.0 == m))
+        .collect();
+    if methods.is_empty() {
+        methods = d.particles.keys().map(|k| k.0.clone()).collect();
+        methods.sort_unstable();
+        methods.dedup();
+    }
+    let rows = match methods.as_slice() {
+        [a, b] if a == "pf-only" && b == "proposed" => "top: PF-only, bottom: proposed".to_string(),
+        [a] if a == "pf-only" => "PF-only".to_string(),
+        _ => methods.join(", "),
+    };
     let title = match d.trial {
-        Some((noise, seed)) => format!(
-            "Snapshots of one trial, noise {noise} × P0, seed {seed} (top: PF-only, bottom: proposed)"
-        ),
-        None => "Snapshots of one trial (top: PF-only, bottom: proposed)".to_string(),
+        Some((noise, seed)) => format!("Snapshots of one trial, noise {noise} × P0, seed {seed} ({rows})"),
+        None => format!("Snapshots of one trial ({rows})"),
     };
     let root = root.titled(&title, (FONT, 26))?;
     let (height, width) = (root.dim_in_pixel().1, root.dim_in_pixel().0);
@@ -266,11 +281,6 @@ where
     let mut ticks: Vec<u32> = d.particles.keys().map(|k| k.1).collect();
     ticks.sort_unstable();
     ticks.dedup();
-    let methods: Vec<String> = ["pf-only", "proposed"]
-        .iter()
-        .map(|s| s.to_string())
-        .filter(|m| d.particles.keys().any(|k| &k.0 == m))
-        .collect();
     if ticks.is_empty() || methods.is_empty() {
         return Err("no snapshot data".into());
     }
