@@ -891,11 +891,12 @@ fn a_restarted_remote_agent_rejoins_at_the_current_tick_without_replaying_the_pa
     let lost = sum["swarm"]["lost_agents"].as_array().unwrap();
     assert_eq!(lost.len(), 1, "{lost:?}");
     assert!(lost[0]["rejoined_after_tick"].is_u64(), "{lost:?}");
-    // Used again after the rejoin: its missing ticks end before the last tick.
+    // Used again after the rejoin: its missing ticks, if any (a link that drops at
+    // once makes it lost before a deadline passes), end before the last tick.
     let missing = &sum["swarm"]["missing_samples"][2];
     let ranges = missing["ranges"].as_array().unwrap();
     assert!(
-        ranges.last().unwrap()[1].as_u64().unwrap() < 150,
+        ranges.last().is_none_or(|r| r[1].as_u64().unwrap() < 150),
         "agent 2 was not used again: {missing}"
     );
 }
