@@ -870,7 +870,9 @@ fn track(trace: &str, col_x: &str, col_y: &str) -> Vec<(f64, f64)> {
 /// (`tests/vehicles/independent_plane.py`, written clean-room from docs/mavlink.md and
 /// ArduPlane's conventions alone, its own point-mass dynamics with roll lag, speed lost
 /// in turns and height wander; not JSBSim) flies agent 2 of the whole jsbsim-c172
-/// mission in a realtime launch at a speed-up of 10. It was written when the shim sent
+/// mission in a realtime launch at a speed-up of 5 (at 10 its estimate drifted past the
+/// bound below in one of four full suites beside four busy loops at load 8: a vehicle
+/// late on a starved machine flies the setpoints late). It was written when the shim sent
 /// the MAVLink definition's `type_mask`, and reads the mask as it understood
 /// ArduPlane to, so it flies with `--mavlink-type-mask definition`.
 #[test]
@@ -878,7 +880,7 @@ fn a_vehicle_written_from_the_docs_alone_flies_agent_2_in_a_realtime_launch_and_
     let d = tempdir();
     let run_id = format!("mav-indep-{}", std::process::id());
     let deadline = Instant::now() + Duration::from_secs(240);
-    let k = "10";
+    let k = "5";
     let scen = scenario();
     let launcher = launch_external(
         d.path(),
