@@ -151,6 +151,27 @@ pub type Sub<T> = Subscriber<ipc::Service, T, ()>;
 pub type BeliefPub = Publisher<ipc::Service, [f64], wire::BeliefHeader>;
 pub type BeliefSub = Subscriber<ipc::Service, [f64], wire::BeliefHeader>;
 
+/// The variable through which the launcher gives each process it starts its own pid.
+pub const LAUNCHER_PID_VAR: &str = "SWARMLOC_LAUNCHER_PID";
+
+/// The pid of the launcher that started this process ([`LAUNCHER_PID_VAR`]), if one did.
+pub fn starting_launcher() -> Option<u32> {
+    std::env::var(LAUNCHER_PID_VAR).ok()?.parse().ok()
+}
+
+/// An error if a launcher started this process and is no longer its parent. That
+/// launcher died while this process was starting (killed, say), and its run id may
+/// already belong to a new launch: a process that joined it would take a slot of that
+/// run, one it was never started for. Checked before the process creates its node.
+pub fn check_starting_launcher(run_id: &str) -> Result<()> {
+    match starting_launcher() {
+        Some(p) if std::os::unix::process::parent_id() != p => Err(anyhow::anyhow!(
+            "the launcher (pid {p}) that started this process is gone; not joining run {run_id}"
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// One process's connection to a run: its node and the service sizes of the run.
 /// (A port keeps its service open, so the service factories are not kept.)
 pub struct Ipc {
@@ -161,7 +182,7 @@ pub struct Ipc {
 
 impl Ipc {
     pub fn new(run_id: &str, n_agents: usize, node_name: &str) -> Result<Self> {
-        crate::runtime::lifecycle::check_starting_launcher(run_id)?;
+        check_starting_launcher(run_id)?;
         quiet_iceoryx2();
         let config = run_config(run_id)?;
         let node = NodeBuilder::new()

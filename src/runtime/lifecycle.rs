@@ -188,27 +188,6 @@ impl Default for ParentWatch {
     }
 }
 
-/// The variable through which the launcher gives each process it starts its own pid.
-pub const LAUNCHER_PID_VAR: &str = "SWARMLOC_LAUNCHER_PID";
-
-/// The pid of the launcher that started this process ([`LAUNCHER_PID_VAR`]), if one did.
-fn starting_launcher() -> Option<u32> {
-    std::env::var(LAUNCHER_PID_VAR).ok()?.parse().ok()
-}
-
-/// An error if a launcher started this process and is no longer its parent. That
-/// launcher died while this process was starting (killed, say), and its run id may
-/// already belong to a new launch: a process that joined it would take a slot of that
-/// run, one it was never started for. Checked before the process creates its node.
-pub fn check_starting_launcher(run_id: &str) -> Result<()> {
-    match starting_launcher() {
-        Some(p) if std::os::unix::process::parent_id() != p => Err(anyhow!(
-            "the launcher (pid {p}) that started this process is gone; not joining run {run_id}"
-        )),
-        _ => Ok(()),
-    }
-}
-
 /// How often a process that the launcher did not start looks for the launcher's node.
 pub const LAUNCHER_CHECK_PERIOD: Duration = Duration::from_millis(250);
 
@@ -259,7 +238,7 @@ impl LauncherWatch {
                 ipc.run_id
             ));
         };
-        if let Some(p) = starting_launcher()
+        if let Some(p) = crate::runtime::ipc::starting_launcher()
             && p != pid
         {
             return Err(anyhow!(

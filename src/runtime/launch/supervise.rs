@@ -441,7 +441,7 @@ impl Supervisor {
         let child = Command::new(&exe)
             .args(argv)
             .env(
-                crate::runtime::lifecycle::LAUNCHER_PID_VAR,
+                crate::runtime::ipc::LAUNCHER_PID_VAR,
                 std::process::id().to_string(),
             )
             .stdin(Stdio::null())
