@@ -90,24 +90,19 @@ impl StudyPlan {
         self.at_level[level].with_seed(self.seed_of(trial))
     }
 
-    /// The index of the level whose trial 0 is snapshotted.
+    /// The index of the level whose trial 0 is snapshotted: 2 × P0 as in the paper,
+    /// else the nearest (the first of equals).
     pub fn snapshot_level_idx(&self) -> usize {
-        let l = self.snapshot_level();
-        self.levels
-            .iter()
-            .position(|&v| v.to_bits() == l.to_bits())
-            .unwrap_or(0)
+        let off = |k: usize| (self.levels[k] - 2.0).abs();
+        (0..self.levels.len()).fold(0, |best, k| if off(k) < off(best) { k } else { best })
     }
 
-    /// The level whose trial 0 is snapshotted: 2 × P0 as in the paper, else the nearest.
+    /// The level whose trial 0 is snapshotted ([`Self::snapshot_level_idx`]).
     pub fn snapshot_level(&self) -> f64 {
-        self.levels.iter().copied().fold(f64::NAN, |best, l| {
-            if best.is_nan() || (l - 2.0).abs() < (best - 2.0).abs() {
-                l
-            } else {
-                best
-            }
-        })
+        self.levels
+            .get(self.snapshot_level_idx())
+            .copied()
+            .unwrap_or(f64::NAN)
     }
 }
 
