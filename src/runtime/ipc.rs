@@ -141,9 +141,16 @@ pub fn prefix_config(prefix: &str) -> Result<Config> {
     Ok(config)
 }
 
-/// The iceoryx2 configuration of a run: the defaults with the run's own prefix.
+/// The iceoryx2 configuration of a run: the defaults with the run's own prefix, and
+/// no dead-node scan on every service open. A node's creation already cleans up the
+/// run's dead nodes ([`Ipc::new`] waits for it), and a port that finds its slot held
+/// by a dead node cleans up and retries ([`sole_publisher`]); the scan on open read
+/// every node of the service once more for each of a process's ~15 ports, a third of
+/// a restarted estimator's join (issue 26, item 9).
 pub fn run_config(run_id: &str) -> Result<Config> {
-    prefix_config(&wire::iceoryx2_prefix(run_id))
+    let mut config = prefix_config(&wire::iceoryx2_prefix(run_id))?;
+    config.global.service.cleanup_dead_nodes_on_open = false;
+    Ok(config)
 }
 
 pub type Pub<T> = Publisher<ipc::Service, T, ()>;
