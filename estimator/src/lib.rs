@@ -24,7 +24,7 @@ use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pos
 pub mod pcrb;
 mod resample_move;
 
-pub use resample_move::{RW_FLOOR_M, distinct_hypotheses};
+pub use resample_move::{FixedBank, MoveState, RW_FLOOR_M, distinct_hypotheses};
 
 /// ln(2π).
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
@@ -296,6 +296,20 @@ impl Filter {
         self.core.shared_used
     }
 
+    /// The move step's state, to checkpoint beside the belief (`None` without a move
+    /// step).
+    pub fn move_state(&self) -> Option<MoveState> {
+        self.core.move_state()
+    }
+
+    /// Puts a checkpointed move step's state in place of the one [`Self::from_belief`]
+    /// started (which begins at tick 0): with the checkpoint's belief and stream, the
+    /// filter then goes on bit for bit as the one checkpointed. An error if this filter
+    /// has no move step or the state is of another shape.
+    pub fn restore_move_state(&mut self, state: MoveState) -> Result<(), String> {
+        self.core.restore_move_state(state)
+    }
+
     /// Each particle's log-likelihood of the whole history, log L(θ_k) (with the move
     /// step only).
     pub fn history_loglik(&self) -> Option<&[f64]> {
@@ -450,6 +464,21 @@ impl Stepper {
     /// (moves run, proposals accepted) so far by the move step.
     pub fn move_counts(&self) -> (u64, u64) {
         self.history.as_ref().map_or((0, 0), |h| (h.moves, h.accepted))
+    }
+
+    /// [`Filter::move_state`].
+    pub fn move_state(&self) -> Option<MoveState> {
+        self.history.as_ref().map(resample_move::History::state)
+    }
+
+    /// [`Filter::restore_move_state`].
+    pub fn restore_move_state(&mut self, state: MoveState) -> Result<(), String> {
+        if self.history.is_none() {
+            return Err("a move state for a filter without a move step".into());
+        }
+        let h = resample_move::History::from_state(self.layout.n_particles, self.layout.n_agents, state)?;
+        self.history = Some(h);
+        Ok(())
     }
 
     /// Appends this tick's inputs and per-particle log-likelihoods to the move step's

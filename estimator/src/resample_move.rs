@@ -137,7 +137,86 @@ fn all_plus_zero(v: &[f64]) -> bool {
     v.iter().all(|x| x.to_bits() == 0)
 }
 
+/// The move step's state after a tick: with the belief and the stream, all a filter
+/// restarted from a checkpoint needs to go on bit for bit (the reruns' scratch aside).
+#[derive(Debug, Clone, PartialEq)]
+pub struct MoveState {
+    /// Every agent's EKF at tick 0 (μ, Σ upper triangle), where every rerun starts.
+    pub initial: Vec<[f64; AGENT_BLOCKS]>,
+    /// Heading change per (tick, agent).
+    pub turns: Vec<f64>,
+    /// SNR per (tick, agent); NaN where the agent only predicted.
+    pub z: Vec<f64>,
+    /// While the EKF bank is θ-independent: what the reruns take from it.
+    pub fixed: Option<FixedBank>,
+    /// Per particle: log L(θ_k) so far.
+    pub cum_loglik: Vec<f64>,
+    /// Moves run and proposals accepted so far.
+    pub moves: u64,
+    pub accepted: u64,
+}
+
+/// A θ-independent EKF bank's part of [`MoveState`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct FixedBank {
+    /// μ̄ per (tick, agent).
+    pub mu_bar: Vec<[f64; 3]>,
+    /// Every agent's state after the last tick.
+    pub last: Vec<[f64; AGENT_BLOCKS]>,
+}
+
 impl History {
+    /// The state to checkpoint.
+    pub(crate) fn state(&self) -> MoveState {
+        MoveState {
+            initial: self.initial.clone(),
+            turns: self.turns.clone(),
+            z: self.z.clone(),
+            fixed: self.fixed.as_ref().map(|f| FixedBank {
+                mu_bar: f.mu_bar.clone(),
+                last: f.last.clone(),
+            }),
+            cum_loglik: self.cum_loglik.clone(),
+            moves: self.moves,
+            accepted: self.accepted,
+        }
+    }
+
+    /// The history of a checkpointed `state` for `n_p` particles and `n_v` agents; why
+    /// not if its parts do not fit together.
+    pub(crate) fn from_state(n_p: usize, n_v: usize, s: MoveState) -> Result<Self, String> {
+        let ticks_ok = n_v > 0 && s.turns.len() == s.z.len() && s.turns.len().is_multiple_of(n_v);
+        let fixed_ok = s
+            .fixed
+            .as_ref()
+            .is_none_or(|f| f.mu_bar.len() == s.turns.len() && f.last.len() == n_v);
+        if s.initial.len() != n_v || !ticks_ok || !fixed_ok || s.cum_loglik.len() != n_p {
+            return Err(format!(
+                "a move state of {} agents, {} inputs and {} particles, not of {n_v} agents and {n_p} particles",
+                s.initial.len(),
+                s.turns.len(),
+                s.cum_loglik.len()
+            ));
+        }
+        Ok(Self {
+            n_v,
+            samples: s.z.iter().filter(|z| !z.is_nan()).count(),
+            fixed: s.fixed.map(|f| Static {
+                mu_bar: f.mu_bar,
+                last: f.last,
+            }),
+            state: s.initial.clone(),
+            terms: Vec::new(),
+            initial: s.initial,
+            turns: s.turns,
+            z: s.z,
+            cum_loglik: s.cum_loglik,
+            cum_scratch: vec![0.0; n_p],
+            moves: s.moves,
+            accepted: s.accepted,
+        })
+    }
+
     pub(crate) fn new(n_p: usize, initial: Vec<[f64; AGENT_BLOCKS]>, process_noise: &Matrix3<f64>) -> Self {
         let n_v = initial.len();
         let fixed = (all_plus_zero(process_noise.as_slice())

@@ -284,10 +284,9 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
     // The sample queues to look at after a wake.
     let mut look = vec![true; n_v];
-    // Checkpoints (`resume`), for the methods whose filter is its belief and stream.
-    let checkpoint_dir = cfg
-        .checkpoint_dir()
-        .filter(|_| resume::checkpoints(scenario, method));
+    // Checkpoints (`resume`): the belief, the stream, the assembly and, for
+    // `lookahead`, the move step's history.
+    let checkpoint_dir = cfg.checkpoint_dir();
     let mut checkpointing: Option<std::thread::JoinHandle<Result<()>>> = None;
     // What the checkpoints cost the ticks that took them (the copy of the belief and
     // the writer's start; the write is the writer's).
@@ -424,6 +423,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
                     tick,
                     word_pos: est_rng.get_word_pos(),
                     data: out.belief.view().data.to_vec(),
+                    moves: out.belief.move_state(),
                     replayed: derived.clone(),
                 };
                 let (dir, scen) = (dir.to_path_buf(), scenario.clone());

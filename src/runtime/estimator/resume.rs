@@ -5,24 +5,25 @@
 //!
 //! Replaying from the prior costs about 0.1 ms per tick reached, so the estimator
 //! also checkpoints every [`CHECKPOINT_EVERY`] ticks: the belief after the tick, the
-//! word position of its random stream and the assembly's state ([`Replayed`]), the
-//! filter's whole state for the methods without a move step (`proposed`, `pf-only`;
-//! `lookahead`'s move step keeps the whole history, so it replays from the prior). The
-//! recorder indexes the input log at the same ticks (`logs/inputs-index.bin`: where the
+//! word position of its random stream and the assembly's state ([`Replayed`]), and for
+//! `lookahead` its move step's state ([`MoveState`]: the inputs so far, which every
+//! move reruns, and each particle's log-likelihood of them), the filter's whole state.
+//! The recorder indexes the input log at the same ticks (`logs/inputs-index.bin`: where the
 //! record after the tick starts). A restarted estimator starts from the newest
 //! checkpoint the index has reached, reads the log's header and only the records after
 //! that offset, and replays them through the same functions, so the state is the same
-//! bits and what it reads and replays is bounded by [`CHECKPOINT_EVERY`] ticks, not by
-//! the run's length.
+//! bits and what it replays is bounded by [`CHECKPOINT_EVERY`] ticks, not by the run's
+//! length (for `lookahead` what it reads grows with the run, as each of its ticks' cost
+//! does: the move step's history is 2 n_v values per tick).
 
 use crate::record::inputlog::{self, Record};
 use crate::runtime::estimator::assembly::Replayed;
 use anyhow::{Context, Result, bail};
 use std::path::{Path, PathBuf};
-use swarmloc_common::belief::Belief;
+use swarmloc_common::belief::{AGENT_BLOCKS, Belief};
 use swarmloc_common::rng::StreamRng;
 use swarmloc_common::{Method, Scenario, wire};
-use swarmloc_estimator::{Filter, FilterConfig};
+use swarmloc_estimator::{Filter, FilterConfig, FixedBank, MoveState};
 use swarmloc_planner::ActiveAgents;
 
 /// The estimator checkpoints after every tick that is a multiple of this, and the
@@ -41,8 +42,14 @@ const CHECKPOINT_HEADER: usize = 8 + 4 + 4 + 8 + 4 + 8 + 16;
 
 /// Bytes per agent after the header: last sampled tick (u32), sampled at the tick
 /// (u8), ticks missed in a row (u32), the bank angle used (f64). The belief's values
-/// (f64) follow.
+/// (f64) follow, and then, for a method with a move step, its state: ticks (u64),
+/// θ-independent bank (u8), moves (u64), accepted (u64), then as f64 the initial EKFs
+/// (n_v · 9), the turns and the SNRs (ticks · n_v each), each particle's log L(θ) and,
+/// with a θ-independent bank, its μ̄ (ticks · n_v · 3) and last states (n_v · 9).
 const CHECKPOINT_PER_AGENT: usize = 4 + 1 + 4 + 8;
+
+/// The move state's counts before its values.
+const MOVE_HEADER: usize = 8 + 1 + 8 + 8;
 
 /// The filter's state after a tick: the belief, where its random stream is, and what
 /// the tick assembly derives from the ticks so far.
@@ -53,6 +60,8 @@ pub struct Checkpoint {
     pub word_pos: u128,
     /// The belief after the tick (the filter's structure-of-arrays slice).
     pub data: Vec<f64>,
+    /// The move step's state after the tick (`lookahead`; `None` without a move step).
+    pub moves: Option<MoveState>,
     /// The assembly's state after the tick (`replayed.tick == tick`).
     pub replayed: Replayed,
 }
@@ -62,9 +71,9 @@ pub fn index_path(dir: &Path) -> PathBuf {
     dir.join("logs").join(INDEX_NAME)
 }
 
-/// Whether the filter of `method` is its belief and its stream alone (no move step).
-pub fn checkpoints(scenario: &Scenario, method: Method) -> bool {
-    FilterConfig::new(scenario, method).move_step.is_none()
+/// Whether the filter of `method` has a move step, whose state a checkpoint holds.
+fn has_moves(scenario: &Scenario, method: Method) -> bool {
+    FilterConfig::new(scenario, method).move_step.is_some()
 }
 
 /// The two files checkpoints alternate between, under the run directory's `logs/`:
@@ -99,6 +108,7 @@ pub fn write_checkpoint(dir: &Path, scenario: &Scenario, method: Method, cp: &Ch
         || r.sampled_at_last.len() != n_v
         || r.controls.len() != n_v
         || missed.as_ref().is_none_or(|m| m.len() != n_v)
+        || cp.moves.is_some() != has_moves(scenario, method)
     {
         bail!(
             "a checkpoint of tick {} with an assembly state of another shape",
@@ -122,6 +132,9 @@ pub fn write_checkpoint(dir: &Path, scenario: &Scenario, method: Method, cp: &Ch
     }
     for v in &cp.data {
         bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    if let Some(m) = &cp.moves {
+        write_moves(&mut bytes, m, n_v);
     }
     let tmp = path.with_extension("tmp");
     std::fs::create_dir_all(path.parent().unwrap_or(dir))
@@ -155,7 +168,9 @@ fn read_checkpoint(
     }
     let n_v = n_agents as usize;
     let values_at = CHECKPOINT_HEADER + n_v * CHECKPOINT_PER_AGENT;
-    if n_values != len as u64 || bytes.len() != values_at + 8 * len {
+    let moves_at = values_at + 8 * len;
+    let with_moves = has_moves(scenario, method);
+    if n_values != len as u64 || bytes.len() < moves_at || (!with_moves && bytes.len() != moves_at) {
         return Err(format!(
             "of {n_values} values in {} bytes, expected {len}",
             bytes.len()
@@ -179,18 +194,113 @@ fn read_checkpoint(
         }
     }
     r.active = Some(ActiveAgents::from_missed(missed));
-    let data: Vec<f64> = bytes[values_at..]
-        .chunks_exact(8)
-        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
-        .collect();
+    let data = f64s(&bytes[values_at..moves_at]);
     if data.iter().any(|v| !v.is_finite()) {
         return Err("with a value that is not finite".into());
     }
+    let n_p = len / (swarmloc_common::belief::TARGET_BLOCKS + AGENT_BLOCKS * n_v);
+    let moves = if with_moves {
+        Some(read_moves(&bytes[moves_at..], n_v, n_p, tick)?)
+    } else {
+        None
+    };
     Ok(Checkpoint {
         tick,
         word_pos,
         data,
+        moves,
         replayed: r,
+    })
+}
+
+/// Little-endian f64s.
+fn f64s(bytes: &[u8]) -> Vec<f64> {
+    bytes
+        .chunks_exact(8)
+        .map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes")))
+        .collect()
+}
+
+/// Appends the move state `m` of `n_v` agents (the layout under [`CHECKPOINT_PER_AGENT`]).
+fn write_moves(bytes: &mut Vec<u8>, m: &MoveState, n_v: usize) {
+    let ticks = m.turns.len() / n_v.max(1);
+    bytes.extend_from_slice(&(ticks as u64).to_le_bytes());
+    bytes.push(u8::from(m.fixed.is_some()));
+    bytes.extend_from_slice(&m.moves.to_le_bytes());
+    bytes.extend_from_slice(&m.accepted.to_le_bytes());
+    let mut put = |v: &f64| bytes.extend_from_slice(&v.to_le_bytes());
+    m.initial.iter().flatten().for_each(&mut put);
+    m.turns.iter().for_each(&mut put);
+    m.z.iter().for_each(&mut put);
+    m.cum_loglik.iter().for_each(&mut put);
+    if let Some(f) = &m.fixed {
+        f.mu_bar.iter().flatten().for_each(&mut put);
+        f.last.iter().flatten().for_each(&mut put);
+    }
+}
+
+/// The move state in `bytes` (all of them) of `n_v` agents and `n_p` particles after
+/// `tick` ticks; why not if the bytes are not one.
+fn read_moves(bytes: &[u8], n_v: usize, n_p: usize, tick: u32) -> Result<MoveState, String> {
+    if bytes.len() < MOVE_HEADER {
+        return Err("without its move step's state".into());
+    }
+    let u64_at = |o: usize| u64::from_le_bytes(bytes[o..o + 8].try_into().expect("8 bytes"));
+    let (ticks, fixed, moves, accepted) = (u64_at(0), bytes[8], u64_at(9), u64_at(17));
+    if ticks != u64::from(tick) || fixed > 1 {
+        return Err(format!(
+            "with a move state of {ticks} ticks (flag {fixed}) at tick {tick}"
+        ));
+    }
+    let inputs = tick as usize * n_v;
+    let fixed_len = if fixed == 1 {
+        3 * inputs + AGENT_BLOCKS * n_v
+    } else {
+        0
+    };
+    let want = AGENT_BLOCKS * n_v + 2 * inputs + n_p + fixed_len;
+    let v = f64s(&bytes[MOVE_HEADER..]);
+    if bytes.len() != MOVE_HEADER + 8 * want {
+        return Err(format!(
+            "with a move state of {} bytes, expected {}",
+            bytes.len(),
+            MOVE_HEADER + 8 * want
+        ));
+    }
+    let blocks = |v: &[f64]| -> Vec<[f64; AGENT_BLOCKS]> {
+        v.chunks_exact(AGENT_BLOCKS)
+            .map(|c| c.try_into().expect("a whole block"))
+            .collect()
+    };
+    let (initial, rest) = v.split_at(AGENT_BLOCKS * n_v);
+    let (turns, rest) = rest.split_at(inputs);
+    let (z, rest) = rest.split_at(inputs);
+    let (cum_loglik, rest) = rest.split_at(n_p);
+    // NaN is a missing sample in `z`; every other value is a number (a log-likelihood
+    // may be −∞).
+    if initial.iter().chain(turns).chain(rest).any(|x| !x.is_finite())
+        || cum_loglik.iter().any(|x| x.is_nan())
+    {
+        return Err("with a move state value that is not finite".into());
+    }
+    let fixed = (fixed == 1).then(|| {
+        let (mu_bar, last) = rest.split_at(3 * inputs);
+        FixedBank {
+            mu_bar: mu_bar
+                .chunks_exact(3)
+                .map(|c| c.try_into().expect("three values"))
+                .collect(),
+            last: blocks(last),
+        }
+    });
+    Ok(MoveState {
+        initial: blocks(initial),
+        turns: turns.to_vec(),
+        z: z.to_vec(),
+        fixed,
+        cum_loglik: cum_loglik.to_vec(),
+        moves,
+        accepted,
     })
 }
 
@@ -234,9 +344,7 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
     let (mut filter, mut rng) = Filter::prior(scenario, method);
     // Start from the newest checkpoint the log's index has reached, if there is one:
     // then only the log's header and its records after the checkpoint are read.
-    let checkpoint = checkpoints(scenario, method)
-        .then(|| newest_checkpoint(dir, scenario, method, filter.layout().len()))
-        .flatten();
+    let checkpoint = newest_checkpoint(dir, scenario, method, filter.layout().len());
     let (records, from, read) = match checkpoint {
         Some((cp, at)) => {
             let (mut tail, bytes) = inputlog::read_tail(dir, at)?;
@@ -259,6 +367,11 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
                     data: cp.data,
                 },
             );
+            if let Some(m) = cp.moves {
+                filter
+                    .restore_move_state(m)
+                    .map_err(|e| anyhow::anyhow!("the checkpoint of tick {} has {e}", cp.tick))?;
+            }
             rng.set_word_pos(cp.word_pos);
             (tail, Some((cp.tick, cp.replayed)), Some((at, bytes)))
         }
@@ -384,13 +497,29 @@ mod tests {
     /// overwritten with garbage here: reading it would fail.
     #[test]
     fn a_rebuild_reads_only_the_log_after_its_checkpoint_and_gives_the_same_bits() {
-        let s = scenario();
-        let method = Method::Proposed;
+        rebuilds_from_its_checkpoint(&scenario(), Method::Proposed, 2 * CHECKPOINT_EVERY + 29);
+    }
+
+    /// The same for `lookahead`, whose checkpoint holds its move step's state: the
+    /// rebuilt filter then goes on as the uninterrupted one (moves included) bit for
+    /// bit, with a θ-dependent EKF bank (the defaults) and a θ-independent one (noise 0).
+    #[test]
+    fn a_lookahead_rebuild_from_its_checkpoint_goes_on_with_the_same_bits() {
+        let mut s = scenario();
+        s.filter.particles = 60;
+        rebuilds_from_its_checkpoint(&s, Method::Lookahead, CHECKPOINT_EVERY + 21);
+        let quiet = s.at_noise_level(0.0).unwrap();
+        rebuilds_from_its_checkpoint(&quiet, Method::Lookahead, CHECKPOINT_EVERY + 21);
+    }
+
+    /// Runs `last` ticks with checkpoints, rebuilds from the newest, checks it equals
+    /// the uninterrupted filter and that both go on to the same bits for 12 more ticks.
+    fn rebuilds_from_its_checkpoint(s: &Scenario, method: Method, last: u32) {
+        let s = s.clone();
         let d = tempfile::tempdir().unwrap();
         let mut log = indexed_log(d.path(), &s, method);
         let (mut filter, mut rng) = Filter::prior(&s, method);
         let mut derived = Replayed::start(4);
-        let last = 2 * CHECKPOINT_EVERY + 29;
         for t in 1..=last {
             let (controls, z) = inputs(t);
             filter.update(&controls, &z, &mut rng);
@@ -401,6 +530,7 @@ mod tests {
                     tick: t,
                     word_pos: rng.get_word_pos(),
                     data: filter.belief().data.to_vec(),
+                    moves: filter.move_state(),
                     replayed: derived.clone(),
                 };
                 write_checkpoint(d.path(), &s, method, &cp).unwrap();
@@ -408,8 +538,8 @@ mod tests {
         }
         drop(log);
         // Garbage over every record between the header and the checkpoint's offset.
-        let at =
-            inputlog::indexed_offset(&index_path(d.path()), CHECKPOINT_EVERY, 2 * CHECKPOINT_EVERY).unwrap();
+        let newest = last / CHECKPOINT_EVERY * CHECKPOINT_EVERY;
+        let at = inputlog::indexed_offset(&index_path(d.path()), CHECKPOINT_EVERY, newest).unwrap();
         let bin = d.path().join(inputlog::BIN_NAME);
         let mut bytes = std::fs::read(&bin).unwrap();
         let header_len = inputlog::encode_all(&[inputlog::read_first(d.path()).unwrap()]).len();
@@ -420,12 +550,27 @@ mod tests {
             "the garbage must make a full read fail"
         );
 
-        let (rebuilt, rebuilt_rng, r) = rebuild(&s, method, d.path()).unwrap();
-        assert_eq!(rebuilt.belief().data, filter.belief().data);
+        let (mut rebuilt, mut rebuilt_rng, r) = rebuild(&s, method, d.path()).unwrap();
+        assert_eq!(bits(&rebuilt), bits(&filter));
         assert_eq!(rebuilt_rng.get_word_pos(), rng.get_word_pos());
         assert_eq!(r, derived);
         assert_eq!(r.tick, last);
-        assert!(!r.sampled_at_last[1] && r.last_sampled[1] < 150);
+        // Debug text: bit-exact for floats (shortest round trip), NaN equal to NaN.
+        let text = |f: &Filter| format!("{:?}", f.move_state());
+        assert!(text(&rebuilt) == text(&filter), "the move states differ");
+        if last >= 150 {
+            assert!(!r.sampled_at_last[1] && r.last_sampled[1] < 150);
+        }
+        for t in last + 1..=last + 12 {
+            let (controls, z) = inputs(t);
+            filter.update(&controls, &z, &mut rng);
+            rebuilt.update(&controls, &z, &mut rebuilt_rng);
+            assert_eq!(bits(&rebuilt), bits(&filter), "tick {t}");
+        }
+        assert_eq!(rebuilt.move_counts(), filter.move_counts());
+        if method == Method::Lookahead {
+            assert!(filter.move_counts().0 > 0, "no move ran: the test shows nothing");
+        }
     }
 
     /// A checkpoint the index has not reached (the recorder is behind) is passed over
@@ -448,6 +593,7 @@ mod tests {
                     tick: t,
                     word_pos: rng.get_word_pos(),
                     data: filter.belief().data.to_vec(),
+                    moves: filter.move_state(),
                     replayed: derived.clone(),
                 };
                 write_checkpoint(d.path(), &s, method, &cp).unwrap();

@@ -82,6 +82,15 @@ impl SharedBelief {
         }
     }
 
+    /// The filter's move-step state (`lookahead`), for a checkpoint.
+    pub fn move_state(&self) -> Option<swarmloc_estimator::MoveState> {
+        match &self.state {
+            Some(State::Own(f)) => f.move_state(),
+            Some(State::Shared { stepper, .. }) => stepper.move_state(),
+            None => None,
+        }
+    }
+
     /// Belief t once updated, else the last belief sent (or the filter's own).
     pub fn view(&self) -> BeliefView<'_> {
         let data = match (&self.pending, &self.state) {
