@@ -709,6 +709,10 @@ impl Supervisor {
                         // in), then start it again.
                         let progress = record(&[])?;
                         self.restart(k, s, &progress)?;
+                        // Clean up the dead node's ports while the new process starts:
+                        // its node's creation would do it first thing (waiting for
+                        // this one instead), some 10 ms later, on the recovery's path.
+                        proof.ipc.node.try_cleanup_dead_nodes();
                     }
                 }
             }
