@@ -26,8 +26,8 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
 use shared::SharedBelief;
 use std::time::{Duration, Instant};
-use swarmloc_common::Method;
 use swarmloc_common::wire::{self, BeliefHeader, EstimateSummary, MAX_AGENTS, PROTOCOL_VERSION};
+use swarmloc_common::{BeliefLayout, Method};
 use swarmloc_estimator::{Filter, UpdateReport};
 
 /// What the filter used at a tick, for the estimate summary.
@@ -168,8 +168,8 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let pace = cfg.swarm().pace();
     let n_v = scenario.n_agents();
     // A restarted estimator rebuilds its state (`resume`) on a thread of its own while
-    // this one joins the run's services: the two take about as long (a node's creation
-    // cleans up the dead estimator's node and ports).
+    // this one joins the run's services and opens every port: the two take about as
+    // long.
     let t_start = Instant::now();
     let rebuilding = cfg.resume().map(|resume| {
         let (scenario, from) = (scenario.clone(), resume.from.clone());
@@ -180,29 +180,8 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     });
     let mut ipc = Ipc::new(cfg.run_id().as_str(), n_v, &Role::Estimator.to_string())?;
     let life = Lifecycle::new(&mut ipc)?;
-    // The same prior and estimator stream as `swarmloc run`; a restarted estimator
-    // replays the run's input log through them to where the one that died was.
-    let (filter, mut est_rng, replayed) = match rebuilding {
-        None => {
-            let (f, r) = Filter::prior(scenario, method);
-            (f, r, None)
-        }
-        Some(h) => {
-            let joined = t_start.elapsed();
-            let ((f, r, rep), took) = h
-                .join()
-                .map_err(|_| anyhow::anyhow!("the estimator's rebuild panicked"))??;
-            tracing::info!(
-                "estimator: restarted; rebuilt the filter to tick {} from the input log in {:.1} ms (joining \
-                 the run's services took {:.1} ms beside it)",
-                rep.tick,
-                took.as_secs_f64() * 1e3,
-                joined.as_secs_f64() * 1e3
-            );
-            (f, r, Some(rep))
-        }
-    };
-    let layout = filter.layout();
+    // Every port before the rebuild is awaited: the belief's size is the scenario's.
+    let layout = BeliefLayout::new(scenario.filter.particles, n_v);
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let own_belief_sub = ipc.belief_self_subscriber()?;
     let (estimate_pub, estimate_notifier, recorder_waits) = ipc.estimate_publisher()?;
@@ -222,6 +201,36 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         .loan_slice_uninit(layout.len())
         .ix("failed to loan a belief")?;
     drop(warm.write_from_fn(|_| 0.0));
+
+    // The same prior and estimator stream as `swarmloc run`; a restarted estimator
+    // replays the run's input log through them to where the one that died was.
+    let (filter, mut est_rng, replayed) = match rebuilding {
+        None => {
+            let (f, r) = Filter::prior(scenario, method);
+            (f, r, None)
+        }
+        Some(h) => {
+            let joined = t_start.elapsed();
+            let ((f, r, rep), took) = h
+                .join()
+                .map_err(|_| anyhow::anyhow!("the estimator's rebuild panicked"))??;
+            tracing::info!(
+                "estimator: restarted; rebuilt the filter to tick {} from the input log in {:.1} ms (joining \
+                 the run's services and opening its ports took {:.1} ms beside it)",
+                rep.tick,
+                took.as_secs_f64() * 1e3,
+                joined.as_secs_f64() * 1e3
+            );
+            (f, r, Some(rep))
+        }
+    };
+    if filter.layout() != layout {
+        anyhow::bail!(
+            "the estimator's filter has {} values, its belief service {}",
+            filter.layout().len(),
+            layout.len()
+        );
+    }
 
     let mut out = Outputs {
         n_v,
