@@ -1,11 +1,23 @@
 //! The study's figures, drawn with plotters from the CSV files alone, as PNG and SVG:
-//! `target_error` and `agent_error` (one panel per noise level: mean line and Q1–Q3
-//! band per method, as the paper's figures mc_target and mc_agent, and the method's
-//! mean posterior Cramér–Rao bound as a dashed line where `errors.csv` has it) and `snapshots`
-//! (the paper's figure 2P). `swarmloc plot DIR` redraws them.
+//! `target_error` and `agent_error` (the paper's figures mc_target and mc_agent) and
+//! `snapshots` (the paper's figure 2P). `swarmloc plot DIR` redraws them.
+//!
+//! The error figures give every noise level two panels: above, the whole run; below,
+//! its steady state, the last 60 % of the ticks. Each draws, per method, the mean line,
+//! the Q1–Q3 band across trials and, where `errors.csv` has it, the method's mean
+//! posterior Cramér–Rao bound dashed. One legend for the whole figure sits in a strip
+//! under the title, outside every panel, so no legend hides a curve.
+//!
+//! The steady-state panel is linear from zero, its top fitted to what it draws (a band
+//! counted only up to 1.5× the highest mean or bound, and cut there): the first ticks'
+//! 10–20 m no longer set the scale, and from zero a ratio (0.8× the proposed method,
+//! 1.5× the bound) reads as a ratio of heights. A log axis was not chosen: at noise 0 the agents' errors are at
+//! rounding level (1e-13 m) and their bound is 0, which a log axis shows only above an
+//! arbitrary floor, and plotters' log ticks label no value inside a range of less than a
+//! decade that holds no power of ten (0.3–0.9 m, say).
 
 use crate::args::InputError;
-use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
+use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats};
 use crate::output::Csv;
 use crate::sim::report::{CurvePoint, read_errors};
 use anyhow::{Context, Result};
@@ -59,6 +71,272 @@ impl ErrorKind {
     }
 }
 
+/// The share of the ticks, counted from the end, that the steady-state panel shows.
+const STEADY_SHARE: f64 = 0.6;
+/// The least range of the whole-run panel's y axis, so that rounding-level errors
+/// (noise 0) draw as a flat zero.
+const MIN_RANGE_M: f64 = 0.1;
+/// The least range of the steady-state panel's y axis.
+const MIN_STEADY_RANGE_M: f64 = 0.01;
+/// The error figures' width, the height of a row of levels (both panels) and of the
+/// title and legend above them.
+const ERROR_FIGURE_WIDTH: u32 = 1500;
+const ERROR_ROW_HEIGHT: u32 = 700;
+const ERROR_HEADER_HEIGHT: u32 = 90;
+const LEGEND_STRIP_HEIGHT: u32 = 40;
+
+/// One noise level's curves: per method (in [`Method::ALL`]'s order), its points by tick.
+type Level<'a> = (f64, Vec<(Method, Vec<&'a CurvePoint>)>);
+
+fn levels(points: &[CurvePoint]) -> Vec<Level<'_>> {
+    // level (as bits, for grouping) -> points
+    let mut by_level: BTreeMap<u64, Vec<&CurvePoint>> = BTreeMap::new();
+    for p in points {
+        by_level.entry(p.stats.noise.to_bits()).or_default().push(p);
+    }
+    let mut levels: Vec<Level> = by_level
+        .into_iter()
+        .map(|(bits, pts)| {
+            let methods = Method::ALL
+                .iter()
+                .map(|&m| {
+                    let mut of_m: Vec<&CurvePoint> =
+                        pts.iter().copied().filter(|p| p.stats.method == m).collect();
+                    of_m.sort_by_key(|p| p.tick);
+                    (m, of_m)
+                })
+                .filter(|(_, of_m)| !of_m.is_empty())
+                .collect();
+            (f64::from_bits(bits), methods)
+        })
+        .collect();
+    levels.sort_by(|a, b| a.0.total_cmp(&b.0));
+    levels
+}
+
+/// (rows, columns) of levels: three to a row.
+fn grid(n_levels: usize) -> (usize, usize) {
+    let cols = n_levels.clamp(1, 3);
+    (n_levels.div_ceil(cols).max(1), cols)
+}
+
+/// The size of an error figure of `points`: each row of levels gets its two panels.
+fn error_figure_size(points: &[CurvePoint]) -> (u32, u32) {
+    let rows = grid(levels(points).len()).0 as u32;
+    (ERROR_FIGURE_WIDTH, ERROR_HEADER_HEIGHT + rows * ERROR_ROW_HEIGHT)
+}
+
+/// The first tick of the steady-state window of a run whose last tick is `t_max`.
+fn steady_start(t_max: u32) -> u32 {
+    (f64::from(t_max) * (1.0 - STEADY_SHARE)).round() as u32
+}
+
+/// How far above the highest mean or bound of the steady-state window a band may reach
+/// before the panel cuts it, so one wide band cannot flatten every mean.
+const BAND_HEADROOM: f64 = 1.5;
+
+/// The top of the steady-state panel's y axis: the highest mean, bound or Q3 from tick
+/// `t0` on (a Q3 counted up to [`BAND_HEADROOM`] × the highest mean or bound), with a
+/// margin.
+fn steady_top(methods: &[(Method, Vec<&CurvePoint>)], kind: ErrorKind, t0: u32) -> f64 {
+    let window = || {
+        methods
+            .iter()
+            .flat_map(|(_, pts)| pts.iter().filter(|p| p.tick >= t0))
+    };
+    let highest =
+        |values: &mut dyn Iterator<Item = f64>| values.filter(|v| v.is_finite()).fold(0.0, f64::max);
+    let lines = highest(&mut window().flat_map(|p| [kind.pick(p)[1], kind.bound(p)]));
+    let q3 = highest(&mut window().map(|p| kind.pick(p)[2]));
+    (lines.max(q3.min(BAND_HEADROOM * lines)) * 1.08).max(MIN_STEADY_RANGE_M)
+}
+
+/// Where the segment a→b crosses the line y = `top`.
+fn crossing(a: Xy, b: Xy, top: f64) -> Xy {
+    let s = (top - a.1) / (b.1 - a.1);
+    (a.0 + s * (b.0 - a.0), top)
+}
+
+/// The polygon `poly` cut to y ≤ `top` (Sutherland–Hodgman against one edge): plotters
+/// draws past its plotting area, over the axes and the caption, if nothing cuts.
+fn clip_polygon(poly: &[Xy], top: f64) -> Vec<Xy> {
+    let mut out = Vec::with_capacity(poly.len());
+    for (i, &b) in poly.iter().enumerate() {
+        let a = poly[(i + poly.len() - 1) % poly.len()];
+        match (a.1 <= top, b.1 <= top) {
+            (true, true) => out.push(b),
+            (true, false) => out.push(crossing(a, b, top)),
+            (false, true) => out.extend([crossing(a, b, top), b]),
+            (false, false) => {}
+        }
+    }
+    out
+}
+
+/// The polyline `line` cut to y ≤ `top`: the runs of it under that line.
+fn clip_line(line: &[Xy], top: f64) -> Vec<Vec<Xy>> {
+    let mut runs = Vec::new();
+    let mut run = Vec::new();
+    for (i, &b) in line.iter().enumerate() {
+        let inside = b.1 <= top;
+        if i > 0 && (line[i - 1].1 <= top) != inside {
+            run.push(crossing(line[i - 1], b, top));
+        }
+        if inside {
+            run.push(b);
+        } else if !run.is_empty() {
+            runs.push(std::mem::take(&mut run));
+        }
+    }
+    if !run.is_empty() {
+        runs.push(run);
+    }
+    runs
+}
+
+/// The dash pattern of a bound: 6 px drawn, 4 px left out.
+const DASH: (u32, u32) = (6, 4);
+
+/// One panel: every method's band, bound and mean from tick `t0` to `t_max`, on a y axis
+/// from 0 to `y_top` that cuts whatever passes it.
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    caption: &str,
+    kind: ErrorKind,
+    methods: &[(Method, Vec<&CurvePoint>)],
+    (t0, t_max): (u32, u32),
+    y_top: f64,
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    let mut chart = ChartBuilder::on(area)
+        .caption(caption, (FONT, 19))
+        .margin(8)
+        .margin_right(16)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(f64::from(t0)..f64::from(t_max), 0f64..y_top)?;
+    let (xf, yf) = (
+        TickFormat::for_axis(chart.as_coord_spec().x_spec(), Scale::Linear),
+        TickFormat::for_axis(chart.as_coord_spec().y_spec(), Scale::Linear),
+    );
+    chart
+        .configure_mesh()
+        .x_desc("time [s]")
+        .y_desc(kind.axis())
+        .x_labels(AXIS_LABELS)
+        .y_labels(AXIS_LABELS)
+        .x_label_formatter(&|v| xf.label(*v))
+        .y_label_formatter(&|v| yf.label(*v))
+        .label_style((FONT, 14))
+        .axis_desc_style((FONT, 15))
+        .light_line_style(RGBColor(235, 235, 235))
+        .draw()?;
+    fn window<'a>(pts: &[&'a CurvePoint], t0: u32) -> Vec<&'a CurvePoint> {
+        pts.iter().copied().filter(|p| p.tick >= t0).collect()
+    }
+    let curve = |pts: &[&CurvePoint], value: &dyn Fn(&CurvePoint) -> f64| -> Vec<Xy> {
+        pts.iter()
+            .map(|p| (f64::from(p.tick), value(p)))
+            .filter(|p| p.1.is_finite())
+            .collect()
+    };
+    // Bands first, then bounds, then means, so no band covers another method's line.
+    for (m, pts) in methods {
+        let pts = window(pts, t0);
+        let mut band = curve(&pts, &|p| kind.pick(p)[0]);
+        band.extend(curve(&pts, &|p| kind.pick(p)[2]).into_iter().rev());
+        let band = clip_polygon(&band, y_top);
+        if band.len() >= 3 {
+            chart.draw_series(std::iter::once(Polygon::new(band, color(*m).mix(0.2).filled())))?;
+        }
+    }
+    for (m, pts) in methods {
+        let pts = window(pts, t0);
+        for run in clip_line(&curve(&pts, &|p| kind.bound(p)), y_top) {
+            let style = color(*m).stroke_width(1);
+            chart.draw_series(DashedLineSeries::new(run, DASH.0, DASH.1, style))?;
+        }
+    }
+    for (m, pts) in methods {
+        let pts = window(pts, t0);
+        for run in clip_line(&curve(&pts, &|p| kind.pick(p)[1]), y_top) {
+            chart.draw_series(LineSeries::new(run, color(*m).stroke_width(2)))?;
+        }
+    }
+    Ok(())
+}
+
+/// The error figures' one legend, in a strip above the panels: per method its name,
+/// then a sample and a word for its mean, its Q1–Q3 band and (when `bound`) its PCRB.
+fn draw_error_legend<DB: DrawingBackend>(
+    strip: &DrawingArea<DB, Shift>,
+    width: u32,
+    entries: &[(Method, bool)],
+) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    const SAMPLE: i32 = 24;
+    const GAP: i32 = 8;
+    const ITEM_GAP: i32 = 18;
+    const GROUP_GAP: i32 = 56;
+    let font = (FONT, 15).into_font();
+    let text_width = |s: &str| font.box_size(s).map_or(8 * s.len() as i32, |(w, _)| w as i32);
+    let items = |bound: bool| -> Vec<&'static str> {
+        if bound {
+            vec!["mean", "Q1–Q3", "PCRB"]
+        } else {
+            vec!["mean", "Q1–Q3"]
+        }
+    };
+    let group_width = |(m, bound): &(Method, bool)| -> i32 {
+        text_width(m.name())
+            + items(*bound)
+                .iter()
+                .map(|s| ITEM_GAP + SAMPLE + GAP + text_width(s))
+                .sum::<i32>()
+    };
+    let total: i32 =
+        entries.iter().map(group_width).sum::<i32>() + GROUP_GAP * (entries.len() as i32 - 1).max(0);
+    let y = i32::try_from(LEGEND_STRIP_HEIGHT / 2).unwrap_or(20);
+    let mut x = ((i32::try_from(width).unwrap_or(1500) - total) / 2).max(10);
+    let text = font.color(&BLACK);
+    for (m, bound) in entries {
+        let c = color(*m);
+        strip.draw(&Text::new(m.name(), (x, y - 9), text.clone()))?;
+        x += text_width(m.name());
+        for item in items(*bound) {
+            x += ITEM_GAP;
+            match item {
+                "mean" => strip.draw(&PathElement::new(
+                    vec![(x, y), (x + SAMPLE, y)],
+                    c.stroke_width(2),
+                ))?,
+                "Q1–Q3" => strip.draw(&Rectangle::new(
+                    [(x, y - 6), (x + SAMPLE, y + 6)],
+                    c.mix(0.2).filled(),
+                ))?,
+                _ => {
+                    let (on, off) = (DASH.0 as i32, DASH.1 as i32);
+                    let mut s = x;
+                    while s < x + SAMPLE {
+                        let e = (s + on).min(x + SAMPLE);
+                        strip.draw(&PathElement::new(vec![(s, y), (e, y)], c.stroke_width(1)))?;
+                        s += on + off;
+                    }
+                }
+            }
+            x += SAMPLE + GAP;
+            strip.draw(&Text::new(item, (x, y - 9), text.clone()))?;
+            x += text_width(item);
+        }
+        x += GROUP_GAP;
+    }
+    Ok(())
+}
+
 fn draw_errors<DB: DrawingBackend>(
     root: DrawingArea<DB, Shift>,
     points: &[CurvePoint],
@@ -69,92 +347,53 @@ where
 {
     root.fill(&WHITE)?;
     let root = root.titled(kind.title(), (FONT, 26))?;
-    // level (as bits, for ordering) -> method -> points
-    let mut by_level: BTreeMap<u64, BTreeMap<&'static str, Vec<&CurvePoint>>> = BTreeMap::new();
-    for p in points {
-        by_level
-            .entry(p.stats.noise.to_bits())
-            .or_default()
-            .entry(p.stats.method.name())
-            .or_default()
-            .push(p);
-    }
-    let mut levels: Vec<(f64, _)> = by_level
-        .into_iter()
-        .map(|(k, v)| (f64::from_bits(k), v))
+    let levels = levels(points);
+    // The legend: every method drawn anywhere, and its bound where one is finite.
+    let entries: Vec<(Method, bool)> = Method::ALL
+        .iter()
+        .filter_map(|&m| {
+            let of_m: Vec<&CurvePoint> = points.iter().filter(|p| p.stats.method == m).collect();
+            (!of_m.is_empty()).then(|| (m, of_m.iter().any(|p| kind.bound(p).is_finite())))
+        })
         .collect();
-    levels.sort_by(|a, b| a.0.total_cmp(&b.0));
-    let cols = levels.len().clamp(1, 3);
-    let rows = levels.len().div_ceil(cols).max(1);
-    let panels = root.split_evenly((rows, cols));
-    for ((noise, methods), panel) in levels.iter().zip(panels.iter()) {
+    let width = root.dim_in_pixel().0;
+    let (strip, root) = root.split_vertically(LEGEND_STRIP_HEIGHT);
+    draw_error_legend(&strip, width, &entries)?;
+    let cells = root.split_evenly(grid(levels.len()));
+    for ((noise, methods), cell) in levels.iter().zip(cells.iter()) {
         let t_max = methods
-            .values()
-            .flatten()
-            .map(|p| p.tick)
+            .iter()
+            .flat_map(|(_, pts)| pts.iter().map(|p| p.tick))
             .max()
             .unwrap_or(1)
             .max(1);
         let y_max = methods
-            .values()
-            .flatten()
+            .iter()
+            .flat_map(|(_, pts)| pts.iter())
             .map(|p| kind.pick(p)[1].max(kind.pick(p)[2]))
             .fold(0.0, f64::max);
-        // At least 0.1 m of range, so rounding-level errors (noise 0) draw as a flat zero.
-        let y_max = (y_max * 1.08).max(0.1);
-        let mut chart = ChartBuilder::on(panel)
-            .caption(format!("noise {noise} × P0"), (FONT, 20))
-            .margin(10)
-            .x_label_area_size(40)
-            .y_label_area_size(55)
-            .build_cartesian_2d(0f64..f64::from(t_max), 0f64..y_max)?;
-        let (xf, yf) = (
-            TickFormat::for_axis(chart.as_coord_spec().x_spec(), Scale::Linear),
-            TickFormat::for_axis(chart.as_coord_spec().y_spec(), Scale::Linear),
-        );
-        chart
-            .configure_mesh()
-            .x_desc("time [s]")
-            .y_desc(kind.axis())
-            .x_labels(AXIS_LABELS)
-            .y_labels(AXIS_LABELS)
-            .x_label_formatter(&|v| xf.label(*v))
-            .y_label_formatter(&|v| yf.label(*v))
-            .label_style((FONT, 14))
-            .axis_desc_style((FONT, 15))
-            .light_line_style(RGBColor(235, 235, 235))
-            .draw()?;
-        for (name, pts) in methods {
-            let m: Method = name.parse().map_err(|e: String| e)?;
-            let c = color(m);
-            let mut band: Vec<(f64, f64)> =
-                pts.iter().map(|p| (f64::from(p.tick), kind.pick(p)[0])).collect();
-            band.extend(pts.iter().rev().map(|p| (f64::from(p.tick), kind.pick(p)[2])));
-            chart
-                .draw_series(std::iter::once(Polygon::new(band, c.mix(0.2).filled())))?
-                .label(format!("{name} Q1–Q3"))
-                .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 18, y + 5)], c.mix(0.2).filled()));
-            let mean = pts.iter().map(|p| (f64::from(p.tick), kind.pick(p)[1])).collect();
-            labelled_line(&mut chart, mean, c.to_rgba(), 2, format!("{name} mean"), false)?;
-            let bound: Vec<(f64, f64)> = pts
-                .iter()
-                .map(|p| (f64::from(p.tick), kind.bound(p)))
-                .filter(|p| p.1.is_finite())
-                .collect();
-            if !bound.is_empty() {
-                let style = c.stroke_width(1);
-                chart
-                    .draw_series(DashedLineSeries::new(bound, 6, 4, style))?
-                    .label(format!("{name} PCRB"))
-                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 6, y)], style));
-            }
-        }
-        legend(&mut chart, SeriesLabelPosition::UpperRight, 14)?;
+        let (whole, steady) = cell.split_vertically(cell.dim_in_pixel().1 / 2);
+        draw_panel(
+            &whole,
+            &format!("noise {noise} × P0"),
+            kind,
+            methods,
+            (0, t_max),
+            (y_max * 1.08).max(MIN_RANGE_M),
+        )?;
+        let t0 = steady_start(t_max);
+        draw_panel(
+            &steady,
+            &format!("noise {noise} × P0, last 60 %: t ≥ {t0} s"),
+            kind,
+            methods,
+            (t0, t_max),
+            steady_top(methods, kind, t0),
+        )?;
     }
     root.present()?;
     Ok(())
 }
-
 type Xy = (f64, f64);
 /// (method name, tick or agent index).
 type Key<T> = (String, T);
@@ -430,7 +669,7 @@ pub fn plot_dir(dir: &Path) -> Result<Vec<String>> {
         both_formats(
             dir,
             stem,
-            (1500, 950),
+            error_figure_size(&points),
             |r| draw_errors(r, &points, kind),
             |r| draw_errors(r, &points, kind),
         )
