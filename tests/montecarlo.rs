@@ -43,6 +43,31 @@ fn assert_figure(dir: &Path, stem: &str) {
     assert_axis_labels_distinct(&svg, stem);
 }
 
+/// The bodies of the text elements of an SVG.
+fn svg_texts(svg: &str) -> Vec<&str> {
+    svg.split("<text")
+        .skip(1)
+        .filter_map(|t| t.split_once('>'))
+        .map(|(_, rest)| rest.split("</text>").next().unwrap_or("").trim())
+        .collect()
+}
+
+/// An error figure of the small study (levels 0 and 2, ticks 0..=30, three methods)
+/// has one legend, each method named once in it, and under each level's panel one of
+/// its last 60 % of ticks.
+fn assert_error_figure_layout(dir: &Path, stem: &str) {
+    let svg = read(&dir.join(format!("{stem}.svg")));
+    let texts = svg_texts(&svg);
+    for name in ["proposed", "pf-only", "lookahead"] {
+        let n = texts.iter().filter(|t| **t == name).count();
+        assert_eq!(n, 1, "{stem}: {name} is named {n} times: {texts:?}");
+    }
+    for noise in ["0", "2"] {
+        let caption = format!("noise {noise} × P0, last 60 %: t ≥ 12 s");
+        assert!(texts.contains(&caption.as_str()), "{stem}: no {caption}: {texts:?}");
+    }
+}
+
 #[test]
 fn a_small_study_writes_every_table_and_figure() {
     let d = tempdir();
@@ -90,6 +115,9 @@ fn a_small_study_writes_every_table_and_figure() {
     }
     for stem in ["target_error", "agent_error", "snapshots"] {
         assert_figure(d.path(), stem);
+    }
+    for stem in ["target_error", "agent_error"] {
+        assert_error_figure_layout(d.path(), stem);
     }
 }
 

@@ -712,3 +712,157 @@ pub fn run(args: &PlotArgs) -> Result<()> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::report::Stats;
+
+    /// Two levels, three methods, ticks 0..=50: a transient from 15 m that settles at
+    /// 1 m (proposed), 2 m (pf-only) and 0.6 m (lookahead); a bound of half the error
+    /// for every method but pf-only.
+    fn study() -> Vec<CurvePoint> {
+        let mut points = Vec::new();
+        for noise in [0.0, 2.0] {
+            for (method, settled) in [
+                (Method::Proposed, 1.0),
+                (Method::PfOnly, 2.0),
+                (Method::Lookahead, 0.6),
+            ] {
+                for tick in 0..=50u32 {
+                    let e = 15.0 * (-f64::from(tick) / 5.0).exp() + settled;
+                    let bound = if method == Method::PfOnly {
+                        f64::NAN
+                    } else {
+                        0.5 * e
+                    };
+                    points.push(CurvePoint {
+                        tick,
+                        stats: Stats {
+                            noise,
+                            method,
+                            trials: 3,
+                            target: [0.8 * e, e, 1.2 * e],
+                            agent: [0.8 * e, e, 1.2 * e],
+                            pcrb: [bound, bound],
+                        },
+                    });
+                }
+            }
+        }
+        points
+    }
+
+    /// (y, text) of every text element of the error figure of `points`, as SVG.
+    fn texts(points: &[CurvePoint]) -> Vec<(f64, String)> {
+        crate::figure::register_font();
+        let mut svg = String::new();
+        draw_errors(
+            SVGBackend::with_string(&mut svg, error_figure_size(points)).into_drawing_area(),
+            points,
+            ErrorKind::Target,
+        )
+        .unwrap();
+        svg.split("<text")
+            .skip(1)
+            .map(|t| {
+                let (tag, rest) = t.split_once('>').unwrap();
+                let y = tag.split(" y=\"").nth(1).unwrap().split('"').next().unwrap();
+                (
+                    y.parse().unwrap(),
+                    rest.split("</text>").next().unwrap().trim().to_string(),
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_error_figure_has_one_legend_above_its_panels() {
+        let texts = texts(&study());
+        let count = |s: &str| texts.iter().filter(|t| t.1 == s).count();
+        // Each method named once, not once per panel; its bound only where it has one.
+        for name in ["proposed", "pf-only", "lookahead"] {
+            assert_eq!(count(name), 1, "{name}: {texts:?}");
+        }
+        assert_eq!(
+            (count("mean"), count("Q1–Q3"), count("PCRB")),
+            (3, 3, 2),
+            "{texts:?}"
+        );
+        // The legend lies above every panel's caption, outside every plotting area.
+        let legend_low = texts
+            .iter()
+            .filter(|t| ["proposed", "pf-only", "lookahead", "mean", "Q1–Q3", "PCRB"].contains(&t.1.as_str()))
+            .map(|t| t.0)
+            .fold(f64::NEG_INFINITY, f64::max);
+        let first_caption = texts
+            .iter()
+            .filter(|t| t.1.starts_with("noise "))
+            .map(|t| t.0)
+            .fold(f64::INFINITY, f64::min);
+        assert!(
+            legend_low < first_caption,
+            "legend at y ≤ {legend_low}, captions from {first_caption}"
+        );
+    }
+
+    #[test]
+    fn every_level_gets_a_panel_of_its_last_60_percent() {
+        let texts = texts(&study());
+        for noise in ["0", "2"] {
+            let caption = format!("noise {noise} × P0, last 60 %: t ≥ 20 s");
+            assert!(texts.iter().any(|t| t.1 == caption), "{caption}: {texts:?}");
+        }
+        assert_eq!(steady_start(50), 20);
+        assert_eq!(steady_start(100), 40);
+        assert_eq!(steady_start(1), 0);
+    }
+
+    #[test]
+    fn the_steady_state_axis_fits_the_window_not_the_transient() {
+        let points = study();
+        let levels = levels(&points);
+        let top = steady_top(&levels[0].1, ErrorKind::Target, 20);
+        // At tick 20 pf-only's mean is 2 + 15 e⁻⁴ = 2.27 m and its Q3 2.73 m, against
+        // 20 m in the whole run's panel.
+        let q3 = 1.2 * (2.0 + 15.0 * (-4.0f64).exp());
+        assert!((top - 1.08 * q3).abs() < 1e-12, "{top}");
+        // A band far wider than the means is cut at 1.5× the highest mean.
+        let mut wide = points.clone();
+        for p in &mut wide {
+            p.stats.target[2] *= 10.0;
+        }
+        let levels = super::levels(&wide);
+        let top = steady_top(&levels[0].1, ErrorKind::Target, 20);
+        assert!((top - 1.08 * 1.5 * q3 / 1.2).abs() < 1e-12, "{top}");
+        // Rounding-level errors get the least range.
+        let zero: Vec<CurvePoint> = points
+            .iter()
+            .cloned()
+            .map(|mut p| {
+                p.stats.agent = [0.0, 1e-13, 2e-13];
+                p.stats.pcrb[1] = 0.0;
+                p
+            })
+            .collect();
+        let levels = super::levels(&zero);
+        assert_eq!(steady_top(&levels[0].1, ErrorKind::Agent, 20), MIN_STEADY_RANGE_M);
+    }
+
+    #[test]
+    fn clipping_cuts_at_the_top_and_keeps_what_is_under_it() {
+        // A square from y = 0 to 2, cut at 1: the lower half (starting where the edge
+        // from the last corner to the first crosses the top).
+        let square = [(0.0, 0.0), (1.0, 0.0), (1.0, 2.0), (0.0, 2.0)];
+        let cut = clip_polygon(&square, 1.0);
+        assert_eq!(cut, vec![(0.0, 1.0), (0.0, 0.0), (1.0, 0.0), (1.0, 1.0)]);
+        assert_eq!(clip_polygon(&square, 3.0), square.to_vec());
+        // A line up over the top and back: two runs, each ending on the top.
+        let line = [(0.0, 0.0), (1.0, 2.0), (2.0, 2.0), (3.0, 0.0)];
+        assert_eq!(
+            clip_line(&line, 1.0),
+            vec![vec![(0.0, 0.0), (0.5, 1.0)], vec![(2.5, 1.0), (3.0, 0.0)]]
+        );
+        assert_eq!(clip_line(&line, 5.0), vec![line.to_vec()]);
+    }
+}
