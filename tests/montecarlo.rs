@@ -64,7 +64,10 @@ fn assert_error_figure_layout(dir: &Path, stem: &str) {
     }
     for noise in ["0", "2"] {
         let caption = format!("noise {noise} × P0, last 60 %: t ≥ 12 s");
-        assert!(texts.contains(&caption.as_str()), "{stem}: no {caption}: {texts:?}");
+        assert!(
+            texts.contains(&caption.as_str()),
+            "{stem}: no {caption}: {texts:?}"
+        );
     }
 }
 
