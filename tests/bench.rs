@@ -61,7 +61,12 @@ fn bench_ipc_quick_mode_reports_every_size_with_ordered_percentiles() {
     assert_axis_labels_distinct(&read(&d.path().join("ipc.svg")), "ipc.svg");
     // Its iceoryx2 prefix names the bench process: nothing of it may remain.
     let prefix = format!("swarmloc-ipcbench-{pid}-");
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+    for dir in [
+        "/dev/shm",
+        "/dev/shm/iceoryx2",
+        "/dev/shm/iceoryx2/services",
+        "/tmp/iceoryx2",
+    ] {
         for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
             assert!(!name.starts_with(&prefix), "{dir}/{name} was left behind");
@@ -148,7 +153,12 @@ fn bench_latency_quick_mode_counts_every_message_of_every_hop() {
     // The launcher removed its iceoryx2 files.
     let run_id = read(&out.join("run-id"));
     let prefix = swarmloc_common::wire::iceoryx2_prefix(run_id.trim());
-    for dir in ["/dev/shm", "/tmp/iceoryx2"] {
+    for dir in [
+        "/dev/shm",
+        "/dev/shm/iceoryx2",
+        "/dev/shm/iceoryx2/services",
+        "/tmp/iceoryx2",
+    ] {
         for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
             let name = e.file_name().to_string_lossy().into_owned();
             assert!(!name.starts_with(&prefix), "{dir}/{name} was left behind");

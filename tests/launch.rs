@@ -301,6 +301,29 @@ fn stop_with(sig: &str) {
     assert!(String::from_utf8_lossy(&rep.stdout).contains("match"), "{rep:?}");
 }
 
+/// Issue 26, item 9: every iceoryx2 file of a running swarm is on tmpfs (the root path
+/// `wire::ICEORYX2_ROOT` under /dev/shm, not the library's /tmp/iceoryx2), where a
+/// node's creation does not wait on a disk's journal; and all of them go at the end.
+#[test]
+fn a_running_swarms_iceoryx2_files_are_all_on_tmpfs() {
+    let d = tempdir();
+    let mut child = spawn_launch(&SLOW, d.path());
+    wait_for_rows(d.path(), 2, &mut child);
+    let run_id = run_id_of(d.path());
+    let files = iceoryx2_files(&run_id);
+    signal(child.id(), "-INT");
+    let out = child.wait_with_output().unwrap();
+    let root = Path::new(swarmloc_common::wire::ICEORYX2_ROOT);
+    assert!(
+        files.iter().any(|f| f.starts_with(root.join("nodes"))),
+        "no node under {}: {files:?}",
+        root.display()
+    );
+    let elsewhere: Vec<_> = files.iter().filter(|f| !f.starts_with("/dev/shm")).collect();
+    assert!(elsewhere.is_empty(), "{elsewhere:?}");
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new(), "{out:?}");
+}
+
 #[test]
 fn after_a_swarm_killed_with_sigkill_the_next_launch_starts_and_cleans_up() {
     let d = tempdir();
@@ -325,7 +348,7 @@ fn after_a_swarm_killed_with_sigkill_the_next_launch_starts_and_cleans_up() {
     let node_dirs: Vec<PathBuf> = files
         .iter()
         .filter_map(|f| f.parent())
-        .filter(|p| p.parent() == Some(Path::new("/tmp/iceoryx2/nodes")))
+        .filter(|p| p.parent() == Some(Path::new("/dev/shm/iceoryx2/nodes")))
         .map(Path::to_path_buf)
         .collect();
     let next = tempdir();

@@ -67,6 +67,11 @@ def iceoryx2_prefix(run_id: str) -> str:
     return f"swl_{run_id}_"
 
 
+# Every run's iceoryx2 root path (nodes, service configs, event sockets), on tmpfs
+# (docs/wire.md, "Isolation and names"; `wire::ICEORYX2_ROOT`).
+ICEORYX2_ROOT = "/dev/shm/iceoryx2/"
+
+
 def valid_run_id(run_id: str) -> bool:
     return 0 < len(run_id) <= 40 and all(c.isascii() and (c.isalnum() or c == "-") for c in run_id)
 
@@ -376,6 +381,7 @@ class Shim:
         iox2.set_log_level(iox2.LogLevel.Error)
         config = iox2.config.default()
         config.global_cfg.prefix = iox2.FileName.new(iceoryx2_prefix(self.run_id))
+        config.global_cfg.root_path = iox2.Path.new(ICEORYX2_ROOT)
         self.node = self._keep(
             iox2.NodeBuilder.new()
             .name(iox2.NodeName.new(self.name))

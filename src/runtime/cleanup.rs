@@ -3,9 +3,21 @@
 
 use std::path::{Path, PathBuf};
 
-/// The iceoryx2 file locations: shared memory and the root path (configs, nodes).
+/// The library's default root path, where runs of earlier versions kept their nodes
+/// and configs: still searched, for what such a run left behind.
+const OLD_ROOT: &str = "/tmp/iceoryx2";
+
+/// The iceoryx2 file locations: shared memory, which holds the root path
+/// ([`swarmloc_common::wire::ICEORYX2_ROOT`]: configs, nodes, event sockets), and the
+/// old root path.
 fn iceoryx2_dirs() -> Vec<PathBuf> {
-    vec![PathBuf::from("/dev/shm"), PathBuf::from("/tmp/iceoryx2")]
+    vec![PathBuf::from("/dev/shm"), PathBuf::from(OLD_ROOT)]
+}
+
+/// Whether `dir` is a root path's `nodes` directory.
+fn is_nodes_dir(dir: &Path) -> bool {
+    let root = swarmloc_common::wire::ICEORYX2_ROOT.trim_end_matches('/');
+    [root, OLD_ROOT].iter().any(|r| dir == Path::new(r).join("nodes"))
 }
 
 /// Every file or directory under the iceoryx2 locations whose name starts with `prefix`.
@@ -42,7 +54,7 @@ pub fn remove_paths(paths: &[PathBuf]) -> usize {
         };
         n += usize::from(r.is_ok());
         if let Some(parent) = p.parent()
-            && parent.parent() == Some(Path::new("/tmp/iceoryx2/nodes"))
+            && parent.parent().is_some_and(is_nodes_dir)
         {
             // Fails, harmlessly, while the directory holds anything else.
             let _ = std::fs::remove_dir(parent);

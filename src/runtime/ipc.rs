@@ -134,10 +134,14 @@ pub fn quiet_iceoryx2() {
 }
 
 /// The iceoryx2 defaults with every file named under `prefix`, which isolates one
-/// run (or one bench) from every other.
+/// run (or one bench) from every other, and the root path on tmpfs
+/// ([`wire::ICEORYX2_ROOT`]).
 pub fn prefix_config(prefix: &str) -> Result<Config> {
     let mut config = Config::default();
     config.global.prefix = FileName::new(prefix.as_bytes()).ix("invalid iceoryx2 prefix")?;
+    config
+        .global
+        .set_root_path(&Path::new(wire::ICEORYX2_ROOT.as_bytes()).ix("invalid iceoryx2 root path")?);
     Ok(config)
 }
 

@@ -52,6 +52,13 @@ pub fn iceoryx2_prefix(run_id: &str) -> String {
     format!("swl_{run_id}_")
 }
 
+/// The iceoryx2 `global.root-path` of every run (its nodes, service configs and event
+/// sockets): on `/dev/shm`, a tmpfs, instead of the library's default `/tmp/iceoryx2/`.
+/// Where `/tmp` is a disk file system, creating a node's files there stalled on its
+/// journal now and then (a node's creation took up to 141 ms against 1.2 ms on tmpfs,
+/// BENCHMARKS.md, issue 26), and a restart creates one.
+pub const ICEORYX2_ROOT: &str = "/dev/shm/iceoryx2/";
+
 /// The service names of a run, all under `swarmloc/<run-id>/`.
 pub mod names {
     fn n(run_id: &str, tail: &str) -> String {
