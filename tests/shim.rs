@@ -79,6 +79,7 @@ fn an_external_agent_that_never_joins_fails_the_launch_naming_it() {
     for want in [
         format!("external agent 1: join run {run_id}"),
         format!("config.global.prefix = \"swl_{run_id}_\""),
+        "config.global.root-path = \"/dev/shm/iceoryx2/\"".to_string(),
         format!("swarmloc/{run_id}/control: pub-sub swarmloc::Control (536 B)"),
         format!("swarmloc/{run_id}/agent/1/sample: pub-sub swarmloc::AgentSample (40 B)"),
         format!("swarmloc/{run_id}/agent/1/truth: pub-sub swarmloc::Truth (48 B)"),

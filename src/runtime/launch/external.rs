@@ -59,9 +59,11 @@ pub fn instructions(cfg: &RoleConfig, i: usize, join_timeout_s: f64) -> String {
     ));
     let n = scenario.n_agents();
     line(format!(
-        "  iceoryx2 config.global.prefix = {:?}; every service below exists now, created for \
-         {n} agents; open them asking for no sizes (or for the ones in docs/wire.md)",
-        wire::iceoryx2_prefix(run_id)
+        "  iceoryx2 config.global.prefix = {:?}, config.global.root-path = {:?}; every service \
+         below exists now, created for {n} agents; open them asking for no sizes (or for the \
+         ones in docs/wire.md)",
+        wire::iceoryx2_prefix(run_id),
+        wire::ICEORYX2_ROOT
     ));
     line(format!(
         "  pub-sub user header: () on every service but the belief; bank angles within \
