@@ -61,17 +61,7 @@ fn bench_ipc_quick_mode_reports_every_size_with_ordered_percentiles() {
     assert_axis_labels_distinct(&read(&d.path().join("ipc.svg")), "ipc.svg");
     // Its iceoryx2 prefix names the bench process: nothing of it may remain.
     let prefix = format!("swarmloc-ipcbench-{pid}-");
-    for dir in [
-        "/dev/shm",
-        "/dev/shm/iceoryx2",
-        "/dev/shm/iceoryx2/services",
-        "/tmp/iceoryx2",
-    ] {
-        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            assert!(!name.starts_with(&prefix), "{dir}/{name} was left behind");
-        }
-    }
+    assert_none_left(&prefix);
 }
 
 #[test]
@@ -153,21 +143,33 @@ fn bench_latency_quick_mode_counts_every_message_of_every_hop() {
     // The launcher removed its iceoryx2 files.
     let run_id = read(&out.join("run-id"));
     let prefix = swarmloc_common::wire::iceoryx2_prefix(run_id.trim());
-    for dir in [
-        "/dev/shm",
-        "/dev/shm/iceoryx2",
-        "/dev/shm/iceoryx2/services",
-        "/tmp/iceoryx2",
-    ] {
-        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
-            let name = e.file_name().to_string_lossy().into_owned();
-            assert!(!name.starts_with(&prefix), "{dir}/{name} was left behind");
-        }
-    }
+    assert_none_left(&prefix);
 }
 
 #[test]
 fn bench_latency_rejects_zero_agents() {
     let out = swarmloc(&["bench", "latency", "--agents", "0"]);
     assert_eq!(out.status.code(), Some(2), "{}", stderr(&out));
+}
+
+/// No entry named with `prefix` in shared memory, in the run's iceoryx2 root path
+/// (`wire::ICEORYX2_ROOT`) and its services, or in the library's old root path.
+fn assert_none_left(prefix: &str) {
+    let root = std::path::Path::new(swarmloc_common::wire::ICEORYX2_ROOT);
+    let dirs = [
+        std::path::PathBuf::from("/dev/shm"),
+        root.to_path_buf(),
+        root.join("services"),
+        std::path::PathBuf::from("/tmp/iceoryx2"),
+    ];
+    for dir in dirs {
+        for e in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            assert!(
+                !name.starts_with(prefix),
+                "{}/{name} was left behind",
+                dir.display()
+            );
+        }
+    }
 }

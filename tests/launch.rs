@@ -348,7 +348,7 @@ fn after_a_swarm_killed_with_sigkill_the_next_launch_starts_and_cleans_up() {
     let node_dirs: Vec<PathBuf> = files
         .iter()
         .filter_map(|f| f.parent())
-        .filter(|p| p.parent() == Some(Path::new("/dev/shm/iceoryx2/nodes")))
+        .filter(|p| p.parent() == Some(&Path::new(swarmloc_common::wire::ICEORYX2_ROOT).join("nodes")))
         .map(Path::to_path_buf)
         .collect();
     let next = tempdir();

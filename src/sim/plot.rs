@@ -242,26 +242,25 @@ where
             .filter(|p| p.1.is_finite())
             .collect()
     };
+    let methods: Vec<(Method, Vec<&CurvePoint>)> =
+        methods.iter().map(|(m, pts)| (*m, window(pts, t0))).collect();
     // Bands first, then bounds, then means, so no band covers another method's line.
-    for (m, pts) in methods {
-        let pts = window(pts, t0);
-        let mut band = curve(&pts, &|p| kind.pick(p)[0]);
-        band.extend(curve(&pts, &|p| kind.pick(p)[2]).into_iter().rev());
+    for (m, pts) in &methods {
+        let mut band = curve(pts, &|p| kind.pick(p)[0]);
+        band.extend(curve(pts, &|p| kind.pick(p)[2]).into_iter().rev());
         let band = clip_polygon(&band, y_top);
         if band.len() >= 3 {
             chart.draw_series(std::iter::once(Polygon::new(band, color(*m).mix(0.2).filled())))?;
         }
     }
-    for (m, pts) in methods {
-        let pts = window(pts, t0);
-        for run in clip_line(&curve(&pts, &|p| kind.bound(p)), y_top) {
+    for (m, pts) in &methods {
+        for run in clip_line(&curve(pts, &|p| kind.bound(p)), y_top) {
             let style = color(*m).stroke_width(1);
             chart.draw_series(DashedLineSeries::new(run, DASH.0, DASH.1, style))?;
         }
     }
-    for (m, pts) in methods {
-        let pts = window(pts, t0);
-        for run in clip_line(&curve(&pts, &|p| kind.pick(p)[1]), y_top) {
+    for (m, pts) in &methods {
+        for run in clip_line(&curve(pts, &|p| kind.pick(p)[1]), y_top) {
             chart.draw_series(LineSeries::new(run, color(*m).stroke_width(2)))?;
         }
     }
@@ -352,8 +351,9 @@ where
     let entries: Vec<(Method, bool)> = Method::ALL
         .iter()
         .filter_map(|&m| {
-            let of_m: Vec<&CurvePoint> = points.iter().filter(|p| p.stats.method == m).collect();
-            (!of_m.is_empty()).then(|| (m, of_m.iter().any(|p| kind.bound(p).is_finite())))
+            let mut of_m = points.iter().filter(|p| p.stats.method == m).peekable();
+            of_m.peek()?;
+            Some((m, of_m.any(|p| kind.bound(p).is_finite())))
         })
         .collect();
     let width = root.dim_in_pixel().0;

@@ -259,7 +259,6 @@ fn read_moves(bytes: &[u8], n_v: usize, n_p: usize, tick: u32) -> Result<MoveSta
         0
     };
     let want = AGENT_BLOCKS * n_v + 2 * inputs + n_p + fixed_len;
-    let v = f64s(&bytes[MOVE_HEADER..]);
     if bytes.len() != MOVE_HEADER + 8 * want {
         return Err(format!(
             "with a move state of {} bytes, expected {}",
@@ -267,6 +266,7 @@ fn read_moves(bytes: &[u8], n_v: usize, n_p: usize, tick: u32) -> Result<MoveSta
             MOVE_HEADER + 8 * want
         ));
     }
+    let v = f64s(&bytes[MOVE_HEADER..]);
     let blocks = |v: &[f64]| -> Vec<[f64; AGENT_BLOCKS]> {
         v.chunks_exact(AGENT_BLOCKS)
             .map(|c| c.try_into().expect("a whole block"))
