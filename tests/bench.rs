@@ -111,6 +111,8 @@ fn bench_latency_quick_mode_counts_every_message_of_every_hop() {
         // The runtime's own stages: statistics of ticks 1..=T, sends of beliefs 0..T-1.
         ("compute", "estimates", ticks),
         ("compute", "belief_publish", ticks),
+        // The prediction ahead from each belief sent (0..T-1), beside the planning.
+        ("compute", "filter_predict", ticks),
         ("tick", "period", ticks),
         ("tick", "runtime_overhead", ticks),
     ];

@@ -155,6 +155,35 @@ pub struct Predicted {
     pub geometry: Geometry,
 }
 
+impl Predicted {
+    /// Makes the prediction of particle `k` from its `input` (θx, θy, μ, Σ's upper
+    /// triangle), given unpacked as `mu` and `sigma`: the one place its arithmetic is
+    /// written, so the planner's and the estimator's predictions are the same bits.
+    #[inline]
+    pub fn make(
+        motion: &MotionModel,
+        sensor: &SensorModel,
+        process_noise: &Matrix3<f64>,
+        k: usize,
+        input: &[f64; 11],
+        mu: &Pose,
+        sigma: &Matrix3<f64>,
+    ) -> Self {
+        // The bank angle changes only μ̄'s heading: the position and F are those of any.
+        let (mu_bar, f_x) = motion.f_and_jacobian(mu, 0.0);
+        // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
+        let sigma_bar = motion.predict_cov(&f_x, sigma, process_noise);
+        let geometry = sensor.geometry(mu_bar.x, mu_bar.y, &Vector2::new(input[0], input[1]));
+        Self {
+            k,
+            input: *input,
+            mu_bar_xy: [mu_bar.x, mu_bar.y],
+            sigma_bar,
+            geometry,
+        }
+    }
+}
+
 /// Per agent, [`Predicted`] values in ascending particle order, and the models they
 /// were made with (the filter checks they are its own).
 #[derive(Debug, Clone, Default)]

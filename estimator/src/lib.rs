@@ -338,6 +338,11 @@ impl Stepper {
         self.layout
     }
 
+    /// How many EKF predictions [`Self::step_into`] has taken from `shared` so far.
+    pub fn shared_predictions_used(&self) -> u64 {
+        self.shared_used
+    }
+
     pub fn config(&self) -> &FilterConfig {
         &self.cfg
     }
@@ -353,6 +358,11 @@ impl Stepper {
     /// it into a third buffer, then call [`Self::after_resample`] on that buffer (the
     /// move step of `lookahead`; nothing for the paper's methods). Panics if a slice
     /// does not fit the layout.
+    ///
+    /// `shared` is as in [`Filter::update_with`]: the action-independent part of each
+    /// EKF prediction made from `prev`, here [`Self::predict`]'s (the estimator makes
+    /// it while the planner plans on `prev`), the same bits as without it.
+    #[allow(clippy::too_many_arguments)]
     pub fn step_into<S: Slot, R: Rng + ?Sized>(
         &mut self,
         prev: &[f64],
@@ -360,6 +370,7 @@ impl Stepper {
         controls: &[f64],
         samples: &[Option<f64>],
         rng: &mut R,
+        shared: Option<&Predictions>,
     ) -> UpdateReport {
         let n_p = self.layout.n_particles;
         assert_eq!(prev.len(), self.layout.len(), "belief t − 1 of the layout");
@@ -376,7 +387,8 @@ impl Stepper {
             .chunks_exact(block)
             .zip(next_agents.chunks_exact_mut(block))
             .map(|(src, dst)| Split { src, dst });
-        let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells, None);
+        let shared = shared.filter(|p| self.shares(p));
+        let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells, shared);
         self.record_inputs(controls, samples);
         // The weights of belief t are made in `loglik` and written out once.
         let w_prev = &prev_target[2 * n_p..];
@@ -398,6 +410,53 @@ impl Stepper {
             n_eff,
             resampled,
             non_finite_samples,
+        }
+    }
+
+    /// The action-independent part of every agent's EKF prediction from belief
+    /// `prev` (μ̄'s position, Σ̄ and the geometry to θ; [`Predicted::make`]), into
+    /// `out`, for the next [`Self::step_into`] of `prev`: one per particle whose inputs
+    /// differ from its predecessor's (where the update computes; copies take their
+    /// predecessor's result), in ascending order. The same values the planner hands on
+    /// from its objective, made from the belief alone, before the bank angles are
+    /// known. Reuses `out`'s buffers. Panics if `prev` does not fit the layout.
+    pub fn predict(&self, prev: &[f64], out: &mut Predictions) {
+        let (n_p, n_v) = (self.layout.n_particles, self.layout.n_agents);
+        assert_eq!(prev.len(), self.layout.len(), "belief t − 1 of the layout");
+        out.models = Some((self.cfg.motion, self.cfg.sensor, self.cfg.process_noise));
+        out.per_agent.resize_with(n_v, Vec::new);
+        let (target, agents) = prev.split_at(TARGET_BLOCKS * n_p);
+        for (shared, cells) in out
+            .per_agent
+            .iter_mut()
+            .zip(agents.chunks_exact(AGENT_BLOCKS * n_p))
+        {
+            shared.clear();
+            let mut prev_in = [f64::NAN; 2 + AGENT_BLOCKS];
+            for k in 0..n_p {
+                let mut input = [0.0; 2 + AGENT_BLOCKS];
+                input[0] = target[k];
+                input[1] = target[n_p + k];
+                for c in 0..AGENT_BLOCKS {
+                    input[2 + c] = cells[c * n_p + k];
+                }
+                // `ekf_step_agent`'s test of a copy, so a prediction for each particle
+                // it computes.
+                if input != prev_in {
+                    let (mu, sigma) = unpack_agent(input[2..].try_into().expect("nine agent values"));
+                    let cfg = &self.cfg;
+                    shared.push(Predicted::make(
+                        &cfg.motion,
+                        &cfg.sensor,
+                        &cfg.process_noise,
+                        k,
+                        &input,
+                        &mu,
+                        &sigma,
+                    ));
+                    prev_in = input;
+                }
+            }
         }
     }
 

@@ -423,11 +423,21 @@ fn a_start_covariance_is_every_ekfs_prior_and_draws_nothing_more() {
 /// into a second that comes in holding a sentinel bit pattern (no value of it is read,
 /// and every one is written: no sentinel is left), a resampled belief gathered into a
 /// third value by value; over ticks that resample and ticks that do not, with a
-/// missing and a non-finite sample, it gives exactly the bits of the in-place update.
+/// missing and a non-finite sample, it gives exactly the bits of the in-place update,
+/// on every other tick with the estimator's own predictions of belief t − 1
+/// ([`Stepper::predict`]), which are all used, at motion noise 0 and above.
 #[test]
 fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
-    for method in [Method::Proposed, Method::PfOnly] {
-        let s = small_scenario(300);
+    for (method, level) in [
+        (Method::Proposed, 1.0),
+        (Method::PfOnly, 1.0),
+        (Method::Proposed, 0.0),
+        (Method::Proposed, 4.0),
+    ] {
+        let mut s = small_scenario(300);
+        s.noise.level = level;
+        let mut preds = swarmloc_common::models::Predictions::default();
+        let mut made = 0;
         let mut in_place = filter(&s, method, 5);
         let mut stepper = in_place.clone().into_stepper();
         let mut prev = in_place.belief().data.to_vec();
@@ -446,8 +456,13 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
             // A signalling NaN no arithmetic produces.
             const SENTINEL: u64 = 0x7ff4_5e17_1e1d_dead;
             let mut next = vec![f64::from_bits(SENTINEL); prev.len()];
-            let b = stepper.step_into(&prev, &mut next, &controls, &z, &mut r_b);
-            assert_eq!(a, b, "tick {t}");
+            let shared = (t % 2 == 1).then(|| {
+                stepper.predict(&prev, &mut preds);
+                made += preds.per_agent.iter().map(Vec::len).sum::<usize>();
+                &preds
+            });
+            let b = stepper.step_into(&prev, &mut next, &controls, &z, &mut r_b, shared);
+            assert_eq!(a, b, "{method:?} at {level}, tick {t}");
             let left = next.iter().position(|v| v.to_bits() == SENTINEL);
             assert_eq!(left, None, "tick {t}: a value of belief t not written");
             if b.resampled {
@@ -459,6 +474,12 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
             prev = next;
         }
         assert!(resampled > 3 && resampled < 60, "{resampled} resamplings");
+        assert!(made > 0, "{method:?} at {level}: no prediction made");
+        assert_eq!(
+            stepper.shared_predictions_used(),
+            made as u64,
+            "{method:?} at {level}"
+        );
     }
 }
 

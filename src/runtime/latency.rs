@@ -114,11 +114,20 @@ pub const HOPS: [&str; 3] = ["sample", "belief", "control"];
 /// host's clock with the ground's: meaningful only when they share one.)
 pub const REMOTE_HOPS: [&str; 1] = ["remote_round_trip"];
 /// The compute stages: the two the method needs, and the runtime's own work inside
-/// the overhead (the estimator's summary statistics and its belief send). (The
+/// the overhead (the estimator's summary statistics and its belief send), and the
+/// estimator's prediction ahead (the bank-independent part of the next update, made
+/// from the belief it just sent while the planner plans on it: off the tick's path
+/// unless it outlasts the planning step and the agents' round trip). (The
 /// planner's finiteness check is part of the planning step: it runs in planning's
 /// first pass over the belief; the filter update writes belief t straight into its
 /// shared-memory loan, so there is no preparation of it.)
-pub const STAGES: [&str; 4] = ["filter_update", "planning_step", "estimates", "belief_publish"];
+pub const STAGES: [&str; 5] = [
+    "filter_update",
+    "planning_step",
+    "estimates",
+    "belief_publish",
+    "filter_predict",
+];
 
 /// The launcher's split of each tick's period, as the estimates arrive: period(t) =
 /// stamp(estimate t) − stamp(estimate t − 1), and overhead(t) = period(t) − the filter
@@ -391,6 +400,7 @@ pub fn table(r: &LatencyReport) -> String {
         ("planning step", &r.compute, "planning_step"),
         ("  est. summary statistics", &r.compute, "estimates"),
         ("  est. belief send", &r.compute, "belief_publish"),
+        ("est. prediction ahead", &r.compute, "filter_predict"),
         ("tick period", &r.tick, "period"),
         ("runtime overhead", &r.tick, "runtime_overhead"),
     ];

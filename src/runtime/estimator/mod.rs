@@ -64,6 +64,8 @@ struct Outputs {
     /// and how long those sends took in all.
     recorder_waits: std::sync::Arc<RecorderWaits>,
     waited: Duration,
+    /// How long the last [`SharedBelief::predict`] took, until the loop takes it.
+    predict_time: Option<Duration>,
 }
 
 /// Under `--pace asap` the recorder (the launcher) is woken for every this many
@@ -157,6 +159,12 @@ impl Outputs {
         })?;
         self.belief_notifier.notify().ix("failed to notify")?;
         self.belief.take_back()?;
+        // While the planner plans on it and the agents fly: the part of the next
+        // update that does not depend on the bank angles (`SharedBelief::predict`).
+        let t_predict = Instant::now();
+        if self.belief.predict() {
+            self.predict_time = Some(t_predict.elapsed());
+        }
         Ok(send)
     }
 }
@@ -246,6 +254,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         },
         recorder_waits,
         waited: Duration::ZERO,
+        predict_time: None,
     };
 
     let waitset = lifecycle::waitset()?;
@@ -288,7 +297,8 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let mut resend_belief = asm.started();
     let mut say = |m: String| tracing::warn!("estimator: {m}");
     let mut timeout = WAKE_PERIOD;
-    let (mut update_time, mut publish_time) = (Duration::ZERO, Duration::ZERO);
+    let (mut update_time, mut publish_time, mut predict_time) =
+        (Duration::ZERO, Duration::ZERO, Duration::ZERO);
     let mut probe = Probe::new(cfg.latency_dir(), "estimator");
     let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
     // The sample queues to look at after a wake.
@@ -339,6 +349,10 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             let t = out.publish(0, prior, scenario.ticks == 0, used)?;
             if t.sent {
                 probe.compute("belief_publish", t.belief);
+                if let Some(d) = out.predict_time.take() {
+                    probe.compute("filter_predict", d);
+                    predict_time += d;
+                }
             }
         }
         // A restarted planner (or this restarted estimator) needs the newest belief.
@@ -410,7 +424,13 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             probe.compute("belief_publish", t.belief);
         }
         probe.compute("estimates", t.estimates);
-        publish_time += t_publish.elapsed();
+        // The prediction ahead ran inside the send, after the planner was woken.
+        let predicted = out.predict_time.take().unwrap_or_default();
+        if t.sent {
+            probe.compute("filter_predict", predicted);
+        }
+        predict_time += predicted;
+        publish_time += t_publish.elapsed().saturating_sub(predicted);
         if let Some(dir) = checkpoint_dir
             && tick.is_multiple_of(resume::CHECKPOINT_EVERY)
             && tick < scenario.ticks
@@ -474,6 +494,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         &[
             ("filter update", update_time),
             ("estimates and publishing", publish_time),
+            ("filter prediction ahead", predict_time),
         ],
     )
 }

@@ -27,6 +27,7 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
+use swarmloc_common::models::Predictions;
 use swarmloc_common::rng::StreamRng;
 use swarmloc_common::wire::BeliefHeader;
 use swarmloc_common::{BeliefLayout, BeliefView};
@@ -53,6 +54,10 @@ pub struct SharedBelief {
     state: Option<State>,
     /// Belief t, updated and not yet sent.
     pending: Option<Loan>,
+    /// [`Stepper::predict`] of the held belief t − 1, when made ([`Self::predict`]):
+    /// the next update takes that part of its EKF predictions from it.
+    predictions: Predictions,
+    predicted: bool,
 }
 
 impl SharedBelief {
@@ -65,7 +70,26 @@ impl SharedBelief {
             own,
             state: Some(State::Own(filter)),
             pending: None,
+            predictions: Predictions::default(),
+            predicted: false,
         }
+    }
+
+    /// Makes the action-independent part of the next update's EKF predictions from the
+    /// belief just sent (the estimator calls it while the planner plans on that belief
+    /// and the agents fly, off the tick's path); the next [`Self::update`] takes it, the
+    /// same bits as without. Returns whether there was a sent belief to predict from
+    /// (not before the first send, nor with an update pending).
+    pub fn predict(&mut self) -> bool {
+        let Some(State::Shared { stepper, prev }) = &self.state else {
+            return false;
+        };
+        if self.pending.is_some() {
+            return false;
+        }
+        stepper.predict(prev.payload(), &mut self.predictions);
+        self.predicted = true;
+        true
     }
 
     /// Replaces the filter before its first belief went out: the prior, rebuilt once
@@ -125,8 +149,9 @@ impl SharedBelief {
             .publisher
             .loan_slice_uninit(self.layout.len())
             .ix("failed to loan a belief")?;
+        let shared = std::mem::take(&mut self.predicted).then_some(&self.predictions);
         let (next, rep) = written_once(loan, self.layout, |out| {
-            stepper.step_into(prev.payload(), out, controls, samples, rng)
+            stepper.step_into(prev.payload(), out, controls, samples, rng, shared)
         });
         self.pending = Some(if rep.resampled {
             let mut gathered = self
@@ -172,6 +197,7 @@ impl SharedBelief {
     /// After a send: belief t − 1 becomes the sample just sent, as the estimator's own
     /// subscription received it (a receive, no copy).
     pub fn take_back(&mut self) -> Result<()> {
+        self.predicted = false;
         let stepper = match self.state.take() {
             Some(State::Own(filter)) => filter.into_stepper(),
             Some(State::Shared { stepper, prev }) => {
@@ -299,7 +325,7 @@ mod tests {
     /// [`written_once`] (which panics on a sentinel left): ticks that resample and
     /// ticks that do not, missing samples, non-finite samples, an agent lost for good
     /// from tick 20, a tick with no sample at all; and the beliefs are the in-place
-    /// filter's bits.
+    /// filter's bits, with and without the prediction ahead ([`SharedBelief::predict`]).
     #[test]
     fn every_branch_of_the_update_writes_every_value_of_the_loan() {
         for method in [Method::Proposed, Method::PfOnly] {
@@ -341,6 +367,10 @@ mod tests {
                 );
                 shared.send(header(t)).unwrap();
                 shared.take_back().unwrap();
+                // Every other update takes the prediction ahead, the same bits.
+                if t % 2 == 1 {
+                    assert!(shared.predict(), "tick {t}: a sent belief to predict from");
+                }
             }
             assert!(
                 resampled > 3 && kept > 3,
@@ -368,7 +398,7 @@ mod tests {
             let caught = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                 written_once(loan, layout, |out| {
                     let mut full = vec![0.0; layout.len()];
-                    let rep = stepper.step_into(&prev, &mut full, &[0.0; 4], &z, &mut rng);
+                    let rep = stepper.step_into(&prev, &mut full, &[0.0; 4], &z, &mut rng, None);
                     for (i, (o, v)) in out.iter_mut().zip(&full).enumerate() {
                         if i / n_p != skip {
                             o.write(*v);
@@ -387,7 +417,7 @@ mod tests {
         // And the same update without a skip passes.
         let loan = publisher.loan_slice_uninit(layout.len()).unwrap();
         let (loan, _) = written_once(loan, layout, |out| {
-            stepper.step_into(&prev, out, &[0.0; 4], &z, &mut rng)
+            stepper.step_into(&prev, out, &[0.0; 4], &z, &mut rng, None)
         });
         assert_eq!(unwritten(loan.payload(), layout), None);
     }
