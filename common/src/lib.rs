@@ -25,9 +25,9 @@ pub enum Method {
     Proposed,
     /// Hoffmann & Tomlin: the same filter with P = 0, i.e. trusting dead reckoning.
     PfOnly,
-    /// Beyond the paper: `proposed` plus a resample-move step for the target and a
-    /// planner that looks `lookahead.horizon` ticks ahead (each part switchable in the
-    /// scenario's optional `[lookahead]` table, see [`scenario::Lookahead`]).
+    /// Beyond the paper: `proposed` plus a resample-move step for the target after
+    /// resampling (set in the scenario's optional `[lookahead]` table, see
+    /// [`scenario::Lookahead`]).
     Lookahead,
 }
 

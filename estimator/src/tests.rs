@@ -20,7 +20,6 @@ fn moving_scenario(particles: usize) -> Scenario {
     s.lookahead = Some(swarmloc_common::scenario::Lookahead {
         move_step: true,
         move_below: 0.0,
-        horizon: 1,
     });
     s
 }
@@ -472,7 +471,6 @@ fn move_case(particles: usize, noise_var: f64) -> (Scenario, Filter, Vec<Vec<f64
     s.lookahead = Some(swarmloc_common::scenario::Lookahead {
         move_step: true,
         move_below: 0.0,
-        horizon: 1,
     });
     let (mut f, _) = Filter::prior(&s, Method::Lookahead);
     let (m, sensor) = (s.motion_model(), s.sensor_model());
@@ -698,7 +696,6 @@ fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
     s.lookahead = Some(swarmloc_common::scenario::Lookahead {
         move_step: false,
         move_below: 1.0,
-        horizon: 2,
     });
     let (mut a, mut ra) = Filter::prior(&s, Method::Proposed);
     let (mut b, mut rb) = Filter::prior(&s, Method::Lookahead);

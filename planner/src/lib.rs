@@ -21,7 +21,6 @@
 
 mod active;
 mod fast;
-pub mod horizon;
 mod reference;
 mod search;
 
@@ -45,9 +44,6 @@ pub struct PlannerConfig {
     pub max_joint_actions: u64,
     /// Which search (`auto`: the rule above).
     pub search: PlannerSearch,
-    /// Ticks looked ahead (`lookahead.horizon` for `lookahead`; 1, the paper's
-    /// objective and search, otherwise). See `horizon.rs`.
-    pub horizon: usize,
 }
 
 impl PlannerConfig {
@@ -59,7 +55,6 @@ impl PlannerConfig {
             actions: scenario.action_set(),
             max_joint_actions: scenario.planner.max_joint_actions,
             search: scenario.planner.search,
-            horizon: method.lookahead(scenario).map_or(1, |l| l.horizon),
         }
     }
 
@@ -202,7 +197,6 @@ pub struct Planner {
     scores: Vec<f64>,
     all: Vec<bool>,
     exact_rescores: u64,
-    horizon: horizon::HorizonEvaluator,
 }
 
 impl Planner {
@@ -214,7 +208,6 @@ impl Planner {
             scores: Vec::new(),
             all: Vec::new(),
             exact_rescores: 0,
-            horizon: horizon::HorizonEvaluator::default(),
         }
     }
 
@@ -230,10 +223,9 @@ impl Planner {
     }
 
     /// The action-independent predictions of the last plan, for the filter's update of
-    /// the belief planned for ([`swarmloc_common::models::Predictions`]); none after a
-    /// plan over a horizon.
-    pub fn predictions(&self) -> Option<&swarmloc_common::models::Predictions> {
-        (self.cfg.horizon == 1).then(|| self.fast.predictions())
+    /// the belief planned for ([`swarmloc_common::models::Predictions`]).
+    pub fn predictions(&self) -> &swarmloc_common::models::Predictions {
+        self.fast.predictions()
     }
 
     /// The search `plan_for` runs for `n_active` agents.
@@ -326,14 +318,6 @@ impl Planner {
         active: &[bool],
         check: bool,
     ) -> Result<Plan, PlanError> {
-        if self.cfg.horizon > 1 {
-            // The horizon objective's passes do not check; `lookahead` with H > 1 (off
-            // by default) pays one scan of its own.
-            if check && !belief.data.iter().all(|v| v.is_finite()) {
-                return Err(PlanError::NonFiniteBelief);
-            }
-            return Ok(self.plan_horizon(belief, active));
-        }
         let n_v = belief.layout.n_agents;
         let m = (0..n_v)
             .filter(|&i| active.get(i).copied().unwrap_or(true))
@@ -391,28 +375,6 @@ impl Planner {
             score,
             search,
         })
-    }
-}
-
-impl Planner {
-    /// [`Self::plan_for`] over `cfg.horizon` ticks: coordinate ascent over the agents'
-    /// action sequences (see `horizon.rs`); each agent gets its sequence's first action.
-    fn plan_horizon(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Plan {
-        let n_v = belief.layout.n_agents;
-        let n_a = self.cfg.actions.len();
-        self.horizon.prepare(&self.cfg, belief, active, self.cfg.horizon);
-        let (seq, score) = self.horizon.search(MAX_SWEEPS);
-        let mut action_idx = vec![self.straight_action(); n_v];
-        for (p, &i) in self.horizon.active().iter().enumerate() {
-            action_idx[i] = self.horizon.first_action(seq[p], n_a);
-        }
-        let controls = action_idx.iter().map(|&a| self.cfg.actions[a]).collect();
-        Plan {
-            action_idx,
-            controls,
-            score,
-            search: Search::CoordinateAscent,
-        }
     }
 }
 

@@ -536,72 +536,6 @@ fn try_plan_for_refuses_any_non_finite_value_and_plans_a_finite_belief_as_plan_f
     assert!(fast::all_finite(&[]));
 }
 
-/// The horizon objective at H = 1 is today's objective, bit for bit: its reference
-/// evaluation does `reference.rs`'s arithmetic in `reference.rs`'s order.
-#[test]
-fn the_horizon_objective_with_h_1_equals_todays_objective_bit_for_bit() {
-    for (n_p, seed) in [(7, 0.37), (30, 0.61), (64, 0.13)] {
-        let u: Vec<f64> = (0..997)
-            .map(|j| ((j as f64 + 1.0) * seed * 7.77).fract())
-            .collect();
-        let b = belief_from(n_p, 3, &u);
-        for proposed in [true, false] {
-            let cfg = config(5, proposed);
-            let today = reference::score_all(&cfg, &b.view(), 125);
-            let joint: Vec<Vec<usize>> = (0..125).map(|j| joint_action(j, 5, 3)).collect();
-            let h1 = horizon::reference_scores(&cfg, &b.view(), 1, &joint);
-            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            assert_eq!(bits(&today), bits(&h1));
-        }
-    }
-}
-
-/// The planner's factored horizon evaluation (groups of copies, shared prefixes)
-/// agrees with the reference rollout of every particle, at H = 2 and 3.
-#[test]
-fn the_horizon_evaluator_matches_its_reference_at_h_2_and_3() {
-    let u: Vec<f64> = (0..1009)
-        .map(|j| ((j as f64 + 1.0) * 0.4142 * 3.1).fract())
-        .collect();
-    let mut b = belief_from(20, 3, &u);
-    // A run of copies, as resampling leaves them.
-    let n_p = 20;
-    for blk in 0..b.data.len() / n_p {
-        if blk != 2 {
-            for k in 5..9 {
-                b.data[blk * n_p + k] = b.data[blk * n_p + 4];
-            }
-        }
-    }
-    let cfg = config(3, true);
-    for horizon in [2usize, 3] {
-        let n_seq = 3usize.pow(horizon as u32);
-        let mut ev = horizon::HorizonEvaluator::default();
-        ev.prepare(&cfg, &b.view(), &[true; 3], horizon);
-        let joint: Vec<Vec<usize>> = (0..40)
-            .map(|j| vec![(j * 7) % n_seq, (j * 11 + 3) % n_seq, (j * 5 + 1) % n_seq])
-            .collect();
-        let want = horizon::reference_scores(&cfg, &b.view(), horizon, &joint);
-        for (seq, w) in joint.iter().zip(want) {
-            let got = ev.score(seq);
-            assert!(
-                (got - w).abs() <= 1e-8 * (1.0 + w.abs()),
-                "H {horizon} {seq:?}: {got} vs {w}"
-            );
-        }
-        // The search returns a joint sequence no single agent can improve.
-        let (best, score) = ev.search(MAX_SWEEPS);
-        assert_eq!(score, ev.score(&best));
-        for p in 0..3 {
-            for s in 0..n_seq {
-                let mut alt = best.clone();
-                alt[p] = s;
-                assert!(ev.score(&alt) <= score + TIE_TOLERANCE * (1.0 + score.abs()));
-            }
-        }
-    }
-}
-
 /// The filter's update with the planner's predictions of the belief it planned for is
 /// the update without them, bit for bit, for every method, with and without motion
 /// noise, with missing samples, through resamplings and (`lookahead`) moves; and the
@@ -632,7 +566,7 @@ fn the_filter_with_the_planners_predictions_updates_as_without_them() {
                         (tick % 5 != i).then_some(z)
                     })
                     .collect();
-                let p = planner.predictions().expect("horizon 1");
+                let p = planner.predictions();
                 shared += p.per_agent.iter().map(Vec::len).sum::<usize>();
                 let a = with.update_with(&plan.controls, &samples, &mut rw, Some(p));
                 let b = without.update(&plan.controls, &samples, &mut ro);

@@ -245,11 +245,9 @@ pub struct Scenario {
     pub lookahead: Option<Lookahead>,
 }
 
-/// The most ticks the `lookahead` planner may look ahead.
-pub const MAX_HORIZON: usize = 3;
-
-/// `[lookahead]`: what the `lookahead` method adds to `proposed`, each part switchable
-/// alone. Every key is optional; an absent one takes its default.
+/// `[lookahead]`: what the `lookahead` method adds to `proposed`. Every key is optional;
+/// an absent one takes its default. (A `horizon` key, planning over more than one tick,
+/// was removed: it planned worse than one tick; docs/lookahead.md.)
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Lookahead {
@@ -259,8 +257,6 @@ pub struct Lookahead {
     /// Move only when, after resampling, the distinct target hypotheses number fewer
     /// than this fraction of the particles (0: never, 1: after every resampling).
     pub move_below: f64,
-    /// Planning horizon H in ticks (1 is the paper's one-step objective).
-    pub horizon: usize,
 }
 
 impl Default for Lookahead {
@@ -268,9 +264,6 @@ impl Default for Lookahead {
         Self {
             move_step: true,
             move_below: 0.25,
-            // H = 2 is available but measured worse than the one-step objective in the
-            // default study (docs/lookahead.md), so the default looks one tick ahead.
-            horizon: 1,
         }
     }
 }
@@ -507,19 +500,19 @@ mod tests {
     fn a_lookahead_table_round_trips_is_optional_and_validated() {
         let s = Scenario::default_paper();
         assert!(s.lookahead.is_none() && !s.to_toml().contains("lookahead"));
-        let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizon = 3\n");
+        let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nmove_below = 0.5\n");
         let t = Scenario::from_toml(&text, "x.toml").unwrap();
         let l = t.lookahead.clone().unwrap();
-        assert_eq!((l.move_step, l.move_below, l.horizon), (true, 0.25, 3));
+        assert_eq!((l.move_step, l.move_below), (true, 0.5));
         assert_eq!(Scenario::from_toml(&t.to_toml(), "rt").unwrap(), t);
-        for (bad, field) in [
-            ("horizon = 0", "lookahead.horizon"),
-            ("horizon = 4", "lookahead.horizon"),
-            ("move_below = 1.5", "lookahead.move_below"),
-        ] {
+        // The removed horizon is refused by name, in one line.
+        let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizon = 2\n");
+        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+        assert!(e.contains("horizon") && !e.contains('\n'), "{e}");
+        for bad in ["move_below = 1.5", "move_below = -0.1", "move_below = nan"] {
             let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\n{bad}\n");
             let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
-            assert!(e.contains(field) && !e.contains('\n'), "{e}");
+            assert!(e.contains("lookahead.move_below") && !e.contains('\n'), "{e}");
         }
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizn = 2\n");
         assert!(Scenario::from_toml(&text, "x.toml").is_err());

@@ -52,13 +52,10 @@ impl Scenario {
             return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
         }
         self.validate_field_options()?;
-        if let Some(l) = &self.lookahead {
-            if !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below)) {
-                return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
-            }
-            if !(1..=MAX_HORIZON).contains(&l.horizon) {
-                return Err(invalid("lookahead.horizon", "must be in 1..=3", l.horizon));
-            }
+        if let Some(l) = &self.lookahead
+            && !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below))
+        {
+            return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
         }
         positive("motion.speed_mps", self.motion.speed_mps)?;
         positive("motion.gravity_mps2", self.motion.gravity_mps2)?;
