@@ -152,12 +152,29 @@ impl AdaptiveWait {
     }
 }
 
-/// Drains a listener; returns the event ids it saw.
+/// Drains a listener; returns the event ids it saw. It reads until a read finds no
+/// event, because one read can leave the listener deaf.
+///
+/// In iceoryx2 0.10 (`iceoryx2-cal`, `event/common.rs`; the same upstream on
+/// 2026-12-24) a notifier sets its id, then sends a datagram only if the shared
+/// notification state is idle (idle → pending, send, pending → notified), and a read
+/// sets the state idle *before* it empties the socket. A notifier that runs whole
+/// inside that window has its datagram swallowed by the read and leaves the state
+/// "notified" with an empty socket: every later notifier then skips its datagram, and
+/// the listener sleeps with their ids set until its timeout (the 100 ms wake period
+/// here). In the swarm the agents notify the estimator's one listener at nearly the
+/// same moment, and about one run of 5 000 ticks in four had a tick stalled 100 ms
+/// (BENCHMARKS.md, issue 27). A notifier that races a read has set its id before its
+/// datagram, which is before the read empties the socket and collects the ids, so
+/// that read finds its id: a read that finds none was not raced, and leaves the
+/// state such that the next notification sends a datagram.
 pub fn drain(listener: &Listener<ipc::Service>) -> Result<Vec<usize>> {
     let mut ids = Vec::new();
-    listener
+    while listener
         .try_wait(|a| ids.push(a.id.as_value()))
-        .ix("reading events failed")?;
+        .ix("reading events failed")?
+        > 0
+    {}
     Ok(ids)
 }
 
