@@ -63,8 +63,21 @@ impl MotionModel {
     /// sharing one sin/cos; what the filter's hot loop calls.
     #[inline]
     pub fn f_and_jacobian(&self, x: &Pose, turn_rad: f64) -> (Pose, Matrix3<f64>) {
-        let (s, c) = x.z.sin_cos();
-        let (vc, vs) = (self.speed_mps * c * self.dt_s, self.speed_mps * s * self.dt_s);
+        self.f_and_jacobian_from(x, turn_rad, self.step(x.z))
+    }
+
+    /// One tick's displacement at heading ψ: (V cos ψ dt, V sin ψ dt), the one `sin_cos`
+    /// of [`Self::f_and_jacobian`].
+    #[inline]
+    pub fn step(&self, heading_rad: f64) -> [f64; 2] {
+        let (s, c) = heading_rad.sin_cos();
+        [self.speed_mps * c * self.dt_s, self.speed_mps * s * self.dt_s]
+    }
+
+    /// [`Self::f_and_jacobian`] from the displacement [`Self::step`] of `x`'s heading.
+    #[inline]
+    pub fn f_and_jacobian_from(&self, x: &Pose, turn_rad: f64, step: [f64; 2]) -> (Pose, Matrix3<f64>) {
+        let [vc, vs] = step;
         let f = Pose::new(x.x + vc, x.y + vs, x.z + turn_rad);
         (f, Matrix3::new(1.0, 0.0, -vs, 0.0, 1.0, vc, 0.0, 0.0, 1.0))
     }
@@ -155,41 +168,39 @@ pub struct Predicted {
     pub geometry: Geometry,
 }
 
-impl Predicted {
-    /// Makes the prediction of particle `k` from its `input` (θx, θy, μ, Σ's upper
-    /// triangle), given unpacked as `mu` and `sigma`: the one place its arithmetic is
-    /// written, so the planner's and the estimator's predictions are the same bits.
-    #[inline]
-    pub fn make(
-        motion: &MotionModel,
-        sensor: &SensorModel,
-        process_noise: &Matrix3<f64>,
-        k: usize,
-        input: &[f64; 11],
-        mu: &Pose,
-        sigma: &Matrix3<f64>,
-    ) -> Self {
-        // The bank angle changes only μ̄'s heading: the position and F are those of any.
-        let (mu_bar, f_x) = motion.f_and_jacobian(mu, 0.0);
-        // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
-        let sigma_bar = motion.predict_cov(&f_x, sigma, process_noise);
-        let geometry = sensor.geometry(mu_bar.x, mu_bar.y, &Vector2::new(input[0], input[1]));
-        Self {
-            k,
-            input: *input,
-            mu_bar_xy: [mu_bar.x, mu_bar.y],
-            sigma_bar,
-            geometry,
-        }
-    }
-}
-
 /// Per agent, [`Predicted`] values in ascending particle order, and the models they
 /// were made with (the filter checks they are its own).
 #[derive(Debug, Clone, Default)]
 pub struct Predictions {
     pub models: Option<(MotionModel, SensorModel, Matrix3<f64>)>,
     pub per_agent: Vec<Vec<Predicted>>,
+}
+
+/// The two transcendental parts of one agent's next EKF prediction under one particle,
+/// made ahead from belief t − 1 by the estimator while the planner plans on it (the
+/// bank angle changes neither): the displacement [`MotionModel::step`] (its `sin_cos`)
+/// and the bearing atan2 from μ̄'s position to θ. The update computes the rest, the
+/// same arithmetic as without them ([`MotionModel::f_and_jacobian_from`],
+/// [`SensorModel::geometry_with`]), so the same bits.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Ahead {
+    pub step: [f64; 2],
+    pub bearing_rad: f64,
+}
+
+impl Ahead {
+    /// For pose `mu` under target `theta`.
+    #[inline]
+    pub fn make(motion: &MotionModel, mu: &Pose, theta: &Vector2<f64>) -> Self {
+        let step = motion.step(mu.z);
+        // μ̄'s position as `f_and_jacobian_from` makes it, and dx, dy as `geometry_with`.
+        let (x, y) = (mu.x + step[0], mu.y + step[1]);
+        let (dx, dy) = (theta.x - x, theta.y - y);
+        Self {
+            step,
+            bearing_rad: dy.atan2(dx),
+        }
+    }
 }
 
 impl SensorModel {
@@ -224,6 +235,19 @@ impl SensorModel {
     /// The geometry of agent position (x, y) relative to target θ.
     #[inline]
     pub fn geometry(&self, x_m: f64, y_m: f64, theta: &Vector2<f64>) -> Geometry {
+        self.geometry_with(x_m, y_m, theta, |dy, dx| dy.atan2(dx))
+    }
+
+    /// [`Self::geometry`] with its bearing atan2(dy, dx) from `bearing`: given the
+    /// bearing computed before ([`Ahead`]), the rest without the `atan2`.
+    #[inline]
+    pub fn geometry_with(
+        &self,
+        x_m: f64,
+        y_m: f64,
+        theta: &Vector2<f64>,
+        bearing: impl FnOnce(f64, f64) -> f64,
+    ) -> Geometry {
         let dx = theta.x - x_m;
         let dy = theta.y - y_m;
         let d2 = dx * dx + dy * dy;
@@ -236,7 +260,7 @@ impl SensorModel {
         };
         let two_inv = 2.0 / range_sq_beta;
         Geometry {
-            bearing_rad: dy.atan2(dx),
+            bearing_rad: bearing(dy, dx),
             range_sq_beta,
             dbearing_dxy,
             dlnrange_dxy: Vector2::new(dx * two_inv, dy * two_inv),

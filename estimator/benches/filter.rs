@@ -3,6 +3,10 @@
 //! - `prior`: the uniform prior, every particle distinct (the worst case: no
 //!   resampled copies to share work);
 //! - `tick10`: the closed loop's belief after 10 ticks (typical of a run).
+//!
+//! And the estimator process's out-of-place step of the `tick10` belief
+//! (`Stepper::step_into`, 2 000 and 100 000 particles) without and with the prediction
+//! ahead it makes while the planner plans (`Stepper::predict`, timed alone too).
 
 use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
@@ -48,6 +52,29 @@ fn bench(c: &mut Criterion) {
         }
         group.finish();
     }
+    let mut group = c.benchmark_group("step_into_tick10");
+    group.sample_size(20);
+    for n_p in [2_000usize, 100_000] {
+        let (f, z, rng) = state(n_p, 10);
+        let prev = f.belief().data.to_vec();
+        let stepper = f.into_stepper();
+        let mut ahead = Vec::new();
+        stepper.predict(&prev, &mut ahead);
+        for (name, with) in [("plain", None), ("ahead", Some(ahead.as_slice()))] {
+            group.bench_with_input(BenchmarkId::new(name, n_p), &n_p, |b, _| {
+                b.iter_batched_ref(
+                    || (stepper.clone(), rng.clone(), vec![0.0; prev.len()]),
+                    |(s, rng, next)| black_box(s.step_into(&prev, next, &[0.0; 4], black_box(&z), rng, with)),
+                    BatchSize::LargeInput,
+                )
+            });
+        }
+        let mut out = Vec::new();
+        group.bench_with_input(BenchmarkId::new("predict", n_p), &n_p, |b, _| {
+            b.iter(|| black_box(stepper.predict(black_box(&prev), &mut out)))
+        });
+    }
+    group.finish();
 }
 
 criterion_group!(benches, bench);

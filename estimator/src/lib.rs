@@ -17,7 +17,7 @@ use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::{Rng, RngExt};
 use std::mem::MaybeUninit;
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
-use swarmloc_common::models::{Predicted, Predictions};
+use swarmloc_common::models::{Ahead, Predicted, Predictions};
 use swarmloc_common::rng::{Role, StreamRng, stream};
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
 
@@ -256,7 +256,14 @@ impl Filter {
         let (target, agents) = data.split_at_mut(TARGET_BLOCKS * n_p);
         let (theta_x, theta_y) = (&target[..n_p], &target[n_p..2 * n_p]);
         let cells = agents.chunks_exact_mut(AGENT_BLOCKS * n_p).map(InPlace);
-        let non_finite_samples = core.ekf_all(controls, samples, theta_x, theta_y, cells, shared);
+        let non_finite_samples = core.ekf_all(
+            controls,
+            samples,
+            theta_x,
+            theta_y,
+            cells,
+            Source::Planner(shared),
+        );
         core.record_inputs(controls, samples);
         let w = &mut target[2 * n_p..3 * n_p];
         let n_eff = match log_posterior(&mut core.loglik, w) {
@@ -338,7 +345,7 @@ impl Stepper {
         self.layout
     }
 
-    /// How many EKF predictions [`Self::step_into`] has taken from `shared` so far.
+    /// How many EKF predictions [`Self::step_into`] has taken from `ahead` so far.
     pub fn shared_predictions_used(&self) -> u64 {
         self.shared_used
     }
@@ -359,9 +366,8 @@ impl Stepper {
     /// move step of `lookahead`; nothing for the paper's methods). Panics if a slice
     /// does not fit the layout.
     ///
-    /// `shared` is as in [`Filter::update_with`]: the action-independent part of each
-    /// EKF prediction made from `prev`, here [`Self::predict`]'s (the estimator makes
-    /// it while the planner plans on `prev`), the same bits as without it.
+    /// `ahead`, when given, is [`Self::predict`]`(prev)`: the update takes those parts
+    /// of its EKF predictions from it, the same bits as without it.
     #[allow(clippy::too_many_arguments)]
     pub fn step_into<S: Slot, R: Rng + ?Sized>(
         &mut self,
@@ -370,7 +376,7 @@ impl Stepper {
         controls: &[f64],
         samples: &[Option<f64>],
         rng: &mut R,
-        shared: Option<&Predictions>,
+        ahead: Option<&[Ahead]>,
     ) -> UpdateReport {
         let n_p = self.layout.n_particles;
         assert_eq!(prev.len(), self.layout.len(), "belief t − 1 of the layout");
@@ -387,8 +393,9 @@ impl Stepper {
             .chunks_exact(block)
             .zip(next_agents.chunks_exact_mut(block))
             .map(|(src, dst)| Split { src, dst });
-        let shared = shared.filter(|p| self.shares(p));
-        let non_finite_samples = self.ekf_all(controls, samples, theta_x, theta_y, cells, shared);
+        let ahead = ahead.filter(|a| a.len() == n_p * self.layout.n_agents);
+        let non_finite_samples =
+            self.ekf_all(controls, samples, theta_x, theta_y, cells, Source::Ahead(ahead));
         self.record_inputs(controls, samples);
         // The weights of belief t are made in `loglik` and written out once.
         let w_prev = &prev_target[2 * n_p..];
@@ -413,51 +420,42 @@ impl Stepper {
         }
     }
 
-    /// The action-independent part of every agent's EKF prediction from belief
-    /// `prev` (μ̄'s position, Σ̄ and the geometry to θ; [`Predicted::make`]), into
-    /// `out`, for the next [`Self::step_into`] of `prev`: one per particle whose inputs
-    /// differ from its predecessor's (where the update computes; copies take their
-    /// predecessor's result), in ascending order. The same values the planner hands on
-    /// from its objective, made from the belief alone, before the bank angles are
-    /// known. Reuses `out`'s buffers. Panics if `prev` does not fit the layout.
-    pub fn predict(&self, prev: &[f64], out: &mut Predictions) {
+    /// The two transcendental parts of every agent's next EKF prediction from belief
+    /// `prev` (the tick's displacement and the bearing from μ̄ to θ; [`Ahead::make`]),
+    /// into `out` at `i · n_p + k`, for the next [`Self::step_into`] of `prev`: made for
+    /// each particle whose inputs differ from its predecessor's (where the update
+    /// computes; copies take their predecessor's result). They do not depend on the
+    /// bank angles, so the estimator makes them before those are known, while the
+    /// planner plans on `prev`. Reuses `out`; returns how many were made. Panics if
+    /// `prev` does not fit the layout.
+    pub fn predict(&self, prev: &[f64], out: &mut Vec<Ahead>) -> u64 {
         let (n_p, n_v) = (self.layout.n_particles, self.layout.n_agents);
         assert_eq!(prev.len(), self.layout.len(), "belief t − 1 of the layout");
-        out.models = Some((self.cfg.motion, self.cfg.sensor, self.cfg.process_noise));
-        out.per_agent.resize_with(n_v, Vec::new);
+        out.resize(n_p * n_v, Ahead::default());
         let (target, agents) = prev.split_at(TARGET_BLOCKS * n_p);
-        for (shared, cells) in out
-            .per_agent
-            .iter_mut()
+        let mut made = 0;
+        for (ahead, cells) in out
+            .chunks_exact_mut(n_p)
             .zip(agents.chunks_exact(AGENT_BLOCKS * n_p))
         {
-            shared.clear();
             let mut prev_in = [f64::NAN; 2 + AGENT_BLOCKS];
-            for k in 0..n_p {
+            for (k, a) in ahead.iter_mut().enumerate() {
                 let mut input = [0.0; 2 + AGENT_BLOCKS];
                 input[0] = target[k];
                 input[1] = target[n_p + k];
                 for c in 0..AGENT_BLOCKS {
                     input[2 + c] = cells[c * n_p + k];
                 }
-                // `ekf_step_agent`'s test of a copy, so a prediction for each particle
-                // it computes.
+                // `ekf_step_agent`'s test of a copy.
                 if input != prev_in {
-                    let (mu, sigma) = unpack_agent(input[2..].try_into().expect("nine agent values"));
-                    let cfg = &self.cfg;
-                    shared.push(Predicted::make(
-                        &cfg.motion,
-                        &cfg.sensor,
-                        &cfg.process_noise,
-                        k,
-                        &input,
-                        &mu,
-                        &sigma,
-                    ));
+                    let mu = Pose::new(input[2], input[3], input[4]);
+                    *a = Ahead::make(&self.cfg.motion, &mu, &Vector2::new(input[0], input[1]));
+                    made += 1;
                     prev_in = input;
                 }
             }
         }
+        made
     }
 
     /// Value by value in index order (call it for 0, 1, …), the belief resampled from
@@ -565,7 +563,7 @@ impl Stepper {
         theta_x: &[f64],
         theta_y: &[f64],
         cells: impl Iterator<Item = C>,
-        shared: Option<&Predictions>,
+        source: Source<'_>,
     ) -> u32 {
         let (n_p, n_v) = (self.layout.n_particles, self.layout.n_agents);
         assert_eq!(controls.len(), n_v, "one control per agent");
@@ -580,9 +578,13 @@ impl Stepper {
                 .cfg
                 .motion
                 .turn_rad(if controls[i].is_finite() { controls[i] } else { 0.0 });
-            let shared = shared
-                .and_then(|p| p.per_agent.get(i))
-                .map_or(&[][..], Vec::as_slice);
+            let (shared, ahead) = match source {
+                Source::Planner(p) => (
+                    p.and_then(|p| p.per_agent.get(i)).map_or(&[][..], Vec::as_slice),
+                    &[][..],
+                ),
+                Source::Ahead(a) => (&[][..], a.map_or(&[][..], |a| &a[i * n_p..(i + 1) * n_p])),
+            };
             self.shared_used += ekf_step_agent(
                 &self.cfg,
                 &mut agent,
@@ -593,6 +595,7 @@ impl Stepper {
                 theta_y,
                 &mut self.loglik,
                 shared,
+                ahead,
             );
         }
         non_finite_samples
@@ -761,6 +764,15 @@ pub fn ekf_correct(
     }
 }
 
+/// Where the update takes the bank-independent part of its EKF predictions from, if
+/// not computed: the planner's predictions of the same belief (in one process), or the
+/// estimator's own made ahead ([`Stepper::predict`]).
+#[derive(Clone, Copy)]
+enum Source<'a> {
+    Planner(Option<&'a Predictions>),
+    Ahead(Option<&'a [Ahead]>),
+}
+
 /// EKF predict and correct of one agent under every particle; adds each particle's
 /// log predictive likelihood to `loglik`.
 ///
@@ -780,6 +792,7 @@ fn ekf_step_agent<C: Cells>(
     theta_y: &[f64],
     loglik: &mut [f64],
     shared: &[Predicted],
+    ahead: &[Ahead],
 ) -> u64 {
     let r = cfg.sensor.noise_var();
     let mut used = 0;
@@ -812,14 +825,27 @@ fn ekf_step_agent<C: Cells>(
             });
             // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P: the position, F and Σ̄ do not
             // depend on the bank angle, only μ̄'s heading does.
-            used += u64::from(planned.is_some());
-            let (mu_bar, sigma_bar, geometry) = match planned {
-                Some(p) => (
+            let made_ahead = ahead.get(k);
+            used += u64::from(planned.is_some() || made_ahead.is_some());
+            let theta = Vector2::new(input[0], input[1]);
+            let (mu_bar, sigma_bar, geometry) = match (planned, made_ahead) {
+                (Some(p), _) => (
                     Pose::new(p.mu_bar_xy[0], p.mu_bar_xy[1], mu.z + turn_rad),
                     p.sigma_bar,
                     Some(p.geometry),
                 ),
-                None => {
+                (None, Some(a)) => {
+                    let (mu_bar, f_x) = cfg.motion.f_and_jacobian_from(&mu, turn_rad, a.step);
+                    (
+                        mu_bar,
+                        cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise),
+                        Some(
+                            cfg.sensor
+                                .geometry_with(mu_bar.x, mu_bar.y, &theta, |_, _| a.bearing_rad),
+                        ),
+                    )
+                }
+                (None, None) => {
                     let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
                     (
                         mu_bar,
@@ -831,7 +857,6 @@ fn ekf_step_agent<C: Cells>(
             let (mu_new, sigma_new, ll) = match z {
                 None => (mu_bar, sigma_bar, 0.0),
                 Some(z) => {
-                    let theta = Vector2::new(input[0], input[1]);
                     let (mu_tilde, h_x) = match geometry {
                         // What `h_and_jacobian` computes after its geometry.
                         Some(g) => {

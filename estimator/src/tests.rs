@@ -435,7 +435,7 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
     ] {
         let mut s = small_scenario(300);
         s.noise.level = level;
-        let mut preds = swarmloc_common::models::Predictions::default();
+        let mut ahead = Vec::new();
         let mut made = 0;
         let mut in_place = filter(&s, method, 5);
         let mut stepper = in_place.clone().into_stepper();
@@ -456,9 +456,8 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
             const SENTINEL: u64 = 0x7ff4_5e17_1e1d_dead;
             let mut next = vec![f64::from_bits(SENTINEL); prev.len()];
             let shared = (t % 2 == 1).then(|| {
-                stepper.predict(&prev, &mut preds);
-                made += preds.per_agent.iter().map(Vec::len).sum::<usize>();
-                &preds
+                made += stepper.predict(&prev, &mut ahead);
+                ahead.as_slice()
             });
             let b = stepper.step_into(&prev, &mut next, &controls, &z, &mut r_b, shared);
             assert_eq!(a, b, "{method:?} at {level}, tick {t}");
@@ -474,11 +473,7 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
         }
         assert!(resampled > 3 && resampled < 60, "{resampled} resamplings");
         assert!(made > 0, "{method:?} at {level}: no prediction made");
-        assert_eq!(
-            stepper.shared_predictions_used(),
-            made as u64,
-            "{method:?} at {level}"
-        );
+        assert_eq!(stepper.shared_predictions_used(), made, "{method:?} at {level}");
     }
 }
 

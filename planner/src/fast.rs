@@ -177,18 +177,13 @@ fn predict_into(
     pred_s: &mut [f64],
     pred_ln_s: &mut [f64],
 ) -> Predicted {
+    let theta = nalgebra::Vector2::new(input[0], input[1]);
     let (mu, sigma) =
         swarmloc_common::belief::unpack_agent(input[2..].try_into().expect("nine agent values"));
-    let shared = Predicted::make(
-        &cfg.motion,
-        &cfg.sensor,
-        &cfg.process_noise,
-        k,
-        input,
-        &mu,
-        &sigma,
-    );
-    let (sigma_bar, g) = (shared.sigma_bar, shared.geometry);
+    let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
+    // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
+    let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
+    let g = cfg.sensor.geometry(mu_bar.x, mu_bar.y, &theta);
     let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
     let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
     let sg = sigma_bar * grad_phi;
@@ -205,7 +200,13 @@ fn predict_into(
         pred_s[a] = s;
         pred_ln_s[a] = s.ln();
     }
-    shared
+    Predicted {
+        k,
+        input: *input,
+        mu_bar_xy: [mu_bar.x, mu_bar.y],
+        sigma_bar,
+        geometry: g,
+    }
 }
 
 /// One agent's pass over the groups with N actions: a prediction where the agent's

@@ -115,12 +115,13 @@ pub const HOPS: [&str; 3] = ["sample", "belief", "control"];
 pub const REMOTE_HOPS: [&str; 1] = ["remote_round_trip"];
 /// The compute stages: the two the method needs, and the runtime's own work inside
 /// the overhead (the estimator's summary statistics and its belief send), and the
-/// estimator's prediction ahead (the bank-independent part of the next update, made
-/// from the belief it just sent while the planner plans on it: off the tick's path
-/// unless it outlasts the planning step and the agents' round trip). (The
-/// planner's finiteness check is part of the planning step: it runs in planning's
-/// first pass over the belief; the filter update writes belief t straight into its
-/// shared-memory loan, so there is no preparation of it.)
+/// estimator's prediction ahead (the bank-independent `sin_cos` and `atan2` of the next
+/// update, made from the belief it just sent while the planner plans on it, for a
+/// belief of at most `AHEAD_MAX_BYTES`: off the tick's path unless it outlasts the
+/// planning step and the agents' round trip). (The planner's finiteness check is part
+/// of the planning step: it runs in planning's first pass over the belief; the filter
+/// update writes belief t straight into its shared-memory loan, so there is no
+/// preparation of it.)
 pub const STAGES: [&str; 5] = [
     "filter_update",
     "planning_step",
@@ -405,7 +406,8 @@ pub fn table(r: &LatencyReport) -> String {
         ("runtime overhead", &r.tick, "runtime_overhead"),
     ];
     for (label, m, key) in rows {
-        if let Some(x) = m.get(key) {
+        // A stage a run did not have (the prediction ahead of a large belief) is left out.
+        if let Some(x) = m.get(key).filter(|x| x.count > 0 || key != "filter_predict") {
             s.push_str(&format!(
                 "{label:<26} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>9.1}\n",
                 x.count, x.min_us, x.p50_us, x.p90_us, x.p99_us, x.p999_us, x.max_us

@@ -425,12 +425,12 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         }
         probe.compute("estimates", t.estimates);
         // The prediction ahead ran inside the send, after the planner was woken.
-        let predicted = out.predict_time.take().unwrap_or_default();
-        if t.sent {
-            probe.compute("filter_predict", predicted);
+        let predicted = out.predict_time.take();
+        if let Some(d) = predicted {
+            probe.compute("filter_predict", d);
+            predict_time += d;
         }
-        predict_time += predicted;
-        publish_time += t_publish.elapsed().saturating_sub(predicted);
+        publish_time += t_publish.elapsed().saturating_sub(predicted.unwrap_or_default());
         if let Some(dir) = checkpoint_dir
             && tick.is_multiple_of(resume::CHECKPOINT_EVERY)
             && tick < scenario.ticks

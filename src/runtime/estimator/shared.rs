@@ -27,7 +27,7 @@ use iceoryx2::sample_mut::SampleMut;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use std::mem::MaybeUninit;
 use std::time::{Duration, Instant};
-use swarmloc_common::models::Predictions;
+use swarmloc_common::models::Ahead;
 use swarmloc_common::rng::StreamRng;
 use swarmloc_common::wire::BeliefHeader;
 use swarmloc_common::{BeliefLayout, BeliefView};
@@ -55,8 +55,8 @@ pub struct SharedBelief {
     /// Belief t, updated and not yet sent.
     pending: Option<Loan>,
     /// [`Stepper::predict`] of the held belief t − 1, when made ([`Self::predict`]):
-    /// the next update takes that part of its EKF predictions from it.
-    predictions: Predictions,
+    /// the next update takes those parts of its EKF predictions from it.
+    ahead: Vec<Ahead>,
     predicted: bool,
 }
 
@@ -70,24 +70,25 @@ impl SharedBelief {
             own,
             state: Some(State::Own(filter)),
             pending: None,
-            predictions: Predictions::default(),
+            ahead: Vec::new(),
             predicted: false,
         }
     }
 
-    /// Makes the action-independent part of the next update's EKF predictions from the
-    /// belief just sent (the estimator calls it while the planner plans on that belief
-    /// and the agents fly, off the tick's path); the next [`Self::update`] takes it, the
-    /// same bits as without. Returns whether there was a sent belief to predict from
-    /// (not before the first send, nor with an update pending).
+    /// Makes the bank-independent transcendental parts of the next update's EKF
+    /// predictions from the belief just sent (the estimator calls it while the planner
+    /// plans on that belief and the agents fly, off the tick's path); the next
+    /// [`Self::update`] takes them, the same bits as without. Returns whether there was
+    /// a sent belief to predict from (not before the first send, nor with an update
+    /// pending).
     pub fn predict(&mut self) -> bool {
         let Some(State::Shared { stepper, prev }) = &self.state else {
             return false;
         };
-        if self.pending.is_some() {
+        if self.pending.is_some() || !predicts_ahead(self.layout) {
             return false;
         }
-        stepper.predict(prev.payload(), &mut self.predictions);
+        stepper.predict(prev.payload(), &mut self.ahead);
         self.predicted = true;
         true
     }
@@ -149,9 +150,9 @@ impl SharedBelief {
             .publisher
             .loan_slice_uninit(self.layout.len())
             .ix("failed to loan a belief")?;
-        let shared = std::mem::take(&mut self.predicted).then_some(&self.predictions);
+        let ahead = std::mem::take(&mut self.predicted).then_some(self.ahead.as_slice());
         let (next, rep) = written_once(loan, self.layout, |out| {
-            stepper.step_into(prev.payload(), out, controls, samples, rng, shared)
+            stepper.step_into(prev.payload(), out, controls, samples, rng, ahead)
         });
         self.pending = Some(if rep.resampled {
             let mut gathered = self
@@ -215,6 +216,25 @@ impl SharedBelief {
         self.state = Some(State::Shared { stepper, prev });
         Ok(())
     }
+}
+
+/// The largest belief the estimator predicts ahead for ([`SharedBelief::predict`]).
+///
+/// The prediction ahead saves the update its `sin_cos` and `atan2` at the price of one
+/// more pass over belief t − 1, beside the planner's. While the belief stays in cache
+/// that pays: `cargo bench -p swarmloc-estimator --bench filter -- step_into` (4
+/// agents, 2 000 particles, 0.6 MB) gives the update 105 µs with it against 149 µs
+/// without, for 57 µs of prediction off the tick's path. At 100 000 particles (31 MB)
+/// the update is bound by memory, not by those functions: 9.27 ms with it against
+/// 8.81 ms without, plus 4.0 ms of prediction competing with the planner for memory
+/// (BENCHMARKS.md, issue 27). 4 MiB is about what this machine's two 1 MiB L2 caches
+/// and a share of its L3 hold: the defaults and 16 agents × 2 000 particles (2.4 MB)
+/// predict, 64 agents × 2 000 (9.3 MB) and 4 × 100 000 do not.
+pub const AHEAD_MAX_BYTES: usize = 4 << 20;
+
+/// Whether a belief of `layout` is predicted ahead ([`AHEAD_MAX_BYTES`]).
+pub fn predicts_ahead(layout: BeliefLayout) -> bool {
+    layout.len() * std::mem::size_of::<f64>() <= AHEAD_MAX_BYTES
 }
 
 /// The bit pattern an uninitialized loan holds in test and debug builds: a signalling
