@@ -345,7 +345,8 @@ impl Stepper {
         self.layout
     }
 
-    /// How many EKF predictions [`Self::step_into`] has taken from `ahead` so far.
+    /// How many EKF predictions [`Self::step_into`] has taken from `ahead` so far (and,
+    /// inside a [`Filter`], [`Filter::update_with`] from the planner's).
     pub fn shared_predictions_used(&self) -> u64 {
         self.shared_used
     }
