@@ -441,12 +441,7 @@ impl Stepper {
         {
             let mut prev_in = [f64::NAN; 2 + AGENT_BLOCKS];
             for (k, a) in ahead.iter_mut().enumerate() {
-                let mut input = [0.0; 2 + AGENT_BLOCKS];
-                input[0] = target[k];
-                input[1] = target[n_p + k];
-                for c in 0..AGENT_BLOCKS {
-                    input[2 + c] = cells[c * n_p + k];
-                }
+                let input = particle_input(&target[..n_p], &target[n_p..2 * n_p], |i| cells[i], n_p, k);
                 // `ekf_step_agent`'s test of a copy.
                 if input != prev_in {
                     let mu = Pose::new(input[2], input[3], input[4]);
@@ -765,6 +760,26 @@ pub fn ekf_correct(
     }
 }
 
+/// What one agent's EKF step of particle `k` reads: θx, θy, then the agent's μ and Σ's
+/// upper triangle (`agent(c · n_p + k)` for its block c). Equal inputs give equal
+/// results, which is how the update and the prediction ahead spot a copy.
+#[inline]
+fn particle_input(
+    theta_x: &[f64],
+    theta_y: &[f64],
+    agent: impl Fn(usize) -> f64,
+    n_p: usize,
+    k: usize,
+) -> [f64; 2 + AGENT_BLOCKS] {
+    let mut input = [0.0; 2 + AGENT_BLOCKS];
+    input[0] = theta_x[k];
+    input[1] = theta_y[k];
+    for c in 0..AGENT_BLOCKS {
+        input[2 + c] = agent(c * n_p + k);
+    }
+    input
+}
+
 /// Where the update takes the bank-independent part of its EKF predictions from, if
 /// not computed: the planner's predictions of the same belief (in one process), or the
 /// estimator's own made ahead ([`Stepper::predict`]).
@@ -803,13 +818,10 @@ fn ekf_step_agent<C: Cells>(
     let mut prev_ll = 0.0;
     // The next of the planner's predictions not yet passed (ascending particles).
     let mut next = 0;
+    // `k` indexes the blocks, the predictions and `loglik` alike.
+    #[allow(clippy::needless_range_loop)]
     for k in 0..n_p {
-        let mut input = [0.0; 2 + AGENT_BLOCKS];
-        input[0] = theta_x[k];
-        input[1] = theta_y[k];
-        for c in 0..AGENT_BLOCKS {
-            input[2 + c] = agent.get(c * n_p + k);
-        }
+        let input = particle_input(theta_x, theta_y, |i| agent.get(i), n_p, k);
         if input != prev_in {
             let (mu, sigma) = unpack_agent(input[2..].try_into().expect("nine agent values"));
             while next < shared.len() && shared[next].k < k {
@@ -835,23 +847,18 @@ fn ekf_step_agent<C: Cells>(
                     p.sigma_bar,
                     Some(p.geometry),
                 ),
-                (None, Some(a)) => {
-                    let (mu_bar, f_x) = cfg.motion.f_and_jacobian_from(&mu, turn_rad, a.step);
+                (None, made_ahead) => {
+                    // `f_and_jacobian`, its `sin_cos` made ahead where it was.
+                    let step = made_ahead.map_or_else(|| cfg.motion.step(mu.z), |a| a.step);
+                    let (mu_bar, f_x) = cfg.motion.f_and_jacobian_from(&mu, turn_rad, step);
+                    let geometry = made_ahead.map(|a| {
+                        cfg.sensor
+                            .geometry_with(mu_bar.x, mu_bar.y, &theta, |_, _| a.bearing_rad)
+                    });
                     (
                         mu_bar,
                         cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise),
-                        Some(
-                            cfg.sensor
-                                .geometry_with(mu_bar.x, mu_bar.y, &theta, |_, _| a.bearing_rad),
-                        ),
-                    )
-                }
-                (None, None) => {
-                    let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, turn_rad);
-                    (
-                        mu_bar,
-                        cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise),
-                        None,
+                        geometry,
                     )
                 }
             };

@@ -47,6 +47,8 @@ struct PublishTimes {
     estimates: Duration,
     /// Whether a belief went out.
     sent: bool,
+    /// The prediction ahead from it, when one was made (after the planner's wake-up).
+    predict: Option<Duration>,
 }
 
 /// The estimator's publishers: the belief to the planner, the summary to the recorder;
@@ -64,8 +66,6 @@ struct Outputs {
     /// and how long those sends took in all.
     recorder_waits: std::sync::Arc<RecorderWaits>,
     waited: Duration,
-    /// How long the last [`SharedBelief::predict`] took, until the loop takes it.
-    predict_time: Option<Duration>,
 }
 
 /// Under `--pace asap` the recorder (the launcher) is woken for every this many
@@ -130,9 +130,9 @@ impl Outputs {
         if last || tick.is_multiple_of(self.estimate_every) {
             self.estimate_notifier.notify().ix("failed to notify")?;
         }
-        let belief = if last {
+        let (belief, predict) = if last {
             self.belief.discard();
-            Duration::ZERO
+            (Duration::ZERO, None)
         } else {
             self.send_belief(tick, used.active)?
         };
@@ -140,12 +140,14 @@ impl Outputs {
             belief,
             estimates,
             sent: !last,
+            predict,
         })
     }
 
     /// Sends belief `tick` (the update's, or the last one again) to the planner,
-    /// planning for the agents in `active`; returns how long the send took.
-    fn send_belief(&mut self, tick: u32, active: u64) -> Result<Duration> {
+    /// planning for the agents in `active`; returns how long the send took and, when
+    /// it made one, how long the prediction ahead from it took.
+    fn send_belief(&mut self, tick: u32, active: u64) -> Result<(Duration, Option<Duration>)> {
         // Stamped when the sample is ready, just before its send: the belief hop is the
         // transport and the wake-up.
         let send = self.belief.send(BeliefHeader {
@@ -162,10 +164,8 @@ impl Outputs {
         // While the planner plans on it and the agents fly: the part of the next
         // update that does not depend on the bank angles (`SharedBelief::predict`).
         let t_predict = Instant::now();
-        if self.belief.predict() {
-            self.predict_time = Some(t_predict.elapsed());
-        }
-        Ok(send)
+        let predict = self.belief.predict().then(|| t_predict.elapsed());
+        Ok((send, predict))
     }
 }
 
@@ -254,7 +254,6 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         },
         recorder_waits,
         waited: Duration::ZERO,
-        predict_time: None,
     };
 
     let waitset = lifecycle::waitset()?;
@@ -349,10 +348,10 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             let t = out.publish(0, prior, scenario.ticks == 0, used)?;
             if t.sent {
                 probe.compute("belief_publish", t.belief);
-                if let Some(d) = out.predict_time.take() {
-                    probe.compute("filter_predict", d);
-                    predict_time += d;
-                }
+            }
+            if let Some(d) = t.predict {
+                probe.compute("filter_predict", d);
+                predict_time += d;
             }
         }
         // A restarted planner (or this restarted estimator) needs the newest belief.
@@ -425,12 +424,11 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         }
         probe.compute("estimates", t.estimates);
         // The prediction ahead ran inside the send, after the planner was woken.
-        let predicted = out.predict_time.take();
-        if let Some(d) = predicted {
+        if let Some(d) = t.predict {
             probe.compute("filter_predict", d);
             predict_time += d;
         }
-        publish_time += t_publish.elapsed().saturating_sub(predicted.unwrap_or_default());
+        publish_time += t_publish.elapsed().saturating_sub(t.predict.unwrap_or_default());
         if let Some(dir) = checkpoint_dir
             && tick.is_multiple_of(resume::CHECKPOINT_EVERY)
             && tick < scenario.ticks
