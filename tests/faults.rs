@@ -453,7 +453,7 @@ fn a_short_soak_keeps_every_processs_memory_flat() {
     };
     wait_for_rows(d.path(), ticks / 4, &mut child);
     let warm = rss_all(d.path());
-    wait_for_rows(d.path(), ticks * 95 / 100, &mut child);
+    wait_for_rows(d.path(), ticks * 9 / 10, &mut child);
     let late = rss_all(d.path());
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "{}", stderr(&out));

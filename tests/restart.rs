@@ -62,8 +62,10 @@ fn chaos_plan(seed: u64, ticks: u32, kills: usize) -> Vec<(u32, &'static str)> {
         z ^ (z >> 31)
     };
     // Kill k falls in its own slice of the run, so each recovery is over before the
-    // next kill.
-    let slice = ticks * 9 / 10 / kills as u32;
+    // next kill. The slices end at three quarters of the run: the rows a test sees lag
+    // the swarm by up to the launcher's poll and the test's own (tens of ms, over a
+    // hundred ticks at asap), and a kill that lands after the last tick is no restart.
+    let slice = ticks * 3 / 4 / kills as u32;
     (0..kills)
         .map(|k| {
             let r = next();
@@ -243,7 +245,7 @@ fn a_realtime_run_counts_the_ticks_missed_while_the_estimator_restarts_and_repla
 fn a_restarted_estimator_resumes_from_its_checkpoint_and_changes_no_byte() {
     let args = [
         "--ticks",
-        "1000",
+        "4000",
         "--particles",
         "200",
         "--seed",
@@ -261,7 +263,7 @@ fn a_restarted_estimator_resumes_from_its_checkpoint_and_changes_no_byte() {
 fn a_restarted_lookahead_estimator_resumes_from_its_checkpoint_and_changes_no_byte() {
     let args = [
         "--ticks",
-        "200",
+        "3000",
         "--particles",
         "100",
         "--seed",
@@ -276,6 +278,11 @@ fn a_restarted_lookahead_estimator_resumes_from_its_checkpoint_and_changes_no_by
 /// the run's trace equals `run`'s and the restarted estimator resumed from a
 /// checkpoint of tick `min_tick` or later, reading the input log from its offset on
 /// (not from the start).
+///
+/// `args` must leave thousands of ticks after `kill_at`: the rows this test sees lag
+/// the swarm by the launcher's poll and its own (tens of ms), and an asap tick here
+/// takes about 0.25 ms, so a kill meant for tick 100 of a 200-tick run could land after
+/// the last tick, where there is nothing to restart (a CI run failed so).
 fn resumes_from_a_checkpoint(args: &[&str], kill_at: usize, min_tick: u32) {
     let (l, r) = (tempdir(), tempdir());
     let ran = crate::launch::run_trace(args, r.path());
