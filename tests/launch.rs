@@ -163,6 +163,41 @@ fn launch_and_run_write_byte_identical_traces_for_lookahead() {
     equivalence("lookahead");
 }
 
+/// `lookahead` with the sigma-point update (`[lookahead] unscented_spread`), gated so
+/// that both updates run within the trial: the swarm writes `run`'s trace too.
+#[test]
+fn launch_and_run_write_byte_identical_traces_for_lookahead_with_the_sigma_point_update() {
+    let (l, r, sc) = (tempdir(), tempdir(), tempdir());
+    let path = sc.path().join("s.toml");
+    let text = format!(
+        "{}\n[lookahead]\nunscented_spread = 1.7320508075688772\nunscented_above_deg = 10\n",
+        swarmloc_common::scenario::DEFAULT_SCENARIO_TOML
+    );
+    std::fs::write(&path, text).unwrap();
+    let p = s(&path);
+    let args = [
+        "--scenario",
+        &p,
+        "--seed",
+        "5",
+        "--method",
+        "lookahead",
+        "--noise",
+        "2",
+    ];
+    let launched = launch_ok(&args, l.path());
+    let ran = run_trace(&args, r.path());
+    assert_eq!(launched.lines().count(), 102);
+    assert_eq!(launched, ran);
+    // The option is on: the trace is not the EKF's.
+    let e = tempdir();
+    let ekf = run_trace(
+        &["--seed", "5", "--method", "lookahead", "--noise", "2"],
+        e.path(),
+    );
+    assert_ne!(ran, ekf);
+}
+
 #[test]
 fn a_sixteen_agent_swarm_launches_and_completes_twenty_ticks() {
     let d = tempdir();

@@ -40,6 +40,9 @@ pub struct FilterConfig {
     pub resample_ratio: f64,
     /// The resample-move step (`lookahead` only; `None`: the paper's filter).
     pub move_step: Option<MoveStep>,
+    /// The unscented measurement update (`lookahead` only, where configured; `None`:
+    /// the EKF's linearized one, the paper's).
+    pub unscented: Option<Unscented>,
 }
 
 /// When and where the resample-move step runs (see `resample_move.rs`).
@@ -66,7 +69,81 @@ impl FilterConfig {
                     below: l.move_below,
                     region: scenario.region.clone(),
                 }),
+            unscented: method
+                .lookahead(scenario)
+                .filter(|l| l.unscented_spread > 0.0)
+                .map(|l| Unscented {
+                    spread: l.unscented_spread,
+                    min_heading_var: l.unscented_above_deg.to_radians().powi(2),
+                }),
         }
+    }
+}
+
+/// An unscented measurement update of one agent's EKF: the measurement's mean,
+/// variance and cross-covariance with the pose taken from sigma points instead of the
+/// linearization at μ̄. With c = `spread` and LLᵀ = Σ̄ (Cholesky), the points are μ̄ and
+/// μ̄ ± c·Lⱼ (j = 1..3) with weights 1 − 3/c² and 1/(2c²), which match Σ̄ for any c:
+/// ẑ = Σ wᵢ h(χᵢ), C = Σⱼ Lⱼ dⱼ with dⱼ = (h⁺ⱼ − h⁻ⱼ)/(2c), Σ̃ = R + Σⱼ dⱼ² +
+/// (c² − 1)/(4c⁴) Σⱼ (h⁺ⱼ + h⁻ⱼ − 2h(μ̄))², K = C/Σ̃, μ = μ̄ + K(z − ẑ),
+/// Σ = Σ̄ − C Cᵀ/Σ̃, and the log-likelihood log N(z; ẑ, Σ̃).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Unscented {
+    pub spread: f64,
+    /// The update is unscented only where Σ̄'s heading variance exceeds this [rad²].
+    pub min_heading_var: f64,
+}
+
+impl Unscented {
+    /// The update, or `None` where the linearized one applies: Σ̄'s heading variance
+    /// at or below the threshold, or Σ̄ without a Cholesky factor (Σ̄ = 0 at noise 0).
+    #[inline]
+    pub fn correct(
+        &self,
+        sensor: &SensorModel,
+        mu_bar: &Pose,
+        sigma_bar: &Matrix3<f64>,
+        theta: &Vector2<f64>,
+        z: f64,
+    ) -> Option<Correction> {
+        // `!(>)`: a NaN variance is no reason to leave the EKF.
+        if !(sigma_bar[(2, 2)] > self.min_heading_var) {
+            return None;
+        }
+        let l = sigma_bar.cholesky()?.unpack();
+        let c = self.spread;
+        let (w0, w) = (1.0 - 3.0 / (c * c), 0.5 / (c * c));
+        let h0 = sensor.h(mu_bar, theta);
+        let mut hp = [0.0; 3];
+        let mut hm = [0.0; 3];
+        for j in 0..3 {
+            let d = l.column(j) * c;
+            hp[j] = sensor.h(&(mu_bar + d), theta);
+            hm[j] = sensor.h(&(mu_bar - d), theta);
+        }
+        let z_hat = w0 * h0 + w * (hp[0] + hm[0] + hp[1] + hm[1] + hp[2] + hm[2]);
+        // Σ̃ and C in the central-difference form (Nørgaard, Poulsen & Ravn 2000): the
+        // first-order differences (h⁺ⱼ − h⁻ⱼ)/2c, whose squares make up Cᵀ Σ̄⁻¹ C, plus
+        // the second-order ones, weighted (c² − 1)/4c⁴; so Σ̃ − R ≥ Cᵀ Σ̄⁻¹ C and
+        // Σ = Σ̄ − C Cᵀ/Σ̃ stays positive semi-definite for every c (the sigma-point
+        // sum with a negative centre weight does not, below c = √3).
+        let first = [0, 1, 2].map(|j| (hp[j] - hm[j]) / (2.0 * c));
+        let second = [0, 1, 2].map(|j| hp[j] + hm[j] - 2.0 * h0);
+        let w2 = (c * c - 1.0) / (4.0 * c * c * c * c);
+        let r = sensor.noise_var();
+        let s = r
+            + (first[0] * first[0] + first[1] * first[1] + first[2] * first[2])
+            + w2 * (second[0] * second[0] + second[1] * second[1] + second[2] * second[2]);
+        let cross: Vector3<f64> = l.column(0) * first[0] + l.column(1) * first[1] + l.column(2) * first[2];
+        let inv_s = 1.0 / s;
+        let innov = z - z_hat;
+        let k_gain = cross * inv_s;
+        let sigma = sigma_bar - k_gain * cross.transpose();
+        Some(Correction {
+            mu: mu_bar + k_gain * innov,
+            sigma: (sigma + sigma.transpose()) * 0.5,
+            loglik: -0.5 * (LN_2PI + s.ln() + innov * innov * inv_s),
+        })
     }
 }
 
@@ -509,6 +586,7 @@ impl Stepper {
             &self.cfg.motion,
             &self.cfg.sensor,
             &self.cfg.process_noise,
+            self.cfg.unscented.as_ref(),
             &mv.region,
             rng,
         )
@@ -865,16 +943,22 @@ fn ekf_step_agent<C: Cells>(
             let (mu_new, sigma_new, ll) = match z {
                 None => (mu_bar, sigma_bar, 0.0),
                 Some(z) => {
-                    let (mu_tilde, h_x) = match geometry {
-                        // What `h_and_jacobian` computes after its geometry.
-                        Some(g) => {
-                            let phi = cfg.sensor.off_boresight(&g, mu_bar.z);
-                            let h = cfg.sensor.h_from(&g, phi);
-                            (h, cfg.sensor.jacobian_from(&g, phi, h))
-                        }
-                        None => cfg.sensor.h_and_jacobian(&mu_bar, &theta),
-                    };
-                    let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
+                    let unscented = cfg
+                        .unscented
+                        .as_ref()
+                        .and_then(|u| u.correct(&cfg.sensor, &mu_bar, &sigma_bar, &theta, z));
+                    let c = unscented.unwrap_or_else(|| {
+                        let (mu_tilde, h_x) = match geometry {
+                            // What `h_and_jacobian` computes after its geometry.
+                            Some(g) => {
+                                let phi = cfg.sensor.off_boresight(&g, mu_bar.z);
+                                let h = cfg.sensor.h_from(&g, phi);
+                                (h, cfg.sensor.jacobian_from(&g, phi, h))
+                            }
+                            None => cfg.sensor.h_and_jacobian(&mu_bar, &theta),
+                        };
+                        ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z)
+                    });
                     (c.mu, c.sigma, c.loglik)
                 }
             };

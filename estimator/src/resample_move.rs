@@ -26,7 +26,7 @@
 //! region rejected (the prior is 0 there). Each particle draws exactly three uniforms
 //! from the estimator's stream, in particle order, whatever happens.
 
-use crate::{LN_2PI, ekf_correct};
+use crate::{LN_2PI, Unscented, ekf_correct};
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand::{Rng, RngExt};
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
@@ -305,13 +305,14 @@ impl History {
         motion: &MotionModel,
         sensor: &SensorModel,
         process_noise: &Matrix3<f64>,
+        unscented: Option<&Unscented>,
         theta: &Vector2<f64>,
         reject: Option<(f64, f64)>,
     ) -> Option<f64> {
         if self.fixed.is_some() {
             self.rerun_static(sensor, theta, reject)
         } else {
-            self.rerun_full(motion, sensor, process_noise, theta, reject)
+            self.rerun_full(motion, sensor, process_noise, unscented, theta, reject)
         }
     }
 
@@ -327,6 +328,7 @@ impl History {
         motion: &MotionModel,
         sensor: &SensorModel,
         process_noise: &Matrix3<f64>,
+        unscented: Option<&Unscented>,
         theta: &Vector2<f64>,
         reject: Option<(f64, f64)>,
     ) -> Option<f64> {
@@ -346,8 +348,12 @@ impl History {
                     *st = pack_agent(&mu_bar, &sigma_bar);
                     continue;
                 }
-                let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
-                let c = ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z);
+                let c = unscented
+                    .and_then(|u| u.correct(sensor, &mu_bar, &sigma_bar, theta, z))
+                    .unwrap_or_else(|| {
+                        let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
+                        ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z)
+                    });
                 *st = pack_agent(&c.mu, &c.sigma);
                 if !tally.add(c.loglik) {
                     return None;
@@ -432,6 +438,7 @@ pub(crate) fn move_particles<R: Rng + ?Sized>(
     motion: &MotionModel,
     sensor: &SensorModel,
     process_noise: &Matrix3<f64>,
+    unscented: Option<&Unscented>,
     region: &Region,
     rng: &mut R,
 ) -> u64 {
@@ -471,7 +478,14 @@ pub(crate) fn move_particles<R: Rng + ?Sized>(
         // Accept with probability min(1, L(θ′)/L(θ)): when ln u < log L(θ′) − log L(θ)
         // (a NaN is a rejection), decided early where the rerun can tell.
         let (base, log_u) = (hist.cum_loglik[k], (1.0 - u3).ln());
-        let Some(ll_new) = hist.rerun(motion, sensor, process_noise, &proposal, Some((base, log_u))) else {
+        let Some(ll_new) = hist.rerun(
+            motion,
+            sensor,
+            process_noise,
+            unscented,
+            &proposal,
+            Some((base, log_u)),
+        ) else {
             continue;
         };
         if log_u < ll_new - base {

@@ -20,6 +20,7 @@ fn moving_scenario(particles: usize) -> Scenario {
     s.lookahead = Some(swarmloc_common::scenario::Lookahead {
         move_step: true,
         move_below: 0.0,
+        ..Default::default()
     });
     s
 }
@@ -487,6 +488,7 @@ fn move_case(particles: usize, noise_var: f64) -> (Scenario, Filter, Vec<Vec<f64
     s.lookahead = Some(swarmloc_common::scenario::Lookahead {
         move_step: true,
         move_below: 0.0,
+        ..Default::default()
     });
     let (mut f, _) = Filter::prior(&s, Method::Lookahead);
     let (m, sensor) = (s.motion_model(), s.sensor_model());
@@ -597,7 +599,14 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
     let cfg = f.core.cfg.clone();
     let h = f.core.history.as_mut().unwrap();
     let ll = h
-        .rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &start, None)
+        .rerun(
+            &cfg.motion,
+            &cfg.sensor,
+            &cfg.process_noise,
+            cfg.unscented.as_ref(),
+            &start,
+            None,
+        )
         .unwrap();
     h.cum_loglik.fill(ll);
     let mut r = rng(77);
@@ -625,8 +634,15 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
 /// with motion noise, where the EKFs depend on θ.
 #[test]
 fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
-    let s = moving_scenario(300);
-    let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
+    for spread in [0.0, 3f64.sqrt()] {
+        let mut s = moving_scenario(300);
+        s.lookahead.as_mut().unwrap().unscented_spread = spread;
+        rerun_reproduces(&s);
+    }
+}
+
+fn rerun_reproduces(s: &Scenario) {
+    let (mut f, mut r) = Filter::prior(s, Method::Lookahead);
     for t in 0..12 {
         let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
         let z: Vec<Option<f64>> = (0..4)
@@ -640,7 +656,14 @@ fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
     for k in [0, 17, 299] {
         let theta = b.view().theta(k);
         let ll = h
-            .rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None)
+            .rerun(
+                &cfg.motion,
+                &cfg.sensor,
+                &cfg.process_noise,
+                cfg.unscented.as_ref(),
+                &theta,
+                None,
+            )
             .unwrap();
         assert_eq!(ll.to_bits(), h.cum_loglik[k].to_bits(), "particle {k}");
         for i in 0..4 {
@@ -673,7 +696,14 @@ fn early_rejection_decides_as_the_full_rerun_does() {
         let base = h.cum_loglik[k];
         let theta = b.view().theta(k) + Vector2::new(g.random::<f64>() - 0.5, g.random::<f64>() - 0.5) * 4.0;
         let full = h
-            .rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None)
+            .rerun(
+                &cfg.motion,
+                &cfg.sensor,
+                &cfg.process_noise,
+                cfg.unscented.as_ref(),
+                &theta,
+                None,
+            )
             .unwrap();
         for log_u in [
             -1e-3,
@@ -686,6 +716,7 @@ fn early_rejection_decides_as_the_full_rerun_does() {
                 &cfg.motion,
                 &cfg.sensor,
                 &cfg.process_noise,
+                cfg.unscented.as_ref(),
                 &theta,
                 Some((base, log_u)),
             );
@@ -712,6 +743,7 @@ fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
     s.lookahead = Some(swarmloc_common::scenario::Lookahead {
         move_step: false,
         move_below: 1.0,
+        ..Default::default()
     });
     let (mut a, mut ra) = Filter::prior(&s, Method::Proposed);
     let (mut b, mut rb) = Filter::prior(&s, Method::Lookahead);
@@ -749,7 +781,14 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
         let own = b.view().theta(k);
         let moved = own + Vector2::new(g.random::<f64>() - 0.5, g.random::<f64>() - 0.5) * 6.0;
         for theta in [own, moved] {
-            let fast = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None);
+            let fast = h.rerun(
+                &cfg.motion,
+                &cfg.sensor,
+                &cfg.process_noise,
+                cfg.unscented.as_ref(),
+                &theta,
+                None,
+            );
             let fast_state = h.state.clone();
             let full = h.rerun_full(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None);
             assert_eq!(fast.map(f64::to_bits), full.map(f64::to_bits), "particle {k}");
@@ -771,7 +810,14 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
                 whole - base + 1e-12,
             ] {
                 let reject = Some((base, log_u));
-                let fast = h.rerun(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, reject);
+                let fast = h.rerun(
+                    &cfg.motion,
+                    &cfg.sensor,
+                    &cfg.process_noise,
+                    cfg.unscented.as_ref(),
+                    &theta,
+                    reject,
+                );
                 let accept = |ll: Option<f64>| ll.is_some_and(|ll| log_u < ll - base);
                 assert_eq!(accept(fast), log_u < whole - base, "particle {k}, ln u {log_u}");
                 if let Some(ll) = fast {
@@ -793,5 +839,97 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
     assert!(
         !f.core.history.as_ref().unwrap().is_static(),
         "P > 0: θ-dependent EKFs"
+    );
+}
+
+/// Σ̄ of a pose known to 1 mm in position with heading standard deviation `sd_rad`.
+fn heading_only(sd_rad: f64) -> Matrix3<f64> {
+    Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, sd_rad * sd_rad))
+}
+
+/// Where Σ̄ is small, h is linear over it and the unscented update is the EKF's (to
+/// second order in Σ̄), for any spread.
+#[test]
+fn the_unscented_update_is_the_ekfs_where_h_is_linear_over_the_covariance() {
+    let sensor = Scenario::default_paper().sensor_model();
+    let (mu_bar, theta) = (Pose::new(3.0, -2.0, 0.4), Vector2::new(9.0, 4.0));
+    let sigma_bar = Matrix3::new(4.0, 1.0, 0.1, 1.0, 3.0, -0.2, 0.1, -0.2, 0.05) * 1e-6;
+    let (h, h_x) = sensor.h_and_jacobian(&mu_bar, &theta);
+    let z = h + 0.3;
+    let ekf = ekf_correct(&mu_bar, &sigma_bar, h, &h_x, sensor.noise_var(), z);
+    for spread in [1.0, 3f64.sqrt(), 3.0] {
+        let u = Unscented {
+            spread,
+            min_heading_var: 0.0,
+        };
+        let ukf = u.correct(&sensor, &mu_bar, &sigma_bar, &theta, z).unwrap();
+        assert!((ukf.mu - ekf.mu).norm() < 1e-9 * (ekf.mu - mu_bar).norm().max(1e-12) + 1e-12);
+        assert!(
+            (ukf.sigma - ekf.sigma).norm() < 1e-6 * sigma_bar.norm(),
+            "{spread}"
+        );
+        assert!((ukf.loglik - ekf.loglik).abs() < 1e-9, "{spread}");
+    }
+}
+
+/// h in the heading is a Gaussian bump, so for a heading ψ ~ N(m, s²) off boresight
+/// the measurement's mean has a closed form: E[γ^(−(b − ψ)²)] = exp(−a(b − m)²/(1 + 2as²))
+/// / √(1 + 2as²) with a = ln γ. At c = √3 the unscented points are the three-point
+/// Gauss–Hermite rule along the heading, which gets that mean nearly right where the
+/// EKF's h(μ̄) is off by over 10 %: a measurement equal to it moves the pose by under 1 %
+/// of the EKF's move.
+#[test]
+fn the_unscented_update_takes_the_measurements_mean_over_a_wide_heading() {
+    let sensor = Scenario::default_paper().sensor_model();
+    let theta = Vector2::new(10.0, 0.0);
+    let (s, m) = (0.35, 0.2);
+    let mu_bar = Pose::new(0.0, 0.0, m);
+    let a = sensor.ln_gamma();
+    let g = sensor.geometry(0.0, 0.0, &theta);
+    let b = g.bearing_rad;
+    let exact = sensor.alpha() / g.range_sq_beta * (-a * (b - m).powi(2) / (1.0 + 2.0 * a * s * s)).exp()
+        / (1.0 + 2.0 * a * s * s).sqrt();
+    let u = Unscented {
+        spread: 3f64.sqrt(),
+        min_heading_var: 0.0,
+    };
+    let z = exact;
+    let c = u.correct(&sensor, &mu_bar, &heading_only(s), &theta, z).unwrap();
+    let r = sensor.noise_var();
+    let (h, h_x) = sensor.h_and_jacobian(&mu_bar, &theta);
+    let ekf = ekf_correct(&mu_bar, &heading_only(s), h, &h_x, r, z);
+    assert!(
+        (h - exact).abs() > 0.1 * exact,
+        "the case must be nonlinear: {h} vs {exact}"
+    );
+    // A measurement equal to the unscented mean moves no pose; the EKF's moves it.
+    assert!(
+        (c.mu - mu_bar).norm() < 0.01 * (ekf.mu - mu_bar).norm(),
+        "{} {}",
+        c.mu,
+        ekf.mu
+    );
+    // The likelihood of the mean is that of a measurement on its prediction, under a
+    // Σ̃ above R: at most the EKF's bound −½ ln(2πR) and close to it.
+    let top = -0.5 * (LN_2PI + r.ln());
+    assert!(c.loglik < top && c.loglik > top - 0.5, "{} vs {top}", c.loglik);
+    // Σ̃ ≥ R and Σ stays symmetric positive semi-definite, below Σ̄.
+    let eig = c.sigma.symmetric_eigenvalues();
+    assert!(eig.iter().all(|&e| e > -1e-15), "{eig}");
+    let shrink = (heading_only(s) - c.sigma).symmetric_eigenvalues();
+    assert!(shrink.iter().all(|&e| e > -1e-15), "{shrink}");
+    // Below the threshold it leaves the update to the EKF.
+    let gated = Unscented {
+        spread: 3f64.sqrt(),
+        min_heading_var: s * s,
+    };
+    assert!(
+        gated
+            .correct(&sensor, &mu_bar, &heading_only(s), &theta, z)
+            .is_none()
+    );
+    assert!(
+        u.correct(&sensor, &mu_bar, &Matrix3::zeros(), &theta, z)
+            .is_none()
     );
 }

@@ -257,6 +257,19 @@ pub struct Lookahead {
     /// Move only when, after resampling, the distinct target hypotheses number fewer
     /// than this fraction of the particles (0: never, 1: after every resampling).
     pub move_below: f64,
+    /// The spread c ≥ 1 of a sigma-point (central-difference) measurement update of
+    /// every EKF: points at μ̄ ± c·Lⱼ, LLᵀ = Σ̄ (c = √3 suits a Gaussian Σ̄); 0, the
+    /// default, keeps the EKF's linearized update.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub unscented_spread: f64,
+    /// The unscented update only where the predicted heading's standard deviation
+    /// exceeds this many degrees; the linearized one below it.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub unscented_above_deg: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
 }
 
 impl Default for Lookahead {
@@ -264,6 +277,8 @@ impl Default for Lookahead {
         Self {
             move_step: true,
             move_below: 0.25,
+            unscented_spread: 0.0,
+            unscented_above_deg: 0.0,
         }
     }
 }
@@ -509,10 +524,28 @@ mod tests {
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizon = 2\n");
         let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
         assert!(e.contains("horizon") && !e.contains('\n'), "{e}");
-        for bad in ["move_below = 1.5", "move_below = -0.1", "move_below = nan"] {
+        // The written table keeps only the unscented keys that are set.
+        assert!(!t.to_toml().contains("unscented"));
+        let text = format!(
+            "{DEFAULT_SCENARIO_TOML}\n[lookahead]\nunscented_spread = 1.5\nunscented_above_deg = 10\n"
+        );
+        let t = Scenario::from_toml(&text, "x.toml").unwrap();
+        assert_eq!(Scenario::from_toml(&t.to_toml(), "rt").unwrap(), t);
+        for (bad, key) in [
+            ("move_below = 1.5", "move_below"),
+            ("move_below = -0.1", "move_below"),
+            ("move_below = nan", "move_below"),
+            ("unscented_spread = -1", "unscented_spread"),
+            ("unscented_spread = inf", "unscented_spread"),
+            ("unscented_spread = 0.5", "unscented_spread"),
+            ("unscented_above_deg = nan", "unscented_above_deg"),
+        ] {
             let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\n{bad}\n");
             let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
-            assert!(e.contains("lookahead.move_below") && !e.contains('\n'), "{e}");
+            assert!(
+                e.contains(&format!("lookahead.{key}")) && !e.contains('\n'),
+                "{e}"
+            );
         }
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizn = 2\n");
         assert!(Scenario::from_toml(&text, "x.toml").is_err());

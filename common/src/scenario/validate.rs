@@ -52,10 +52,24 @@ impl Scenario {
             return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
         }
         self.validate_field_options()?;
-        if let Some(l) = &self.lookahead
-            && !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below))
-        {
-            return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
+        if let Some(l) = &self.lookahead {
+            if !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below)) {
+                return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
+            }
+            if !(l.unscented_spread == 0.0 || l.unscented_spread.is_finite() && l.unscented_spread >= 1.0) {
+                return Err(invalid(
+                    "lookahead.unscented_spread",
+                    "must be 0 (off) or finite and ≥ 1",
+                    l.unscented_spread,
+                ));
+            }
+            if !(l.unscented_above_deg.is_finite() && l.unscented_above_deg >= 0.0) {
+                return Err(invalid(
+                    "lookahead.unscented_above_deg",
+                    "must be finite and ≥ 0",
+                    l.unscented_above_deg,
+                ));
+            }
         }
         positive("motion.speed_mps", self.motion.speed_mps)?;
         positive("motion.gravity_mps2", self.motion.gravity_mps2)?;
