@@ -106,8 +106,9 @@ impl Unscented {
         theta: &Vector2<f64>,
         z: f64,
     ) -> Option<Correction> {
-        // `!(>)`: a NaN variance is no reason to leave the EKF.
-        if !(sigma_bar[(2, 2)] > self.min_heading_var) {
+        let heading_var = sigma_bar[(2, 2)];
+        // A NaN variance is no reason to leave the EKF.
+        if heading_var.is_nan() || heading_var <= self.min_heading_var {
             return None;
         }
         let l = sigma_bar.cholesky()?.unpack();

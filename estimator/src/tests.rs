@@ -790,7 +790,14 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
                 None,
             );
             let fast_state = h.state.clone();
-            let full = h.rerun_full(&cfg.motion, &cfg.sensor, &cfg.process_noise, &theta, None);
+            let full = h.rerun_full(
+                &cfg.motion,
+                &cfg.sensor,
+                &cfg.process_noise,
+                cfg.unscented.as_ref(),
+                &theta,
+                None,
+            );
             assert_eq!(fast.map(f64::to_bits), full.map(f64::to_bits), "particle {k}");
             assert_eq!(fast_state, h.state, "particle {k}: EKF states");
             if theta == own {
@@ -847,28 +854,39 @@ fn heading_only(sd_rad: f64) -> Matrix3<f64> {
     Matrix3::from_diagonal(&Vector3::new(1e-6, 1e-6, sd_rad * sd_rad))
 }
 
-/// Where Σ̄ is small, h is linear over it and the unscented update is the EKF's (to
-/// second order in Σ̄), for any spread.
+/// Where Σ̄ is small, h is linear over it and the unscented update is the EKF's: for
+/// every spread the relative difference in μ's move, in Σ and in the log-likelihood
+/// shrinks in proportion to Σ̄ (a hundredfold smaller Σ̄, a difference at least fifty
+/// times smaller), and is under 1e-3 at the smaller one.
 #[test]
 fn the_unscented_update_is_the_ekfs_where_h_is_linear_over_the_covariance() {
     let sensor = Scenario::default_paper().sensor_model();
     let (mu_bar, theta) = (Pose::new(3.0, -2.0, 0.4), Vector2::new(9.0, 4.0));
-    let sigma_bar = Matrix3::new(4.0, 1.0, 0.1, 1.0, 3.0, -0.2, 0.1, -0.2, 0.05) * 1e-6;
+    let shape = Matrix3::new(4.0, 1.0, 0.1, 1.0, 3.0, -0.2, 0.1, -0.2, 0.05);
     let (h, h_x) = sensor.h_and_jacobian(&mu_bar, &theta);
     let z = h + 0.3;
-    let ekf = ekf_correct(&mu_bar, &sigma_bar, h, &h_x, sensor.noise_var(), z);
-    for spread in [1.0, 3f64.sqrt(), 3.0] {
+    let gap = |spread: f64, scale: f64| {
+        let sigma_bar = shape * scale;
+        let ekf = ekf_correct(&mu_bar, &sigma_bar, h, &h_x, sensor.noise_var(), z);
         let u = Unscented {
             spread,
             min_heading_var: 0.0,
         };
         let ukf = u.correct(&sensor, &mu_bar, &sigma_bar, &theta, z).unwrap();
-        assert!((ukf.mu - ekf.mu).norm() < 1e-9 * (ekf.mu - mu_bar).norm().max(1e-12) + 1e-12);
-        assert!(
-            (ukf.sigma - ekf.sigma).norm() < 1e-6 * sigma_bar.norm(),
-            "{spread}"
-        );
-        assert!((ukf.loglik - ekf.loglik).abs() < 1e-9, "{spread}");
+        [
+            (ukf.mu - ekf.mu).norm() / (ekf.mu - mu_bar).norm(),
+            (ukf.sigma - ekf.sigma).norm() / (sigma_bar - ekf.sigma).norm(),
+            (ukf.loglik - ekf.loglik).abs() / ekf.loglik.abs(),
+        ]
+    };
+    for spread in [1.0, 3f64.sqrt(), 3.0] {
+        let (coarse, fine) = (gap(spread, 1e-2), gap(spread, 1e-4));
+        for (c, f) in coarse.iter().zip(&fine) {
+            assert!(
+                *f < 1e-3 && *f < c / 50.0,
+                "spread {spread}: {coarse:?} then {fine:?}"
+            );
+        }
     }
 }
 

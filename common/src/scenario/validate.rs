@@ -56,7 +56,8 @@ impl Scenario {
             if !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below)) {
                 return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
             }
-            if !(l.unscented_spread == 0.0 || l.unscented_spread.is_finite() && l.unscented_spread >= 1.0) {
+            let c = l.unscented_spread;
+            if !(c == 0.0 || (c.is_finite() && c >= 1.0)) {
                 return Err(invalid(
                     "lookahead.unscented_spread",
                     "must be 0 (off) or finite and ≥ 1",
