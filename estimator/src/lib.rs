@@ -57,20 +57,18 @@ pub struct MoveStep {
 
 impl FilterConfig {
     pub fn new(scenario: &Scenario, method: Method) -> Self {
+        let lookahead = method.lookahead(scenario);
         Self {
             motion: scenario.motion_model(),
             sensor: scenario.sensor_model(),
             process_noise: method.filter_process_noise(scenario),
             resample_ratio: scenario.filter.resample_ratio,
-            move_step: method
-                .lookahead(scenario)
-                .filter(|l| l.move_step)
-                .map(|l| MoveStep {
-                    below: l.move_below,
-                    region: scenario.region.clone(),
-                }),
-            unscented: method
-                .lookahead(scenario)
+            move_step: lookahead.as_ref().filter(|l| l.move_step).map(|l| MoveStep {
+                below: l.move_below,
+                region: scenario.region.clone(),
+            }),
+            unscented: lookahead
+                .as_ref()
                 .filter(|l| l.unscented_spread > 0.0)
                 .map(|l| Unscented {
                     spread: l.unscented_spread,

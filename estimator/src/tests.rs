@@ -872,7 +872,8 @@ fn the_unscented_update_takes_the_measurements_mean_over_a_wide_heading() {
         (h - exact).abs() > 0.1 * exact,
         "the case must be nonlinear: {h} vs {exact}"
     );
-    // A measurement equal to the unscented mean moves no pose; the EKF's moves it.
+    // A measurement equal to h's exact mean barely moves the sigma-point update's pose
+    // (its ẑ is nearly that mean); the EKF, which predicts h(μ̄), moves it.
     assert!(
         (c.mu - mu_bar).norm() < 0.01 * (ekf.mu - mu_bar).norm(),
         "{} {}",

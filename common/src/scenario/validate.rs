@@ -61,7 +61,7 @@ impl Scenario {
                 return Err(invalid(
                     "lookahead.unscented_spread",
                     "must be 0 (off) or finite and ≥ 1",
-                    l.unscented_spread,
+                    c,
                 ));
             }
             if !(l.unscented_above_deg.is_finite() && l.unscented_above_deg >= 0.0) {
