@@ -23,6 +23,7 @@ use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pos
 
 pub mod pcrb;
 mod resample_move;
+mod split;
 
 pub use resample_move::{FixedBank, MoveState, RW_FLOOR_M, distinct_hypotheses};
 
@@ -43,6 +44,10 @@ pub struct FilterConfig {
     /// The unscented measurement update (`lookahead` only, where configured; `None`:
     /// the EKF's linearized one, the paper's).
     pub unscented: Option<Unscented>,
+    /// After each resampling, split every agent's Gaussian keeping this fraction λ of
+    /// its covariance (`lookahead` only, where λ < 1; `None`: the paper's filter; see
+    /// `split.rs`).
+    pub split_keep: Option<f64>,
 }
 
 /// When and where the resample-move step runs (see `resample_move.rs`).
@@ -74,6 +79,10 @@ impl FilterConfig {
                     spread: l.unscented_spread,
                     min_heading_var: l.unscented_above_deg.to_radians().powi(2),
                 }),
+            split_keep: lookahead
+                .as_ref()
+                .map(|l| l.split_keep)
+                .filter(|&keep| keep < 1.0),
         }
     }
 }
@@ -555,20 +564,22 @@ impl Stepper {
 
     /// After a resampling, on the resampled belief: the move step's history follows the
     /// ancestors and, when the distinct hypotheses number fewer than its fraction of
-    /// the particles, every θ takes one move (see `resample_move.rs`). Draws nothing
-    /// and changes nothing without a move step.
+    /// the particles, every θ takes one move (see `resample_move.rs`); then, with a
+    /// split configured, every agent's Gaussian is split (see `split.rs`). Draws
+    /// nothing and changes nothing for the paper's methods.
     pub fn after_resample<R: Rng + ?Sized>(&mut self, belief: &mut [f64], rng: &mut R) {
-        let Some(h) = &mut self.history else {
-            return;
-        };
-        h.resample(&self.ancestors);
-        let Some(mv) = &self.cfg.move_step else {
-            return;
-        };
-        let n_p = self.layout.n_particles;
-        let distinct = resample_move::distinct_hypotheses(&belief[..n_p], &belief[n_p..2 * n_p]);
-        if (distinct as f64) < mv.below * n_p as f64 {
-            self.move_step_on(belief, rng);
+        if let Some(h) = &mut self.history {
+            h.resample(&self.ancestors);
+            if let Some(mv) = &self.cfg.move_step {
+                let n_p = self.layout.n_particles;
+                let distinct = resample_move::distinct_hypotheses(&belief[..n_p], &belief[n_p..2 * n_p]);
+                if (distinct as f64) < mv.below * n_p as f64 {
+                    self.move_step_on(belief, rng);
+                }
+            }
+        }
+        if let Some(keep) = self.cfg.split_keep {
+            split::split_gaussians(belief, self.layout, keep, rng);
         }
     }
 

@@ -422,7 +422,7 @@ pub fn distinct_hypotheses(theta_x: &[f64], theta_y: &[f64]) -> usize {
 }
 
 /// A standard normal pair from two uniforms (Box–Muller).
-fn normal_pair(u1: f64, u2: f64) -> (f64, f64) {
+pub(crate) fn normal_pair(u1: f64, u2: f64) -> (f64, f64) {
     let r = (-2.0 * (1.0 - u1).ln()).sqrt();
     let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
     (r * c, r * s)

@@ -622,13 +622,50 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
 
 /// A particle's stored history log-likelihood and EKFs are what rerunning its θ from
 /// tick 0 gives, bit for bit (so the acceptance ratio compares like with like), also
-/// with motion noise, where the EKFs depend on θ.
+/// with motion noise, where the EKFs depend on θ. Without the split: a split particle's
+/// EKFs are no longer a function of its θ (split.rs).
 #[test]
 fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
     for spread in [0.0, 3f64.sqrt()] {
         let mut s = moving_scenario(300);
-        s.lookahead.as_mut().unwrap().unscented_spread = spread;
+        let l = s.lookahead.as_mut().unwrap();
+        (l.unscented_spread, l.split_keep) = (spread, 1.0);
         rerun_reproduces(&s);
+    }
+}
+
+/// After a resampling the copies of one particle share θ but hold split Gaussians:
+/// distinct means, the same covariance; with `split_keep = 1` they stay identical.
+#[test]
+fn after_a_resampling_the_copies_of_a_particle_hold_split_gaussians() {
+    for keep in [0.75, 1.0] {
+        let mut s = small_scenario(200);
+        s.noise.level = 2.0;
+        s.lookahead = Some(swarmloc_common::scenario::Lookahead {
+            move_step: false,
+            split_keep: keep,
+            ..Default::default()
+        });
+        let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
+        let mut resampled = false;
+        for t in 0..15 {
+            let u = [0.1 * t as f64; 4];
+            let z = [Some(2.0 + t as f64 * 0.1); 4];
+            resampled |= f.update(&u, &z, &mut r).resampled;
+        }
+        assert!(resampled, "the test needs a resampling");
+        let v = f.belief();
+        let copies: Vec<usize> = (1..200).filter(|&k| v.theta(k) == v.theta(k - 1)).collect();
+        assert!(!copies.is_empty());
+        for k in copies {
+            for i in 0..4 {
+                assert_eq!(
+                    v.mu(i, k) == v.mu(i, k - 1),
+                    keep == 1.0,
+                    "keep {keep}, agent {i}, particle {k}"
+                );
+            }
+        }
     }
 }
 
@@ -709,6 +746,7 @@ fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
     s.lookahead = Some(swarmloc_common::scenario::Lookahead {
         move_step: false,
         move_below: 1.0,
+        split_keep: 1.0,
         ..Default::default()
     });
     let (mut a, mut ra) = Filter::prior(&s, Method::Proposed);

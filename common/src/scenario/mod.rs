@@ -266,6 +266,12 @@ pub struct Lookahead {
     /// exceeds this many degrees; the linearized one below it.
     #[serde(skip_serializing_if = "is_zero")]
     pub unscented_above_deg: f64,
+    /// After each resampling, every agent's Gaussian N(μ, Σ) in every particle becomes
+    /// N(μ + Lε, λΣ), LLᵀ = (1 − λ)Σ, ε ~ N(0, I) from the estimator's stream: the
+    /// copies of one particle spread over its Gaussian and keep the fraction λ of it,
+    /// so their mixture keeps its mean and covariance (docs/lookahead.md, "Splitting
+    /// the agents' Gaussians"). λ in [0, 1]; 1 keeps every Gaussian whole (no split).
+    pub split_keep: f64,
 }
 
 fn is_zero(x: &f64) -> bool {
@@ -279,6 +285,7 @@ impl Default for Lookahead {
             move_below: 0.25,
             unscented_spread: 0.0,
             unscented_above_deg: 0.0,
+            split_keep: 0.75,
         }
     }
 }
@@ -518,7 +525,7 @@ mod tests {
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nmove_below = 0.5\n");
         let t = Scenario::from_toml(&text, "x.toml").unwrap();
         let l = t.lookahead.clone().unwrap();
-        assert_eq!((l.move_step, l.move_below), (true, 0.5));
+        assert_eq!((l.move_step, l.move_below, l.split_keep), (true, 0.5, 0.75));
         assert_eq!(Scenario::from_toml(&t.to_toml(), "rt").unwrap(), t);
         // The removed horizon is refused by name, in one line.
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizon = 2\n");
@@ -539,6 +546,9 @@ mod tests {
             ("unscented_spread = inf", "unscented_spread"),
             ("unscented_spread = 0.5", "unscented_spread"),
             ("unscented_above_deg = nan", "unscented_above_deg"),
+            ("split_keep = 1.01", "split_keep"),
+            ("split_keep = -0.5", "split_keep"),
+            ("split_keep = nan", "split_keep"),
         ] {
             let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\n{bad}\n");
             let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();

@@ -64,6 +64,9 @@ impl Scenario {
                     c,
                 ));
             }
+            if !(l.split_keep.is_finite() && (0.0..=1.0).contains(&l.split_keep)) {
+                return Err(invalid("lookahead.split_keep", "must be in [0, 1]", l.split_keep));
+            }
             if !(l.unscented_above_deg.is_finite() && l.unscented_above_deg >= 0.0) {
                 return Err(invalid(
                     "lookahead.unscented_above_deg",
