@@ -589,17 +589,7 @@ impl Stepper {
         let (Some(mv), Some(hist)) = (&self.cfg.move_step, &mut self.history) else {
             return 0;
         };
-        resample_move::move_particles(
-            hist,
-            belief,
-            self.layout.n_particles,
-            &self.cfg.motion,
-            &self.cfg.sensor,
-            &self.cfg.process_noise,
-            self.cfg.unscented.as_ref(),
-            &mv.region,
-            rng,
-        )
+        resample_move::move_particles(hist, belief, self.layout.n_particles, &self.cfg, &mv.region, rng)
     }
 
     /// (moves run, proposals accepted) so far by the move step.

@@ -26,7 +26,7 @@
 //! region rejected (the prior is 0 there). Each particle draws exactly three uniforms
 //! from the estimator's stream, in particle order, whatever happens.
 
-use crate::{LN_2PI, Unscented, ekf_correct};
+use crate::{FilterConfig, LN_2PI, ekf_correct};
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand::{Rng, RngExt};
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
@@ -302,17 +302,14 @@ impl History {
     /// test would have rejected: the decisions are those of full reruns.
     pub(crate) fn rerun(
         &mut self,
-        motion: &MotionModel,
-        sensor: &SensorModel,
-        process_noise: &Matrix3<f64>,
-        unscented: Option<&Unscented>,
+        cfg: &FilterConfig,
         theta: &Vector2<f64>,
         reject: Option<(f64, f64)>,
     ) -> Option<f64> {
         if self.fixed.is_some() {
-            self.rerun_static(sensor, theta, reject)
+            self.rerun_static(&cfg.sensor, theta, reject)
         } else {
-            self.rerun_full(motion, sensor, process_noise, unscented, theta, reject)
+            self.rerun_full(cfg, theta, reject)
         }
     }
 
@@ -325,13 +322,12 @@ impl History {
     /// [`Self::rerun`] through the full EKF arithmetic.
     pub(crate) fn rerun_full(
         &mut self,
-        motion: &MotionModel,
-        sensor: &SensorModel,
-        process_noise: &Matrix3<f64>,
-        unscented: Option<&Unscented>,
+        cfg: &FilterConfig,
         theta: &Vector2<f64>,
         reject: Option<(f64, f64)>,
     ) -> Option<f64> {
+        let (motion, sensor, process_noise) = (&cfg.motion, &cfg.sensor, &cfg.process_noise);
+        let unscented = cfg.unscented.as_ref();
         let r = sensor.noise_var();
         let mut tally = Tally::new(r, self.samples, reject);
         self.state.copy_from_slice(&self.initial);
@@ -430,15 +426,11 @@ pub(crate) fn normal_pair(u1: f64, u2: f64) -> (f64, f64) {
 
 /// One MH move of every particle of `data` (the belief, equal weights after
 /// resampling). Returns how many proposals were accepted.
-#[allow(clippy::too_many_arguments)]
 pub(crate) fn move_particles<R: Rng + ?Sized>(
     hist: &mut History,
     data: &mut [f64],
     n_p: usize,
-    motion: &MotionModel,
-    sensor: &SensorModel,
-    process_noise: &Matrix3<f64>,
-    unscented: Option<&Unscented>,
+    cfg: &FilterConfig,
     region: &Region,
     rng: &mut R,
 ) -> u64 {
@@ -478,14 +470,7 @@ pub(crate) fn move_particles<R: Rng + ?Sized>(
         // Accept with probability min(1, L(θ′)/L(θ)): when ln u < log L(θ′) − log L(θ)
         // (a NaN is a rejection), decided early where the rerun can tell.
         let (base, log_u) = (hist.cum_loglik[k], (1.0 - u3).ln());
-        let Some(ll_new) = hist.rerun(
-            motion,
-            sensor,
-            process_noise,
-            unscented,
-            &proposal,
-            Some((base, log_u)),
-        ) else {
+        let Some(ll_new) = hist.rerun(cfg, &proposal, Some((base, log_u))) else {
             continue;
         };
         if log_u < ll_new - base {

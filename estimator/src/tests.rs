@@ -598,7 +598,7 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
     f.belief.data[2 * n_p..3 * n_p].fill(1.0 / n_p as f64);
     let cfg = f.core.cfg.clone();
     let h = f.core.history.as_mut().unwrap();
-    let ll = rerun(h, &cfg, &start, None).unwrap();
+    let ll = h.rerun(&cfg, &start, None).unwrap();
     h.cum_loglik.fill(ll);
     let mut r = rng(77);
     for _ in 0..MOVES {
@@ -683,7 +683,7 @@ fn rerun_reproduces(s: &Scenario) {
     let h = f.core.history.as_mut().unwrap();
     for k in [0, 17, 299] {
         let theta = b.view().theta(k);
-        let ll = rerun(h, &cfg, &theta, None).unwrap();
+        let ll = h.rerun(&cfg, &theta, None).unwrap();
         assert_eq!(ll.to_bits(), h.cum_loglik[k].to_bits(), "particle {k}");
         for i in 0..4 {
             let (mu, sigma) = unpack_agent(&h.state[i]);
@@ -714,7 +714,7 @@ fn early_rejection_decides_as_the_full_rerun_does() {
     for k in 0..200 {
         let base = h.cum_loglik[k];
         let theta = b.view().theta(k) + Vector2::new(g.random::<f64>() - 0.5, g.random::<f64>() - 0.5) * 4.0;
-        let full = rerun(h, &cfg, &theta, None).unwrap();
+        let full = h.rerun(&cfg, &theta, None).unwrap();
         for log_u in [
             -1e-3,
             (1.0 - g.random::<f64>()).ln(),
@@ -722,7 +722,7 @@ fn early_rejection_decides_as_the_full_rerun_does() {
             full - base,
             full - base + 1e-12,
         ] {
-            let early = rerun(h, &cfg, &theta, Some((base, log_u)));
+            let early = h.rerun(&cfg, &theta, Some((base, log_u)));
             let accept_full = log_u < full - base;
             match early {
                 None => {
@@ -785,16 +785,9 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
         let own = b.view().theta(k);
         let moved = own + Vector2::new(g.random::<f64>() - 0.5, g.random::<f64>() - 0.5) * 6.0;
         for theta in [own, moved] {
-            let fast = rerun(h, &cfg, &theta, None);
+            let fast = h.rerun(&cfg, &theta, None);
             let fast_state = h.state.clone();
-            let full = h.rerun_full(
-                &cfg.motion,
-                &cfg.sensor,
-                &cfg.process_noise,
-                cfg.unscented.as_ref(),
-                &theta,
-                None,
-            );
+            let full = h.rerun_full(&cfg, &theta, None);
             assert_eq!(fast.map(f64::to_bits), full.map(f64::to_bits), "particle {k}");
             assert_eq!(fast_state, h.state, "particle {k}: EKF states");
             if theta == own {
@@ -814,7 +807,7 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
                 whole - base + 1e-12,
             ] {
                 let reject = Some((base, log_u));
-                let fast = rerun(h, &cfg, &theta, reject);
+                let fast = h.rerun(&cfg, &theta, reject);
                 let accept = |ll: Option<f64>| ll.is_some_and(|ll| log_u < ll - base);
                 assert_eq!(accept(fast), log_u < whole - base, "particle {k}, ln u {log_u}");
                 if let Some(ll) = fast {
@@ -941,21 +934,4 @@ fn the_unscented_update_takes_the_measurements_mean_over_a_wide_heading() {
         u.correct(&sensor, &mu_bar, &Matrix3::zeros(), &theta, z)
             .is_none()
     );
-}
-
-/// [`resample_move::History::rerun`] with `cfg`'s models.
-fn rerun(
-    h: &mut resample_move::History,
-    cfg: &FilterConfig,
-    theta: &Vector2<f64>,
-    reject: Option<(f64, f64)>,
-) -> Option<f64> {
-    h.rerun(
-        &cfg.motion,
-        &cfg.sensor,
-        &cfg.process_noise,
-        cfg.unscented.as_ref(),
-        theta,
-        reject,
-    )
 }

@@ -64,15 +64,15 @@ impl Scenario {
                     c,
                 ));
             }
-            if !(l.split_keep.is_finite() && (0.0..=1.0).contains(&l.split_keep)) {
-                return Err(invalid("lookahead.split_keep", "must be in [0, 1]", l.split_keep));
-            }
             if !(l.unscented_above_deg.is_finite() && l.unscented_above_deg >= 0.0) {
                 return Err(invalid(
                     "lookahead.unscented_above_deg",
                     "must be finite and ≥ 0",
                     l.unscented_above_deg,
                 ));
+            }
+            if !(l.split_keep.is_finite() && (0.0..=1.0).contains(&l.split_keep)) {
+                return Err(invalid("lookahead.split_keep", "must be in [0, 1]", l.split_keep));
             }
         }
         positive("motion.speed_mps", self.motion.speed_mps)?;
