@@ -33,6 +33,16 @@ pub mod lifecycle {
     pub const MAX_ID: usize = 4;
 }
 
+/// Event ids the estimator sends on [`names::belief_event`].
+pub mod belief_event {
+    /// A belief is out (a plain `notify()`).
+    pub const BELIEF: usize = 0;
+    /// A tick closed and its update began: belief t follows in about one update's time.
+    /// The planner wakes now, off the tick's path, and then watches for the belief
+    /// instead of paying its wake-up after it (docs/runtime.md, "Tick sequence").
+    pub const COMING: usize = 1;
+}
+
 /// The event id a process sends on [`names::ready`] once its ports exist.
 pub mod ready_id {
     pub const ESTIMATOR: usize = 0;

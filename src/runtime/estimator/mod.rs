@@ -23,6 +23,7 @@ use crate::runtime::role::Role;
 use anyhow::Result;
 use assembly::{Poll, TickAssembly};
 use iceoryx2::port::notifier::Notifier;
+use iceoryx2::prelude::EventId;
 use iceoryx2::prelude::ipc;
 use shared::SharedBelief;
 use std::time::{Duration, Instant};
@@ -404,6 +405,13 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         }
         asm.close(&mut say);
         let closed = asm.closed();
+        if closed.tick < scenario.ticks {
+            // The planner wakes while this update runs (its wake-up off the tick's path)
+            // and watches for the belief (`planner::BeliefWatch`).
+            out.belief_notifier
+                .notify_with_custom_event_id(EventId::new(wire::belief_event::COMING))
+                .ix("failed to notify")?;
+        }
         let t_update = Instant::now();
         let rep = out.belief.update(closed.controls, closed.samples, &mut est_rng)?;
         let t_publish = Instant::now();
