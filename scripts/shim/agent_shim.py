@@ -396,7 +396,7 @@ class Shim:
         lifecycle = self._event(names.lifecycle(run), 1, n + 2)
         ready = self._event(names.ready(run), n + 2, 1)
         control = self._pubsub(names.control(run), Control, 1, n + 2, RECORDER_BUFFER)
-        control_event = self._event(names.control_event(run), 1, n + 2)
+        control_event = self._event(names.control_event(run), 2, n + 2)
         sample = self._pubsub(names.sample(run, self.i), AgentSample, 1, 1, SAMPLE_BUFFER)
         truth = self._pubsub(names.truth(run, self.i), Truth, 1, 1, RECORDER_BUFFER)
         agents_event = self._event(names.agents_event(run), 2 * n, 1)

@@ -104,6 +104,10 @@ impl StartPorts {
     }
 }
 
+/// Notifiers on `control/event`: the planner's (a control is out) and the
+/// estimator's (one is coming, `estimator::herald`).
+pub const CONTROL_NOTIFIERS: usize = 2;
+
 /// The `agents/event` id agent i notifies with once its sample is out: 1 + i, so the
 /// estimator looks at that agent's sample queue alone. Id 0 (a plain `notify()`, what
 /// the bridge and outside shims send) and any other id make it look at every queue.
@@ -464,7 +468,7 @@ impl Ipc {
         let n = self.fan_out();
         Ok((
             p,
-            self.notifier(&names::control_event(&self.run_id.clone()), 1, n)?,
+            self.notifier(&names::control_event(&self.run_id.clone()), CONTROL_NOTIFIERS, n)?,
         ))
     }
     /// A subscriber to the controls. Only the agents also listen to the control
@@ -475,9 +479,15 @@ impl Ipc {
         let f = self.control_service()?;
         self.subscriber(&f, &names::control(&self.run_id), buffer)
     }
+    /// The estimator's notifier on the control event: it announces the control to come
+    /// (`control_event::COMING`, `estimator::herald`).
+    pub fn control_herald(&mut self) -> Result<Notifier<ipc::Service>> {
+        let n = self.fan_out();
+        self.notifier(&names::control_event(&self.run_id.clone()), CONTROL_NOTIFIERS, n)
+    }
     pub fn control_listener(&mut self) -> Result<Listener<ipc::Service>> {
         let n = self.fan_out();
-        self.listener(&names::control_event(&self.run_id.clone()), 1, n)
+        self.listener(&names::control_event(&self.run_id.clone()), CONTROL_NOTIFIERS, n)
     }
 
     /// Agent i's samples: subscribed by the estimator only (what the recorder logs
@@ -568,7 +578,11 @@ impl Ipc {
         let n = self.n_agents;
         let agents_event = self.event(&names::agents_event(&self.run_id.clone()), 2 * n, 1)?;
         let fan_out = self.fan_out();
-        let control_event = self.event(&names::control_event(&self.run_id.clone()), 1, fan_out)?;
+        let control_event = self.event(
+            &names::control_event(&self.run_id.clone()),
+            CONTROL_NOTIFIERS,
+            fan_out,
+        )?;
         Ok(HeldServices {
             samples,
             truths,

@@ -9,7 +9,7 @@ use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 use swarmloc_common::wire;
 
 /// How a waiting process wakes up at the latest, to notice a dead launcher.
@@ -464,5 +464,149 @@ mod tests {
             }
             assert_eq!(w.budget(), Duration::ZERO);
         }
+    }
+}
+
+/// The longest a [`Watch`] looks for an announced message before it blocks again.
+pub const WATCH_MAX: Duration = Duration::from_micros(500);
+
+/// A watch for a message announced shortly before it is sent: the planner's for the
+/// belief (`belief_event::COMING`, sent as the estimator's update begins) and an
+/// agent's for its control (`control_event::COMING`, sent by the estimator a little
+/// before the planner is due to finish, `estimator::herald`; the agent's watch is at
+/// most `flight::CONTROL_WATCH_MAX`). Woken by the announcement, the process looks
+/// at its subscription, yielding the core between looks, until the message is there,
+/// so that it does not pay a wake-up (an idle vCPU's costs 20-40 µs on the 2-vCPU VM;
+/// BENCHMARKS.md, issue 27) after the message is out: the wake-up runs beside the
+/// sender's work instead. It watches for at most its `max` ([`WATCH_MAX`] by default), and not at all
+/// once the last announced message came later than that after its announcement (a gap
+/// that long is not worth a core's watch: it blocks as before). A message that never
+/// comes (a sender that died) ends the watch at its `max`; the process then waits
+/// as it always does.
+#[derive(Debug)]
+pub struct Watch {
+    /// The longest it watches.
+    max: Duration,
+    /// When the message still to come was announced.
+    since: Option<Instant>,
+    /// How long the last announced message took to come after its announcement.
+    last: Option<Duration>,
+}
+
+impl Default for Watch {
+    fn default() -> Self {
+        Self::new(WATCH_MAX)
+    }
+}
+
+impl Watch {
+    /// A watch of at most `max` (the planner's is [`WATCH_MAX`]).
+    pub fn new(max: Duration) -> Self {
+        Self {
+            max,
+            since: None,
+            last: None,
+        }
+    }
+
+    /// A message was announced at `now` (a second announcement before it came keeps
+    /// the first).
+    pub fn announced(&mut self, now: Instant) {
+        self.since.get_or_insert(now);
+    }
+
+    /// How long to watch after an announcement.
+    fn budget(&self) -> Option<Duration> {
+        match self.last {
+            Some(d) if d > self.max => None,
+            _ => Some(self.max),
+        }
+    }
+
+    /// Watches until `ready` says the message is there, for at most the budget from
+    /// the announcement; nothing when none is pending.
+    pub fn wait_for(&self, mut ready: impl FnMut() -> Result<bool>) -> Result<()> {
+        let (Some(since), Some(budget)) = (self.since, self.budget()) else {
+            return Ok(());
+        };
+        while !ready()? && since.elapsed() < budget {
+            std::thread::yield_now();
+        }
+        Ok(())
+    }
+
+    /// A message came at `now`: learns how long after its announcement.
+    pub fn came(&mut self, now: Instant) {
+        if let Some(since) = self.since.take() {
+            self.last = Some(now.saturating_duration_since(since));
+        }
+    }
+}
+
+#[cfg(test)]
+mod watch_tests {
+    use super::*;
+
+    #[test]
+    fn the_watch_runs_only_after_an_announcement_and_stops_at_the_message() {
+        let mut w = Watch::default();
+        let mut looks = 0;
+        w.wait_for(|| {
+            looks += 1;
+            Ok(false)
+        })
+        .unwrap();
+        assert_eq!(looks, 0, "no announcement, no watch");
+        w.announced(Instant::now());
+        w.wait_for(|| {
+            looks += 1;
+            Ok(looks == 3)
+        })
+        .unwrap();
+        assert_eq!(looks, 3, "it looks until the message is there");
+    }
+
+    #[test]
+    fn a_message_that_never_comes_ends_the_watch_at_its_budget() {
+        let mut w = Watch::default();
+        let t0 = Instant::now();
+        w.announced(t0);
+        w.wait_for(|| Ok(false)).unwrap();
+        assert!(t0.elapsed() >= WATCH_MAX);
+    }
+
+    #[test]
+    fn the_watch_learns_when_an_update_is_too_long_to_watch() {
+        let mut w = Watch::default();
+        assert_eq!(w.budget(), Some(WATCH_MAX), "nothing learned yet: watch");
+        let t0 = Instant::now();
+        w.announced(t0);
+        w.announced(t0 + Duration::from_micros(50));
+        w.came(t0 + Duration::from_micros(90));
+        assert_eq!(
+            w.last,
+            Some(Duration::from_micros(90)),
+            "from the first announcement"
+        );
+        assert_eq!(w.budget(), Some(WATCH_MAX));
+        w.announced(t0);
+        w.came(t0 + 2 * WATCH_MAX);
+        assert_eq!(w.budget(), None, "the last came after the budget: block");
+        let mut looks = 0;
+        w.announced(t0);
+        w.wait_for(|| {
+            looks += 1;
+            Ok(false)
+        })
+        .unwrap();
+        assert_eq!(looks, 0);
+        w.came(t0 + Duration::from_micros(80));
+        assert_eq!(w.budget(), Some(WATCH_MAX), "a short one again: watch again");
+        w.came(t0 + 3 * WATCH_MAX);
+        assert_eq!(
+            w.budget(),
+            Some(WATCH_MAX),
+            "a message without an announcement teaches nothing"
+        );
     }
 }

@@ -9,7 +9,7 @@
 use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext};
 use crate::runtime::latency::{Probe, mono_ns};
-use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
+use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Watch, Woke, drain};
 use crate::runtime::role::Role;
 use anyhow::{Result, anyhow};
 use std::time::{Duration, Instant};
@@ -40,7 +40,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let (mut plan_time, mut planned) = (Duration::ZERO, 0u32);
     let mut probe = Probe::new(cfg.latency_dir(), "planner");
     let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
-    let mut watch = BeliefWatch::default();
+    let mut watch = Watch::default();
     let ending = loop {
         if waiter.wait(&waitset, WAKE_PERIOD)? == Woke::Terminate {
             break Ending::Terminated;
@@ -109,127 +109,4 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         ("plan", planned),
         &[("planning (with the belief's check)", plan_time)],
     )
-}
-
-/// The longest the planner watches for an announced belief before it blocks again.
-pub const WATCH_MAX: Duration = Duration::from_micros(500);
-
-/// The planner's watch for a belief the estimator announced (`belief_event::COMING`,
-/// sent as its update begins): woken by the announcement while the update runs, the
-/// planner looks at its subscription, yielding the core between looks, until the
-/// belief is there, so that it does not pay a wake-up (an idle vCPU's, 20-30 µs on
-/// the 2-vCPU VM; BENCHMARKS.md, issue 27) after the belief is out. It watches for at
-/// most [`WATCH_MAX`], and not at all once the last announced belief came later than
-/// that (an update that long is not worth a core's watch: it blocks as before). A
-/// belief that never comes (an estimator that died mid-update) ends the watch at
-/// [`WATCH_MAX`]; the planner then waits as it always does.
-#[derive(Debug, Default)]
-struct BeliefWatch {
-    /// When the belief still to come was announced.
-    since: Option<Instant>,
-    /// How long the last announced belief took to come after its announcement.
-    last: Option<Duration>,
-}
-
-impl BeliefWatch {
-    /// A belief was announced at `now` (a second announcement before it came keeps
-    /// the first).
-    fn announced(&mut self, now: Instant) {
-        self.since.get_or_insert(now);
-    }
-
-    /// How long to watch after an announcement.
-    fn budget(&self) -> Option<Duration> {
-        match self.last {
-            Some(d) if d > WATCH_MAX => None,
-            _ => Some(WATCH_MAX),
-        }
-    }
-
-    /// Watches until `ready` says a belief is there, for at most the budget from the
-    /// announcement; nothing when none is pending.
-    fn wait_for(&self, mut ready: impl FnMut() -> Result<bool>) -> Result<()> {
-        let (Some(since), Some(budget)) = (self.since, self.budget()) else {
-            return Ok(());
-        };
-        while !ready()? && since.elapsed() < budget {
-            std::thread::yield_now();
-        }
-        Ok(())
-    }
-
-    /// A belief came at `now`: learns how long after its announcement.
-    fn came(&mut self, now: Instant) {
-        if let Some(since) = self.since.take() {
-            self.last = Some(now.saturating_duration_since(since));
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_watch_runs_only_after_an_announcement_and_stops_at_the_belief() {
-        let mut w = BeliefWatch::default();
-        let mut looks = 0;
-        w.wait_for(|| {
-            looks += 1;
-            Ok(false)
-        })
-        .unwrap();
-        assert_eq!(looks, 0, "no announcement, no watch");
-        w.announced(Instant::now());
-        w.wait_for(|| {
-            looks += 1;
-            Ok(looks == 3)
-        })
-        .unwrap();
-        assert_eq!(looks, 3, "it looks until the belief is there");
-    }
-
-    #[test]
-    fn a_belief_that_never_comes_ends_the_watch_at_its_budget() {
-        let mut w = BeliefWatch::default();
-        let t0 = Instant::now();
-        w.announced(t0);
-        w.wait_for(|| Ok(false)).unwrap();
-        assert!(t0.elapsed() >= WATCH_MAX);
-    }
-
-    #[test]
-    fn the_watch_learns_when_an_update_is_too_long_to_watch() {
-        let mut w = BeliefWatch::default();
-        assert_eq!(w.budget(), Some(WATCH_MAX), "nothing learned yet: watch");
-        let t0 = Instant::now();
-        w.announced(t0);
-        w.announced(t0 + Duration::from_micros(50));
-        w.came(t0 + Duration::from_micros(90));
-        assert_eq!(
-            w.last,
-            Some(Duration::from_micros(90)),
-            "from the first announcement"
-        );
-        assert_eq!(w.budget(), Some(WATCH_MAX));
-        w.announced(t0);
-        w.came(t0 + 2 * WATCH_MAX);
-        assert_eq!(w.budget(), None, "the last came after the budget: block");
-        let mut looks = 0;
-        w.announced(t0);
-        w.wait_for(|| {
-            looks += 1;
-            Ok(false)
-        })
-        .unwrap();
-        assert_eq!(looks, 0);
-        w.came(t0 + Duration::from_micros(80));
-        assert_eq!(w.budget(), Some(WATCH_MAX), "a short one again: watch again");
-        w.came(t0 + 3 * WATCH_MAX);
-        assert_eq!(
-            w.budget(),
-            Some(WATCH_MAX),
-            "a belief without an announcement teaches nothing"
-        );
-    }
 }

@@ -43,6 +43,17 @@ pub mod belief_event {
     pub const COMING: usize = 1;
 }
 
+/// Event ids on [`names::control_event`].
+pub mod control_event {
+    /// A control is out (the planner's plain `notify()`).
+    pub const CONTROL: usize = 0;
+    /// The control is due soon (the estimator's, a little before the planner is due to
+    /// finish planning; only for a swarm of at most
+    /// `HERALD_MAX_AGENTS` agents): an agent wakes now and watches for it. An agent
+    /// that ignores ids, as outside ones may, just finds no control and waits again.
+    pub const COMING: usize = 1;
+}
+
 /// The event id a process sends on [`names::ready`] once its ports exist.
 pub mod ready_id {
     pub const ESTIMATOR: usize = 0;

@@ -10,7 +10,7 @@ use crate::runtime::agent::mavlink::{MavlinkArgs, MavlinkConfig};
 use crate::runtime::config::RoleConfig;
 use crate::runtime::ipc::{Ipc, IxContext, Pub, Sub};
 use crate::runtime::latency::{Probe, mono_ns};
-use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Woke, drain};
+use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERIOD, Watch, Woke, drain};
 use crate::runtime::options::RoleArgs;
 use crate::runtime::remote::options::RemoteAgentArgs;
 use crate::runtime::role::Role;
@@ -19,8 +19,9 @@ use clap::Args;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::ipc;
+use std::time::{Duration, Instant};
 use swarmloc_common::Scenario;
-use swarmloc_common::wire::{AgentSample, AgentStart, Control, Truth};
+use swarmloc_common::wire::{self, AgentSample, AgentStart, Control, Truth};
 
 #[derive(Debug, Clone, Args)]
 pub struct AgentArgs {
@@ -305,7 +306,13 @@ pub struct LocalLink<'a> {
     waitset: &'a iceoryx2::waitset::WaitSet<ipc::Service>,
     /// Blocks, spins or first spins then blocks (`--adaptive-wait`), as the options say.
     waiter: AdaptiveWait,
+    /// The watch for a control the estimator announced (`estimator::herald`).
+    watch: Watch,
 }
+
+/// The longest an agent watches for an announced control: the announcement comes
+/// `herald::LEAD` (50 µs) before the control is due.
+pub const CONTROL_WATCH_MAX: Duration = Duration::from_micros(200);
 
 impl AgentLink for LocalLink<'_> {
     fn announce(&mut self) -> Result<()> {
@@ -328,14 +335,22 @@ impl AgentLink for LocalLink<'_> {
         self.ports.life.take_resend()
     }
     fn receive_control(&mut self) -> Result<Option<Control>> {
-        // Woken by the control event: drain it, then read what came.
-        drain(&self.ports.control_listener)?;
-        Ok(self
-            .ports
-            .control_sub
+        // Woken by the control event: drain it, then read what came; after an
+        // announcement, watch for the control first.
+        if drain(&self.ports.control_listener)?.contains(&wire::control_event::COMING) {
+            self.watch.announced(Instant::now());
+        }
+        let sub = &self.ports.control_sub;
+        self.watch
+            .wait_for(|| sub.has_samples().ix("failed to look for controls"))?;
+        let c = sub
             .receive()
             .ix("failed to receive a control")?
-            .map(|s| *s.payload()))
+            .map(|s| *s.payload());
+        if c.is_some() {
+            self.watch.came(Instant::now());
+        }
+        Ok(c)
     }
     fn publish_truth(&mut self, t: Truth) -> Result<()> {
         self.ports
@@ -376,6 +391,7 @@ pub fn fly(cfg: &AgentConfig, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> R
         ports: &ports,
         waitset: &waitset,
         waiter: AdaptiveWait::new(cfg.role().swarm().adaptive_wait(), cfg.role().swarm().spin()),
+        watch: Watch::new(CONTROL_WATCH_MAX),
     };
     fly_over(cfg, &mut link, vehicle)
 }

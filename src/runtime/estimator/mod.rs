@@ -11,6 +11,7 @@
 
 pub mod assembly;
 pub mod gate;
+pub mod herald;
 pub mod resume;
 pub mod shared;
 pub mod starts;
@@ -22,6 +23,7 @@ use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERI
 use crate::runtime::role::Role;
 use anyhow::Result;
 use assembly::{Poll, TickAssembly};
+use herald::Herald;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::EventId;
 use iceoryx2::prelude::ipc;
@@ -50,6 +52,8 @@ struct PublishTimes {
     sent: bool,
     /// The prediction ahead from it, when one was made (after the planner's wake-up).
     predict: Option<Duration>,
+    /// When the belief went out (its notify), if it did.
+    sent_at: Option<Instant>,
 }
 
 /// The estimator's publishers: the belief to the planner, the summary to the recorder;
@@ -131,24 +135,26 @@ impl Outputs {
         if last || tick.is_multiple_of(self.estimate_every) {
             self.estimate_notifier.notify().ix("failed to notify")?;
         }
-        let (belief, predict) = if last {
+        let (belief, predict, sent_at) = if last {
             self.belief.discard();
-            (Duration::ZERO, None)
+            (Duration::ZERO, None, None)
         } else {
-            self.send_belief(tick, used.active)?
+            let (belief, predict, at) = self.send_belief(tick, used.active)?;
+            (belief, predict, Some(at))
         };
         Ok(PublishTimes {
             belief,
             estimates,
             sent: !last,
             predict,
+            sent_at,
         })
     }
 
     /// Sends belief `tick` (the update's, or the last one again) to the planner,
     /// planning for the agents in `active`; returns how long the send took and, when
-    /// it made one, how long the prediction ahead from it took.
-    fn send_belief(&mut self, tick: u32, active: u64) -> Result<(Duration, Option<Duration>)> {
+    /// it made one, how long the prediction ahead from it took, and when it went out.
+    fn send_belief(&mut self, tick: u32, active: u64) -> Result<(Duration, Option<Duration>, Instant)> {
         // Stamped when the sample is ready, just before its send: the belief hop is the
         // transport and the wake-up.
         let send = self.belief.send(BeliefHeader {
@@ -161,12 +167,13 @@ impl Outputs {
             active,
         })?;
         self.belief_notifier.notify().ix("failed to notify")?;
+        let sent_at = Instant::now();
         self.belief.take_back()?;
         // While the planner plans on it and the agents fly: the part of the next
         // update that does not depend on the bank angles (`SharedBelief::predict`).
         let t_predict = Instant::now();
         let predict = self.belief.predict().then(|| t_predict.elapsed());
-        Ok((send, predict))
+        Ok((send, predict, sent_at))
     }
 }
 
@@ -198,6 +205,12 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         .map(|i| ipc.sample_subscriber(i, SAMPLE_BUFFER))
         .collect::<Result<Vec<_>>>()?;
     let agents_listener = ipc.agents_listener()?;
+    let mut herald = Herald::new(n_v);
+    let control_herald = if herald.is_on() {
+        Some(ipc.control_herald()?)
+    } else {
+        None
+    };
     // The starts that agents report: read once, at START, before the prior goes out.
     let start_ports = ipc.start_ports()?;
     let mut start_wait = starts::StartWait::default();
@@ -311,8 +324,16 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     // the writer's start; the write is the writer's).
     let (mut checkpoints, mut checkpoints_skipped, mut checkpoint_time) = (0u32, 0u32, Duration::ZERO);
     let ending = loop {
-        if waiter.wait(&waitset, timeout)? == Woke::Terminate {
+        if waiter.wait(&waitset, herald.wait(timeout, Instant::now()))? == Woke::Terminate {
             break Ending::Terminated;
+        }
+        if herald.take_due(Instant::now())
+            && let Some(n) = &control_herald
+            && !control_sub.has_samples().ix("failed to look for controls")?
+        {
+            // The control is not out yet: the agents wake now and watch for it.
+            n.notify_with_custom_event_id(EventId::new(wire::control_event::COMING))
+                .ix("failed to notify")?;
         }
         life.poll()?;
         if life.stopped() {
@@ -363,6 +384,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             }
         }
         while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
+            herald.planned(c.payload().plan_us);
             asm.control(c.payload(), Instant::now(), &mut say);
         }
         // An agent's event names it (`ipc::sample_event_id`): only the queues of the
@@ -387,6 +409,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
                 // (a tick opened early) finds none and is a future tick.
                 if asm.awaits_control(s.payload()) {
                     while let Some(c) = control_sub.receive().ix("failed to receive a control")? {
+                        herald.planned(c.payload().plan_us);
                         asm.control(c.payload(), Instant::now(), &mut say);
                     }
                 }
@@ -404,6 +427,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             Poll::Ready => {}
         }
         asm.close(&mut say);
+        herald.cancel();
         let closed = asm.closed();
         if closed.tick < scenario.ticks {
             // The planner wakes while this update runs (its wake-up off the tick's path)
@@ -470,6 +494,9 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             }
         }
         timeout = asm.wait_after_close(Instant::now());
+        if let Some(at) = t.sent_at {
+            herald.belief_sent(at);
+        }
     };
     if let Some(w) = checkpointing.take()
         && let Ok(Err(e)) = w.join()
