@@ -319,6 +319,11 @@ impl RoleConfig {
         self.resume.as_ref()
     }
 
+    /// Whether this process is pinned to a CPU (`--pin-roles`: every role on the same one).
+    pub fn is_pinned(&self) -> bool {
+        self.cpu.is_some()
+    }
+
     /// Applies the CPU pinning, if any.
     pub fn pin(&self) -> Result<()> {
         let Some(cpu) = self.cpu else { return Ok(()) };

@@ -7,7 +7,8 @@
 //!
 //! Only for a swarm of at most [`HERALD_MAX_AGENTS`] agents: on the 2-vCPU VM, 16 or
 //! 64 agents that watch at once take the core the planner is finishing on, and the
-//! tick got longer (BENCHMARKS.md, issue 27). The timing is all this changes: no
+//! tick got longer (BENCHMARKS.md, issue 27). Not under `--pin-roles` either, where
+//! every role shares one CPU and a watcher only delays the process it waits for. The timing is all this changes: no
 //! message, no tick and no failure rule depends on the announcement.
 
 use std::time::{Duration, Instant};
@@ -31,10 +32,10 @@ pub struct Herald {
 
 impl Herald {
     /// A herald for `n_agents` agents (one that never announces above
-    /// [`HERALD_MAX_AGENTS`]).
-    pub fn new(n_agents: usize) -> Self {
+    /// [`HERALD_MAX_AGENTS`], nor when the roles share a CPU: `pinned`).
+    pub fn new(n_agents: usize, pinned: bool) -> Self {
         Self {
-            on: n_agents <= HERALD_MAX_AGENTS,
+            on: n_agents <= HERALD_MAX_AGENTS && !pinned,
             plan: None,
             due: None,
         }
@@ -92,7 +93,7 @@ mod tests {
 
     #[test]
     fn the_announcement_is_due_the_last_planning_time_less_the_lead_after_the_send() {
-        let mut h = Herald::new(4);
+        let mut h = Herald::new(4, false);
         let t0 = Instant::now();
         h.belief_sent(t0);
         assert!(
@@ -115,7 +116,7 @@ mod tests {
 
     #[test]
     fn a_planning_time_shorter_than_the_lead_announces_at_the_send_and_cancel_drops_it() {
-        let mut h = Herald::new(1);
+        let mut h = Herald::new(1, false);
         let t0 = Instant::now();
         h.planned(10);
         h.belief_sent(t0);
@@ -125,14 +126,15 @@ mod tests {
     }
 
     #[test]
-    fn a_swarm_above_the_limit_is_never_told() {
-        let mut h = Herald::new(HERALD_MAX_AGENTS + 1);
+    fn a_swarm_above_the_limit_or_on_one_cpu_is_never_told() {
+        let mut h = Herald::new(HERALD_MAX_AGENTS + 1, false);
         assert!(!h.is_on());
         let t0 = Instant::now();
         h.planned(100);
         h.belief_sent(t0);
         assert!(!h.take_due(t0 + Duration::from_secs(1)));
         assert_eq!(h.wait(Duration::from_millis(100), t0), Duration::from_millis(100));
-        assert!(Herald::new(HERALD_MAX_AGENTS).is_on());
+        assert!(Herald::new(HERALD_MAX_AGENTS, false).is_on());
+        assert!(!Herald::new(1, true).is_on(), "the roles share a CPU: never told");
     }
 }

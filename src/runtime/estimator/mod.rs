@@ -205,7 +205,10 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         .map(|i| ipc.sample_subscriber(i, SAMPLE_BUFFER))
         .collect::<Result<Vec<_>>>()?;
     let agents_listener = ipc.agents_listener()?;
-    let mut herald = Herald::new(n_v);
+    // Announcements (the belief's to the planner, the control's to the agents) let a
+    // waiter wake on the other CPU while the sender works: not when the roles share one.
+    let announce = !cfg.is_pinned();
+    let mut herald = Herald::new(n_v, !announce);
     let control_herald = if herald.is_on() {
         Some(ipc.control_herald()?)
     } else {
@@ -429,7 +432,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         asm.close(&mut say);
         herald.cancel();
         let closed = asm.closed();
-        if closed.tick < scenario.ticks {
+        if announce && closed.tick < scenario.ticks {
             // The planner wakes while this update runs (its wake-up off the tick's path)
             // and watches for the belief (`planner::BeliefWatch`).
             out.belief_notifier
