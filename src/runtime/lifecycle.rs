@@ -478,9 +478,10 @@ pub const WATCH_MAX: Duration = Duration::from_micros(500);
 /// at its subscription, yielding the core between looks, until the message is there,
 /// so that it does not pay a wake-up (an idle vCPU's costs 20-40 µs on the 2-vCPU VM;
 /// BENCHMARKS.md, issue 27) after the message is out: the wake-up runs beside the
-/// sender's work instead. It watches for at most its `max` ([`WATCH_MAX`] by default), and not at all
-/// once the last announced message came later than that after its announcement (a gap
-/// that long is not worth a core's watch: it blocks as before). A message that never
+/// sender's work instead. It watches for at most its `max` ([`WATCH_MAX`] by
+/// default), and not at all once the last announced message came later than that
+/// after its announcement (a gap that long is not worth a core's watch: it blocks as
+/// before). A message that never
 /// comes (a sender that died) ends the watch at its `max`; the process then waits
 /// as it always does.
 #[derive(Debug)]
@@ -521,6 +522,20 @@ impl Watch {
             Some(d) if d > self.max => None,
             _ => Some(self.max),
         }
+    }
+
+    /// After a wake whose drained event ids are `ids`: an announcement among them
+    /// (`coming`) starts the watch, then [`Self::wait_for`].
+    pub fn after_wake(
+        &mut self,
+        ids: &[usize],
+        coming: usize,
+        ready: impl FnMut() -> Result<bool>,
+    ) -> Result<()> {
+        if ids.contains(&coming) {
+            self.announced(Instant::now());
+        }
+        self.wait_for(ready)
     }
 
     /// Watches until `ready` says the message is there, for at most the budget from

@@ -49,10 +49,9 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         if life.stopped() {
             break Ending::Stopped;
         }
-        if drain(&belief_listener)?.contains(&wire::belief_event::COMING) {
-            watch.announced(Instant::now());
-        }
-        watch.wait_for(|| belief_sub.has_samples().ix("failed to look for beliefs"))?;
+        watch.after_wake(&drain(&belief_listener)?, wire::belief_event::COMING, || {
+            belief_sub.has_samples().ix("failed to look for beliefs")
+        })?;
         while let Some(sample) = belief_sub.receive().ix("failed to receive a belief")? {
             let data = sample.payload();
             let header = sample.user_header();

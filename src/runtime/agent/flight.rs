@@ -337,12 +337,12 @@ impl AgentLink for LocalLink<'_> {
     fn receive_control(&mut self) -> Result<Option<Control>> {
         // Woken by the control event: drain it, then read what came; after an
         // announcement, watch for the control first.
-        if drain(&self.ports.control_listener)?.contains(&wire::control_event::COMING) {
-            self.watch.announced(Instant::now());
-        }
         let sub = &self.ports.control_sub;
-        self.watch
-            .wait_for(|| sub.has_samples().ix("failed to look for controls"))?;
+        self.watch.after_wake(
+            &drain(&self.ports.control_listener)?,
+            wire::control_event::COMING,
+            || sub.has_samples().ix("failed to look for controls"),
+        )?;
         let c = sub
             .receive()
             .ix("failed to receive a control")?

@@ -8,8 +8,9 @@
 //! Only for a swarm of at most [`HERALD_MAX_AGENTS`] agents: on the 2-vCPU VM, 16 or
 //! 64 agents that watch at once take the core the planner is finishing on, and the
 //! tick got longer (BENCHMARKS.md, issue 27). Not under `--pin-roles` either, where
-//! every role shares one CPU and a watcher only delays the process it waits for. The timing is all this changes: no
-//! message, no tick and no failure rule depends on the announcement.
+//! every role shares one CPU and a watcher only delays the process it waits for.
+//! The timing is all this changes: no message, no tick and no failure rule depends
+//! on the announcement.
 
 use std::time::{Duration, Instant};
 

@@ -434,7 +434,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         let closed = asm.closed();
         if announce && closed.tick < scenario.ticks {
             // The planner wakes while this update runs (its wake-up off the tick's path)
-            // and watches for the belief (`planner::BeliefWatch`).
+            // and watches for the belief (`lifecycle::Watch`).
             out.belief_notifier
                 .notify_with_custom_event_id(EventId::new(wire::belief_event::COMING))
                 .ix("failed to notify")?;
