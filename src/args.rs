@@ -78,13 +78,24 @@ impl ScenarioBaseArgs {
             || self.particles.is_some()
             || self.agents.is_some()
             || self.ticks.is_some();
-        draft.validate().map_err(|e| {
+        let scenario = draft.validate().map_err(|e| -> anyhow::Error {
             if overridden {
                 InputError(format!("{e} (after command-line overrides)")).into()
             } else {
                 InputError(e.to_string()).into()
             }
-        })
+        })?;
+        // Until every layer carries K emitters (issue 37, in progress): refuse what
+        // only the scenario and the simulated world understand so far.
+        let e = &scenario.emitters()[0];
+        if scenario.n_emitters() > 1
+            || !e.is_static()
+            || !e.always_heard()
+            || !matches!(e.prior(), swarmloc_common::scenario::EmitterPrior::Uniform(r) if r == scenario.region())
+        {
+            return Err(InputError("scenario: several, moving, scheduled or non-uniform emitters are not wired through the commands yet".into()).into());
+        }
+        Ok(scenario)
     }
 
     /// How a command line names this scenario, for reproduction hints.

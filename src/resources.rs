@@ -18,9 +18,9 @@ pub const SHM_BELIEFS: u64 = 5;
 /// filter's resampling buffer, the planner's per-(agent, action) predictions.
 pub fn trial_bytes(scenario: &Scenario) -> u64 {
     let (n_p, n_v, n_a) = (
-        scenario.filter.particles as u64,
+        scenario.filter().particles as u64,
         scenario.n_agents() as u64,
-        scenario.planner.actions as u64,
+        scenario.planner().actions as u64,
     );
     let belief = belief_bytes(scenario);
     let filter = 2 * belief + 16 * n_p;
@@ -30,7 +30,7 @@ pub fn trial_bytes(scenario: &Scenario) -> u64 {
 
 /// One belief: `n_p · (3 + 9 n_v)` f64 values.
 pub fn belief_bytes(scenario: &Scenario) -> u64 {
-    scenario.filter.particles as u64 * (3 + 9 * scenario.n_agents() as u64) * 8
+    scenario.filter().particles as u64 * (3 + 9 * scenario.n_agents() as u64) * 8
 }
 
 /// The machine's memory available to a new process (MemAvailable), in bytes.
@@ -69,7 +69,7 @@ pub fn check_fits(scenario: &Scenario, copies: u64, shm: u64, what: &str) -> Res
             "{what} needs {heap} bytes ({}) of memory for {} particles and {} agents, \
              {avail} bytes ({}) are available",
             gb(heap),
-            scenario.filter.particles,
+            scenario.filter().particles,
             scenario.n_agents(),
             gb(avail)
         ))
@@ -83,7 +83,7 @@ pub fn check_fits(scenario: &Scenario, copies: u64, shm: u64, what: &str) -> Res
             "{what} needs {shm} bytes ({}) of /dev/shm for the belief of {} particles and {} \
              agents, {avail} bytes ({}) are free",
             gb(shm),
-            scenario.filter.particles,
+            scenario.filter().particles,
             scenario.n_agents(),
             gb(avail)
         ))
@@ -98,12 +98,12 @@ mod tests {
 
     #[test]
     fn the_default_scenario_fits_and_two_million_particles_for_64_agents_do_not() {
-        let mut s = Scenario::default_paper();
+        let s = Scenario::default_paper();
         // 2000 · 39 · 8 bytes per belief.
         assert_eq!(belief_bytes(&s), 624_000);
         assert!(check_fits(&s, 2, SHM_BELIEFS * belief_bytes(&s), "run").is_ok());
-        s.filter.particles = 2_000_000;
-        s.agents.count = 64;
+        let s = s.modified(|f| f.filter.particles = 2_000_000).unwrap();
+        let s = s.modified(|f| f.agents.count = 64).unwrap();
         assert_eq!(belief_bytes(&s), 2_000_000 * 579 * 8);
         if memory_available().is_some() {
             let e = check_fits(&s, 1, 0, "run").unwrap_err().to_string();

@@ -38,12 +38,12 @@ impl Summary {
         Self {
             swarmloc_version: env!("CARGO_PKG_VERSION"),
             scenario_origin,
-            seed: scenario.seed,
-            ticks: scenario.ticks,
-            n_particles: scenario.filter.particles,
+            seed: scenario.seed(),
+            ticks: scenario.ticks(),
+            n_particles: scenario.filter().particles,
             n_agents: scenario.n_agents(),
-            noise_level: scenario.noise.level,
-            true_target: swarmloc_agent::true_target(scenario, scenario.seed).into(),
+            noise_level: scenario.noise().level,
+            true_target: swarmloc_agent::true_emitter_start(scenario, 0, scenario.seed()).into(),
             methods,
             swarm: None,
         }

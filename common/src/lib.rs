@@ -14,7 +14,7 @@ pub mod wire;
 
 pub use belief::{Belief, BeliefLayout, BeliefView};
 pub use models::{MotionModel, Pose, SensorModel};
-pub use scenario::{PlannerSearch, Scenario};
+pub use scenario::{Emitter, PlannerSearch, Scenario, ScenarioDraft};
 
 /// Which filter a trial runs.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
@@ -57,7 +57,7 @@ impl Method {
     /// (its defaults when absent) for `lookahead`, nothing for the paper's methods.
     pub fn lookahead(self, scenario: &Scenario) -> Option<scenario::Lookahead> {
         match self {
-            Method::Lookahead => Some(scenario.lookahead.clone().unwrap_or_default()),
+            Method::Lookahead => Some(scenario.lookahead().cloned().unwrap_or_default()),
             Method::Proposed | Method::PfOnly => None,
         }
     }

@@ -19,6 +19,11 @@ pub enum Role {
     /// One simulated agent's true starting pose, drawn from N(start, Σ0); drawn only
     /// when the scenario has a start covariance.
     Start(usize),
+    /// Emitter e's true start, for e ≥ 1 (emitter 0's is [`Role::Target`]'s), drawn
+    /// only when the scenario does not survey it.
+    Emitter(usize),
+    /// Emitter e's true random walk (a moving emitter's only).
+    EmitterWalk(usize),
 }
 
 impl Role {
@@ -28,6 +33,8 @@ impl Role {
             Role::Agent(i) => (2 << 32) | i as u64,
             Role::Estimator => 3 << 32,
             Role::Start(i) => (4 << 32) | i as u64,
+            Role::Emitter(e) => (5 << 32) | e as u64,
+            Role::EmitterWalk(e) => (6 << 32) | e as u64,
         }
     }
 }

@@ -10,7 +10,7 @@
 
 use criterion::{BatchSize, BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_agent::{SimAgent, true_emitter_start};
 use swarmloc_common::rng::StreamRng;
 use swarmloc_common::{Method, Scenario};
 use swarmloc_estimator::Filter;
@@ -18,10 +18,13 @@ use swarmloc_estimator::Filter;
 /// The filter after `ticks` ticks of straight flight with simulated SNR, and the next
 /// tick's samples.
 fn state(n_p: usize, ticks: usize) -> (Filter, Vec<Option<f64>>, StreamRng) {
-    let mut s = Scenario::default_paper();
-    s.filter.particles = n_p;
-    s.seed = 1;
-    let target = true_target(&s, 1);
+    let s = Scenario::default_paper()
+        .modified(|f| {
+            f.filter.particles = n_p;
+            f.seed = 1;
+        })
+        .unwrap();
+    let target = true_emitter_start(&s, 0, 1);
     let mut agents: Vec<SimAgent> = (0..4).map(|i| SimAgent::new(&s, i, 1)).collect();
     let (mut f, mut rng) = Filter::prior(&s, Method::Proposed);
     let mut z = vec![None; 4];

@@ -67,10 +67,10 @@ impl FilterConfig {
             motion: scenario.motion_model(),
             sensor: scenario.sensor_model(),
             process_noise: method.filter_process_noise(scenario),
-            resample_ratio: scenario.filter.resample_ratio,
+            resample_ratio: scenario.filter().resample_ratio,
             move_step: lookahead.as_ref().filter(|l| l.move_step).map(|l| MoveStep {
                 below: l.move_below,
-                region: scenario.region.clone(),
+                region: scenario.region().clone(),
             }),
             unscented: lookahead
                 .as_ref()
@@ -248,13 +248,13 @@ impl Filter {
     /// EKF starts at its scenario start with the scenario's Σ0 (0 unless
     /// `agents.start_cov` is given), for both methods.
     pub fn prior(scenario: &Scenario, method: Method) -> (Self, StreamRng) {
-        let mut rng = stream(scenario.seed, Role::Estimator);
+        let mut rng = stream(scenario.seed(), Role::Estimator);
         let filter = Self::with_start_cov(
             FilterConfig::new(scenario, method),
-            scenario.filter.particles,
+            scenario.filter().particles,
             &scenario.initial_poses(),
             &scenario.start_cov(),
-            &scenario.region,
+            scenario.region(),
             &mut rng,
         );
         (filter, rng)

@@ -82,7 +82,7 @@ impl Pcrb {
 
     /// The prior of `scenario`: L²/12 per axis for the region's sides, Σ0 per agent.
     pub fn prior(scenario: &Scenario) -> Self {
-        let r = &scenario.region;
+        let r = scenario.region();
         let (w, h) = (r.x_max_m - r.x_min_m, r.y_max_m - r.y_min_m);
         Self::new(
             scenario.n_agents(),
@@ -297,7 +297,7 @@ mod tests {
     use super::dense::Dense;
     use super::*;
     use nalgebra::DVector;
-    use swarmloc_agent::{SimAgent, true_target};
+    use swarmloc_agent::{SimAgent, true_emitter_start};
 
     fn split(a: &DVector<f64>) -> (Vector2<f64>, RowVector3<f64>) {
         (Vector2::new(a[0], a[1]), RowVector3::new(a[2], a[3], a[4]))
@@ -391,14 +391,14 @@ mod tests {
     fn equals_dense_along_truth(s: &Scenario, measured: impl Fn(u32, usize) -> bool) {
         let n = s.n_agents();
         let (motion, sensor, q) = (s.motion_model(), s.sensor_model(), s.motion_noise_cov());
-        let target = true_target(s, s.seed);
-        let mut agents: Vec<SimAgent> = (0..n).map(|i| SimAgent::new(s, i, s.seed)).collect();
+        let target = true_emitter_start(s, 0, s.seed());
+        let mut agents: Vec<SimAgent> = (0..n).map(|i| SimAgent::new(s, i, s.seed())).collect();
         let mut fast = Pcrb::prior(s);
-        let r = &s.region;
+        let r = s.region();
         let (w, h) = (r.x_max_m - r.x_min_m, r.y_max_m - r.y_min_m);
         let mut dense = Dense::new(n, [w * w / 12.0, h * h / 12.0], &s.start_cov());
         let u_max = s.max_bank_rad();
-        for tick in 1..=s.ticks {
+        for tick in 1..=s.ticks() {
             let before: Vec<Pose> = agents.iter().map(|a| a.pose).collect();
             for (i, a) in agents.iter_mut().enumerate() {
                 let u = u_max * ((tick as f64 * 0.37 + i as f64 * 1.3).sin());
@@ -435,28 +435,37 @@ mod tests {
 
     #[test]
     fn the_structured_bound_equals_the_dense_one_with_missing_samples_and_lost_agents() {
-        let mut s = Scenario::default_paper();
-        s.agents.count = 6;
-        s.ticks = 120;
+        let s = Scenario::default_paper()
+            .modified(|f| {
+                f.agents.count = 6;
+                f.ticks = 120;
+            })
+            .unwrap();
         // Agent 1 misses every third tick; agent 4 is lost from tick 30 on.
         equals_dense_along_truth(&s, |t, i| !(i == 1 && t.is_multiple_of(3)) && (i != 4 || t < 30));
     }
 
     #[test]
     fn the_structured_bound_equals_the_dense_one_with_a_start_covariance_and_more_noise() {
-        let mut s = Scenario::default_paper();
-        s.agents.count = 16;
-        s.ticks = 60;
-        s.noise.level = 3.0;
-        s.agents.start_cov = Some([[4.0, 0.5, 0.0], [0.5, 2.0, 0.01], [0.0, 0.01, 0.003]]);
+        let s = Scenario::default_paper()
+            .modified(|f| {
+                f.agents.count = 16;
+                f.ticks = 60;
+                f.noise.level = 3.0;
+                f.agents.start_cov = Some([[4.0, 0.5, 0.0], [0.5, 2.0, 0.01], [0.0, 0.01, 0.003]]);
+            })
+            .unwrap();
         equals_dense_along_truth(&s, |t, i| !(t + i as u32).is_multiple_of(5));
     }
 
     #[test]
     fn the_structured_bound_equals_the_dense_one_at_32_agents() {
-        let mut s = Scenario::default_paper();
-        s.agents.count = 32;
-        s.ticks = 8;
+        let s = Scenario::default_paper()
+            .modified(|f| {
+                f.agents.count = 32;
+                f.ticks = 8;
+            })
+            .unwrap();
         equals_dense_along_truth(&s, |_, _| true);
     }
 }

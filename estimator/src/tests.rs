@@ -9,28 +9,30 @@ fn rng(seed: u64) -> ChaCha20Rng {
 }
 
 fn small_scenario(particles: usize) -> Scenario {
-    let mut s = Scenario::default_paper();
-    s.filter.particles = particles;
-    s
+    Scenario::default_paper()
+        .modified(|f| f.filter.particles = particles)
+        .unwrap()
 }
 
 /// [`small_scenario`] with `lookahead`'s move step after every resampling.
 fn moving_scenario(particles: usize) -> Scenario {
-    let mut s = small_scenario(particles);
-    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-        move_step: true,
-        move_below: 0.0,
-        ..Default::default()
-    });
-    s
+    let s = small_scenario(particles);
+    s.modified(|f| {
+        f.lookahead = Some(swarmloc_common::scenario::Lookahead {
+            move_step: true,
+            move_below: 0.0,
+            ..Default::default()
+        })
+    })
+    .unwrap()
 }
 
 fn filter(s: &Scenario, method: Method, seed: u64) -> Filter {
     Filter::new(
         FilterConfig::new(s, method),
-        s.filter.particles,
+        s.filter().particles,
         &s.initial_poses(),
-        &s.region,
+        s.region(),
         &mut rng(seed),
     )
 }
@@ -176,7 +178,7 @@ fn pf_only_is_the_proposed_filter_with_zero_process_noise() {
     let mut pf = filter(&s, Method::PfOnly, 7);
     let mut cfg = FilterConfig::new(&s, Method::Proposed);
     cfg.process_noise = Matrix3::zeros();
-    let mut prop0 = Filter::new(cfg, 300, &s.initial_poses(), &s.region, &mut rng(7));
+    let mut prop0 = Filter::new(cfg, 300, &s.initial_poses(), s.region(), &mut rng(7));
     assert_eq!(drive(&mut pf, 40, 8), drive(&mut prop0, 40, 8));
     assert_eq!(pf.belief().data, prop0.belief().data);
 }
@@ -186,8 +188,9 @@ fn pf_only_is_the_proposed_filter_with_zero_process_noise() {
 /// N(z; h(x_dr, θ), R), bit for bit.
 #[test]
 fn pf_only_agent_beliefs_are_dead_reckoning() {
-    let mut s = small_scenario(100);
-    s.filter.resample_ratio = 0.0;
+    let s = small_scenario(100)
+        .modified(|f| f.filter.resample_ratio = 0.0)
+        .unwrap();
     let mut pf = filter(&s, Method::PfOnly, 9);
     let mut w: Vec<f64> = pf.belief().weights().to_vec();
     let theta: Vec<Vector2<f64>> = (0..100).map(|k| pf.belief().theta(k)).collect();
@@ -401,9 +404,9 @@ fn all_weight_on_one_particle_resamples_to_copies_of_it() {
 #[test]
 fn a_start_covariance_is_every_ekfs_prior_and_draws_nothing_more() {
     let plain = small_scenario(50);
-    let mut field = plain.clone();
+    let field = plain.clone();
     let c = [[0.25, 0.01, 0.0], [0.01, 0.25, 0.0], [0.0, 0.0, 0.003]];
-    field.agents.start_cov = Some(c);
+    let field = field.modified(|f| f.agents.start_cov = Some(c)).unwrap();
     let (a, mut rng_a) = Filter::prior(&plain, Method::Proposed);
     let (b, mut rng_b) = Filter::prior(&field, Method::Proposed);
     let (va, vb) = (a.belief(), b.belief());
@@ -434,8 +437,7 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
         (Method::Proposed, 0.0),
         (Method::Proposed, 4.0),
     ] {
-        let mut s = small_scenario(300);
-        s.noise.level = level;
+        let s = small_scenario(300).modified(|f| f.noise.level = level).unwrap();
         let mut ahead = Vec::new();
         let mut made = 0;
         let mut in_place = filter(&s, method, 5);
@@ -481,15 +483,22 @@ fn the_out_of_place_step_gives_the_bits_of_the_in_place_update() {
 /// A `lookahead` filter at noise 0 with a known start (Σ = 0, P = 0), so each agent's
 /// pose is dead reckoning and L(θ) = ∏ N(z; h(x_t, θ), R) is known in closed form.
 fn move_case(particles: usize, noise_var: f64) -> (Scenario, Filter, Vec<Vec<f64>>, Vec<Vec<f64>>) {
-    let mut s = small_scenario(particles);
-    s.noise.level = 0.0;
-    s.sensor.noise_var = noise_var;
-    s.filter.resample_ratio = 0.0;
-    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-        move_step: true,
-        move_below: 0.0,
-        ..Default::default()
-    });
+    let s = small_scenario(particles)
+        .modified(|f| {
+            f.noise.level = 0.0;
+            f.sensor.noise_var = noise_var;
+            f.filter.resample_ratio = 0.0;
+        })
+        .unwrap();
+    let s = s
+        .modified(|f| {
+            f.lookahead = Some(swarmloc_common::scenario::Lookahead {
+                move_step: true,
+                move_below: 0.0,
+                ..Default::default()
+            })
+        })
+        .unwrap();
     let (mut f, _) = Filter::prior(&s, Method::Lookahead);
     let (m, sensor) = (s.motion_model(), s.sensor_model());
     let truth = Vector2::new(4.0, -6.0);
@@ -529,7 +538,7 @@ fn grid_posterior(s: &Scenario, controls: &[Vec<f64>], zs: &[Vec<f64>]) -> (Vect
         traj.push(next);
     }
     let n = 400;
-    let r = &s.region;
+    let r = s.region();
     let mut cells = Vec::with_capacity(n * n);
     for a in 0..n {
         for b in 0..n {
@@ -627,9 +636,12 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
 #[test]
 fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
     for spread in [0.0, 3f64.sqrt()] {
-        let mut s = moving_scenario(300);
-        let l = s.lookahead.as_mut().unwrap();
-        (l.unscented_spread, l.split_keep) = (spread, 1.0);
+        let s = moving_scenario(300)
+            .modified(|f| {
+                let l = f.lookahead.as_mut().unwrap();
+                (l.unscented_spread, l.split_keep) = (spread, 1.0);
+            })
+            .unwrap();
         rerun_reproduces(&s);
     }
 }
@@ -639,13 +651,16 @@ fn rerunning_a_particle_reproduces_its_likelihood_and_ekfs_bit_for_bit() {
 #[test]
 fn after_a_resampling_the_copies_of_a_particle_hold_split_gaussians() {
     for keep in [0.75, 1.0] {
-        let mut s = small_scenario(200);
-        s.noise.level = 2.0;
-        s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-            move_step: false,
-            split_keep: keep,
-            ..Default::default()
-        });
+        let s = small_scenario(200).modified(|f| f.noise.level = 2.0).unwrap();
+        let s = s
+            .modified(|f| {
+                f.lookahead = Some(swarmloc_common::scenario::Lookahead {
+                    move_step: false,
+                    split_keep: keep,
+                    ..Default::default()
+                })
+            })
+            .unwrap();
         let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
         let mut resampled = false;
         for t in 0..15 {
@@ -698,8 +713,7 @@ fn rerun_reproduces(s: &Scenario) {
 /// most hopeless proposals within the first ticks.
 #[test]
 fn early_rejection_decides_as_the_full_rerun_does() {
-    let mut s = moving_scenario(200);
-    s.noise.level = 2.0;
+    let s = moving_scenario(200).modified(|f| f.noise.level = 2.0).unwrap();
     let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
     for t in 0..30 {
         let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();
@@ -742,13 +756,17 @@ fn early_rejection_decides_as_the_full_rerun_does() {
 
 #[test]
 fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
-    let mut s = small_scenario(200);
-    s.lookahead = Some(swarmloc_common::scenario::Lookahead {
-        move_step: false,
-        move_below: 1.0,
-        split_keep: 1.0,
-        ..Default::default()
-    });
+    let s = small_scenario(200);
+    let s = s
+        .modified(|f| {
+            f.lookahead = Some(swarmloc_common::scenario::Lookahead {
+                move_step: false,
+                move_below: 1.0,
+                split_keep: 1.0,
+                ..Default::default()
+            })
+        })
+        .unwrap();
     let (mut a, mut ra) = Filter::prior(&s, Method::Proposed);
     let (mut b, mut rb) = Filter::prior(&s, Method::Lookahead);
     for t in 0..15 {
@@ -765,8 +783,7 @@ fn without_a_move_step_the_lookahead_filter_is_the_proposed_filter() {
 /// proposals, with missing samples; with motion noise the full arithmetic runs.
 #[test]
 fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
-    let mut s = moving_scenario(200);
-    s.noise.level = 0.0;
+    let s = moving_scenario(200).modified(|f| f.noise.level = 0.0).unwrap();
     let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
     for t in 0..25 {
         let u: Vec<f64> = (0..4).map(|i| 0.2 * ((t * 4 + i) as f64).cos()).collect();

@@ -11,17 +11,20 @@
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
-use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_agent::{SimAgent, true_emitter_start};
 use swarmloc_common::{Method, Scenario};
 use swarmloc_estimator::Filter;
 use swarmloc_planner::{Evaluator, Planner, PlannerConfig};
 
 fn warmed(n_p: usize, n_v: usize, ticks: usize) -> (Filter, Planner) {
-    let mut s = Scenario::default_paper();
-    s.filter.particles = n_p;
-    s.agents.count = n_v;
-    s.seed = 1;
-    let target = true_target(&s, 1);
+    let s = Scenario::default_paper()
+        .modified(|f| {
+            f.filter.particles = n_p;
+            f.agents.count = n_v;
+            f.seed = 1;
+        })
+        .unwrap();
+    let target = true_emitter_start(&s, 0, 1);
     let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(&s, i, 1)).collect();
     let (mut f, mut rng) = Filter::prior(&s, Method::Proposed);
     let mut planner = Planner::new(PlannerConfig::new(&s, Method::Proposed));

@@ -53,8 +53,8 @@ impl PlannerConfig {
             sensor: scenario.sensor_model(),
             process_noise: method.filter_process_noise(scenario),
             actions: scenario.action_set(),
-            max_joint_actions: scenario.planner.max_joint_actions,
-            search: scenario.planner.search,
+            max_joint_actions: scenario.planner().max_joint_actions,
+            search: scenario.planner().search,
         }
     }
 

@@ -4,8 +4,9 @@ use swarmloc_common::belief::{Belief, BeliefLayout};
 use swarmloc_common::{Pose, Scenario};
 
 fn config(n_actions: usize, proposed: bool) -> PlannerConfig {
-    let mut s = Scenario::default_paper();
-    s.planner.actions = n_actions;
+    let s = Scenario::default_paper()
+        .modified(|f| f.planner.actions = n_actions)
+        .unwrap();
     PlannerConfig::new(
         &s,
         if proposed {
@@ -542,19 +543,24 @@ fn try_plan_for_refuses_any_non_finite_value_and_plans_a_finite_belief_as_plan_f
 /// predictions are used.
 #[test]
 fn the_filter_with_the_planners_predictions_updates_as_without_them() {
-    use swarmloc_agent::{SimAgent, true_target};
+    use swarmloc_agent::{SimAgent, true_emitter_start};
     use swarmloc_common::Method;
     use swarmloc_estimator::Filter;
     for method in [Method::PfOnly, Method::Proposed, Method::Lookahead] {
         for level in [0.0, 2.0] {
-            let mut s = Scenario::default_paper();
-            s.filter.particles = 300;
-            s.noise.level = level;
+            let s = Scenario::default_paper()
+                .modified(|f| {
+                    f.filter.particles = 300;
+                    f.noise.level = level;
+                })
+                .unwrap();
             let (mut with, mut rw) = Filter::prior(&s, method);
             let (mut without, mut ro) = Filter::prior(&s, method);
             let mut planner = Planner::new(PlannerConfig::new(&s, method));
-            let target = true_target(&s, s.seed);
-            let mut agents: Vec<SimAgent> = (0..s.n_agents()).map(|i| SimAgent::new(&s, i, s.seed)).collect();
+            let target = true_emitter_start(&s, 0, s.seed());
+            let mut agents: Vec<SimAgent> = (0..s.n_agents())
+                .map(|i| SimAgent::new(&s, i, s.seed()))
+                .collect();
             let mut shared = 0;
             for tick in 0..40 {
                 let plan = planner.plan(&with.belief());

@@ -93,8 +93,8 @@ impl LatencyConfig {
         cmd.args(["launch", "--pace", "asap", "--out"])
             .arg(&self.out)
             .args(["--agents", &s.n_agents().to_string()])
-            .args(["--particles", &s.filter.particles.to_string()])
-            .args(["--ticks", &s.ticks.to_string()]);
+            .args(["--particles", &s.filter().particles.to_string()])
+            .args(["--ticks", &s.ticks().to_string()]);
         if self.spin {
             cmd.arg("--spin");
         }

@@ -200,13 +200,13 @@ impl PlannerStudyConfig {
             return bad("`--trials`, `--ticks`, `--particles` and `--jobs` must be > 0".into());
         }
         for &n in &args.agents {
-            let fits = (base.planner.actions as u64)
+            let fits = (base.planner().actions as u64)
                 .checked_pow(n as u32)
-                .is_some_and(|j| j <= base.planner.max_joint_actions);
+                .is_some_and(|j| j <= base.planner().max_joint_actions);
             if n == 0 || n > swarmloc_common::scenario::MAX_AGENTS || !fits {
                 return bad(format!(
                     "`--agents` must be in 1..=64 with actions^agents <= planner.max_joint_actions ({}), got {n}",
-                    base.planner.max_joint_actions
+                    base.planner().max_joint_actions
                 ));
             }
         }
@@ -447,7 +447,7 @@ fn summary_md(args: &PlannerStudyConfig, cases: &[Case], wall_s: f64, threads: u
     )
     .unwrap();
     writeln!(s, "|---:|---:|---:|---:|---|---:|---:|---:|---:|---:|---:|").unwrap();
-    let n_a = Scenario::default_paper().planner.actions;
+    let n_a = Scenario::default_paper().planner().actions;
     for &n in &args.agents {
         for search in SEARCHES {
             let t = tally(cases.iter().filter(|c| c.n_agents == n && c.search == search));

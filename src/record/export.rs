@@ -161,7 +161,7 @@ pub fn write_run_mcap(dir: &Path) -> Result<Written> {
         per_method.push((MethodReplay::new(&scenario, method), ticks, rows));
     }
     let path = dir.join(mcapfile::FILE_NAME);
-    let mut w = McapWriter::create(&path, scenario.motion.dt_s, &methods)?;
+    let mut w = McapWriter::create(&path, scenario.motion().dt_s, &methods)?;
     let mut messages = 0;
     // Tick by tick, every method's row n before any method's row n + 1: the file is in
     // time order (the methods' rows share their ticks).
@@ -207,7 +207,7 @@ impl MethodReplay {
             filter,
             rng,
             starts: scenario.initial_poses(),
-            target: swarmloc_agent::true_target(scenario, scenario.seed),
+            target: swarmloc_agent::true_emitter_start(scenario, 0, scenario.seed()),
             true_poses: Vec::new(),
             samples: Vec::new(),
             rows: 0,

@@ -108,7 +108,7 @@ impl SwarmConfig {
             },
             PaceArg::Realtime => Pace::Realtime {
                 time_scale,
-                period: Duration::from_secs_f64(scenario.motion.dt_s / time_scale),
+                period: Duration::from_secs_f64(scenario.motion().dt_s / time_scale),
             },
         };
         Ok(Self {
@@ -416,7 +416,7 @@ mod tests {
         let back = config(&argv[1..].iter().map(String::as_str).collect::<Vec<_>>()).unwrap();
         assert_eq!(back.run_id().as_str(), "r-1");
         assert_eq!(back.scenario().n_agents(), 3);
-        assert_eq!(back.scenario().seed, 7);
+        assert_eq!(back.scenario().seed(), 7);
         assert_eq!(back.swarm().pace(), c.swarm().pace());
         assert!(back.swarm().spin());
         assert_eq!(back.latency_dir(), Some(Path::new("/tmp/lat")));
@@ -446,7 +446,7 @@ mod tests {
     #[test]
     fn realtime_pace_is_one_tick_per_scaled_dt() {
         let c = config(&["--run-id", "r", "--pace", "realtime", "--time-scale", "10"]).unwrap();
-        let dt = c.scenario().motion.dt_s;
+        let dt = c.scenario().motion().dt_s;
         assert_eq!(
             c.swarm().pace().tick_period(),
             Some(Duration::from_secs_f64(dt / 10.0))

@@ -370,8 +370,8 @@ pub fn write_json(
     let r = merge(
         &out.join("latency"),
         scenario.n_agents(),
-        scenario.filter.particles,
-        scenario.ticks,
+        scenario.filter().particles,
+        scenario.ticks(),
         timing,
     )?;
     output::write_file(out, "latency.json", &serde_json::to_string_pretty(&r)?)?;

@@ -22,7 +22,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     cfg.pin()?;
     let method = cfg.swarm().method();
     let n_v = scenario.n_agents();
-    let layout = BeliefLayout::new(scenario.filter.particles, n_v);
+    let layout = BeliefLayout::new(scenario.filter().particles, n_v);
     let mut ipc = Ipc::new(cfg.run_id().as_str(), n_v, &Role::Planner.to_string())?;
     let life = Lifecycle::new(&mut ipc)?;
     let (belief_sub, belief_listener) = ipc.belief_subscriber()?;

@@ -99,7 +99,7 @@ impl StudyOptions {
             args.levels.noise.clone(),
             args.methods.clone(),
             args.trials,
-            scenario.seed,
+            scenario.seed(),
             SNAPSHOT_TICKS.to_vec(),
         )
         .map_err(|e| InputError(e.to_string()))?;
@@ -199,8 +199,8 @@ fn study(opts: &StudyOptions) -> Result<()> {
         plan.levels().len(),
         plan.trials(),
         plan.methods().len(),
-        plan.scenario().ticks,
-        plan.scenario().filter.particles
+        plan.scenario().ticks(),
+        plan.scenario().filter().particles
     );
     let start = Instant::now();
     let snapshots = pool.install(|| run_snapshots(plan));

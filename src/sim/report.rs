@@ -51,7 +51,7 @@ fn stats_at(plan: &StudyPlan, results: &[TrialResult], l: usize, m: Method, tick
 
 /// Table 1: the errors at the last tick, per level and method.
 pub fn table1(plan: &StudyPlan, results: &[TrialResult]) -> Vec<Stats> {
-    let last = plan.scenario().ticks as usize;
+    let last = plan.scenario().ticks() as usize;
     (0..plan.levels().len())
         .flat_map(|l| {
             plan.methods()
@@ -66,7 +66,7 @@ pub fn curves(plan: &StudyPlan, results: &[TrialResult]) -> Vec<CurvePoint> {
     let mut out = Vec::new();
     for l in 0..plan.levels().len() {
         for &m in plan.methods() {
-            for tick in 0..=plan.scenario().ticks {
+            for tick in 0..=plan.scenario().ticks() {
                 if let Some(stats) = stats_at(plan, results, l, m, tick as usize) {
                     out.push(CurvePoint { tick, stats });
                 }
@@ -175,7 +175,7 @@ fn fmt_or_dash(v: Option<f64>) -> String {
 pub fn table1_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult]) -> String {
     let s = plan.scenario();
     let mut out = String::new();
-    writeln!(out, "# Table 1: estimation errors [m] at t = {}\n", s.ticks).unwrap();
+    writeln!(out, "# Table 1: estimation errors [m] at t = {}\n", s.ticks()).unwrap();
     writeln!(
         out,
         "{} trials per level (seeds {}..{}), {} particles, {} agents; Q1 / mean / Q3 across trials; \
@@ -183,7 +183,7 @@ pub fn table1_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult]) -> S
         plan.trials(),
         plan.base_seed(),
         plan.seed_of(plan.trials().saturating_sub(1)),
-        s.filter.particles,
+        s.filter().particles,
         s.n_agents()
     )
     .unwrap();
@@ -216,7 +216,7 @@ pub fn table1_md(plan: &StudyPlan, rows: &[Stats], results: &[TrialResult]) -> S
         );
         out.push_str("|---:|---:|---:|---:|---:|---:|\n");
         for (l, &noise) in plan.levels().iter().enumerate() {
-            let last = s.ticks as usize;
+            let last = s.ticks() as usize;
             let mut dt = Vec::new();
             let mut da = Vec::new();
             for j in 0..plan.trials() {

@@ -87,7 +87,7 @@ fn write_input_log(dir: &std::path::Path, scenario: &Scenario, runs: &[MethodRun
         log.write(&Record::Header {
             format: inputlog::FORMAT,
             method: run.method,
-            seed: scenario.seed,
+            seed: scenario.seed(),
             n_agents,
         })?;
     }
@@ -131,10 +131,10 @@ impl RunConfig {
     /// Validates `args` once; nothing after reads them.
     pub fn from_args(args: &RunArgs) -> Result<Self> {
         let scenario = args.scenario.load()?;
-        if let Some(t) = args.dump_belief.filter(|&t| t > scenario.ticks) {
+        if let Some(t) = args.dump_belief.filter(|&t| t > scenario.ticks()) {
             return Err(InputError(format!(
                 "`--dump-belief` must be <= ticks ({}), got {t}",
-                scenario.ticks
+                scenario.ticks()
             ))
             .into());
         }
@@ -180,11 +180,11 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     }
     println!(
         "swarmloc run: seed {}, noise {} x P0, {} particles, {} agents, {} ticks",
-        scenario.seed,
-        scenario.noise.level,
-        scenario.filter.particles,
+        scenario.seed(),
+        scenario.noise().level,
+        scenario.filter().particles,
         scenario.n_agents(),
-        scenario.ticks
+        scenario.ticks()
     );
     println!(
         "  {:<10} {:>16} {:>16} {:>10}",
@@ -201,7 +201,7 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     }
     println!(
         "  (errors at t = {}; agent error is the mean over agents)",
-        scenario.ticks
+        scenario.ticks()
     );
     println!("output: {}", out.display());
     Ok(())

@@ -316,7 +316,7 @@ pub fn parse_rows(plan: &StudyPlan, text: &str, markers: bool) -> Result<Vec<Tri
         Some((_, h)) if h == ROWS_HEADER => {}
         _ => return Err(format!("the first line is not `{ROWS_HEADER}`")),
     }
-    let ticks = plan.scenario().ticks as usize;
+    let ticks = plan.scenario().ticks() as usize;
     let finished = |r: &TrialResult| r.target_err_m.len() == ticks + 1;
     let mut out = Vec::new();
     let mut cur: Option<TrialResult> = None;
@@ -411,7 +411,7 @@ fn parse_line(
     let r = cur.as_mut().ok_or("a run does not start at tick 0")?;
     if (r.level_idx, r.trial, r.method) != (level, trial, method)
         || tick != r.target_err_m.len()
-        || tick > plan.scenario().ticks as usize
+        || tick > plan.scenario().ticks() as usize
     {
         return Err("ticks out of order");
     }

@@ -177,11 +177,11 @@ pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
         .snapshot_ticks
         .iter()
         .copied()
-        .filter(|&t| t <= scenario.ticks)
+        .filter(|&t| t <= scenario.ticks())
         .collect();
     if ticks.is_empty() {
         // A study shorter than the first snapshot time still gets one: its last tick.
-        ticks.push(scenario.ticks);
+        ticks.push(scenario.ticks());
     }
     plan.methods()
         .par_iter()
@@ -193,8 +193,8 @@ pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
             };
             let run = trial::run_method(&scenario, method, &mut obs);
             SnapshotRun {
-                noise: scenario.noise.level,
-                seed: scenario.seed,
+                noise: scenario.noise().level,
+                seed: scenario.seed(),
                 run,
                 snapshots: obs.out,
             }
@@ -343,9 +343,8 @@ mod tests {
         )
         .unwrap();
         let s = p.scenario_of(1, 1);
-        assert_eq!((s.noise.level, s.seed), (3.0, 41));
-        let mut want = base.clone();
-        (want.noise.level, want.seed) = (3.0, 41);
+        assert_eq!((s.noise().level, s.seed()), (3.0, 41));
+        let want = base.modified(|f| (f.noise.level, f.seed) = (3.0, 41)).unwrap();
         assert_eq!(s, want);
         let e = StudyPlan::new(base, vec![1.0, -2.0], vec![Method::Proposed], 1, 0, vec![3]).unwrap_err();
         assert!(e.to_string().contains("noise.level"), "{e}");

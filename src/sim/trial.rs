@@ -3,7 +3,7 @@
 
 use crate::trace::{TickRecord, tick_record};
 use nalgebra::Vector2;
-use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_agent::{SimAgent, true_emitter_start};
 use swarmloc_common::{BeliefView, Method, Scenario};
 use swarmloc_estimator::pcrb::Pcrb;
 use swarmloc_estimator::{Filter, UpdateReport};
@@ -80,14 +80,14 @@ pub fn run_method_with(
     observer: &mut impl Observer,
     bound: Bound,
 ) -> MethodRun {
-    let seed = scenario.seed;
+    let seed = scenario.seed();
     let n_v = scenario.n_agents();
-    let target = true_target(scenario, seed);
+    let target = true_emitter_start(scenario, 0, seed);
     let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(scenario, i, seed)).collect();
     let (mut filter, mut est_rng) = Filter::prior(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
-    let mut records = Vec::with_capacity(scenario.ticks as usize + 1);
-    let prior = UpdateReport::prior(scenario.filter.particles);
+    let mut records = Vec::with_capacity(scenario.ticks() as usize + 1);
+    let prior = UpdateReport::prior(scenario.filter().particles);
     records.push(record(
         0,
         method,
@@ -110,7 +110,7 @@ pub fn run_method_with(
     let mut pcrb_target_m = vec![pcrb.target_bound_m()];
     let mut pcrb_agent_m = vec![pcrb.agent_bound_m()];
     let measured = vec![true; n_v];
-    for tick in 1..=scenario.ticks {
+    for tick in 1..=scenario.ticks() {
         let plan = planner.plan(&filter.belief());
         let before: Vec<_> = agents.iter().map(|a| a.pose).collect();
         for (i, agent) in agents.iter_mut().enumerate() {

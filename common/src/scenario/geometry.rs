@@ -23,7 +23,7 @@ impl Scenario {
     /// their priors, keep their bits.
     pub fn with_start(&self, agent_idx: usize, pose: &Pose) -> Scenario {
         let mut s = self.clone();
-        s.agents.start = self
+        s.fields.agents.start = self
             .initial_poses()
             .iter()
             .map(|p| Start {
@@ -32,7 +32,7 @@ impl Scenario {
                 heading_rad: p.z,
             })
             .collect();
-        if let Some(st) = s.agents.start.get_mut(agent_idx) {
+        if let Some(st) = s.fields.agents.start.get_mut(agent_idx) {
             *st = Start {
                 x_m: pose.x,
                 y_m: pose.y,
@@ -44,37 +44,38 @@ impl Scenario {
 
     /// Σ0, the prior covariance of every agent's starting pose (zero: a known start).
     pub fn start_cov(&self) -> Matrix3<f64> {
-        self.agents
+        self.fields
+            .agents
             .start_cov
             .map_or_else(Matrix3::zeros, |c| Matrix3::from_fn(|i, j| c[i][j]))
     }
 
     pub fn n_agents(&self) -> usize {
-        self.agents.count
+        self.fields.agents.count
     }
 
     pub fn motion_model(&self) -> MotionModel {
         MotionModel {
-            speed_mps: self.motion.speed_mps,
-            gravity_mps2: self.motion.gravity_mps2,
-            dt_s: self.motion.dt_s,
+            speed_mps: self.fields.motion.speed_mps,
+            gravity_mps2: self.fields.motion.gravity_mps2,
+            dt_s: self.fields.motion.dt_s,
         }
     }
 
     pub fn sensor_model(&self) -> SensorModel {
-        let c = &self.sensor;
+        let c = &self.fields.sensor;
         SensorModel::new(c.alpha, c.beta, c.gamma, c.noise_var)
     }
 
     /// u_max = atan(V² / (g r_min)).
     pub fn max_bank_rad(&self) -> f64 {
-        self.motion_model().max_bank_rad(self.motion.r_min_m)
+        self.motion_model().max_bank_rad(self.fields.motion.r_min_m)
     }
 
     /// The bank-angle action set: `planner.actions` angles evenly spaced over
     /// [−u_max, u_max], ascending (one action: straight flight).
     pub fn action_set(&self) -> Vec<f64> {
-        let n = self.planner.actions;
+        let n = self.fields.planner.actions;
         let u_max = self.max_bank_rad();
         if n == 1 {
             return vec![0.0];
@@ -86,13 +87,13 @@ impl Scenario {
 
     /// P0 = diag(σx², σy², σψ²).
     pub fn p0(&self) -> Matrix3<f64> {
-        let [sx, sy, sp] = self.noise.p0_sigma;
+        let [sx, sy, sp] = self.fields.noise.p0_sigma;
         Matrix3::from_diagonal(&Vector3::new(sx * sx, sy * sy, sp * sp))
     }
 
     /// The true motion noise covariance P = level · P0.
     pub fn motion_noise_cov(&self) -> Matrix3<f64> {
-        self.p0() * self.noise.level
+        self.p0() * self.fields.noise.level
     }
 
     /// Standard deviations of the true motion noise, √(level · P0ᵢᵢ).
@@ -104,15 +105,16 @@ impl Scenario {
     /// region's boundary, counter-clockwise from (x_min, y_min), each heading to the
     /// centre.
     pub fn initial_poses(&self) -> Vec<Pose> {
-        if !self.agents.start.is_empty() {
+        if !self.fields.agents.start.is_empty() {
             return self
+                .fields
                 .agents
                 .start
                 .iter()
                 .map(|s| Pose::new(s.x_m, s.y_m, s.heading_rad))
                 .collect();
         }
-        let r = &self.region;
+        let r = &self.fields.region;
         let (w, h) = (r.x_max_m - r.x_min_m, r.y_max_m - r.y_min_m);
         let perimeter = 2.0 * (w + h);
         let (cx, cy) = ((r.x_min_m + r.x_max_m) / 2.0, (r.y_min_m + r.y_max_m) / 2.0);

@@ -4,11 +4,16 @@
 //! (`common/scenarios/default.toml`).
 
 use crate::models::{MotionModel, Pose, SensorModel};
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::{Matrix3, Vector2, Vector3};
 use serde::{Deserialize, Serialize};
 
+mod emitters;
 mod geometry;
 mod validate;
+
+pub use emitters::{
+    Emitter, EmitterMotion, EmitterPrior, MAX_EMITTER_ID_LEN, MAX_EMITTERS, MotionKind, PriorSpec, TargetSpec,
+};
 
 /// The embedded default scenario, as TOML.
 pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../scenarios/default.toml");
@@ -222,10 +227,11 @@ impl From<PlannerSearch> for String {
     }
 }
 
-/// Every parameter of one trial.
+/// Every parameter of one trial, as a scenario file writes it: what a
+/// [`ScenarioDraft`] changes before it is validated into a [`Scenario`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct Scenario {
+pub struct ScenarioFields {
     pub ticks: u32,
     pub seed: u64,
     pub region: Region,
@@ -238,6 +244,10 @@ pub struct Scenario {
     /// A fixed true target; optional (left out of the written TOML while absent).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub target: Option<FixedTarget>,
+    /// The emitters, one `[[targets]]` entry each (see `emitters.rs`); optional: without
+    /// it the scenario has one static emitter, `[target]`'s or drawn over the region.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub targets: Vec<TargetSpec>,
     /// The parts of the `lookahead` method; optional (left out of the written TOML
     /// while absent, when that method runs with [`Lookahead::default`]). The paper's
     /// methods ignore it.
@@ -290,10 +300,19 @@ impl Default for Lookahead {
     }
 }
 
+/// A validated scenario: its fields are read through accessors, and change only through
+/// a [`ScenarioDraft`] validated again ([`Scenario::modified`]). Its emitters are the
+/// resolved `[[targets]]` (or `[target]`): no layer reads "the" target.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    fields: ScenarioFields,
+    emitters: Vec<Emitter>,
+}
+
 /// A parsed scenario not yet validated: its fields may change, and
 /// [`ScenarioDraft::validate`] is the one way to a [`Scenario`] from it.
 #[derive(Debug, Clone)]
-pub struct ScenarioDraft(Scenario);
+pub struct ScenarioDraft(ScenarioFields);
 
 impl ScenarioDraft {
     /// The embedded default, to be changed before it is validated.
@@ -303,14 +322,18 @@ impl ScenarioDraft {
     }
 
     /// The fields, to change.
-    pub fn fields(&mut self) -> &mut Scenario {
+    pub fn fields(&mut self) -> &mut ScenarioFields {
         &mut self.0
     }
 
     /// The scenario, if every field is in its domain; the error names the first bad field.
     pub fn validate(self) -> Result<Scenario, ScenarioError> {
         self.0.validate()?;
-        Ok(self.0)
+        let emitters = self.0.resolve_emitters()?;
+        Ok(Scenario {
+            fields: self.0,
+            emitters,
+        })
     }
 }
 
@@ -329,7 +352,7 @@ impl Scenario {
     /// Parses a scenario without validating it, for a caller that changes fields
     /// (command-line overrides) before it validates once ([`ScenarioDraft::validate`]).
     pub fn parse_toml(text: &str, origin: &str) -> Result<ScenarioDraft, ScenarioError> {
-        let s: Scenario = toml::from_str(text).map_err(|e| {
+        let s: ScenarioFields = toml::from_str(text).map_err(|e| {
             let at = e
                 .span()
                 .map(|sp| {
@@ -348,19 +371,78 @@ impl Scenario {
     /// This scenario at motion-noise level `level` (one level of a study), validated
     /// again: the error names `noise.level` when the level is out of its domain.
     pub fn at_noise_level(&self, level: f64) -> Result<Scenario, ScenarioError> {
-        let mut draft = ScenarioDraft(self.clone());
-        draft.fields().noise.level = level;
-        draft.validate()
+        self.modified(|f| f.noise.level = level)
     }
 
     /// This scenario with seed `seed` (one trial of a study; every seed is valid).
     pub fn with_seed(&self, seed: u64) -> Scenario {
-        Scenario { seed, ..self.clone() }
+        let mut s = self.clone();
+        s.fields.seed = seed;
+        s
+    }
+
+    /// This scenario as a draft, to change and validate again.
+    pub fn to_draft(&self) -> ScenarioDraft {
+        ScenarioDraft(self.fields.clone())
+    }
+
+    /// This scenario with `edit` applied to its fields, validated again.
+    pub fn modified(&self, edit: impl FnOnce(&mut ScenarioFields)) -> Result<Scenario, ScenarioError> {
+        let mut draft = self.to_draft();
+        edit(draft.fields());
+        draft.validate()
+    }
+
+    /// Checks every field's domain again (a validated scenario always passes).
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        self.fields.validate()?;
+        self.fields.resolve_emitters().map(|_| ())
     }
 
     /// The scenario as TOML (what a run records next to its results).
     pub fn to_toml(&self) -> String {
-        toml::to_string(self).expect("a scenario always serializes")
+        toml::to_string(&self.fields).expect("a scenario always serializes")
+    }
+
+    /// Number of lockstep ticks.
+    pub fn ticks(&self) -> u32 {
+        self.fields.ticks
+    }
+    /// The master seed.
+    pub fn seed(&self) -> u64 {
+        self.fields.seed
+    }
+    pub fn region(&self) -> &Region {
+        &self.fields.region
+    }
+    pub fn agents(&self) -> &Agents {
+        &self.fields.agents
+    }
+    pub fn motion(&self) -> &Motion {
+        &self.fields.motion
+    }
+    pub fn sensor(&self) -> &Sensor {
+        &self.fields.sensor
+    }
+    pub fn noise(&self) -> &Noise {
+        &self.fields.noise
+    }
+    pub fn filter(&self) -> &Filter {
+        &self.fields.filter
+    }
+    pub fn planner(&self) -> &Planner {
+        &self.fields.planner
+    }
+    /// The `[lookahead]` table, if the scenario has one.
+    pub fn lookahead(&self) -> Option<&Lookahead> {
+        self.fields.lookahead.as_ref()
+    }
+    /// The emitters, in index order (one for a scenario without `[[targets]]`).
+    pub fn emitters(&self) -> &[Emitter] {
+        &self.emitters
+    }
+    pub fn n_emitters(&self) -> usize {
+        self.emitters.len()
     }
 }
 
@@ -374,7 +456,7 @@ mod tests {
     fn embedded_default_is_the_papers_setup() {
         let s = Scenario::default_paper();
         assert_eq!(
-            (s.ticks, s.n_agents(), s.filter.particles, s.planner.actions),
+            (s.ticks(), s.n_agents(), s.filter().particles, s.planner().actions),
             (100, 4, 2000, 5)
         );
         assert_relative_eq!(s.max_bank_rad(), (1.0f64 / (9.81 * 3.0)).atan());
@@ -478,16 +560,20 @@ mod tests {
     #[test]
     fn the_example_field_scenario_parses_and_round_trips() {
         let s = Scenario::from_toml(FIELD, "field.toml").unwrap();
-        assert_eq!(s.agents.start.len(), 4);
+        assert_eq!(s.agents().start.len(), 4);
         assert_eq!(s.initial_poses()[1], Pose::new(-8.0, -20.0, 1.3));
         assert_eq!(s.start_cov()[(0, 0)], 0.25);
-        assert_eq!(s.target, Some(FixedTarget { x_m: 6.5, y_m: 11.0 }));
+        assert_eq!(s.n_emitters(), 1);
+        assert_eq!(s.emitters()[0].surveyed_start(), Some(Vector2::new(6.5, 11.0)));
         assert_eq!(Scenario::from_toml(&s.to_toml(), "rt").unwrap(), s);
         // Beside the three options, it is the default scenario.
-        let mut plain = s.clone();
-        plain.agents.start.clear();
-        plain.agents.start_cov = None;
-        plain.target = None;
+        let plain = s
+            .modified(|f| {
+                f.agents.start.clear();
+                f.agents.start_cov = None;
+                f.target = None;
+            })
+            .unwrap();
         assert_eq!(plain, Scenario::default_paper());
     }
 
@@ -512,8 +598,7 @@ mod tests {
         let turned = start + Pose::new(0.0, 0.0, std::f64::consts::TAU);
         assert!(s.start_distance2(2, &turned) < 1e-12);
         // A known start (no Σ0) admits rounding only.
-        let mut known = s.clone();
-        known.agents.start_cov = None;
+        let known = s.modified(|f| f.agents.start_cov = None).unwrap();
         assert!(known.start_distance2(2, &(start + Pose::new(0.001, 0.0, 0.0))) < START_GATE_CHI2);
         assert!(known.start_distance2(2, &(start + Pose::new(0.1, 0.0, 0.0))) > START_GATE_CHI2);
     }
@@ -521,10 +606,10 @@ mod tests {
     #[test]
     fn a_lookahead_table_round_trips_is_optional_and_validated() {
         let s = Scenario::default_paper();
-        assert!(s.lookahead.is_none() && !s.to_toml().contains("lookahead"));
+        assert!(s.lookahead().is_none() && !s.to_toml().contains("lookahead"));
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nmove_below = 0.5\n");
         let t = Scenario::from_toml(&text, "x.toml").unwrap();
-        let l = t.lookahead.clone().unwrap();
+        let l = t.lookahead().unwrap().clone();
         assert_eq!((l.move_step, l.move_below, l.split_keep), (true, 0.5, 0.75));
         assert_eq!(Scenario::from_toml(&t.to_toml(), "rt").unwrap(), t);
         // The removed horizon is refused by name, in one line.
@@ -570,7 +655,7 @@ mod tests {
     #[test]
     fn planner_search_defaults_to_auto_and_is_not_written_while_auto() {
         let s = Scenario::default_paper();
-        assert_eq!(s.planner.search, PlannerSearch::Auto);
+        assert_eq!(s.planner().search, PlannerSearch::Auto);
         assert!(!s.to_toml().contains("search"), "{}", s.to_toml());
         let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"auto\"");
         assert_eq!(Scenario::from_toml(&text, "x.toml").unwrap(), s);
@@ -579,8 +664,9 @@ mod tests {
     #[test]
     fn every_planner_search_round_trips_through_toml() {
         for v in PlannerSearch::ALL {
-            let mut s = Scenario::default_paper();
-            s.planner.search = v;
+            let s = Scenario::default_paper()
+                .modified(|f| f.planner.search = v)
+                .unwrap();
             let text = s.to_toml();
             assert_eq!(
                 text.contains(&format!("search = \"{v}\"")),
@@ -618,7 +704,7 @@ mod tests {
         assert!(e.contains("`planner.search`") && !e.contains('\n'), "{e}");
         let ok = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"exhaustive\"");
         assert_eq!(
-            Scenario::from_toml(&ok, "x.toml").unwrap().planner.search,
+            Scenario::from_toml(&ok, "x.toml").unwrap().planner().search,
             PlannerSearch::Exhaustive
         );
     }

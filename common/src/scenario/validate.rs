@@ -18,9 +18,9 @@ fn positive(field: &'static str, v: f64) -> Result<(), ScenarioError> {
     }
 }
 
-impl Scenario {
+impl ScenarioFields {
     /// Checks every field's domain; the error names the first bad field.
-    pub fn validate(&self) -> Result<(), ScenarioError> {
+    pub(super) fn validate(&self) -> Result<(), ScenarioError> {
         if self.ticks == 0 {
             return Err(invalid("ticks", "must be > 0", self.ticks));
         }

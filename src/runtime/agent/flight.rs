@@ -464,11 +464,11 @@ pub fn fly_over(cfg: &AgentConfig, link: &mut dyn AgentLink, vehicle: &mut dyn V
                 tracing::warn!("{name}: rejected a control: {e}");
                 continue;
             }
-            if c.tick > scenario.ticks {
+            if c.tick > scenario.ticks() {
                 tracing::warn!(
                     "{name}: rejected a control for tick {} (the last is {})",
                     c.tick,
-                    scenario.ticks
+                    scenario.ticks()
                 );
                 continue;
             }

@@ -40,7 +40,7 @@ fn mavlink_vehicle(cfg: &AgentConfig) -> Result<Box<dyn Vehicle>> {
     Ok(Box::new(mavlink::shim::MavlinkVehicle::connect(
         &cfg.name(),
         m,
-        s.motion.dt_s,
+        s.motion().dt_s,
         s.max_bank_rad(),
     )?))
 }

@@ -4,7 +4,7 @@
 
 use crate::runtime::agent::flight::{Step, Vehicle};
 use anyhow::Result;
-use swarmloc_agent::{SimAgent, true_target};
+use swarmloc_agent::{SimAgent, true_emitter_start};
 use swarmloc_common::Scenario;
 
 /// The simulated UAV.
@@ -37,7 +37,7 @@ impl Vehicle for Simulated {
 /// Agent `i` of `scenario` in simulation, on the same seeded streams as `swarmloc run`.
 pub fn vehicle(scenario: &Scenario, i: usize) -> Simulated {
     Simulated {
-        agent: SimAgent::new(scenario, i, scenario.seed),
-        target: true_target(scenario, scenario.seed),
+        agent: SimAgent::new(scenario, i, scenario.seed()),
+        target: true_emitter_start(scenario, 0, scenario.seed()),
     }
 }

@@ -197,7 +197,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
     let mut ipc = Ipc::new(cfg.run_id().as_str(), n_v, &Role::Estimator.to_string())?;
     let life = Lifecycle::new(&mut ipc)?;
     // Every port before the rebuild is awaited: the belief's size is the scenario's.
-    let layout = BeliefLayout::new(scenario.filter.particles, n_v);
+    let layout = BeliefLayout::new(scenario.filter().particles, n_v);
     let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
     let own_belief_sub = ipc.belief_self_subscriber()?;
     let (estimate_pub, estimate_notifier, recorder_waits) = ipc.estimate_publisher()?;
@@ -291,7 +291,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             });
             TickAssembly::resumed(
                 n_v,
-                scenario.ticks,
+                scenario.ticks(),
                 scenario.max_bank_rad(),
                 pace.tick_period(),
                 cfg.swarm().sample_timeout(),
@@ -302,7 +302,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         }
         _ => TickAssembly::new(
             n_v,
-            scenario.ticks,
+            scenario.ticks(),
             scenario.max_bank_rad(),
             pace.tick_period(),
             cfg.swarm().sample_timeout(),
@@ -369,8 +369,8 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
                 update_ns: 0,
                 rejected: asm.rejected(),
             };
-            let prior = UpdateReport::prior(scenario.filter.particles);
-            let t = out.publish(0, prior, scenario.ticks == 0, used)?;
+            let prior = UpdateReport::prior(scenario.filter().particles);
+            let t = out.publish(0, prior, scenario.ticks() == 0, used)?;
             if t.sent {
                 probe.compute("belief_publish", t.belief);
             }
@@ -382,7 +382,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         // A restarted planner (or this restarted estimator) needs the newest belief.
         if life.take_republish() || (resend_belief && life.started()) {
             resend_belief = false;
-            if asm.tick() < scenario.ticks {
+            if asm.tick() < scenario.ticks() {
                 out.send_belief(asm.tick(), asm.active_mask())?;
             }
         }
@@ -432,7 +432,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         asm.close(&mut say);
         herald.cancel();
         let closed = asm.closed();
-        if announce && closed.tick < scenario.ticks {
+        if announce && closed.tick < scenario.ticks() {
             // The planner wakes while this update runs (its wake-up off the tick's path)
             // and watches for the belief (`lifecycle::Watch`).
             out.belief_notifier
@@ -453,7 +453,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             update_ns: d_update.as_nanos() as u64,
             rejected: asm.rejected(),
         };
-        let t = out.publish(tick, rep, tick == scenario.ticks, used)?;
+        let t = out.publish(tick, rep, tick == scenario.ticks(), used)?;
         if t.sent {
             probe.compute("belief_publish", t.belief);
         }
@@ -466,7 +466,7 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
         publish_time += t_publish.elapsed().saturating_sub(t.predict.unwrap_or_default());
         if let Some(dir) = checkpoint_dir
             && tick.is_multiple_of(resume::CHECKPOINT_EVERY)
-            && tick < scenario.ticks
+            && tick < scenario.ticks()
         {
             // The belief just sent and the stream after the tick; written off the
             // tick's path, one write at a time: while the last one is still being

@@ -120,7 +120,7 @@ pub fn write_checkpoint(dir: &Path, scenario: &Scenario, method: Method, cp: &Ch
     bytes.extend_from_slice(CHECKPOINT_MAGIC);
     bytes.extend_from_slice(&cp.tick.to_le_bytes());
     bytes.extend_from_slice(&wire::method_code(method).to_le_bytes());
-    bytes.extend_from_slice(&scenario.seed.to_le_bytes());
+    bytes.extend_from_slice(&scenario.seed().to_le_bytes());
     bytes.extend_from_slice(&(scenario.n_agents() as u32).to_le_bytes());
     bytes.extend_from_slice(&(cp.data.len() as u64).to_le_bytes());
     bytes.extend_from_slice(&cp.word_pos.to_le_bytes());
@@ -160,7 +160,9 @@ fn read_checkpoint(
     let (tick, code, seed, n_agents) = (u32_at(8), u32_at(12), u64_at(16), u32_at(24));
     let n_values = u64_at(28);
     let word_pos = u128::from_le_bytes(bytes[36..52].try_into().expect("16 bytes"));
-    if code != wire::method_code(method) || seed != scenario.seed || n_agents as usize != scenario.n_agents()
+    if code != wire::method_code(method)
+        || seed != scenario.seed()
+        || n_agents as usize != scenario.n_agents()
     {
         return Err(format!(
             "of method code {code}, seed {seed}, {n_agents} agents, not this run's"
@@ -396,12 +398,12 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
                 n_agents,
                 ..
             } => {
-                if *m != method || *seed != scenario.seed || *n_agents as usize != n_v {
+                if *m != method || *seed != scenario.seed() || *n_agents as usize != n_v {
                     bail!(
                         "the input log in {} is of {m}, seed {seed}, {n_agents} agents, not this run's \
                          {method}, seed {}, {n_v} agents",
                         dir.display(),
-                        scenario.seed
+                        scenario.seed()
                     );
                 }
                 header = true;
@@ -442,9 +444,9 @@ mod tests {
     use crate::record::inputlog::{LogWriter, Sample, TickInputs};
 
     fn scenario() -> Scenario {
-        let mut s = Scenario::default_paper();
-        s.filter.particles = 200;
-        s
+        Scenario::default_paper()
+            .modified(|f| f.filter.particles = 200)
+            .unwrap()
     }
 
     /// Per tick: the controls, and agent 1 silent at some ticks and from tick 150 on.
@@ -468,7 +470,7 @@ mod tests {
         log.write(&Record::Header {
             format: inputlog::FORMAT,
             method,
-            seed: s.seed,
+            seed: s.seed(),
             n_agents: 4,
         })
         .unwrap();
@@ -505,8 +507,7 @@ mod tests {
     /// bit, with a θ-dependent EKF bank (the defaults) and a θ-independent one (noise 0).
     #[test]
     fn a_lookahead_rebuild_from_its_checkpoint_goes_on_with_the_same_bits() {
-        let mut s = scenario();
-        s.filter.particles = 60;
+        let s = scenario().modified(|f| f.filter.particles = 60).unwrap();
         rebuilds_from_its_checkpoint(&s, Method::Lookahead, CHECKPOINT_EVERY + 21);
         let quiet = s.at_noise_level(0.0).unwrap();
         rebuilds_from_its_checkpoint(&quiet, Method::Lookahead, CHECKPOINT_EVERY + 21);
@@ -624,8 +625,9 @@ mod tests {
 
     #[test]
     fn a_restarted_estimator_builds_its_prior_from_the_logged_start() {
-        let mut s = Scenario::default_paper();
-        s.filter.particles = 50;
+        let s = Scenario::default_paper()
+            .modified(|f| f.filter.particles = 50)
+            .unwrap();
         let method = Method::Proposed;
         let start = [3.0, -4.0, 0.5];
         let tick = TickInputs {
@@ -645,7 +647,7 @@ mod tests {
         log.write(&Record::Header {
             format: inputlog::FORMAT,
             method,
-            seed: s.seed,
+            seed: s.seed(),
             n_agents: 4,
         })
         .unwrap();

@@ -324,9 +324,9 @@ mod tests {
     }
 
     fn scenario() -> Scenario {
-        let mut s = Scenario::default_paper();
-        s.filter.particles = 300;
-        s
+        Scenario::default_paper()
+            .modified(|f| f.filter.particles = 300)
+            .unwrap()
     }
 
     fn header(tick: u32) -> BeliefHeader {

@@ -121,7 +121,7 @@ impl LiveView {
             })
             .collect::<Result<Vec<Arc<RawChannel>>>>()?;
         let (tx, rx) = std::sync::mpsc::channel();
-        let (scenario, dt_s) = (scenario.clone(), scenario.motion.dt_s);
+        let (scenario, dt_s) = (scenario.clone(), scenario.motion().dt_s);
         let publisher = std::thread::Builder::new()
             .name("foxglove-publisher".into())
             .spawn(move || {

@@ -364,7 +364,7 @@ fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
     let rows = Arc::new(AtomicUsize::new(0));
     let bar = Progress::start(
         Arc::clone(&rows),
-        scenario.ticks as usize + 1,
+        scenario.ticks() as usize + 1,
         Counted {
             command: "launch",
             unit: "ticks",
@@ -448,19 +448,21 @@ fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
     println!(
         "swarmloc launch: run {run_id}, {} agents, {} particles, {} ticks, method {}",
         scenario.n_agents(),
-        scenario.filter.particles,
-        scenario.ticks,
+        scenario.filter().particles,
+        scenario.ticks(),
         method
     );
     println!(
         "  target err {:.3} m, agent err {:.3} m at t = {}",
-        m.final_target_err_m, m.final_agent_err_m, scenario.ticks
+        m.final_target_err_m,
+        m.final_agent_err_m,
+        scenario.ticks()
     );
     println!(
         "  {:.2} s wall: {:.3} ms per tick over {} ticks, the rest start-up and shutdown",
         wall_ms / 1e3,
-        rec.ticks_ms / f64::from(scenario.ticks.max(1)),
-        scenario.ticks
+        rec.ticks_ms / f64::from(scenario.ticks().max(1)),
+        scenario.ticks()
     );
     for l in &report.lost_agents {
         println!(
@@ -498,7 +500,7 @@ fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
                 .iter()
                 .flat_map(|r| r.agents.iter().map(|&i| (i, "remote"))),
         )
-        .filter(|&(i, _)| scenario.ticks > 0 && report.missing_samples[i].count >= scenario.ticks)
+        .filter(|&(i, _)| scenario.ticks() > 0 && report.missing_samples[i].count >= scenario.ticks())
         .map(|(i, kind)| format!("{kind} agent {i}"))
         .collect();
     if !silent.is_empty() {
@@ -506,7 +508,7 @@ fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
             "{} never sent a valid sample in {} ticks (summary.json: swarm.rejected_samples; \
              logs/estimator.log has the first rejection of each reason)",
             silent.join(", "),
-            scenario.ticks
+            scenario.ticks()
         );
     }
     Ok(())

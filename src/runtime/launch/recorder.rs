@@ -25,7 +25,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
-use swarmloc_agent::true_target;
+use swarmloc_agent::true_emitter_start;
 use swarmloc_common::Scenario;
 use swarmloc_common::scenario::START_GATE_CHI2;
 use swarmloc_common::wire::{AgentStart, Control, EstimateSummary, Truth};
@@ -93,7 +93,7 @@ impl Recorder {
         Ok(Self {
             scenario: scenario.clone(),
             method,
-            target: true_target(scenario, scenario.seed),
+            target: true_emitter_start(scenario, 0, scenario.seed()),
             pending: BTreeMap::new(),
             next: 0,
             gone: vec![false; scenario.n_agents()],
@@ -117,7 +117,7 @@ impl Recorder {
     /// scenario start, if the scenario gives starts: one beyond the prior fails the
     /// run, naming the agent, since the filter would start from a wrong prior.
     pub fn check_starts(mut self, agents: &[usize]) -> Self {
-        if !self.scenario.agents.start.is_empty() {
+        if !self.scenario.agents().start.is_empty() {
             for &i in agents {
                 if let Some(c) = self.check_start.get_mut(i) {
                     *c = true;
@@ -146,7 +146,7 @@ impl Recorder {
         log.write(&Record::Header {
             format: inputlog::FORMAT,
             method: self.method,
-            seed: self.scenario.seed,
+            seed: self.scenario.seed(),
             n_agents: self.n_agents() as u32,
         })?;
         self.inputs = Some(log);
@@ -189,11 +189,11 @@ impl Recorder {
 
     /// Whether `tick` is one the recorder still waits for; logs why not.
     fn wanted(&self, tick: u32, what: &str) -> bool {
-        if tick < self.next || tick > self.scenario.ticks {
+        if tick < self.next || tick > self.scenario.ticks() {
             tracing::warn!(
                 "recorder: rejected {what} of tick {tick} (next {}, last {})",
                 self.next,
-                self.scenario.ticks
+                self.scenario.ticks()
             );
             false
         } else {
@@ -301,7 +301,7 @@ impl Recorder {
             return Err(InputError(e).into());
         }
         let n_v = self.n_agents();
-        while self.next <= self.scenario.ticks {
+        while self.next <= self.scenario.ticks() {
             let t = self.next;
             if !self.complete(t) {
                 // Lockstep: a later estimate means this tick's was lost. The estimator
@@ -395,7 +395,7 @@ impl Recorder {
                 rows.store(self.next as usize, Ordering::Relaxed);
             }
         }
-        Ok(self.next > self.scenario.ticks)
+        Ok(self.next > self.scenario.ticks())
     }
 }
 
@@ -431,9 +431,12 @@ mod tests {
     }
 
     fn recorder(ticks: u32) -> (Recorder, tempfile::TempDir) {
-        let mut s = Scenario::default_paper();
-        s.agents.count = 2;
-        s.ticks = ticks;
+        let s = Scenario::default_paper()
+            .modified(|f| {
+                f.agents.count = 2;
+                f.ticks = ticks;
+            })
+            .unwrap();
         let d = tempfile::tempdir().unwrap();
         let mut r =
             Recorder::new(&s, swarmloc_common::Method::Proposed, &d.path().join("trace.csv")).unwrap();
