@@ -2,8 +2,11 @@
 //! layout. The estimator updates it in place, the planner reads it in place, and the
 //! multi-process runtime ships exactly this slice.
 //!
-//! Layout for `n_p` particles and `n_v` agents, every block `n_p` values long, block
-//! `b` starting at `b · n_p`:
+//! With K emitters the belief is K emitter beliefs one after the other, emitter e's
+//! starting at `e · n_p · (3 + 9 n_v)`: each its own particle set over that emitter's
+//! θ, its weights and, per particle, every agent's EKF (docs/emitters.md). One
+//! emitter's belief, for `n_p` particles and `n_v` agents, every block `n_p` values
+//! long, block `b` starting at `b · n_p`:
 //!
 //! | block | content |
 //! |---|---|
@@ -13,8 +16,8 @@
 //! | 3 + 9i + 0..3 | agent i's EKF mean μ: x (m), y (m), ψ (rad) |
 //! | 3 + 9i + 3..9 | agent i's EKF covariance Σ, upper triangle: xx, xy, xψ, yy, yψ, ψψ |
 //!
-//! Total length `n_p · (3 + 9 n_v)`. The covariance is stored once per pair, so it is
-//! symmetric by construction.
+//! Total length `K · n_p · (3 + 9 n_v)`; with one emitter, the paper's belief. The
+//! covariance is stored once per pair, so it is symmetric by construction.
 
 use crate::models::Pose;
 use nalgebra::{Matrix3, Vector2};
@@ -30,28 +33,54 @@ pub const TARGET_BLOCKS: usize = 3;
 pub struct BeliefLayout {
     pub n_particles: usize,
     pub n_agents: usize,
+    /// K: how many emitter beliefs follow one another (1: the paper's belief).
+    pub n_emitters: usize,
 }
 
 impl BeliefLayout {
+    /// One emitter's belief.
     pub fn new(n_particles: usize, n_agents: usize) -> Self {
+        Self::with_emitters(n_particles, n_agents, 1)
+    }
+
+    /// `n_emitters` emitter beliefs of `n_particles` particles and `n_agents` agents.
+    pub fn with_emitters(n_particles: usize, n_agents: usize, n_emitters: usize) -> Self {
         Self {
             n_particles,
             n_agents,
+            n_emitters,
         }
     }
 
     /// Number of f64 values in the slice.
     pub fn len(&self) -> usize {
+        self.n_emitters * self.emitter_len()
+    }
+
+    /// Number of f64 values in one emitter's belief.
+    pub fn emitter_len(&self) -> usize {
         self.n_particles * (TARGET_BLOCKS + AGENT_BLOCKS * self.n_agents)
+    }
+
+    /// The range of emitter e's belief in the slice.
+    pub fn emitter(&self, e: usize) -> std::ops::Range<usize> {
+        e * self.emitter_len()..(e + 1) * self.emitter_len()
+    }
+
+    /// The layout of one emitter's belief (what [`BeliefView::emitter`] views).
+    pub fn one_emitter(&self) -> Self {
+        Self::new(self.n_particles, self.n_agents)
     }
 
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
 
-    /// The range of block `b`.
+    /// The range of block `b` of a one-emitter belief (of emitter 0's otherwise: views
+    /// of several emitters read through [`BeliefView::emitter`]).
     #[inline]
     pub fn block(&self, b: usize) -> std::ops::Range<usize> {
+        debug_assert_eq!(self.n_emitters, 1, "a block of one emitter's belief");
         b * self.n_particles..(b + 1) * self.n_particles
     }
 
@@ -60,6 +89,15 @@ impl BeliefLayout {
     pub fn agent_base(&self, i: usize) -> usize {
         TARGET_BLOCKS + AGENT_BLOCKS * i
     }
+}
+
+/// The estimates a trace row reads, from any belief: each emitter's θ̂ = Σ w θ and
+/// each agent's position, its mixture mean Σ w μ (with several emitters, the mean of
+/// the emitter beliefs' mixture means, in emitter order).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimates {
+    pub targets: Vec<Vector2<f64>>,
+    pub agents: Vec<Vector2<f64>>,
 }
 
 #[inline]
@@ -105,6 +143,39 @@ impl<'a> BeliefView<'a> {
         (data.len() == layout.len()).then_some(Self { layout, data })
     }
 
+    /// Emitter e's belief.
+    #[inline]
+    pub fn emitter(&self, e: usize) -> BeliefView<'a> {
+        BeliefView {
+            layout: self.layout.one_emitter(),
+            data: &self.data[self.layout.emitter(e)],
+        }
+    }
+
+    /// Every emitter's belief, in index order.
+    pub fn emitters(&self) -> impl ExactSizeIterator<Item = BeliefView<'a>> + '_ {
+        (0..self.layout.n_emitters).map(|e| self.emitter(e))
+    }
+
+    /// Each emitter's θ̂ and each agent's position estimate ([`Estimates`]); with one
+    /// emitter, exactly [`Self::position_estimates`]'s values.
+    pub fn estimates(&self) -> Estimates {
+        let targets = self.emitters().map(|b| b.target_mean()).collect();
+        let n_e = self.layout.n_emitters;
+        let agents = (0..self.layout.n_agents)
+            .map(|i| {
+                if n_e == 1 {
+                    return self.agent_mean(i).xy();
+                }
+                let sum = self
+                    .emitters()
+                    .fold(Vector2::zeros(), |acc, b| acc + b.agent_mean(i).xy());
+                sum / n_e as f64
+            })
+            .collect();
+        Estimates { targets, agents }
+    }
+
     #[inline]
     pub fn block(&self, b: usize) -> &'a [f64] {
         &self.data[self.layout.block(b)]
@@ -128,6 +199,7 @@ impl<'a> BeliefView<'a> {
     /// Agent i's EKF mean under particle k.
     #[inline]
     pub fn mu(&self, i: usize, k: usize) -> Pose {
+        debug_assert_eq!(self.layout.n_emitters, 1, "a mean of one emitter's belief");
         let b = self.layout.agent_base(i);
         let n = self.layout.n_particles;
         Pose::new(
@@ -140,6 +212,7 @@ impl<'a> BeliefView<'a> {
     /// Agent i's EKF covariance under particle k.
     #[inline]
     pub fn sigma(&self, i: usize, k: usize) -> Matrix3<f64> {
+        debug_assert_eq!(self.layout.n_emitters, 1, "a covariance of one emitter's belief");
         let b = self.layout.agent_base(i) + 3;
         let n = self.layout.n_particles;
         sym(std::array::from_fn(|c| self.data[(b + c) * n + k]))
@@ -218,12 +291,19 @@ impl Belief {
         }
     }
 
-    /// Sets agent i's mean and covariance under particle k (upper triangle of `sigma`).
+    /// Sets agent i's mean and covariance under particle k (upper triangle of `sigma`)
+    /// in emitter 0's belief.
     pub fn set_agent(&mut self, i: usize, k: usize, mu: &Pose, sigma: &Matrix3<f64>) {
+        self.set_agent_of(0, i, k, mu, sigma);
+    }
+
+    /// [`Self::set_agent`] in emitter e's belief.
+    pub fn set_agent_of(&mut self, e: usize, i: usize, k: usize, mu: &Pose, sigma: &Matrix3<f64>) {
         let b = self.layout.agent_base(i);
         let n = self.layout.n_particles;
+        let base = self.layout.emitter(e).start;
         for (c, v) in pack_agent(mu, sigma).into_iter().enumerate() {
-            self.data[(b + c) * n + k] = v;
+            self.data[base + (b + c) * n + k] = v;
         }
     }
 }

@@ -1,36 +1,47 @@
-//! The factored filter of the paper: a particle filter over the stationary target and,
-//! for every particle and every agent, an EKF over the agent's pose (FastSLAM style).
-//! The PF-only baseline of Hoffmann & Tomlin is the same filter with P = 0.
+//! The factored filter of the paper, for K emitters: per emitter, a particle filter
+//! over its position θ_e and, for every particle and every agent, an EKF over the
+//! agent's pose (FastSLAM style); the other emitters' samples reach each emitter's
+//! EKFs as pseudo-measurements of the pose (`cross.rs`; docs/emitters.md). With one
+//! emitter it is the paper's filter, bit for bit. The PF-only baseline of Hoffmann &
+//! Tomlin is the same filter with P = 0.
 //!
 //! The filter's state is a [`Belief`] (one flat `[f64]` in structure-of-arrays layout,
-//! see `swarmloc_common::belief`) updated in place; resampling copies into a second
-//! buffer of the same size and swaps. After construction no update allocates, except
-//! that `lookahead`'s move step appends each tick's inputs (2 n_v values) to its history.
+//! one emitter's belief after another, see `swarmloc_common::belief`) updated in
+//! place; resampling copies into a second buffer and swaps. After construction no
+//! update allocates, except that `lookahead`'s move step appends each tick's inputs
+//! (2 n_v values, and the cross terms) to its history.
 //!
 //! The arithmetic lives in [`Stepper`], which owns no belief: [`Filter`] runs it in
 //! place on its own buffers, and the estimator process runs the same functions out of
 //! place ([`Stepper::step_into`]: belief t − 1 read where it lies, belief t written into
 //! storage it is given, every value exactly once, so that storage may come in
-//! uninitialized: shared memory there), so both give the same bits.
+//! uninitialized: shared memory there), so both give the same bits. Within a tick the
+//! emitters go in index order, and every draw from the estimator's stream with them:
+//! each emitter's random walk and resampling, then each resampled emitter's move and
+//! split.
 
 use nalgebra::{Matrix3, Vector2, Vector3};
 use rand::{Rng, RngExt};
-use std::mem::MaybeUninit;
-use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
-use swarmloc_common::models::{Ahead, Predicted, Predictions};
+use swarmloc_common::models::{Ahead, Predictions};
 use swarmloc_common::rng::{Role, StreamRng, stream};
+use swarmloc_common::scenario::EmitterPrior;
 use swarmloc_common::{Belief, BeliefLayout, BeliefView, Method, MotionModel, Pose, Scenario, SensorModel};
 
+mod cross;
 pub mod pcrb;
 mod resample_move;
 mod split;
+mod stepper;
 
+pub use cross::{CrossTerm, cross_terms};
 pub use resample_move::{FixedBank, MoveState, RW_FLOOR_M, distinct_hypotheses};
+pub use stepper::Slot;
+use stepper::{EmitterStep, TickInputs};
 
 /// ln(2π).
 const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
-/// What the filter assumes.
+/// What one emitter's filter assumes.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FilterConfig {
     pub motion: MotionModel,
@@ -39,7 +50,12 @@ pub struct FilterConfig {
     pub process_noise: Matrix3<f64>,
     /// Resample when N_eff < resample_ratio · n_p.
     pub resample_ratio: f64,
-    /// The resample-move step (`lookahead` only; `None`: the paper's filter).
+    /// The emitter's prior, where its particles start.
+    pub prior: EmitterPrior,
+    /// σ dt of the emitter's random walk, per axis (0: static).
+    pub walk_sigma_m: f64,
+    /// The resample-move step (`lookahead` only, for a static emitter; `None`: the
+    /// paper's filter).
     pub move_step: Option<MoveStep>,
     /// The unscented measurement update (`lookahead` only, where configured; `None`:
     /// the EKF's linearized one, the paper's).
@@ -56,22 +72,35 @@ pub struct MoveStep {
     /// Move after a resampling that left fewer distinct hypotheses than this fraction
     /// of the particles.
     pub below: f64,
-    /// The support of the uniform target prior.
-    pub region: swarmloc_common::scenario::Region,
+    /// The emitter's prior (the move's independence proposals, and the prior ratio).
+    pub prior: EmitterPrior,
 }
 
 impl FilterConfig {
+    /// Emitter 0's (the only one of the paper's scenario).
     pub fn new(scenario: &Scenario, method: Method) -> Self {
+        Self::for_emitter(scenario, method, 0)
+    }
+
+    /// Emitter `e`'s. Panics if the scenario has no emitter `e`, a caller's bug.
+    pub fn for_emitter(scenario: &Scenario, method: Method, e: usize) -> Self {
         let lookahead = method.lookahead(scenario);
+        let emitter = &scenario.emitters()[e];
+        let prior = emitter.prior().clone();
         Self {
             motion: scenario.motion_model(),
             sensor: scenario.sensor_model(),
             process_noise: method.filter_process_noise(scenario),
             resample_ratio: scenario.filter().resample_ratio,
-            move_step: lookahead.as_ref().filter(|l| l.move_step).map(|l| MoveStep {
-                below: l.move_below,
-                region: scenario.region().clone(),
-            }),
+            walk_sigma_m: emitter.step_sigma_m(scenario.motion().dt_s),
+            move_step: lookahead
+                .as_ref()
+                .filter(|l| l.move_step && emitter.is_static())
+                .map(|l| MoveStep {
+                    below: l.move_below,
+                    prior: prior.clone(),
+                }),
+            prior,
             unscented: lookahead
                 .as_ref()
                 .filter(|l| l.unscented_spread > 0.0)
@@ -158,8 +187,10 @@ impl Unscented {
 /// What one update did.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct UpdateReport {
-    /// N_eff = 1 / Σ w² after the weight update, before any resampling.
+    /// N_eff = 1 / Σ w² after the weight update, before any resampling (with several
+    /// emitters, the smallest of theirs).
     pub n_eff: f64,
+    /// Whether it resampled (with several emitters, whether any did).
     pub resampled: bool,
     /// Samples that were present but not finite, and were used as missing.
     pub non_finite_samples: u32,
@@ -174,6 +205,40 @@ impl UpdateReport {
             non_finite_samples: 0,
         }
     }
+
+    /// The report of a tick from its emitters' (one: that one).
+    fn combined(reports: &[UpdateReport]) -> Self {
+        match reports {
+            [one] => *one,
+            _ => Self {
+                n_eff: reports.iter().map(|r| r.n_eff).fold(f64::INFINITY, f64::min),
+                resampled: reports.iter().any(|r| r.resampled),
+                non_finite_samples: reports.iter().map(|r| r.non_finite_samples).sum(),
+            },
+        }
+    }
+}
+
+/// Errors restoring a checkpointed move step.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MoveStateError {
+    /// Occurs when a move state is given to a filter without a move step.
+    #[error("a move state for a filter without a move step")]
+    NoMoveStep,
+    /// Occurs when the state's parts do not fit the filter (agents, particles, ticks).
+    #[error(
+        "a move state of {agents} agents, {inputs} inputs and {particles} particles, not of {want_agents} agents and {want_particles} particles"
+    )]
+    Shape {
+        agents: usize,
+        inputs: usize,
+        particles: usize,
+        want_agents: usize,
+        want_particles: usize,
+    },
+    /// Occurs when the states are not one per emitter.
+    #[error("{got} move states for {want} emitters")]
+    Emitters { got: usize, want: usize },
 }
 
 /// The factored filter.
@@ -181,32 +246,31 @@ impl UpdateReport {
 pub struct Filter {
     core: Stepper,
     belief: Belief,
-    /// Resampling target; swapped with `belief.data`.
+    /// Resampling target, one emitter's belief long; swapped with it (one emitter) or
+    /// copied back.
     scratch: Vec<f64>,
 }
 
-/// The filter's update without a belief of its own: the per-tick work buffers and the
-/// functions [`Filter::update`] runs in place, for a caller that keeps belief t − 1 and
-/// belief t in storage of its own ([`Self::step_into`], [`Self::gather_from`]).
+/// The filter's update without a belief of its own: every emitter's work buffers and
+/// the functions [`Filter::update`] runs in place, for a caller that keeps belief t − 1
+/// and belief t in storage of its own ([`Self::step_into`], [`Self::gather_from`]).
 #[derive(Debug, Clone)]
 pub struct Stepper {
-    cfg: FilterConfig,
     layout: BeliefLayout,
-    /// Per-particle log-likelihood of the current tick.
-    loglik: Vec<f64>,
-    /// Per-particle ancestor index of the current resampling.
-    ancestors: Vec<usize>,
-    /// The inputs so far and each particle's log-likelihood, for the move step (`None`
-    /// without it).
-    history: Option<resample_move::History>,
-    /// EKF predictions taken from the planner's so far ([`Filter::update_with`]).
-    shared_used: u64,
+    emitters: Vec<EmitterStep>,
+    /// Whether each emitter's filter takes the others' samples ([`cross_terms`]).
+    coupled: bool,
+    /// This tick's cross terms and samples per emitter (scratch).
+    cross: Vec<Vec<CrossTerm>>,
+    samples: Vec<Vec<Option<f64>>>,
+    /// This tick's report per emitter.
+    reports: Vec<UpdateReport>,
 }
 
 impl Filter {
-    /// The prior: `n_particles` target hypotheses uniform over `region` (drawn from
-    /// `rng`, x then y per particle), equal weights, every agent's EKF at its known
-    /// initial pose with Σ = 0.
+    /// The prior of one emitter: `n_particles` target hypotheses uniform over `region`
+    /// (drawn from `rng`, x then y per particle), equal weights, every agent's EKF at
+    /// its known initial pose with Σ = 0.
     pub fn new<R: Rng + ?Sized>(
         cfg: FilterConfig,
         n_particles: usize,
@@ -227,61 +291,72 @@ impl Filter {
         region: &swarmloc_common::scenario::Region,
         rng: &mut R,
     ) -> Self {
+        let cfg = FilterConfig {
+            prior: EmitterPrior::Uniform(region.clone()),
+            ..cfg
+        };
         let layout = BeliefLayout::new(n_particles, initial_poses.len());
         let mut belief = Belief::zeros(layout);
-        let w0 = 1.0 / n_particles as f64;
-        for k in 0..n_particles {
-            belief.data[k] = region.x_min_m + (region.x_max_m - region.x_min_m) * rng.random::<f64>();
-            belief.data[n_particles + k] =
-                region.y_min_m + (region.y_max_m - region.y_min_m) * rng.random::<f64>();
-            belief.data[2 * n_particles + k] = w0;
-            for (i, pose) in initial_poses.iter().enumerate() {
-                belief.set_agent(i, k, pose, start_cov);
-            }
-        }
-        Self::from_belief(cfg, belief)
+        draw_prior(&mut belief, 0, &cfg.prior, initial_poses, start_cov, rng);
+        Self::from_belief_of(vec![cfg], belief)
     }
 
     /// The prior of `scenario` under `method` and the estimator's random stream after
     /// drawing it: what every process that runs the estimator starts from (`run`, the
-    /// estimator role, a replay), so all of them draw the same numbers. Each agent's
-    /// EKF starts at its scenario start with the scenario's Σ0 (0 unless
-    /// `agents.start_cov` is given), for both methods.
+    /// estimator role, a replay), so all of them draw the same numbers. Emitter by
+    /// emitter, its particles from its prior (uniform: x then y per particle, the
+    /// paper's draws; Gaussian: a normal pair per particle); each agent's EKF at its
+    /// scenario start with the scenario's Σ0 (0 unless `agents.start_cov` is given).
     pub fn prior(scenario: &Scenario, method: Method) -> (Self, StreamRng) {
         let mut rng = stream(scenario.seed(), Role::Estimator);
-        let filter = Self::with_start_cov(
-            FilterConfig::new(scenario, method),
-            scenario.filter().particles,
-            &scenario.initial_poses(),
-            &scenario.start_cov(),
-            scenario.region(),
-            &mut rng,
-        );
+        let cfgs: Vec<FilterConfig> = (0..scenario.n_emitters())
+            .map(|e| FilterConfig::for_emitter(scenario, method, e))
+            .collect();
+        let poses = scenario.initial_poses();
+        let layout = BeliefLayout::with_emitters(scenario.filter().particles, poses.len(), cfgs.len());
+        let mut belief = Belief::zeros(layout);
+        for (e, cfg) in cfgs.iter().enumerate() {
+            draw_prior(
+                &mut belief,
+                e,
+                &cfg.prior,
+                &poses,
+                &scenario.start_cov(),
+                &mut rng,
+            );
+        }
+        let mut filter = Self::from_belief_of(cfgs, belief);
+        filter.core.coupled = scenario.filter().coupling.is_cross();
         (filter, rng)
     }
 
-    /// A filter that starts from a given belief.
+    /// A one-emitter filter that starts from a given belief.
     pub fn from_belief(cfg: FilterConfig, belief: Belief) -> Self {
-        let n_p = belief.layout.n_particles;
-        // The move step reruns each agent's EKF from the start particle 0 has now:
-        // every particle's, for a prior.
-        let history = cfg.move_step.as_ref().map(|_| {
-            let view = belief.view();
-            let initial = (0..belief.layout.n_agents)
-                .map(|i| pack_agent(&view.mu(i, 0), &view.sigma(i, 0)))
-                .collect();
-            resample_move::History::new(n_p, initial, &cfg.process_noise)
-        });
+        Self::from_belief_of(vec![cfg], belief)
+    }
+
+    /// A filter of one emitter per config that starts from `belief` (of as many).
+    /// Panics if the belief is not of as many emitters, a caller's bug.
+    pub fn from_belief_of(cfgs: Vec<FilterConfig>, belief: Belief) -> Self {
+        let layout = belief.layout;
+        assert_eq!(layout.n_emitters, cfgs.len(), "one config per emitter");
+        let one = layout.one_emitter();
+        let emitters = cfgs
+            .into_iter()
+            .enumerate()
+            .map(|(e, cfg)| EmitterStep::new(cfg, one, &belief.data[layout.emitter(e)]))
+            .collect();
+        let n_e = layout.n_emitters;
         Self {
             core: Stepper {
-                cfg,
-                layout: belief.layout,
-                loglik: vec![0.0; n_p],
-                ancestors: vec![0; n_p],
-                history,
-                shared_used: 0,
+                layout,
+                emitters,
+                coupled: true,
+                cross: vec![Vec::new(); n_e],
+                samples: vec![Vec::new(); n_e],
+                reports: vec![UpdateReport::prior(layout.n_particles); n_e],
             },
-            scratch: vec![0.0; belief.data.len()],
+            scratch: vec![0.0; one.len()],
             belief,
         }
     }
@@ -292,8 +367,9 @@ impl Filter {
         self.core
     }
 
+    /// Emitter 0's config.
     pub fn config(&self) -> &FilterConfig {
-        &self.core.cfg
+        self.core.config()
     }
 
     pub fn belief(&self) -> BeliefView<'_> {
@@ -304,124 +380,164 @@ impl Filter {
         self.belief.layout
     }
 
+    /// The last update's report of every emitter.
+    pub fn reports(&self) -> &[UpdateReport] {
+        &self.core.reports
+    }
+
     /// One tick: every agent's EKF predicts with its applied bank angle `controls[i]`;
-    /// where `samples[i]` holds an SNR, the particle's weight is multiplied by the
-    /// predictive likelihood N(z; h(μ̄, θ), HΣ̄Hᵀ + R) [eq:pf_update] and the EKF is
-    /// corrected [eq:EKFposterior]; an agent without a sample only predicts. Then the
-    /// weights are normalized (log-sum-exp) and, if N_eff < ratio · n_p, resampled.
+    /// where `samples[i · K + e]` holds an SNR of emitter e, emitter e's particle's
+    /// weight is multiplied by the predictive likelihood N(z; h(μ̄, θ), HΣ̄Hᵀ + R)
+    /// [eq:pf_update] and the EKF is corrected [eq:EKFposterior] (and the other
+    /// emitters' filters take it as a cross term); an agent without a sample only
+    /// predicts. Then each emitter's weights are normalized (log-sum-exp) and, if
+    /// N_eff < ratio · n_p, resampled.
     ///
     /// A sample that is NaN or infinite is used as missing and counted in the report
     /// (the process loops reject such samples before they get here). Panics if the
-    /// slices are not one entry per agent, a caller's bug.
+    /// slices are not one entry per agent (and emitter), a caller's bug.
     pub fn update<R: Rng + ?Sized>(
         &mut self,
         controls: &[f64],
         samples: &[Option<f64>],
         rng: &mut R,
     ) -> UpdateReport {
-        self.update_with(controls, samples, rng, None)
+        self.update_with(controls, samples, rng, &[])
     }
 
     /// [`Self::update`] taking the action-independent part of each EKF prediction
-    /// (μ̄'s position, Σ̄, the geometry to θ) from `shared`, the planner's predictions of
-    /// this same belief, where they were made from the particle's own inputs with this
-    /// filter's models: the same values, so the same bits as [`Self::update`] (tested),
-    /// without their `sin_cos` and `atan2`.
+    /// (μ̄'s position, Σ̄, the geometry to θ) from `shared[e]`, the planner's predictions
+    /// of this same belief, where they were made from the particle's own inputs with
+    /// this filter's models: the same values, so the same bits as [`Self::update`]
+    /// (tested), without their `sin_cos` and `atan2`.
     pub fn update_with<R: Rng + ?Sized>(
         &mut self,
         controls: &[f64],
         samples: &[Option<f64>],
         rng: &mut R,
-        shared: Option<&Predictions>,
+        shared: &[Predictions],
     ) -> UpdateReport {
         let core = &mut self.core;
-        let shared = shared.filter(|p| core.shares(p));
-        let n_p = core.layout.n_particles;
-        let data = &mut self.belief.data;
-        let (target, agents) = data.split_at_mut(TARGET_BLOCKS * n_p);
-        let (theta_x, theta_y) = (&target[..n_p], &target[n_p..2 * n_p]);
-        let cells = agents.chunks_exact_mut(AGENT_BLOCKS * n_p).map(InPlace);
-        let non_finite_samples = core.ekf_all(
-            controls,
-            samples,
-            theta_x,
-            theta_y,
-            cells,
-            Source::Planner(shared),
-        );
-        core.record_inputs(controls, samples);
-        let w = &mut target[2 * n_p..3 * n_p];
-        let n_eff = match log_posterior(&mut core.loglik, w) {
-            Some(max) => {
-                let n_eff = normalize(&mut core.loglik, max);
-                w.copy_from_slice(&core.loglik);
-                n_eff
+        core.prepare(&self.belief.view(), controls, samples);
+        let layout = self.belief.layout;
+        for (e, em) in core.emitters.iter_mut().enumerate() {
+            let inputs = TickInputs {
+                controls,
+                samples: &core.samples[e],
+                cross: &core.cross[e],
+            };
+            let data = &mut self.belief.data[layout.emitter(e)];
+            core.reports[e] = em.update_in_place(data, &inputs, shared.get(e), rng);
+        }
+        let n_e = layout.n_emitters;
+        for (e, em) in core.emitters.iter_mut().enumerate() {
+            if !core.reports[e].resampled {
+                continue;
             }
-            None => inverse_sum_sq(w),
-        };
-        let resampled = core.resamples_at(n_eff);
-        if resampled {
-            self.resample(rng);
-            self.core.after_resample(&mut self.belief.data, rng);
+            if n_e == 1 {
+                em.gather_swap(&mut self.belief.data, &mut self.scratch);
+            } else {
+                em.gather_copy(&mut self.belief.data[layout.emitter(e)], &mut self.scratch);
+            }
         }
-        UpdateReport {
-            n_eff,
-            resampled,
-            non_finite_samples,
+        for (e, em) in core.emitters.iter_mut().enumerate() {
+            if core.reports[e].resampled {
+                em.after_resample(&mut self.belief.data[layout.emitter(e)], rng);
+            }
         }
+        UpdateReport::combined(&core.reports)
     }
 
     /// One Metropolis–Hastings move of every particle's θ with the whole-history
-    /// likelihood (see `resample_move.rs`); the weights must be equal (after a
-    /// resampling). Returns the proposals accepted; 0 without a move step configured.
+    /// likelihood (see `resample_move.rs`), emitter by emitter; the weights must be
+    /// equal (after a resampling). Returns the proposals accepted; 0 without a move step.
     pub fn move_step<R: Rng + ?Sized>(&mut self, rng: &mut R) -> u64 {
-        self.core.move_step_on(&mut self.belief.data, rng)
+        let layout = self.belief.layout;
+        let mut accepted = 0;
+        for (e, em) in self.core.emitters.iter_mut().enumerate() {
+            accepted += em.move_step_on(&mut self.belief.data[layout.emitter(e)], rng);
+        }
+        accepted
     }
 
-    /// (moves run, proposals accepted) so far by the move step.
+    /// (moves run, proposals accepted) so far by the move step, over every emitter.
     pub fn move_counts(&self) -> (u64, u64) {
         self.core.move_counts()
     }
 
     /// How many EKF predictions [`Self::update_with`] has taken from the planner's.
     pub fn shared_predictions_used(&self) -> u64 {
-        self.core.shared_used
+        self.core.shared_predictions_used()
     }
 
-    /// The move step's state, to checkpoint beside the belief (`None` without a move
-    /// step).
+    /// Emitter 0's move step state, to checkpoint beside the belief (`None` without a
+    /// move step).
     pub fn move_state(&self) -> Option<MoveState> {
         self.core.move_state()
     }
 
+    /// Every emitter's move step state.
+    pub fn move_states(&self) -> Vec<Option<MoveState>> {
+        self.core.move_states()
+    }
+
     /// Puts a checkpointed move step's state in place of the one [`Self::from_belief`]
-    /// started (which begins at tick 0): with the checkpoint's belief and stream, the
-    /// filter then goes on bit for bit as the one checkpointed. An error if this filter
-    /// has no move step or the state is of another shape.
-    pub fn restore_move_state(&mut self, state: MoveState) -> Result<(), String> {
+    /// started (which begins at tick 0), for emitter 0: with the checkpoint's belief and
+    /// stream, the filter then goes on bit for bit as the one checkpointed. An error if
+    /// this filter has no move step or the state is of another shape.
+    pub fn restore_move_state(&mut self, state: MoveState) -> Result<(), MoveStateError> {
         self.core.restore_move_state(state)
     }
 
-    /// Each particle's log-likelihood of the whole history, log L(θ_k) (with the move
-    /// step only).
+    /// Emitter 0's particles' log-likelihood of the whole history, log L(θ_k) (with the
+    /// move step only).
     pub fn history_loglik(&self) -> Option<&[f64]> {
-        self.core.history.as_ref().map(|h| h.cum_loglik.as_slice())
+        self.core.emitters[0]
+            .history
+            .as_ref()
+            .map(|h| h.cum_loglik.as_slice())
     }
+}
 
-    /// Low-variance resampling ([`draw_ancestors`]) of the belief, gathered into the
-    /// second buffer, which becomes the belief; the weights become 1/n_p.
+#[cfg(test)]
+impl Filter {
+    /// A resampling of a one-emitter filter by its weights now.
     fn resample<R: Rng + ?Sized>(&mut self, rng: &mut R) {
-        let n_p = self.core.layout.n_particles;
-        let step = 1.0 / n_p as f64;
-        let data = &mut self.belief.data;
-        draw_ancestors(&mut self.core.ancestors, &data[2 * n_p..3 * n_p], rng);
-        for (dst, src) in self.scratch.chunks_exact_mut(n_p).zip(data.chunks_exact(n_p)) {
-            for (d, &a) in dst.iter_mut().zip(&self.core.ancestors) {
-                *d = src[a];
+        self.core.emitters[0].resample_now(&mut self.belief.data, &mut self.scratch, rng);
+    }
+}
+
+/// Draws emitter `e`'s prior into `belief`: its particles from `prior`, equal weights,
+/// every agent's EKF at `poses[i]` with `start_cov`.
+fn draw_prior<R: Rng + ?Sized>(
+    belief: &mut Belief,
+    e: usize,
+    prior: &EmitterPrior,
+    poses: &[Pose],
+    start_cov: &Matrix3<f64>,
+    rng: &mut R,
+) {
+    let n_p = belief.layout.n_particles;
+    let base = belief.layout.emitter(e).start;
+    let w0 = 1.0 / n_p as f64;
+    for k in 0..n_p {
+        let theta = match prior {
+            EmitterPrior::Uniform(region) => {
+                let x = region.x_min_m + (region.x_max_m - region.x_min_m) * rng.random::<f64>();
+                let y = region.y_min_m + (region.y_max_m - region.y_min_m) * rng.random::<f64>();
+                Vector2::new(x, y)
             }
+            EmitterPrior::Gaussian { mean, sigma_m } => {
+                let (ex, ey) = resample_move::normal_pair(rng.random::<f64>(), rng.random::<f64>());
+                mean + Vector2::new(ex, ey) * *sigma_m
+            }
+        };
+        belief.data[base + k] = theta.x;
+        belief.data[base + n_p + k] = theta.y;
+        belief.data[base + 2 * n_p + k] = w0;
+        for (i, pose) in poses.iter().enumerate() {
+            belief.set_agent_of(e, i, k, pose, start_cov);
         }
-        std::mem::swap(&mut self.scratch, data);
-        data[2 * n_p..3 * n_p].fill(step);
     }
 }
 
@@ -433,28 +549,47 @@ impl Stepper {
     /// How many EKF predictions [`Self::step_into`] has taken from `ahead` so far (and,
     /// inside a [`Filter`], [`Filter::update_with`] from the planner's).
     pub fn shared_predictions_used(&self) -> u64 {
-        self.shared_used
+        self.emitters.iter().map(|e| e.shared_used).sum()
     }
 
+    /// Emitter 0's config.
     pub fn config(&self) -> &FilterConfig {
-        &self.cfg
+        &self.emitters[0].cfg
+    }
+
+    /// The last update's report of every emitter.
+    pub fn reports(&self) -> &[UpdateReport] {
+        &self.reports
+    }
+
+    /// This tick's samples per emitter and cross terms, from belief t − 1.
+    fn prepare(&mut self, prev: &BeliefView<'_>, controls: &[f64], samples: &[Option<f64>]) {
+        let (n_v, n_e) = (self.layout.n_agents, self.layout.n_emitters);
+        assert_eq!(samples.len(), n_v * n_e, "one sample slot per agent and emitter");
+        for (e, s) in self.samples.iter_mut().enumerate() {
+            s.clear();
+            s.extend((0..n_v).map(|i| samples[i * n_e + e]));
+        }
+        if self.coupled && n_e > 1 {
+            let cfgs: Vec<FilterConfig> = self.emitters.iter().map(|e| e.cfg.clone()).collect();
+            cross_terms(&cfgs, prev, controls, samples, &mut self.cross);
+        }
     }
 
     /// [`Filter::update`] out of place: reads belief t − 1 from `prev` and writes belief
     /// t into `next`, the same arithmetic in the same order, so the same bits. Every
     /// value of `next` is written exactly once and none is read, whatever the input
     /// (missing, non-finite or no samples, a resampling tick), so `next` may come in
-    /// uninitialized (`[MaybeUninit<f64>]`, see [`Slot`]): θx, θy copied from `prev`
-    /// (the update keeps the target hypotheses), every agent's nine blocks for every
-    /// particle, then the weights. When the report says `resampled`, belief t is the
-    /// resampled one, which [`Self::gather_from`]`(next)` yields value by value: write
-    /// it into a third buffer, then call [`Self::after_resample`] on that buffer (the
-    /// move step of `lookahead`; nothing for the paper's methods). Panics if a slice
-    /// does not fit the layout.
+    /// uninitialized (`[MaybeUninit<f64>]`, see [`Slot`]): per emitter, θx, θy (copied
+    /// from `prev`, or after a moving emitter's random walk), every agent's nine blocks
+    /// for every particle, then the weights. When the report says `resampled`, belief t
+    /// is the resampled one, which [`Self::gather_from`]`(next)` yields value by value:
+    /// write it into a third buffer, then call [`Self::after_resample`] on that buffer
+    /// (the move step and split of `lookahead`; nothing for the paper's methods).
+    /// Panics if a slice does not fit the layout.
     ///
     /// `ahead`, when given, is [`Self::predict`]`(prev)`: the update takes those parts
     /// of its EKF predictions from it, the same bits as without it.
-    #[allow(clippy::too_many_arguments)]
     pub fn step_into<S: Slot, R: Rng + ?Sized>(
         &mut self,
         prev: &[f64],
@@ -464,338 +599,117 @@ impl Stepper {
         rng: &mut R,
         ahead: Option<&[Ahead]>,
     ) -> UpdateReport {
-        let n_p = self.layout.n_particles;
-        assert_eq!(prev.len(), self.layout.len(), "belief t − 1 of the layout");
-        assert_eq!(next.len(), self.layout.len(), "belief t of the layout");
-        let (prev_target, prev_agents) = prev.split_at(TARGET_BLOCKS * n_p);
-        let (next_target, next_agents) = next.split_at_mut(TARGET_BLOCKS * n_p);
-        let (next_theta, w) = next_target.split_at_mut(2 * n_p);
-        for (d, &v) in next_theta.iter_mut().zip(&prev_target[..2 * n_p]) {
-            d.put(v);
+        let layout = self.layout;
+        assert_eq!(prev.len(), layout.len(), "belief t − 1 of the layout");
+        assert_eq!(next.len(), layout.len(), "belief t of the layout");
+        let view = BeliefView::new(layout, prev).expect("a belief of the layout");
+        self.prepare(&view, controls, samples);
+        let per_emitter = layout.n_particles * layout.n_agents;
+        let ahead = ahead.filter(|a| a.len() == per_emitter * layout.n_emitters);
+        for ((e, em), next_e) in self
+            .emitters
+            .iter_mut()
+            .enumerate()
+            .zip(next.chunks_exact_mut(layout.emitter_len()))
+        {
+            let inputs = TickInputs {
+                controls,
+                samples: &self.samples[e],
+                cross: &self.cross[e],
+            };
+            let ahead_e = ahead.map(|a| &a[e * per_emitter..(e + 1) * per_emitter]);
+            self.reports[e] = em.step_into(&prev[layout.emitter(e)], next_e, &inputs, ahead_e, rng);
         }
-        let (theta_x, theta_y) = (&prev_target[..n_p], &prev_target[n_p..2 * n_p]);
-        let block = AGENT_BLOCKS * n_p;
-        let cells = prev_agents
-            .chunks_exact(block)
-            .zip(next_agents.chunks_exact_mut(block))
-            .map(|(src, dst)| Split { src, dst });
-        let ahead = ahead.filter(|a| a.len() == n_p * self.layout.n_agents);
-        let non_finite_samples =
-            self.ekf_all(controls, samples, theta_x, theta_y, cells, Source::Ahead(ahead));
-        self.record_inputs(controls, samples);
-        // The weights of belief t are made in `loglik` and written out once.
-        let w_prev = &prev_target[2 * n_p..];
-        let n_eff = match log_posterior(&mut self.loglik, w_prev) {
-            Some(max) => normalize(&mut self.loglik, max),
-            None => {
-                self.loglik.copy_from_slice(w_prev);
-                inverse_sum_sq(&self.loglik)
-            }
-        };
-        for (d, &v) in w.iter_mut().zip(&self.loglik) {
-            d.put(v);
-        }
-        let resampled = self.resamples_at(n_eff);
-        if resampled {
-            draw_ancestors(&mut self.ancestors, &self.loglik, rng);
-        }
-        UpdateReport {
-            n_eff,
-            resampled,
-            non_finite_samples,
-        }
+        UpdateReport::combined(&self.reports)
     }
 
     /// The two transcendental parts of every agent's next EKF prediction from belief
     /// `prev` (the tick's displacement and the bearing from μ̄ to θ; [`Ahead::make`]),
-    /// into `out` at `i · n_p + k`, for the next [`Self::step_into`] of `prev`: made for
-    /// each particle whose inputs differ from its predecessor's (where the update
-    /// computes; copies take their predecessor's result). They do not depend on the
-    /// bank angles, so the estimator makes them before those are known, while the
-    /// planner plans on `prev`. Reuses `out`; returns how many were made. Panics if
+    /// into `out` at `(e · n_v + i) · n_p + k`, for the next [`Self::step_into`] of
+    /// `prev`: made for each particle whose inputs differ from its predecessor's (where
+    /// the update computes; copies take their predecessor's result). They do not depend
+    /// on the bank angles, so the estimator makes them before those are known, while
+    /// the planner plans on `prev`. Reuses `out`; returns how many were made. Panics if
     /// `prev` does not fit the layout.
     pub fn predict(&self, prev: &[f64], out: &mut Vec<Ahead>) -> u64 {
-        let (n_p, n_v) = (self.layout.n_particles, self.layout.n_agents);
-        assert_eq!(prev.len(), self.layout.len(), "belief t − 1 of the layout");
-        out.resize(n_p * n_v, Ahead::default());
-        let (target, agents) = prev.split_at(TARGET_BLOCKS * n_p);
-        let mut made = 0;
-        for (ahead, cells) in out
-            .chunks_exact_mut(n_p)
-            .zip(agents.chunks_exact(AGENT_BLOCKS * n_p))
-        {
-            let mut prev_in = [f64::NAN; 2 + AGENT_BLOCKS];
-            for (k, a) in ahead.iter_mut().enumerate() {
-                let input = particle_input(&target[..n_p], &target[n_p..2 * n_p], |i| cells[i], n_p, k);
-                // `ekf_step_agent`'s test of a copy.
-                if input != prev_in {
-                    let mu = Pose::new(input[2], input[3], input[4]);
-                    *a = Ahead::make(&self.cfg.motion, &mu, &Vector2::new(input[0], input[1]));
-                    made += 1;
-                    prev_in = input;
-                }
-            }
-        }
-        made
+        let layout = self.layout;
+        assert_eq!(prev.len(), layout.len(), "belief t − 1 of the layout");
+        let per_emitter = layout.n_particles * layout.n_agents;
+        out.resize(per_emitter * layout.n_emitters, Ahead::default());
+        self.emitters
+            .iter()
+            .zip(out.chunks_exact_mut(per_emitter.max(1)))
+            .enumerate()
+            .map(|(e, (em, out_e))| em.predict(&prev[layout.emitter(e)], out_e))
+            .sum()
     }
 
-    /// Value by value in index order (call it for 0, 1, …), the belief resampled from
-    /// `from` by the ancestors [`Self::step_into`] drew: every block follows its
-    /// particle, the weights are 1/n_p. The same values [`Filter::update`] gathers.
+    /// Value by value in index order (call it for 0, 1, …), belief t with every emitter
+    /// that [`Self::step_into`] resampled resampled from `from` by the ancestors it drew
+    /// (every block follows its particle, the weights are 1/n_p) and the others as they
+    /// are. The same values [`Filter::update`] gathers.
     pub fn gather_from<'a>(&'a self, from: &'a [f64]) -> impl FnMut(usize) -> f64 + 'a {
-        let n_p = self.layout.n_particles;
-        let step = 1.0 / n_p as f64;
-        let weights = self.layout.block(2);
-        let (mut block_start, mut k) = (0, 0);
+        let len = self.layout.emitter_len();
         move |i| {
-            debug_assert_eq!(i, block_start + k, "gathered in index order");
-            let v = if weights.contains(&i) {
-                step
+            let (e, j) = (i / len, i % len);
+            let from_e = &from[e * len..(e + 1) * len];
+            if self.reports[e].resampled {
+                self.emitters[e].gathered(from_e, j)
             } else {
-                from[block_start + self.ancestors[k]]
-            };
-            k += 1;
-            if k == n_p {
-                (block_start, k) = (block_start + n_p, 0);
+                from_e[j]
             }
-            v
         }
     }
 
-    /// After a resampling, on the resampled belief: the move step's history follows the
-    /// ancestors and, when the distinct hypotheses number fewer than its fraction of
-    /// the particles, every θ takes one move (see `resample_move.rs`); then, with a
-    /// split configured, every agent's Gaussian is split (see `split.rs`). Draws
+    /// After a resampling, on the resampled belief: each emitter that resampled, in
+    /// order, its move step (see `resample_move.rs`) and split (see `split.rs`). Draws
     /// nothing and changes nothing for the paper's methods.
     pub fn after_resample<R: Rng + ?Sized>(&mut self, belief: &mut [f64], rng: &mut R) {
-        if let Some(h) = &mut self.history {
-            h.resample(&self.ancestors);
-            if let Some(mv) = &self.cfg.move_step {
-                let n_p = self.layout.n_particles;
-                let distinct = resample_move::distinct_hypotheses(&belief[..n_p], &belief[n_p..2 * n_p]);
-                if (distinct as f64) < mv.below * n_p as f64 {
-                    self.move_step_on(belief, rng);
-                }
+        let layout = self.layout;
+        for (e, em) in self.emitters.iter_mut().enumerate() {
+            if self.reports[e].resampled {
+                em.after_resample(&mut belief[layout.emitter(e)], rng);
             }
         }
-        if let Some(keep) = self.cfg.split_keep {
-            split::split_gaussians(belief, self.layout, keep, rng);
-        }
     }
 
-    /// One Metropolis–Hastings move of every particle's θ in `belief` (equal weights);
-    /// returns the proposals accepted, 0 without a move step configured.
-    pub fn move_step_on<R: Rng + ?Sized>(&mut self, belief: &mut [f64], rng: &mut R) -> u64 {
-        let (Some(mv), Some(hist)) = (&self.cfg.move_step, &mut self.history) else {
-            return 0;
-        };
-        resample_move::move_particles(hist, belief, self.layout.n_particles, &self.cfg, &mv.region, rng)
-    }
-
-    /// (moves run, proposals accepted) so far by the move step.
+    /// (moves run, proposals accepted) so far by the move step, over every emitter.
     pub fn move_counts(&self) -> (u64, u64) {
-        self.history.as_ref().map_or((0, 0), |h| (h.moves, h.accepted))
+        self.emitters
+            .iter()
+            .map(EmitterStep::move_counts)
+            .fold((0, 0), |a, b| (a.0 + b.0, a.1 + b.1))
     }
 
-    /// [`Filter::move_state`].
+    /// Emitter 0's move step state ([`Filter::move_state`]).
     pub fn move_state(&self) -> Option<MoveState> {
-        self.history.as_ref().map(resample_move::History::state)
+        self.emitters[0].move_state()
+    }
+
+    /// Every emitter's move step state.
+    pub fn move_states(&self) -> Vec<Option<MoveState>> {
+        self.emitters.iter().map(EmitterStep::move_state).collect()
     }
 
     /// [`Filter::restore_move_state`].
-    pub fn restore_move_state(&mut self, state: MoveState) -> Result<(), String> {
-        if self.history.is_none() {
-            return Err("a move state for a filter without a move step".into());
+    pub fn restore_move_state(&mut self, state: MoveState) -> Result<(), MoveStateError> {
+        self.emitters[0].restore_move_state(state)
+    }
+
+    /// Every emitter's checkpointed move step state, in order (`None` for one without).
+    pub fn restore_move_states(&mut self, states: Vec<Option<MoveState>>) -> Result<(), MoveStateError> {
+        if states.len() != self.emitters.len() {
+            return Err(MoveStateError::Emitters {
+                got: states.len(),
+                want: self.emitters.len(),
+            });
         }
-        let h = resample_move::History::from_state(self.layout.n_particles, self.layout.n_agents, state)?;
-        self.history = Some(h);
+        for (em, s) in self.emitters.iter_mut().zip(states) {
+            if let Some(s) = s {
+                em.restore_move_state(s)?;
+            }
+        }
         Ok(())
-    }
-
-    /// Appends this tick's inputs and per-particle log-likelihoods to the move step's
-    /// history (nothing without it); between the EKF steps and the reweighting, which
-    /// turns the log-likelihoods into log posterior weights.
-    fn record_inputs(&mut self, controls: &[f64], samples: &[Option<f64>]) {
-        if let Some(h) = &mut self.history {
-            let motion = &self.cfg.motion;
-            let turns = controls
-                .iter()
-                .map(|&u| motion.turn_rad(if u.is_finite() { u } else { 0.0 }));
-            let z = samples
-                .iter()
-                .map(|z| z.filter(|z| z.is_finite()).unwrap_or(f64::NAN));
-            h.push(motion, &self.cfg.process_noise, turns, z, &self.loglik);
-        }
-    }
-
-    /// Every agent's EKF predict and correct, agent i's blocks through the i-th of
-    /// `cells`; returns the samples that were present but not finite.
-    fn ekf_all<C: Cells>(
-        &mut self,
-        controls: &[f64],
-        samples: &[Option<f64>],
-        theta_x: &[f64],
-        theta_y: &[f64],
-        cells: impl Iterator<Item = C>,
-        source: Source<'_>,
-    ) -> u32 {
-        let (n_p, n_v) = (self.layout.n_particles, self.layout.n_agents);
-        assert_eq!(controls.len(), n_v, "one control per agent");
-        assert_eq!(samples.len(), n_v, "one sample slot per agent");
-        self.loglik.fill(0.0);
-        let mut non_finite_samples = 0;
-        for (i, mut agent) in cells.enumerate() {
-            let z = samples[i].filter(|z| z.is_finite());
-            non_finite_samples += u32::from(samples[i].is_some() && z.is_none());
-            // A non-finite bank angle cannot have been applied: predict straight flight.
-            let turn = self
-                .cfg
-                .motion
-                .turn_rad(if controls[i].is_finite() { controls[i] } else { 0.0 });
-            let (shared, ahead) = match source {
-                Source::Planner(p) => (
-                    p.and_then(|p| p.per_agent.get(i)).map_or(&[][..], Vec::as_slice),
-                    &[][..],
-                ),
-                Source::Ahead(a) => (&[][..], a.map_or(&[][..], |a| &a[i * n_p..(i + 1) * n_p])),
-            };
-            self.shared_used += ekf_step_agent(
-                &self.cfg,
-                &mut agent,
-                n_p,
-                turn,
-                z,
-                theta_x,
-                theta_y,
-                &mut self.loglik,
-                shared,
-                ahead,
-            );
-        }
-        non_finite_samples
-    }
-
-    /// Whether predictions made with these models are this filter's.
-    fn shares(&self, p: &Predictions) -> bool {
-        p.models.as_ref().is_some_and(|(m, s, q)| {
-            *m == self.cfg.motion && *s == self.cfg.sensor && *q == self.cfg.process_noise
-        })
-    }
-
-    /// Whether to resample at `n_eff`: N_eff < ratio · n_p.
-    fn resamples_at(&self, n_eff: f64) -> bool {
-        n_eff < self.cfg.resample_ratio * self.layout.n_particles as f64
-    }
-}
-
-/// w ← w · exp(loglik), normalized in the log domain, in two halves: this one turns
-/// `loglik` into the unnormalized log posterior weights from the weights `w` of belief
-/// t − 1 and returns their maximum, or `None` when no particle has a finite one (only
-/// reachable with non-finite input: the prior weights are then kept rather than NaN).
-fn log_posterior(loglik: &mut [f64], w: &[f64]) -> Option<f64> {
-    let mut max = f64::NEG_INFINITY;
-    for (lw, wk) in loglik.iter_mut().zip(w.iter()) {
-        // log w_k + log p(z | θ_k): the unnormalized log posterior weight.
-        *lw += wk.ln();
-        max = max.max(*lw);
-    }
-    max.is_finite().then_some(max)
-}
-
-/// The second half: `loglik` becomes the normalized weights of belief t; returns N_eff.
-fn normalize(loglik: &mut [f64], max: f64) -> f64 {
-    let mut sum = 0.0;
-    for wk in loglik.iter_mut() {
-        *wk = (*wk - max).exp();
-        sum += *wk;
-    }
-    let mut sq = 0.0;
-    for wk in loglik.iter_mut() {
-        *wk /= sum;
-        sq += *wk * *wk;
-    }
-    1.0 / sq
-}
-
-/// 1 / Σ w².
-fn inverse_sum_sq(w: &[f64]) -> f64 {
-    1.0 / w.iter().map(|v| v * v).sum::<f64>()
-}
-
-/// Low-variance (systematic) resampling [Thrun et al., Table 4.4]: one uniform draw,
-/// n_p evenly spaced pointers into the weight CDF (its last entry clamped to 1); the
-/// ancestor of every new particle. Every block of the belief, the agents' EKFs
-/// included, then follows its particle.
-fn draw_ancestors<R: Rng + ?Sized>(ancestors: &mut [usize], w: &[f64], rng: &mut R) {
-    let n_p = w.len();
-    let step = 1.0 / n_p as f64;
-    let r0 = rng.random::<f64>() * step;
-    let mut j = 0;
-    let mut cdf = w[0];
-    for (m, anc) in ancestors.iter_mut().enumerate() {
-        let u = r0 + m as f64 * step;
-        while u > cdf && j < n_p - 1 {
-            j += 1;
-            cdf += w[j];
-        }
-        *anc = j;
-    }
-}
-
-/// A value of the storage [`Stepper::step_into`] writes belief t into: an `f64`, or
-/// a `MaybeUninit<f64>` of storage that comes in uninitialized (the estimator's
-/// shared-memory loan); `put` only writes, so neither is ever read.
-pub trait Slot {
-    fn put(&mut self, v: f64);
-}
-
-impl Slot for f64 {
-    #[inline(always)]
-    fn put(&mut self, v: f64) {
-        *self = v;
-    }
-}
-
-impl Slot for MaybeUninit<f64> {
-    #[inline(always)]
-    fn put(&mut self, v: f64) {
-        self.write(v);
-    }
-}
-
-/// Where [`ekf_step_agent`] reads an agent's blocks of belief t − 1 and writes those
-/// of belief t: the same slice ([`InPlace`]) or two ([`Split`]).
-trait Cells {
-    fn get(&self, i: usize) -> f64;
-    fn set(&mut self, i: usize, v: f64);
-}
-
-struct InPlace<'a>(&'a mut [f64]);
-
-impl Cells for InPlace<'_> {
-    #[inline(always)]
-    fn get(&self, i: usize) -> f64 {
-        self.0[i]
-    }
-    #[inline(always)]
-    fn set(&mut self, i: usize, v: f64) {
-        self.0[i] = v;
-    }
-}
-
-struct Split<'a, S> {
-    src: &'a [f64],
-    dst: &'a mut [S],
-}
-
-impl<S: Slot> Cells for Split<'_, S> {
-    #[inline(always)]
-    fn get(&self, i: usize) -> f64 {
-        self.src[i]
-    }
-    #[inline(always)]
-    fn set(&mut self, i: usize, v: f64) {
-        self.dst[i].put(v);
     }
 }
 
@@ -836,144 +750,6 @@ pub fn ekf_correct(
         // [eq:pf_update] one factor of the particle's likelihood
         loglik: -0.5 * (LN_2PI + s.ln() + innov * innov * inv_s),
     }
-}
-
-/// What one agent's EKF step of particle `k` reads: θx, θy, then the agent's μ and Σ's
-/// upper triangle (`agent(c · n_p + k)` for its block c). Equal inputs give equal
-/// results, which is how the update and the prediction ahead spot a copy.
-#[inline]
-fn particle_input(
-    theta_x: &[f64],
-    theta_y: &[f64],
-    agent: impl Fn(usize) -> f64,
-    n_p: usize,
-    k: usize,
-) -> [f64; 2 + AGENT_BLOCKS] {
-    let mut input = [0.0; 2 + AGENT_BLOCKS];
-    input[0] = theta_x[k];
-    input[1] = theta_y[k];
-    for c in 0..AGENT_BLOCKS {
-        input[2 + c] = agent(c * n_p + k);
-    }
-    input
-}
-
-/// Where the update takes the bank-independent part of its EKF predictions from, if
-/// not computed: the planner's predictions of the same belief (in one process), or the
-/// estimator's own made ahead ([`Stepper::predict`]).
-#[derive(Clone, Copy)]
-enum Source<'a> {
-    Planner(Option<&'a Predictions>),
-    Ahead(Option<&'a [Ahead]>),
-}
-
-/// EKF predict and correct of one agent under every particle; adds each particle's
-/// log predictive likelihood to `loglik`.
-///
-/// Systematic resampling leaves the copies of a particle next to each other, and
-/// the update is a pure function of (θ, μ, Σ) and the tick's input, so copies stay
-/// bit-identical forever. A particle whose inputs equal its predecessor's takes the
-/// predecessor's result instead of recomputing it: exact, and most particles are
-/// copies once the filter has resampled a few times.
-#[allow(clippy::too_many_arguments)]
-fn ekf_step_agent<C: Cells>(
-    cfg: &FilterConfig,
-    agent: &mut C,
-    n_p: usize,
-    turn_rad: f64,
-    z: Option<f64>,
-    theta_x: &[f64],
-    theta_y: &[f64],
-    loglik: &mut [f64],
-    shared: &[Predicted],
-    ahead: &[Ahead],
-) -> u64 {
-    let r = cfg.sensor.noise_var();
-    let mut used = 0;
-    // (θx, θy, μ, Σ upper triangle) of the previous particle, and its result.
-    let mut prev_in = [f64::NAN; 2 + AGENT_BLOCKS];
-    let mut prev_out = [0.0; AGENT_BLOCKS];
-    let mut prev_ll = 0.0;
-    // The next of the planner's predictions not yet passed (ascending particles).
-    let mut next = 0;
-    // `k` indexes the blocks, the predictions and `loglik` alike.
-    #[allow(clippy::needless_range_loop)]
-    for k in 0..n_p {
-        let input = particle_input(theta_x, theta_y, |i| agent.get(i), n_p, k);
-        if input != prev_in {
-            let (mu, sigma) = unpack_agent(input[2..].try_into().expect("nine agent values"));
-            while next < shared.len() && shared[next].k < k {
-                next += 1;
-            }
-            // The planner's prediction of this particle, if made from exactly these
-            // values (bits: `==` would take −0 for +0).
-            let planned = shared.get(next).filter(|p| {
-                p.k == k
-                    && p.input
-                        .iter()
-                        .zip(&input)
-                        .all(|(a, b)| a.to_bits() == b.to_bits())
-            });
-            // [eq:EKFprior] μ̄ = f(μ, u), Σ̄ = F Σ Fᵀ + P: the position, F and Σ̄ do not
-            // depend on the bank angle, only μ̄'s heading does.
-            let made_ahead = ahead.get(k);
-            used += u64::from(planned.is_some() || made_ahead.is_some());
-            let theta = Vector2::new(input[0], input[1]);
-            let (mu_bar, sigma_bar, geometry) = match (planned, made_ahead) {
-                (Some(p), _) => (
-                    Pose::new(p.mu_bar_xy[0], p.mu_bar_xy[1], mu.z + turn_rad),
-                    p.sigma_bar,
-                    Some(p.geometry),
-                ),
-                (None, made_ahead) => {
-                    // `f_and_jacobian`, its `sin_cos` made ahead where it was.
-                    let step = made_ahead.map_or_else(|| cfg.motion.step(mu.z), |a| a.step);
-                    let (mu_bar, f_x) = cfg.motion.f_and_jacobian_from(&mu, turn_rad, step);
-                    let geometry = made_ahead.map(|a| {
-                        cfg.sensor
-                            .geometry_with(mu_bar.x, mu_bar.y, &theta, |_, _| a.bearing_rad)
-                    });
-                    (
-                        mu_bar,
-                        cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise),
-                        geometry,
-                    )
-                }
-            };
-            let (mu_new, sigma_new, ll) = match z {
-                None => (mu_bar, sigma_bar, 0.0),
-                Some(z) => {
-                    let unscented = cfg
-                        .unscented
-                        .as_ref()
-                        .and_then(|u| u.correct(&cfg.sensor, &mu_bar, &sigma_bar, &theta, z));
-                    let c = unscented.unwrap_or_else(|| {
-                        let (mu_tilde, h_x) = match geometry {
-                            // What `h_and_jacobian` computes after its geometry.
-                            Some(g) => {
-                                let phi = cfg.sensor.off_boresight(&g, mu_bar.z);
-                                let h = cfg.sensor.h_from(&g, phi);
-                                (h, cfg.sensor.jacobian_from(&g, phi, h))
-                            }
-                            None => cfg.sensor.h_and_jacobian(&mu_bar, &theta),
-                        };
-                        ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z)
-                    });
-                    (c.mu, c.sigma, c.loglik)
-                }
-            };
-            prev_out = pack_agent(&mu_new, &sigma_new);
-            prev_ll = ll;
-            prev_in = input;
-        }
-        if z.is_some() {
-            loglik[k] += prev_ll;
-        }
-        for (c, v) in prev_out.into_iter().enumerate() {
-            agent.set(c * n_p + k, v);
-        }
-    }
-    used
 }
 
 #[cfg(test)]

@@ -26,11 +26,12 @@
 //! region rejected (the prior is 0 there). Each particle draws exactly three uniforms
 //! from the estimator's stream, in particle order, whatever happens.
 
-use crate::{FilterConfig, LN_2PI, ekf_correct};
+use crate::cross::{self, CrossTerm};
+use crate::{FilterConfig, LN_2PI, MoveStateError, ekf_correct};
 use nalgebra::{Matrix2, Matrix3, Vector2};
 use rand::{Rng, RngExt};
 use swarmloc_common::belief::{AGENT_BLOCKS, TARGET_BLOCKS, pack_agent, unpack_agent};
-use swarmloc_common::scenario::Region;
+use swarmloc_common::scenario::EmitterPrior;
 use swarmloc_common::{MotionModel, Pose, SensorModel};
 
 /// The floor (m) under the random walk's step, per axis.
@@ -47,7 +48,12 @@ pub(crate) struct History {
     turns: Vec<f64>,
     /// SNR per (tick, agent); NaN where the agent only predicted.
     z: Vec<f64>,
-    /// How many of `z` are not NaN.
+    /// The cross terms of every tick (other emitters' samples, `cross.rs`), by tick
+    /// then agent, and where each tick's start in it.
+    cross: Vec<CrossTerm>,
+    cross_from: Vec<usize>,
+    /// How many likelihood factors the history holds: the samples of `z` that are
+    /// not NaN and the cross terms.
     samples: usize,
     /// Every agent's EKF at tick 0 (μ, Σ upper triangle), common to all particles.
     initial: Vec<[f64; AGENT_BLOCKS]>,
@@ -107,9 +113,16 @@ impl Tally {
     /// Adds one factor; `false` once the MH test is sure to reject.
     #[inline]
     fn add(&mut self, loglik: f64) -> bool {
+        self.add_factors(loglik, 1)
+    }
+
+    /// Adds the sum `loglik` of `n` factors (each at most c); `false` once the MH test
+    /// is sure to reject.
+    #[inline]
+    fn add_factors(&mut self, loglik: f64, n: usize) -> bool {
         self.tick += loglik;
         self.magnitude += loglik.abs();
-        self.to_come -= 1.0;
+        self.to_come -= n as f64;
         // After every sample: the bound on the final sum (the partial sum in the
         // filter's order is only needed at the end).
         if let Some((base, log_u)) = self.reject {
@@ -147,6 +160,10 @@ pub struct MoveState {
     pub turns: Vec<f64>,
     /// SNR per (tick, agent); NaN where the agent only predicted.
     pub z: Vec<f64>,
+    /// The cross terms of every tick, by tick then agent, and where each tick's start
+    /// (empty with one emitter).
+    pub cross: Vec<CrossTerm>,
+    pub cross_from: Vec<usize>,
     /// While the EKF bank is θ-independent: what the reruns take from it.
     pub fixed: Option<FixedBank>,
     /// Per particle: log L(θ_k) so far.
@@ -172,6 +189,8 @@ impl History {
             initial: self.initial.clone(),
             turns: self.turns.clone(),
             z: self.z.clone(),
+            cross: self.cross.clone(),
+            cross_from: self.cross_from.clone(),
             fixed: self.fixed.as_ref().map(|f| FixedBank {
                 mu_bar: f.mu_bar.clone(),
                 last: f.last.clone(),
@@ -184,23 +203,44 @@ impl History {
 
     /// The history of a checkpointed `state` for `n_p` particles and `n_v` agents; why
     /// not if its parts do not fit together.
-    pub(crate) fn from_state(n_p: usize, n_v: usize, s: MoveState) -> Result<Self, String> {
+    pub(crate) fn from_state(n_p: usize, n_v: usize, s: MoveState) -> Result<Self, MoveStateError> {
         let ticks_ok = n_v > 0 && s.turns.len() == s.z.len() && s.turns.len().is_multiple_of(n_v);
         let fixed_ok = s
             .fixed
             .as_ref()
             .is_none_or(|f| f.mu_bar.len() == s.turns.len() && f.last.len() == n_v);
         if s.initial.len() != n_v || !ticks_ok || !fixed_ok || s.cum_loglik.len() != n_p {
-            return Err(format!(
-                "a move state of {} agents, {} inputs and {} particles, not of {n_v} agents and {n_p} particles",
-                s.initial.len(),
-                s.turns.len(),
-                s.cum_loglik.len()
-            ));
+            return Err(MoveStateError::Shape {
+                agents: s.initial.len(),
+                inputs: s.turns.len(),
+                particles: s.cum_loglik.len(),
+                want_agents: n_v,
+                want_particles: n_p,
+            });
         }
+        let cross_ok = s.cross_from.len() == s.turns.len() / n_v
+            && s.cross_from.windows(2).all(|w| w[0] <= w[1])
+            && s.cross_from.last().is_none_or(|&f| f <= s.cross.len())
+            && s.cross.iter().all(|t| t.agent < n_v);
+        if !(cross_ok || s.cross.is_empty() && s.cross_from.is_empty()) {
+            return Err(MoveStateError::Shape {
+                agents: s.initial.len(),
+                inputs: s.turns.len(),
+                particles: s.cum_loglik.len(),
+                want_agents: n_v,
+                want_particles: n_p,
+            });
+        }
+        let cross_from = if s.cross.is_empty() && s.cross_from.is_empty() {
+            vec![0; s.turns.len() / n_v]
+        } else {
+            s.cross_from
+        };
         Ok(Self {
             n_v,
-            samples: s.z.iter().filter(|z| !z.is_nan()).count(),
+            samples: s.z.iter().filter(|z| !z.is_nan()).count() + s.cross.len(),
+            cross: s.cross,
+            cross_from,
             fixed: s.fixed.map(|f| Static {
                 mu_bar: f.mu_bar,
                 last: f.last,
@@ -229,6 +269,8 @@ impl History {
             n_v,
             turns: Vec::new(),
             z: Vec::new(),
+            cross: Vec::new(),
+            cross_from: Vec::new(),
             samples: 0,
             fixed,
             state: initial.clone(),
@@ -241,20 +283,27 @@ impl History {
         }
     }
 
-    /// Appends one tick's inputs (`z[i]` NaN where agent i only predicted) and adds
-    /// each particle's log-likelihood of the tick.
+    /// Appends one tick's inputs (`z[i]` NaN where agent i only predicted, and the
+    /// cross terms) and adds each particle's log-likelihood of the tick. Cross terms
+    /// end the θ-independent shortcut ([`Static`]): the full rerun applies them.
     pub(crate) fn push(
         &mut self,
         motion: &MotionModel,
         process_noise: &Matrix3<f64>,
         turns: impl Iterator<Item = f64>,
         z: impl Iterator<Item = f64>,
+        cross: &[CrossTerm],
         loglik: &[f64],
     ) {
         let from = self.turns.len();
         self.turns.extend(turns);
         self.z.extend(z);
-        self.samples += self.z[from..].iter().filter(|z| !z.is_nan()).count();
+        self.samples += self.z[from..].iter().filter(|z| !z.is_nan()).count() + cross.len();
+        self.cross_from.push(self.cross.len());
+        self.cross.extend_from_slice(cross);
+        if !cross.is_empty() {
+            self.fixed = None;
+        }
         for (c, l) in self.cum_loglik.iter_mut().zip(loglik) {
             *c += l;
         }
@@ -331,27 +380,43 @@ impl History {
         let r = sensor.noise_var();
         let mut tally = Tally::new(r, self.samples, reject);
         self.state.copy_from_slice(&self.initial);
-        for (turns, zs) in self
+        let ticks = self
             .turns
             .chunks_exact(self.n_v)
-            .zip(self.z.chunks_exact(self.n_v))
-        {
-            for ((st, &turn), &z) in self.state.iter_mut().zip(turns).zip(zs) {
+            .zip(self.z.chunks_exact(self.n_v));
+        for (t, (turns, zs)) in ticks.enumerate() {
+            let to = self.cross_from.get(t + 1).copied().unwrap_or(self.cross.len());
+            let tick_cross = &self.cross[self.cross_from.get(t).copied().unwrap_or(to)..to];
+            for (i, ((st, &turn), &z)) in self.state.iter_mut().zip(turns).zip(zs).enumerate() {
                 let (mu, sigma) = unpack_agent(st);
                 let (mu_bar, f_x) = motion.f_and_jacobian(&mu, turn);
                 let sigma_bar = motion.predict_cov(&f_x, &sigma, process_noise);
-                if z.is_nan() {
+                let terms = cross::of_agent(tick_cross, i);
+                if z.is_nan() && terms.is_empty() {
                     *st = pack_agent(&mu_bar, &sigma_bar);
                     continue;
                 }
-                let c = unscented
-                    .and_then(|u| u.correct(sensor, &mu_bar, &sigma_bar, theta, z))
-                    .unwrap_or_else(|| {
-                        let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
-                        ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z)
-                    });
-                *st = pack_agent(&c.mu, &c.sigma);
-                if !tally.add(c.loglik) {
+                let (mut mu, mut sigma, ll) = if z.is_nan() {
+                    (mu_bar, sigma_bar, 0.0)
+                } else {
+                    let c = unscented
+                        .and_then(|u| u.correct(sensor, &mu_bar, &sigma_bar, theta, z))
+                        .unwrap_or_else(|| {
+                            let (mu_tilde, h_x) = sensor.h_and_jacobian(&mu_bar, theta);
+                            ekf_correct(&mu_bar, &sigma_bar, mu_tilde, &h_x, r, z)
+                        });
+                    (c.mu, c.sigma, c.loglik)
+                };
+                // The filter's order: its own sample, then the cross terms.
+                let ll = if terms.is_empty() {
+                    ll
+                } else {
+                    let cross_ll = cross::apply(&mut mu, &mut sigma, terms);
+                    if z.is_nan() { cross_ll } else { ll + cross_ll }
+                };
+                *st = pack_agent(&mu, &sigma);
+                let factors = terms.len() + usize::from(!z.is_nan());
+                if !tally.add_factors(ll, factors) {
                     return None;
                 }
             }
@@ -425,13 +490,15 @@ pub(crate) fn normal_pair(u1: f64, u2: f64) -> (f64, f64) {
 }
 
 /// One MH move of every particle of `data` (the belief, equal weights after
-/// resampling). Returns how many proposals were accepted.
+/// resampling) under the emitter's `prior`: the independence proposals are drawn from
+/// it, and a random-walk proposal is accepted with the prior's ratio too (1 inside a
+/// uniform prior's box, 0 outside). Returns how many proposals were accepted.
 pub(crate) fn move_particles<R: Rng + ?Sized>(
     hist: &mut History,
     data: &mut [f64],
     n_p: usize,
     cfg: &FilterConfig,
-    region: &Region,
+    prior: &EmitterPrior,
     rng: &mut R,
 ) -> u64 {
     let (target, agents) = data.split_at_mut(TARGET_BLOCKS * n_p);
@@ -451,25 +518,42 @@ pub(crate) fn move_particles<R: Rng + ?Sized>(
     let l = step_cov
         .cholesky()
         .map_or_else(|| Matrix2::identity() * RW_FLOOR_M, |c| c.l());
-    let (w, h) = (region.x_max_m - region.x_min_m, region.y_max_m - region.y_min_m);
     let mut accepted = 0;
     for k in 0..n_p {
         let (u1, u2, u3) = (rng.random::<f64>(), rng.random::<f64>(), rng.random::<f64>());
         let theta = Vector2::new(theta_x[k], theta_y[k]);
-        let proposal = if k % PRIOR_PROPOSAL_EVERY == PRIOR_PROPOSAL_EVERY - 1 {
-            Vector2::new(region.x_min_m + w * u1, region.y_min_m + h * u2)
-        } else {
-            let (e1, e2) = normal_pair(u1, u2);
-            theta + l * Vector2::new(e1, e2)
+        let from_prior = k % PRIOR_PROPOSAL_EVERY == PRIOR_PROPOSAL_EVERY - 1;
+        let (proposal, log_prior_ratio) = match prior {
+            EmitterPrior::Uniform(region) => {
+                let proposal = if from_prior {
+                    let (w, h) = (region.x_max_m - region.x_min_m, region.y_max_m - region.y_min_m);
+                    Vector2::new(region.x_min_m + w * u1, region.y_min_m + h * u2)
+                } else {
+                    let (e1, e2) = normal_pair(u1, u2);
+                    theta + l * Vector2::new(e1, e2)
+                };
+                let inside = (region.x_min_m..=region.x_max_m).contains(&proposal.x)
+                    && (region.y_min_m..=region.y_max_m).contains(&proposal.y);
+                if !inside {
+                    continue;
+                }
+                (proposal, 0.0)
+            }
+            EmitterPrior::Gaussian { mean, sigma_m } => {
+                let (e1, e2) = normal_pair(u1, u2);
+                if from_prior {
+                    // An independence proposal from the prior: the prior's ratio cancels.
+                    (mean + Vector2::new(e1, e2) * *sigma_m, 0.0)
+                } else {
+                    let proposal = theta + l * Vector2::new(e1, e2);
+                    (proposal, prior.log_density(&proposal) - prior.log_density(&theta))
+                }
+            }
         };
-        let inside = (region.x_min_m..=region.x_max_m).contains(&proposal.x)
-            && (region.y_min_m..=region.y_max_m).contains(&proposal.y);
-        if !inside {
-            continue;
-        }
-        // Accept with probability min(1, L(θ′)/L(θ)): when ln u < log L(θ′) − log L(θ)
-        // (a NaN is a rejection), decided early where the rerun can tell.
-        let (base, log_u) = (hist.cum_loglik[k], (1.0 - u3).ln());
+        // Accept with probability min(1, p(θ′)L(θ′)/p(θ)L(θ)): when ln u < log L(θ′) −
+        // log L(θ) + log p(θ′)/p(θ) (a NaN is a rejection), decided early where the
+        // rerun can tell.
+        let (base, log_u) = (hist.cum_loglik[k], (1.0 - u3).ln() - log_prior_ratio);
         let Some(ll_new) = hist.rerun(cfg, &proposal, Some((base, log_u))) else {
             continue;
         };

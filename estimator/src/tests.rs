@@ -3,6 +3,7 @@ use nalgebra::{Matrix3, RowVector3};
 use rand::SeedableRng;
 use rand_chacha::ChaCha20Rng;
 use swarmloc_common::Scenario;
+use swarmloc_common::belief::unpack_agent;
 
 fn rng(seed: u64) -> ChaCha20Rng {
     ChaCha20Rng::seed_from_u64(seed)
@@ -297,8 +298,8 @@ fn adjacent_copies_get_exactly_the_result_of_a_full_update() {
     let z = [Some(4.5), Some(2.0), Some(7.0), Some(3.0)];
     let mut cfg = FilterConfig::new(&s, Method::Proposed);
     cfg.resample_ratio = 0.0;
-    adjacent.core.cfg = cfg.clone();
-    apart.core.cfg = cfg;
+    adjacent.core.emitters[0].cfg = cfg.clone();
+    apart.core.emitters[0].cfg = cfg;
     adjacent.update(&controls, &z, &mut rng(17));
     apart.update(&controls, &z, &mut rng(17));
     let (a, b) = (adjacent.belief(), apart.belief());
@@ -605,8 +606,8 @@ fn repeated_moves_reach_and_keep_the_exact_posterior_on_a_grid() {
     f.belief.data[..n_p].fill(start.x);
     f.belief.data[n_p..2 * n_p].fill(start.y);
     f.belief.data[2 * n_p..3 * n_p].fill(1.0 / n_p as f64);
-    let cfg = f.core.cfg.clone();
-    let h = f.core.history.as_mut().unwrap();
+    let cfg = f.core.emitters[0].cfg.clone();
+    let h = f.core.emitters[0].history.as_mut().unwrap();
     let ll = h.rerun(&cfg, &start, None).unwrap();
     h.cum_loglik.fill(ll);
     let mut r = rng(77);
@@ -693,9 +694,9 @@ fn rerun_reproduces(s: &Scenario) {
             .collect();
         f.update(&u, &z, &mut r);
     }
-    let cfg = f.core.cfg.clone();
+    let cfg = f.core.emitters[0].cfg.clone();
     let b = f.belief.clone();
-    let h = f.core.history.as_mut().unwrap();
+    let h = f.core.emitters[0].history.as_mut().unwrap();
     for k in [0, 17, 299] {
         let theta = b.view().theta(k);
         let ll = h.rerun(&cfg, &theta, None).unwrap();
@@ -720,9 +721,9 @@ fn early_rejection_decides_as_the_full_rerun_does() {
         let z: Vec<Option<f64>> = (0..4).map(|i| Some(3.0 + i as f64 + 0.1 * t as f64)).collect();
         f.update(&u, &z, &mut r);
     }
-    let cfg = f.core.cfg.clone();
+    let cfg = f.core.emitters[0].cfg.clone();
     let b = f.belief.clone();
-    let h = f.core.history.as_mut().unwrap();
+    let h = f.core.emitters[0].history.as_mut().unwrap();
     let mut g = rng(5);
     let (mut stopped, mut checked) = (0, 0);
     for k in 0..200 {
@@ -792,9 +793,9 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
             .collect();
         f.update(&u, &z, &mut r);
     }
-    let cfg = f.core.cfg.clone();
+    let cfg = f.core.emitters[0].cfg.clone();
     let b = f.belief.clone();
-    let h = f.core.history.as_mut().unwrap();
+    let h = f.core.emitters[0].history.as_mut().unwrap();
     assert!(h.is_static(), "Σ0 = 0 and P = 0: a θ-independent bank");
     let mut g = rng(9);
     let (mut stopped, mut checked) = (0, 0);
@@ -844,7 +845,7 @@ fn the_theta_independent_rerun_is_the_full_rerun_bit_for_bit() {
     let (mut f, mut r) = Filter::prior(&s, Method::Lookahead);
     f.update(&[0.0; 4], &[Some(3.0); 4], &mut r);
     assert!(
-        !f.core.history.as_ref().unwrap().is_static(),
+        !f.core.emitters[0].history.as_ref().unwrap().is_static(),
         "P > 0: θ-dependent EKFs"
     );
 }

@@ -574,7 +574,7 @@ fn the_filter_with_the_planners_predictions_updates_as_without_them() {
                     .collect();
                 let p = planner.predictions();
                 shared += p.per_agent.iter().map(Vec::len).sum::<usize>();
-                let a = with.update_with(&plan.controls, &samples, &mut rw, Some(p));
+                let a = with.update_with(&plan.controls, &samples, &mut rw, std::slice::from_ref(p));
                 let b = without.update(&plan.controls, &samples, &mut ro);
                 assert_eq!(a, b, "{method:?} at {level}, tick {tick}");
                 let bits = |f: &Filter| f.belief().data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();

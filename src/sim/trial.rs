@@ -128,7 +128,7 @@ pub fn run_method_with(
             &plan.controls,
             &samples,
             &mut est_rng,
-            Some(planner.predictions()),
+            std::slice::from_ref(planner.predictions()),
         );
         resamples += u32::from(rep.resampled);
         let mut r = record(tick, method, &filter, &target, &agents, &plan.controls, rep);

@@ -123,6 +123,27 @@ pub struct Noise {
 pub struct Filter {
     pub particles: usize,
     pub resample_ratio: f64,
+    /// With several emitters, whether each emitter's filter also takes the others'
+    /// samples as measurements of the aircraft's pose (`"cross"`, the default) or
+    /// only its own (`"none"`); docs/emitters.md. Left out of the written TOML while
+    /// the default.
+    #[serde(default, skip_serializing_if = "Coupling::is_cross")]
+    pub coupling: Coupling,
+}
+
+/// `filter.coupling`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Coupling {
+    #[default]
+    Cross,
+    None,
+}
+
+impl Coupling {
+    pub fn is_cross(&self) -> bool {
+        *self == Self::Cross
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -299,6 +299,9 @@ fn read_moves(bytes: &[u8], n_v: usize, n_p: usize, tick: u32) -> Result<MoveSta
         initial: blocks(initial),
         turns: turns.to_vec(),
         z: z.to_vec(),
+        // One emitter's: no cross terms (several emitters are not checkpointed yet).
+        cross: Vec::new(),
+        cross_from: Vec::new(),
         fixed,
         cum_loglik: cum_loglik.to_vec(),
         moves,
