@@ -510,9 +510,11 @@ impl Ipc {
         let f = self.sample_service(i)?;
         sole_publisher(&self.node, &f, &names::sample(&self.run_id, i))
     }
-    pub fn sample_subscriber(&mut self, i: usize, buffer: usize) -> Result<Sub<wire::AgentSample>> {
+    /// The estimator's subscription to agent i's samples: a queue of [`SAMPLE_BUFFER`],
+    /// the service's whole room.
+    pub fn sample_subscriber(&mut self, i: usize) -> Result<Sub<wire::AgentSample>> {
         let f = self.sample_service(i)?;
-        self.subscriber(&f, &names::sample(&self.run_id, i), buffer)
+        self.subscriber(&f, &names::sample(&self.run_id, i), SAMPLE_BUFFER)
     }
     pub fn truth_publisher(&mut self, i: usize) -> Result<Pub<wire::Truth>> {
         let f = self.truth_service(i)?;

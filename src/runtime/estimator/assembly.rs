@@ -142,22 +142,28 @@ impl Replayed {
     }
 }
 
+/// What a tick assembly is for: the swarm's size, its ticks and its deadlines.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AssemblyConfig {
+    pub n_v: usize,
+    /// Ticks 1..=`last_tick` are assembled.
+    pub last_tick: u32,
+    /// Bank angles beyond ±this are rejected.
+    pub u_max_rad: f64,
+    /// The realtime tick (`None`: asap, with the `sample_timeout` after the control).
+    pub period: Option<Duration>,
+    pub sample_timeout: Duration,
+}
+
 impl TickAssembly {
-    /// `n_v` agents, ticks 1..=`last_tick`, bank angles up to ±`u_max_rad`; `period` is
-    /// the realtime tick (`None`: asap, with the `sample_timeout` after the control).
-    pub fn new(
-        n_v: usize,
-        last_tick: u32,
-        u_max_rad: f64,
-        period: Option<Duration>,
-        sample_timeout: Duration,
-    ) -> Self {
+    pub fn new(config: AssemblyConfig) -> Self {
+        let n_v = config.n_v;
         Self {
             n_v,
-            last_tick,
-            period,
-            sample_timeout,
-            gate: SampleGate::new(n_v, u_max_rad),
+            last_tick: config.last_tick,
+            period: config.period,
+            sample_timeout: config.sample_timeout,
+            gate: SampleGate::new(n_v, config.u_max_rad),
             start: None,
             tick: 0,
             slots: vec![None; n_v],
@@ -174,19 +180,14 @@ impl TickAssembly {
     /// The assembly of a restarted estimator, as the one that died left it after the
     /// last logged tick ([`Replayed`]), with its rejection counts; `start` is the run's
     /// start (realtime deadlines keep counting from it).
-    #[allow(clippy::too_many_arguments)]
     pub fn resumed(
-        n_v: usize,
-        last_tick: u32,
-        u_max_rad: f64,
-        period: Option<Duration>,
-        sample_timeout: Duration,
+        config: AssemblyConfig,
         replayed: Replayed,
         rejected: [u32; swarmloc_common::wire::REJECTION_KINDS],
         start: Instant,
     ) -> Self {
-        let mut a = Self::new(n_v, last_tick, u_max_rad, period, sample_timeout);
-        a.gate = SampleGate::resumed(u_max_rad, replayed.last_sampled, rejected);
+        let mut a = Self::new(config);
+        a.gate = SampleGate::resumed(config.u_max_rad, replayed.last_sampled, rejected);
         a.tick = replayed.tick;
         if replayed.tick > 0 {
             a.lost = replayed.sampled_at_last.iter().map(|s| !s).collect();
@@ -404,8 +405,19 @@ mod tests {
 
     const TIMEOUT: Duration = Duration::from_millis(300);
 
+    /// `n_v` agents, `last_tick` ticks, u_max 0.5 rad, [`TIMEOUT`].
+    fn config(n_v: usize, last_tick: u32, period: Option<Duration>) -> AssemblyConfig {
+        AssemblyConfig {
+            n_v,
+            last_tick,
+            u_max_rad: 0.5,
+            period,
+            sample_timeout: TIMEOUT,
+        }
+    }
+
     fn asap(n_v: usize) -> (TickAssembly, Instant) {
-        let mut a = TickAssembly::new(n_v, 10, 0.5, None, TIMEOUT);
+        let mut a = TickAssembly::new(config(n_v, 10, None));
         let t0 = Instant::now();
         a.start(t0);
         (a, t0)
@@ -433,11 +445,7 @@ mod tests {
         rep.tick = 7;
         rep.last_sampled = vec![7, 7];
         let mut a = TickAssembly::resumed(
-            2,
-            100,
-            0.5,
-            None,
-            TIMEOUT,
+            config(2, 100, None),
             rep,
             [0; swarmloc_common::wire::REJECTION_KINDS],
             t0,
@@ -676,7 +684,7 @@ mod tests {
     #[test]
     fn realtime_ticks_close_at_their_end_with_or_without_samples() {
         let p = Duration::from_millis(100);
-        let mut a = TickAssembly::new(1, 2, 0.5, Some(p), TIMEOUT);
+        let mut a = TickAssembly::new(config(1, 2, Some(p)));
         let t0 = Instant::now();
         assert_eq!(a.poll(t0), Poll::Idle, "not started");
         a.start(t0);

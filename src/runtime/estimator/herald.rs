@@ -36,13 +36,19 @@ impl Herald {
     /// [`HERALD_MAX_AGENTS`], nor when the roles share a CPU: `pinned`).
     pub fn new(n_agents: usize, pinned: bool) -> Self {
         Self {
-            on: n_agents <= HERALD_MAX_AGENTS && !pinned,
+            on: Self::announces(n_agents, pinned),
             plan: None,
             due: None,
         }
     }
 
-    /// Whether this herald ever announces (the estimator then opens its notifier).
+    /// Whether a herald for `n_agents` agents ever announces (the estimator then opens
+    /// its notifier).
+    pub fn announces(n_agents: usize, pinned: bool) -> bool {
+        n_agents <= HERALD_MAX_AGENTS && !pinned
+    }
+
+    /// Whether this herald ever announces.
     pub fn is_on(&self) -> bool {
         self.on
     }
