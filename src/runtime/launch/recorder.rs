@@ -300,7 +300,6 @@ impl Recorder {
         if let Some(e) = self.start_mismatch.take() {
             return Err(InputError(e).into());
         }
-        let n_v = self.n_agents();
         while self.next <= self.scenario.ticks {
             let t = self.next;
             if !self.complete(t) {
@@ -314,88 +313,114 @@ impl Recorder {
                 }
                 break;
             }
-            let p = self.pending.remove(&t).expect("complete");
-            let e = p.estimate.expect("complete");
-            let controls = e.bank_rad[..n_v].to_vec();
-            let agent_est = (0..n_v)
-                .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
-                .collect();
-            let agent_true = (0..n_v)
-                .map(|i| {
-                    p.truth
-                        .get(&i)
-                        .map_or(Vector2::repeat(f64::NAN), |q| Vector2::new(q[0], q[1]))
-                })
-                .collect();
-            let mut rec = tick_record(
-                t,
-                self.method,
-                Vector2::new(e.target_mean[0], e.target_mean[1]),
-                agent_est,
-                agent_true,
-                &self.target,
-                &controls,
-                e.n_eff,
-                e.resampled == 1,
-            );
-            rec.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
-            writeln!(self.trace, "{}", trace::trace_row(&rec))?;
-            self.trace.flush()?;
-            let inputs = (t > 0).then(|| TickInputs {
-                method: self.method,
-                tick: t,
-                // A tick the planner skipped (realtime pace) had no command: NaN (the
-                // agents held the previous one; the samples below say which angle the
-                // filter used).
-                controls: p
-                    .commanded
-                    .as_ref()
-                    .map_or_else(|| vec![f64::NAN; n_v], |c| c.0.clone()),
-                samples: (0..n_v)
-                    .map(|i| inputlog::Sample {
-                        agent: i as u32,
-                        bank_rad: e.bank_rad[i],
-                        snr: if e.was_sampled(i) { e.snr[i] } else { f64::NAN },
-                    })
-                    .collect(),
-            });
-            if t == 0
-                && let Some(log) = &mut self.inputs
-            {
-                for (&agent, &pose) in &self.reported {
-                    log.write(&Record::Start {
-                        method: self.method,
-                        agent: agent as u32,
-                        pose,
-                    })?;
-                }
-            }
-            if let Some(inputs) = &inputs {
-                for (i, m) in self.missing.iter_mut().enumerate() {
-                    if !e.was_sampled(i) {
-                        m.add(t);
-                    }
-                }
-                if let Some(log) = &mut self.inputs {
-                    log.write(&Record::Tick(inputs.clone()))?;
-                }
-            }
-            if let Some(live) = &mut self.live {
-                live(&rec, inputs.as_ref());
-            }
-            self.rejected = e.rejected;
-            self.timing
-                .add(t, e.stamp_ns, e.update_ns, p.commanded.as_ref().map(|c| c.1));
-            self.summary.add(&rec);
-            let now = Instant::now();
-            self.first_row.get_or_insert(now);
-            self.last_row = Some(now);
-            self.next += 1;
-            if let Some(rows) = &self.rows_written {
-                rows.store(self.next as usize, Ordering::Relaxed);
-            }
+            let pending = self.pending.remove(&t).expect("complete");
+            self.write_tick(t, pending)?;
         }
         Ok(self.next > self.scenario.ticks)
+    }
+
+    /// Writes the complete tick `t`: its row, its inputs (and at tick 0 the reported
+    /// starts) into the log, both to the live view; then counts it.
+    fn write_tick(&mut self, t: u32, pending: Pending) -> Result<()> {
+        let e = pending.estimate.as_deref().expect("complete");
+        let row = self.row(t, &pending, e);
+        writeln!(self.trace, "{}", trace::trace_row(&row))?;
+        self.trace.flush()?;
+        let inputs = (t > 0).then(|| self.inputs_of(t, &pending, e));
+        if t == 0
+            && let Some(log) = &mut self.inputs
+        {
+            for (&agent, &pose) in &self.reported {
+                log.write(&Record::Start {
+                    method: self.method,
+                    agent: agent as u32,
+                    pose,
+                })?;
+            }
+        }
+        if let Some(inputs) = &inputs {
+            for (agent_idx, m) in self.missing.iter_mut().enumerate() {
+                if !e.was_sampled(agent_idx) {
+                    m.add(t);
+                }
+            }
+            if let Some(log) = &mut self.inputs {
+                log.write(&Record::Tick(inputs.clone()))?;
+            }
+        }
+        if let Some(live) = &mut self.live {
+            live(&row, inputs.as_ref());
+        }
+        self.rejected = e.rejected;
+        self.timing.add(
+            t,
+            e.stamp_ns,
+            e.update_ns,
+            pending.commanded.as_ref().map(|c| c.1),
+        );
+        self.summary.add(&row);
+        let now = Instant::now();
+        self.first_row.get_or_insert(now);
+        self.last_row = Some(now);
+        self.next += 1;
+        if let Some(rows) = &self.rows_written {
+            rows.store(self.next as usize, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
+    /// The trace row of tick `t` from its estimate `e` and the true poses that came
+    /// (NaN for an agent whose pose did not).
+    fn row(&self, t: u32, pending: &Pending, e: &EstimateSummary) -> TickRecord {
+        let n_v = self.n_agents();
+        let controls = e.bank_rad[..n_v].to_vec();
+        let agent_est = (0..n_v)
+            .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
+            .collect();
+        let agent_true = (0..n_v)
+            .map(|i| {
+                pending
+                    .truth
+                    .get(&i)
+                    .map_or(Vector2::repeat(f64::NAN), |q| Vector2::new(q[0], q[1]))
+            })
+            .collect();
+        let mut row = tick_record(
+            t,
+            self.method,
+            Vector2::new(e.target_mean[0], e.target_mean[1]),
+            agent_est,
+            agent_true,
+            &self.target,
+            &controls,
+            e.n_eff,
+            e.resampled == 1,
+        );
+        row.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
+        row
+    }
+
+    /// What the filter consumed at tick `t` > 0, for the input log.
+    fn inputs_of(&self, t: u32, pending: &Pending, e: &EstimateSummary) -> TickInputs {
+        let n_v = self.n_agents();
+        TickInputs {
+            method: self.method,
+            tick: t,
+            // A tick the planner skipped (realtime pace) had no command: NaN (the
+            // agents held the previous one; the samples below say which angle the
+            // filter used).
+            controls: pending
+                .commanded
+                .as_ref()
+                .map_or_else(|| vec![f64::NAN; n_v], |c| c.0.clone()),
+            samples: (0..n_v)
+                .map(|i| inputlog::Sample {
+                    agent: i as u32,
+                    bank_rad: e.bank_rad[i],
+                    snr: if e.was_sampled(i) { e.snr[i] } else { f64::NAN },
+                })
+                .collect(),
+        }
     }
 }
 
@@ -566,7 +591,10 @@ mod tests {
             r.truth(&Truth::new(1, i, [0.0; 3], 0));
         }
         feed(&mut r, 2);
-        assert!(r.flush_ready().unwrap_err().to_string().contains("tick 1"));
+        assert_eq!(
+            r.flush_ready().unwrap_err().to_string(),
+            "the recorder lost a message of tick 1 (the estimate of a later tick came first)"
+        );
     }
 
     #[test]

@@ -7,6 +7,7 @@ use crate::runtime::config::{Resume, RoleConfig};
 use crate::runtime::ipc::{HeldServices, Ipc, IxContext, RolePort, pid_of};
 use crate::runtime::latency::mono_ns;
 use crate::runtime::launch::external;
+use crate::runtime::launch::plan::{LaunchPlan, RestartPolicy, Restarts};
 use crate::runtime::lifecycle::{RelayedReadies, WAKE_PERIOD, Woke, drain, wait};
 use crate::runtime::role::Role;
 use crate::summary::{LostAgent, Restart};
@@ -38,6 +39,15 @@ enum Barrier {
 /// How each started process ended: `None` when it had to be killed.
 pub type Statuses = Vec<(Role, Option<ExitStatus>)>;
 
+/// The swarm's processes once stopped.
+pub struct Stopped {
+    pub statuses: Statuses,
+    /// Agent processes that exited while the swarm ran.
+    pub lost: Vec<LostAgent>,
+    /// The estimator and planner restarts, in order.
+    pub restarts: Vec<Restart>,
+}
+
 /// A started process of the swarm.
 struct Proc {
     role: Role,
@@ -65,26 +75,6 @@ pub struct Progress {
     pub next_tick: u32,
     /// The estimator's rejection counts as of the last row.
     pub rejected: [u32; wire::REJECTION_KINDS],
-}
-
-/// Whether a crashed estimator or planner is started again.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum RestartPolicy {
-    /// A crashed estimator or planner fails the run.
-    Never,
-    /// A crashed estimator or planner is started again: the estimator rebuilds its
-    /// exact state from the input log, the planner picks up the newest belief.
-    OnFailure,
-}
-
-/// How crashed roles are restarted.
-#[derive(Debug, Clone, Copy)]
-pub struct Restarts {
-    pub policy: RestartPolicy,
-    /// Restarts of one role before it is given up.
-    pub max: u32,
-    /// The first back-off; it doubles for each restart that made no progress.
-    pub backoff: Duration,
 }
 
 /// A restarted role that has not yet caught up.
@@ -251,15 +241,10 @@ fn log_tail(path: &Path) -> String {
 }
 
 impl Supervisor {
-    /// The swarm of `cfg`, of which the agents `not_started` are spoken for by
-    /// processes the launcher does not start.
-    pub fn new(
-        cfg: &RoleConfig,
-        not_started: &[usize],
-        out: &Path,
-        join_timeout_s: f64,
-        restarts: Restarts,
-    ) -> Self {
+    /// The swarm of `plan`: its external agents are spoken for by processes the
+    /// launcher does not start, its remote agents by its bridge to another host.
+    pub fn new(plan: &LaunchPlan) -> Self {
+        let cfg = plan.role();
         let n_v = cfg.scenario().n_agents();
         let mut members: Vec<Member> = Role::CORE
             .iter()
@@ -270,14 +255,20 @@ impl Supervisor {
                 joined_pid: None,
             })
             .collect();
-        for i in 0..n_v {
-            let (name, kind) = if not_started.contains(&i) {
-                (external::waited_for(cfg.run_id().as_str(), i), Kind::External)
-            } else {
-                (Role::Agent(i).to_string(), Kind::Started)
+        let remote = plan.remote();
+        for agent_idx in 0..n_v {
+            let (name, kind) = match remote {
+                Some(r) if r.agents.contains(&agent_idx) => {
+                    (external::remote_waited_for(agent_idx, &r.listen), Kind::Remote)
+                }
+                _ if plan.external().contains(&agent_idx) => (
+                    external::waited_for(cfg.run_id().as_str(), agent_idx),
+                    Kind::External,
+                ),
+                _ => (Role::Agent(agent_idx).to_string(), Kind::Started),
             };
             members.push(Member {
-                role: Role::Agent(i),
+                role: Role::Agent(agent_idx),
                 name,
                 kind,
                 joined_pid: None,
@@ -287,14 +278,14 @@ impl Supervisor {
             members,
             procs: Vec::with_capacity(n_v + 2),
             cfg: cfg.clone(),
-            logs: out.join("logs"),
-            join_timeout_s,
+            logs: plan.logs(),
+            join_timeout_s: plan.join_timeout_s(),
             lost: Vec::new(),
-            restarts,
+            restarts: plan.restarts(),
             start_ns: None,
             restarted: Vec::new(),
             recovering: Vec::new(),
-            out: out.to_path_buf(),
+            out: plan.out().to_path_buf(),
         }
     }
 
@@ -302,14 +293,6 @@ impl Supervisor {
     pub fn name_member(&mut self, role: Role, name: String) {
         if let Some(m) = self.members.iter_mut().find(|m| m.role == role) {
             m.name = name;
-        }
-    }
-
-    /// Agent `i` is spoken for by this launcher's bridge to another host.
-    pub fn remote_member(&mut self, i: usize, name: String) {
-        if let Some(m) = self.members.iter_mut().find(|m| m.role == Role::Agent(i)) {
-            m.name = name;
-            m.kind = Kind::Remote;
         }
     }
 
@@ -594,46 +577,16 @@ impl Supervisor {
                     bail!("{} cannot join: {why}", self.label(k));
                 }
             }
-            if let Some(&(k, s)) = self.newly_exited()?.first() {
+            if let Some(why) = self.exited_early()? {
                 // Ctrl-C in a terminal reaches the whole process group: a child may
                 // exit on it before this process sees its own signal.
                 if wait(waitset, Duration::ZERO, false)? == Woke::Terminate {
                     return Ok(Barrier::Interrupted);
                 }
-                let role = self.procs[k].role;
-                let tail = log_tail(&self.logs.join(role.log_file()));
-                let tail = if tail.is_empty() {
-                    String::new()
-                } else {
-                    format!(":\n    {tail}")
-                };
-                bail!("the {role} process exited early ({s}){tail}");
+                bail!("{why}");
             }
             for id in drain(ready)? {
-                let Some(k) = self.members.iter().position(|m| m.role.ready_id() == id) else {
-                    tracing::warn!("swarmloc launch: ignored a ready event with id {id}: no member has it");
-                    continue;
-                };
-                if let (Kind::Remote, Role::Agent(i)) = (self.members[k].kind, self.members[k].role)
-                    && !proof.relayed.take(i)
-                {
-                    tracing::warn!(
-                        "swarmloc launch: ignored a ready event for {} (id {id}): the bridge did not relay it (no \
-                         link of remote agent {i} came up over Zenoh; another process on this host sent it)",
-                        self.label(k)
-                    );
-                    continue;
-                }
-                match self.judge(k, proof) {
-                    Verdict::Joined(pid) => {
-                        joined[k] = true;
-                        self.members[k].joined_pid = Some(pid);
-                    }
-                    Verdict::Unproven(why) | Verdict::Taken(why) => tracing::warn!(
-                        "swarmloc launch: ignored a ready event for {} (id {id}): {why}",
-                        self.label(k)
-                    ),
-                }
+                self.ready_before_start(id, proof, &mut joined);
             }
             if joined.iter().all(|&j| j) {
                 lifecycle
@@ -643,30 +596,78 @@ impl Supervisor {
                 return Ok(Barrier::Started);
             }
             if Instant::now() >= join_deadline {
-                let missing: Vec<String> = self
-                    .members
-                    .iter()
-                    .zip(&joined)
-                    .enumerate()
-                    .filter(|(_, (_, j))| !**j)
-                    .map(|(k, (m, _))| match self.judge(k, proof) {
-                        Verdict::Unproven(why) if m.kind != Kind::Started && why.contains(" held by ") => {
-                            format!("{}; {why}", m.name)
-                        }
-                        _ if m.kind == Kind::Remote => match link_refusals() {
-                            Some(r) => format!("{}; the ground station refused links there: {r}", m.name),
-                            None => m.name.clone(),
-                        },
-                        _ => m.name.clone(),
-                    })
-                    .collect();
                 bail!(
                     "not every process joined within {} s; missing: {}",
                     self.join_timeout_s,
-                    missing.join(", ")
+                    self.missing(&joined, proof).join(", ")
                 );
             }
         }
+    }
+
+    /// What to say of the first process that exited before the start, if one did:
+    /// its exit and the end of its log.
+    fn exited_early(&mut self) -> Result<Option<String>> {
+        let Some(&(k, s)) = self.newly_exited()?.first() else {
+            return Ok(None);
+        };
+        let role = self.procs[k].role;
+        let tail = log_tail(&self.logs.join(role.log_file()));
+        let tail = if tail.is_empty() {
+            String::new()
+        } else {
+            format!(":\n    {tail}")
+        };
+        Ok(Some(format!("the {role} process exited early ({s}){tail}")))
+    }
+
+    /// A ready event before the start: the member it names has joined if its ports
+    /// prove it ([`Self::judge`]); any other is ignored with a one-line warning.
+    fn ready_before_start(&mut self, id: usize, proof: &Proof, joined: &mut [bool]) {
+        let Some(k) = self.members.iter().position(|m| m.role.ready_id() == id) else {
+            tracing::warn!("swarmloc launch: ignored a ready event with id {id}: no member has it");
+            return;
+        };
+        if let (Kind::Remote, Role::Agent(i)) = (self.members[k].kind, self.members[k].role)
+            && !proof.relayed.take(i)
+        {
+            tracing::warn!(
+                "swarmloc launch: ignored a ready event for {} (id {id}): the bridge did not relay it (no \
+                 link of remote agent {i} came up over Zenoh; another process on this host sent it)",
+                self.label(k)
+            );
+            return;
+        }
+        match self.judge(k, proof) {
+            Verdict::Joined(pid) => {
+                joined[k] = true;
+                self.members[k].joined_pid = Some(pid);
+            }
+            Verdict::Unproven(why) | Verdict::Taken(why) => tracing::warn!(
+                "swarmloc launch: ignored a ready event for {} (id {id}): {why}",
+                self.label(k)
+            ),
+        }
+    }
+
+    /// The members not `joined` at the join deadline, each with why if it can be said.
+    fn missing(&self, joined: &[bool], proof: &Proof) -> Vec<String> {
+        self.members
+            .iter()
+            .zip(joined)
+            .enumerate()
+            .filter(|(_, (_, j))| !**j)
+            .map(|(k, (m, _))| match self.judge(k, proof) {
+                Verdict::Unproven(why) if m.kind != Kind::Started && why.contains(" held by ") => {
+                    format!("{}; {why}", m.name)
+                }
+                _ if m.kind == Kind::Remote => match link_refusals() {
+                    Some(r) => format!("{}; the ground station refused links there: {r}", m.name),
+                    None => m.name.clone(),
+                },
+                _ => m.name.clone(),
+            })
+            .collect()
     }
 
     /// The running swarm, until every row is recorded: a crashed estimator or planner
@@ -790,10 +791,7 @@ impl Supervisor {
     }
 
     /// Stop: tells everyone, gives them a moment, then kills whoever is left.
-    pub fn stop(
-        self,
-        lifecycle: &Notifier<ipc::Service>,
-    ) -> Result<(Statuses, Vec<LostAgent>, Vec<Restart>)> {
+    pub fn stop(self, lifecycle: &Notifier<ipc::Service>) -> Result<Stopped> {
         let mut procs = self.procs;
         let _ = lifecycle.notify_with_custom_event_id(EventId::new(wire::lifecycle::STOP));
         let deadline = Instant::now() + Duration::from_secs(5);
@@ -817,10 +815,10 @@ impl Supervisor {
                 statuses.push((p.role, p.status));
             }
         }
-        Ok((
+        Ok(Stopped {
             statuses,
-            self.lost,
-            self.restarted.into_iter().map(|(_, r)| r).collect(),
-        ))
+            lost: self.lost,
+            restarts: self.restarted.into_iter().map(|(_, r)| r).collect(),
+        })
     }
 }

@@ -4,23 +4,27 @@
 //! the run is complete, and stops the processes. Everything that holds iceoryx2
 //! resources lives in [`run_swarm`], so all of it is dropped when it returns.
 
-use crate::runtime::config::RoleConfig;
-use crate::runtime::ipc::{Ipc, IxContext, RECORDER_TOPIC_BUFFER, Sub};
+use crate::runtime::estimator::resume;
+use crate::runtime::ipc::{HeldServices, Ipc, IxContext, RECORDER_TOPIC_BUFFER, Sub};
 use crate::runtime::launch::external::{self, EXTERNAL_GRACE};
+use crate::runtime::launch::plan::LaunchPlan;
 use crate::runtime::launch::recorder::{LiveHook, Recorder};
-use crate::runtime::launch::supervise::{Outcome, Progress, Proof, Restarts, Statuses, Supervisor, is_lost};
+use crate::runtime::launch::supervise::{Outcome, Progress, Proof, Statuses, Stopped, Supervisor, is_lost};
 use crate::runtime::lifecycle::RelayedReadies;
 use crate::runtime::lifecycle::{Woke, drain, wait};
 #[cfg(feature = "remote")]
 use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
 use crate::summary::{LostAgent, Missing, Restart, SummaryAcc};
 use anyhow::{Context, Result};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
+#[cfg(feature = "remote")]
 use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::AtomicUsize;
 use std::time::{Duration, Instant};
-use swarmloc_common::wire::{self, AgentStart, Truth};
+use swarmloc_common::wire::{self, AgentStart, Control, EstimateSummary, Truth};
 
 /// After STOP and the launcher's own processes are gone: waits until no other process
 /// has a live node in the run, at most [`EXTERNAL_GRACE`].
@@ -65,6 +69,26 @@ pub struct SwarmRun {
 }
 
 impl SwarmRun {
+    /// How the swarm ended (`outcome`), with what the stopped processes and the
+    /// `recorder` say; `started`: whether START went out.
+    fn new(outcome: Outcome, stopped: Stopped, started: bool, recorder: &mut Recorder) -> Self {
+        let ticks_ms = match (recorder.first_row, recorder.last_row) {
+            (Some(first), Some(last)) => (last - first).as_secs_f64() * 1e3,
+            _ => 0.0,
+        };
+        Self {
+            outcome,
+            statuses: stopped.statuses,
+            summary: std::mem::take(&mut recorder.summary),
+            missing: std::mem::take(&mut recorder.missing),
+            rejected: recorder.rejected,
+            lost: stopped.lost,
+            restarts: stopped.restarts,
+            ticks_ms,
+            started,
+        }
+    }
+
     fn interrupted_before_start(n_v: usize) -> Self {
         Self {
             outcome: Outcome::Interrupted,
@@ -78,14 +102,6 @@ impl SwarmRun {
             started: false,
         }
     }
-}
-
-/// Agents on other hosts, and the one endpoint the ground station listens on for them.
-pub struct RemoteAgents {
-    /// Sorted, none of them external.
-    pub agents: Vec<usize>,
-    pub listen: String,
-    pub zenoh_config: Option<std::path::PathBuf>,
 }
 
 /// What the launcher knows of each remote agent's link while the swarm runs.
@@ -135,53 +151,175 @@ impl Links {
 fn finish_links(
     bridge: Option<Bridge>,
     links: Links,
-    mut lost: Vec<LostAgent>,
-    outcome: &mut Outcome,
-) -> Vec<LostAgent> {
+    mut stopped: Stopped,
+    outcome: Outcome,
+) -> (Outcome, Stopped) {
+    stopped.lost.extend(links.lost);
     if let Some(b) = bridge
         && let Err(e) = b.finish()
         && matches!(outcome, Outcome::Complete)
     {
-        *outcome = Outcome::Failed(e.context("the bridge to the remote agents failed"));
+        return (
+            Outcome::Failed(e.context("the bridge to the remote agents failed")),
+            stopped,
+        );
     }
-    lost.extend(links.lost);
-    lost
+    (outcome, stopped)
 }
 
-/// Runs the swarm of `role` (with `external` agents spoken for from outside, and
-/// `remote` ones on other hosts) and records it into `out`.
-// The live view's hook made it eight; each is a separate part of the launch plan.
-#[allow(clippy::too_many_arguments)]
+/// The bridge of the remote agents, started: their ports are its, open before anyone
+/// is told to join.
+#[cfg(feature = "remote")]
+fn start_bridge(plan: &LaunchPlan, relayed: &Arc<RelayedReadies>) -> Result<Option<Bridge>> {
+    let Some(r) = plan.remote() else { return Ok(None) };
+    let role = plan.role();
+    Ok(Some(Bridge::start(&BridgeSpec {
+        run_id: role.run_id().as_str(),
+        n_agents: plan.scenario().n_agents(),
+        remote: &r.agents,
+        listen: &r.listen,
+        zenoh_config: r.zenoh_config.as_deref(),
+        latency_dir: role.latency_dir().map(Path::to_path_buf),
+        grace: EXTERNAL_GRACE,
+        relayed: Arc::clone(relayed),
+    })?))
+}
+
+/// The launcher's own ports: the lifecycle, the ready barrier, the estimates, controls,
+/// starts and true poses it records, and the agents' services it holds open.
+struct LauncherPorts {
+    ipc: Ipc,
+    lifecycle: Notifier<ipc::Service>,
+    ready: Listener<ipc::Service>,
+    truth_subs: Vec<Sub<Truth>>,
+    /// The starts agents report (before their tick-0 true pose, and before the
+    /// estimate of tick 0, which the estimator sends once it has them).
+    start_subs: Vec<Sub<AgentStart>>,
+    estimate_sub: Sub<EstimateSummary>,
+    estimate_listener: Listener<ipc::Service>,
+    /// Read when an estimate wakes the launcher (a tick's control precedes its estimate).
+    control_sub: Sub<Control>,
+    /// With the services above, every service an agent opens exists before anyone is
+    /// told to open it.
+    held: HeldServices,
+}
+
+impl LauncherPorts {
+    fn open(plan: &LaunchPlan) -> Result<Self> {
+        let n_v = plan.scenario().n_agents();
+        let mut ipc = Ipc::new(
+            plan.role().run_id().as_str(),
+            n_v,
+            crate::runtime::ipc::LAUNCHER_NODE,
+        )?;
+        let lifecycle = ipc.lifecycle_notifier()?;
+        let ready = ipc.ready_listener()?;
+        let truth_subs = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
+        let start_subs = (0..n_v).map(|i| ipc.start_subscriber(i)).collect::<Result<_>>()?;
+        let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
+        let control_sub = ipc.control_subscriber(RECORDER_TOPIC_BUFFER)?;
+        let held = ipc.hold_agent_services()?;
+        Ok(Self {
+            ipc,
+            lifecycle,
+            ready,
+            truth_subs,
+            start_subs,
+            estimate_sub,
+            estimate_listener,
+            control_sub,
+            held,
+        })
+    }
+
+    /// One estimate at a time, then the controls, starts and true poses (a row's were
+    /// sent before its estimate, so they are in by now), then writes what is
+    /// complete: however far the recorder fell behind, it holds only a tick or two of
+    /// estimates (the rest wait in shared memory).
+    fn record(&self, recorder: &mut Recorder) -> Result<Progress> {
+        drain(&self.estimate_listener)?;
+        loop {
+            let got = self.estimate_sub.receive().ix("failed to receive an estimate")?;
+            if let Some(s) = &got {
+                recorder.estimate(s.payload());
+            }
+            while let Some(s) = self.control_sub.receive().ix("failed to receive a control")? {
+                recorder.control(s.payload());
+            }
+            for (agent_idx, sub) in self.start_subs.iter().enumerate() {
+                while let Some(s) = sub.receive().ix("failed to receive a start")? {
+                    recorder.start(agent_idx, s.payload());
+                }
+            }
+            for sub in &self.truth_subs {
+                while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
+                    recorder.truth(s.payload());
+                }
+            }
+            if got.is_none() || recorder.flush_ready()? {
+                break;
+            }
+        }
+        Ok(Progress {
+            done: recorder.flush_ready()?,
+            next_tick: recorder.next_tick(),
+            rejected: recorder.rejected,
+        })
+    }
+}
+
+/// The recorder of `plan`'s run: `trace.csv`, the input log and its index; it counts
+/// its rows into `rows_written` and hands each to `live`.
+fn open_recorder(
+    plan: &LaunchPlan,
+    rows_written: &Arc<AtomicUsize>,
+    live: Option<LiveHook>,
+) -> Result<Recorder> {
+    let out = plan.out();
+    let mut recorder = Recorder::new(
+        plan.scenario(),
+        plan.role().swarm().method(),
+        &out.join("trace.csv"),
+    )?
+    .count_rows(Arc::clone(rows_written))
+    .check_starts(&plan.not_started());
+    recorder.log_inputs(out)?;
+    recorder.index_inputs(&resume::index_path(out), resume::CHECKPOINT_EVERY)?;
+    recorder.live(live);
+    Ok(recorder)
+}
+
+/// What every external and remote agent must do to join, on stdout.
+fn print_instructions(plan: &LaunchPlan) -> Result<()> {
+    let (role, join_timeout_s) = (plan.role(), plan.join_timeout_s());
+    for &agent_idx in plan.external() {
+        println!("{}", external::instructions(role, agent_idx, join_timeout_s));
+    }
+    if let Some(r) = plan.remote() {
+        for &agent_idx in &r.agents {
+            println!(
+                "{}",
+                external::remote_instructions(role, agent_idx, &r.listen, join_timeout_s)
+            );
+        }
+    }
+    std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")
+}
+
+/// Runs the swarm of `plan` and records it into its run directory; `rows_written`
+/// counts the rows, `live` gets each (the live view). Everything that holds iceoryx2
+/// resources is dropped when it returns.
 pub fn run_swarm(
-    role: &RoleConfig,
-    external: &[usize],
-    remote: Option<&RemoteAgents>,
-    join_timeout_s: f64,
-    restarts: Restarts,
-    out: &Path,
+    plan: &LaunchPlan,
     rows_written: &Arc<AtomicUsize>,
     live: Option<LiveHook>,
 ) -> Result<SwarmRun> {
-    let scenario = role.scenario();
-    let n_v = scenario.n_agents();
-    let mut ipc = Ipc::new(role.run_id().as_str(), n_v, crate::runtime::ipc::LAUNCHER_NODE)?;
-    let lifecycle = ipc.lifecycle_notifier()?;
-    let ready = ipc.ready_listener()?;
-    let truth_subs: Vec<Sub<Truth>> = (0..n_v).map(|i| ipc.truth_subscriber(i)).collect::<Result<_>>()?;
-    // The starts agents report (before their tick-0 true pose, and before the estimate
-    // of tick 0, which the estimator sends once it has them).
-    let start_subs: Vec<Sub<AgentStart>> =
-        (0..n_v).map(|i| ipc.start_subscriber(i)).collect::<Result<_>>()?;
-    let (estimate_sub, estimate_listener) = ipc.estimate_subscriber()?;
-    // Read when an estimate wakes the launcher (a tick's control precedes its estimate).
-    let control_sub = ipc.control_subscriber(RECORDER_TOPIC_BUFFER)?;
-    // With the services above, every service an agent opens exists before anyone is
-    // told to open it.
-    let held = ipc.hold_agent_services()?;
+    let n_v = plan.scenario().n_agents();
+    let ports = LauncherPorts::open(plan)?;
     let waitset = WaitSetBuilder::new()
         .create::<ipc::Service>()
         .ix("failed to create a waitset")?;
-    let _g = [&ready, &estimate_listener]
+    let _guards = [&ports.ready, &ports.estimate_listener]
         .into_iter()
         .map(|l| waitset.attach_notification(l).ix("failed to attach"))
         .collect::<Result<Vec<_>>>()?;
@@ -190,69 +328,26 @@ pub fn run_swarm(
     if wait(&waitset, Duration::ZERO, false)? == Woke::Terminate {
         return Ok(SwarmRun::interrupted_before_start(n_v));
     }
-    // Every agent this launcher does not start: external ones and remote ones.
-    let remote_agents = remote.map_or(&[][..], |r| &r.agents[..]);
-    let mut not_started: Vec<usize> = external.iter().chain(remote_agents).copied().collect();
-    not_started.sort_unstable();
-    let mut recorder = Recorder::new(scenario, role.swarm().method(), &out.join("trace.csv"))?
-        .count_rows(Arc::clone(rows_written))
-        .check_starts(&not_started);
-    recorder.log_inputs(out)?;
-    recorder.index_inputs(
-        &crate::runtime::estimator::resume::index_path(out),
-        crate::runtime::estimator::resume::CHECKPOINT_EVERY,
-    )?;
-    recorder.live(live);
+    let mut recorder = open_recorder(plan, rows_written, live)?;
     // The ready events the bridge relays (the launcher believes no other for a remote
     // agent).
     let relayed = Arc::new(RelayedReadies::new(n_v));
-    // The remote agents' ports are the bridge's: open before anyone is told to join.
     #[cfg(feature = "remote")]
-    let bridge = match remote {
-        None => None,
-        Some(r) => Some(Bridge::start(&BridgeSpec {
-            run_id: role.run_id().as_str(),
-            n_agents: n_v,
-            remote: &r.agents,
-            listen: &r.listen,
-            zenoh_config: r.zenoh_config.as_deref(),
-            latency_dir: role.latency_dir().map(Path::to_path_buf),
-            grace: EXTERNAL_GRACE,
-            relayed: Arc::clone(&relayed),
-        })?),
-    };
-
-    for &i in external {
-        println!("{}", external::instructions(role, i, join_timeout_s));
-    }
-    if let Some(r) = remote {
-        for &i in &r.agents {
-            println!(
-                "{}",
-                external::remote_instructions(role, i, &r.listen, join_timeout_s)
-            );
-        }
-    }
-    std::io::Write::flush(&mut std::io::stdout()).context("failed to write to stdout")?;
-
-    let mut supervisor = Supervisor::new(role, &not_started, out, join_timeout_s, restarts);
-    if let Some(r) = remote {
-        for &i in &r.agents {
-            supervisor.remote_member(i, external::remote_waited_for(i, &r.listen));
-        }
-    }
+    let bridge = start_bridge(plan, &relayed)?;
+    print_instructions(plan)?;
+    let mut supervisor = Supervisor::new(plan);
     #[cfg(feature = "remote")]
     let mut links = Links::default();
     let proof = Proof {
-        held: &held,
-        ipc: &ipc,
+        held: &ports.held,
+        ipc: &ports.ipc,
         relayed: &relayed,
     };
-    let outcome = match supervisor.spawn_all(&not_started) {
+    let outcome = match supervisor.spawn_all(&plan.not_started()) {
         Err(e) => Outcome::Failed(e),
-        Ok(()) => supervisor.drive(&waitset, &lifecycle, &ready, &proof, |gone| {
-            for &i in gone {
-                recorder.agent_gone(i);
+        Ok(()) => supervisor.drive(&waitset, &ports.lifecycle, &ports.ready, &proof, |gone| {
+            for &agent_idx in gone {
+                recorder.agent_gone(agent_idx);
             }
             #[cfg(feature = "remote")]
             if let Some(b) = &bridge {
@@ -261,71 +356,33 @@ pub fn run_swarm(
                     links.apply(e, after, &mut recorder);
                 }
             }
-            // One estimate at a time, then the controls and true poses (a row's were
-            // sent before its estimate, so they are in by now), then write what is
-            // complete: however far the recorder fell behind, it holds only a tick or
-            // two of estimates (the rest wait in shared memory).
-            drain(&estimate_listener)?;
-            loop {
-                let got = estimate_sub.receive().ix("failed to receive an estimate")?;
-                if let Some(s) = &got {
-                    recorder.estimate(s.payload());
-                }
-                while let Some(s) = control_sub.receive().ix("failed to receive a control")? {
-                    recorder.control(s.payload());
-                }
-                for (i, sub) in start_subs.iter().enumerate() {
-                    while let Some(s) = sub.receive().ix("failed to receive a start")? {
-                        recorder.start(i, s.payload());
-                    }
-                }
-                for sub in &truth_subs {
-                    while let Some(s) = sub.receive().ix("failed to receive a true pose")? {
-                        recorder.truth(s.payload());
-                    }
-                }
-                if got.is_none() || recorder.flush_ready()? {
-                    break;
-                }
-            }
-            Ok(Progress {
-                done: recorder.flush_ready()?,
-                next_tick: recorder.next_tick(),
-                rejected: recorder.rejected,
-            })
+            ports.record(&mut recorder)
         }),
     };
     let started = supervisor.started();
-    let (statuses, lost, restarted) = supervisor.stop(&lifecycle)?;
-    let mut outcome = outcome;
+    let stopped = supervisor.stop(&ports.lifecycle)?;
     #[cfg(feature = "remote")]
-    let lost = finish_links(bridge, links, lost, &mut outcome);
-    if !external.is_empty() {
-        wait_for_external_agents(&ipc)?;
+    let (outcome, stopped) = finish_links(bridge, links, stopped, outcome);
+    if !plan.external().is_empty() {
+        wait_for_external_agents(&ports.ipc)?;
     }
-    // Every process wrote its histograms on its way out: merge them.
-    // (A lost agent's histograms died with it; the rest are merged.)
+    let outcome = merge_latency(plan, outcome, &stopped, &recorder);
+    Ok(SwarmRun::new(outcome, stopped, started, &mut recorder))
+}
+
+/// Every process wrote its histograms on its way out: merges them into
+/// `latency.json` once the run is complete and every process exited cleanly (a lost
+/// agent's histograms died with it; the rest are merged). A failure fails the run.
+fn merge_latency(plan: &LaunchPlan, outcome: Outcome, stopped: &Stopped, recorder: &Recorder) -> Outcome {
+    let clean = stopped
+        .statuses
+        .iter()
+        .all(|(role, status)| status.is_some_and(|s| s.success()) || is_lost(&stopped.lost, *role));
     if matches!(outcome, Outcome::Complete)
-        && statuses
-            .iter()
-            .all(|(r, s)| s.is_some_and(|s| s.success()) || is_lost(&lost, *r))
-        && let Err(e) = crate::runtime::latency::write_json(out, scenario, &recorder.timing)
+        && clean
+        && let Err(e) = crate::runtime::latency::write_json(plan.out(), plan.scenario(), &recorder.timing)
     {
-        outcome = Outcome::Failed(e);
+        return Outcome::Failed(e);
     }
-    let ticks_ms = match (recorder.first_row, recorder.last_row) {
-        (Some(a), Some(b)) => (b - a).as_secs_f64() * 1e3,
-        _ => 0.0,
-    };
-    Ok(SwarmRun {
-        outcome,
-        statuses,
-        summary: std::mem::take(&mut recorder.summary),
-        missing: std::mem::take(&mut recorder.missing),
-        rejected: recorder.rejected,
-        lost,
-        restarts: restarted,
-        ticks_ms,
-        started,
-    })
+    outcome
 }
