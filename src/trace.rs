@@ -29,21 +29,34 @@ pub struct TickRecord {
     pub agent_true: Vec<Vector2<f64>>,
 }
 
+/// What the filter's belief says after a tick: the estimates a row reports.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimates {
+    pub target_est: Vector2<f64>,
+    /// Mixture-mean position estimate per agent.
+    pub agent_est: Vec<Vector2<f64>>,
+    /// N_eff after the weight update, before resampling.
+    pub n_eff: f64,
+    pub resampled: bool,
+}
+
 /// The one place a [`TickRecord`] is built: `swarmloc run` calls it with the filter's
 /// belief and the simulated agents, the launcher's recorder with what arrived on the
-/// wire.
-#[allow(clippy::too_many_arguments)]
+/// wire. `target` and `agent_true` are the truth the errors are measured against.
 pub fn tick_record(
     tick: u32,
     method: Method,
-    target_est: Vector2<f64>,
-    agent_est: Vec<Vector2<f64>>,
+    estimates: Estimates,
     agent_true: Vec<Vector2<f64>>,
     target: &Vector2<f64>,
     controls: &[f64],
-    n_eff: f64,
-    resampled: bool,
 ) -> TickRecord {
+    let Estimates {
+        target_est,
+        agent_est,
+        n_eff,
+        resampled,
+    } = estimates;
     // Over the agents whose true position is known (all of them in a simulation; a
     // lost agent or a shim without true poses is NaN), so NaN only when none is.
     let known = agent_true

@@ -1,7 +1,7 @@
 //! One closed-loop trial in one process: plan, move and measure, update, record.
 //! No I/O: the caller decides what to write.
 
-use crate::trace::{TickRecord, tick_record};
+use crate::trace::{Estimates, TickRecord, tick_record};
 use nalgebra::Vector2;
 use swarmloc_agent::{SimAgent, true_target};
 use swarmloc_common::{BeliefView, Method, Scenario};
@@ -46,17 +46,13 @@ fn record(
 ) -> TickRecord {
     let (target_est, agent_est) = filter.belief().position_estimates();
     let agent_true: Vec<Vector2<f64>> = agents.iter().map(|a| a.pose.xy()).collect();
-    tick_record(
-        tick,
-        method,
+    let estimates = Estimates {
         target_est,
         agent_est,
-        agent_true,
-        target,
-        controls,
-        rep.n_eff,
-        rep.resampled,
-    )
+        n_eff: rep.n_eff,
+        resampled: rep.resampled,
+    };
+    tick_record(tick, method, estimates, agent_true, target, controls)
 }
 
 /// Runs one method for `scenario.ticks` ticks with master seed `scenario.seed`.

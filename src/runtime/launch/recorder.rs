@@ -16,7 +16,7 @@ use crate::args::InputError;
 use crate::record::inputlog::{self, LogWriter, Record, TickInputs};
 use crate::runtime::latency::TickTiming;
 use crate::summary::{Missing, SummaryAcc};
-use crate::trace::{self, TickRecord, tick_record};
+use crate::trace::{self, Estimates, TickRecord, tick_record};
 use anyhow::{Context, Result, bail};
 use nalgebra::Vector2;
 use std::collections::BTreeMap;
@@ -385,17 +385,13 @@ impl Recorder {
                     .map_or(Vector2::repeat(f64::NAN), |q| Vector2::new(q[0], q[1]))
             })
             .collect();
-        let mut row = tick_record(
-            t,
-            self.method,
-            Vector2::new(e.target_mean[0], e.target_mean[1]),
+        let estimates = Estimates {
+            target_est: Vector2::new(e.target_mean[0], e.target_mean[1]),
             agent_est,
-            agent_true,
-            &self.target,
-            &controls,
-            e.n_eff,
-            e.resampled == 1,
-        );
+            n_eff: e.n_eff,
+            resampled: e.resampled == 1,
+        };
+        let mut row = tick_record(t, self.method, estimates, agent_true, &self.target, &controls);
         row.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
         row
     }
