@@ -16,7 +16,7 @@ use crate::args::InputError;
 use crate::record::inputlog::{self, LogWriter, Record, TickInputs};
 use crate::runtime::latency::TickTiming;
 use crate::summary::{Missing, SummaryAcc};
-use crate::trace::{self, TickRecord, tick_record};
+use crate::trace::{self, Estimates, TickRecord, tick_record};
 use anyhow::{Context, Result, bail};
 use nalgebra::Vector2;
 use std::collections::BTreeMap;
@@ -25,7 +25,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
-use swarmloc_agent::true_emitter_start;
+use swarmloc_agent::true_target;
 use swarmloc_common::Scenario;
 use swarmloc_common::scenario::START_GATE_CHI2;
 use swarmloc_common::wire::{AgentStart, Control, EstimateSummary, Truth};
@@ -93,7 +93,7 @@ impl Recorder {
         Ok(Self {
             scenario: scenario.clone(),
             method,
-            target: true_emitter_start(scenario, 0, scenario.seed()),
+            target: true_target(scenario, scenario.seed),
             pending: BTreeMap::new(),
             next: 0,
             gone: vec![false; scenario.n_agents()],
@@ -117,7 +117,7 @@ impl Recorder {
     /// scenario start, if the scenario gives starts: one beyond the prior fails the
     /// run, naming the agent, since the filter would start from a wrong prior.
     pub fn check_starts(mut self, agents: &[usize]) -> Self {
-        if !self.scenario.agents().start.is_empty() {
+        if !self.scenario.agents.start.is_empty() {
             for &i in agents {
                 if let Some(c) = self.check_start.get_mut(i) {
                     *c = true;
@@ -146,7 +146,7 @@ impl Recorder {
         log.write(&Record::Header {
             format: inputlog::FORMAT,
             method: self.method,
-            seed: self.scenario.seed(),
+            seed: self.scenario.seed,
             n_agents: self.n_agents() as u32,
         })?;
         self.inputs = Some(log);
@@ -189,11 +189,11 @@ impl Recorder {
 
     /// Whether `tick` is one the recorder still waits for; logs why not.
     fn wanted(&self, tick: u32, what: &str) -> bool {
-        if tick < self.next || tick > self.scenario.ticks() {
+        if tick < self.next || tick > self.scenario.ticks {
             tracing::warn!(
                 "recorder: rejected {what} of tick {tick} (next {}, last {})",
                 self.next,
-                self.scenario.ticks()
+                self.scenario.ticks
             );
             false
         } else {
@@ -300,8 +300,7 @@ impl Recorder {
         if let Some(e) = self.start_mismatch.take() {
             return Err(InputError(e).into());
         }
-        let n_v = self.n_agents();
-        while self.next <= self.scenario.ticks() {
+        while self.next <= self.scenario.ticks {
             let t = self.next;
             if !self.complete(t) {
                 // Lockstep: a later estimate means this tick's was lost. The estimator
@@ -314,88 +313,110 @@ impl Recorder {
                 }
                 break;
             }
-            let p = self.pending.remove(&t).expect("complete");
-            let e = p.estimate.expect("complete");
-            let controls = e.bank_rad[..n_v].to_vec();
-            let agent_est = (0..n_v)
-                .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
-                .collect();
-            let agent_true = (0..n_v)
-                .map(|i| {
-                    p.truth
-                        .get(&i)
-                        .map_or(Vector2::repeat(f64::NAN), |q| Vector2::new(q[0], q[1]))
-                })
-                .collect();
-            let mut rec = tick_record(
-                t,
-                self.method,
-                Vector2::new(e.target_mean[0], e.target_mean[1]),
-                agent_est,
-                agent_true,
-                &self.target,
-                &controls,
-                e.n_eff,
-                e.resampled == 1,
-            );
-            rec.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
-            writeln!(self.trace, "{}", trace::trace_row(&rec))?;
-            self.trace.flush()?;
-            let inputs = (t > 0).then(|| TickInputs {
-                method: self.method,
-                tick: t,
-                // A tick the planner skipped (realtime pace) had no command: NaN (the
-                // agents held the previous one; the samples below say which angle the
-                // filter used).
-                controls: p
-                    .commanded
-                    .as_ref()
-                    .map_or_else(|| vec![f64::NAN; n_v], |c| c.0.clone()),
-                samples: (0..n_v)
-                    .map(|i| inputlog::Sample {
-                        agent: i as u32,
-                        bank_rad: e.bank_rad[i],
-                        snr: if e.was_sampled(i) { e.snr[i] } else { f64::NAN },
-                    })
-                    .collect(),
-            });
-            if t == 0
-                && let Some(log) = &mut self.inputs
-            {
-                for (&agent, &pose) in &self.reported {
-                    log.write(&Record::Start {
-                        method: self.method,
-                        agent: agent as u32,
-                        pose,
-                    })?;
-                }
-            }
-            if let Some(inputs) = &inputs {
-                for (i, m) in self.missing.iter_mut().enumerate() {
-                    if !e.was_sampled(i) {
-                        m.add(t);
-                    }
-                }
-                if let Some(log) = &mut self.inputs {
-                    log.write(&Record::Tick(inputs.clone()))?;
-                }
-            }
-            if let Some(live) = &mut self.live {
-                live(&rec, inputs.as_ref());
-            }
-            self.rejected = e.rejected;
-            self.timing
-                .add(t, e.stamp_ns, e.update_ns, p.commanded.as_ref().map(|c| c.1));
-            self.summary.add(&rec);
-            let now = Instant::now();
-            self.first_row.get_or_insert(now);
-            self.last_row = Some(now);
-            self.next += 1;
-            if let Some(rows) = &self.rows_written {
-                rows.store(self.next as usize, Ordering::Relaxed);
+            let pending = self.pending.remove(&t).expect("complete");
+            self.write_tick(t, pending)?;
+        }
+        Ok(self.next > self.scenario.ticks)
+    }
+
+    /// Writes the complete tick `t`: its row, its inputs (and at tick 0 the reported
+    /// starts) into the log, both to the live view; then counts it.
+    fn write_tick(&mut self, t: u32, pending: Pending) -> Result<()> {
+        let e = pending.estimate.as_deref().expect("complete");
+        let row = self.row(t, &pending, e);
+        writeln!(self.trace, "{}", trace::trace_row(&row))?;
+        self.trace.flush()?;
+        let inputs = (t > 0).then(|| self.inputs_of(t, &pending, e));
+        if t == 0
+            && let Some(log) = &mut self.inputs
+        {
+            for (&agent, &pose) in &self.reported {
+                log.write(&Record::Start {
+                    method: self.method,
+                    agent: agent as u32,
+                    pose,
+                })?;
             }
         }
-        Ok(self.next > self.scenario.ticks())
+        if let Some(inputs) = &inputs {
+            for (agent_idx, m) in self.missing.iter_mut().enumerate() {
+                if !e.was_sampled(agent_idx) {
+                    m.add(t);
+                }
+            }
+            if let Some(log) = &mut self.inputs {
+                log.write(&Record::Tick(inputs.clone()))?;
+            }
+        }
+        if let Some(live) = &mut self.live {
+            live(&row, inputs.as_ref());
+        }
+        self.rejected = e.rejected;
+        self.timing.add(
+            t,
+            e.stamp_ns,
+            e.update_ns,
+            pending.commanded.as_ref().map(|c| c.1),
+        );
+        self.summary.add(&row);
+        let now = Instant::now();
+        self.first_row.get_or_insert(now);
+        self.last_row = Some(now);
+        self.next += 1;
+        if let Some(rows) = &self.rows_written {
+            rows.store(self.next as usize, Ordering::Relaxed);
+        }
+        Ok(())
+    }
+
+    /// The trace row of tick `t` from its estimate `e` and the true poses that came
+    /// (NaN for an agent whose pose did not).
+    fn row(&self, t: u32, pending: &Pending, e: &EstimateSummary) -> TickRecord {
+        let n_v = self.n_agents();
+        let controls = e.bank_rad[..n_v].to_vec();
+        let agent_est = (0..n_v)
+            .map(|i| Vector2::new(e.agent_mean[2 * i], e.agent_mean[2 * i + 1]))
+            .collect();
+        let agent_true = (0..n_v)
+            .map(|i| {
+                pending
+                    .truth
+                    .get(&i)
+                    .map_or(Vector2::repeat(f64::NAN), |q| Vector2::new(q[0], q[1]))
+            })
+            .collect();
+        let estimates = Estimates {
+            target_est: Vector2::new(e.target_mean[0], e.target_mean[1]),
+            agent_est,
+            n_eff: e.n_eff,
+            resampled: e.resampled == 1,
+        };
+        let mut row = tick_record(t, self.method, estimates, agent_true, &self.target, &controls);
+        row.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
+        row
+    }
+
+    /// What the filter consumed at tick `t` > 0, for the input log.
+    fn inputs_of(&self, t: u32, pending: &Pending, e: &EstimateSummary) -> TickInputs {
+        let n_v = self.n_agents();
+        TickInputs {
+            method: self.method,
+            tick: t,
+            // A tick the planner skipped (realtime pace) had no command: NaN (the
+            // agents held the previous one; the samples below say which angle the
+            // filter used).
+            controls: pending
+                .commanded
+                .as_ref()
+                .map_or_else(|| vec![f64::NAN; n_v], |c| c.0.clone()),
+            samples: (0..n_v)
+                .map(|i| inputlog::Sample {
+                    agent: i as u32,
+                    bank_rad: e.bank_rad[i],
+                    snr: if e.was_sampled(i) { e.snr[i] } else { f64::NAN },
+                })
+                .collect(),
+        }
     }
 }
 
@@ -431,12 +452,9 @@ mod tests {
     }
 
     fn recorder(ticks: u32) -> (Recorder, tempfile::TempDir) {
-        let s = Scenario::default_paper()
-            .modified(|f| {
-                f.agents.count = 2;
-                f.ticks = ticks;
-            })
-            .unwrap();
+        let mut s = Scenario::default_paper();
+        s.agents.count = 2;
+        s.ticks = ticks;
         let d = tempfile::tempdir().unwrap();
         let mut r =
             Recorder::new(&s, swarmloc_common::Method::Proposed, &d.path().join("trace.csv")).unwrap();
@@ -569,7 +587,10 @@ mod tests {
             r.truth(&Truth::new(1, i, [0.0; 3], 0));
         }
         feed(&mut r, 2);
-        assert!(r.flush_ready().unwrap_err().to_string().contains("tick 1"));
+        assert_eq!(
+            r.flush_ready().unwrap_err().to_string(),
+            "the recorder lost a message of tick 1 (the estimate of a later tick came first)"
+        );
     }
 
     #[test]
