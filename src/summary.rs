@@ -150,6 +150,23 @@ pub struct LostAgent {
     pub rejoined_after_tick: Option<u32>,
 }
 
+/// A link refused by the ground station: it claimed remote agent `agent` while
+/// another live link held that index (`runtime::remote::binding`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct RefusedLink {
+    pub agent: usize,
+    /// Where the refused link came from, as Zenoh gives it (`tcp/10.0.0.7:41234`).
+    pub address: String,
+    /// Its Zenoh session id.
+    pub zid: String,
+    /// The open tick when it was refused: the last control the ground station relayed
+    /// (0 before the first).
+    pub tick: u32,
+    /// The link that held the index then, and the tick it took it at.
+    pub held_by: String,
+    pub held_since_tick: u32,
+}
+
 /// Per agent, the ticks at which the filter had no sample of it, as ranges.
 /// A restart of the estimator or the planner while the swarm ran.
 #[derive(Debug, Clone, Serialize)]

@@ -5,6 +5,7 @@
 //! command-line [`options`] are parsed in every build, the rest needs the `remote`
 //! feature. The estimator and the planner do not know any of this.
 
+pub mod binding;
 #[cfg(feature = "remote")]
 pub mod bridge;
 #[cfg(feature = "remote")]
