@@ -106,6 +106,10 @@ pub struct SwarmReport {
     pub remote_agents: Vec<usize>,
     pub sample_timeout_ms: f64,
     pub lost_agents: Vec<LostAgent>,
+    /// Links refused because the remote agent index they claimed was held by another
+    /// live link (absent when none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub refused_links: Vec<RefusedLink>,
     /// Restarts of the estimator or planner (absent when none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub restarts: Vec<Restart>,

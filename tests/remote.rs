@@ -700,7 +700,10 @@ fn bad_link_options_are_input_errors() {
 /// What comes over the link is judged as a local agent's messages are: a sample with a
 /// wrong version reaches the estimator's sample gate and is counted there; a key of
 /// another run never arrives; a message for an agent that is not remote, or of the
-/// wrong size, is dropped by the bridge (loopback; no root needed).
+/// wrong size, is dropped by the bridge (loopback; no root needed). Issue 45: only
+/// what carries the id of the link that holds agent 2 is relayed, so the hostile
+/// session here attaches agent 2's link id (from the launcher's log) to reach the gate;
+/// the same sample without it, or with its own session's id, is dropped by the bridge.
 #[test]
 fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     use swarmloc::runtime::remote::link::{self, End};
@@ -723,12 +726,35 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     let agent_err = Collected::of(&mut agent);
     crate::launch::wait_for_rows(d.path(), 5, &mut ground);
 
+    let text = ground_err.text();
+    let (_, after) = text
+        .split_once("remote agent 2 linked from ")
+        .expect("agent 2's link");
+    let (_, after) = after.split_once("(Zenoh session ").unwrap();
+    let agent2 = after.split_once(')').unwrap().0.to_string();
     let session = link::open(link::config(None, End::Connect(&ep)).unwrap(), End::Connect(&ep)).unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let put = |key: String, bytes: &[u8]| session.put(key, bytes.to_vec()).wait().unwrap();
+    let put = |key: String, bytes: &[u8]| {
+        session
+            .put(key, bytes.to_vec())
+            .attachment(link::attachment(&agent2))
+            .wait()
+            .unwrap()
+    };
     let mut bad = AgentSample::new(3, 2, 0.0, 1.0, 0);
     bad.version = 99;
     put(names::sample(&run_id, 2), bytemuck::bytes_of(&bad));
+    // Not from the link that holds agent 2: dropped, however good.
+    let good = AgentSample::new(3, 2, 0.0, 1.0, 0);
+    session
+        .put(names::sample(&run_id, 2), bytemuck::bytes_of(&good).to_vec())
+        .wait()
+        .unwrap();
+    session
+        .put(names::sample(&run_id, 2), bytemuck::bytes_of(&good).to_vec())
+        .attachment(link::attachment(&link::link_id(&session)))
+        .wait()
+        .unwrap();
     put(
         names::sample("another-run", 2),
         bytemuck::bytes_of(&AgentSample::new(3, 2, 0.0, 1.0, 0)),
@@ -754,6 +780,16 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     );
     assert!(
         err.contains("the bridge dropped 1 message(s): not a remote agent"),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!(
+            "a message on swarmloc/{run_id}/agent/2/sample from no link id (it is linked from tcp/127.0.0.1:"
+        )),
+        "{err}"
+    );
+    assert!(
+        err.contains("the bridge dropped 2 message(s): not from the link that holds the agent"),
         "{err}"
     );
 }

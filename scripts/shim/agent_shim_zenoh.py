@@ -5,12 +5,18 @@ from another host, over Zenoh (the `eclipse-zenoh` package from PyPI, 1.10.2).
 The remote end of the link in Python: what `swarmloc agent --id I --connect ENDPOINT`
 does (src/runtime/agent/remote.rs), with the wire types, checks and drivers of
 `agent_shim.py` beside it (which needs no iceoryx2 for that). Key expressions and
-payloads: docs/wire.md, "Over Zenoh". It declares its subscriptions, then its
-liveliness token `swarmloc/<run-id>/agent/<i>/link` (its ready event), answers each
-control through its driver, publishes `Truth` and `AgentSample` of the tick, and exits
-on STOP, SIGINT or SIGTERM, after `--link-timeout-s` without the ground station, or
-at once (status 1) when a ground station it was linked to is gone (its endpoint
-refuses connections: the launcher ended without STOP).
+payloads: docs/wire.md, "Over Zenoh". It declares its subscriptions (the verdict on
+`swarmloc/<run-id>/agent/<i>/link/<zid>/verdict` among them), then its liveliness
+token `swarmloc/<run-id>/agent/<i>/link/<zid>` (`<zid>` its session's id): its claim
+on index i. Once the ground station grants it, it answers each control through its
+driver and publishes `Truth` and `AgentSample` of the tick, each with its session id
+attached. A claim the ground station refuses (another live link holds index i) is
+said at once in the ground station's one line; the shim then flies nothing and exits
+with that line (status 1) after `--link-timeout-s` or at STOP, unless the holder's
+link closes first and the index is granted to it. It exits on STOP, SIGINT or
+SIGTERM, after `--link-timeout-s` without the ground station, or at once (status 1)
+when a ground station it was linked to is gone (its endpoint refuses connections: the
+launcher ended without STOP).
 
 Exit codes: 0 after STOP or a signal, 1 when the driver or the link fails, 2 for bad
 command-line input (including a malformed replay file).
@@ -171,9 +177,18 @@ class ZenohShim:
         self.zenoh = zenoh
         self.session = zenoh.open(config(self.args.connect, self.args.zenoh_config))
         s, q, run = self.session, self.q, self.run_id
+        # This link's id (its session's ZID, as Zenoh prints it): in its token's key and
+        # attached to every message (src/runtime/remote/link.rs, link_id).
+        self.link_id = str(s.zid())
+        self.attachment = self.link_id.encode()
         self.subs = [
             s.declare_subscriber(names.control(run), lambda m: q.put(("control", m.payload.to_bytes()))),
             s.declare_subscriber(names.lifecycle(run), lambda m: q.put(("event", m.payload.to_bytes()))),
+            # Before the token: the verdict's subscription reaches the ground station first.
+            s.declare_subscriber(
+                f"swarmloc/{run}/agent/{self.i}/link/{self.link_id}/verdict",
+                lambda m: q.put(("verdict", m.payload.to_bytes())),
+            ),
             s.liveliness().declare_subscriber(
                 f"swarmloc/{run}/ground",
                 lambda m: q.put(("ground", m.kind == zenoh.SampleKind.PUT)),
@@ -193,17 +208,29 @@ class ZenohShim:
             self.session = None
 
     def _publish_truth(self, tick, pose):
+        if not self.granted:
+            return
         p = pose if pose is not None else (math.nan, math.nan, math.nan)
         t = Truth(PROTOCOL_VERSION, tick, self.i, 0, now_ns(), (ctypes.c_double * 3)(*p))
-        self.truth_pub.put(bytes(t))
+        self.truth_pub.put(bytes(t), attachment=self.attachment)
+
+    def _publish_sample(self, s):
+        if self.granted:
+            self.sample_pub.put(bytes(s), attachment=self.attachment)
 
     def run(self) -> int:
         """The loop of src/runtime/agent/flight.rs (`fly_over`) over Zenoh; returns the
         last tick."""
-        self.token = self.session.liveliness().declare_token(f"swarmloc/{self.run_id}/agent/{self.i}/link")
+        self.granted = False
+        self.token = self.session.liveliness().declare_token(
+            f"swarmloc/{self.run_id}/agent/{self.i}/link/{self.link_id}"
+        )
         flight = Flight(self.name, self.i, self.n_agents, self.ticks, self.driver,
-                        self._publish_truth, lambda s: self.sample_pub.put(bytes(s)))
+                        self._publish_truth, self._publish_sample)
         started = stopped = False
+        # The ground station's line refusing this link's claim and when it came; since
+        # when the ground station is there without having answered the claim.
+        refused, refused_since, unanswered_since = None, None, None
         ground, gone_since = False, time.monotonic()
         # Once linked, a ground station that nothing listens for any more is gone.
         linked_once, next_probe, last_reach = False, time.monotonic(), None
@@ -227,23 +254,61 @@ class ZenohShim:
                     if not value and ground:
                         print(f"{self.name}: lost the ground station at {self.args.connect}", file=sys.stderr)
                         gone_since = time.monotonic()
+                        # The ground station releases the index after the lease; back,
+                        # this link claims it again.
+                        self.granted = False
+                    if value and not self.granted and refused is None and unanswered_since is None:
+                        unanswered_since = time.monotonic()
                     ground = value
+                elif kind == "verdict":
+                    text = value.decode("utf-8", "replace")
+                    if text == "granted":
+                        if not self.granted and refused is not None:
+                            print(f"{self.name}: the ground station now takes this link for agent {self.i} "
+                                  "(the link holding it closed)", file=sys.stderr)
+                        self.granted, refused, unanswered_since = True, None, None
+                    elif text.startswith("refused: "):
+                        self.granted, unanswered_since = False, None
+                        if refused is None:
+                            refused, refused_since = text[len("refused: "):], time.monotonic()
+                            print(f"{self.name}: {refused}", file=sys.stderr)
+                    else:
+                        print(f"{self.name}: rejected a verdict that is neither `granted` nor `refused: …`: "
+                              f"{text!r}", file=sys.stderr)
+                elif not self.granted and kind == "control":
+                    # Not this link's swarm until the index is granted: it flies nothing.
+                    continue
                 elif kind == "event":
                     if len(value) != 8:
                         print(f"{self.name}: rejected a lifecycle event that is not 8 bytes", file=sys.stderr)
                         continue
                     eid = int.from_bytes(value, "little")
+                    if eid != LIFECYCLE.STOP and not self.granted:
+                        continue
                     if eid == LIFECYCLE.START:
                         started = True
                     elif eid == LIFECYCLE.STOP:
                         stopped = True
                     elif eid == LIFECYCLE.RESEND and flight.last_sample is not None:
                         flight.last_sample.stamp_ns = now_ns()
-                        self.sample_pub.put(bytes(flight.last_sample))
+                        self._publish_sample(flight.last_sample)
                 elif len(value) == ctypes.sizeof(Control):
                     controls.append(Control.from_buffer_copy(value))
                 else:
                     print(f"{self.name}: rejected a control of {len(value)} bytes", file=sys.stderr)
+            if refused is not None and not self.granted:
+                if stopped:
+                    raise DriverError(f"{refused} (the run ended with this link refused)")
+                if time.monotonic() - refused_since > self.args.link_timeout_s:
+                    raise DriverError(
+                        f"{refused} (that link was still there after {self.args.link_timeout_s:g} s, `--link-timeout-s`)"
+                    )
+            if (unanswered_since is not None and not self.granted
+                    and time.monotonic() - unanswered_since > self.args.link_timeout_s):
+                raise DriverError(
+                    f"the ground station at {self.args.connect} did not answer this link's claim on agent {self.i} "
+                    f"within {self.args.link_timeout_s} s (`--link-timeout-s`; a ground station of an older swarmloc?)"
+                )
             if not ground and not stopped and time.monotonic() >= next_probe:
                 kind, why = reach(self.args.connect)
                 next_probe = time.monotonic() + PROBE_PERIOD_S

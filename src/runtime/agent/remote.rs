@@ -4,15 +4,21 @@
 //! link differs. Nothing here touches shared memory.
 //!
 //! It subscribes to the run's `control` and `lifecycle` keys and publishes its
-//! `agent/<i>/sample` and `agent/<i>/truth` (the wire bytes, `runtime::remote::link`);
-//! its liveliness token `agent/<i>/link` is its ready event. It waits for the ground
+//! `agent/<i>/sample` and `agent/<i>/truth` (the wire bytes, `runtime::remote::link`,
+//! each with its link id attached); its liveliness token `agent/<i>/link/<zid>` claims
+//! index i for its link, and once the ground station grants the claim (on
+//! `agent/<i>/link/<zid>/verdict`) it is its ready event. A claim on an index that
+//! another live link holds is refused: the agent says the ground station's one line at
+//! once, flies nothing (it ignores START and the controls), and ends with that line
+//! (exit 1) after `--link-timeout-s`, or at STOP, unless the holder's link closes
+//! first and the ground station grants the index to it. It waits for the ground
 //! station's token at most `--link-timeout-s`, at the start and after a lost link
-//! (Zenoh reconnects by itself; the ground station then counts the agent as
-//! rejoined), and ends on STOP like every agent.
+//! (Zenoh reconnects by itself and the agent claims again; the ground station then
+//! counts the agent as rejoined), and ends on STOP like every agent.
 
 use crate::runtime::agent::flight::{AgentConfig, AgentLink, LinkConfig, Vehicle, fly_over};
 use crate::runtime::lifecycle::{WAKE_PERIOD, Woke};
-use crate::runtime::remote::link::{self, End};
+use crate::runtime::remote::link::{self, End, Verdict};
 use anyhow::{Result, anyhow, bail};
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -32,13 +38,18 @@ enum Down {
     Event(usize),
     /// The ground station's token appeared (true) or went (false).
     Ground(bool),
+    /// What the ground station said about this link's claim (or what was wrong with it).
+    Verdict(Result<Verdict, String>),
 }
 
 /// The agent's end of the Zenoh link.
 struct ZenohLink {
     name: String,
+    agent: usize,
     endpoint: String,
     session: zenoh::Session,
+    /// This link's id (its session's ZID), attached to every message.
+    link_id: Vec<u8>,
     token_key: String,
     token: Option<zenoh::liveliness::LivelinessToken>,
     rx: Receiver<Down>,
@@ -49,6 +60,13 @@ struct ZenohLink {
     started: bool,
     stopped: bool,
     resend: bool,
+    /// Whether the ground station granted this link the agent's index (and it has not
+    /// been lost since): only then does the agent fly and publish.
+    granted: bool,
+    /// The ground station's line refusing the claim, and when it first came.
+    refused: Option<(String, Instant)>,
+    /// Since when the ground station is there without having answered the claim.
+    unanswered_since: Option<Instant>,
     /// Whether the ground station's token is there, and since when it is not.
     ground: bool,
     ground_gone_since: Instant,
@@ -103,6 +121,16 @@ impl ZenohLink {
             })
             .wait()
             .map_err(zerr("failed to subscribe to the lifecycle"))?;
+        let link_id = link::link_id(&session);
+        // Before the token: the verdict's subscription reaches the ground station first.
+        let t = tx.clone();
+        let verdict = session
+            .declare_subscriber(link::verdict_key(run, i, &link_id))
+            .callback(move |s| {
+                let _ = t.send(Down::Verdict(Verdict::parse(&s.payload().to_bytes())));
+            })
+            .wait()
+            .map_err(zerr("failed to subscribe to the ground station's verdict"))?;
         let t = tx;
         let ground = session
             .liveliness()
@@ -122,18 +150,23 @@ impl ZenohLink {
         tracing::info!("{name}: linking to the ground station at {endpoint}");
         Ok(Self {
             name: name.to_string(),
+            agent: i,
             endpoint: endpoint.to_string(),
-            token_key: link::agent_token(run, i),
+            token_key: link::agent_token(run, i, &link_id),
+            link_id: link::attachment(&link_id),
             token: None,
             rx,
             controls: VecDeque::new(),
             sample_pub,
             truth_pub,
-            _subs: vec![control, life, ground],
+            _subs: vec![control, life, verdict, ground],
             session,
             started: false,
             stopped: false,
             resend: false,
+            granted: false,
+            refused: None,
+            unanswered_since: None,
             ground: false,
             ground_gone_since: Instant::now(),
             linked_once: false,
@@ -146,12 +179,36 @@ impl ZenohLink {
 
     fn take(&mut self, m: Down) {
         match m {
+            // Until the ground station grants this link the index, the swarm's
+            // messages are not for it: it flies nothing (granted later, it joins the
+            // running swarm as a restarted agent does).
+            Down::Control(_) | Down::Event(lifecycle::START | lifecycle::RESEND) if !self.granted => {}
             Down::Control(c) => self.controls.push_back(*c),
             Down::Event(lifecycle::START) => self.started = true,
             Down::Event(lifecycle::STOP) => self.stopped = true,
             Down::Event(lifecycle::RESEND) => self.resend = true,
             Down::Event(lifecycle::REPUBLISH) => {}
             Down::Event(other) => tracing::warn!("{}: ignoring unknown lifecycle event {other}", self.name),
+            Down::Verdict(Ok(Verdict::Granted)) => {
+                if !self.granted && self.refused.take().is_some() {
+                    tracing::info!(
+                        "{}: the ground station now takes this link for agent {} (the link holding it closed)",
+                        self.name,
+                        self.agent
+                    );
+                }
+                self.granted = true;
+                self.unanswered_since = None;
+            }
+            Down::Verdict(Ok(Verdict::Refused(line))) => {
+                self.granted = false;
+                self.unanswered_since = None;
+                if self.refused.is_none() {
+                    tracing::warn!("{}: {line}", self.name);
+                    self.refused = Some((line, Instant::now()));
+                }
+            }
+            Down::Verdict(Err(e)) => tracing::warn!("{}: rejected {e}", self.name),
             Down::Ground(up) => {
                 if up != self.ground {
                     if up {
@@ -161,7 +218,13 @@ impl ZenohLink {
                     } else {
                         tracing::warn!("{}: lost the ground station at {}", self.name, self.endpoint);
                         self.ground_gone_since = Instant::now();
+                        // The ground station releases the index after the lease; back,
+                        // this link claims it again and waits for the answer.
+                        self.granted = false;
                     }
+                }
+                if up && !self.granted && self.refused.is_none() {
+                    self.unanswered_since.get_or_insert_with(Instant::now);
                 }
                 self.ground = up;
             }
@@ -213,6 +276,31 @@ impl AgentLink for ZenohLink {
     /// answer: a link outage) is waited for up to `--link-timeout-s`, and the error
     /// then says what the last probe found.
     fn poll(&mut self) -> Result<()> {
+        if !self.granted
+            && let Some((line, since)) = &self.refused
+        {
+            if self.stopped {
+                bail!("{line} (the run ended with this link refused)");
+            }
+            if since.elapsed() > self.timeout {
+                bail!(
+                    "{line} (that link was still there after {} s, `--link-timeout-s`)",
+                    self.timeout.as_secs_f64()
+                );
+            }
+        }
+        if let Some(since) = self.unanswered_since
+            && !self.granted
+            && since.elapsed() > self.timeout
+        {
+            bail!(
+                "the ground station at {} did not answer this link's claim on agent {} within {} s \
+                 (`--link-timeout-s`; a ground station of an older swarmloc?)",
+                self.endpoint,
+                self.agent,
+                self.timeout.as_secs_f64()
+            );
+        }
         if self.ground || self.stopped {
             return Ok(());
         }
@@ -270,21 +358,35 @@ impl AgentLink for ZenohLink {
     }
 
     fn publish_truth(&mut self, t: Truth) -> Result<()> {
-        self.truth_pub.put(bytemuck::bytes_of(&t)).wait().map_err(|e| {
-            anyhow!(
-                "failed to publish the true pose: {}",
-                link::user_message(&e.to_string())
-            )
-        })
+        if !self.granted {
+            return Ok(());
+        }
+        self.truth_pub
+            .put(bytemuck::bytes_of(&t))
+            .attachment(self.link_id.clone())
+            .wait()
+            .map_err(|e| {
+                anyhow!(
+                    "failed to publish the true pose: {}",
+                    link::user_message(&e.to_string())
+                )
+            })
     }
 
     fn publish_sample(&mut self, s: AgentSample) -> Result<()> {
-        self.sample_pub.put(bytemuck::bytes_of(&s)).wait().map_err(|e| {
-            anyhow!(
-                "failed to publish the sample: {}",
-                link::user_message(&e.to_string())
-            )
-        })
+        if !self.granted {
+            return Ok(());
+        }
+        self.sample_pub
+            .put(bytemuck::bytes_of(&s))
+            .attachment(self.link_id.clone())
+            .wait()
+            .map_err(|e| {
+                anyhow!(
+                    "failed to publish the sample: {}",
+                    link::user_message(&e.to_string())
+                )
+            })
     }
 
     /// The ground station's bridge notifies the estimator for each sample it relays.

@@ -431,6 +431,7 @@ fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
         remote_agents: plan.remote.as_ref().map_or_else(Vec::new, |r| r.agents.clone()),
         sample_timeout_ms: role.swarm().sample_timeout_ms(),
         lost_agents: rec.lost.clone(),
+        refused_links: rec.refused_links.clone(),
         restarts: rec.restarts.clone(),
         missing_samples: rec.missing.clone(),
         rejected_samples: wire::Rejection::ALL
@@ -468,6 +469,12 @@ fn launch(plan: &LaunchPlan, swarm_started: &mut bool) -> Result<()> {
         println!(
             "  lost agent {} ({}) after tick {}: {} ticks without its samples",
             l.agent, l.exit, l.noticed_after_tick, report.missing_samples[l.agent].count
+        );
+    }
+    for r in &report.refused_links {
+        println!(
+            "  refused a link for agent {} from {} at tick {} (linked from {} since tick {})",
+            r.agent, r.address, r.tick, r.held_by, r.held_since_tick
         );
     }
     for (i, m) in report.missing_samples.iter().enumerate() {

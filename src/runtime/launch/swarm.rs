@@ -13,7 +13,7 @@ use crate::runtime::lifecycle::RelayedReadies;
 use crate::runtime::lifecycle::{Woke, drain, wait};
 #[cfg(feature = "remote")]
 use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
-use crate::summary::{LostAgent, Missing, Restart, SummaryAcc};
+use crate::summary::{LostAgent, Missing, RefusedLink, Restart, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::prelude::*;
 use std::path::Path;
@@ -62,6 +62,8 @@ pub struct SwarmRun {
     pub ticks_ms: f64,
     /// Whether START went out (every member joined).
     pub started: bool,
+    /// Links refused because the remote agent they claimed was held by another.
+    pub refused_links: Vec<RefusedLink>,
 }
 
 impl SwarmRun {
@@ -76,6 +78,7 @@ impl SwarmRun {
             restarts: Vec::new(),
             ticks_ms: 0.0,
             started: false,
+            refused_links: Vec::new(),
         }
     }
 }
@@ -96,6 +99,8 @@ struct Links {
     lost: Vec<LostAgent>,
     /// Per agent: its entry in `lost` while its link is down.
     down: std::collections::BTreeMap<usize, usize>,
+    /// Claims on a held agent index, refused.
+    refused: Vec<RefusedLink>,
 }
 
 #[cfg(feature = "remote")]
@@ -125,6 +130,7 @@ impl Links {
                 }
             }
             LinkEvent::Left(_) => {}
+            LinkEvent::Refused(r) => self.refused.push(r),
         }
     }
 }
@@ -134,18 +140,25 @@ impl Links {
 #[cfg(feature = "remote")]
 fn finish_links(
     bridge: Option<Bridge>,
-    links: Links,
+    mut links: Links,
     mut lost: Vec<LostAgent>,
     outcome: &mut Outcome,
-) -> Vec<LostAgent> {
-    if let Some(b) = bridge
-        && let Err(e) = b.finish()
-        && matches!(outcome, Outcome::Complete)
-    {
-        *outcome = Outcome::Failed(e.context("the bridge to the remote agents failed"));
+) -> (Vec<LostAgent>, Vec<RefusedLink>) {
+    if let Some(mut b) = bridge {
+        let events = std::mem::replace(&mut b.events, std::sync::mpsc::channel().1);
+        if let Err(e) = b.finish()
+            && matches!(outcome, Outcome::Complete)
+        {
+            *outcome = Outcome::Failed(e.context("the bridge to the remote agents failed"));
+        }
+        // Refusals after the last row (a claim during the grace after STOP) count too.
+        links.refused.extend(events.try_iter().filter_map(|e| match e {
+            LinkEvent::Refused(r) => Some(r),
+            _ => None,
+        }));
     }
     lost.extend(links.lost);
-    lost
+    (lost, links.refused)
 }
 
 /// Runs the swarm of `role` (with `external` agents spoken for from outside, and
@@ -299,7 +312,9 @@ pub fn run_swarm(
     let (statuses, lost, restarted) = supervisor.stop(&lifecycle)?;
     let mut outcome = outcome;
     #[cfg(feature = "remote")]
-    let lost = finish_links(bridge, links, lost, &mut outcome);
+    let (lost, refused_links) = finish_links(bridge, links, lost, &mut outcome);
+    #[cfg(not(feature = "remote"))]
+    let refused_links = Vec::new();
     if !external.is_empty() {
         wait_for_external_agents(&ipc)?;
     }
@@ -327,5 +342,6 @@ pub fn run_swarm(
         restarts: restarted,
         ticks_ms,
         started,
+        refused_links,
     })
 }

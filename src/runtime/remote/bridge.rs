@@ -11,16 +11,25 @@
 //!   liveliness token into its ready event, and the token's end into a lost link;
 //! - **down** (ground → remote): relays the controls and the lifecycle events.
 //!
+//! Each remote agent index is bound to one live link at a time (`binding`): a token
+//! `agent/<i>/link/<zid>` claims i for the link of session `zid`; the first holds it,
+//! a later one while it is held is refused (one line here, the same line to that link
+//! on its `verdict` key, a `refused_links` entry in `summary.json`). Only the holder's
+//! claim is a ready event, and only messages on `agent/<i>/…` whose attachment names
+//! the holder's link are relayed.
+//!
 //! A message on a key of another run never arrives (the subscriptions are under this
-//! run's key prefix); one for an agent that is not remote is dropped and counted.
+//! run's key prefix); one for an agent that is not remote, or not from the link that
+//! holds it, is dropped and counted.
 
 use crate::runtime::ipc::{Ipc, IxContext, Pub};
 use crate::runtime::latency::{Probe, mono_ns};
 use crate::runtime::lifecycle::{self, RelayedReadies, WAKE_PERIOD, Woke, drain, wait};
-use crate::runtime::remote::link::{self, End};
+use crate::runtime::remote::binding::{Action, Bindings, Claim};
+use crate::runtime::remote::link::{self, End, Verdict};
+use crate::summary::RefusedLink;
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::prelude::*;
-use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
@@ -42,6 +51,8 @@ pub enum LinkEvent {
     Joined(usize),
     /// Remote agent i's token went: its process ended or its link was lost.
     Left(usize),
+    /// A link claimed a remote agent that another live link holds, and was refused.
+    Refused(RefusedLink),
 }
 
 /// What the bridge was given.
@@ -63,15 +74,19 @@ pub struct BridgeSpec<'a> {
 
 /// Messages from Zenoh's callbacks to the up thread.
 enum Up {
-    /// A payload on `agent/<i>/<tail>`.
+    /// A payload on `agent/<i>/<tail>`, with the link its attachment names.
     Payload {
         agent: usize,
         tail: String,
         bytes: Vec<u8>,
+        link: Option<String>,
     },
+    /// A token `agent/<i>/link/<zid>` came or went (`link` is `None` for a token
+    /// without a link id, `agent/<i>/link`).
     Token {
         agent: usize,
         alive: bool,
+        link: Option<String>,
     },
 }
 
@@ -116,6 +131,7 @@ impl Bridge {
                                 agent,
                                 tail: tail.to_string(),
                                 bytes: s.payload().to_bytes().into_owned(),
+                                link: s.attachment().and_then(|a| link::attached_link(&a.to_bytes())),
                             });
                         }
                     })
@@ -131,10 +147,19 @@ impl Bridge {
                 .declare_subscriber(link::agent_tokens(&run))
                 .history(true)
                 .callback(move |s| {
-                    if let Some((agent, _)) = link::agent_key(&r, s.key_expr().as_str()) {
+                    if let Some((agent, tail)) = link::agent_key(&r, s.key_expr().as_str()) {
+                        let link = match tail.strip_prefix("link") {
+                            Some("") => None,
+                            Some(rest) => match rest.strip_prefix('/') {
+                                Some(zid) if !zid.contains('/') => Some(zid.to_string()),
+                                _ => return,
+                            },
+                            None => return,
+                        };
                         let _ = t.send(Up::Token {
                             agent,
                             alive: s.kind() == SampleKind::Put,
+                            link,
                         });
                     }
                 })
@@ -158,6 +183,7 @@ impl Bridge {
             let (run, n, remote) = (run.clone(), spec.n_agents, spec.remote.to_vec());
             let (stop, last) = (Arc::clone(&stop), Arc::clone(&last_control));
             let (dir, grace, relayed) = (spec.latency_dir.clone(), spec.grace, Arc::clone(&spec.relayed));
+            let session = session.clone();
             std::thread::Builder::new()
                 .name("bridge-up".into())
                 .spawn(move || {
@@ -167,6 +193,7 @@ impl Bridge {
                         grace,
                         latency_dir: dir,
                         relayed,
+                        session,
                     };
                     up_thread(&run, n, &remote, rx, ends, &stop, &last)
                 })
@@ -244,6 +271,37 @@ struct UpEnds {
     grace: Duration,
     latency_dir: Option<PathBuf>,
     relayed: Arc<RelayedReadies>,
+    /// For the links' addresses and the verdicts.
+    session: zenoh::Session,
+}
+
+/// The address the link of session `zid` comes from, as Zenoh gives it, or a clause
+/// saying it is not known.
+fn address_of(session: &zenoh::Session, zid: &str) -> String {
+    session
+        .info()
+        .links()
+        .wait()
+        .find(|l| l.zid().to_string() == zid)
+        .map_or_else(
+            || format!("an unknown address (Zenoh session {zid}, not linked here)"),
+            |l| l.dst().to_string(),
+        )
+}
+
+/// Tells the link of session `zid` what became of its claim on `agent`.
+fn tell(session: &zenoh::Session, run: &str, agent: usize, zid: &str, v: &Verdict) -> Result<()> {
+    session
+        .put(link::verdict_key(run, agent, zid), v.bytes())
+        .congestion_control(zenoh::qos::CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(|e| {
+            anyhow!(
+                "failed to answer a remote agent's link: {}",
+                link::user_message(&e.to_string())
+            )
+        })
 }
 
 fn up_thread(
@@ -261,6 +319,7 @@ fn up_thread(
         grace,
         latency_dir,
         relayed,
+        session,
     } = ends;
     let opened = (|| -> Result<_> {
         let mut ipc = Ipc::new(run, n, "bridge-up")?;
@@ -286,12 +345,15 @@ fn up_thread(
     };
     let mut probe = Probe::new(latency_dir.as_deref(), "bridge");
     let mut dropped = Dropped::default();
-    let mut alive: BTreeSet<usize> = BTreeSet::new();
+    let mut bindings = Bindings::default();
+    let mut unnamed_warned = false;
     let mut stopping_since: Option<Instant> = None;
+    // The open tick: that of the last control relayed down (0 before the first).
+    let open_tick = || last_control.lock().unwrap_or_else(|p| p.into_inner()).0;
     loop {
         if stop.load(Ordering::SeqCst) {
             let since = *stopping_since.get_or_insert_with(Instant::now);
-            if alive.is_empty() || since.elapsed() >= grace {
+            if !bindings.any_held() || since.elapsed() >= grace {
                 break;
             }
         }
@@ -301,24 +363,69 @@ fn up_thread(
             Err(RecvTimeoutError::Disconnected) => break,
         };
         match m {
-            Up::Token { agent, alive: up } => {
+            Up::Token {
+                agent,
+                alive: up,
+                link,
+            } => {
                 if !remote.contains(&agent) {
                     dropped.add("not a remote agent", &format!("the link token of agent {agent}"));
                     continue;
                 }
-                if up {
-                    alive.insert(agent);
-                    relayed.add(agent);
-                    ready_notifier
-                        .notify_with_custom_event_id(EventId::new(wire::ready_id::AGENT_BASE + agent))
-                        .ix("failed to relay a remote agent's ready event")?;
-                    let _ = events.send(LinkEvent::Joined(agent));
+                let Some(zid) = link else {
+                    // An agent that does not name its link (older than this ground
+                    // station): it can be neither bound nor told.
+                    if up && !unnamed_warned {
+                        unnamed_warned = true;
+                        tracing::warn!(
+                            "swarmloc launch: refused a claim on remote agent {agent} by a token without a link id \
+                             (swarmloc/{run}/agent/{agent}/link: an agent of an older swarmloc?); a remote agent \
+                             declares agent/{agent}/link/<its Zenoh session id> (docs/wire.md, \"Over Zenoh\")"
+                        );
+                    }
+                    continue;
+                };
+                let tick = open_tick();
+                let actions = if up {
+                    let address = address_of(&session, &zid);
+                    bindings.claim(agent, Claim { zid, address }, tick)
                 } else {
-                    alive.remove(&agent);
-                    let _ = events.send(LinkEvent::Left(agent));
+                    bindings.leave(agent, &zid, tick)
+                };
+                for a in actions {
+                    match a {
+                        Action::Grant { agent, zid, address } => {
+                            tracing::info!(
+                                "swarmloc launch: remote agent {agent} linked from {address} (Zenoh session {zid}) \
+                                 at tick {tick}"
+                            );
+                            tell(&session, run, agent, &zid, &Verdict::Granted)?;
+                            relayed.add(agent);
+                            ready_notifier
+                                .notify_with_custom_event_id(EventId::new(wire::ready_id::AGENT_BASE + agent))
+                                .ix("failed to relay a remote agent's ready event")?;
+                            let _ = events.send(LinkEvent::Joined(agent));
+                        }
+                        Action::Regrant { agent, zid } => {
+                            tell(&session, run, agent, &zid, &Verdict::Granted)?;
+                        }
+                        Action::Refuse { refused, line } => {
+                            tracing::warn!("swarmloc launch: {line}");
+                            tell(&session, run, agent, &refused.zid, &Verdict::Refused(line))?;
+                            let _ = events.send(LinkEvent::Refused(refused));
+                        }
+                        Action::Release { agent, .. } => {
+                            let _ = events.send(LinkEvent::Left(agent));
+                        }
+                    }
                 }
             }
-            Up::Payload { agent, tail, bytes } => {
+            Up::Payload {
+                agent,
+                tail,
+                bytes,
+                link,
+            } => {
                 let (Some(Some(sample_pub)), Some(Some(truth_pub))) = (samples.get(agent), truths.get(agent))
                 else {
                     dropped.add(
@@ -327,6 +434,20 @@ fn up_thread(
                     );
                     continue;
                 };
+                let holder = bindings.holder(agent);
+                if holder.is_none_or(|h| Some(&h.zid) != link.as_ref()) {
+                    let from =
+                        link.map_or_else(|| "no link id".to_string(), |z| format!("Zenoh session {z}"));
+                    let held = holder.map_or_else(
+                        || "no link holds it".to_string(),
+                        |h| format!("it is linked from {}", h.address),
+                    );
+                    dropped.add(
+                        "not from the link that holds the agent",
+                        &format!("a message on swarmloc/{run}/agent/{agent}/{tail} from {from} ({held})"),
+                    );
+                    continue;
+                }
                 match tail.as_str() {
                     "sample" => match link::decode::<AgentSample>("a sample", &bytes) {
                         Ok(s) => {

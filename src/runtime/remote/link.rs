@@ -316,14 +316,80 @@ pub fn ground_token(run_id: &str) -> String {
     format!("swarmloc/{run_id}/ground")
 }
 
-/// The liveliness token of remote agent `i` of `run_id`.
-pub fn agent_token(run_id: &str, i: usize) -> String {
-    format!("swarmloc/{run_id}/agent/{i}/link")
+/// A link's identity as Zenoh gives it: its session's ZID, as Zenoh prints it (lower
+/// case hex). The ground station binds each remote agent index to one of these at a
+/// time (`binding`); the agent names it in its token's key and attaches it to every
+/// message it publishes ([`attachment`]).
+pub fn link_id(session: &zenoh::Session) -> String {
+    session.zid().to_string()
 }
 
-/// Every remote agent's token, for the bridge's liveliness subscriber.
+/// The liveliness token by which the link `link` (its [`link_id`]) claims remote agent
+/// `i` of `run_id`: its ready event once the ground station grants the claim.
+pub fn agent_token(run_id: &str, i: usize, link: &str) -> String {
+    format!("swarmloc/{run_id}/agent/{i}/link/{link}")
+}
+
+/// Every remote agent's token, for the bridge's liveliness subscriber (`**` so that a
+/// token without a link id, `agent/<i>/link`, is seen and refused by name).
 pub fn agent_tokens(run_id: &str) -> String {
-    format!("swarmloc/{run_id}/agent/*/link")
+    format!("swarmloc/{run_id}/agent/*/link/**")
+}
+
+/// Where the ground station tells the link `link` what became of its claim on agent
+/// `i` ([`Verdict`]); only that link subscribes to it.
+pub fn verdict_key(run_id: &str, i: usize, link: &str) -> String {
+    format!("swarmloc/{run_id}/agent/{i}/link/{link}/verdict")
+}
+
+/// What the ground station answers a link's claim on an agent index.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Verdict {
+    /// The link holds the index: it may fly.
+    Granted,
+    /// Another link holds it: the one line that says who and since when.
+    Refused(String),
+}
+
+impl Verdict {
+    const GRANTED: &'static str = "granted";
+    const REFUSED: &'static str = "refused: ";
+
+    /// Its bytes on the wire: UTF-8 `granted`, or `refused: ` and the line.
+    pub fn bytes(&self) -> Vec<u8> {
+        match self {
+            Verdict::Granted => Self::GRANTED.as_bytes().to_vec(),
+            Verdict::Refused(line) => format!("{}{line}", Self::REFUSED).into_bytes(),
+        }
+    }
+
+    /// A verdict from its bytes, or what is wrong with them.
+    pub fn parse(bytes: &[u8]) -> Result<Self, String> {
+        let text = std::str::from_utf8(bytes)
+            .map_err(|_| format!("a verdict of {} bytes that are not UTF-8", bytes.len()))?;
+        if text == Self::GRANTED {
+            Ok(Verdict::Granted)
+        } else if let Some(line) = text.strip_prefix(Self::REFUSED) {
+            Ok(Verdict::Refused(line.to_string()))
+        } else {
+            Err(format!(
+                "a verdict that is neither `granted` nor `refused: …`: {text:?}"
+            ))
+        }
+    }
+}
+
+/// The attachment of every message a remote agent publishes on its `agent/<i>/…` keys:
+/// its [`link_id`], so the bridge relays only the messages of the link that holds `i`.
+pub fn attachment(link: &str) -> Vec<u8> {
+    link.as_bytes().to_vec()
+}
+
+/// The link id an attachment names, if it is one (UTF-8, hex digits only, 1 to 32).
+pub fn attached_link(bytes: &[u8]) -> Option<String> {
+    let text = std::str::from_utf8(bytes).ok()?;
+    (!text.is_empty() && text.len() <= 32 && text.bytes().all(|b| b.is_ascii_hexdigit()))
+        .then(|| text.to_string())
 }
 
 /// Agent i's index from a key `swarmloc/<run-id>/agent/<i>/<tail>` of `run_id`, and
@@ -347,11 +413,45 @@ mod tests {
         let run = "12-ab";
         assert_eq!(agent_key(run, &names::sample(run, 3)), Some((3, "sample")));
         assert_eq!(agent_key(run, &names::truth(run, 0)), Some((0, "truth")));
-        assert_eq!(agent_key(run, &agent_token(run, 7)), Some((7, "link")));
+        assert_eq!(
+            agent_key(run, &agent_token(run, 7, "1f2e")),
+            Some((7, "link/1f2e"))
+        );
+        assert_eq!(
+            agent_key(run, &verdict_key(run, 7, "1f2e")),
+            Some((7, "link/1f2e/verdict"))
+        );
         assert_eq!(agent_key(run, &names::sample("12-abc", 3)), None);
         assert_eq!(agent_key(run, &names::sample("12", 3)), None);
         assert_eq!(agent_key(run, "swarmloc/12-ab/agent/x/sample"), None);
         assert_eq!(agent_key(run, &names::control(run)), None);
+    }
+
+    #[test]
+    fn verdicts_and_link_ids_round_trip_and_anything_else_is_named() {
+        for v in [
+            Verdict::Granted,
+            Verdict::Refused(
+                "agent 2 is already linked from tcp/1.2.3.4:5 since tick 0; refused tcp/1.2.3.4:6".into(),
+            ),
+        ] {
+            assert_eq!(Verdict::parse(&v.bytes()), Ok(v));
+        }
+        assert_eq!(
+            Verdict::parse(b"maybe"),
+            Err("a verdict that is neither `granted` nor `refused: …`: \"maybe\"".into())
+        );
+        assert_eq!(
+            Verdict::parse(&[0xff, 0xfe]),
+            Err("a verdict of 2 bytes that are not UTF-8".into())
+        );
+        assert_eq!(
+            attached_link(&attachment("ce784b56b13c7e0f91aaa69352f0b837")),
+            Some("ce784b56b13c7e0f91aaa69352f0b837".into())
+        );
+        for bad in [&b""[..], b"not-hex", &[b'a'; 33], &[0xff]] {
+            assert_eq!(attached_link(bad), None, "{bad:?}");
+        }
     }
 
     #[test]
