@@ -1269,3 +1269,227 @@ fn a_remote_agents_ready_event_from_a_local_process_is_not_believed() {
     assert!(!err.contains("never sent"), "{err}");
     assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
 }
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// The one refusal line of issue 45 in `text` ("agent I is already linked from A since
+/// tick K; refused B"), each time it appears.
+fn refusal_lines(text: &str) -> Vec<String> {
+    text.lines()
+        .filter_map(|l| {
+            let k = l.find(" is already linked from ")?;
+            let start = l[..k].rfind("agent ")?;
+            let rest = &l[start..];
+            let r = rest.find("; refused ")? + "; refused ".len();
+            let end = rest[r..].find([' ', ')']).map_or(rest.len(), |e| r + e);
+            Some(rest[..end].to_string())
+        })
+        .collect()
+}
+
+/// A remote agent on loopback: `swarmloc agent --id ID --connect EP --run-id RUN` with
+/// `extra`, its stderr collected.
+fn remote_agent(ep: &str, run_id: &str, id: &str, extra: &[&str]) -> (Child, Collected) {
+    let mut c = Command::new(BIN);
+    c.args(["agent", "--id", id, "--connect", ep, "--run-id", run_id])
+        .args(extra);
+    let mut child = piped(c);
+    let err = Collected::of(&mut child);
+    (child, err)
+}
+
+/// Issue 45, the reproduction: two processes set up as agent 2 (the second with
+/// another seed: another aircraft) link to one ground station on plain TCP. The first
+/// link holds index 2; the second is refused at once with one line on both sides,
+/// flies nothing and exits 1 with that line; the trace is `run`'s byte for byte and
+/// `summary.json` names the refused claim. On main both flew, the trace differed from
+/// its first tick and the summary said only "99 duplicate". Agent 1 is remote too, so
+/// the swarm starts once the second claim is in (the namespace test claims mid-run as
+/// well). Loopback.
+#[test]
+fn a_second_agent_claiming_a_linked_index_is_refused_and_the_trace_is_runs() {
+    let (d, r) = (tempdir(), tempdir());
+    let scenario = ["--particles", "300", "--ticks", "100", "--seed", "5"];
+    let ran = run_trace(&[&["--method", "proposed"][..], &scenario].concat(), r.path());
+    let ep = format!("tcp/127.0.0.1:{}", 45000 + std::process::id() % 3000);
+    let run_id = format!("zd-{}", std::process::id());
+    let mut c = Command::new(BIN);
+    c.args(["launch", "--out", &s(d.path()), "--run-id", &run_id])
+        .args(["--remote-agent", "1", "--remote-agent", "2", "--listen", &ep])
+        .args(scenario);
+    let mut ground = piped(c);
+    let ground_err = Collected::of(&mut ground);
+    let (mut first, first_err) = remote_agent(&ep, &run_id, "2", &scenario);
+    ground_err.wait_for("remote agent 2 linked from", 1, &mut ground);
+    let other = ["--particles", "300", "--ticks", "100", "--seed", "6"];
+    let (second, second_err) = remote_agent(
+        &ep,
+        &run_id,
+        "2",
+        &[&other[..], &["--link-timeout-s", "5"]].concat(),
+    );
+    ground_err.wait_for("is already linked from", 1, &mut ground);
+    let (mut one, one_err) = remote_agent(&ep, &run_id, "1", &scenario);
+
+    let limit = Duration::from_secs(60);
+    let refused = wait_at_most(second, limit, "the refused agent");
+    let refused_err = second_err.all();
+    assert_eq!(refused.status.code(), Some(1), "{refused_err}");
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(first.wait().unwrap().success(), "{}", first_err.all());
+    assert!(one.wait().unwrap().success(), "{}", one_err.all());
+
+    // One line, the same on both sides, naming both links' addresses.
+    let gerr = ground_err.all();
+    let said = refusal_lines(&gerr);
+    assert_eq!(said.len(), 1, "{gerr}");
+    let line = &said[0];
+    assert!(
+        line.starts_with("agent 2 is already linked from tcp/127.0.0.1:")
+            && line.contains(" since tick 0; refused tcp/127.0.0.1:"),
+        "{line}"
+    );
+    let told = refusal_lines(&refused_err);
+    assert!(
+        !told.is_empty() && told.iter().all(|l| l == line),
+        "{refused_err}\nground: {line}"
+    );
+    // Its error (the last line) is that line.
+    let last = refused_err.trim().lines().last().unwrap();
+    assert!(last.contains(line.as_str()), "{refused_err}");
+    assert!(!refused_err.contains("stopped after tick"), "{refused_err}");
+
+    assert!(
+        read(&d.path().join("trace.csv")) == ran,
+        "the trace differs from run's"
+    );
+    let sum = summary(d.path());
+    let rejected = &sum["swarm"]["rejected_samples"];
+    assert_eq!(rejected["duplicate"], 0, "{rejected}");
+    let (held_by, address) = line
+        .strip_prefix("agent 2 is already linked from ")
+        .unwrap()
+        .split_once(" since tick 0; refused ")
+        .unwrap();
+    assert_ne!(held_by, address);
+    let claims = &sum["swarm"]["refused_links"];
+    assert_eq!(claims.as_array().map(Vec::len), Some(1), "{claims}");
+    let c = &claims[0];
+    assert_eq!(c["agent"], 2, "{claims}");
+    assert_eq!(c["address"], address, "{claims}");
+    assert_eq!(c["tick"], 0, "{claims}");
+    assert_eq!(c["held_by"], held_by, "{claims}");
+    assert_eq!(c["held_since_tick"], 0, "{claims}");
+    assert!(c["zid"].as_str().is_some_and(|z| !z.is_empty()), "{claims}");
+    assert_eq!(sum["swarm"]["lost_agents"], serde_json::json!([]));
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
+/// Issue 45: an agent restarted while its old process still runs and is linked is
+/// refused until the old link closes, then takes the index and joins the running swarm
+/// as a restarted agent does (the ground station counts agent 2 lost and rejoined);
+/// nothing it sends is a past tick or a duplicate, and the estimator uses it again.
+/// Loopback.
+#[test]
+fn a_restarted_agent_whose_old_process_is_still_linked_joins_once_that_link_closes() {
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 48000 + std::process::id() % 3000);
+    let run_id = format!("zo-{}", std::process::id());
+    let scenario = ["--particles", "200", "--ticks", "150", "--seed", "4"];
+    let swarm = ["--pace", "realtime", "--time-scale", "10"];
+    let dd = s(d.path());
+    let (mut ground, ground_err) = ground_station(&dd, &run_id, &ep, &[&scenario[..], &swarm[..]].concat());
+    let args = [&scenario[..], &swarm[..]].concat();
+    let (mut old, old_err) = remote_agent(&ep, &run_id, "2", &args);
+    crate::launch::wait_for_rows(d.path(), 10, &mut ground);
+    let (mut new, new_err) = remote_agent(&ep, &run_id, "2", &args);
+    ground_err.wait_for("is already linked from", 1, &mut ground);
+    new_err.wait_for("is already linked from", 1, &mut new);
+    // The old process still flies: the swarm has lost nobody.
+    assert!(
+        !ground_err.text().contains("lost agent 2"),
+        "{}",
+        ground_err.text()
+    );
+    old.kill().unwrap();
+    let _ = old.wait();
+    drop(old_err);
+    ground_err.wait_for("lost agent 2", 1, &mut ground);
+    ground_err.wait_for("remote agent 2 rejoined", 1, &mut ground);
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(new.wait().unwrap().success(), "{}", new_err.all());
+    let nerr = new_err.all();
+    assert!(
+        nerr.contains("the ground station now takes this link for agent 2"),
+        "{nerr}"
+    );
+    let sum = summary(d.path());
+    let claims = sum["swarm"]["refused_links"].as_array().unwrap().clone();
+    assert_eq!(claims.len(), 1, "{claims:?}");
+    assert!(claims[0]["tick"].as_u64().unwrap() >= 10, "{claims:?}");
+    let rejected = &sum["swarm"]["rejected_samples"];
+    assert_eq!(rejected["past_tick"], 0, "{rejected}");
+    assert_eq!(rejected["duplicate"], 0, "{rejected}");
+    let lost = sum["swarm"]["lost_agents"].as_array().unwrap();
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert!(lost[0]["rejoined_after_tick"].is_u64(), "{lost:?}");
+    let missing = &sum["swarm"]["missing_samples"][2];
+    let ranges = missing["ranges"].as_array().unwrap();
+    assert!(
+        ranges.last().is_none_or(|r| r[1].as_u64().unwrap() < 150),
+        "agent 2 was not used again: {missing}"
+    );
+}
+
+/// Issue 45 in the Python shim (`agent_shim_zenoh.py`): claiming agent 2 while a
+/// `swarmloc agent` holds it, it is refused with the ground station's line, flies
+/// nothing, and exits 1 with that line after its link timeout; the swarm then starts
+/// (agent 1, remote too, holds the start back until then) and `summary.json` names the
+/// claim. Loopback.
+#[test]
+fn the_python_zenoh_shim_claiming_a_linked_index_is_refused_with_the_line() {
+    let python = crate::pyshim::python();
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 51000 + std::process::id() % 3000);
+    let run_id = format!("zpy-{}", std::process::id());
+    let mut c = Command::new(BIN);
+    c.args(["launch", "--out", &s(d.path()), "--run-id", &run_id])
+        .args(["--remote-agent", "1", "--remote-agent", "2", "--listen", &ep])
+        .args(SMALL);
+    let mut ground = piped(c);
+    let ground_err = Collected::of(&mut ground);
+    let (mut holder, holder_err) = remote_agent(&ep, &run_id, "2", &SMALL);
+    ground_err.wait_for("remote agent 2 linked from", 1, &mut ground);
+    let replay = d.path().join("replay.csv");
+    std::fs::write(&replay, "tick,bank_rad,snr\n").unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/shim/agent_shim_zenoh.py");
+    let mut shim = Command::new(&python);
+    shim.arg(&script)
+        .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "20"])
+        .args(["--connect", &ep, "--replay", &s(&replay), "--link-timeout-s", "2"]);
+    let out = wait_at_most(piped(shim), Duration::from_secs(60), "the Python shim");
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let (mut one, one_err) = remote_agent(&ep, &run_id, "1", &SMALL);
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(holder.wait().unwrap().success(), "{}", holder_err.all());
+    assert!(one.wait().unwrap().success(), "{}", one_err.all());
+    let said = refusal_lines(&ground_err.all());
+    assert_eq!(said.len(), 1, "{}", ground_err.all());
+    let told = refusal_lines(&err);
+    assert_eq!(told.len(), 2, "said once, then its error: {err}");
+    assert!(told.iter().all(|l| *l == said[0]), "{err}\nground: {}", said[0]);
+    assert!(
+        err.trim()
+            .lines()
+            .last()
+            .unwrap()
+            .contains("that link was still there after 2 s"),
+        "{err}"
+    );
+    let claims = &summary(d.path())["swarm"]["refused_links"];
+    assert_eq!(claims.as_array().map(Vec::len), Some(1), "{claims}");
+    assert_eq!(claims[0]["agent"], 2, "{claims}");
+}
