@@ -60,6 +60,9 @@ struct Hosts {
     /// The remote end of the veth pair (in `remote`).
     remote_link: String,
     ground_ip: String,
+    /// A third host, when a test asks for one ([`Hosts::add_third`]): its namespace
+    /// and address.
+    third: Option<(String, String)>,
 }
 
 impl Hosts {
@@ -81,6 +84,7 @@ impl Hosts {
             remote: format!("swlr{tag}"),
             remote_link: format!("swr{tag}"),
             ground_ip: format!("{net}.1"),
+            third: None,
         };
         let ground_link = format!("swg{tag}");
         for ns in [&h.ground, &h.remote] {
@@ -135,8 +139,58 @@ impl Hosts {
     /// `swarmloc agent …` on the remote host, with a private /dev/shm whose content is
     /// listed into `shm_list` when the agent has ended.
     fn agent(&self, shm_list: &Path, args: &[&str]) -> Command {
+        Self::agent_on(&self.remote, shm_list, args)
+    }
+
+    /// A third host (issue 45): its own namespace and address, on a veth pair of its
+    /// own to the ground host, with a route to the ground station's address over it.
+    /// Returns its address.
+    fn add_third(&mut self) -> String {
+        let k = NEXT.fetch_add(1, Ordering::SeqCst);
+        let tag = format!("{}{k}", std::process::id());
+        let net = format!("10.{}.{}", 150 + k, std::process::id() % 250);
+        let (ns, on_ground, on_third) = (format!("swlx{tag}"), format!("swgx{tag}"), format!("swx{tag}"));
+        run_ok("ip", &["netns", "add", &ns]);
+        self.third = Some((ns.clone(), format!("{net}.2")));
+        run_ok(
+            "ip",
+            &[
+                "link", "add", &on_ground, "type", "veth", "peer", "name", &on_third,
+            ],
+        );
+        run_ok("ip", &["link", "set", &on_ground, "netns", &self.ground]);
+        run_ok("ip", &["link", "set", &on_third, "netns", &ns]);
+        for (n, dev, ip) in [
+            (&self.ground, &on_ground, format!("{net}.1/24")),
+            (&ns, &on_third, format!("{net}.2/24")),
+        ] {
+            run_ok("ip", &["-n", n, "addr", "add", &ip, "dev", dev]);
+            run_ok("ip", &["-n", n, "link", "set", dev, "up"]);
+            run_ok("ip", &["-n", n, "link", "set", "lo", "up"]);
+        }
+        run_ok(
+            "ip",
+            &[
+                "-n",
+                &ns,
+                "route",
+                "add",
+                &format!("{}/32", self.ground_ip),
+                "dev",
+                &on_third,
+            ],
+        );
+        format!("{net}.2")
+    }
+
+    /// `swarmloc agent …` on the third host, as [`Hosts::agent`].
+    fn third_agent(&self, shm_list: &Path, args: &[&str]) -> Command {
+        Self::agent_on(&self.third.as_ref().expect("a third host").0, shm_list, args)
+    }
+
+    fn agent_on(ns: &str, shm_list: &Path, args: &[&str]) -> Command {
         let mut c = Command::new("ip");
-        c.args(["netns", "exec", &self.remote, "unshare", "--mount", "sh", "-c"])
+        c.args(["netns", "exec", ns, "unshare", "--mount", "sh", "-c"])
             .arg(
                 "mount -t tmpfs swl-remote-shm /dev/shm || exit 97; \"$@\"; rc=$?; \
                  ls -A /dev/shm > \"$SHM_LIST\"; exit $rc",
@@ -165,7 +219,8 @@ impl Hosts {
 
 impl Drop for Hosts {
     fn drop(&mut self) {
-        for ns in [&self.ground, &self.remote] {
+        let third = self.third.as_ref().map(|t| &t.0);
+        for ns in [&self.ground, &self.remote].into_iter().chain(third) {
             for p in self.pids(ns) {
                 let _ = Command::new("kill").args(["-KILL", &p.to_string()]).status();
             }
@@ -534,6 +589,133 @@ fn a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins() {
     assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
     assert_eq!(hosts.pids(&hosts.remote), Vec::<u32>::new());
     assert_eq!(hosts.pids(&hosts.ground), Vec::<u32>::new());
+}
+
+/// Issue 45 across hosts: agent 2 flies from the remote host, and a third host (its
+/// own namespace, address and veth pair to the ground host, the same credentials)
+/// claims agent 2 before the start and again mid-run. Each claim is refused at once
+/// with the one line naming both hosts' addresses, on both sides; the third host's
+/// process exits 1 with it; `summary.json` lists both claims; the trace is `run`'s byte
+/// for byte. Agent 1 is remote too and flies from the third host (a claim on another
+/// index, granted), started once the first claim is refused: it holds the start back
+/// until then.
+#[test]
+#[ignore = "needs root: network namespaces (`ip netns`), `unshare`, `openssl`"]
+fn a_third_host_claiming_a_linked_index_is_refused_before_the_start_and_mid_run() {
+    let mut hosts = Hosts::new();
+    let third_ip = hosts.add_third();
+    let remote_ip = format!("{}.2", hosts.ground_ip.rsplit_once('.').unwrap().0);
+    let run = hosts.secured("zx", 7450, "change-me");
+    let (l, cfg) = (&run.out, &run.cfg);
+    let (run_id, ep, ld, gc, rc) = run.args.clone();
+    let scenario = ["--particles", "200", "--ticks", "1000", "--seed", "7"];
+    let r = tempdir();
+    let ran = run_trace(&[&["--method", "proposed"][..], &scenario].concat(), r.path());
+    let mut ground = piped(
+        hosts.launch(
+            &[
+                &["--out", &ld, "--run-id", &run_id][..],
+                &["--remote-agent", "1", "--remote-agent", "2"],
+                &["--listen", &ep, "--zenoh-config", &gc],
+                &scenario,
+            ]
+            .concat(),
+        ),
+    );
+    let ground_err = Collected::of(&mut ground);
+    let link = ["--connect", &ep, "--zenoh-config", &rc, "--run-id", &run_id];
+    let as_agent = |id: &'static str, extra: &[&'static str]| -> Vec<String> {
+        [&["--id", id][..], &link, &scenario, extra]
+            .concat()
+            .into_iter()
+            .map(String::from)
+            .collect()
+    };
+    let shm = |name: &str| cfg.path().join(name);
+    let two_args = as_agent("2", &[]);
+    let mut two = piped(hosts.agent(&shm("two.txt"), &strs(&two_args)));
+    let two_err = Collected::of(&mut two);
+    ground_err.wait_for("remote agent 2 linked from", 1, &mut ground);
+    let claim_args = as_agent("2", &["--link-timeout-s", "2"]);
+    let claim = |name: &str| {
+        let mut c = piped(hosts.third_agent(&shm(name), &strs(&claim_args)));
+        let e = Collected::of(&mut c);
+        (c, e)
+    };
+    let limit = Duration::from_secs(60);
+
+    // Before the start: refused, and it gives up after its link timeout.
+    let (before, before_err) = claim("before.txt");
+    let out = wait_at_most(before, limit, "the third host's claim before the start");
+    let berr = before_err.all();
+    assert_eq!(out.status.code(), Some(1), "{berr}");
+    let one_args = as_agent("1", &[]);
+    let mut one = piped(hosts.third_agent(&shm("one.txt"), &strs(&one_args)));
+    let one_err = Collected::of(&mut one);
+
+    // Mid-run: refused again.
+    crate::launch::wait_for_rows(l.path(), 20, &mut ground);
+    let (mid, mid_err) = claim("mid.txt");
+    let out = wait_at_most(mid, limit, "the third host's claim mid-run");
+    let merr = mid_err.all();
+    assert_eq!(out.status.code(), Some(1), "{merr}");
+
+    let st = ground.wait().unwrap();
+    let gerr = ground_err.all();
+    assert!(st.success(), "launch: {gerr}\nagent 2: {}", two_err.all());
+    assert!(two.wait().unwrap().success(), "agent 2: {}", two_err.all());
+    assert!(one.wait().unwrap().success(), "agent 1: {}", one_err.all());
+
+    let said = refusal_lines(&gerr);
+    assert_eq!(said.len(), 2, "{gerr}");
+    let prefix = format!("agent 2 is already linked from tls/{remote_ip}:");
+    for (line, err) in said.iter().zip([&berr, &merr]) {
+        assert!(
+            line.starts_with(&prefix) && line.contains(&format!(" since tick 0; refused tls/{third_ip}:")),
+            "{line}"
+        );
+        let told = refusal_lines(err);
+        assert!(
+            !told.is_empty() && told.iter().all(|l| l == line),
+            "{err}\nground: {line}"
+        );
+        assert!(
+            err.trim().lines().last().unwrap().contains(line.as_str()),
+            "{err}"
+        );
+    }
+    assert!(
+        read(&l.path().join("trace.csv")) == ran,
+        "the trace differs from run's"
+    );
+    let sum = summary(l.path());
+    let claims = sum["swarm"]["refused_links"].as_array().unwrap().clone();
+    assert_eq!(claims.len(), 2, "{claims:?}");
+    assert_eq!(claims[0]["tick"], 0, "{claims:?}");
+    assert!(claims[1]["tick"].as_u64().unwrap() >= 20, "{claims:?}");
+    for c in &claims {
+        assert_eq!(c["agent"], 2, "{claims:?}");
+        assert!(
+            c["address"]
+                .as_str()
+                .unwrap()
+                .starts_with(&format!("tls/{third_ip}:")),
+            "{claims:?}"
+        );
+        assert!(
+            c["held_by"]
+                .as_str()
+                .unwrap()
+                .starts_with(&format!("tls/{remote_ip}:")),
+            "{claims:?}"
+        );
+    }
+    assert_eq!(sum["swarm"]["lost_agents"], serde_json::json!([]));
+    assert_eq!(sum["swarm"]["rejected_samples"]["duplicate"], 0);
+    for f in ["two.txt", "one.txt", "before.txt", "mid.txt"] {
+        assert_eq!(read(&shm(f)), "", "{f}: a remote host's /dev/shm");
+    }
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
 }
 
 /// A remote agent with a wrong password is refused: the launcher gives up after its
