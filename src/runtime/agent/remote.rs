@@ -232,6 +232,32 @@ impl ZenohLink {
     }
 }
 
+/// Which of the agent's publishers.
+#[derive(Clone, Copy)]
+enum Pub {
+    Sample,
+    Truth,
+}
+
+impl ZenohLink {
+    /// Publishes `bytes` with this link's id attached, once the ground station granted
+    /// the link the agent's index (before, or after a lost link until it grants it
+    /// again, nothing goes out).
+    fn put(&self, which: Pub, bytes: &[u8]) -> Result<()> {
+        if !self.granted {
+            return Ok(());
+        }
+        let (p, what) = match which {
+            Pub::Sample => (&self.sample_pub, "the sample"),
+            Pub::Truth => (&self.truth_pub, "the true pose"),
+        };
+        p.put(bytes)
+            .attachment(self.link_id.clone())
+            .wait()
+            .map_err(|e| anyhow!("failed to publish {what}: {}", link::user_message(&e.to_string())))
+    }
+}
+
 impl AgentLink for ZenohLink {
     fn announce(&mut self) -> Result<()> {
         let token = self
@@ -358,35 +384,11 @@ impl AgentLink for ZenohLink {
     }
 
     fn publish_truth(&mut self, t: Truth) -> Result<()> {
-        if !self.granted {
-            return Ok(());
-        }
-        self.truth_pub
-            .put(bytemuck::bytes_of(&t))
-            .attachment(self.link_id.clone())
-            .wait()
-            .map_err(|e| {
-                anyhow!(
-                    "failed to publish the true pose: {}",
-                    link::user_message(&e.to_string())
-                )
-            })
+        self.put(Pub::Truth, bytemuck::bytes_of(&t))
     }
 
     fn publish_sample(&mut self, s: AgentSample) -> Result<()> {
-        if !self.granted {
-            return Ok(());
-        }
-        self.sample_pub
-            .put(bytemuck::bytes_of(&s))
-            .attachment(self.link_id.clone())
-            .wait()
-            .map_err(|e| {
-                anyhow!(
-                    "failed to publish the sample: {}",
-                    link::user_message(&e.to_string())
-                )
-            })
+        self.put(Pub::Sample, bytemuck::bytes_of(&s))
     }
 
     /// The ground station's bridge notifies the estimator for each sample it relays.
