@@ -54,6 +54,9 @@ WAKE_PERIOD_S = 0.1
 # waits (src/runtime/agent/remote.rs PROBE_PERIOD, src/runtime/remote/link.rs PROBE_TIMEOUT).
 PROBE_PERIOD_S = 0.5
 PROBE_TIMEOUT_S = 0.5
+# The most messages of the swarm kept before the ground station answers this link's
+# claim (src/runtime/agent/remote.rs PENDING_MAX).
+PENDING_MAX = 64
 
 
 def reach(endpoint: str):
@@ -229,8 +232,12 @@ class ZenohShim:
                         self._publish_truth, self._publish_sample)
         started = stopped = False
         # The ground station's line refusing this link's claim and when it came; since
-        # when the ground station is there without having answered the claim.
+        # when the ground station is there without having answered the claim; the
+        # swarm's messages that came before the answer (each subscription's callback
+        # runs in a thread of its own here, so the verdict can be handed over after
+        # START and the first control: they are kept, and taken once granted).
         refused, refused_since, unanswered_since = None, None, None
+        pending = []
         ground, gone_since = False, time.monotonic()
         # Once linked, a ground station that nothing listens for any more is gone.
         linked_once, next_probe, last_reach = False, time.monotonic(), None
@@ -246,7 +253,8 @@ class ZenohShim:
                 print(f"{self.name}: terminated by a signal after tick {flight.tick}", file=sys.stderr)
                 return flight.tick
             controls = []
-            for kind, value in msgs:
+            while msgs:
+                kind, value = msgs.pop(0)
                 if kind == "ground":
                     if value and not ground:
                         linked_once, last_reach = True, None
@@ -266,25 +274,29 @@ class ZenohShim:
                         if not self.granted and refused is not None:
                             print(f"{self.name}: the ground station now takes this link for agent {self.i} "
                                   "(the link holding it closed)", file=sys.stderr)
+                        if not self.granted:
+                            msgs[:0], pending = pending, []
                         self.granted, refused, unanswered_since = True, None, None
                     elif text.startswith("refused: "):
-                        self.granted, unanswered_since = False, None
+                        self.granted, unanswered_since, pending = False, None, []
                         if refused is None:
                             refused, refused_since = text[len("refused: "):], time.monotonic()
                             print(f"{self.name}: {refused}", file=sys.stderr)
                     else:
                         print(f"{self.name}: rejected a verdict that is neither `granted` nor `refused: …`: "
                               f"{text!r}", file=sys.stderr)
-                elif not self.granted and kind == "control":
-                    # Not this link's swarm until the index is granted: it flies nothing.
+                elif not self.granted and (kind == "control" or (
+                        kind == "event" and value != LIFECYCLE.STOP.to_bytes(8, "little"))):
+                    # Not this link's swarm until the index is granted: refused, it flies
+                    # nothing; before any answer, kept (at most PENDING_MAX).
+                    if refused is None:
+                        pending = (pending + [(kind, value)])[-PENDING_MAX:]
                     continue
                 elif kind == "event":
                     if len(value) != 8:
                         print(f"{self.name}: rejected a lifecycle event that is not 8 bytes", file=sys.stderr)
                         continue
                     eid = int.from_bytes(value, "little")
-                    if eid != LIFECYCLE.STOP and not self.granted:
-                        continue
                     if eid == LIFECYCLE.START:
                         started = True
                     elif eid == LIFECYCLE.STOP:
