@@ -54,9 +54,6 @@ WAKE_PERIOD_S = 0.1
 # waits (src/runtime/agent/remote.rs PROBE_PERIOD, src/runtime/remote/link.rs PROBE_TIMEOUT).
 PROBE_PERIOD_S = 0.5
 PROBE_TIMEOUT_S = 0.5
-# The most messages of the swarm kept before the ground station answers this link's
-# claim (src/runtime/agent/remote.rs PENDING_MAX).
-PENDING_MAX = 64
 
 
 def reach(endpoint: str):
@@ -235,9 +232,10 @@ class ZenohShim:
         # when the ground station is there without having answered the claim; the
         # swarm's messages that came before the answer (each subscription's callback
         # runs in a thread of its own here, so the verdict can be handed over after
-        # START and the first control: they are kept, and taken once granted).
+        # START and the first control: START and RESEND are kept, and the newest
+        # control, an older one being of a closed tick; all taken once granted).
         refused, refused_since, unanswered_since = None, None, None
-        pending = []
+        pending_events, pending_control = [], None
         ground, gone_since = False, time.monotonic()
         # Once linked, a ground station that nothing listens for any more is gone.
         linked_once, next_probe, last_reach = False, time.monotonic(), None
@@ -275,10 +273,12 @@ class ZenohShim:
                             print(f"{self.name}: the ground station now takes this link for agent {self.i} "
                                   "(the link holding it closed)", file=sys.stderr)
                         if not self.granted:
-                            msgs[:0], pending = pending, []
+                            kept = pending_events + ([("control", pending_control)] if pending_control else [])
+                            msgs[:0], pending_events, pending_control = kept, [], None
                         self.granted, refused, unanswered_since = True, None, None
                     elif text.startswith("refused: "):
-                        self.granted, unanswered_since, pending = False, None, []
+                        self.granted, unanswered_since = False, None
+                        pending_events, pending_control = [], None
                         if refused is None:
                             refused, refused_since = text[len("refused: "):], time.monotonic()
                             print(f"{self.name}: {refused}", file=sys.stderr)
@@ -288,9 +288,12 @@ class ZenohShim:
                 elif not self.granted and (kind == "control" or (
                         kind == "event" and value != LIFECYCLE.STOP.to_bytes(8, "little"))):
                     # Not this link's swarm until the index is granted: refused, it flies
-                    # nothing; before any answer, kept (at most PENDING_MAX).
+                    # nothing; before any answer, kept.
                     if refused is None:
-                        pending = (pending + [(kind, value)])[-PENDING_MAX:]
+                        if kind == "control":
+                            pending_control = value
+                        elif (kind, value) not in pending_events:
+                            pending_events.append((kind, value))
                     continue
                 elif kind == "event":
                     if len(value) != 8:

@@ -29,12 +29,19 @@ use swarmloc_common::wire::{AgentSample, Control, Truth, lifecycle, names};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
-/// The most messages of the swarm kept while the ground station has not answered this
-/// link's claim (the oldest go first: the agent catches up from the ones kept).
-const PENDING_MAX: usize = 64;
-
 /// How often an agent without its ground station probes the endpoint.
 const PROBE_PERIOD: std::time::Duration = std::time::Duration::from_millis(500);
+
+/// The swarm's messages that came before the ground station answered this link's
+/// claim: START, RESEND, and the newest control (an older one is of a tick the
+/// estimator has closed, the control of t meaning t − 1 is closed: answered, it could
+/// only be a `past_tick`).
+#[derive(Default)]
+struct Pending {
+    start: bool,
+    resend: bool,
+    control: Option<Box<Control>>,
+}
 
 /// What the ground station sent, in arrival order.
 enum Down {
@@ -71,8 +78,8 @@ struct ZenohLink {
     refused: Option<(String, Instant)>,
     /// Since when the ground station is there without having answered the claim.
     unanswered_since: Option<Instant>,
-    /// The swarm's messages (START, RESEND, controls) that came before the answer.
-    pending: VecDeque<Down>,
+    /// The swarm's messages that came before the answer.
+    pending: Pending,
     /// Whether the ground station's token is there, and since when it is not.
     ground: bool,
     ground_gone_since: Instant,
@@ -173,7 +180,7 @@ impl ZenohLink {
             granted: false,
             refused: None,
             unanswered_since: None,
-            pending: VecDeque::new(),
+            pending: Pending::default(),
             ground: false,
             ground_gone_since: Instant::now(),
             linked_once: false,
@@ -189,16 +196,17 @@ impl ZenohLink {
             // Until the ground station grants this link the index, the swarm's
             // messages are not for it: refused, it flies nothing (granted later, it
             // joins the running swarm as a restarted agent does). Before any answer
-            // they are kept and taken once granted: the answer and the first messages
-            // come on different keys, and a binding that runs each subscription's
-            // callbacks in a thread of its own (Python's) can hand them over in
-            // another order than they came.
+            // they are kept ([`Pending`]) and taken once granted: the answer and the
+            // first messages come on different keys, and a binding that runs each
+            // subscription's callbacks in a thread of its own (Python's) can hand them
+            // over in another order than they came.
             Down::Control(_) | Down::Event(lifecycle::START | lifecycle::RESEND) if !self.granted => {
                 if self.refused.is_none() {
-                    if self.pending.len() == PENDING_MAX {
-                        self.pending.pop_front();
+                    match m {
+                        Down::Control(c) => self.pending.control = Some(c),
+                        Down::Event(lifecycle::START) => self.pending.start = true,
+                        _ => self.pending.resend = true,
                     }
-                    self.pending.push_back(m);
                 }
             }
             Down::Control(c) => self.controls.push_back(*c),
@@ -217,14 +225,15 @@ impl ZenohLink {
                 }
                 self.granted = true;
                 self.unanswered_since = None;
-                for m in std::mem::take(&mut self.pending) {
-                    self.take(m);
-                }
+                let p = std::mem::take(&mut self.pending);
+                self.started |= p.start;
+                self.resend |= p.resend;
+                self.controls.extend(p.control.map(|c| *c));
             }
             Down::Verdict(Ok(Verdict::Refused(line))) => {
                 self.granted = false;
                 self.unanswered_since = None;
-                self.pending.clear();
+                self.pending = Pending::default();
                 if self.refused.is_none() {
                     tracing::warn!("{}: {line}", self.name);
                     self.refused = Some((line, Instant::now()));
