@@ -608,7 +608,7 @@ fn a_third_host_claiming_a_linked_index_is_refused_before_the_start_and_mid_run(
     let run = hosts.secured("zx", 7450, "change-me");
     let (l, cfg) = (&run.out, &run.cfg);
     let (run_id, ep, ld, gc, rc) = run.args.clone();
-    let scenario = ["--particles", "200", "--ticks", "1000", "--seed", "7"];
+    let scenario = ["--particles", "200", "--ticks", "3000", "--seed", "7"];
     let r = tempdir();
     let ran = run_trace(&[&["--method", "proposed"][..], &scenario].concat(), r.path());
     let mut ground = piped(
