@@ -106,6 +106,10 @@ pub struct SwarmReport {
     pub remote_agents: Vec<usize>,
     pub sample_timeout_ms: f64,
     pub lost_agents: Vec<LostAgent>,
+    /// Links refused because the remote agent index they claimed was held by another
+    /// live link (absent when none).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub refused_links: Vec<RefusedLink>,
     /// Restarts of the estimator or planner (absent when none).
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub restarts: Vec<Restart>,
@@ -148,6 +152,23 @@ pub struct LostAgent {
     /// it did not come back).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub rejoined_after_tick: Option<u32>,
+}
+
+/// A link refused by the ground station: it claimed remote agent `agent` while
+/// another live link held that index (`runtime::remote::binding`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize)]
+pub struct RefusedLink {
+    pub agent: usize,
+    /// Where the refused link came from, as Zenoh gives it (`tcp/10.0.0.7:41234`).
+    pub address: String,
+    /// Its Zenoh session id.
+    pub zid: String,
+    /// The open tick when it was refused: the last control the ground station relayed
+    /// (0 before the first).
+    pub tick: u32,
+    /// The link that held the index then, and the tick it took it at.
+    pub held_by: String,
+    pub held_since_tick: u32,
 }
 
 /// Per agent, the ticks at which the filter had no sample of it, as ranges.

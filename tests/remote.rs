@@ -60,6 +60,9 @@ struct Hosts {
     /// The remote end of the veth pair (in `remote`).
     remote_link: String,
     ground_ip: String,
+    /// A third host, when a test asks for one ([`Hosts::add_third`]): its namespace
+    /// and address.
+    third: Option<(String, String)>,
 }
 
 impl Hosts {
@@ -81,6 +84,7 @@ impl Hosts {
             remote: format!("swlr{tag}"),
             remote_link: format!("swr{tag}"),
             ground_ip: format!("{net}.1"),
+            third: None,
         };
         let ground_link = format!("swg{tag}");
         for ns in [&h.ground, &h.remote] {
@@ -135,8 +139,58 @@ impl Hosts {
     /// `swarmloc agent …` on the remote host, with a private /dev/shm whose content is
     /// listed into `shm_list` when the agent has ended.
     fn agent(&self, shm_list: &Path, args: &[&str]) -> Command {
+        Self::agent_on(&self.remote, shm_list, args)
+    }
+
+    /// A third host (issue 45): its own namespace and address, on a veth pair of its
+    /// own to the ground host, with a route to the ground station's address over it.
+    /// Returns its address.
+    fn add_third(&mut self) -> String {
+        let k = NEXT.fetch_add(1, Ordering::SeqCst);
+        let tag = format!("{}{k}", std::process::id());
+        let net = format!("10.{}.{}", 150 + k, std::process::id() % 250);
+        let (ns, on_ground, on_third) = (format!("swlx{tag}"), format!("swgx{tag}"), format!("swx{tag}"));
+        run_ok("ip", &["netns", "add", &ns]);
+        self.third = Some((ns.clone(), format!("{net}.2")));
+        run_ok(
+            "ip",
+            &[
+                "link", "add", &on_ground, "type", "veth", "peer", "name", &on_third,
+            ],
+        );
+        run_ok("ip", &["link", "set", &on_ground, "netns", &self.ground]);
+        run_ok("ip", &["link", "set", &on_third, "netns", &ns]);
+        for (n, dev, ip) in [
+            (&self.ground, &on_ground, format!("{net}.1/24")),
+            (&ns, &on_third, format!("{net}.2/24")),
+        ] {
+            run_ok("ip", &["-n", n, "addr", "add", &ip, "dev", dev]);
+            run_ok("ip", &["-n", n, "link", "set", dev, "up"]);
+            run_ok("ip", &["-n", n, "link", "set", "lo", "up"]);
+        }
+        run_ok(
+            "ip",
+            &[
+                "-n",
+                &ns,
+                "route",
+                "add",
+                &format!("{}/32", self.ground_ip),
+                "dev",
+                &on_third,
+            ],
+        );
+        format!("{net}.2")
+    }
+
+    /// `swarmloc agent …` on the third host, as [`Hosts::agent`].
+    fn third_agent(&self, shm_list: &Path, args: &[&str]) -> Command {
+        Self::agent_on(&self.third.as_ref().expect("a third host").0, shm_list, args)
+    }
+
+    fn agent_on(ns: &str, shm_list: &Path, args: &[&str]) -> Command {
         let mut c = Command::new("ip");
-        c.args(["netns", "exec", &self.remote, "unshare", "--mount", "sh", "-c"])
+        c.args(["netns", "exec", ns, "unshare", "--mount", "sh", "-c"])
             .arg(
                 "mount -t tmpfs swl-remote-shm /dev/shm || exit 97; \"$@\"; rc=$?; \
                  ls -A /dev/shm > \"$SHM_LIST\"; exit $rc",
@@ -165,7 +219,8 @@ impl Hosts {
 
 impl Drop for Hosts {
     fn drop(&mut self) {
-        for ns in [&self.ground, &self.remote] {
+        let third = self.third.as_ref().map(|t| &t.0);
+        for ns in [&self.ground, &self.remote].into_iter().chain(third) {
             for p in self.pids(ns) {
                 let _ = Command::new("kill").args(["-KILL", &p.to_string()]).status();
             }
@@ -536,6 +591,133 @@ fn a_killed_remote_agent_or_a_dead_link_is_a_lost_agent_that_rejoins() {
     assert_eq!(hosts.pids(&hosts.ground), Vec::<u32>::new());
 }
 
+/// Issue 45 across hosts: agent 2 flies from the remote host, and a third host (its
+/// own namespace, address and veth pair to the ground host, the same credentials)
+/// claims agent 2 before the start and again mid-run. Each claim is refused at once
+/// with the one line naming both hosts' addresses, on both sides; the third host's
+/// process exits 1 with it; `summary.json` lists both claims; the trace is `run`'s byte
+/// for byte. Agent 1 is remote too and flies from the third host (a claim on another
+/// index, granted), started once the first claim is refused: it holds the start back
+/// until then.
+#[test]
+#[ignore = "needs root: network namespaces (`ip netns`), `unshare`, `openssl`"]
+fn a_third_host_claiming_a_linked_index_is_refused_before_the_start_and_mid_run() {
+    let mut hosts = Hosts::new();
+    let third_ip = hosts.add_third();
+    let remote_ip = format!("{}.2", hosts.ground_ip.rsplit_once('.').unwrap().0);
+    let run = hosts.secured("zx", 7450, "change-me");
+    let (l, cfg) = (&run.out, &run.cfg);
+    let (run_id, ep, ld, gc, rc) = run.args.clone();
+    let scenario = ["--particles", "200", "--ticks", "3000", "--seed", "7"];
+    let r = tempdir();
+    let ran = run_trace(&[&["--method", "proposed"][..], &scenario].concat(), r.path());
+    let mut ground = piped(
+        hosts.launch(
+            &[
+                &["--out", &ld, "--run-id", &run_id][..],
+                &["--remote-agent", "1", "--remote-agent", "2"],
+                &["--listen", &ep, "--zenoh-config", &gc],
+                &scenario,
+            ]
+            .concat(),
+        ),
+    );
+    let ground_err = Collected::of(&mut ground);
+    let link = ["--connect", &ep, "--zenoh-config", &rc, "--run-id", &run_id];
+    let as_agent = |id: &'static str, extra: &[&'static str]| -> Vec<String> {
+        [&["--id", id][..], &link, &scenario, extra]
+            .concat()
+            .into_iter()
+            .map(String::from)
+            .collect()
+    };
+    let shm = |name: &str| cfg.path().join(name);
+    let two_args = as_agent("2", &[]);
+    let mut two = piped(hosts.agent(&shm("two.txt"), &strs(&two_args)));
+    let two_err = Collected::of(&mut two);
+    ground_err.wait_for("remote agent 2 linked from", 1, &mut ground);
+    let claim_args = as_agent("2", &["--link-timeout-s", "2"]);
+    let claim = |name: &str| {
+        let mut c = piped(hosts.third_agent(&shm(name), &strs(&claim_args)));
+        let e = Collected::of(&mut c);
+        (c, e)
+    };
+    let limit = Duration::from_secs(60);
+
+    // Before the start: refused, and it gives up after its link timeout.
+    let (before, before_err) = claim("before.txt");
+    let out = wait_at_most(before, limit, "the third host's claim before the start");
+    let berr = before_err.all();
+    assert_eq!(out.status.code(), Some(1), "{berr}");
+    let one_args = as_agent("1", &[]);
+    let mut one = piped(hosts.third_agent(&shm("one.txt"), &strs(&one_args)));
+    let one_err = Collected::of(&mut one);
+
+    // Mid-run: refused again.
+    crate::launch::wait_for_rows(l.path(), 20, &mut ground);
+    let (mid, mid_err) = claim("mid.txt");
+    let out = wait_at_most(mid, limit, "the third host's claim mid-run");
+    let merr = mid_err.all();
+    assert_eq!(out.status.code(), Some(1), "{merr}");
+
+    let st = ground.wait().unwrap();
+    let gerr = ground_err.all();
+    assert!(st.success(), "launch: {gerr}\nagent 2: {}", two_err.all());
+    assert!(two.wait().unwrap().success(), "agent 2: {}", two_err.all());
+    assert!(one.wait().unwrap().success(), "agent 1: {}", one_err.all());
+
+    let said = refusal_lines(&gerr);
+    assert_eq!(said.len(), 2, "{gerr}");
+    let prefix = format!("agent 2 is already linked from tls/{remote_ip}:");
+    for (line, err) in said.iter().zip([&berr, &merr]) {
+        assert!(
+            line.starts_with(&prefix) && line.contains(&format!(" since tick 0; refused tls/{third_ip}:")),
+            "{line}"
+        );
+        let told = refusal_lines(err);
+        assert!(
+            !told.is_empty() && told.iter().all(|l| l == line),
+            "{err}\nground: {line}"
+        );
+        assert!(
+            err.trim().lines().last().unwrap().contains(line.as_str()),
+            "{err}"
+        );
+    }
+    assert!(
+        read(&l.path().join("trace.csv")) == ran,
+        "the trace differs from run's"
+    );
+    let sum = summary(l.path());
+    let claims = sum["swarm"]["refused_links"].as_array().unwrap().clone();
+    assert_eq!(claims.len(), 2, "{claims:?}");
+    assert_eq!(claims[0]["tick"], 0, "{claims:?}");
+    assert!(claims[1]["tick"].as_u64().unwrap() >= 20, "{claims:?}");
+    for c in &claims {
+        assert_eq!(c["agent"], 2, "{claims:?}");
+        assert!(
+            c["address"]
+                .as_str()
+                .unwrap()
+                .starts_with(&format!("tls/{third_ip}:")),
+            "{claims:?}"
+        );
+        assert!(
+            c["held_by"]
+                .as_str()
+                .unwrap()
+                .starts_with(&format!("tls/{remote_ip}:")),
+            "{claims:?}"
+        );
+    }
+    assert_eq!(sum["swarm"]["lost_agents"], serde_json::json!([]));
+    assert_eq!(sum["swarm"]["rejected_samples"]["duplicate"], 0);
+    for f in ["two.txt", "one.txt", "before.txt", "mid.txt"] {
+        assert_eq!(read(&shm(f)), "", "{f}: a remote host's /dev/shm");
+    }
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
 /// A remote agent with a wrong password is refused: the launcher gives up after its
 /// join timeout naming the remote agent, and the agent after its link timeout.
 #[test]
@@ -700,7 +882,10 @@ fn bad_link_options_are_input_errors() {
 /// What comes over the link is judged as a local agent's messages are: a sample with a
 /// wrong version reaches the estimator's sample gate and is counted there; a key of
 /// another run never arrives; a message for an agent that is not remote, or of the
-/// wrong size, is dropped by the bridge (loopback; no root needed).
+/// wrong size, is dropped by the bridge (loopback; no root needed). Issue 45: only
+/// what carries the id of the link that holds agent 2 is relayed, so the hostile
+/// session here attaches agent 2's link id (from the launcher's log) to reach the gate;
+/// the same sample without it, or with its own session's id, is dropped by the bridge.
 #[test]
 fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     use swarmloc::runtime::remote::link::{self, End};
@@ -723,12 +908,35 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     let agent_err = Collected::of(&mut agent);
     crate::launch::wait_for_rows(d.path(), 5, &mut ground);
 
+    let text = ground_err.text();
+    let (_, after) = text
+        .split_once("remote agent 2 linked from ")
+        .expect("agent 2's link");
+    let (_, after) = after.split_once("(Zenoh session ").unwrap();
+    let agent2 = after.split_once(')').unwrap().0.to_string();
     let session = link::open(link::config(None, End::Connect(&ep)).unwrap(), End::Connect(&ep)).unwrap();
     std::thread::sleep(Duration::from_millis(300));
-    let put = |key: String, bytes: &[u8]| session.put(key, bytes.to_vec()).wait().unwrap();
+    let put = |key: String, bytes: &[u8]| {
+        session
+            .put(key, bytes.to_vec())
+            .attachment(link::attachment(&agent2))
+            .wait()
+            .unwrap()
+    };
     let mut bad = AgentSample::new(3, 2, 0.0, 1.0, 0);
     bad.version = 99;
     put(names::sample(&run_id, 2), bytemuck::bytes_of(&bad));
+    // Not from the link that holds agent 2: dropped, however good.
+    let good = AgentSample::new(3, 2, 0.0, 1.0, 0);
+    session
+        .put(names::sample(&run_id, 2), bytemuck::bytes_of(&good).to_vec())
+        .wait()
+        .unwrap();
+    session
+        .put(names::sample(&run_id, 2), bytemuck::bytes_of(&good).to_vec())
+        .attachment(link::attachment(&link::link_id(&session)))
+        .wait()
+        .unwrap();
     put(
         names::sample("another-run", 2),
         bytemuck::bytes_of(&AgentSample::new(3, 2, 0.0, 1.0, 0)),
@@ -754,6 +962,16 @@ fn hostile_messages_over_the_link_meet_the_sample_gate_or_the_bridge() {
     );
     assert!(
         err.contains("the bridge dropped 1 message(s): not a remote agent"),
+        "{err}"
+    );
+    assert!(
+        err.contains(&format!(
+            "a message on swarmloc/{run_id}/agent/2/sample from no link id (it is linked from tcp/127.0.0.1:"
+        )),
+        "{err}"
+    );
+    assert!(
+        err.contains("the bridge dropped 2 message(s): not from the link that holds the agent"),
         "{err}"
     );
 }
@@ -1232,4 +1450,228 @@ fn a_remote_agents_ready_event_from_a_local_process_is_not_believed() {
     );
     assert!(!err.contains("never sent"), "{err}");
     assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
+fn strs(v: &[String]) -> Vec<&str> {
+    v.iter().map(String::as_str).collect()
+}
+
+/// The one refusal line of issue 45 in `text` ("agent I is already linked from A since
+/// tick K; refused B"), each time it appears.
+fn refusal_lines(text: &str) -> Vec<String> {
+    text.lines()
+        .filter_map(|l| {
+            let k = l.find(" is already linked from ")?;
+            let start = l[..k].rfind("agent ")?;
+            let rest = &l[start..];
+            let r = rest.find("; refused ")? + "; refused ".len();
+            let end = rest[r..].find([' ', ')']).map_or(rest.len(), |e| r + e);
+            Some(rest[..end].to_string())
+        })
+        .collect()
+}
+
+/// A remote agent on loopback: `swarmloc agent --id ID --connect EP --run-id RUN` with
+/// `extra`, its stderr collected.
+fn remote_agent(ep: &str, run_id: &str, id: &str, extra: &[&str]) -> (Child, Collected) {
+    let mut c = Command::new(BIN);
+    c.args(["agent", "--id", id, "--connect", ep, "--run-id", run_id])
+        .args(extra);
+    let mut child = piped(c);
+    let err = Collected::of(&mut child);
+    (child, err)
+}
+
+/// Issue 45, the reproduction: two processes set up as agent 2 (the second with
+/// another seed: another aircraft) link to one ground station on plain TCP. The first
+/// link holds index 2; the second is refused at once with one line on both sides,
+/// flies nothing and exits 1 with that line; the trace is `run`'s byte for byte and
+/// `summary.json` names the refused claim. On main both flew, the trace differed from
+/// its first tick and the summary said only "99 duplicate". Agent 1 is remote too, so
+/// the swarm starts once the second claim is in (the namespace test claims mid-run as
+/// well). Loopback.
+#[test]
+fn a_second_agent_claiming_a_linked_index_is_refused_and_the_trace_is_runs() {
+    let (d, r) = (tempdir(), tempdir());
+    let scenario = ["--particles", "300", "--ticks", "100", "--seed", "5"];
+    let ran = run_trace(&[&["--method", "proposed"][..], &scenario].concat(), r.path());
+    let ep = format!("tcp/127.0.0.1:{}", 45000 + std::process::id() % 3000);
+    let run_id = format!("zd-{}", std::process::id());
+    let mut c = Command::new(BIN);
+    c.args(["launch", "--out", &s(d.path()), "--run-id", &run_id])
+        .args(["--remote-agent", "1", "--remote-agent", "2", "--listen", &ep])
+        .args(scenario);
+    let mut ground = piped(c);
+    let ground_err = Collected::of(&mut ground);
+    let (mut first, first_err) = remote_agent(&ep, &run_id, "2", &scenario);
+    ground_err.wait_for("remote agent 2 linked from", 1, &mut ground);
+    let other = ["--particles", "300", "--ticks", "100", "--seed", "6"];
+    let (second, second_err) = remote_agent(
+        &ep,
+        &run_id,
+        "2",
+        &[&other[..], &["--link-timeout-s", "5"]].concat(),
+    );
+    ground_err.wait_for("is already linked from", 1, &mut ground);
+    let (mut one, one_err) = remote_agent(&ep, &run_id, "1", &scenario);
+
+    let limit = Duration::from_secs(60);
+    let refused = wait_at_most(second, limit, "the refused agent");
+    let refused_err = second_err.all();
+    assert_eq!(refused.status.code(), Some(1), "{refused_err}");
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(first.wait().unwrap().success(), "{}", first_err.all());
+    assert!(one.wait().unwrap().success(), "{}", one_err.all());
+
+    // One line, the same on both sides, naming both links' addresses.
+    let gerr = ground_err.all();
+    let said = refusal_lines(&gerr);
+    assert_eq!(said.len(), 1, "{gerr}");
+    let line = &said[0];
+    assert!(
+        line.starts_with("agent 2 is already linked from tcp/127.0.0.1:")
+            && line.contains(" since tick 0; refused tcp/127.0.0.1:"),
+        "{line}"
+    );
+    let told = refusal_lines(&refused_err);
+    assert!(
+        !told.is_empty() && told.iter().all(|l| l == line),
+        "{refused_err}\nground: {line}"
+    );
+    // Its error (the last line) is that line.
+    let last = refused_err.trim().lines().last().unwrap();
+    assert!(last.contains(line.as_str()), "{refused_err}");
+    assert!(!refused_err.contains("stopped after tick"), "{refused_err}");
+
+    assert!(
+        read(&d.path().join("trace.csv")) == ran,
+        "the trace differs from run's"
+    );
+    let sum = summary(d.path());
+    let rejected = &sum["swarm"]["rejected_samples"];
+    assert_eq!(rejected["duplicate"], 0, "{rejected}");
+    let (held_by, address) = line
+        .strip_prefix("agent 2 is already linked from ")
+        .unwrap()
+        .split_once(" since tick 0; refused ")
+        .unwrap();
+    assert_ne!(held_by, address);
+    let claims = &sum["swarm"]["refused_links"];
+    assert_eq!(claims.as_array().map(Vec::len), Some(1), "{claims}");
+    let c = &claims[0];
+    assert_eq!(c["agent"], 2, "{claims}");
+    assert_eq!(c["address"], address, "{claims}");
+    assert_eq!(c["tick"], 0, "{claims}");
+    assert_eq!(c["held_by"], held_by, "{claims}");
+    assert_eq!(c["held_since_tick"], 0, "{claims}");
+    assert!(c["zid"].as_str().is_some_and(|z| !z.is_empty()), "{claims}");
+    assert_eq!(sum["swarm"]["lost_agents"], serde_json::json!([]));
+    assert_eq!(iceoryx2_files(&run_id), Vec::<PathBuf>::new());
+}
+
+/// Issue 45: an agent restarted while its old process still runs and is linked is
+/// refused until the old link closes, then takes the index and joins the running swarm
+/// as a restarted agent does (the ground station counts agent 2 lost and rejoined);
+/// nothing it sends is a past tick or a duplicate, and the estimator uses it again.
+/// Loopback.
+#[test]
+fn a_restarted_agent_whose_old_process_is_still_linked_joins_once_that_link_closes() {
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 48000 + std::process::id() % 3000);
+    let run_id = format!("zo-{}", std::process::id());
+    let scenario = ["--particles", "200", "--ticks", "150", "--seed", "4"];
+    let swarm = ["--pace", "realtime", "--time-scale", "10"];
+    let dd = s(d.path());
+    let (mut ground, ground_err) = ground_station(&dd, &run_id, &ep, &[&scenario[..], &swarm[..]].concat());
+    let args = [&scenario[..], &swarm[..]].concat();
+    let (mut old, old_err) = remote_agent(&ep, &run_id, "2", &args);
+    crate::launch::wait_for_rows(d.path(), 10, &mut ground);
+    let (mut new, new_err) = remote_agent(&ep, &run_id, "2", &args);
+    ground_err.wait_for("is already linked from", 1, &mut ground);
+    new_err.wait_for("is already linked from", 1, &mut new);
+    // The old process still flies: the swarm has lost nobody.
+    assert!(
+        !ground_err.text().contains("lost agent 2"),
+        "{}",
+        ground_err.text()
+    );
+    old.kill().unwrap();
+    let _ = old.wait();
+    drop(old_err);
+    ground_err.wait_for("lost agent 2", 1, &mut ground);
+    ground_err.wait_for("remote agent 2 rejoined", 1, &mut ground);
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(new.wait().unwrap().success(), "{}", new_err.all());
+    let nerr = new_err.all();
+    assert!(
+        nerr.contains("the ground station now takes this link for agent 2"),
+        "{nerr}"
+    );
+    let sum = summary(d.path());
+    let claims = sum["swarm"]["refused_links"].as_array().unwrap().clone();
+    assert_eq!(claims.len(), 1, "{claims:?}");
+    assert!(claims[0]["tick"].as_u64().unwrap() >= 10, "{claims:?}");
+    let rejected = &sum["swarm"]["rejected_samples"];
+    assert_eq!(rejected["past_tick"], 0, "{rejected}");
+    assert_eq!(rejected["duplicate"], 0, "{rejected}");
+    let lost = sum["swarm"]["lost_agents"].as_array().unwrap();
+    assert_eq!(lost.len(), 1, "{lost:?}");
+    assert!(lost[0]["rejoined_after_tick"].is_u64(), "{lost:?}");
+    let missing = &sum["swarm"]["missing_samples"][2];
+    let ranges = missing["ranges"].as_array().unwrap();
+    assert!(
+        ranges.last().is_none_or(|r| r[1].as_u64().unwrap() < 150),
+        "agent 2 was not used again: {missing}"
+    );
+}
+
+/// Issue 45 in the Python shim (`agent_shim_zenoh.py`): claiming agent 2 while a
+/// `swarmloc agent` holds it, it is refused with the ground station's line, flies
+/// nothing, and exits 1 with that line after its link timeout; the swarm then starts
+/// (agent 1, remote too, holds the start back until then) and `summary.json` names the
+/// claim. Loopback.
+#[test]
+fn the_python_zenoh_shim_claiming_a_linked_index_is_refused_with_the_line() {
+    let python = crate::pyshim::python();
+    let d = tempdir();
+    let ep = format!("tcp/127.0.0.1:{}", 51000 + std::process::id() % 3000);
+    let run_id = format!("zpy-{}", std::process::id());
+    let mut c = Command::new(BIN);
+    c.args(["launch", "--out", &s(d.path()), "--run-id", &run_id])
+        .args(["--remote-agent", "1", "--remote-agent", "2", "--listen", &ep])
+        .args(SMALL);
+    let mut ground = piped(c);
+    let ground_err = Collected::of(&mut ground);
+    let (mut holder, holder_err) = remote_agent(&ep, &run_id, "2", &SMALL);
+    ground_err.wait_for("remote agent 2 linked from", 1, &mut ground);
+    let replay = d.path().join("replay.csv");
+    std::fs::write(&replay, "tick,bank_rad,snr\n").unwrap();
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/shim/agent_shim_zenoh.py");
+    let mut shim = Command::new(&python);
+    shim.arg(&script)
+        .args(["--run-id", &run_id, "--id", "2", "--agents", "4", "--ticks", "20"])
+        .args(["--connect", &ep, "--replay", &s(&replay), "--link-timeout-s", "2"]);
+    let out = wait_at_most(piped(shim), Duration::from_secs(60), "the Python shim");
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    let (mut one, one_err) = remote_agent(&ep, &run_id, "1", &SMALL);
+    assert!(ground.wait().unwrap().success(), "{}", ground_err.all());
+    assert!(holder.wait().unwrap().success(), "{}", holder_err.all());
+    assert!(one.wait().unwrap().success(), "{}", one_err.all());
+    let said = refusal_lines(&ground_err.all());
+    assert_eq!(said.len(), 1, "{}", ground_err.all());
+    let told = refusal_lines(&err);
+    assert_eq!(told.len(), 2, "said once, then its error: {err}");
+    assert!(told.iter().all(|l| *l == said[0]), "{err}\nground: {}", said[0]);
+    assert!(
+        err.trim()
+            .lines()
+            .last()
+            .unwrap()
+            .contains("that link was still there after 2 s"),
+        "{err}"
+    );
+    let claims = &summary(d.path())["swarm"]["refused_links"];
+    assert_eq!(claims.as_array().map(Vec::len), Some(1), "{claims}");
+    assert_eq!(claims[0]["agent"], 2, "{claims}");
 }

@@ -43,7 +43,7 @@ impl Checkpoints {
     /// Whether tick `tick` takes a checkpoint: every [`CHECKPOINT_EVERY`] ticks
     /// before the last (after it nothing is left to resume).
     pub fn due(&self, tick: u32) -> bool {
-        self.dir.is_some() && tick.is_multiple_of(CHECKPOINT_EVERY) && tick < self.scenario.ticks
+        self.dir.is_some() && tick.is_multiple_of(CHECKPOINT_EVERY) && tick < self.scenario.ticks()
     }
 
     /// Writes the checkpoint `take` makes, unless the last one is still being written

@@ -132,7 +132,7 @@ impl Ports {
     fn open(ipc: &mut Ipc, cfg: &RoleConfig) -> Result<Self> {
         let n_v = cfg.scenario().n_agents();
         let life = Lifecycle::new(ipc)?;
-        let layout = BeliefLayout::new(cfg.scenario().filter.particles, n_v);
+        let layout = BeliefLayout::new(cfg.scenario().filter().particles, n_v);
         let (belief_pub, belief_notifier) = ipc.belief_publisher(layout.len())?;
         let own_belief_sub = ipc.belief_self_subscriber()?;
         let (estimate_pub, estimate_notifier, recorder_waits) = ipc.estimate_publisher()?;
@@ -270,7 +270,7 @@ impl<'a> Estimator<'a> {
         let n_v = scenario.n_agents();
         let config = AssemblyConfig {
             n_v,
-            last_tick: scenario.ticks,
+            last_tick: scenario.ticks(),
             u_max_rad: scenario.max_bank_rad(),
             period: swarm.pace().tick_period(),
             sample_timeout: swarm.sample_timeout(),
@@ -326,7 +326,7 @@ impl<'a> Estimator<'a> {
             // A restarted planner (or this restarted estimator) needs the newest belief.
             if self.inputs.life.take_republish() || (self.resend_belief && self.inputs.life.started()) {
                 self.resend_belief = false;
-                if self.assembly.tick() < self.scenario.ticks {
+                if self.assembly.tick() < self.scenario.ticks() {
                     self.outputs
                         .send_belief(self.assembly.tick(), self.assembly.active_mask())?;
                 }
@@ -394,8 +394,8 @@ impl<'a> Estimator<'a> {
         self.assembly.start(Instant::now());
         let no_samples = vec![None; n_v];
         let used = Used::of(&self.assembly, self.assembly.controls(), &no_samples, 0);
-        let prior = UpdateReport::prior(self.scenario.filter.particles);
-        let times = self.outputs.publish(0, prior, self.scenario.ticks == 0, used)?;
+        let prior = UpdateReport::prior(self.scenario.filter().particles);
+        let times = self.outputs.publish(0, prior, self.scenario.ticks() == 0, used)?;
         self.timing.published(&times);
         Ok(true)
     }
@@ -456,7 +456,7 @@ impl<'a> Estimator<'a> {
         self.assembly.close(&mut warn);
         self.herald.cancel();
         let tick = self.assembly.closed().tick;
-        if self.announce && tick < self.scenario.ticks {
+        if self.announce && tick < self.scenario.ticks() {
             // The planner wakes while this update runs (its wake-up off the tick's path).
             self.outputs.announce_belief()?;
         }
@@ -506,7 +506,7 @@ impl<'a> Estimator<'a> {
             closed.samples,
             update_time.as_nanos() as u64,
         );
-        let last = closed.tick == self.scenario.ticks;
+        let last = closed.tick == self.scenario.ticks();
         let times = self.outputs.publish(closed.tick, report, last, used)?;
         self.timing.published(&times);
         self.timing.probe.compute("estimates", times.estimates);

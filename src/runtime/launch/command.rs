@@ -76,7 +76,7 @@ fn record(plan: &LaunchPlan) -> Result<Recorded, Failure> {
     let rows = Arc::new(AtomicUsize::new(0));
     let bar = Progress::start(
         Arc::clone(&rows),
-        plan.scenario().ticks as usize + 1,
+        plan.scenario().ticks() as usize + 1,
         Counted {
             command: "launch",
             unit: "ticks",
@@ -192,6 +192,7 @@ fn swarm_report(plan: &LaunchPlan, swarm: &SwarmRun, live: Option<LiveReport>) -
         remote_agents: plan.remote_agents().to_vec(),
         sample_timeout_ms: plan.role().swarm().sample_timeout_ms(),
         lost_agents: swarm.lost.clone(),
+        refused_links: swarm.refused_links.clone(),
         restarts: swarm.restarts.clone(),
         missing_samples: swarm.missing.clone(),
         rejected_samples: wire::Rejection::ALL
@@ -211,24 +212,32 @@ fn print_run(plan: &LaunchPlan, summary: &Summary, report: &SwarmReport, wall_ms
         "swarmloc launch: run {}, {} agents, {} particles, {} ticks, method {}",
         report.run_id,
         scenario.n_agents(),
-        scenario.filter.particles,
-        scenario.ticks,
+        scenario.filter().particles,
+        scenario.ticks(),
         plan.role().swarm().method()
     );
     println!(
         "  target err {:.3} m, agent err {:.3} m at t = {}",
-        final_errors.final_target_err_m, final_errors.final_agent_err_m, scenario.ticks
+        final_errors.final_target_err_m,
+        final_errors.final_agent_err_m,
+        scenario.ticks()
     );
     println!(
         "  {:.2} s wall: {:.3} ms per tick over {} ticks, the rest start-up and shutdown",
         wall_ms / 1e3,
-        ticks_ms / f64::from(scenario.ticks.max(1)),
-        scenario.ticks
+        ticks_ms / f64::from(scenario.ticks().max(1)),
+        scenario.ticks()
     );
     for l in &report.lost_agents {
         println!(
             "  lost agent {} ({}) after tick {}: {} ticks without its samples",
             l.agent, l.exit, l.noticed_after_tick, report.missing_samples[l.agent].count
+        );
+    }
+    for r in &report.refused_links {
+        println!(
+            "  refused a link for agent {} from {} at tick {} (linked from {} since tick {})",
+            r.agent, r.address, r.tick, r.held_by, r.held_since_tick
         );
     }
     for (agent_idx, m) in report.missing_samples.iter().enumerate() {
@@ -254,7 +263,7 @@ fn print_run(plan: &LaunchPlan, summary: &Summary, report: &SwarmReport, wall_ms
 /// gate: it took part in nothing (a process holding its slot without being it, a
 /// driver that never answers, one speaking the wrong protocol).
 fn check_silent_agents(plan: &LaunchPlan, report: &SwarmReport) -> Result<()> {
-    let ticks = plan.scenario().ticks;
+    let ticks = plan.scenario().ticks();
     let silent: Vec<String> = plan
         .external()
         .iter()

@@ -14,7 +14,7 @@ use crate::runtime::lifecycle::RelayedReadies;
 use crate::runtime::lifecycle::{Woke, drain, wait};
 #[cfg(feature = "remote")]
 use crate::runtime::remote::bridge::{Bridge, BridgeSpec, LinkEvent};
-use crate::summary::{LostAgent, Missing, Restart, SummaryAcc};
+use crate::summary::{LostAgent, Missing, RefusedLink, Restart, SummaryAcc};
 use anyhow::{Context, Result};
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -66,12 +66,20 @@ pub struct SwarmRun {
     pub ticks_ms: f64,
     /// Whether START went out (every member joined).
     pub started: bool,
+    /// Links refused because the remote agent they claimed was held by another.
+    pub refused_links: Vec<RefusedLink>,
 }
 
 impl SwarmRun {
     /// How the swarm ended (`outcome`), with what the stopped processes and the
     /// `recorder` say; `started`: whether START went out.
-    fn new(outcome: Outcome, stopped: Stopped, started: bool, recorder: &mut Recorder) -> Self {
+    fn new(
+        outcome: Outcome,
+        stopped: Stopped,
+        started: bool,
+        recorder: &mut Recorder,
+        refused_links: Vec<RefusedLink>,
+    ) -> Self {
         let ticks_ms = match (recorder.first_row, recorder.last_row) {
             (Some(first), Some(last)) => (last - first).as_secs_f64() * 1e3,
             _ => 0.0,
@@ -86,6 +94,7 @@ impl SwarmRun {
             restarts: stopped.restarts,
             ticks_ms,
             started,
+            refused_links,
         }
     }
 
@@ -100,6 +109,7 @@ impl SwarmRun {
             restarts: Vec::new(),
             ticks_ms: 0.0,
             started: false,
+            refused_links: Vec::new(),
         }
     }
 }
@@ -112,6 +122,8 @@ struct Links {
     lost: Vec<LostAgent>,
     /// Per agent: its entry in `lost` while its link is down.
     down: std::collections::BTreeMap<usize, usize>,
+    /// Claims on a held agent index, refused.
+    refused: Vec<RefusedLink>,
 }
 
 #[cfg(feature = "remote")]
@@ -141,6 +153,7 @@ impl Links {
                 }
             }
             LinkEvent::Left(_) => {}
+            LinkEvent::Refused(r) => self.refused.push(r),
         }
     }
 }
@@ -150,21 +163,27 @@ impl Links {
 #[cfg(feature = "remote")]
 fn finish_links(
     bridge: Option<Bridge>,
-    links: Links,
+    mut links: Links,
     mut stopped: Stopped,
     outcome: Outcome,
-) -> (Outcome, Stopped) {
+) -> (Outcome, Stopped, Vec<RefusedLink>) {
     stopped.lost.extend(links.lost);
-    if let Some(b) = bridge
-        && let Err(e) = b.finish()
-        && matches!(outcome, Outcome::Complete)
-    {
-        return (
-            Outcome::Failed(e.context("the bridge to the remote agents failed")),
-            stopped,
-        );
-    }
-    (outcome, stopped)
+    let Some(mut b) = bridge else {
+        return (outcome, stopped, links.refused);
+    };
+    let events = std::mem::replace(&mut b.events, std::sync::mpsc::channel().1);
+    let outcome = match b.finish() {
+        Err(e) if matches!(outcome, Outcome::Complete) => {
+            Outcome::Failed(e.context("the bridge to the remote agents failed"))
+        }
+        _ => outcome,
+    };
+    // Refusals after the last row (a claim during the grace after STOP) count too.
+    links.refused.extend(events.try_iter().filter_map(|e| match e {
+        LinkEvent::Refused(r) => Some(r),
+        _ => None,
+    }));
+    (outcome, stopped, links.refused)
 }
 
 /// The bridge of the remote agents, started: their ports are its, open before anyone
@@ -362,12 +381,20 @@ pub fn run_swarm(
     let started = supervisor.started();
     let stopped = supervisor.stop(&ports.lifecycle)?;
     #[cfg(feature = "remote")]
-    let (outcome, stopped) = finish_links(bridge, links, stopped, outcome);
+    let (outcome, stopped, refused_links) = finish_links(bridge, links, stopped, outcome);
+    #[cfg(not(feature = "remote"))]
+    let refused_links = Vec::new();
     if !plan.external().is_empty() {
         wait_for_external_agents(&ports.ipc)?;
     }
     let outcome = merge_latency(plan, outcome, &stopped, &recorder);
-    Ok(SwarmRun::new(outcome, stopped, started, &mut recorder))
+    Ok(SwarmRun::new(
+        outcome,
+        stopped,
+        started,
+        &mut recorder,
+        refused_links,
+    ))
 }
 
 /// Every process wrote its histograms on its way out: merges them into
