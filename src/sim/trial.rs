@@ -5,7 +5,7 @@ use crate::trace::{Estimates, TickRecord, tick_record};
 use nalgebra::Vector2;
 use swarmloc_agent::{SimAgent, true_emitter_start};
 use swarmloc_common::{BeliefView, Method, Scenario};
-use swarmloc_estimator::pcrb::Pcrb;
+use swarmloc_estimator::pcrb::{Pcrb, TruthModels, TruthTick};
 use swarmloc_estimator::{Filter, UpdateReport};
 use swarmloc_planner::{Planner, PlannerConfig};
 
@@ -98,12 +98,8 @@ pub fn run_method_with(
     let mut samples = vec![None; n_v];
     // The bound along the truth: metrics, like the errors; the filter never sees it.
     let mut pcrb = Pcrb::prior(scenario);
-    let (motion, sensor, q) = (
-        scenario.motion_model(),
-        scenario.sensor_model(),
-        scenario.motion_noise_cov(),
-    );
-    let mut pcrb_target_m = vec![pcrb.target_bound_m()];
+    let models = TruthModels::of(scenario);
+    let mut pcrb_target_m = vec![pcrb.target_bound_m(0)];
     let mut pcrb_agent_m = vec![pcrb.agent_bound_m()];
     let measured = vec![true; n_v];
     for tick in 1..=scenario.ticks() {
@@ -114,9 +110,15 @@ pub fn run_method_with(
         }
         if bound == Bound::Computed {
             let after: Vec<_> = agents.iter().map(|a| a.pose).collect();
-            pcrb.step_truth(&motion, &sensor, &q, &before, &after, &target, &measured);
+            let truth = TruthTick {
+                before: &before,
+                after: &after,
+                emitters: std::slice::from_ref(&target),
+                heard: &measured,
+            };
+            pcrb.step_truth(&models, &truth);
         }
-        pcrb_target_m.push(pcrb.target_bound_m());
+        pcrb_target_m.push(pcrb.target_bound_m(0));
         pcrb_agent_m.push(pcrb.agent_bound_m());
         // The planner's predictions of this belief spare the filter their part of the
         // EKF step (the same bits as without them).
