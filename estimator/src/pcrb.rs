@@ -50,7 +50,8 @@
 //! which θ_t does not hold. With any emitter on a random walk the whole covariance is
 //! kept, d × d, and each step uses its sparsity: F's prediction touches each agent's
 //! three rows and columns (O(n d)), each measurement's row H has five nonzeros, so
-//! P H costs O(d) and the update P ← P − (P H)(P H)ᵀ / s O(d²): O(n K d²) per tick.
+//! P H costs O(d) and the update P ← P − (P H)(P H)ᵀ / s O(d²) (on the lower triangle,
+//! which is all that is kept between steps): O(n K d²) per tick.
 //!
 //! The prior: each emitter's from `EmitterPrior::mean_and_var` (a uniform prior over a
 //! box of sides L is replaced by the Gaussian of the same variance, L²/12 per axis: the
@@ -157,6 +158,8 @@ struct Structured {
 #[derive(Debug, Clone, PartialEq)]
 struct Dense {
     k: usize,
+    /// P's lower triangle (with the diagonal) is P between steps; the upper one is
+    /// filled in for the prediction only, the measurements update the lower half.
     p: DMatrix<f64>,
     /// An update's P H (scratch).
     u: Vec<f64>,
@@ -341,10 +344,19 @@ impl Dense {
         (self.p.nrows() - 2 * self.k) / 3
     }
 
+    /// The symmetric P whole (its upper triangle from the lower).
+    fn full(&self) -> DMatrix<f64> {
+        let mut p = self.p.clone();
+        p.fill_upper_triangle_with_lower_triangle();
+        p
+    }
+
     /// The emitters' walks, then P ← F P Fᵀ + Q for the agents `f` gives an F (block
-    /// rows, then block columns), then the symmetric part.
+    /// rows, then block columns, on the whole P), then the lower triangle of its
+    /// symmetric part.
     fn predict(&mut self, step_var: &[f64], f: &[(usize, Matrix3<f64>)], q: &Matrix3<f64>) {
         let d = self.p.nrows();
+        self.p.fill_upper_triangle_with_lower_triangle();
         for (e, v) in step_var.iter().enumerate() {
             self.p[(2 * e, 2 * e)] += v;
             self.p[(2 * e + 1, 2 * e + 1)] += v;
@@ -380,14 +392,13 @@ impl Dense {
         }
         for c in 0..d {
             for r in c + 1..d {
-                let v = (self.p[(r, c)] + self.p[(c, r)]) * 0.5;
-                self.p[(r, c)] = v;
-                self.p[(c, r)] = v;
+                self.p[(r, c)] = (self.p[(r, c)] + self.p[(c, r)]) * 0.5;
             }
         }
     }
 
-    /// P ← P − (P h)(P h)ᵀ / s for h = (g_θ in θ_e's columns, h_x in agent i's).
+    /// P ← P − (P h)(P h)ᵀ / s for h = (g_θ in θ_e's columns, h_x in agent i's), on
+    /// the lower triangle.
     fn update(&mut self, i: usize, e: usize, g_theta: &Vector2<f64>, h_x: &RowVector3<f64>, r: f64) {
         let d = self.p.nrows();
         let b = 2 * self.k + 3 * i;
@@ -401,17 +412,21 @@ impl Dense {
         let p = self.p.as_mut_slice();
         let u = &mut self.u;
         u.fill(0.0);
+        // Column c of P: its rows from c down are stored in column c, those above c as
+        // row c of the columns before it (column-major: (r, c) at c d + r).
         for &(c, hc) in &nonzero {
-            for (ur, pr) in u.iter_mut().zip(&p[c * d..(c + 1) * d]) {
+            for (r, ur) in u[..c].iter_mut().enumerate() {
+                *ur += p[r * d + c] * hc;
+            }
+            for (ur, pr) in u[c..].iter_mut().zip(&p[c * d + c..(c + 1) * d]) {
                 *ur += pr * hc;
             }
         }
         let s = nonzero.iter().map(|&(c, hc)| hc * u[c]).sum::<f64>() + r;
-        let inv_s = 1.0 / s;
-        // (u_r u_c) / s is the same number as (u_c u_r) / s: P stays symmetric.
-        for (col, uc) in p.chunks_exact_mut(d).zip(u.iter()) {
-            for (pr, ur) in col.iter_mut().zip(u.iter()) {
-                *pr -= ur * uc * inv_s;
+        for (c, col) in p.chunks_exact_mut(d).enumerate() {
+            let v = u[c] / s;
+            for (pr, ur) in col[c..].iter_mut().zip(&u[c..]) {
+                *pr -= ur * v;
             }
         }
     }
@@ -482,7 +497,7 @@ impl Pcrb {
     pub fn covariance(&self) -> DMatrix<f64> {
         match &self.form {
             Form::Static(s) => s.covariance(),
-            Form::Moving(d) => d.p.clone(),
+            Form::Moving(d) => d.full(),
         }
     }
 
