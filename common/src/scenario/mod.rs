@@ -155,6 +155,28 @@ pub struct Planner {
     /// while it is `auto` (so a default run's `scenario.toml` is what it always was).
     #[serde(default, skip_serializing_if = "PlannerSearch::is_auto")]
     pub search: PlannerSearch,
+    /// With several emitters, whether the objective is the mutual information about
+    /// all of them jointly (`"joint"`, the default: the per-emitter terms and, per
+    /// agent, the coupling of its measurements through its shared pose) or the plain
+    /// sum of the per-emitter objectives (`"sum"`); docs/emitters.md. Left out of the
+    /// written TOML while the default.
+    #[serde(default, skip_serializing_if = "EmitterObjective::is_joint")]
+    pub emitters: EmitterObjective,
+}
+
+/// `planner.emitters`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EmitterObjective {
+    #[default]
+    Joint,
+    Sum,
+}
+
+impl EmitterObjective {
+    pub fn is_joint(&self) -> bool {
+        *self == Self::Joint
+    }
 }
 
 /// `planner.search`: how the planner searches the joint action set.
@@ -680,6 +702,31 @@ mod tests {
         assert!(!s.to_toml().contains("search"), "{}", s.to_toml());
         let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"auto\"");
         assert_eq!(Scenario::from_toml(&text, "x.toml").unwrap(), s);
+    }
+
+    #[test]
+    fn planner_emitters_defaults_to_joint_is_not_written_while_joint_and_refuses_others_in_one_line() {
+        let s = Scenario::default_paper();
+        assert_eq!(s.planner().emitters, EmitterObjective::Joint);
+        assert!(!s.to_toml().contains("emitters"), "{}", s.to_toml());
+        let sum = s
+            .modified(|f| f.planner.emitters = EmitterObjective::Sum)
+            .unwrap();
+        assert!(sum.to_toml().contains("emitters = \"sum\""));
+        assert_eq!(Scenario::from_toml(&sum.to_toml(), "rt").unwrap(), sum);
+        let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nemitters = \"joint\"");
+        assert_eq!(Scenario::from_toml(&text, "x.toml").unwrap(), s);
+        let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nemitters = \"nearest\"");
+        let e = Scenario::from_toml(&text, "x.toml").unwrap_err();
+        let msg = e.to_string();
+        assert!(matches!(e, ScenarioError::Parse { .. }), "{msg}");
+        assert!(
+            msg.contains("nearest")
+                && msg.contains("`joint`")
+                && msg.contains("`sum`")
+                && !msg.contains('\n'),
+            "{msg}"
+        );
     }
 
     #[test]
