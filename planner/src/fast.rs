@@ -35,7 +35,8 @@
 //! Σ̃ = h²(c²A + 2cB + C) + R costs one exp, one log and a few flops.
 
 use crate::PlannerConfig;
-use nalgebra::Vector3;
+use crate::objective::{self, Objective};
+use nalgebra::{Matrix3, Vector3};
 use swarmloc_common::BeliefView;
 use swarmloc_common::belief::AGENT_BLOCKS;
 use swarmloc_common::models::{Predicted, Predictions, wrap_angle};
@@ -93,13 +94,26 @@ pub struct FastEvaluator {
     pred_h: Vec<f64>,
     pred_s: Vec<f64>,
     pred_ln_s: Vec<f64>,
+    pred_c: Vec<f64>,
     /// Per group: its values for the agent at hand differ from the previous group's.
     changed: Vec<bool>,
-    /// Σ̃ and ln Σ̃ of the agent at hand, at [a·G + g].
+    /// Σ̃, ln Σ̃ and c = −2φ ln γ of the agent at hand, at [a·G + g].
     pred_rows_s: Vec<f64>,
     pred_rows_ln_s: Vec<f64>,
+    pred_rows_c: Vec<f64>,
     /// The action-independent predictions of the last belief prepared, per agent.
-    shared: Predictions,
+    pub(crate) shared: Predictions,
+    /// (σ dt)² of this emitter's random walk per axis (0: static).
+    walk_var: f64,
+    /// Whether [`Self::prepare_with`] also takes the sums the coupling between
+    /// emitters needs ([`Self::hbar`], [`Self::vbar`], [`Self::pbar`]).
+    pub(crate) coupled: bool,
+    /// H̄_p(a) = Σ W H, at [p·n_a + a] (with `coupled`).
+    hbar: Vec<Vector3<f64>>,
+    /// Σ W Σ̃, at [p·n_a + a] (with `coupled`).
+    vbar: Vec<f64>,
+    /// Σ W Σ̄ per agent (with `coupled`).
+    pbar: Vec<Matrix3<f64>>,
 }
 
 /// The action count with a single fused pass per agent ([`agent_pass`]; the default
@@ -164,81 +178,122 @@ pub(crate) fn dot(x: &[f64], y: &[f64]) -> f64 {
     (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
-/// m = h, Σ̃ and ln Σ̃ for every action (heading change `turns[a]`) of one agent
-/// under particle `k`, `input` = (θx, θy, μ, Σ upper triangle); returns the
-/// action-independent part, which the filter's next update shares.
-#[inline]
-fn predict_into(
-    cfg: &PlannerConfig,
-    turns: &[f64],
-    k: usize,
-    input: &[f64; INPUTS],
-    pred_h: &mut [f64],
-    pred_s: &mut [f64],
-    pred_ln_s: &mut [f64],
-) -> Predicted {
-    let theta = nalgebra::Vector2::new(input[0], input[1]);
-    let (mu, sigma) =
-        swarmloc_common::belief::unpack_agent(input[2..].try_into().expect("nine agent values"));
-    let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
-    // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
-    let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
-    let g = cfg.sensor.geometry(mu_bar.x, mu_bar.y, &theta);
-    let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
-    let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
-    let sg = sigma_bar * grad_phi;
-    let (qa, qb, qc) = (grad_phi.dot(&sg), q.dot(&sg), q.dot(&(sigma_bar * q)));
-    let psi = wrap_angle(mu.z);
-    let (ln_gamma, r) = (cfg.sensor.ln_gamma(), cfg.sensor.noise_var());
-    for (a, &turn) in turns.iter().enumerate() {
-        let phi = wrap_angle(g.bearing_rad - (psi + turn));
-        let h = cfg.sensor.h_from(&g, phi);
-        let c = -2.0 * phi * ln_gamma;
-        // Σ̃ = H Σ̄ Hᵀ + R with H = h (c ∇φ + q)
-        let s = h * h * (c * c * qa + 2.0 * c * qb + qc) + r;
-        pred_h[a] = h;
-        pred_s[a] = s;
-        pred_ln_s[a] = s.ln();
+/// What one emitter's predictions share: the models, each action's heading change
+/// (g/V) tan u · dt, and the variance (σ dt)² of the emitter's random walk per axis.
+#[derive(Clone, Copy)]
+struct Predictor<'a> {
+    cfg: &'a PlannerConfig,
+    turns: &'a [f64],
+    walk_var: f64,
+}
+
+/// Per action of the (agent, particle) at hand: m = h, Σ̃, ln Σ̃ and c = −2φ ln γ
+/// (H = h (c ∇φ + q)).
+struct PerAction<'a> {
+    h: &'a mut [f64],
+    s: &'a mut [f64],
+    ln_s: &'a mut [f64],
+    c: &'a mut [f64],
+}
+
+impl Predictor<'_> {
+    /// m = h, Σ̃, ln Σ̃ and c for every action of one agent under particle `k`,
+    /// `input` = (θx, θy, μ, Σ upper triangle); returns the action-independent part,
+    /// which the filter's next update shares. A moving emitter's walk adds
+    /// |∂h/∂θ|² (σ dt)² to Σ̃ (given θ_t, θ_{t+1} is θ_t plus the walk; ∂h/∂θ =
+    /// −∂h/∂(x, y)): the quadratic forms take Σ̄ + (σ dt)² diag(1, 1, 0).
+    #[inline]
+    fn predict(&self, k: usize, input: &[f64; INPUTS], out: PerAction<'_>) -> Predicted {
+        let cfg = self.cfg;
+        let theta = nalgebra::Vector2::new(input[0], input[1]);
+        let (mu, sigma) =
+            swarmloc_common::belief::unpack_agent(input[2..].try_into().expect("nine agent values"));
+        let (mu_bar, f_x) = cfg.motion.f_and_jacobian(&mu, 0.0);
+        // [eq:EKFprior] Σ̄ = F Σ Fᵀ + P, shared by every action
+        let sigma_bar = cfg.motion.predict_cov(&f_x, &sigma, &cfg.process_noise);
+        let g = cfg.sensor.geometry(mu_bar.x, mu_bar.y, &theta);
+        let grad_phi = Vector3::new(g.dbearing_dxy.x, g.dbearing_dxy.y, -1.0);
+        let q = Vector3::new(g.dlnrange_dxy.x, g.dlnrange_dxy.y, 0.0);
+        let quad = if self.walk_var > 0.0 {
+            sigma_bar + Matrix3::from_diagonal(&Vector3::new(self.walk_var, self.walk_var, 0.0))
+        } else {
+            sigma_bar
+        };
+        let sg = quad * grad_phi;
+        let (qa, qb, qc) = (grad_phi.dot(&sg), q.dot(&sg), q.dot(&(quad * q)));
+        let psi = wrap_angle(mu.z);
+        let (ln_gamma, r) = (cfg.sensor.ln_gamma(), cfg.sensor.noise_var());
+        for (a, &turn) in self.turns.iter().enumerate() {
+            let phi = wrap_angle(g.bearing_rad - (psi + turn));
+            let h = cfg.sensor.h_from(&g, phi);
+            let c = -2.0 * phi * ln_gamma;
+            // Σ̃ = H Σ̄ Hᵀ + R with H = h (c ∇φ + q)
+            let s = h * h * (c * c * qa + 2.0 * c * qb + qc) + r;
+            out.h[a] = h;
+            out.s[a] = s;
+            out.ln_s[a] = s.ln();
+            out.c[a] = c;
+        }
+        Predicted {
+            k,
+            input: *input,
+            mu_bar_xy: [mu_bar.x, mu_bar.y],
+            sigma_bar,
+            geometry: g,
+        }
     }
-    Predicted {
-        k,
-        input: *input,
-        mu_bar_xy: [mu_bar.x, mu_bar.y],
-        sigma_bar,
-        geometry: g,
-    }
+}
+
+/// What one agent's fused pass over the groups reads: the predictor, which groups'
+/// values changed, each group's first particle and weight, and the belief's columns
+/// (θx, θy, the agent's nine blocks).
+struct Pass<'a> {
+    pred: Predictor<'a>,
+    changed: &'a [bool],
+    first: &'a [usize],
+    w: &'a [f64],
+    columns: [&'a [f64]; INPUTS],
+}
+
+/// Where it writes: m and W m (rows of G per action), with `JOINT` Σ̃ and c too (the
+/// joint pass's inputs), and the predictions.
+struct PassOut<'a> {
+    m: &'a mut [f64],
+    wm: &'a mut [f64],
+    s: &'a mut [f64],
+    c: &'a mut [f64],
+    shared: &'a mut Vec<Predicted>,
 }
 
 /// One agent's pass over the groups with N actions: a prediction where the agent's
 /// values change (`changed`), then per group and action m and W m into `m` and `wm`
 /// (rows of G) and the three sums Σ W m, Σ W (Σ̃ + m²), Σ W ln Σ̃, each a running total
 /// from 0 in group order.
-#[allow(clippy::too_many_arguments)]
 #[inline]
-fn agent_pass<const N: usize>(
-    cfg: &PlannerConfig,
-    turns: &[f64],
-    changed: &[bool],
-    first: &[usize],
-    w: &[f64],
-    columns: &[&[f64]; INPUTS],
-    m: &mut [f64],
-    wm: &mut [f64],
-    shared: &mut Vec<Predicted>,
-) -> [[f64; 3]; N] {
-    let n_g = w.len();
+fn agent_pass<const N: usize, const JOINT: bool>(pass: &Pass<'_>, out: &mut PassOut<'_>) -> [[f64; 3]; N] {
+    let n_g = pass.w.len();
     let mut acc = [[0.0f64; 3]; N];
-    let (mut h, mut s, mut l) = ([0.0f64; N], [0.0f64; N], [0.0f64; N]);
+    let (mut h, mut s, mut l, mut c) = ([0.0f64; N], [0.0f64; N], [0.0f64; N], [0.0f64; N]);
     for g in 0..n_g {
-        if changed[g] {
-            let k = first[g];
-            let input: [f64; INPUTS] = std::array::from_fn(|c| columns[c][k]);
-            shared.push(predict_into(cfg, turns, k, &input, &mut h, &mut s, &mut l));
+        if pass.changed[g] {
+            let k = pass.first[g];
+            let input: [f64; INPUTS] = std::array::from_fn(|col| pass.columns[col][k]);
+            let per_action = PerAction {
+                h: &mut h,
+                s: &mut s,
+                ln_s: &mut l,
+                c: &mut c,
+            };
+            out.shared.push(pass.pred.predict(k, &input, per_action));
         }
-        let wg = w[g];
+        let wg = pass.w[g];
         for r in 0..N {
-            m[r * n_g + g] = h[r];
-            wm[r * n_g + g] = wg * h[r];
+            out.m[r * n_g + g] = h[r];
+            out.wm[r * n_g + g] = wg * h[r];
+            if JOINT {
+                out.s[r * n_g + g] = s[r];
+                out.c[r * n_g + g] = c[r];
+            }
             acc[r][0] += wg * h[r];
             acc[r][1] += wg * (s[r] + h[r] * h[r]);
             acc[r][2] += wg * l[r];
@@ -296,7 +351,13 @@ fn pair_index(p: usize, q: usize, m: usize) -> usize {
 }
 
 impl FastEvaluator {
+    /// Emitter 0's evaluator (the one emitter of the paper's scenario).
     pub fn new(cfg: &PlannerConfig) -> Self {
+        Self::for_emitter(cfg, 0)
+    }
+
+    /// Emitter `e`'s evaluator: its random walk, if it has one, enters Σ̃.
+    pub fn for_emitter(cfg: &PlannerConfig, e: usize) -> Self {
         let n_a = cfg.actions.len();
         Self {
             turns: cfg.actions.iter().map(|&u| cfg.motion.turn_rad(u)).collect(),
@@ -304,21 +365,10 @@ impl FastEvaluator {
             pred_h: vec![0.0; n_a],
             pred_s: vec![0.0; n_a],
             pred_ln_s: vec![0.0; n_a],
+            pred_c: vec![0.0; n_a],
+            walk_var: cfg.emitters.get(e).map_or(0.0, |em| em.walk_var_m2),
             ..Self::default()
         }
-    }
-
-    /// m = h and Σ̃ for every action of one (agent, particle), into `pred_*`.
-    fn predict(&mut self, cfg: &PlannerConfig, k: usize, input: &[f64; INPUTS]) -> Predicted {
-        predict_into(
-            cfg,
-            &self.turns,
-            k,
-            input,
-            &mut self.pred_h,
-            &mut self.pred_s,
-            &mut self.pred_ln_s,
-        )
     }
 
     /// The action-independent predictions the last prepared belief was scored with:
@@ -447,127 +497,236 @@ impl FastEvaluator {
 
     /// Every per-(agent, action) moment over the groups.
     fn moments(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>) {
+        self.reset_moments(cfg, belief);
+        for p in 0..self.active.len() {
+            let agent = self.active[p];
+            self.mark_changed(belief, agent);
+            match (self.n_a == FUSED_ACTIONS, self.coupled) {
+                (true, false) => self.agent_fused::<false>(cfg, belief, p),
+                (true, true) => self.agent_fused::<true>(cfg, belief, p),
+                (false, _) => {
+                    self.agent_rows(cfg, belief, p);
+                    self.agent_sums(p);
+                }
+            }
+            if self.coupled {
+                self.agent_coupling(p);
+            }
+        }
+        self.finish_moments();
+    }
+
+    /// Sizes and clears the sums of the agents planned for, and the predictions.
+    fn reset_moments(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>) {
         let (n_a, m, n_g) = (self.n_a, self.active.len(), self.group_first.len());
         let per_agent = n_a * n_g;
         self.m.resize(m * per_agent, 0.0);
         self.wm.resize(m * per_agent, 0.0);
-        for v in [&mut self.s1, &mut self.s2, &mut self.lsum, &mut self.var] {
+        for v in [
+            &mut self.s1,
+            &mut self.s2,
+            &mut self.lsum,
+            &mut self.var,
+            &mut self.vbar,
+        ] {
             v.clear();
             v.resize(m * n_a, 0.0);
         }
+        self.hbar.clear();
+        self.hbar.resize(m * n_a, Vector3::zeros());
+        self.pbar.clear();
+        self.pbar.resize(m, Matrix3::zeros());
         self.pred_rows_s.resize(per_agent, 0.0);
         self.pred_rows_ln_s.resize(per_agent, 0.0);
-        let (tx, ty) = (belief.theta_x(), belief.theta_y());
-        self.shared.models = Some((cfg.motion, cfg.sensor, cfg.process_noise));
+        self.pred_rows_c.resize(per_agent, 0.0);
+        // A moving emitter's θ takes its walk before the filter predicts, so no
+        // prediction of this belief is the filter's: none is handed on.
+        self.shared.models = (self.walk_var == 0.0).then_some((cfg.motion, cfg.sensor, cfg.process_noise));
         self.shared
             .per_agent
             .resize_with(belief.layout.n_agents, Vec::new);
         for v in &mut self.shared.per_agent {
             v.clear();
         }
-        for p in 0..m {
-            let agent = self.active[p];
-            let base = belief.layout.agent_base(agent);
-            let blocks: [&[f64]; AGENT_BLOCKS] = std::array::from_fn(|c| belief.block(base + c));
-            // Pass 1: m, Σ̃ and ln Σ̃ of every (action, group), at [a·G + g]. A group
-            // whose values for this agent equal the previous group's (a resampled copy,
-            // or a particle that differs only in another agent) predicts the same: one
-            // prediction per run of equal groups (exact; see the estimator's
-            // ekf_step_agent). "Equal" is `==` on every value.
-            self.changed.clear();
-            self.changed.resize(n_g, false);
-            if n_g > 0 {
-                self.changed[0] = true;
+    }
+
+    /// Which groups' values for `agent` differ from the previous group's, into
+    /// `changed`: a group whose values equal the previous group's (a resampled copy,
+    /// or a particle that differs only in another agent) predicts the same, so there
+    /// is one prediction per run of equal groups (exact; see the estimator's
+    /// ekf_step_agent). "Equal" is `==` on every value.
+    fn mark_changed(&mut self, belief: &BeliefView<'_>, agent: usize) {
+        let n_g = self.group_first.len();
+        let base = belief.layout.agent_base(agent);
+        let blocks: [&[f64]; AGENT_BLOCKS] = std::array::from_fn(|c| belief.block(base + c));
+        let (tx, ty) = (belief.theta_x(), belief.theta_y());
+        self.changed.clear();
+        self.changed.resize(n_g, false);
+        if n_g > 0 {
+            self.changed[0] = true;
+        }
+        if n_g == belief.layout.n_particles {
+            let all: [&[f64]; INPUTS] = std::array::from_fn(|c| match c {
+                0 => &tx[..n_g],
+                1 => &ty[..n_g],
+                _ => &blocks[c - 2][..n_g],
+            });
+            for (k, c) in self.changed.iter_mut().enumerate().skip(1) {
+                *c = all.iter().any(|b| b[k] != b[k - 1]);
             }
-            let per_particle = n_g == belief.layout.n_particles;
-            if per_particle {
-                let all: [&[f64]; INPUTS] = std::array::from_fn(|c| match c {
-                    0 => &tx[..n_g],
-                    1 => &ty[..n_g],
-                    _ => &blocks[c - 2][..n_g],
-                });
-                for (k, c) in self.changed.iter_mut().enumerate().skip(1) {
-                    *c = all.iter().any(|b| b[k] != b[k - 1]);
-                }
-            } else {
-                for g in 1..n_g {
-                    let (k, k0) = (self.group_first[g], self.group_first[g - 1]);
-                    self.changed[g] = [tx, ty].into_iter().chain(blocks).any(|b| b[k] != b[k0]);
-                }
-            }
-            if n_a == FUSED_ACTIONS {
-                let columns: [&[f64]; INPUTS] = std::array::from_fn(|c| match c {
-                    0 => tx,
-                    1 => ty,
-                    _ => blocks[c - 2],
-                });
-                let range = p * per_agent..(p + 1) * per_agent;
-                let sums = agent_pass::<FUSED_ACTIONS>(
-                    cfg,
-                    &self.turns,
-                    &self.changed,
-                    &self.group_first,
-                    &self.group_w,
-                    &columns,
-                    &mut self.m[range.clone()],
-                    &mut self.wm[range],
-                    &mut self.shared.per_agent[agent],
-                );
-                for (a, [s1, s2, l]) in sums.into_iter().enumerate() {
-                    (self.s1[p * n_a + a], self.s2[p * n_a + a], self.lsum[p * n_a + a]) = (s1, s2, l);
-                }
-                continue;
-            }
-            let mut g0 = 0;
-            while g0 < n_g {
-                let g1 = (g0 + 1..n_g).find(|&g| self.changed[g]).unwrap_or(n_g);
-                let k = self.group_first[g0];
-                let mut input = [0.0; INPUTS];
-                (input[0], input[1]) = (tx[k], ty[k]);
-                for (v, b) in input[2..].iter_mut().zip(&blocks) {
-                    *v = b[k];
-                }
-                let shared = self.predict(cfg, k, &input);
-                self.shared.per_agent[agent].push(shared);
-                for a in 0..n_a {
-                    let run = a * n_g + g0..a * n_g + g1;
-                    self.m[p * per_agent + run.start..p * per_agent + run.end].fill(self.pred_h[a]);
-                    self.pred_rows_s[run.clone()].fill(self.pred_s[a]);
-                    self.pred_rows_ln_s[run].fill(self.pred_ln_s[a]);
-                }
-                g0 = g1;
-            }
-            // Pass 2: the weighted sums, a few actions at a time so that each sum is one
-            // running total in a register (each still added up in group order).
-            let rows = Rows {
-                w: &self.group_w,
-                m: &self.m[p * per_agent..(p + 1) * per_agent],
-                s: &self.pred_rows_s,
-                ln_s: &self.pred_rows_ln_s,
-            };
-            let wm = &mut self.wm[p * per_agent..(p + 1) * per_agent];
-            let mut a = 0;
-            while a < n_a {
-                let r = if a + SUM_ROWS <= n_a {
-                    let sums = rows.sums::<SUM_ROWS>(a, &mut wm[a * n_g..(a + SUM_ROWS) * n_g]);
-                    for (j, [s1, s2, l]) in sums.into_iter().enumerate() {
-                        (
-                            self.s1[p * n_a + a + j],
-                            self.s2[p * n_a + a + j],
-                            self.lsum[p * n_a + a + j],
-                        ) = (s1, s2, l);
-                    }
-                    SUM_ROWS
-                } else {
-                    let [[s1, s2, l]] = rows.sums::<1>(a, &mut wm[a * n_g..(a + 1) * n_g]);
-                    (self.s1[p * n_a + a], self.s2[p * n_a + a], self.lsum[p * n_a + a]) = (s1, s2, l);
-                    1
-                };
-                a += r;
+        } else {
+            for g in 1..n_g {
+                let (k, k0) = (self.group_first[g], self.group_first[g - 1]);
+                self.changed[g] = [tx, ty].into_iter().chain(blocks).any(|b| b[k] != b[k0]);
             }
         }
+    }
+
+    /// The columns agent `agent`'s predictions read: θx, θy and its nine blocks.
+    fn columns<'b>(belief: &BeliefView<'b>, agent: usize) -> [&'b [f64]; INPUTS] {
+        let base = belief.layout.agent_base(agent);
+        std::array::from_fn(|c| match c {
+            0 => belief.theta_x(),
+            1 => belief.theta_y(),
+            _ => belief.block(base + c - 2),
+        })
+    }
+
+    /// Agent p's predictions and sums in one pass ([`agent_pass`]), for the default
+    /// action count.
+    fn agent_fused<const JOINT: bool>(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>, p: usize) {
+        let (n_a, agent) = (self.n_a, self.active[p]);
+        let per_agent = n_a * self.group_first.len();
+        let range = p * per_agent..(p + 1) * per_agent;
+        let pass = Pass {
+            pred: Predictor {
+                cfg,
+                turns: &self.turns,
+                walk_var: self.walk_var,
+            },
+            changed: &self.changed,
+            first: &self.group_first,
+            w: &self.group_w,
+            columns: Self::columns(belief, agent),
+        };
+        let mut out = PassOut {
+            m: &mut self.m[range.clone()],
+            wm: &mut self.wm[range],
+            s: &mut self.pred_rows_s,
+            c: &mut self.pred_rows_c,
+            shared: &mut self.shared.per_agent[agent],
+        };
+        let sums = agent_pass::<FUSED_ACTIONS, JOINT>(&pass, &mut out);
+        for (a, [s1, s2, l]) in sums.into_iter().enumerate() {
+            (self.s1[p * n_a + a], self.s2[p * n_a + a], self.lsum[p * n_a + a]) = (s1, s2, l);
+        }
+    }
+
+    /// Pass 1 for other action counts: m, Σ̃, ln Σ̃ and c of every (action, group), at
+    /// [a·G + g], one prediction per run of equal groups.
+    fn agent_rows(&mut self, cfg: &PlannerConfig, belief: &BeliefView<'_>, p: usize) {
+        let (n_a, n_g, agent) = (self.n_a, self.group_first.len(), self.active[p]);
+        let per_agent = n_a * n_g;
+        let columns = Self::columns(belief, agent);
+        let pred = Predictor {
+            cfg,
+            turns: &self.turns,
+            walk_var: self.walk_var,
+        };
+        let mut g0 = 0;
+        while g0 < n_g {
+            let g1 = (g0 + 1..n_g).find(|&g| self.changed[g]).unwrap_or(n_g);
+            let k = self.group_first[g0];
+            let input: [f64; INPUTS] = std::array::from_fn(|c| columns[c][k]);
+            let per_action = PerAction {
+                h: &mut self.pred_h,
+                s: &mut self.pred_s,
+                ln_s: &mut self.pred_ln_s,
+                c: &mut self.pred_c,
+            };
+            self.shared.per_agent[agent].push(pred.predict(k, &input, per_action));
+            for a in 0..n_a {
+                let run = a * n_g + g0..a * n_g + g1;
+                self.m[p * per_agent + run.start..p * per_agent + run.end].fill(self.pred_h[a]);
+                self.pred_rows_s[run.clone()].fill(self.pred_s[a]);
+                self.pred_rows_ln_s[run.clone()].fill(self.pred_ln_s[a]);
+                self.pred_rows_c[run].fill(self.pred_c[a]);
+            }
+            g0 = g1;
+        }
+    }
+
+    /// Pass 2 for other action counts: the weighted sums, a few actions at a time so
+    /// that each sum is one running total in a register (each still added up in group
+    /// order).
+    fn agent_sums(&mut self, p: usize) {
+        let (n_a, n_g) = (self.n_a, self.group_first.len());
+        let per_agent = n_a * n_g;
+        let rows = Rows {
+            w: &self.group_w,
+            m: &self.m[p * per_agent..(p + 1) * per_agent],
+            s: &self.pred_rows_s,
+            ln_s: &self.pred_rows_ln_s,
+        };
+        let wm = &mut self.wm[p * per_agent..(p + 1) * per_agent];
+        let mut a = 0;
+        while a < n_a {
+            let r = if a + SUM_ROWS <= n_a {
+                let sums = rows.sums::<SUM_ROWS>(a, &mut wm[a * n_g..(a + SUM_ROWS) * n_g]);
+                for (j, [s1, s2, l]) in sums.into_iter().enumerate() {
+                    let i = p * n_a + a + j;
+                    (self.s1[i], self.s2[i], self.lsum[i]) = (s1, s2, l);
+                }
+                SUM_ROWS
+            } else {
+                let [[s1, s2, l]] = rows.sums::<1>(a, &mut wm[a * n_g..(a + 1) * n_g]);
+                (self.s1[p * n_a + a], self.s2[p * n_a + a], self.lsum[p * n_a + a]) = (s1, s2, l);
+                1
+            };
+            a += r;
+        }
+    }
+
+    /// The sums the coupling between emitters needs, for agent p (the active agent at
+    /// position p), from its rows and its predictions (one per run of equal groups):
+    /// H̄(a) = Σ W h (c ∇φ + q), Σ W Σ̃(a) and Σ W Σ̄, each a running total from 0 in
+    /// group order.
+    fn agent_coupling(&mut self, p: usize) {
+        let (n_a, n_g, agent) = (self.n_a, self.group_first.len(), self.active[p]);
+        let per_agent = n_a * n_g;
+        let m_rows = &self.m[p * per_agent..(p + 1) * per_agent];
+        let preds = &self.shared.per_agent[agent];
+        let hbar = &mut self.hbar[p * n_a..(p + 1) * n_a];
+        let vbar = &mut self.vbar[p * n_a..(p + 1) * n_a];
+        let mut pbar = Matrix3::zeros();
+        let mut next = 0;
+        let (mut grad, mut q, mut sigma_bar) = (Vector3::zeros(), Vector3::zeros(), Matrix3::zeros());
+        for g in 0..n_g {
+            if self.changed[g] {
+                let pr = &preds[next];
+                next += 1;
+                let geo = &pr.geometry;
+                grad = Vector3::new(geo.dbearing_dxy.x, geo.dbearing_dxy.y, -1.0);
+                q = Vector3::new(geo.dlnrange_dxy.x, geo.dlnrange_dxy.y, 0.0);
+                sigma_bar = pr.sigma_bar;
+            }
+            let wg = self.group_w[g];
+            pbar += sigma_bar * wg;
+            for a in 0..n_a {
+                let i = a * n_g + g;
+                let (h, c) = (m_rows[i], self.pred_rows_c[i]);
+                hbar[a] += (grad * c + q) * (wg * h);
+                vbar[a] += wg * self.pred_rows_s[i];
+            }
+        }
+        self.pbar[p] = pbar;
+    }
+
+    /// Σ̂_pp = Σw(Σ̃ + m²) − μ̂² [eq:gaussian_approx], and the cross moments' table for
+    /// this belief (computed on demand).
+    fn finish_moments(&mut self) {
+        let (n_a, m) = (self.n_a, self.active.len());
         for (v, (&s1, &s2)) in self.var.iter_mut().zip(self.s1.iter().zip(&self.s2)) {
-            // [eq:gaussian_approx] Σ̂_ii = Σw(Σ̃ + m²) − μ̂²
             *v = s2 - s1 * s1;
         }
         let n_cross = m * m.saturating_sub(1) / 2 * n_a * n_a;
@@ -673,108 +832,73 @@ impl FastEvaluator {
     /// The score of one joint action: `a[p]` is the action index of the p-th agent
     /// planned for. One Cholesky factorization of Σ̂.
     pub fn score(&mut self, a: &[usize]) -> f64 {
-        let m = self.active.len();
         let mut mat = std::mem::take(&mut self.mat);
-        let mut cond = 0.0;
-        for p in 0..m {
-            mat[p * m + p] = self.var(p, a[p]);
-            cond += self.lsum(p, a[p]);
-            for q in p + 1..m {
-                let c = self.sigma_hat(p, a[p], q, a[q]);
-                mat[p * m + q] = c;
-                mat[q * m + p] = c;
-            }
-        }
-        let logdet = crate::cholesky_logdet(&mut mat, m);
+        let score = objective::score(self, a, &mut mat);
         self.mat = mat;
-        match logdet {
-            Some(logdet) => logdet - cond,
-            None => f64::NEG_INFINITY,
-        }
+        score
     }
 
     /// Scores every joint action of the agents planned for into `out` (length
     /// |A|^n_active), the first agent's action slowest; each equal, bit for bit, to
-    /// [`Self::score`] of that joint action.
-    ///
-    /// Row p of the Cholesky factor L of Σ̂ depends only on the actions of agents 0..=p,
-    /// so in index order it is recomputed only when one of those changes: per joint
-    /// action only the last row, one log and a few flops. The rows are the same
-    /// arithmetic as [`crate::cholesky_logdet`]'s columns, in the same order.
+    /// [`Self::score`] of that joint action (see [`objective::score_exhaustive`]).
     pub fn score_exhaustive(&mut self, out: &mut [f64]) {
-        let (m, n_a) = (self.active.len(), self.n_a);
-        if m == 0 {
-            out.fill(0.0);
-            return;
-        }
-        self.fill_cross();
-        let mut l = std::mem::take(&mut self.mat);
-        let mut digits = vec![0usize; m];
-        // Per row: log-determinant and Σ lsum of rows 0..=p (NaN once a pivot failed).
-        let mut logdet = vec![0.0f64; m];
-        let mut cond = vec![0.0f64; m];
-        let mut ok = vec![false; m];
-        let mut from = 0;
-        for slot in out.iter_mut() {
-            for p in from..m {
-                if p > 0 && !ok[p - 1] {
-                    ok[p] = false;
-                    continue;
-                }
-                let d_p = digits[p];
-                for q in 0..p {
-                    let mut v = self.sigma_hat(q, digits[q], p, d_p);
-                    for r in 0..q {
-                        v -= l[p * m + r] * l[q * m + r];
-                    }
-                    l[p * m + q] = v / l[q * m + q];
-                }
-                let mut d = self.var(p, d_p);
-                for r in 0..p {
-                    d -= l[p * m + r] * l[p * m + r];
-                }
-                if !(d > 0.0 && d.is_finite()) {
-                    ok[p] = false;
-                    continue;
-                }
-                l[p * m + p] = d.sqrt();
-                let (ld0, c0) = if p == 0 {
-                    (0.0, 0.0)
-                } else {
-                    (logdet[p - 1], cond[p - 1])
-                };
-                logdet[p] = ld0 + d.ln();
-                cond[p] = c0 + self.lsum(p, d_p);
-                ok[p] = true;
-            }
-            *slot = if ok[m - 1] {
-                logdet[m - 1] - cond[m - 1]
-            } else {
-                f64::NEG_INFINITY
-            };
-            // Next joint action; `from` is the slowest digit that changed.
-            from = m;
-            while from > 0 {
-                from -= 1;
-                digits[from] += 1;
-                if digits[from] < n_a {
-                    break;
-                }
-                digits[from] = 0;
-            }
-        }
-        self.mat = l;
+        let mut mat = std::mem::take(&mut self.mat);
+        objective::score_exhaustive(self, out, &mut mat);
+        self.mat = mat;
     }
 
     /// Each agent's own best action: the argmax (tie rule) of log Σ̂_pp(a) − Σw log Σ̃,
     /// its score were it alone.
+    #[cfg(test)]
     pub(crate) fn marginal_best(&self) -> Vec<usize> {
-        let n_a = self.n_a;
-        (0..self.active.len())
-            .map(|p| {
-                let marginal: Vec<f64> = (0..n_a).map(|b| self.var(p, b).ln() - self.lsum(p, b)).collect();
-                crate::select_argmax(&marginal)
-            })
-            .collect()
+        objective::marginal_best(self)
+    }
+
+    /// H̄_p(a) = Σ_k w_k H_pk(a), the mean over the particles of the SNR's Jacobian wrt
+    /// agent p's pose (prepared with `coupled`).
+    #[inline]
+    pub(crate) fn hbar(&self, p: usize, a: usize) -> &Vector3<f64> {
+        &self.hbar[p * self.n_a + a]
+    }
+
+    /// Σ_k w_k Σ̃_pk(a), the mean conditional variance (prepared with `coupled`).
+    #[inline]
+    pub(crate) fn vbar(&self, p: usize, a: usize) -> f64 {
+        self.vbar[p * self.n_a + a]
+    }
+
+    /// Σ_k w_k Σ̄_pk, agent p's predicted pose covariance given θ (prepared with
+    /// `coupled`).
+    #[inline]
+    pub(crate) fn pbar(&self, p: usize) -> &Matrix3<f64> {
+        &self.pbar[p]
+    }
+}
+
+/// One emitter's objective: one block, u_p = Σ w log Σ̃.
+impl Objective for FastEvaluator {
+    fn n_actions(&self) -> usize {
+        self.n_a
+    }
+    fn n_agents(&self) -> usize {
+        self.active.len()
+    }
+    fn n_blocks(&self) -> usize {
+        1
+    }
+    #[inline]
+    fn var(&self, _e: usize, p: usize, a: usize) -> f64 {
+        FastEvaluator::var(self, p, a)
+    }
+    #[inline]
+    fn sigma_hat(&mut self, _e: usize, p: usize, a: usize, q: usize, b: usize) -> f64 {
+        FastEvaluator::sigma_hat(self, p, a, q, b)
+    }
+    #[inline]
+    fn unary(&self, p: usize, a: usize) -> f64 {
+        self.lsum(p, a)
+    }
+    fn fill_cross(&mut self) {
+        FastEvaluator::fill_cross(self);
     }
 }

@@ -21,15 +21,19 @@
 
 mod active;
 mod fast;
+mod joint;
+mod objective;
 mod reference;
 mod search;
 
 use nalgebra::Matrix3;
 pub use swarmloc_common::PlannerSearch;
-use swarmloc_common::{BeliefView, Method, MotionModel, Scenario, SensorModel};
+use swarmloc_common::scenario::EmitterObjective;
+use swarmloc_common::{BeliefView, Emitter, Method, MotionModel, Scenario, SensorModel};
 
 pub use active::{ActiveAgents, INACTIVE_AFTER_MISSES};
 pub use fast::{FastEvaluator, Moments};
+pub use joint::Joint;
 
 /// What the planner assumes.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,6 +48,19 @@ pub struct PlannerConfig {
     pub max_joint_actions: u64,
     /// Which search (`auto`: the rule above).
     pub search: PlannerSearch,
+    /// The emitters, in index order (one for the paper's scenario).
+    pub emitters: Vec<PlannedEmitter>,
+    /// With several emitters heard, the joint objective or the per-emitter sum.
+    pub objective: EmitterObjective,
+}
+
+/// What the planner assumes of one emitter: when it transmits and how it moves.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedEmitter {
+    /// The scenario's emitter (its schedule).
+    pub spec: Emitter,
+    /// (σ dt)² of its random walk per axis over one tick (0: static).
+    pub walk_var_m2: f64,
 }
 
 impl PlannerConfig {
@@ -55,6 +72,15 @@ impl PlannerConfig {
             actions: scenario.action_set(),
             max_joint_actions: scenario.planner().max_joint_actions,
             search: scenario.planner().search,
+            emitters: scenario
+                .emitters()
+                .iter()
+                .map(|e| PlannedEmitter {
+                    spec: e.clone(),
+                    walk_var_m2: e.step_sigma_m(scenario.motion().dt_s).powi(2),
+                })
+                .collect(),
+            objective: scenario.planner().emitters,
         }
     }
 
@@ -192,8 +218,9 @@ pub(crate) fn cholesky_logdet(a: &mut [f64], n: usize) -> Option<f64> {
 #[derive(Debug, Clone)]
 pub struct Planner {
     cfg: PlannerConfig,
-    fast: FastEvaluator,
+    joint: Joint,
     scratch: search::Scratch,
+    mat: Vec<f64>,
     scores: Vec<f64>,
     all: Vec<bool>,
     exact_rescores: u64,
@@ -202,9 +229,10 @@ pub struct Planner {
 impl Planner {
     pub fn new(cfg: PlannerConfig) -> Self {
         Self {
-            fast: FastEvaluator::new(&cfg),
+            joint: Joint::default(),
             cfg,
             scratch: search::Scratch::default(),
+            mat: Vec::new(),
             scores: Vec::new(),
             all: Vec::new(),
             exact_rescores: 0,
@@ -217,15 +245,23 @@ impl Planner {
         self.exact_rescores
     }
 
-    /// The evaluator of the last belief planned for (its moments and counters).
+    /// Emitter 0's evaluator of the last belief planned for (its moments and
+    /// counters); [`Self::evaluators`] has every emitter's.
     pub fn evaluator(&self) -> &FastEvaluator {
-        &self.fast
+        &self.joint.evaluators()[0]
     }
 
-    /// The action-independent predictions of the last plan, for the filter's update of
-    /// the belief planned for ([`swarmloc_common::models::Predictions`]).
-    pub fn predictions(&self) -> &swarmloc_common::models::Predictions {
-        self.fast.predictions()
+    /// Every emitter's evaluator, and which emitters the last plan's objective had.
+    pub fn evaluators(&self) -> &Joint {
+        &self.joint
+    }
+
+    /// Per emitter, in index order, the action-independent predictions of the last
+    /// plan, for the filter's update of the belief planned for
+    /// ([`swarmloc_common::models::Predictions`]; empty for an emitter the plan left
+    /// out, and for a moving one, whose θ walks before the filter predicts).
+    pub fn predictions(&self) -> &[swarmloc_common::models::Predictions] {
+        self.joint.predictions()
     }
 
     /// The search `plan_for` runs for `n_active` agents.
@@ -248,8 +284,20 @@ impl Planner {
         &self.cfg
     }
 
-    /// The score of every joint action, in index order (agent 0's action slowest).
+    /// The score of every joint action, in index order (agent 0's action slowest),
+    /// with every emitter in the objective.
     pub fn score_all(&mut self, belief: &BeliefView<'_>, evaluator: Evaluator) -> Result<&[f64], PlanError> {
+        self.score_all_at(belief, evaluator, None)
+    }
+
+    /// [`Self::score_all`] for a plan of tick `next_tick` (`None`: every emitter in
+    /// the objective; see [`Self::plan_at`]).
+    pub fn score_all_at(
+        &mut self,
+        belief: &BeliefView<'_>,
+        evaluator: Evaluator,
+        next_tick: Option<u32>,
+    ) -> Result<&[f64], PlanError> {
         let n_v = belief.layout.n_agents;
         let n_joint = self
             .cfg
@@ -260,22 +308,24 @@ impl Planner {
                 n_agents: n_v,
                 limit: self.cfg.max_joint_actions,
             })?;
+        self.joint.select(&self.cfg, belief.layout.n_emitters, next_tick);
         match evaluator {
             Evaluator::Fast => {
-                self.fast.prepare(&self.cfg, belief);
+                let all = vec![true; n_v];
+                self.joint.prepare(&self.cfg, belief, &all, Moments::PerParticle);
                 self.scores.clear();
                 self.scores.extend((0..n_joint).map(|_| 0.0));
-                self.fast.score_exhaustive(&mut self.scores);
+                objective::score_exhaustive(&mut self.joint, &mut self.scores, &mut self.mat);
             }
             Evaluator::Reference => {
-                self.scores = reference::score_all(&self.cfg, belief, n_joint);
+                self.scores = reference::score_all(&self.cfg, belief, n_joint, self.joint.entering());
             }
         }
         Ok(&self.scores)
     }
 
     /// The plan for the next tick from `belief`, with the fast evaluator and the
-    /// configured search ([`Self::search_for`]).
+    /// configured search ([`Self::search_for`]), every emitter in the objective.
     pub fn plan(&mut self, belief: &BeliefView<'_>) -> Plan {
         let mut all = std::mem::take(&mut self.all);
         all.clear();
@@ -283,6 +333,13 @@ impl Planner {
         let plan = self.plan_for(belief, &all);
         self.all = all;
         plan
+    }
+
+    /// [`Self::plan`] for tick `next_tick`: only the emitters that transmit then are in
+    /// the objective (all of them if none does). With one emitter, [`Self::plan`].
+    pub fn plan_at(&mut self, belief: &BeliefView<'_>, next_tick: u32) -> Plan {
+        let all = vec![true; belief.layout.n_agents];
+        self.plan_for_at(belief, &all, next_tick)
     }
 
     /// The index of the straight-flight action (the bank angle closest to 0, the
@@ -298,18 +355,43 @@ impl Planner {
     /// active this is [`Self::plan`]; with agent j inactive it is the plan of the
     /// belief without agent j (tested).
     pub fn plan_for(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Plan {
-        match self.plan_impl(belief, active, false) {
+        self.plan_checked_or_not(belief, active, None)
+    }
+
+    /// [`Self::plan_for`] for tick `next_tick` (see [`Self::plan_at`]).
+    pub fn plan_for_at(&mut self, belief: &BeliefView<'_>, active: &[bool], next_tick: u32) -> Plan {
+        self.plan_checked_or_not(belief, active, Some(next_tick))
+    }
+
+    fn plan_checked_or_not(
+        &mut self,
+        belief: &BeliefView<'_>,
+        active: &[bool],
+        next_tick: Option<u32>,
+    ) -> Plan {
+        match self.plan_impl(belief, active, false, next_tick) {
             Ok(plan) => plan,
             Err(e) => unreachable!("planning without the check cannot fail: {e}"),
         }
     }
 
     /// [`Self::plan_for`] for a belief from outside the process (the planner role's,
-    /// from shared memory): [`PlanError::NonFiniteBelief`] when a value of it is NaN
-    /// or infinite, found in the first pass over the belief rather than a scan of its
-    /// own. A finite belief gets the plan of [`Self::plan_for`].
+    /// from shared memory): [`PlanError::NonFiniteBelief`] when a value of it (of any
+    /// emitter's belief) is NaN or infinite, found in the first pass over the belief
+    /// rather than a scan of its own. A finite belief gets the plan of
+    /// [`Self::plan_for`].
     pub fn try_plan_for(&mut self, belief: &BeliefView<'_>, active: &[bool]) -> Result<Plan, PlanError> {
-        self.plan_impl(belief, active, true)
+        self.plan_impl(belief, active, true, None)
+    }
+
+    /// [`Self::try_plan_for`] for tick `next_tick` (see [`Self::plan_at`]).
+    pub fn try_plan_for_at(
+        &mut self,
+        belief: &BeliefView<'_>,
+        active: &[bool],
+        next_tick: u32,
+    ) -> Result<Plan, PlanError> {
+        self.plan_impl(belief, active, true, Some(next_tick))
     }
 
     fn plan_impl(
@@ -317,55 +399,38 @@ impl Planner {
         belief: &BeliefView<'_>,
         active: &[bool],
         check: bool,
+        next_tick: Option<u32>,
     ) -> Result<Plan, PlanError> {
         let n_v = belief.layout.n_agents;
         let m = (0..n_v)
             .filter(|&i| active.get(i).copied().unwrap_or(true))
             .count();
         let search = self.search_for(m);
+        self.joint.select(&self.cfg, belief.layout.n_emitters, next_tick);
         if check {
-            if !self.fast.prepare_checked(&self.cfg, belief, active) {
+            if !self.joint.prepare_checked(&self.cfg, belief, active) {
                 return Err(PlanError::NonFiniteBelief);
             }
         } else {
-            self.fast
-                .prepare_with(&self.cfg, belief, active, Moments::FoldCopies);
+            self.joint.prepare(&self.cfg, belief, active, Moments::FoldCopies);
         }
-        let n_a = self.cfg.actions.len();
         let (sub, score) = match search {
-            Search::Exhaustive => {
-                let n_joint = self.cfg.n_joint(m).expect("exhaustive only when it fits") as usize;
-                self.scores.clear();
-                self.scores.resize(n_joint, 0.0);
-                self.fast.score_exhaustive(&mut self.scores);
-                let mut best = select_argmax(&self.scores);
-                // Folding copies moves the scores by rounding; where that could change the
-                // tie rule's choice, score again particle by particle, in particle order,
-                // so the choice is the per-particle sums' choice.
-                if self.fast.n_groups() < belief.layout.n_particles && !choice_is_clear(&self.scores, best) {
-                    self.exact_rescores += 1;
-                    self.fast
-                        .prepare_with(&self.cfg, belief, active, Moments::PerParticle);
-                    self.fast.score_exhaustive(&mut self.scores);
-                    best = select_argmax(&self.scores);
-                }
-                (joint_action(best as u64, n_a, m), self.scores[best])
-            }
+            Search::Exhaustive => self.exhaustive(belief, active, m),
             Search::CoordinateAscent | Search::Greedy | Search::GreedyAscent => {
                 let mut a = if search == Search::CoordinateAscent {
-                    self.fast.marginal_best()
+                    objective::marginal_best(&self.joint)
                 } else {
-                    search::greedy(&mut self.fast, &mut self.scratch)
+                    search::greedy(&mut self.joint, &mut self.scratch)
                 };
                 if search != Search::Greedy {
-                    search::coordinate_ascent(&mut self.fast, &mut a, &mut self.scratch, MAX_SWEEPS);
+                    search::coordinate_ascent(&mut self.joint, &mut a, &mut self.scratch, MAX_SWEEPS);
                 }
-                let score = self.fast.score(&a);
+                let score = objective::score(&mut self.joint, &a, &mut self.mat);
                 (a, score)
             }
         };
         let mut action_idx = vec![self.straight_action(); n_v];
-        for (p, &i) in self.fast.active().iter().enumerate() {
+        for (p, &i) in self.joint.active().iter().enumerate() {
             action_idx[i] = sub[p];
         }
         let controls = action_idx.iter().map(|&a| self.cfg.actions[a]).collect();
@@ -376,7 +441,30 @@ impl Planner {
             search,
         })
     }
+
+    /// Every joint action of the `m` agents planned for, scored (folded); the tie
+    /// rule's choice and its score.
+    fn exhaustive(&mut self, belief: &BeliefView<'_>, active: &[bool], m: usize) -> (Vec<usize>, f64) {
+        let n_a = self.cfg.actions.len();
+        let n_joint = self.cfg.n_joint(m).expect("exhaustive only when it fits") as usize;
+        self.scores.clear();
+        self.scores.resize(n_joint, 0.0);
+        objective::score_exhaustive(&mut self.joint, &mut self.scores, &mut self.mat);
+        let mut best = select_argmax(&self.scores);
+        // Folding copies moves the scores by rounding; where that could change the
+        // tie rule's choice, score again particle by particle, in particle order, so
+        // the choice is the per-particle sums' choice.
+        if self.joint.folded(belief.layout.n_particles) && !choice_is_clear(&self.scores, best) {
+            self.exact_rescores += 1;
+            self.joint.prepare_per_particle(&self.cfg, belief, active);
+            objective::score_exhaustive(&mut self.joint, &mut self.scores, &mut self.mat);
+            best = select_argmax(&self.scores);
+        }
+        (joint_action(best as u64, n_a, m), self.scores[best])
+    }
 }
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_emitters;

@@ -28,7 +28,7 @@
 //!   within 1/2 of the optimum (Fisher, Nemhauser & Wolsey 1978); the score is its
 //!   Gaussian approximation, so that bound is a guide, not a guarantee here.
 
-use crate::fast::FastEvaluator;
+use crate::objective::{self, Objective, block_sum};
 use crate::{TIE_TOLERANCE, select_argmax};
 
 /// A Cholesky factor of Σ̂ over some of the agents, in the order they were added.
@@ -119,10 +119,11 @@ impl Factor {
     }
 }
 
-/// Candidate scratch of the searches: per action, L⁻¹c and the Schur complement.
+/// Candidate scratch of the searches: one factor per block, and per block and action,
+/// L⁻¹c and the Schur complement.
 #[derive(Debug, Clone, Default)]
 pub(crate) struct Scratch {
-    pub(crate) factor: Factor,
+    pub(crate) factors: Vec<Factor>,
     c: Vec<f64>,
     x: Vec<f64>,
     s: Vec<f64>,
@@ -140,79 +141,102 @@ fn improves(new: f64, current: f64) -> bool {
     }
 }
 
-/// Builds the factor of Σ̂(a) over every agent in order; `false` when Σ̂(a) is not
-/// numerically positive definite.
-fn factor_all(ev: &mut FastEvaluator, a: &[usize], sc: &mut Scratch) -> bool {
+fn usable(s: f64) -> bool {
+    s > 0.0 && s.is_finite()
+}
+
+/// Builds every block's factor of Σ̂^e(a) over every agent in order; `false` when one
+/// is not numerically positive definite.
+fn factor_all<O: Objective>(ev: &mut O, a: &[usize], sc: &mut Scratch) -> bool {
     let m = a.len();
-    sc.factor.reset(m);
+    sc.factors.resize_with(ev.n_blocks(), Factor::default);
     sc.c.resize(m, 0.0);
     sc.x.resize(m, 0.0);
-    for p in 0..m {
-        for q in 0..p {
-            sc.c[q] = ev.sigma_hat(p, a[p], q, a[q]);
+    for (e, factor) in sc.factors.iter_mut().enumerate() {
+        factor.reset(m);
+        for p in 0..m {
+            for q in 0..p {
+                sc.c[q] = ev.sigma_hat(e, p, a[p], q, a[q]);
+            }
+            let s = ev.var(e, p, a[p]) - factor.solve(&sc.c[..p], &mut sc.x);
+            if !usable(s) {
+                return false;
+            }
+            factor.push(p, &sc.x, s);
         }
-        let s = ev.var(p, a[p]) - sc.factor.solve(&sc.c[..p], &mut sc.x);
-        if !(s > 0.0 && s.is_finite()) {
-            return false;
-        }
-        sc.factor.push(p, &sc.x, s);
     }
     true
 }
 
+/// Agent p's candidates against the others' current actions, agent p out of every
+/// factor: per block and action b the solve L⁻¹c_b into `x[(e·n_a + b)·m..]` and the
+/// Schur complement into `s[e·n_a + b]`, and each candidate's score into `cand`.
+fn score_candidates<O: Objective>(ev: &mut O, a: &[usize], p: usize, sc: &mut Scratch) {
+    let (m, n_a, n_b) = (a.len(), ev.n_actions(), ev.n_blocks());
+    let others: f64 = (0..m).filter(|&q| q != p).map(|q| ev.unary(q, a[q])).sum::<f64>();
+    let base = block_sum(n_b, |e| sc.factors[e].logdet()) - others;
+    for e in 0..n_b {
+        for b in 0..n_a {
+            for (j, &q) in sc.factors[e].order().iter().enumerate() {
+                sc.c[j] = ev.sigma_hat(e, p, b, q, a[q]);
+            }
+            let x = &mut sc.x[(e * n_a + b) * m..(e * n_a + b + 1) * m];
+            sc.s[e * n_a + b] = ev.var(e, p, b) - sc.factors[e].solve(&sc.c[..m - 1], x);
+        }
+    }
+    for b in 0..n_a {
+        let ok = (0..n_b).all(|e| usable(sc.s[e * n_a + b]));
+        sc.cand[b] = if ok {
+            base + block_sum(n_b, |e| sc.s[e * n_a + b].ln()) - ev.unary(p, b)
+        } else {
+            f64::NEG_INFINITY
+        };
+    }
+}
+
 /// Coordinate ascent from `a` (see the module doc), in place; at most `max_sweeps`.
-/// Falls back to scoring each candidate with a full factorization when Σ̂ is not
+/// Falls back to scoring each candidate with a full factorization when a Σ̂^e is not
 /// numerically positive definite.
-pub(crate) fn coordinate_ascent(
-    ev: &mut FastEvaluator,
+pub(crate) fn coordinate_ascent<O: Objective>(
+    ev: &mut O,
     a: &mut [usize],
     sc: &mut Scratch,
     max_sweeps: usize,
 ) {
-    let (m, n_a) = (a.len(), ev.n_actions());
+    let (m, n_a, n_b) = (a.len(), ev.n_actions(), ev.n_blocks());
     if m == 0 {
         return;
     }
     if !factor_all(ev, a, sc) {
         return coordinate_ascent_plain(ev, a, max_sweeps);
     }
-    sc.x.resize(n_a * m, 0.0);
-    sc.s.resize(n_a, 0.0);
+    sc.x.resize(n_b * n_a * m, 0.0);
+    sc.s.resize(n_b * n_a, 0.0);
     sc.cand.resize(n_a, 0.0);
     for _sweep in 0..max_sweeps {
         let mut changed = false;
         for p in 0..m {
-            let pos = sc
-                .factor
-                .order()
-                .iter()
-                .position(|&q| q == p)
-                .expect("p is in the factor");
-            sc.factor.remove(pos, &mut sc.tmp);
-            let base = sc.factor.logdet() - (0..m).filter(|&q| q != p).map(|q| ev.lsum(q, a[q])).sum::<f64>();
-            for b in 0..n_a {
-                for (j, &q) in sc.factor.order().iter().enumerate() {
-                    sc.c[j] = ev.sigma_hat(p, b, q, a[q]);
-                }
-                let x = &mut sc.x[b * m..(b + 1) * m];
-                let s = ev.var(p, b) - sc.factor.solve(&sc.c[..m - 1], x);
-                sc.s[b] = s;
-                sc.cand[b] = if s > 0.0 && s.is_finite() {
-                    base + s.ln() - ev.lsum(p, b)
-                } else {
-                    f64::NEG_INFINITY
-                };
+            for factor in &mut sc.factors {
+                let pos = factor
+                    .order()
+                    .iter()
+                    .position(|&q| q == p)
+                    .expect("p is in the factor");
+                factor.remove(pos, &mut sc.tmp);
             }
+            score_candidates(ev, a, p, sc);
             let pick = select_argmax(&sc.cand);
             if improves(sc.cand[pick], sc.cand[a[p]]) {
                 a[p] = pick;
                 changed = true;
             }
-            let s = sc.s[a[p]];
-            if !(s > 0.0 && s.is_finite()) {
+            if !(0..n_b).all(|e| usable(sc.s[e * n_a + a[p]])) {
                 return coordinate_ascent_plain(ev, a, max_sweeps);
             }
-            sc.factor.push(p, &sc.x[a[p] * m..(a[p] + 1) * m], s);
+            for (e, factor) in sc.factors.iter_mut().enumerate() {
+                let row = (e * n_a + a[p]) * m;
+                factor.push(p, &sc.x[row..row + m], sc.s[e * n_a + a[p]]);
+            }
         }
         if !changed {
             break;
@@ -222,9 +246,10 @@ pub(crate) fn coordinate_ascent(
 
 /// Coordinate ascent with one full factorization per candidate: the definition the
 /// incremental one is tested against, and its fallback.
-pub(crate) fn coordinate_ascent_plain(ev: &mut FastEvaluator, a: &mut [usize], max_sweeps: usize) {
+pub(crate) fn coordinate_ascent_plain<O: Objective>(ev: &mut O, a: &mut [usize], max_sweeps: usize) {
     let n_a = ev.n_actions();
-    let mut best = ev.score(a);
+    let mut mat = Vec::new();
+    let mut best = objective::score(ev, a, &mut mat);
     let mut candidates = vec![0.0; n_a];
     for _sweep in 0..max_sweeps {
         let mut changed = false;
@@ -232,7 +257,7 @@ pub(crate) fn coordinate_ascent_plain(ev: &mut FastEvaluator, a: &mut [usize], m
             let keep = a[p];
             for (b, c) in candidates.iter_mut().enumerate() {
                 a[p] = b;
-                *c = ev.score(a);
+                *c = objective::score(ev, a, &mut mat);
             }
             let pick = select_argmax(&candidates);
             if improves(candidates[pick], best) {
@@ -249,66 +274,99 @@ pub(crate) fn coordinate_ascent_plain(ev: &mut FastEvaluator, a: &mut [usize], m
     }
 }
 
-/// Greedy (see the module doc): returns the joint action. Candidates are ranked by the
-/// score of the committed agents with the candidate added; among equals (tie rule) the
-/// smallest agent, then the smallest action.
-pub(crate) fn greedy(ev: &mut FastEvaluator, sc: &mut Scratch) -> Vec<usize> {
-    let (m, n_a) = (ev.active().len(), ev.n_actions());
-    let mut a = ev.marginal_best();
-    if m == 0 {
-        return a;
+/// Greedy's candidates: per block and candidate (p, b), L⁻¹c over the committed agents
+/// at `x[((e·m + p)·n_a + b)·m..]` and its Schur complement at `s[(e·m + p)·n_a + b]`.
+struct Candidates<'a> {
+    sc: &'a mut Scratch,
+    m: usize,
+    n_a: usize,
+}
+
+impl Candidates<'_> {
+    fn at(&self, e: usize, p: usize, b: usize) -> usize {
+        (e * self.m + p) * self.n_a + b
     }
-    sc.factor.reset(m);
-    // Per candidate (p, b): L⁻¹c over the committed agents, at x[(p·n_a + b)·m ..], and
-    // its Schur complement S, at s[p·n_a + b].
-    sc.x.clear();
-    sc.x.resize(m * n_a * m, 0.0);
-    sc.s.clear();
-    sc.s.extend(
-        (0..m)
-            .flat_map(|p| (0..n_a).map(move |b| (p, b)))
-            .map(|(p, b)| ev.var(p, b)),
-    );
-    sc.cand.resize(m * n_a, 0.0);
-    let mut committed = vec![false; m];
-    let mut total = 0.0;
-    for _round in 0..m {
+
+    /// Each open candidate's score: the committed agents' `total` plus its gain.
+    fn rank<O: Objective>(&mut self, ev: &O, committed: &[bool], total: f64) {
+        let n_b = ev.n_blocks();
         for (p, &done) in committed.iter().enumerate() {
-            for b in 0..n_a {
-                let s = sc.s[p * n_a + b];
-                sc.cand[p * n_a + b] = if done || !(s > 0.0 && s.is_finite()) {
-                    f64::NEG_INFINITY
+            for b in 0..self.n_a {
+                let ok = !done && (0..n_b).all(|e| usable(self.sc.s[self.at(e, p, b)]));
+                self.sc.cand[p * self.n_a + b] = if ok {
+                    total + block_sum(n_b, |e| self.sc.s[self.at(e, p, b)].ln()) - ev.unary(p, b)
                 } else {
-                    total + s.ln() - ev.lsum(p, b)
+                    f64::NEG_INFINITY
                 };
             }
         }
-        let best = select_argmax(&sc.cand);
+    }
+
+    /// Commits agent p with action b: appends its row to every block's factor and
+    /// extends every open candidate's solve by it, y_n = (c_n − rowᵀ y) / L_nn.
+    fn commit<O: Objective>(&mut self, ev: &mut O, committed: &[bool], p: usize, b: usize) {
+        let m = self.m;
+        for e in 0..ev.n_blocks() {
+            let n = self.sc.factors[e].len();
+            let best = self.at(e, p, b);
+            let s_new = self.sc.s[best];
+            let row: Vec<f64> = self.sc.x[best * m..best * m + n].to_vec();
+            self.sc.factors[e].push(p, &row, s_new);
+            let l_nn = s_new.sqrt();
+            for q in (0..m).filter(|&q| !committed[q]) {
+                for bq in 0..self.n_a {
+                    let idx = self.at(e, q, bq);
+                    let c_n = ev.sigma_hat(e, q, bq, p, b);
+                    let y = &mut self.sc.x[idx * m..idx * m + n + 1];
+                    let v = (c_n - crate::fast::dot(&row, &y[..n])) / l_nn;
+                    y[n] = v;
+                    self.sc.s[idx] -= v * v;
+                }
+            }
+        }
+    }
+}
+
+/// Greedy (see the module doc): returns the joint action. Candidates are ranked by the
+/// score of the committed agents with the candidate added; among equals (tie rule) the
+/// smallest agent, then the smallest action.
+pub(crate) fn greedy<O: Objective>(ev: &mut O, sc: &mut Scratch) -> Vec<usize> {
+    let (m, n_a, n_b) = (ev.n_agents(), ev.n_actions(), ev.n_blocks());
+    let mut a = objective::marginal_best(ev);
+    if m == 0 {
+        return a;
+    }
+    sc.factors.resize_with(n_b, Factor::default);
+    for factor in &mut sc.factors {
+        factor.reset(m);
+    }
+    sc.x.clear();
+    sc.x.resize(n_b * m * n_a * m, 0.0);
+    sc.s.clear();
+    for e in 0..n_b {
+        sc.s.extend(
+            (0..m)
+                .flat_map(|p| (0..n_a).map(move |b| (p, b)))
+                .map(|(p, b)| ev.var(e, p, b)),
+        );
+    }
+    sc.cand.resize(m * n_a, 0.0);
+    let mut committed = vec![false; m];
+    let mut total = 0.0;
+    let mut cands = Candidates { sc, m, n_a };
+    for _round in 0..m {
+        cands.rank(ev, &committed, total);
+        let best = select_argmax(&cands.sc.cand);
         let (p, b) = (best / n_a, best % n_a);
-        if committed[p] || !sc.cand[best].is_finite() {
-            // No candidate can be added (Σ̂ not positive definite): the rest keep
+        if committed[p] || !cands.sc.cand[best].is_finite() {
+            // No candidate can be added (a Σ̂^e not positive definite): the rest keep
             // their own best actions.
             break;
         }
         committed[p] = true;
         a[p] = b;
-        total = sc.cand[best];
-        let n = sc.factor.len();
-        let s_new = sc.s[best];
-        let row: Vec<f64> = sc.x[best * m..best * m + n].to_vec();
-        sc.factor.push(p, &row, s_new);
-        let l_nn = s_new.sqrt();
-        // Extend every open candidate's solve by the new row: y_n = (c_n − rowᵀ y) / L_nn.
-        for q in (0..m).filter(|&q| !committed[q]) {
-            for bq in 0..n_a {
-                let idx = q * n_a + bq;
-                let c_n = ev.sigma_hat(q, bq, p, b);
-                let y = &mut sc.x[idx * m..idx * m + n + 1];
-                let v = (c_n - crate::fast::dot(&row, &y[..n])) / l_nn;
-                y[n] = v;
-                sc.s[idx] -= v * v;
-            }
-        }
+        total = cands.sc.cand[best];
+        cands.commit(ev, &committed, p, b);
     }
     a
 }

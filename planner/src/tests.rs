@@ -3,7 +3,7 @@ use proptest::prelude::*;
 use swarmloc_common::belief::{Belief, BeliefLayout};
 use swarmloc_common::{Pose, Scenario};
 
-fn config(n_actions: usize, proposed: bool) -> PlannerConfig {
+pub(super) fn config(n_actions: usize, proposed: bool) -> PlannerConfig {
     let s = Scenario::default_paper()
         .modified(|f| f.planner.actions = n_actions)
         .unwrap();
@@ -19,7 +19,7 @@ fn config(n_actions: usize, proposed: bool) -> PlannerConfig {
 
 /// A belief from flat random numbers in [0, 1): targets over the region, agents near
 /// them with any heading (several turns included), covariances L Lᵀ.
-fn belief_from(n_p: usize, n_v: usize, u: &[f64]) -> Belief {
+pub(super) fn belief_from(n_p: usize, n_v: usize, u: &[f64]) -> Belief {
     let mut it = u.iter().cycle().copied();
     let mut next = move || it.next().unwrap();
     let mut b = Belief::zeros(BeliefLayout::new(n_p, n_v));
@@ -178,7 +178,7 @@ fn pf_only_innovation_variance_is_exactly_r() {
 }
 
 /// `b` without agent `j`: the same particles, one agent fewer.
-fn without_agent(b: &Belief, j: usize) -> Belief {
+pub(super) fn without_agent(b: &Belief, j: usize) -> Belief {
     let (n_p, n_v) = (b.layout.n_particles, b.layout.n_agents);
     let mut r = Belief::zeros(BeliefLayout::new(n_p, n_v - 1));
     r.data[..3 * n_p].copy_from_slice(&b.data[..3 * n_p]);
@@ -572,7 +572,7 @@ fn the_filter_with_the_planners_predictions_updates_as_without_them() {
                         (tick % 5 != i).then_some(z)
                     })
                     .collect();
-                let p = planner.predictions();
+                let p = &planner.predictions()[0];
                 shared += p.per_agent.iter().map(Vec::len).sum::<usize>();
                 let a = with.update_with(&plan.controls, &samples, &mut rw, std::slice::from_ref(p));
                 let b = without.update(&plan.controls, &samples, &mut ro);

@@ -124,12 +124,7 @@ pub fn run_method_with(
         pcrb_agent_m.push(pcrb.agent_bound_m());
         // The planner's predictions of this belief spare the filter their part of the
         // EKF step (the same bits as without them).
-        let rep = filter.update_with(
-            &plan.controls,
-            &samples,
-            &mut est_rng,
-            std::slice::from_ref(planner.predictions()),
-        );
+        let rep = filter.update_with(&plan.controls, &samples, &mut est_rng, planner.predictions());
         resamples += u32::from(rep.resampled);
         let mut r = record(tick, method, &filter, &target, &agents, &plan.controls, rep);
         r.samples.clone_from(&samples);
