@@ -8,6 +8,12 @@
 //!
 //! `plan_fast_*`: 4 agents at 1 000, 10 000 and 100 000 particles; `plan_reference`
 //! (Algorithm 1 as written) at 1 000.
+//!
+//! `plan_emitters`: one planning step with one emitter and with three (static, drawn
+//! over the region; `joint` and `sum`), 2 000 particles per emitter, at 4 agents
+//! (exhaustive) and 64 (coordinate ascent), on the prior and on the closed loop's
+//! belief after 10 ticks of the same seed (`support/warm.rs`).
+//! Criterion's ids: `{prior,tick10}/{1,3-joint,3-sum}/{4,64}`.
 
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use std::hint::black_box;
@@ -15,6 +21,9 @@ use swarmloc_agent::{SimAgent, true_emitter_start};
 use swarmloc_common::{Method, Scenario};
 use swarmloc_estimator::Filter;
 use swarmloc_planner::{Evaluator, Planner, PlannerConfig};
+
+#[path = "support/warm.rs"]
+mod warm;
 
 fn warmed(n_p: usize, n_v: usize, ticks: usize) -> (Filter, Planner) {
     let s = Scenario::default_paper()
@@ -80,5 +89,22 @@ fn bench(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(benches, bench);
+fn emitters(c: &mut Criterion) {
+    let mut group = c.benchmark_group("plan_emitters");
+    group.sample_size(10);
+    for (state, ticks) in [("prior", 0u32), ("tick10", 10)] {
+        for n_v in [4usize, 64] {
+            for variant in warm::VARIANTS {
+                let (belief, mut planner) = warm::warmed(variant, 2_000, n_v, ticks);
+                let id = BenchmarkId::new(format!("{state}/{}", variant.name()), n_v);
+                group.bench_function(id, |b| {
+                    b.iter(|| black_box(planner.plan_at(black_box(&belief.view()), ticks + 1)))
+                });
+            }
+        }
+    }
+    group.finish();
+}
+
+criterion_group!(benches, bench, emitters);
 criterion_main!(benches);

@@ -95,6 +95,9 @@ impl PlannerConfig {
 pub enum Evaluator {
     /// Per-agent, per-action sums and pairwise cross moments; one Cholesky per joint action.
     Fast,
+    /// [`Self::Fast`] with each run of resampled copies summed once (what an exhaustive
+    /// plan scores first; the scores move by rounding, see `fast.rs`).
+    FastFolded,
     /// Algorithm 1 as written: a full prediction for every joint action.
     Reference,
 }
@@ -310,9 +313,14 @@ impl Planner {
             })?;
         self.joint.select(&self.cfg, belief.layout.n_emitters, next_tick);
         match evaluator {
-            Evaluator::Fast => {
+            Evaluator::Fast | Evaluator::FastFolded => {
                 let all = vec![true; n_v];
-                self.joint.prepare(&self.cfg, belief, &all, Moments::PerParticle);
+                let moments = if evaluator == Evaluator::Fast {
+                    Moments::PerParticle
+                } else {
+                    Moments::FoldCopies
+                };
+                self.joint.prepare(&self.cfg, belief, &all, moments);
                 self.scores.clear();
                 self.scores.extend((0..n_joint).map(|_| 0.0));
                 objective::score_exhaustive(&mut self.joint, &mut self.scores, &mut self.mat);

@@ -9,6 +9,11 @@
 //! it picks the exhaustive argmax, the share on which its score is within the tie
 //! tolerance of the maximum, and the score gap (max − its score) as a fraction of
 //! (max − min). Writes `cases.csv` (one row per case and search) and `summary.md`.
+//!
+//! `--emitters K` (K > 1): the default scenario with K static emitters, each drawn
+//! over the region, and the objective about all of them (`planner.emitters =
+//! "joint"`). Until `run` carries several emitters the closed loop of those trials is
+//! this module's own (`closed_loop`: the same plan, move and measure, update).
 
 use crate::args::{InputError, NoiseLevels};
 use crate::output;
@@ -19,12 +24,11 @@ use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use swarmloc_agent::SimAgent;
-use swarmloc_common::scenario::ScenarioDraft;
+use swarmloc_agent::{SimAgent, TrueEmitters};
+use swarmloc_common::scenario::{MAX_EMITTERS, ScenarioDraft, TargetSpec};
 use swarmloc_common::{BeliefView, Method, PlannerSearch, Scenario};
-use swarmloc_planner::{
-    Evaluator, FOLD_MARGIN, FastEvaluator, Moments, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax,
-};
+use swarmloc_estimator::Filter;
+use swarmloc_planner::{Evaluator, FOLD_MARGIN, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax};
 
 /// The searches compared with exhaustive.
 const SEARCHES: [PlannerSearch; 3] = [
@@ -58,6 +62,9 @@ pub struct PlannerStudyArgs {
     /// Particles per filter (default: the scenario's).
     #[arg(long, value_name = "N")]
     pub particles: Option<usize>,
+    /// Emitters: 1, the paper's; K > 1, K static emitters over the region.
+    #[arg(long, value_name = "K", default_value_t = 1)]
+    pub emitters: usize,
     /// Worker threads (default: every core).
     #[arg(long, value_name = "N")]
     pub jobs: Option<usize>,
@@ -103,8 +110,7 @@ struct Collector {
     /// The default planner (exhaustive here), whose choice must be the exact argmax.
     default: Planner,
     /// Folded scores, to measure how far folding copies moves a score.
-    folded: FastEvaluator,
-    folded_scores: Vec<f64>,
+    folded: Planner,
     /// max |folded − particle by particle| / (1 + |max|) so far, and disagreements of
     /// the default planner with the particle-by-particle argmax.
     max_fold_move: f64,
@@ -131,15 +137,11 @@ impl Observer for Collector {
         let max = scores[best];
         let min = finite.fold(f64::INFINITY, f64::min);
         let threshold = max - TIE_TOLERANCE * (1.0 + max.abs());
-        self.folded.prepare_with(
-            &cfg,
-            belief,
-            &vec![true; belief.layout.n_agents],
-            Moments::FoldCopies,
-        );
-        self.folded_scores.resize(scores.len(), 0.0);
-        self.folded.score_exhaustive(&mut self.folded_scores);
-        for (f, e) in self.folded_scores.iter().zip(scores) {
+        let folded = self
+            .folded
+            .score_all(belief, Evaluator::FastFolded)
+            .expect("the study checks that exhaustive search fits");
+        for (f, e) in folded.iter().zip(scores) {
             self.max_fold_move = self.max_fold_move.max((f - e).abs() / (1.0 + max.abs()));
         }
         let plan = self.default.plan(belief);
@@ -183,6 +185,7 @@ pub struct PlannerStudyConfig {
     trials: usize,
     ticks: u32,
     particles: Option<usize>,
+    emitters: usize,
     threads: usize,
     out: PathBuf,
 }
@@ -198,6 +201,12 @@ impl PlannerStudyConfig {
         }
         if args.trials == 0 || args.ticks == 0 || args.particles == Some(0) || args.jobs == Some(0) {
             return bad("`--trials`, `--ticks`, `--particles` and `--jobs` must be > 0".into());
+        }
+        if !(1..=MAX_EMITTERS).contains(&args.emitters) {
+            return bad(format!(
+                "`--emitters` must be in 1..={MAX_EMITTERS}, got {}",
+                args.emitters
+            ));
         }
         for &n in &args.agents {
             let fits = (base.planner().actions as u64)
@@ -217,6 +226,7 @@ impl PlannerStudyConfig {
             trials: args.trials,
             ticks: args.ticks,
             particles: args.particles,
+            emitters: args.emitters,
             threads: args
                 .jobs
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
@@ -228,28 +238,49 @@ impl PlannerStudyConfig {
     }
 }
 
-/// The study (see the module doc): runs, prints the summary table and writes the files.
-pub fn run(args: &PlannerStudyConfig) -> Result<()> {
-    let out = &args.out;
-    // Each job's scenario is the embedded default with the job's counts, level and
-    // seed, validated once here (a bad combination is an error before any work).
-    let scenario_of = |n: usize, level: f64, seed: u64| -> Result<Scenario> {
-        let mut draft = ScenarioDraft::default_paper();
-        let f = draft.fields();
-        f.agents.count = n;
-        f.noise.level = level;
-        f.seed = seed;
-        f.ticks = args.ticks;
-        if let Some(p) = args.particles {
-            f.filter.particles = p;
-        }
-        draft.validate().map_err(|e| anyhow!("bench planner: {e}"))
-    };
+/// One closed-loop trial of the study: (agents, level, method, seed) and its scenario.
+type Job = (usize, f64, Method, u64, Scenario);
+
+/// The job's scenario: the embedded default with the job's counts, level and seed (and
+/// `--emitters` static emitters over the region), validated.
+fn scenario_of(args: &PlannerStudyConfig, n: usize, level: f64, seed: u64) -> Result<Scenario> {
+    let mut draft = ScenarioDraft::default_paper();
+    let f = draft.fields();
+    f.agents.count = n;
+    f.noise.level = level;
+    f.seed = seed;
+    f.ticks = args.ticks;
+    if let Some(p) = args.particles {
+        f.filter.particles = p;
+    }
+    if args.emitters > 1 {
+        f.targets = (0..args.emitters).map(static_emitter).collect();
+    }
+    draft.validate().map_err(|e| anyhow!("bench planner: {e}"))
+}
+
+/// Emitter `e` of a `--emitters` scenario: static, drawn over the region, always heard.
+fn static_emitter(e: usize) -> TargetSpec {
+    TargetSpec {
+        id: format!("emitter-{e}"),
+        x_m: None,
+        y_m: None,
+        prior: Default::default(),
+        motion: Default::default(),
+        sigma_mps: None,
+        period_ticks: 1,
+        phase_ticks: 0,
+        range_m: None,
+    }
+}
+
+/// Every job, validated once here (a bad combination is an error before any work).
+fn jobs_of(args: &PlannerStudyConfig) -> Result<Vec<Job>> {
     let mut jobs = Vec::new();
     for &n in &args.agents {
         for &level in &args.levels {
             let scenarios = (0..args.trials as u64)
-                .map(|seed| scenario_of(n, level, seed))
+                .map(|seed| scenario_of(args, n, level, seed))
                 .collect::<Result<Vec<_>>>()?;
             for &method in &args.methods {
                 for (seed, s) in scenarios.iter().enumerate() {
@@ -258,55 +289,88 @@ pub fn run(args: &PlannerStudyConfig) -> Result<()> {
             }
         }
     }
+    Ok(jobs)
+}
+
+/// One job: its closed loop with every search run on every belief.
+fn run_job(args: &PlannerStudyConfig, job: &Job) -> (Vec<Case>, Check) {
+    let (n, level, method, seed, s) = job;
+    let cfg = PlannerConfig::new(s, *method);
+    let with = |search| {
+        let mut c = cfg.clone();
+        c.search = search;
+        Planner::new(c)
+    };
+    let mut collector = Collector {
+        exhaustive: with(PlannerSearch::Exhaustive),
+        default: with(PlannerSearch::Auto),
+        folded: with(PlannerSearch::Exhaustive),
+        max_fold_move: 0.0,
+        default_mismatches: 0,
+        searches: SEARCHES.iter().map(|&k| (k, with(k))).collect(),
+        ticks: args.ticks,
+        key: (*n, *level, *method, *seed),
+        cases: Vec::new(),
+    };
+    if s.n_emitters() == 1 {
+        run_method(s, *method, &mut collector);
+    } else {
+        closed_loop(s, *method, &mut collector);
+    }
+    let check = Check {
+        beliefs: collector.cases.len() / SEARCHES.len(),
+        rescored: collector.default.exact_rescores(),
+        mismatches: collector.default_mismatches,
+        max_fold_move: collector.max_fold_move,
+    };
+    (collector.cases, check)
+}
+
+/// The closed loop of a trial with several emitters: per tick the default planner's
+/// plan (every emitter in the objective), every agent's move and samples of every
+/// emitter it hears, the filter's update with the planner's predictions; `observer`
+/// sees every belief.
+fn closed_loop(s: &Scenario, method: Method, observer: &mut impl Observer) {
+    let (seed, n_v, k) = (s.seed(), s.n_agents(), s.n_emitters());
+    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(s, i, seed)).collect();
+    let mut truth = TrueEmitters::new(s, seed);
+    let (mut filter, mut rng) = Filter::prior(s, method);
+    let mut planner = Planner::new(PlannerConfig::new(s, method));
+    let mut samples = vec![None; n_v * k];
+    observer.observe(0, &filter.belief(), &agents);
+    for tick in 1..=s.ticks() {
+        let plan = planner.plan_at(&filter.belief(), tick);
+        truth.advance();
+        for (i, a) in agents.iter_mut().enumerate() {
+            a.step_all(plan.controls[i], &truth, &mut samples[i * k..(i + 1) * k]);
+        }
+        filter.update_with(&plan.controls, &samples, &mut rng, planner.predictions());
+        observer.observe(tick, &filter.belief(), &agents);
+    }
+}
+
+/// The study (see the module doc): runs, prints the summary table and writes the files.
+pub fn run(args: &PlannerStudyConfig) -> Result<()> {
+    let out = &args.out;
+    let jobs = jobs_of(args)?;
     let threads = args.threads;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .context("failed to start worker threads")?;
     tracing::info!(
-        "bench planner: {} trials of {} ticks ({} agent counts x {} levels x {} methods x {} seeds), {} threads",
+        "bench planner: {} trials of {} ticks ({} agent counts x {} levels x {} methods x {} seeds, {} emitters), {} threads",
         jobs.len(),
         args.ticks,
         args.agents.len(),
         args.levels.len(),
         args.methods.len(),
         args.trials,
+        args.emitters,
         threads
     );
     let start = Instant::now();
-    let results = pool.install(|| {
-        jobs.par_iter()
-            .map(|(n, level, method, seed, s)| {
-                let (n, level, method, seed) = (*n, *level, *method, *seed);
-                let cfg = PlannerConfig::new(s, method);
-                let with = |search| {
-                    let mut c = cfg.clone();
-                    c.search = search;
-                    Planner::new(c)
-                };
-                let mut collector = Collector {
-                    exhaustive: with(PlannerSearch::Exhaustive),
-                    default: with(PlannerSearch::Auto),
-                    folded: FastEvaluator::new(&cfg),
-                    folded_scores: Vec::new(),
-                    max_fold_move: 0.0,
-                    default_mismatches: 0,
-                    searches: SEARCHES.iter().map(|&k| (k, with(k))).collect(),
-                    ticks: args.ticks,
-                    key: (n, level, method, seed),
-                    cases: Vec::new(),
-                };
-                run_method(s, method, &mut collector);
-                let check = Check {
-                    beliefs: collector.cases.len() / SEARCHES.len(),
-                    rescored: collector.default.exact_rescores(),
-                    mismatches: collector.default_mismatches,
-                    max_fold_move: collector.max_fold_move,
-                };
-                (collector.cases, check)
-            })
-            .collect::<Vec<_>>()
-    });
+    let results = pool.install(|| jobs.par_iter().map(|job| run_job(args, job)).collect::<Vec<_>>());
     let check = results.iter().fold(Check::default(), |acc, (_, c)| Check {
         beliefs: acc.beliefs + c.beliefs,
         rescored: acc.rescored + c.rescored,
@@ -419,16 +483,18 @@ fn pct(a: usize, n: usize) -> f64 {
 
 fn summary_md(args: &PlannerStudyConfig, cases: &[Case], wall_s: f64, threads: usize) -> String {
     let mut s = String::new();
-    let degenerate = |n: usize| {
-        cases
-            .iter()
-            .filter(|c| c.n_agents == n && c.search == SEARCHES[0] && c.range <= TIE_TOLERANCE * 10.0)
-            .count()
-    };
     writeln!(s, "# Scalable searches against exhaustive\n").unwrap();
+    let emitters = if args.emitters > 1 {
+        format!(
+            " with {} static emitters (the objective about all of them)",
+            args.emitters
+        )
+    } else {
+        String::new()
+    };
     writeln!(
         s,
-        "Beliefs of closed-loop runs: noise levels {:?} x P0, methods {}, {} trials each (seeds 0..{}), {} ticks, every tick's belief one case. \
+        "Beliefs of closed-loop runs{emitters}: noise levels {:?} x P0, methods {}, {} trials each (seeds 0..{}), {} ticks, every tick's belief one case. \
          *exact*: the search picks the exhaustive argmax; *tied*: its score is within the tie tolerance of the maximum; \
          *gap*: (max − its score) / (max − min) over the joint actions, mean over the misses and max over all; \
          *all tied*: beliefs whose max − min is at most 1e-8 (ten tie tolerances). \
@@ -441,6 +507,21 @@ fn summary_md(args: &PlannerStudyConfig, cases: &[Case], wall_s: f64, threads: u
         threads
     )
     .unwrap();
+    all_beliefs_table(&mut s, args, cases);
+    informative_table(&mut s, args, cases);
+    by_level_table(&mut s, args, cases);
+    writeln!(s, "\n{} cases in {wall_s:.1} s on {threads} threads", cases.len()).unwrap();
+    s
+}
+
+/// Per agent count and search, over every belief.
+fn all_beliefs_table(s: &mut String, args: &PlannerStudyConfig, cases: &[Case]) {
+    let degenerate = |n: usize| {
+        cases
+            .iter()
+            .filter(|c| c.n_agents == n && c.search == SEARCHES[0] && c.range <= TIE_TOLERANCE * 10.0)
+            .count()
+    };
     writeln!(
         s,
         "| agents | joint actions | beliefs | all tied | search | exact | tied | misses | mean gap of misses | max gap | µs |"
@@ -467,6 +548,10 @@ fn summary_md(args: &PlannerStudyConfig, cases: &[Case], wall_s: f64, threads: u
             .unwrap();
         }
     }
+}
+
+/// The same over the informative beliefs only.
+fn informative_table(s: &mut String, args: &PlannerStudyConfig, cases: &[Case]) {
     writeln!(
         s,
         "\nThe same over the *informative* beliefs only: those whose score range (max − min) exceeds {INFORMATIVE:e}·(1 + |max|), \
@@ -501,6 +586,10 @@ fn summary_md(args: &PlannerStudyConfig, cases: &[Case], wall_s: f64, threads: u
             .unwrap();
         }
     }
+}
+
+/// The exact-argmax share per agent count, search and noise level.
+fn by_level_table(s: &mut String, args: &PlannerStudyConfig, cases: &[Case]) {
     writeln!(s, "\nExact-argmax share by noise level (all beliefs):\n").unwrap();
     write!(s, "| agents | search |").unwrap();
     for l in &args.levels {
@@ -522,8 +611,6 @@ fn summary_md(args: &PlannerStudyConfig, cases: &[Case], wall_s: f64, threads: u
             writeln!(s).unwrap();
         }
     }
-    writeln!(s, "\n{} cases in {wall_s:.1} s on {threads} threads", cases.len()).unwrap();
-    s
 }
 
 #[cfg(test)]
@@ -540,6 +627,7 @@ mod tests {
             trials: 1,
             ticks: 4,
             particles: Some(300),
+            emitters: 1,
             jobs: Some(1),
             out: Some(dir.path().to_path_buf()),
         };
@@ -569,6 +657,7 @@ mod tests {
             trials: 1,
             ticks: 1,
             particles: None,
+            emitters: 1,
             jobs: None,
             out: None,
         };
@@ -576,5 +665,51 @@ mod tests {
             .err()
             .expect("8 agents is refused");
         assert!(e.chain().any(|c| c.is::<InputError>()), "{e:#}");
+    }
+
+    /// With three emitters every belief is a case, and the default planner's choice
+    /// (folding copies, rescoring where unclear) is the particle-by-particle argmax.
+    #[test]
+    fn a_study_with_three_emitters_plans_on_every_emitters_belief() {
+        let dir = tempfile::tempdir().unwrap();
+        let args = PlannerStudyArgs {
+            agents: vec![2],
+            levels: NoiseLevels { noise: vec![2.0] },
+            methods: vec![Method::Proposed],
+            trials: 1,
+            ticks: 5,
+            particles: Some(200),
+            emitters: 3,
+            jobs: Some(1),
+            out: Some(dir.path().to_path_buf()),
+        };
+        run(&PlannerStudyConfig::from_args(&args).unwrap()).unwrap();
+        let csv = std::fs::read_to_string(dir.path().join("cases.csv")).unwrap();
+        assert_eq!(csv.lines().skip(1).count(), 5 * SEARCHES.len());
+        let md = std::fs::read_to_string(dir.path().join("summary.md")).unwrap();
+        assert!(
+            md.contains("with 3 static emitters") && md.contains("0 of 5 choices differ"),
+            "{md}"
+        );
+    }
+
+    #[test]
+    fn an_emitter_count_out_of_range_is_an_input_error() {
+        for k in [0, MAX_EMITTERS + 1] {
+            let args = PlannerStudyArgs {
+                agents: vec![2],
+                levels: NoiseLevels { noise: vec![0.0] },
+                methods: vec![Method::Proposed],
+                trials: 1,
+                ticks: 1,
+                particles: None,
+                emitters: k,
+                jobs: None,
+                out: None,
+            };
+            let e = PlannerStudyConfig::from_args(&args).err().expect("refused");
+            assert!(e.chain().any(|c| c.is::<InputError>()), "{e:#}");
+            assert_eq!(e.to_string(), format!("`--emitters` must be in 1..=16, got {k}"));
+        }
     }
 }
