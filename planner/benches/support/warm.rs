@@ -5,9 +5,9 @@
 
 use swarmloc_agent::{SimAgent, TrueEmitters};
 use swarmloc_common::scenario::{EmitterObjective, TargetSpec};
-use swarmloc_common::{Belief, Method, Scenario};
+use swarmloc_common::{Belief, BeliefView, Method, Scenario};
 use swarmloc_estimator::Filter;
-use swarmloc_planner::{Planner, PlannerConfig};
+use swarmloc_planner::{Plan, Planner, PlannerConfig};
 
 /// How many emitters, and the objective with several.
 #[derive(Debug, Clone, Copy)]
@@ -76,6 +76,20 @@ pub fn scenario(variant: Variant, n_p: usize, n_v: usize) -> Scenario {
 
 /// The belief after `ticks` ticks of the closed loop, and the planner that planned them.
 pub fn warmed(variant: Variant, n_p: usize, n_v: usize, ticks: u32) -> (Belief, Planner) {
+    closed_loop(variant, n_p, n_v, ticks, |planner, belief, tick| {
+        planner.plan_at(belief, tick)
+    })
+}
+
+/// The closed loop for `ticks` ticks, each plan made by `plan` (the planner, the
+/// belief, the planned tick); the last belief and the planner.
+pub fn closed_loop(
+    variant: Variant,
+    n_p: usize,
+    n_v: usize,
+    ticks: u32,
+    mut plan: impl FnMut(&mut Planner, &BeliefView<'_>, u32) -> Plan,
+) -> (Belief, Planner) {
     let s = scenario(variant, n_p, n_v);
     let k = s.n_emitters();
     let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(&s, i, 1)).collect();
@@ -84,7 +98,7 @@ pub fn warmed(variant: Variant, n_p: usize, n_v: usize, ticks: u32) -> (Belief, 
     let mut planner = Planner::new(PlannerConfig::new(&s, Method::Proposed));
     let mut z = vec![None; n_v * k];
     for tick in 1..=ticks {
-        let plan = planner.plan_at(&f.belief(), tick);
+        let plan = plan(&mut planner, &f.belief(), tick);
         truth.advance();
         for (i, a) in agents.iter_mut().enumerate() {
             a.step_all(plan.controls[i], &truth, &mut z[i * k..(i + 1) * k]);
