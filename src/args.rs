@@ -85,16 +85,6 @@ impl ScenarioBaseArgs {
                 InputError(e.to_string()).into()
             }
         })?;
-        // Until every layer carries K emitters (issue 37, in progress): refuse what
-        // only the scenario and the simulated world understand so far.
-        let e = &scenario.emitters()[0];
-        if scenario.n_emitters() > 1
-            || !e.is_static()
-            || !e.always_heard()
-            || !matches!(e.prior(), swarmloc_common::scenario::EmitterPrior::Uniform(r) if r == scenario.region())
-        {
-            return Err(InputError("scenario: several, moving, scheduled or non-uniform emitters are not wired through the commands yet".into()).into());
-        }
         Ok(scenario)
     }
 
@@ -194,4 +184,22 @@ impl std::fmt::Display for MethodSelection {
             f.write_str(&names.join(","))
         }
     }
+}
+
+/// The runtime (`launch` and its roles, `bench latency`) carries the paper's one
+/// emitter on the wire so far (issue 37): a scenario with several, moving, scheduled or
+/// non-uniform emitters is refused there in one line; `run` and `montecarlo` take it.
+pub fn runtime_carries(scenario: &Scenario) -> Result<()> {
+    let e = &scenario.emitters()[0];
+    if scenario.n_emitters() > 1
+        || !e.is_static()
+        || !e.always_heard()
+        || !matches!(e.prior(), swarmloc_common::scenario::EmitterPrior::Uniform(r) if r == scenario.region())
+    {
+        return Err(InputError(
+            "scenario: the runtime carries one static emitter heard every tick with the region as its prior; several, moving, scheduled or non-uniform emitters run with `swarmloc run` and `swarmloc montecarlo` only".into(),
+        )
+        .into());
+    }
+    Ok(())
 }

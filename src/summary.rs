@@ -1,7 +1,7 @@
 //! `summary.json`: what `run` and `launch` say about a finished trial, built by the same
 //! types so both write the same fields; a launch adds its [`SwarmReport`].
 
-use crate::trace::TickRecord;
+use crate::trace::{Columns, TickRecord};
 use serde::Serialize;
 use swarmloc_common::{Method, Scenario};
 
@@ -14,6 +14,22 @@ pub struct MethodSummary {
     pub mean_agent_err_m: f64,
     pub resamples: u32,
     pub elapsed_ms: f64,
+    /// Per emitter, for a scenario beyond the paper's one static emitter (absent
+    /// otherwise): the errors above are then their mean over emitters.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub emitters: Vec<EmitterErrors>,
+}
+
+/// One emitter's errors in a trial (m).
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EmitterErrors {
+    pub id: String,
+    pub final_err_m: f64,
+    /// Over ticks 1..=T.
+    pub mean_err_m: f64,
+    /// Over the second half of the mission (ticks > T/2): a moving emitter's tracking
+    /// error once the filter has found it.
+    pub mean_err_second_half_m: f64,
 }
 
 #[derive(Debug, Serialize)]
@@ -26,6 +42,10 @@ pub struct Summary {
     pub n_agents: usize,
     pub noise_level: f64,
     pub true_target: [f64; 2],
+    /// Every emitter's id and true start, for a scenario beyond the paper's one static
+    /// emitter (absent otherwise; `true_target` is emitter 0's).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub emitters: Vec<EmitterStart>,
     pub methods: Vec<MethodSummary>,
     /// Only for a launched swarm: lost agents, missing and rejected samples.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -44,10 +64,35 @@ impl Summary {
             n_agents: scenario.n_agents(),
             noise_level: scenario.noise().level,
             true_target: swarmloc_agent::true_emitter_start(scenario, 0, scenario.seed()).into(),
+            emitters: match Columns::of(scenario).emitters {
+                None => Vec::new(),
+                Some(k) => (0..k)
+                    .map(|e| EmitterStart {
+                        id: scenario.emitters()[e].id().to_string(),
+                        true_start: swarmloc_agent::true_emitter_start(scenario, e, scenario.seed()).into(),
+                    })
+                    .collect(),
+            },
             methods,
             swarm: None,
         }
     }
+}
+
+/// An emitter's id and true position at tick 0.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct EmitterStart {
+    pub id: String,
+    pub true_start: [f64; 2],
+}
+
+/// Running sums over one emitter's errors.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct EmitterAcc {
+    sum: f64,
+    sum_second_half: f64,
+    second_half_rows: usize,
+    last: f64,
 }
 
 /// Running sums over a method's trace rows, so a summary of any length of run takes
@@ -60,10 +105,45 @@ pub struct SummaryAcc {
     sum_agent_err_m: f64,
     resamples: u32,
     last: (f64, f64),
+    /// Per emitter, when the scenario reports them ([`Columns::of`]): their ids, the
+    /// first tick of the mission's second half, and the sums.
+    per_emitter: Option<PerEmitter>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+struct PerEmitter {
+    ids: Vec<String>,
+    second_half_from: u32,
+    acc: Vec<EmitterAcc>,
 }
 
 impl SummaryAcc {
+    /// The sums of a trial of `scenario`: per emitter too when its trace reports them.
+    pub fn of(scenario: &Scenario) -> Self {
+        let per_emitter = Columns::of(scenario).emitters.map(|k| PerEmitter {
+            ids: scenario.emitters().iter().map(|e| e.id().to_string()).collect(),
+            second_half_from: scenario.ticks() / 2 + 1,
+            acc: vec![EmitterAcc::default(); k],
+        });
+        Self {
+            per_emitter,
+            ..Self::default()
+        }
+    }
+
     pub fn add(&mut self, r: &TickRecord) {
+        if let Some(p) = &mut self.per_emitter {
+            for (a, e) in p.acc.iter_mut().zip(&r.emitters) {
+                a.last = e.err_m;
+                if r.tick > 0 {
+                    a.sum += e.err_m;
+                }
+                if r.tick >= p.second_half_from {
+                    a.sum_second_half += e.err_m;
+                    a.second_half_rows += 1;
+                }
+            }
+        }
         self.rows += 1;
         self.last = (r.target_err_m, r.agent_err_m);
         if r.tick > 0 {
@@ -83,14 +163,26 @@ impl SummaryAcc {
             mean_agent_err_m: self.sum_agent_err_m / n,
             resamples: self.resamples,
             elapsed_ms,
+            emitters: self.per_emitter.as_ref().map_or_else(Vec::new, |p| {
+                p.ids
+                    .iter()
+                    .zip(&p.acc)
+                    .map(|(id, a)| EmitterErrors {
+                        id: id.clone(),
+                        final_err_m: a.last,
+                        mean_err_m: a.sum / n,
+                        mean_err_second_half_m: a.sum_second_half / a.second_half_rows.max(1) as f64,
+                    })
+                    .collect()
+            }),
         }
     }
 }
 
 impl MethodSummary {
-    /// The summary of a method's whole trace.
-    pub fn of(method: Method, records: &[TickRecord], elapsed_ms: f64) -> Self {
-        let mut acc = SummaryAcc::default();
+    /// The summary of a method's whole trace of `scenario`.
+    pub fn of(scenario: &Scenario, method: Method, records: &[TickRecord], elapsed_ms: f64) -> Self {
+        let mut acc = SummaryAcc::of(scenario);
         records.iter().for_each(|r| acc.add(r));
         acc.summary(method, elapsed_ms)
     }

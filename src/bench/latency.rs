@@ -9,7 +9,7 @@ use crate::args::{InputError, ScenarioBaseArgs};
 use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
 use crate::output;
 use crate::runtime::latency::{self, InProcess, LatencyReport, Stats, new_hist};
-use crate::sim::trial::{Bound, Observer, run_method_with};
+use crate::sim::trial::{Bound, Observer, World, run_method_with};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use plotters::coord::Shift;
@@ -17,7 +17,6 @@ use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Instant;
-use swarmloc_agent::SimAgent;
 use swarmloc_common::{BeliefView, Method, Scenario};
 
 #[derive(Debug, Clone, Args)]
@@ -150,7 +149,7 @@ struct TickClock {
 }
 
 impl Observer for TickClock {
-    fn observe(&mut self, _: u32, _: &BeliefView<'_>, _: &[SimAgent]) {
+    fn observe(&mut self, _: u32, _: &BeliefView<'_>, _: &World<'_>) {
         let now = Instant::now();
         if let Some(last) = self.last {
             let ns = u64::try_from((now - last).as_nanos()).unwrap_or(u64::MAX);

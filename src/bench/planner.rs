@@ -17,7 +17,7 @@
 
 use crate::args::{InputError, NoiseLevels};
 use crate::output;
-use crate::sim::trial::{Observer, run_method};
+use crate::sim::trial::{Observer, World, run_method};
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
 use rayon::prelude::*;
@@ -122,7 +122,7 @@ struct Collector {
 }
 
 impl Observer for Collector {
-    fn observe(&mut self, tick: u32, belief: &BeliefView<'_>, _: &[SimAgent]) {
+    fn observe(&mut self, tick: u32, belief: &BeliefView<'_>, _: &World<'_>) {
         if tick >= self.ticks {
             return;
         }
@@ -337,7 +337,11 @@ fn closed_loop(s: &Scenario, method: Method, observer: &mut impl Observer) {
     let (mut filter, mut rng) = Filter::prior(s, method);
     let mut planner = Planner::new(PlannerConfig::new(s, method));
     let mut samples = vec![None; n_v * k];
-    observer.observe(0, &filter.belief(), &agents);
+    let world = World {
+        emitters: &truth,
+        agents: &agents,
+    };
+    observer.observe(0, &filter.belief(), &world);
     for tick in 1..=s.ticks() {
         let plan = planner.plan_at(&filter.belief(), tick);
         truth.advance();
@@ -345,7 +349,11 @@ fn closed_loop(s: &Scenario, method: Method, observer: &mut impl Observer) {
             a.step_all(plan.controls[i], &truth, &mut samples[i * k..(i + 1) * k]);
         }
         filter.update_with(&plan.controls, &samples, &mut rng, planner.predictions());
-        observer.observe(tick, &filter.belief(), &agents);
+        let world = World {
+            emitters: &truth,
+            agents: &agents,
+        };
+        observer.observe(tick, &filter.belief(), &world);
     }
 }
 

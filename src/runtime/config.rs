@@ -253,6 +253,7 @@ impl RoleConfig {
         positive("--time-scale", swarm.time_scale)?;
         positive("--sample-timeout-ms", swarm.sample_timeout_ms)?;
         let s = scenario.load()?;
+        crate::args::runtime_carries(&s)?;
         if s.n_agents() > wire::MAX_AGENTS {
             return Err(InputError(format!(
                 "the runtime carries at most {} agents, got {}",

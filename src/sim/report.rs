@@ -148,6 +148,38 @@ pub fn trials_csv(plan: &StudyPlan, results: &[TrialResult]) -> String {
     out
 }
 
+/// `emitters.csv`: per trial and emitter, its final error and its mean over the
+/// second half of the mission, each beside its bound; `None` when no trial has
+/// per-emitter results (the paper's one static emitter, or a merge of shards).
+pub fn emitters_csv(plan: &StudyPlan, results: &[TrialResult]) -> Option<String> {
+    if results.iter().all(|r| r.emitters.is_empty()) {
+        return None;
+    }
+    let ids: Vec<&str> = plan.scenario().emitters().iter().map(|e| e.id()).collect();
+    let mut out = String::from(
+        "noise,trial,seed,method,emitter,final_err_m,second_half_err_m,final_pcrb_m,second_half_pcrb_m\n",
+    );
+    for r in results {
+        for (e, t) in r.emitters.iter().enumerate() {
+            writeln!(
+                out,
+                "{},{},{},{},{},{},{},{},{}",
+                plan.levels()[r.level_idx],
+                r.trial,
+                plan.seed_of(r.trial),
+                r.method,
+                ids[e],
+                t.final_err_m,
+                t.second_half_err_m,
+                t.final_pcrb_m,
+                t.second_half_pcrb_m
+            )
+            .unwrap();
+        }
+    }
+    Some(out)
+}
+
 /// The paper's Table 1 means (target, agent) per noise level and method.
 pub fn paper_means(noise: f64, method: Method) -> Option<(f64, f64)> {
     const ROWS: [(f64, [f64; 4]); 6] = [
@@ -316,14 +348,17 @@ pub fn snapshot_csvs(runs: &[SnapshotRun]) -> Vec<(&'static str, String)> {
                 )
                 .unwrap();
             }
-            let est = sr.run.records[s.tick as usize].target_est;
-            let (t, n, seed) = (sr.run.target, sr.noise, sr.seed);
-            writeln!(
-                target,
-                "{m},{},{n},{seed},{},{},{},{}",
-                s.tick, t.x, t.y, est.x, est.y
-            )
-            .unwrap();
+            // One line per emitter: its truth and estimate at the snapshot's tick.
+            let (n, seed) = (sr.noise, sr.seed);
+            for e in &sr.run.records[s.tick as usize].emitters {
+                let (t, est) = (e.truth, e.est);
+                writeln!(
+                    target,
+                    "{m},{},{n},{seed},{},{},{},{}",
+                    s.tick, t.x, t.y, est.x, est.y
+                )
+                .unwrap();
+            }
         }
     }
     vec![

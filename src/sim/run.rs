@@ -4,14 +4,13 @@ use crate::args::{InputError, MethodSelection, ScenarioArgs};
 use crate::output;
 use crate::record::export;
 use crate::record::inputlog::{self, Record, TickInputs};
-use crate::sim::trial::{self, MethodRun, Observer};
+use crate::sim::trial::{self, MethodRun, Observer, World};
 use crate::summary::{MethodSummary, Summary};
 use crate::trace;
 use anyhow::{Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 use std::time::Instant;
-use swarmloc_agent::SimAgent;
 use swarmloc_common::belief::BeliefJson;
 use swarmloc_common::{BeliefView, Method, Scenario};
 
@@ -41,7 +40,7 @@ struct BeliefDump {
 }
 
 impl Observer for BeliefDump {
-    fn observe(&mut self, tick: u32, belief: &BeliefView<'_>, _: &[SimAgent]) {
+    fn observe(&mut self, tick: u32, belief: &BeliefView<'_>, _: &World<'_>) {
         if tick == self.tick {
             let j = BeliefJson::from_belief(belief, u64::from(tick));
             self.json = Some(serde_json::to_string(&j).expect("a belief always serializes"));
@@ -138,6 +137,13 @@ impl RunConfig {
             ))
             .into());
         }
+        if scenario.n_emitters() > 1 && (args.dump_belief.is_some() || args.mcap) {
+            return Err(InputError(format!(
+                "`--dump-belief` and `--mcap` carry one emitter; the scenario has {}",
+                scenario.n_emitters()
+            ))
+            .into());
+        }
         crate::resources::check_fits(&scenario, args.method.0.len() as u64, 0, "`run`")?;
         Ok(Self {
             origin: args.scenario.origin(),
@@ -158,8 +164,17 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
     let results = run_methods(scenario, &cfg.methods, cfg.dump_belief);
     let runs: Vec<MethodRun> = results.iter().map(|(r, _, _)| r.clone()).collect();
     let records: Vec<&[trace::TickRecord]> = runs.iter().map(|r| &r.records[..]).collect();
-    output::write_file(out, "trace.csv", &trace::trace_csv(&records))?;
-    write_input_log(out, scenario, &runs)?;
+    output::write_file(
+        out,
+        "trace.csv",
+        &trace::trace_csv(&records, trace::Columns::of(scenario)),
+    )?;
+    // The input log carries one SNR per agent and tick: the paper's one emitter. Its
+    // several-emitter form is not built yet, so such a run writes none (replay and
+    // export say the log is missing).
+    if scenario.n_emitters() == 1 {
+        write_input_log(out, scenario, &runs)?;
+    }
     output::write_file(out, "scenario.toml", &scenario.to_toml())?;
     for ((run, _, dump), tick) in results.iter().zip(std::iter::repeat(cfg.dump_belief)) {
         if let (Some(json), Some(t)) = (dump, tick) {
@@ -171,7 +186,7 @@ pub fn run(cfg: &RunConfig) -> Result<()> {
         cfg.origin.clone(),
         results
             .iter()
-            .map(|(r, ms, _)| MethodSummary::of(r.method, &r.records, *ms))
+            .map(|(r, ms, _)| MethodSummary::of(scenario, r.method, &r.records, *ms))
             .collect(),
     );
     output::write_file(out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;

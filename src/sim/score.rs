@@ -55,6 +55,13 @@ impl ScoreConfig {
         scenario_args.base.agents = Some(belief.layout.n_agents);
         scenario_args.base.particles = Some(belief.layout.n_particles);
         let scenario = scenario_args.load()?;
+        if scenario.n_emitters() != 1 {
+            return Err(InputError(format!(
+                "scenario: a belief file holds one emitter, the scenario has {}",
+                scenario.n_emitters()
+            ))
+            .into());
+        }
         let evaluator = match args.evaluator {
             EvaluatorChoice::Fast => Evaluator::Fast,
             EvaluatorChoice::Reference => Evaluator::Reference,

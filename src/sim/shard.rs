@@ -401,6 +401,7 @@ fn parse_line(
             trial,
             method,
             target_err_m: Vec::new(),
+            emitters: Vec::new(),
             agent_err_m: Vec::new(),
             pcrb_target_m: Vec::new(),
             pcrb_agent_m: Vec::new(),

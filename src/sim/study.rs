@@ -1,10 +1,9 @@
 //! The Monte Carlo study of the paper: noise levels × trials × methods, in parallel
 //! across trials, and the statistics of Table 1 and the error curves. No I/O.
 
-use crate::sim::trial::{self, MethodRun, Observer};
+use crate::sim::trial::{self, MethodRun, Observer, World};
 use rayon::prelude::*;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use swarmloc_agent::SimAgent;
 use swarmloc_common::scenario::ScenarioError;
 use swarmloc_common::{BeliefView, Method, Scenario};
 
@@ -118,6 +117,40 @@ pub struct TrialResult {
     /// The bound beside each, per tick ([`MethodRun::pcrb_target_m`]).
     pub pcrb_target_m: Vec<f64>,
     pub pcrb_agent_m: Vec<f64>,
+    /// Per emitter, for a scenario beyond the paper's one static emitter (empty
+    /// otherwise, and from shards, whose rows carry the means only).
+    pub emitters: Vec<EmitterTrial>,
+}
+
+/// One emitter's result in a trial (m).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EmitterTrial {
+    pub final_err_m: f64,
+    /// Mean over ticks > T/2 (a moving emitter's tracking error).
+    pub second_half_err_m: f64,
+    /// Its PCRB at T, and the mean of its bound over ticks > T/2.
+    pub final_pcrb_m: f64,
+    pub second_half_pcrb_m: f64,
+}
+
+impl EmitterTrial {
+    /// Emitter `e`'s result in `run`.
+    pub fn of(run: &MethodRun, e: usize) -> Self {
+        let ticks = run.records.len() - 1;
+        let from = ticks / 2 + 1;
+        let half = (ticks + 1 - from).max(1) as f64;
+        let bound = &run.pcrb_emitters_m[e];
+        Self {
+            final_err_m: run.records[ticks].emitters[e].err_m,
+            second_half_err_m: run.records[from..]
+                .iter()
+                .map(|r| r.emitters[e].err_m)
+                .sum::<f64>()
+                / half,
+            final_pcrb_m: bound[ticks],
+            second_half_pcrb_m: bound[from..].iter().sum::<f64>() / half,
+        }
+    }
 }
 
 /// The belief of the snapshot trial at one tick.
@@ -125,7 +158,7 @@ pub struct TrialResult {
 pub struct Snapshot {
     pub method: Method,
     pub tick: u32,
-    /// (x, y, w) per particle.
+    /// (x, y, w) per particle, every emitter's in turn.
     pub particles: Vec<[f64; 3]>,
     /// Per agent: estimated (x, y) and the position covariance (xx, xy, yy).
     pub agent_est: Vec<[f64; 5]>,
@@ -147,17 +180,23 @@ struct SnapshotObserver<'a> {
 }
 
 impl Observer for SnapshotObserver<'_> {
-    fn observe(&mut self, tick: u32, b: &BeliefView<'_>, _: &[SimAgent]) {
+    fn observe(&mut self, tick: u32, b: &BeliefView<'_>, _: &World<'_>) {
         if !self.ticks.contains(&tick) {
             return;
         }
-        let w = b.weights();
-        let particles = (0..w.len())
-            .map(|k| [b.theta_x()[k], b.theta_y()[k], w[k]])
+        // Every emitter's particles, emitter after emitter (one emitter: the paper's
+        // cloud); the agents' moments of emitter 0's mixture.
+        let particles = b
+            .emitters()
+            .flat_map(|e| {
+                let w = e.weights();
+                (0..w.len()).map(move |k| [e.theta_x()[k], e.theta_y()[k], w[k]])
+            })
             .collect();
+        let b0 = b.emitter(0);
         let agent_est = (0..b.layout.n_agents)
             .map(|i| {
-                let (m, c) = b.agent_moments(i);
+                let (m, c) = b0.agent_moments(i);
                 [m.x, m.y, c[(0, 0)], c[(0, 1)], c[(1, 1)]]
             })
             .collect();
@@ -219,7 +258,12 @@ pub fn jobs_of(plan: &StudyPlan, trials: &[usize]) -> Vec<Job> {
 
 /// Runs one (level, trial, method).
 pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job) -> TrialResult {
-    let run = trial::run_method(&plan.scenario_of(l, j), method, &mut ());
+    let scenario = plan.scenario_of(l, j);
+    let run = trial::run_method(&scenario, method, &mut ());
+    let emitters = match crate::trace::Columns::of(&scenario).emitters {
+        None => Vec::new(),
+        Some(k) => (0..k).map(|e| EmitterTrial::of(&run, e)).collect(),
+    };
     TrialResult {
         level_idx: l,
         trial: j,
@@ -228,6 +272,7 @@ pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job) -> TrialResult {
         agent_err_m: run.records.iter().map(|r| r.agent_err_m).collect(),
         pcrb_target_m: run.pcrb_target_m,
         pcrb_agent_m: run.pcrb_agent_m,
+        emitters,
     }
 }
 

@@ -104,6 +104,9 @@ pub fn write_study(
         &report::errors_csv(&report::curves(plan, results)),
     )?;
     output::write_file(out, "trials.csv", &report::trials_csv(plan, results))?;
+    if let Some(csv) = report::emitters_csv(plan, results) {
+        output::write_file(out, "emitters.csv", &csv)?;
+    }
     output::write_file(out, "scenario.toml", &plan.scenario().to_toml())?;
     for (name, text) in snapshot_csvs {
         output::write_file(out, name, text)?;

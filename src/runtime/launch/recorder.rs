@@ -88,7 +88,7 @@ impl Recorder {
         let file = std::fs::File::create(trace_path)
             .with_context(|| format!("failed to create {}", trace_path.display()))?;
         let mut trace = std::io::BufWriter::new(file);
-        writeln!(trace, "{}", trace::trace_header(scenario.n_agents()))?;
+        writeln!(trace, "{}", trace::trace_header(trace::Columns::of(scenario)))?;
         trace.flush()?;
         Ok(Self {
             scenario: scenario.clone(),
@@ -97,7 +97,7 @@ impl Recorder {
             pending: BTreeMap::new(),
             next: 0,
             gone: vec![false; scenario.n_agents()],
-            summary: Default::default(),
+            summary: SummaryAcc::of(scenario),
             missing: vec![Missing::default(); scenario.n_agents()],
             rejected: Default::default(),
             timing: Default::default(),
@@ -324,7 +324,11 @@ impl Recorder {
     fn write_tick(&mut self, t: u32, pending: Pending) -> Result<()> {
         let e = pending.estimate.as_deref().expect("complete");
         let row = self.row(t, &pending, e);
-        writeln!(self.trace, "{}", trace::trace_row(&row))?;
+        writeln!(
+            self.trace,
+            "{}",
+            trace::trace_row(&row, trace::Columns::of(&self.scenario))
+        )?;
         self.trace.flush()?;
         let inputs = (t > 0).then(|| self.inputs_of(t, &pending, e));
         if t == 0
@@ -385,13 +389,18 @@ impl Recorder {
                     .map_or(Vector2::repeat(f64::NAN), |q| Vector2::new(q[0], q[1]))
             })
             .collect();
+        // The runtime carries one emitter (the launcher refuses more).
         let estimates = Estimates {
-            target_est: Vector2::new(e.target_mean[0], e.target_mean[1]),
+            targets: vec![Vector2::new(e.target_mean[0], e.target_mean[1])],
             agent_est,
-            n_eff: e.n_eff,
-            resampled: e.resampled == 1,
+            n_eff: vec![e.n_eff],
+            resampled: vec![e.resampled == 1],
         };
-        let mut row = tick_record(t, self.method, estimates, agent_true, &self.target, &controls);
+        let truth = trace::Truth {
+            targets: vec![self.target],
+            agents: agent_true,
+        };
+        let mut row = tick_record(t, self.method, estimates, truth, &controls);
         row.samples = (0..n_v).map(|i| e.was_sampled(i).then_some(e.snr[i])).collect();
         row
     }
@@ -518,7 +527,7 @@ mod tests {
         feed(&mut r, 4);
         assert!(r.flush_ready().unwrap());
         let rows = rows(&d);
-        let header = trace::trace_header(2);
+        let header = trace::trace_header(trace::Columns::paper(2));
         let col = |n: &str| header.split(',').position(|h| h == n).unwrap();
         assert_eq!(rows[2][col("true_x_1")], "NaN");
         assert_eq!(rows[4][col("true_x_1")], "0");
