@@ -92,10 +92,10 @@ impl FilterConfig {
             sensor: scenario.sensor_model(),
             process_noise: method.filter_process_noise(scenario),
             resample_ratio: scenario.filter().resample_ratio,
-            walk_sigma_m: emitter.step_sigma_m(scenario.motion().dt_s),
+            walk_sigma_m: scenario.modelled_walk_sigma_m(e),
             move_step: lookahead
                 .as_ref()
-                .filter(|l| l.move_step && emitter.is_static())
+                .filter(|l| l.move_step && scenario.modelled_static(e))
                 .map(|l| MoveStep {
                     below: l.move_below,
                     prior: prior.clone(),

@@ -75,9 +75,10 @@ impl PlannerConfig {
             emitters: scenario
                 .emitters()
                 .iter()
-                .map(|e| PlannedEmitter {
+                .enumerate()
+                .map(|(k, e)| PlannedEmitter {
                     spec: e.clone(),
-                    walk_var_m2: e.step_sigma_m(scenario.motion().dt_s).powi(2),
+                    walk_var_m2: scenario.modelled_walk_sigma_m(k).powi(2),
                 })
                 .collect(),
             objective: scenario.planner().emitters,

@@ -129,6 +129,27 @@ pub struct Filter {
     /// the default.
     #[serde(default, skip_serializing_if = "Coupling::is_cross")]
     pub coupling: Coupling,
+    /// Whether the filter and the planner model each emitter's motion as the scenario
+    /// gives it (`"scenario"`, the default) or take every emitter for static
+    /// (`"static"`: the baseline a moving emitter's tracking is compared with; the
+    /// truth still moves). Left out of the written TOML while the default.
+    #[serde(default, skip_serializing_if = "EmitterMotionModel::is_scenario")]
+    pub emitter_motion: EmitterMotionModel,
+}
+
+/// `filter.emitter_motion`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EmitterMotionModel {
+    #[default]
+    Scenario,
+    Static,
+}
+
+impl EmitterMotionModel {
+    pub fn is_scenario(&self) -> bool {
+        *self == Self::Scenario
+    }
 }
 
 /// `filter.coupling`.
@@ -487,6 +508,22 @@ impl Scenario {
     pub fn n_emitters(&self) -> usize {
         self.emitters.len()
     }
+
+    /// Whether the filter and planner take emitter `e` for static: it is, or
+    /// `filter.emitter_motion = "static"` says to.
+    pub fn modelled_static(&self, e: usize) -> bool {
+        self.fields.filter.emitter_motion == EmitterMotionModel::Static || self.emitters[e].is_static()
+    }
+
+    /// The σ per axis of one step of emitter `e`'s walk as the filter and planner model
+    /// it (m; 0 for an emitter they take for static).
+    pub fn modelled_walk_sigma_m(&self, e: usize) -> f64 {
+        if self.modelled_static(e) {
+            0.0
+        } else {
+            self.emitters[e].step_sigma_m(self.fields.motion.dt_s)
+        }
+    }
 }
 
 #[cfg(test)]
@@ -618,6 +655,36 @@ mod tests {
             })
             .unwrap();
         assert_eq!(plain, Scenario::default_paper());
+    }
+
+    /// The emitters' shipped scenarios (issue 37): each the default's fields but for
+    /// what its header says, and its targets as written.
+    #[test]
+    fn the_shipped_emitter_scenarios_parse_and_round_trip() {
+        use crate::scenario::EmitterPrior;
+        let three = Scenario::from_toml(include_str!("../../scenarios/three-emitters.toml"), "3").unwrap();
+        let moving = Scenario::from_toml(include_str!("../../scenarios/moving-emitter.toml"), "m").unwrap();
+        let collars = Scenario::from_toml(include_str!("../../scenarios/collars.toml"), "c").unwrap();
+        for s in [&three, &moving, &collars] {
+            assert_eq!(&Scenario::from_toml(&s.to_toml(), "rt").unwrap(), s);
+        }
+        assert_eq!(three.n_emitters(), 3);
+        assert!(three.emitters().iter().all(|e| e.is_static() && e.always_heard()));
+        assert!(
+            three
+                .emitters()
+                .iter()
+                .all(|e| matches!(e.prior(), EmitterPrior::Uniform(r) if r == three.region()))
+        );
+        assert_eq!(moving.n_emitters(), 1);
+        assert!(!moving.emitters()[0].is_static());
+        assert_eq!(moving.emitters()[0].step_sigma_m(1.0), 0.05);
+        assert_eq!(moving.region(), Scenario::default_paper().region());
+        assert_eq!(collars.n_emitters(), 4);
+        assert_eq!(collars.motion().speed_mps, 45.0);
+        assert_eq!(collars.region().x_max_m - collars.region().x_min_m, 2000.0);
+        assert!(collars.emitters().iter().all(|e| !e.always_heard()));
+        assert_eq!(collars.emitters().iter().filter(|e| e.is_static()).count(), 2);
     }
 
     #[test]
