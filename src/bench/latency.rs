@@ -9,7 +9,7 @@ use crate::args::{InputError, ScenarioBaseArgs};
 use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
 use crate::output;
 use crate::runtime::latency::{self, InProcess, LatencyReport, Stats, new_hist};
-use crate::sim::trial::{Bound, Observer, run_method_with};
+use crate::sim::trial::{Bound, Observer, run_method_into};
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use plotters::coord::Shift;
@@ -169,7 +169,8 @@ fn in_process(scenario: &Scenario, swarm: &LatencyReport) -> InProcess {
         last: None,
         period: new_hist(),
     };
-    run_method_with(scenario, Method::Proposed, &mut clock, Bound::Skipped);
+    // Its rows are not kept: a long reference holds no more than a short one.
+    run_method_into(scenario, Method::Proposed, &mut clock, Bound::Skipped, &mut ());
     InProcess::of(swarm, &clock.period)
 }
 
