@@ -1,9 +1,8 @@
 //! The study's tables: aggregation, CSV and Markdown writers, and the CSV readers that
 //! `swarmloc plot` redraws from.
 
-use crate::output::Csv;
 use crate::sim::study::{SnapshotRun, StudyPlan, TrialResult, mean_se, quartiles};
-use anyhow::Result;
+use anyhow::{Context, Result, bail};
 use std::fmt::Write as _;
 use std::path::Path;
 use swarmloc_common::Method;
@@ -33,10 +32,18 @@ fn results_of(results: &[TrialResult], l: usize, m: Method) -> impl Iterator<Ite
 }
 
 fn stats_at(plan: &StudyPlan, results: &[TrialResult], l: usize, m: Method, tick: usize) -> Option<Stats> {
-    let (t, a): (Vec<f64>, Vec<f64>) = results_of(results, l, m)
+    let runs: Vec<&TrialResult> = results_of(results, l, m).collect();
+    stats_of(plan, &runs, l, m, tick)
+}
+
+/// The statistics at `tick` of `runs`, the runs of level `l` and method `m`.
+fn stats_of(plan: &StudyPlan, runs: &[&TrialResult], l: usize, m: Method, tick: usize) -> Option<Stats> {
+    let (t, a): (Vec<f64>, Vec<f64>) = runs
+        .iter()
         .map(|r| (r.target_err_m[tick], r.agent_err_m[tick]))
         .unzip();
-    let (pt, pa): (Vec<f64>, Vec<f64>) = results_of(results, l, m)
+    let (pt, pa): (Vec<f64>, Vec<f64>) = runs
+        .iter()
         .map(|r| (r.pcrb_target_m[tick], r.pcrb_agent_m[tick]))
         .unzip();
     Some(Stats {
@@ -61,19 +68,25 @@ pub fn table1(plan: &StudyPlan, results: &[TrialResult]) -> Vec<Stats> {
         .collect()
 }
 
-/// The error curves: every tick, level and method.
-pub fn curves(plan: &StudyPlan, results: &[TrialResult]) -> Vec<CurvePoint> {
-    let mut out = Vec::new();
+/// The points of the error curves (every tick, level and method) one at a time, by
+/// level, method and tick, so a long study's curves are never held whole: each level
+/// and method's runs are found once, then every tick of them is summarized.
+pub fn each_curve_point(
+    plan: &StudyPlan,
+    results: &[TrialResult],
+    mut f: impl FnMut(CurvePoint) -> std::io::Result<()>,
+) -> std::io::Result<()> {
     for l in 0..plan.levels().len() {
         for &m in plan.methods() {
+            let runs: Vec<&TrialResult> = results_of(results, l, m).collect();
             for tick in 0..=plan.scenario().ticks() {
-                if let Some(stats) = stats_at(plan, results, l, m, tick as usize) {
-                    out.push(CurvePoint { tick, stats });
+                if let Some(stats) = stats_of(plan, &runs, l, m, tick as usize) {
+                    f(CurvePoint { tick, stats })?;
                 }
             }
         }
     }
-    out
+    Ok(())
 }
 
 const STATS_COLUMNS: &str = "target_q1_m,target_mean_m,target_q3_m,agent_q1_m,agent_mean_m,agent_q3_m";
@@ -109,8 +122,20 @@ pub fn table1_csv(rows: &[Stats]) -> String {
 }
 
 pub fn errors_csv(points: &[CurvePoint]) -> String {
-    let mut out = format!("tick,noise,method,trials,{STATS_COLUMNS},{PCRB_COLUMNS}\n");
-    for p in points {
+    let mut out = Vec::new();
+    write_errors_csv(&mut out, |each| points.iter().cloned().try_for_each(each))
+        .expect("writing to memory fails nothing");
+    String::from_utf8(out).expect("the rows are UTF-8")
+}
+
+/// `errors.csv` into `out`, of the points `points` hands on one at a time (in the
+/// order [`each_curve_point`] gives them).
+pub fn write_errors_csv<W: std::io::Write>(
+    out: &mut W,
+    points: impl FnOnce(&mut dyn FnMut(CurvePoint) -> std::io::Result<()>) -> std::io::Result<()>,
+) -> std::io::Result<()> {
+    writeln!(out, "tick,noise,method,trials,{STATS_COLUMNS},{PCRB_COLUMNS}")?;
+    points(&mut |p: CurvePoint| {
         let s = &p.stats;
         writeln!(
             out,
@@ -122,9 +147,7 @@ pub fn errors_csv(points: &[CurvePoint]) -> String {
             stats_fields(s),
             pcrb_fields(s)
         )
-        .unwrap();
-    }
-    out
+    })
 }
 
 pub fn trials_csv(plan: &StudyPlan, results: &[TrialResult]) -> String {
@@ -334,33 +357,62 @@ pub fn snapshot_csvs(runs: &[SnapshotRun]) -> Vec<(&'static str, String)> {
     ]
 }
 
-/// Reads `errors.csv` back into curve points.
+/// Reads `errors.csv` back into curve points, a line at a time (a long study's file is
+/// never held whole: only its points), with the checks and errors of
+/// [`crate::output::Csv::read`].
 pub fn read_errors(path: &Path) -> Result<Vec<CurvePoint>> {
-    let csv = Csv::read(path)?;
+    use std::io::BufRead as _;
+    let p = path.display().to_string();
+    let cannot = || format!("cannot read {p}");
+    let file = std::fs::File::open(path).with_context(cannot)?;
+    let mut lines = std::io::BufReader::new(file).lines();
+    let header = lines.next().transpose().with_context(cannot)?.unwrap_or_default();
+    let header: Vec<&str> = header.split(',').collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .with_context(|| format!("{p}: no column `{name}`"))
+    };
     let cols: Vec<usize> = ["tick", "noise", "method", "trials"]
         .into_iter()
         .chain(STATS_COLUMNS.split(','))
-        .map(|c| csv.col(c))
+        .map(col)
         .collect::<Result<_>>()?;
     // Studies written before the bound have no PCRB columns: NaN, drawn as nothing.
-    let pcrb_cols: Vec<Option<usize>> = PCRB_COLUMNS.split(',').map(|c| csv.col(c).ok()).collect();
-    (0..csv.rows.len())
-        .map(|r| {
-            let v = |i: usize| csv.f64(r, cols[i]);
-            let pcrb = |i: usize| pcrb_cols[i].map_or(Ok(f64::NAN), |c| csv.f64(r, c));
-            Ok(CurvePoint {
-                tick: v(0)? as u32,
-                stats: Stats {
-                    noise: v(1)?,
-                    method: csv.method(r, cols[2])?,
-                    trials: v(3)? as usize,
-                    target: [v(4)?, v(5)?, v(6)?],
-                    agent: [v(7)?, v(8)?, v(9)?],
-                    pcrb: [pcrb(0)?, pcrb(1)?],
-                },
-            })
-        })
-        .collect()
+    let pcrb_cols: Vec<Option<usize>> = PCRB_COLUMNS.split(',').map(|c| col(c).ok()).collect();
+    let mut points = Vec::new();
+    for (r, line) in lines.enumerate() {
+        let line = line.with_context(cannot)?;
+        let fields: Vec<&str> = line.split(',').collect();
+        if fields.len() != header.len() {
+            bail!(
+                "{p}: line {} has a different number of fields than the header",
+                r + 2
+            );
+        }
+        let num = |c: usize| -> Result<f64> {
+            fields[c]
+                .parse()
+                .with_context(|| format!("{p}: line {}: `{}` is not a number", r + 2, fields[c]))
+        };
+        let v = |i: usize| num(cols[i]);
+        let pcrb = |i: usize| pcrb_cols[i].map_or(Ok(f64::NAN), num);
+        points.push(CurvePoint {
+            tick: v(0)? as u32,
+            stats: Stats {
+                noise: v(1)?,
+                method: fields[cols[2]]
+                    .parse()
+                    .map_err(|e: String| anyhow::anyhow!("{p}: line {}: {e}", r + 2))?,
+                trials: v(3)? as usize,
+                target: [v(4)?, v(5)?, v(6)?],
+                agent: [v(7)?, v(8)?, v(9)?],
+                pcrb: [pcrb(0)?, pcrb(1)?],
+            },
+        });
+    }
+    Ok(points)
 }
 
 #[cfg(test)]

@@ -6,8 +6,9 @@
 use crate::output;
 use crate::sim::study::{StudyPlan, TrialResult};
 use crate::sim::{plot, report};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::Serialize;
+use std::io::Write as _;
 use std::path::Path;
 use swarmloc_common::Method;
 
@@ -98,11 +99,13 @@ pub fn write_study(
     let md = report::table1_md(plan, &table, results);
     output::write_file(out, "table1.csv", &report::table1_csv(&table))?;
     output::write_file(out, "table1.md", &md)?;
-    output::write_file(
-        out,
-        "errors.csv",
-        &report::errors_csv(&report::curves(plan, results)),
-    )?;
+    // Point by point: a long study's curves are never held whole.
+    let path = out.join("errors.csv");
+    let failed = || format!("failed to write {}", path.display());
+    let mut errors = std::io::BufWriter::new(std::fs::File::create(&path).with_context(failed)?);
+    report::write_errors_csv(&mut errors, |each| report::each_curve_point(plan, results, each))
+        .and_then(|()| errors.flush())
+        .with_context(failed)?;
     output::write_file(out, "trials.csv", &report::trials_csv(plan, results))?;
     output::write_file(out, "scenario.toml", &plan.scenario().to_toml())?;
     for (name, text) in snapshot_csvs {
