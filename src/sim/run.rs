@@ -2,15 +2,21 @@
 
 use crate::args::{InputError, MethodSelection, ScenarioArgs};
 use crate::output;
+use crate::progress::{Counted, Progress};
 use crate::record::export;
 use crate::record::inputlog::{self, Record, TickInputs};
-use crate::sim::trial::{self, MethodRun, Observer};
-use crate::summary::{MethodSummary, Summary};
-use crate::trace;
+use crate::resources::{self, Need};
+use crate::sim::trial::{self, Bound, Observer, Rows};
+use crate::summary::{Summary, SummaryAcc};
+use crate::trace::{self, TickRecord};
 use anyhow::{Context, Result};
 use clap::Args;
-use std::path::PathBuf;
-use std::time::Instant;
+use std::io::{BufWriter, Write as _};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
+use std::time::{Duration, Instant};
 use swarmloc_agent::SimAgent;
 use swarmloc_common::belief::BeliefJson;
 use swarmloc_common::{BeliefView, Method, Scenario};
@@ -49,52 +55,86 @@ impl Observer for BeliefDump {
     }
 }
 
-/// Runs each method on its own thread (they share nothing) and returns them in order.
-pub fn run_methods(
-    scenario: &Scenario,
-    methods: &[Method],
-    dump_tick: Option<u32>,
-) -> Vec<(MethodRun, f64, Option<String>)> {
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = methods
-            .iter()
-            .map(|&m| {
-                scope.spawn(move || {
-                    let start = Instant::now();
-                    let mut dump = BeliefDump {
-                        tick: dump_tick.unwrap_or(u32::MAX),
-                        json: None,
-                    };
-                    let run = trial::run_method(scenario, m, &mut dump);
-                    (run, start.elapsed().as_secs_f64() * 1e3, dump.json)
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("a trial thread panicked"))
-            .collect()
-    })
+/// What one method's trial left: its summary (from the rows as they went by), its time
+/// (less the time it waited for the writer) and its belief dump.
+struct MethodEnd {
+    method: Method,
+    summary: SummaryAcc,
+    elapsed_ms: f64,
+    dump: Option<String>,
 }
 
-/// The input log of in-process runs: a header per method, then per tick (as in the
-/// trace) the commanded controls and every agent's sample; a simulated agent applies
-/// exactly its command.
-fn write_input_log(dir: &std::path::Path, scenario: &Scenario, runs: &[MethodRun]) -> Result<()> {
-    let mut log = inputlog::LogWriter::create(dir)?;
-    for run in runs {
-        let n_agents = scenario.n_agents() as u32;
-        log.write(&Record::Header {
-            format: inputlog::FORMAT,
-            method: run.method,
-            seed: scenario.seed(),
-            n_agents,
-        })?;
+/// A method's rows on their way to the writer: at most [`row_buffer`] of them wait, so
+/// a method that runs ahead of another waits for it (and that wait is not its time).
+struct Sender {
+    tx: SyncSender<TickRecord>,
+    summary: SummaryAcc,
+    waited: Duration,
+}
+
+impl Rows for Sender {
+    fn row(&mut self, r: TickRecord, _: f64, _: f64) -> bool {
+        self.summary.add(&r);
+        match self.tx.try_send(r) {
+            Ok(()) => true,
+            Err(TrySendError::Full(r)) => {
+                let t = Instant::now();
+                let sent = self.tx.send(r).is_ok();
+                self.waited += t.elapsed();
+                sent
+            }
+            // The writer stopped (a write failed): so does the trial.
+            Err(TrySendError::Disconnected(_)) => false,
+        }
     }
-    let ticks = runs.first().map_or(0, |r| r.records.len());
-    for t in 1..ticks {
-        for run in runs {
-            let r = &run.records[t];
+}
+
+/// How many rows of one method may wait for the writer: about
+/// [`resources::ROW_BUFFER_BYTES`] of them.
+fn row_buffer(n_agents: usize) -> usize {
+    (resources::ROW_BUFFER_BYTES / resources::row_bytes(n_agents)).max(16) as usize
+}
+
+/// `trace.csv` and the input log of in-process runs, written as the rows come: per
+/// tick, one row per method in the order given; the input log has a header per
+/// method, then per tick (as in the trace) the commanded controls and every agent's
+/// sample (a simulated agent applies exactly its command).
+struct Files {
+    trace: BufWriter<std::fs::File>,
+    log: inputlog::LogWriter,
+    flushed: Instant,
+}
+
+/// How long rows may wait in `trace.csv`'s buffer: a run stopped by a signal leaves
+/// every row but those of this last moment.
+const FLUSH_EVERY: Duration = Duration::from_millis(100);
+
+impl Files {
+    fn create(dir: &Path, scenario: &Scenario, methods: &[Method]) -> Result<Self> {
+        let path = dir.join("trace.csv");
+        let file =
+            std::fs::File::create(&path).with_context(|| format!("failed to create {}", path.display()))?;
+        let mut trace = BufWriter::new(file);
+        writeln!(trace, "{}", trace::trace_header(scenario.n_agents()))?;
+        let mut log = inputlog::LogWriter::create(dir)?;
+        for &method in methods {
+            log.write(&Record::Header {
+                format: inputlog::FORMAT,
+                method,
+                seed: scenario.seed(),
+                n_agents: scenario.n_agents() as u32,
+            })?;
+        }
+        Ok(Self {
+            trace,
+            log,
+            flushed: Instant::now(),
+        })
+    }
+
+    fn write(&mut self, r: &TickRecord) -> Result<()> {
+        writeln!(self.trace, "{}", trace::trace_row(r)).context("failed to write trace.csv")?;
+        if r.tick > 0 {
             let samples = (0..r.controls.len())
                 .filter_map(|i| {
                     r.samples[i].map(|snr| inputlog::Sample {
@@ -104,15 +144,124 @@ fn write_input_log(dir: &std::path::Path, scenario: &Scenario, runs: &[MethodRun
                     })
                 })
                 .collect();
-            log.write(&Record::Tick(TickInputs {
-                method: run.method,
+            self.log.write(&Record::Tick(TickInputs {
+                method: r.method,
                 tick: r.tick,
                 controls: r.controls.clone(),
                 samples,
             }))?;
         }
+        Ok(())
     }
-    Ok(())
+
+    /// After a tick's rows: flushes `trace.csv` now and then (the input log flushes
+    /// itself every tick).
+    fn tick_done(&mut self) -> Result<()> {
+        if self.flushed.elapsed() >= FLUSH_EVERY {
+            self.trace.flush().context("failed to write trace.csv")?;
+            self.flushed = Instant::now();
+        }
+        Ok(())
+    }
+
+    fn finish(mut self) -> Result<()> {
+        self.trace.flush().context("failed to write trace.csv")
+    }
+}
+
+/// Runs each method on its own thread (they share nothing) while this one writes their
+/// rows into `dir` tick by tick, and returns what each left, in order. `rows` counts
+/// the ticks written (the progress).
+fn run_methods(
+    scenario: &Scenario,
+    methods: &[Method],
+    dump_tick: Option<u32>,
+    dir: &Path,
+    rows: &AtomicUsize,
+) -> Result<Vec<MethodEnd>> {
+    let mut files = Files::create(dir, scenario, methods)?;
+    let buffer = row_buffer(scenario.n_agents());
+    std::thread::scope(|scope| {
+        let (handles, rxs): (Vec<_>, Vec<_>) = methods
+            .iter()
+            .map(|&m| {
+                let (tx, rx) = sync_channel(buffer);
+                let handle = scope.spawn(move || {
+                    let start = Instant::now();
+                    let mut dump = BeliefDump {
+                        tick: dump_tick.unwrap_or(u32::MAX),
+                        json: None,
+                    };
+                    let mut sender = Sender {
+                        tx,
+                        summary: SummaryAcc::default(),
+                        waited: Duration::ZERO,
+                    };
+                    trial::run_method_into(scenario, m, &mut dump, Bound::Computed, &mut sender);
+                    MethodEnd {
+                        method: m,
+                        summary: sender.summary,
+                        elapsed_ms: start.elapsed().saturating_sub(sender.waited).as_secs_f64() * 1e3,
+                        dump: dump.json,
+                    }
+                });
+                (handle, rx)
+            })
+            .unzip();
+        // A write that fails drops the receivers, which ends every trial.
+        let written = (|| -> Result<()> {
+            for t in 0..=scenario.ticks() {
+                for rx in &rxs {
+                    // No row: its trial panicked, which the join below reports.
+                    let Ok(r) = rx.recv() else { return Ok(()) };
+                    debug_assert_eq!(r.tick, t);
+                    files.write(&r)?;
+                }
+                files.tick_done()?;
+                rows.store(t as usize + 1, Ordering::Relaxed);
+            }
+            Ok(())
+        })();
+        drop(rxs);
+        let ends: Vec<MethodEnd> = handles
+            .into_iter()
+            .map(|h| h.join().expect("a trial thread panicked"))
+            .collect();
+        written?;
+        files.finish()?;
+        Ok(ends)
+    })
+}
+
+/// What `run` holds at once: every method's filter and planner, and of what is sized
+/// by the ticks only the rows waiting for the writer (`trace.csv` and the input log are
+/// written as the rows come, the summary is summed as they go by), `lookahead`'s move
+/// history (its move step reruns the whole history, so keeps it), and with `--mcap`
+/// the export, which reads the run back whole.
+pub fn need(scenario: &Scenario, methods: &[Method], mcap: bool) -> Need {
+    let n_v = scenario.n_agents();
+    let copies = methods.len() as u64;
+    let waiting = copies * row_buffer(n_v) as u64 * (resources::row_bytes(n_v) + 8);
+    let keeping = methods
+        .iter()
+        .filter(|&&m| resources::keeps_history(scenario, m))
+        .count() as u64;
+    let rows = copies.saturating_mul(u64::from(scenario.ticks()) + 1);
+    Need::new("`run`", scenario)
+        .trials(scenario, copies)
+        .part("rows waiting to be written", waiting)
+        .part(
+            "`lookahead`'s move history",
+            keeping.saturating_mul(resources::history_bytes(scenario)),
+        )
+        .part(
+            "run.mcap's export",
+            if mcap {
+                rows.saturating_mul(resources::mcap_row_bytes(n_v))
+            } else {
+                0
+            },
+        )
 }
 
 /// `run`'s options, validated: the scenario after its overrides, and a belief dump
@@ -138,7 +287,7 @@ impl RunConfig {
             ))
             .into());
         }
-        crate::resources::check_fits(&scenario, args.method.0.len() as u64, 0, "`run`")?;
+        need(&scenario, &args.method.0, args.mcap).check()?;
         Ok(Self {
             origin: args.scenario.origin(),
             scenario,
@@ -155,23 +304,29 @@ impl RunConfig {
 
 pub fn run(cfg: &RunConfig) -> Result<()> {
     let (scenario, out) = (&cfg.scenario, &cfg.out);
-    let results = run_methods(scenario, &cfg.methods, cfg.dump_belief);
-    let runs: Vec<MethodRun> = results.iter().map(|(r, _, _)| r.clone()).collect();
-    let records: Vec<&[trace::TickRecord]> = runs.iter().map(|r| &r.records[..]).collect();
-    output::write_file(out, "trace.csv", &trace::trace_csv(&records))?;
-    write_input_log(out, scenario, &runs)?;
     output::write_file(out, "scenario.toml", &scenario.to_toml())?;
-    for ((run, _, dump), tick) in results.iter().zip(std::iter::repeat(cfg.dump_belief)) {
-        if let (Some(json), Some(t)) = (dump, tick) {
-            output::write_file(out, &format!("belief-{}-t{t}.json", run.method), json)?;
+    let rows = Arc::new(AtomicUsize::new(0));
+    let bar = Progress::start(
+        Arc::clone(&rows),
+        scenario.ticks() as usize + 1,
+        Counted {
+            command: "run",
+            unit: "ticks",
+        },
+    );
+    let ends = run_methods(scenario, &cfg.methods, cfg.dump_belief, out, &rows);
+    bar.finish();
+    let ends = ends?;
+    for end in &ends {
+        if let (Some(json), Some(t)) = (&end.dump, cfg.dump_belief) {
+            output::write_file(out, &format!("belief-{}-t{t}.json", end.method), json)?;
         }
     }
     let summary = Summary::new(
         scenario,
         cfg.origin.clone(),
-        results
-            .iter()
-            .map(|(r, ms, _)| MethodSummary::of(r.method, &r.records, *ms))
+        ends.iter()
+            .map(|e| e.summary.summary(e.method, e.elapsed_ms))
             .collect(),
     );
     output::write_file(out, "summary.json", &serde_json::to_string_pretty(&summary)?)?;
