@@ -128,9 +128,12 @@ pub fn run(opts: &MergeOptions) -> Result<()> {
     if plan.scenario().to_toml() != toml {
         anyhow::bail!("scenario.toml of {} does not read back to itself", dir0.display());
     }
+    // Every run's errors, held at once, and the figures: what the study itself holds.
+    let runs = (plan.levels().len() * plan.trials() * plan.methods().len()) as u64;
+    plan.need("`montecarlo merge`", runs, 0, true).check()?;
     let mut results: Vec<TrialResult> = Vec::new();
     for (d, m) in &shards {
-        let rows = shard::parse_rows(&plan, &read(d, ROWS)?, false)
+        let rows = shard::parse_rows_file(&plan, &d.join(ROWS), false)
             .map_err(|e| refuse(format!("shard directory {}: {ROWS}: {e}", d.display())))?;
         let want = jobs_of(&plan, &m.trials);
         let got: Vec<_> = rows.iter().map(|r| (r.level_idx, r.trial, r.method)).collect();

@@ -4,7 +4,7 @@
 
 use crate::args::{InputError, NoiseLevels, ScenarioBaseArgs};
 use crate::output;
-use crate::progress::{Counted, Progress};
+use crate::progress::{Counted, Done, Progress};
 use crate::sim::merge::{self, MergeArgs, MergeOptions};
 use crate::sim::report;
 use crate::sim::shard::{self, Shard, ShardRun};
@@ -14,7 +14,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Subcommand};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 use swarmloc_common::Method;
 
@@ -156,8 +156,13 @@ pub fn run(args: &MonteCarloArgs) -> Result<()> {
 
 /// The worker pool and the Ctrl-C flag of a study or shard.
 fn start_workers(opts: &StudyOptions) -> Result<(rayon::ThreadPool, Arc<AtomicBool>)> {
-    // Each worker runs one trial at a time.
-    crate::resources::check_fits(opts.plan.scenario(), opts.jobs as u64, 0, "`montecarlo`")?;
+    let plan = &opts.plan;
+    let trials = opts
+        .shard
+        .map_or(plan.trials(), |s| s.trials(plan.trials()).len());
+    let runs = (plan.levels().len() * trials * plan.methods().len()) as u64;
+    plan.need("`montecarlo`", runs, opts.jobs as u64, opts.shard.is_none())
+        .check()?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(opts.jobs)
         .build()
@@ -204,10 +209,11 @@ fn study(opts: &StudyOptions) -> Result<()> {
     );
     let start = Instant::now();
     let snapshots = pool.install(|| run_snapshots(plan));
-    let done = Arc::new(AtomicUsize::new(0));
-    let bar = Progress::start(
+    let done = Arc::new(Done::default());
+    let bar = Progress::start_ticks(
         Arc::clone(&done),
         total,
+        total as u64 * (u64::from(plan.scenario().ticks()) + 1),
         Counted {
             command: "montecarlo",
             unit: "runs",

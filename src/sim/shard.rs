@@ -18,17 +18,16 @@
 
 use crate::args::InputError;
 use crate::output;
-use crate::progress::{Counted, Progress};
+use crate::progress::{Counted, Done, Progress};
 use crate::sim::report;
 use crate::sim::study::{Job, StudyPlan, TrialResult, jobs_of, run_jobs, run_snapshots};
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
-use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::Path;
 use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Instant, SystemTime};
 use swarmloc_common::Method;
 
@@ -79,10 +78,70 @@ impl Shard {
 /// FNV-1a, 64 bit: the shard files' and the scenario's fingerprint (it detects a
 /// truncated, changed or foreign file; it is no defence against forgery).
 pub fn fnv1a64(bytes: &[u8]) -> String {
-    let h = bytes
-        .iter()
-        .fold(FNV_OFFSET, |h, &b| (h ^ u64::from(b)).wrapping_mul(FNV_PRIME));
-    format!("{h:016x}")
+    let mut h = Fnv::default();
+    h.add(bytes);
+    h.hex()
+}
+
+/// [`fnv1a64`] a piece at a time, with the bytes counted: a long study's rows are
+/// hashed as they are written or read, never held whole.
+#[derive(Debug, Clone, Copy)]
+struct Fnv {
+    h: u64,
+    bytes: u64,
+}
+
+impl Default for Fnv {
+    fn default() -> Self {
+        Self {
+            h: FNV_OFFSET,
+            bytes: 0,
+        }
+    }
+}
+
+impl Fnv {
+    fn add(&mut self, bytes: &[u8]) {
+        self.h = bytes
+            .iter()
+            .fold(self.h, |h, &b| (h ^ u64::from(b)).wrapping_mul(FNV_PRIME));
+        self.bytes += bytes.len() as u64;
+    }
+
+    fn hex(&self) -> String {
+        format!("{:016x}", self.h)
+    }
+
+    /// The hash and size of the file at `path`, read a piece at a time.
+    fn of_file(path: &Path) -> std::io::Result<Self> {
+        use std::io::Read as _;
+        let mut f = std::fs::File::open(path)?;
+        let mut h = Self::default();
+        let mut buf = vec![0u8; 1 << 16];
+        loop {
+            match f.read(&mut buf)? {
+                0 => return Ok(h),
+                n => h.add(&buf[..n]),
+            }
+        }
+    }
+}
+
+/// A writer that hashes what goes through it ([`Fnv`]).
+struct Hashed<W> {
+    inner: W,
+    fnv: Fnv,
+}
+
+impl<W: std::io::Write> std::io::Write for Hashed<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        let n = self.inner.write(buf)?;
+        self.fnv.add(&buf[..n]);
+        Ok(n)
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
 }
 
 const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
@@ -93,16 +152,36 @@ const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
 /// hundreds of MB. Shards merge only with shards of the same build.
 fn binary_hash() -> Result<String> {
     let exe = std::env::current_exe().context("cannot find the running executable")?;
-    let bytes = std::fs::read(&exe).with_context(|| format!("cannot read {}", exe.display()))?;
-    let words = bytes.chunks_exact(8);
-    let tail = words.remainder();
-    let h = words.fold(FNV_OFFSET, |h, w| {
-        (h ^ u64::from_le_bytes(w.try_into().unwrap_or([0; 8]))).wrapping_mul(FNV_PRIME)
-    });
-    let h = tail
-        .iter()
-        .fold(h, |h, &b| (h ^ u64::from(b)).wrapping_mul(FNV_PRIME));
-    Ok(format!("{h:016x}"))
+    word_hash(&exe)
+}
+
+/// [`binary_hash`] of the file at `path`, read a MiB at a time (a multiple of 8
+/// bytes): a binary of hundreds of MB is not held whole.
+fn word_hash(path: &Path) -> Result<String> {
+    use std::io::Read as _;
+    let cannot = || format!("cannot read {}", path.display());
+    let mut f = std::fs::File::open(path).with_context(cannot)?;
+    let mut buf = vec![0u8; 1 << 20];
+    let (mut h, mut filled) = (FNV_OFFSET, 0);
+    loop {
+        let n = f.read(&mut buf[filled..]).with_context(cannot)?;
+        filled += n;
+        if n > 0 && filled < buf.len() {
+            continue;
+        }
+        let words = buf[..filled].chunks_exact(8);
+        let tail = words.remainder();
+        h = words.fold(h, |h, w| {
+            (h ^ u64::from_le_bytes(w.try_into().unwrap_or([0; 8]))).wrapping_mul(FNV_PRIME)
+        });
+        if n == 0 {
+            let h = tail
+                .iter()
+                .fold(h, |h, &b| (h ^ u64::from(b)).wrapping_mul(FNV_PRIME));
+            return Ok(format!("{h:016x}"));
+        }
+        filled = 0;
+    }
 }
 
 /// What every shard of one study shares.
@@ -208,10 +287,16 @@ pub struct FileSum {
 
 impl FileSum {
     fn of(name: &str, text: &str) -> Self {
+        let mut h = Fnv::default();
+        h.add(text.as_bytes());
+        Self::hashed(name, h)
+    }
+
+    fn hashed(name: &str, h: Fnv) -> Self {
         Self {
             name: name.to_string(),
-            bytes: text.len() as u64,
-            fnv1a64: fnv1a64(text.as_bytes()),
+            bytes: h.bytes,
+            fnv1a64: h.hex(),
         }
     }
 }
@@ -267,8 +352,8 @@ pub fn read_finished(dir: &Path) -> Result<Manifest, String> {
         return Err(format!("its trials are not those of shard {shard}"));
     }
     for f in &m.files {
-        let bytes = std::fs::read(dir.join(&f.name)).map_err(|e| format!("cannot read {}: {e}", f.name))?;
-        if bytes.len() as u64 != f.bytes || fnv1a64(&bytes) != f.fnv1a64 {
+        let h = Fnv::of_file(&dir.join(&f.name)).map_err(|e| format!("cannot read {}: {e}", f.name))?;
+        if h.bytes != f.bytes || h.hex() != f.fnv1a64 {
             return Err(format!(
                 "{} does not match {MANIFEST} (truncated or changed)",
                 f.name
@@ -281,7 +366,8 @@ pub fn read_finished(dir: &Path) -> Result<Manifest, String> {
     Ok(m)
 }
 
-fn block(r: &TrialResult, out: &mut String) {
+/// One run's rows, written into `out` as they are formatted.
+fn block(r: &TrialResult, out: &mut impl std::io::Write) -> std::io::Result<()> {
     for t in 0..r.target_err_m.len() {
         writeln!(
             out,
@@ -293,27 +379,46 @@ fn block(r: &TrialResult, out: &mut String) {
             r.agent_err_m[t],
             r.pcrb_target_m[t],
             r.pcrb_agent_m[t]
-        )
-        .unwrap();
+        )?;
     }
+    Ok(())
 }
 
 /// `rows.csv` of these results.
-pub fn rows_csv(results: &[TrialResult]) -> String {
-    let mut out = format!("{ROWS_HEADER}\n");
-    for r in results {
-        block(r, &mut out);
-    }
-    out
+fn write_rows(out: &mut impl std::io::Write, results: &[TrialResult]) -> std::io::Result<()> {
+    writeln!(out, "{ROWS_HEADER}")?;
+    results.iter().try_for_each(|r| block(r, out))
 }
 
 /// Parses rows (of `rows.csv`, or of a partial log with `#done` markers when
 /// `markers`) into results; each run must have ticks 0..=`ticks` in order. With
 /// markers, a block not closed by its marker (a write cut short) is dropped.
 pub fn parse_rows(plan: &StudyPlan, text: &str, markers: bool) -> Result<Vec<TrialResult>, String> {
-    let mut lines = text.lines().enumerate();
+    parse_lines(plan, text.lines().map(|l| Ok(l.into())), markers)
+}
+
+/// [`parse_rows`] of a file, read a line at a time: `cannot read` names what failed.
+pub fn parse_rows_file(plan: &StudyPlan, path: &Path, markers: bool) -> Result<Vec<TrialResult>, String> {
+    use std::io::BufRead as _;
+    let f = std::fs::File::open(path).map_err(|e| format!("cannot read it: {e}"))?;
+    let lines = std::io::BufReader::new(f).lines().map(|l| {
+        l.map(std::borrow::Cow::Owned)
+            .map_err(|e| format!("cannot read it: {e}"))
+    });
+    parse_lines(plan, lines, markers)
+}
+
+/// [`parse_rows`] of lines as they come (a line that cannot be read ends the parse as
+/// a line that does not parse does).
+fn parse_lines<'a>(
+    plan: &StudyPlan,
+    lines: impl Iterator<Item = Result<std::borrow::Cow<'a, str>, String>>,
+    markers: bool,
+) -> Result<Vec<TrialResult>, String> {
+    let mut lines = lines.enumerate();
     match lines.next() {
-        Some((_, h)) if h == ROWS_HEADER => {}
+        Some((_, Ok(h))) if h == ROWS_HEADER => {}
+        Some((_, Err(e))) => return Err(e),
         _ => return Err(format!("the first line is not `{ROWS_HEADER}`")),
     }
     let ticks = plan.scenario().ticks() as usize;
@@ -321,7 +426,13 @@ pub fn parse_rows(plan: &StudyPlan, text: &str, markers: bool) -> Result<Vec<Tri
     let mut out = Vec::new();
     let mut cur: Option<TrialResult> = None;
     for (n, line) in lines {
-        match parse_line(plan, line, markers, &mut cur) {
+        let line = match line {
+            Ok(l) => l,
+            // The torn end of an interrupted write: keep the runs closed before it.
+            Err(_) if markers => return Ok(out),
+            Err(e) => return Err(format!("line {}: {e}", n + 1)),
+        };
+        match parse_line(plan, &line, markers, &mut cur) {
             Ok(Line::Value) => {}
             Ok(Line::Done) => match cur.take() {
                 Some(r) if finished(&r) => out.push(r),
@@ -396,14 +507,16 @@ fn parse_line(
         r.pcrb_agent_m.push(v[3]);
     };
     if tick == 0 {
+        // Room for the whole run at once, as a study allocates it.
+        let n = plan.scenario().ticks() as usize + 1;
         let mut r = TrialResult {
             level_idx: level,
             trial,
             method,
-            target_err_m: Vec::new(),
-            agent_err_m: Vec::new(),
-            pcrb_target_m: Vec::new(),
-            pcrb_agent_m: Vec::new(),
+            target_err_m: Vec::with_capacity(n),
+            agent_err_m: Vec::with_capacity(n),
+            pcrb_target_m: Vec::with_capacity(n),
+            pcrb_agent_m: Vec::with_capacity(n),
         };
         push(&mut r);
         return Ok(Line::Start(r));
@@ -446,20 +559,25 @@ pub struct ShardRun<'a> {
 /// The runs a partial log of this study and shard already holds (none if it is
 /// absent, of another study, or unreadable).
 fn resume_from(s: &ShardRun, first_line: &str) -> Vec<TrialResult> {
-    let Ok(text) = std::fs::read_to_string(s.out.join(PARTIAL)) else {
+    use std::io::BufRead as _;
+    let Ok(f) = std::fs::File::open(s.out.join(PARTIAL)) else {
         return Vec::new();
     };
-    let Some((head, rest)) = text.split_once('\n') else {
-        return Vec::new();
-    };
-    if head != first_line {
-        tracing::warn!("montecarlo: {PARTIAL} is of another study or shard; starting the shard afresh");
-        return Vec::new();
+    // A line at a time: the log of a long study is not held whole.
+    let mut lines = std::io::BufReader::new(f).lines();
+    match lines.next() {
+        Some(Ok(head)) if head == first_line => {}
+        Some(Ok(_)) => {
+            tracing::warn!("montecarlo: {PARTIAL} is of another study or shard; starting the shard afresh");
+            return Vec::new();
+        }
+        _ => return Vec::new(),
     }
     let wanted: HashSet<Job> = jobs_of(s.plan, &s.shard.trials(s.plan.trials()))
         .into_iter()
         .collect();
-    match parse_rows(s.plan, rest, true) {
+    let lines = lines.map(|l| l.map(std::borrow::Cow::Owned).map_err(|e| e.to_string()));
+    match parse_lines(s.plan, lines, true) {
         Ok(mut rows) => {
             let mut seen = HashSet::new();
             rows.retain(|r| {
@@ -518,16 +636,22 @@ pub fn run(s: &ShardRun) -> Result<()> {
     let trials = s.shard.trials(plan.trials());
     let all = jobs_of(plan, &trials);
     let todo: Vec<Job> = all.iter().copied().filter(|j| !kept_jobs.contains(j)).collect();
-    // The partial log: rewritten with what it keeps, then appended to run by run.
-    let mut head = format!("{first_line}\n{ROWS_HEADER}\n");
-    for r in &kept {
-        block(r, &mut head);
-        head.push_str(DONE);
-        head.push('\n');
-    }
+    // The partial log: rewritten with what it keeps, then appended to run by run,
+    // each run's block written as it is formatted and closed by its marker (a block cut
+    // short has none, and is dropped when the log is read).
     let partial_path = out.join(PARTIAL);
-    std::fs::write(&partial_path, &head)
-        .with_context(|| format!("failed to write {}", partial_path.display()))?;
+    let closed = |f: &mut dyn std::io::Write, r: &TrialResult| -> std::io::Result<()> {
+        let mut w = std::io::BufWriter::new(f);
+        block(r, &mut w)?;
+        writeln!(w, "{DONE}")?;
+        w.flush()
+    };
+    (|| -> std::io::Result<()> {
+        let mut f = std::fs::File::create(&partial_path)?;
+        writeln!(f, "{first_line}\n{ROWS_HEADER}")?;
+        kept.iter().try_for_each(|r| closed(&mut f, r))
+    })()
+    .with_context(|| format!("failed to write {}", partial_path.display()))?;
     let log = Mutex::new(
         std::fs::OpenOptions::new()
             .append(true)
@@ -536,12 +660,8 @@ pub fn run(s: &ShardRun) -> Result<()> {
     );
     let log_failed = AtomicBool::new(false);
     let append = |r: &TrialResult| {
-        let mut b = String::new();
-        block(r, &mut b);
-        b.push_str(DONE);
-        b.push('\n');
         let mut f = log.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
-        if f.write_all(b.as_bytes()).is_err() {
+        if closed(&mut *f, r).is_err() {
             log_failed.store(true, Ordering::Relaxed);
         }
     };
@@ -564,10 +684,11 @@ pub fn run(s: &ShardRun) -> Result<()> {
     } else {
         Vec::new()
     };
-    let done = std::sync::Arc::new(AtomicUsize::new(0));
-    let bar = Progress::start(
+    let done = std::sync::Arc::new(Done::default());
+    let bar = Progress::start_ticks(
         std::sync::Arc::clone(&done),
         todo.len(),
+        todo.len() as u64 * (u64::from(plan.scenario().ticks()) + 1),
         Counted {
             command: "montecarlo",
             unit: "runs",
@@ -591,9 +712,19 @@ pub fn run(s: &ShardRun) -> Result<()> {
     sort_results(plan, &mut results);
 
     let mut files = Vec::new();
-    let rows = rows_csv(&results);
-    output::write_file(out, ROWS, &rows)?;
-    files.push(FileSum::of(ROWS, &rows));
+    // Row by row, hashed as written: a long study's rows are never held whole.
+    let rows_path = out.join(ROWS);
+    let mut rows = Hashed {
+        inner: std::io::BufWriter::new(
+            std::fs::File::create(&rows_path)
+                .with_context(|| format!("failed to write {}", rows_path.display()))?,
+        ),
+        fnv: Fnv::default(),
+    };
+    write_rows(&mut rows, &results)
+        .and_then(|()| rows.flush())
+        .with_context(|| format!("failed to write {}", rows_path.display()))?;
+    files.push(FileSum::hashed(ROWS, rows.fnv));
     let toml = plan.scenario().to_toml();
     output::write_file(out, "scenario.toml", &toml)?;
     files.push(FileSum::of("scenario.toml", &toml));
@@ -628,4 +759,40 @@ pub fn run(s: &ShardRun) -> Result<()> {
     );
     println!("output: {}", out.display());
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The word-wise hash read a MiB at a time is the hash of the whole file at once
+    /// (what shards of earlier versions recorded), for a file of whole MiBs and a tail.
+    #[test]
+    fn the_binarys_hash_read_in_pieces_is_that_of_the_whole_file() {
+        let whole = |bytes: &[u8]| {
+            let words = bytes.chunks_exact(8);
+            let tail = words.remainder();
+            let h = words.fold(FNV_OFFSET, |h, w| {
+                (h ^ u64::from_le_bytes(w.try_into().unwrap())).wrapping_mul(FNV_PRIME)
+            });
+            let h = tail
+                .iter()
+                .fold(h, |h, &b| (h ^ u64::from(b)).wrapping_mul(FNV_PRIME));
+            format!("{h:016x}")
+        };
+        let d = tempfile::tempdir().unwrap();
+        for len in [0, 5, 8, 1 << 20, 3 * (1 << 20) + 13] {
+            let bytes: Vec<u8> = (0..len)
+                .map(|i: usize| (i.wrapping_mul(2_654_435_761) >> 7) as u8)
+                .collect();
+            let p = d.path().join(format!("f{len}"));
+            std::fs::write(&p, &bytes).unwrap();
+            assert_eq!(word_hash(&p).unwrap(), whole(&bytes), "{len} bytes");
+            let mut h = Fnv::default();
+            h.add(&bytes);
+            let f = Fnv::of_file(&p).unwrap();
+            assert_eq!((f.hex(), f.bytes), (fnv1a64(&bytes), len as u64), "{len} bytes");
+            assert_eq!((h.hex(), h.bytes), (f.hex(), f.bytes));
+        }
+    }
 }

@@ -1,9 +1,12 @@
 //! The Monte Carlo study of the paper: noise levels × trials × methods, in parallel
 //! across trials, and the statistics of Table 1 and the error curves. No I/O.
 
-use crate::sim::trial::{self, MethodRun, Observer};
+use crate::progress::Done;
+use crate::resources::{self, Need};
+use crate::sim::trial::{self, Bound, Kept, MethodRun, Observer, Rows};
+use crate::trace::TickRecord;
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use swarmloc_agent::SimAgent;
 use swarmloc_common::scenario::ScenarioError;
 use swarmloc_common::{BeliefView, Method, Scenario};
@@ -95,6 +98,42 @@ impl StudyPlan {
     pub fn snapshot_level_idx(&self) -> usize {
         let off = |k: usize| (self.levels[k] - 2.0).abs();
         (0..self.levels.len()).fold(0, |best, k| if off(k) < off(best) { k } else { best })
+    }
+
+    /// What a study of `runs` runs on `jobs` workers holds at once, for `what` (the
+    /// command): each worker's filter and planner (a worker runs one trial at a time);
+    /// every run's errors and bounds per tick (the table and curves are of all of them
+    /// at once, so they are kept, allocated once per run; `errors.csv` is then written
+    /// point by point from them, and a shard's `rows.csv` row by row); the move history of
+    /// each `lookahead` run at once; and, when `figures`, what drawing the curves takes
+    /// per point. The snapshot trial ends at its last snapshot tick (55), so it keeps no
+    /// more rows than that.
+    pub fn need(&self, what: &str, runs: u64, jobs: u64, figures: bool) -> Need {
+        let s = &self.scenario;
+        let rows = u64::from(s.ticks()) + 1;
+        let methods = self.methods.len().max(1) as u64;
+        let keeping = self
+            .methods
+            .iter()
+            .filter(|&&m| resources::keeps_history(s, m))
+            .count() as u64;
+        let history = jobs
+            .min(runs / methods * keeping)
+            .saturating_mul(resources::history_bytes(s));
+        let points = (self.levels.len() * self.methods.len()) as u64 * rows;
+        let figures = if figures {
+            points.saturating_mul(resources::FIGURE_POINT_BYTES)
+        } else {
+            0
+        };
+        let need = Need::new(what, s);
+        let need = if jobs > 0 { need.trials(s, jobs) } else { need };
+        let errors = runs
+            .saturating_mul(rows)
+            .saturating_mul(resources::RESULT_TICK_BYTES);
+        need.part(format!("the errors per tick of {runs} runs"), errors)
+            .part("`lookahead`'s move history", history)
+            .part("the figures' curves", figures)
     }
 
     /// The level whose trial 0 is snapshotted ([`Self::snapshot_level_idx`]).
@@ -191,7 +230,22 @@ pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
                 ticks: &ticks,
                 out: Vec::new(),
             };
-            let run = trial::run_method(&scenario, method, &mut obs);
+            // Its files use the rows up to the last snapshot tick: the trial ends there
+            // (the same bits: a tick depends on the ticks before it alone).
+            let last = ticks.iter().copied().max().unwrap_or(0);
+            let mut kept = Kept {
+                until: Some(last),
+                ..Kept::default()
+            };
+            let ended = trial::run_method_into(&scenario, method, &mut obs, Bound::Computed, &mut kept);
+            let run = MethodRun {
+                method,
+                target: ended.target,
+                records: kept.records,
+                resamples: ended.resamples,
+                pcrb_target_m: kept.pcrb_target_m,
+                pcrb_agent_m: kept.pcrb_agent_m,
+            };
             SnapshotRun {
                 noise: scenario.noise().level,
                 seed: scenario.seed(),
@@ -217,24 +271,57 @@ pub fn jobs_of(plan: &StudyPlan, trials: &[usize]) -> Vec<Job> {
         .collect()
 }
 
-/// Runs one (level, trial, method).
-pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job) -> TrialResult {
-    let run = trial::run_method(&plan.scenario_of(l, j), method, &mut ());
-    TrialResult {
-        level_idx: l,
-        trial: j,
-        method,
-        target_err_m: run.records.iter().map(|r| r.target_err_m).collect(),
-        agent_err_m: run.records.iter().map(|r| r.agent_err_m).collect(),
-        pcrb_target_m: run.pcrb_target_m,
-        pcrb_agent_m: run.pcrb_agent_m,
+/// A run's errors and bounds per tick, as its rows come: 32 bytes a tick
+/// ([`crate::resources::RESULT_TICK_BYTES`]), allocated once for the whole run.
+struct Errors<'a> {
+    r: TrialResult,
+    /// Ticks done, across the study (its progress).
+    ticks: &'a AtomicU64,
+}
+
+impl Rows for Errors<'_> {
+    fn row(&mut self, record: TickRecord, pcrb_target_m: f64, pcrb_agent_m: f64) -> bool {
+        let r = &mut self.r;
+        r.target_err_m.push(record.target_err_m);
+        r.agent_err_m.push(record.agent_err_m);
+        r.pcrb_target_m.push(pcrb_target_m);
+        r.pcrb_agent_m.push(pcrb_agent_m);
+        self.ticks.fetch_add(1, Ordering::Relaxed);
+        true
     }
 }
 
+/// Runs one (level, trial, method); `ticks` counts its ticks as they finish.
+pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job, ticks: &AtomicU64) -> TrialResult {
+    let n = plan.scenario().ticks() as usize + 1;
+    let series = || Vec::with_capacity(n);
+    let mut errors = Errors {
+        r: TrialResult {
+            level_idx: l,
+            trial: j,
+            method,
+            target_err_m: series(),
+            agent_err_m: series(),
+            pcrb_target_m: series(),
+            pcrb_agent_m: series(),
+        },
+        ticks,
+    };
+    trial::run_method_into(
+        &plan.scenario_of(l, j),
+        method,
+        &mut (),
+        Bound::Computed,
+        &mut errors,
+    );
+    errors.r
+}
+
 /// Runs every (level, trial, method) on the current rayon pool, in parallel. Stops
-/// starting new trials once `stop` is set; `done` counts finished ones. Results come
-/// back in (level, trial, method) order, whatever order they finished in.
-pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &AtomicUsize) -> Vec<TrialResult> {
+/// starting new trials once `stop` is set; `done` counts finished runs and the ticks
+/// of every run. Results come back in (level, trial, method) order, whatever order
+/// they finished in.
+pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &Done) -> Vec<TrialResult> {
     let trials: Vec<usize> = (0..plan.trials()).collect();
     run_jobs(plan, &jobs_of(plan, &trials), stop, done, &|_| {})
 }
@@ -245,7 +332,7 @@ pub fn run_jobs(
     plan: &StudyPlan,
     jobs: &[Job],
     stop: &AtomicBool,
-    done: &AtomicUsize,
+    done: &Done,
     finished: &(dyn Fn(&TrialResult) + Sync),
 ) -> Vec<TrialResult> {
     jobs.par_iter()
@@ -253,9 +340,9 @@ pub fn run_jobs(
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
-            let r = run_job(plan, job);
+            let r = run_job(plan, job, &done.ticks);
             finished(&r);
-            done.fetch_add(1, Ordering::Relaxed);
+            done.units.fetch_add(1, Ordering::Relaxed);
             Some(r)
         })
         .collect()
