@@ -11,6 +11,7 @@ mod layout;
 #[cfg(feature = "foxglove")]
 mod live;
 mod liveness;
+mod long_missions;
 #[cfg(feature = "mavlink")]
 mod mavlink;
 mod mcap;
