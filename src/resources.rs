@@ -107,7 +107,8 @@ pub fn row_bytes(n_agents: usize) -> u64 {
 }
 
 /// The rows of one method that `run` lets wait for its writer, in bytes (thousands of
-/// rows of a few agents, hundreds of 64; a method that runs ahead waits beyond them).
+/// rows of a few agents, hundreds of 64, in batches of about 64 kB; a method that runs
+/// ahead waits beyond them).
 pub const ROW_BUFFER_BYTES: u64 = 1 << 20;
 
 /// What a study keeps of a run per tick: its two errors and two bounds (f64 each).

@@ -15,7 +15,7 @@ use std::io::{BufWriter, Write as _};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::time::{Duration, Instant};
 use swarmloc_agent::SimAgent;
 use swarmloc_common::belief::BeliefJson;
@@ -64,35 +64,91 @@ struct MethodEnd {
     dump: Option<String>,
 }
 
-/// A method's rows on their way to the writer: at most [`row_buffer`] of them wait, so
-/// a method that runs ahead of another waits for it (and that wait is not its time).
+/// A method's rows on their way to the writer, in batches ([`Batches`]): at most so
+/// many wait, so a method that runs ahead of another waits for it (and that wait is not
+/// its time). Batches, not rows: a row each would wake the waiting thread each time,
+/// which cost more than the rows (a 10⁶-tick run took 82 s instead of 45).
 struct Sender {
-    tx: SyncSender<TickRecord>,
+    tx: SyncSender<Vec<TickRecord>>,
+    batch: Vec<TickRecord>,
+    rows: usize,
     summary: SummaryAcc,
     waited: Duration,
 }
 
-impl Rows for Sender {
-    fn row(&mut self, r: TickRecord, _: f64, _: f64) -> bool {
-        self.summary.add(&r);
-        match self.tx.try_send(r) {
+impl Sender {
+    /// Sends the rows so far; false once the writer has stopped (a write failed).
+    fn send(&mut self) -> bool {
+        if self.batch.is_empty() {
+            return true;
+        }
+        let batch = std::mem::replace(&mut self.batch, Vec::with_capacity(self.rows));
+        match self.tx.try_send(batch) {
             Ok(()) => true,
-            Err(TrySendError::Full(r)) => {
+            Err(TrySendError::Full(batch)) => {
                 let t = Instant::now();
-                let sent = self.tx.send(r).is_ok();
+                let sent = self.tx.send(batch).is_ok();
                 self.waited += t.elapsed();
                 sent
             }
-            // The writer stopped (a write failed): so does the trial.
             Err(TrySendError::Disconnected(_)) => false,
         }
     }
 }
 
-/// How many rows of one method may wait for the writer: about
-/// [`resources::ROW_BUFFER_BYTES`] of them.
-fn row_buffer(n_agents: usize) -> usize {
-    (resources::ROW_BUFFER_BYTES / resources::row_bytes(n_agents)).max(16) as usize
+impl Rows for Sender {
+    fn row(&mut self, r: TickRecord, _: f64, _: f64) -> bool {
+        self.summary.add(&r);
+        self.batch.push(r);
+        // The writer stopped: so does the trial.
+        self.batch.len() < self.rows || self.send()
+    }
+}
+
+/// The rows of one method that may wait for the writer: `rows` a batch (about 64 kB
+/// of them), `waiting` batches in the channel; with the one filling and the one being
+/// written, about [`resources::ROW_BUFFER_BYTES`] in all.
+#[derive(Debug, Clone, Copy)]
+struct Batches {
+    rows: usize,
+    waiting: usize,
+}
+
+impl Batches {
+    fn of(n_agents: usize) -> Self {
+        let row = resources::row_bytes(n_agents);
+        let rows = ((64 << 10) / row).max(1);
+        let waiting = (resources::ROW_BUFFER_BYTES / (rows * row))
+            .saturating_sub(2)
+            .max(1);
+        Self {
+            rows: rows as usize,
+            waiting: waiting as usize,
+        }
+    }
+
+    /// What they hold at most, in bytes.
+    fn bytes(self, n_agents: usize) -> u64 {
+        ((self.waiting + 2) * self.rows) as u64 * resources::row_bytes(n_agents)
+    }
+}
+
+/// A method's batches as the writer takes them, a row at a time.
+struct Incoming {
+    rx: Receiver<Vec<TickRecord>>,
+    rows: std::vec::IntoIter<TickRecord>,
+}
+
+impl Incoming {
+    /// The next row; `None` once the trial has ended without it (it panicked).
+    fn next(&mut self) -> Option<TickRecord> {
+        loop {
+            if let Some(r) = self.rows.next() {
+                return Some(r);
+            }
+            self.rows = self.rx.recv().ok()?.into_iter();
+        }
+    }
 }
 
 /// `trace.csv` and the input log of in-process runs, written as the rows come: per
@@ -180,12 +236,12 @@ fn run_methods(
     rows: &AtomicUsize,
 ) -> Result<Vec<MethodEnd>> {
     let mut files = Files::create(dir, scenario, methods)?;
-    let buffer = row_buffer(scenario.n_agents());
+    let batches = Batches::of(scenario.n_agents());
     std::thread::scope(|scope| {
-        let (handles, rxs): (Vec<_>, Vec<_>) = methods
+        let (handles, mut incoming): (Vec<_>, Vec<_>) = methods
             .iter()
             .map(|&m| {
-                let (tx, rx) = sync_channel(buffer);
+                let (tx, rx) = sync_channel(batches.waiting);
                 let handle = scope.spawn(move || {
                     let start = Instant::now();
                     let mut dump = BeliefDump {
@@ -194,10 +250,13 @@ fn run_methods(
                     };
                     let mut sender = Sender {
                         tx,
+                        batch: Vec::with_capacity(batches.rows),
+                        rows: batches.rows,
                         summary: SummaryAcc::default(),
                         waited: Duration::ZERO,
                     };
                     trial::run_method_into(scenario, m, &mut dump, Bound::Computed, &mut sender);
+                    sender.send();
                     MethodEnd {
                         method: m,
                         summary: sender.summary,
@@ -205,15 +264,21 @@ fn run_methods(
                         dump: dump.json,
                     }
                 });
-                (handle, rx)
+                (
+                    handle,
+                    Incoming {
+                        rx,
+                        rows: Vec::new().into_iter(),
+                    },
+                )
             })
             .unzip();
         // A write that fails drops the receivers, which ends every trial.
         let written = (|| -> Result<()> {
             for t in 0..=scenario.ticks() {
-                for rx in &rxs {
+                for method in &mut incoming {
                     // No row: its trial panicked, which the join below reports.
-                    let Ok(r) = rx.recv() else { return Ok(()) };
+                    let Some(r) = method.next() else { return Ok(()) };
                     debug_assert_eq!(r.tick, t);
                     files.write(&r)?;
                 }
@@ -222,7 +287,7 @@ fn run_methods(
             }
             Ok(())
         })();
-        drop(rxs);
+        drop(incoming);
         let ends: Vec<MethodEnd> = handles
             .into_iter()
             .map(|h| h.join().expect("a trial thread panicked"))
@@ -241,7 +306,7 @@ fn run_methods(
 pub fn need(scenario: &Scenario, methods: &[Method], mcap: bool) -> Need {
     let n_v = scenario.n_agents();
     let copies = methods.len() as u64;
-    let waiting = copies * row_buffer(n_v) as u64 * (resources::row_bytes(n_v) + 8);
+    let waiting = copies * Batches::of(n_v).bytes(n_v);
     let keeping = methods
         .iter()
         .filter(|&&m| resources::keeps_history(scenario, m))
