@@ -389,6 +389,75 @@ fn a_long_run_and_a_long_study_say_their_rate_and_time_left() {
     }
 }
 
+/// Work a random case may take in this (unoptimized) build: particles × agents ×
+/// ticks of one method's trial (`lookahead` scores a move per particle: a tenth).
+const CASE_WORK: f64 = 2e6;
+
+/// One random case: `run` of one method (`command` 0-2) or a one-run `montecarlo`
+/// (3-5), with 1 to 10⁵ ticks, particles and agents within [`CASE_WORK`].
+fn random_case(command: usize, log_ticks: f64, particle_share: f64, agents: usize) -> Vec<String> {
+    let method = ["proposed", "pf-only", "lookahead"][command % 3];
+    let ticks = 10f64.powf(log_ticks).round().max(1.0);
+    let work = if method == "lookahead" {
+        CASE_WORK / 10.0
+    } else {
+        CASE_WORK
+    };
+    let max_particles = (work / ticks / agents as f64).clamp(1.0, 20_000.0);
+    let particles = max_particles.powf(particle_share).round().max(1.0);
+    let (particles, ticks) = (particles.to_string(), ticks.to_string());
+    let agents = agents.to_string();
+    let sizes = ["--particles", &particles, "--agents", &agents, "--ticks", &ticks];
+    let args: Vec<&str> = if command < 3 {
+        [&["run", "--method", method][..], &sizes].concat()
+    } else {
+        let trials = ["--methods", method, "--trials", "1", "--noise", "1"];
+        [&["montecarlo"][..], &trials, &sizes].concat()
+    };
+    args.iter().map(|a| a.to_string()).collect()
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig {
+        cases: 24,
+        failure_persistence: None,
+        ..proptest::prelude::ProptestConfig::default()
+    })]
+    /// Random sizes (ticks, particles, agents, method, `run` or `montecarlo`) and a
+    /// machine of a random fraction of what the command needs: below its need it is
+    /// refused (exit 2, one line, nothing written); at or above it runs to its end
+    /// inside a data segment of what is available and [`UNCOUNTED`]. No case dies on a
+    /// signal.
+    #[test]
+    fn random_sizes_around_the_memory_available_are_refused_or_run_within_it(
+        command in 0usize..6,
+        log_ticks in 0.0f64..5.0,
+        particle_share in 0.0f64..1.0,
+        agents in 1usize..=4,
+        fraction in 0.5f64..1.5,
+    ) {
+        let d = tempdir();
+        let out = d.path().join("out");
+        let mut args = random_case(command, log_ticks, particle_share, agents);
+        args.extend(["--out".to_string(), out.display().to_string()]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let what = format!("{args:?}");
+        let need = needs(&args, &out);
+        let avail = ((need as f64 * fraction) as u64).max(1);
+        let (status, err) = limited(&args, avail, Some(avail + UNCOUNTED));
+        if avail < need {
+            assert_refused(status, &err, &out, &format!("{what} with {avail} of its {need} bytes"));
+        } else {
+            assert!(
+                status.success(),
+                "{what}: with {avail} bytes available (it needs {need}) and a data segment of \
+                 {UNCOUNTED} more it ended {status:?}: {err}"
+            );
+            assert!(out.join("summary.json").exists() || out.join("study.json").exists(), "{what}: no summary");
+        }
+    }
+}
+
 fn file_len(p: &Path) -> u64 {
     std::fs::metadata(p).map_or(0, |m| m.len())
 }
