@@ -43,6 +43,9 @@ pub struct EmitterRow {
     pub err_m: f64,
     pub n_eff: f64,
     pub resampled: bool,
+    /// Its PCRB along the truth (m; NaN where none is computed: the runtime, a trial
+    /// without the bound). Not a `trace.csv` column.
+    pub pcrb_m: f64,
 }
 
 /// What the filter's belief says after a tick: the estimates a row reports.
@@ -103,6 +106,7 @@ pub fn tick_record(
             err_m: (targets[e] - truth.targets[e]).norm(),
             n_eff: n_eff[e],
             resampled: resampled[e],
+            pcrb_m: f64::NAN,
         })
         .collect();
     let (target_err_m, n_eff, resampled) = match emitters.as_slice() {

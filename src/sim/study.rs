@@ -1,9 +1,12 @@
 //! The Monte Carlo study of the paper: noise levels × trials × methods, in parallel
 //! across trials, and the statistics of Table 1 and the error curves. No I/O.
 
-use crate::sim::trial::{self, MethodRun, Observer, World};
+use crate::progress::Done;
+use crate::resources::{self, Need};
+use crate::sim::trial::{self, Bound, Kept, MethodRun, Observer, Rows, World};
+use crate::trace::TickRecord;
 use rayon::prelude::*;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use swarmloc_common::scenario::ScenarioError;
 use swarmloc_common::{BeliefView, Method, Scenario};
 
@@ -96,6 +99,42 @@ impl StudyPlan {
         (0..self.levels.len()).fold(0, |best, k| if off(k) < off(best) { k } else { best })
     }
 
+    /// What a study of `runs` runs on `jobs` workers holds at once, for `what` (the
+    /// command): each worker's filter and planner (a worker runs one trial at a time);
+    /// every run's errors and bounds per tick (the table and curves are of all of them
+    /// at once, so they are kept, allocated once per run; `errors.csv` is then written
+    /// point by point from them, and a shard's `rows.csv` row by row); the move history of
+    /// each `lookahead` run at once; and, when `figures`, what drawing the curves takes
+    /// per point. The snapshot trial ends at its last snapshot tick (55), so it keeps no
+    /// more rows than that.
+    pub fn need(&self, what: &str, runs: u64, jobs: u64, figures: bool) -> Need {
+        let s = &self.scenario;
+        let rows = u64::from(s.ticks()) + 1;
+        let methods = self.methods.len().max(1) as u64;
+        let keeping = self
+            .methods
+            .iter()
+            .filter(|&&m| resources::keeps_history(s, m))
+            .count() as u64;
+        let history = jobs
+            .min(runs / methods * keeping)
+            .saturating_mul(resources::history_bytes(s));
+        let points = (self.levels.len() * self.methods.len()) as u64 * rows;
+        let figures = if figures {
+            points.saturating_mul(resources::FIGURE_POINT_BYTES)
+        } else {
+            0
+        };
+        let need = Need::new(what, s);
+        let need = if jobs > 0 { need.trials(s, jobs) } else { need };
+        let errors = runs
+            .saturating_mul(rows)
+            .saturating_mul(resources::RESULT_TICK_BYTES);
+        need.part(format!("the errors per tick of {runs} runs"), errors)
+            .part("`lookahead`'s move history", history)
+            .part("the figures' curves", figures)
+    }
+
     /// The level whose trial 0 is snapshotted ([`Self::snapshot_level_idx`]).
     pub fn snapshot_level(&self) -> f64 {
         self.levels
@@ -123,7 +162,7 @@ pub struct TrialResult {
 }
 
 /// One emitter's result in a trial (m).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct EmitterTrial {
     pub final_err_m: f64,
     /// Mean over ticks > T/2 (a moving emitter's tracking error).
@@ -133,22 +172,31 @@ pub struct EmitterTrial {
     pub second_half_pcrb_m: f64,
 }
 
-impl EmitterTrial {
-    /// Emitter `e`'s result in `run`.
-    pub fn of(run: &MethodRun, e: usize) -> Self {
-        let ticks = run.records.len() - 1;
-        let from = ticks / 2 + 1;
-        let half = (ticks + 1 - from).max(1) as f64;
-        let bound = &run.pcrb_emitters_m[e];
-        Self {
-            final_err_m: run.records[ticks].emitters[e].err_m,
-            second_half_err_m: run.records[from..]
-                .iter()
-                .map(|r| r.emitters[e].err_m)
-                .sum::<f64>()
-                / half,
-            final_pcrb_m: bound[ticks],
-            second_half_pcrb_m: bound[from..].iter().sum::<f64>() / half,
+/// Running sums of one emitter's [`EmitterTrial`], row by row.
+#[derive(Debug, Clone, Copy, Default)]
+struct EmitterSums {
+    last: (f64, f64),
+    half: (f64, f64),
+    rows: usize,
+}
+
+impl EmitterSums {
+    fn add(&mut self, tick: u32, from: u32, e: &crate::trace::EmitterRow) {
+        self.last = (e.err_m, e.pcrb_m);
+        if tick >= from {
+            self.half.0 += e.err_m;
+            self.half.1 += e.pcrb_m;
+            self.rows += 1;
+        }
+    }
+
+    fn result(&self) -> EmitterTrial {
+        let n = self.rows.max(1) as f64;
+        EmitterTrial {
+            final_err_m: self.last.0,
+            second_half_err_m: self.half.0 / n,
+            final_pcrb_m: self.last.1,
+            second_half_pcrb_m: self.half.1 / n,
         }
     }
 }
@@ -230,7 +278,22 @@ pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
                 ticks: &ticks,
                 out: Vec::new(),
             };
-            let run = trial::run_method(&scenario, method, &mut obs);
+            // Its files use the rows up to the last snapshot tick: the trial ends there
+            // (the same bits: a tick depends on the ticks before it alone).
+            let last = ticks.iter().copied().max().unwrap_or(0);
+            let mut kept = Kept {
+                until: Some(last),
+                ..Kept::default()
+            };
+            let ended = trial::run_method_into(&scenario, method, &mut obs, Bound::Computed, &mut kept);
+            let run = MethodRun {
+                method,
+                targets: ended.targets,
+                records: kept.records,
+                resamples: ended.resamples,
+                pcrb_target_m: kept.pcrb_target_m,
+                pcrb_agent_m: kept.pcrb_agent_m,
+            };
             SnapshotRun {
                 noise: scenario.noise().level,
                 seed: scenario.seed(),
@@ -256,30 +319,64 @@ pub fn jobs_of(plan: &StudyPlan, trials: &[usize]) -> Vec<Job> {
         .collect()
 }
 
-/// Runs one (level, trial, method).
-pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job) -> TrialResult {
-    let scenario = plan.scenario_of(l, j);
-    let run = trial::run_method(&scenario, method, &mut ());
-    let emitters = match crate::trace::Columns::of(&scenario).emitters {
-        None => Vec::new(),
-        Some(k) => (0..k).map(|e| EmitterTrial::of(&run, e)).collect(),
-    };
-    TrialResult {
-        level_idx: l,
-        trial: j,
-        method,
-        target_err_m: run.records.iter().map(|r| r.target_err_m).collect(),
-        agent_err_m: run.records.iter().map(|r| r.agent_err_m).collect(),
-        pcrb_target_m: run.pcrb_target_m,
-        pcrb_agent_m: run.pcrb_agent_m,
-        emitters,
+/// A run's errors and bounds per tick, as its rows come: 32 bytes a tick
+/// ([`crate::resources::RESULT_TICK_BYTES`]), allocated once for the whole run.
+struct Errors<'a> {
+    r: TrialResult,
+    /// Ticks done, across the study (its progress).
+    ticks: &'a AtomicU64,
+    /// Per emitter when the scenario reports them (empty otherwise), from tick
+    /// `second_half_from` on for the second half's means.
+    emitters: Vec<EmitterSums>,
+    second_half_from: u32,
+}
+
+impl Rows for Errors<'_> {
+    fn row(&mut self, record: TickRecord, pcrb_target_m: f64, pcrb_agent_m: f64) -> bool {
+        let r = &mut self.r;
+        r.target_err_m.push(record.target_err_m);
+        r.agent_err_m.push(record.agent_err_m);
+        r.pcrb_target_m.push(pcrb_target_m);
+        r.pcrb_agent_m.push(pcrb_agent_m);
+        for (sums, e) in self.emitters.iter_mut().zip(&record.emitters) {
+            sums.add(record.tick, self.second_half_from, e);
+        }
+        self.ticks.fetch_add(1, Ordering::Relaxed);
+        true
     }
 }
 
+/// Runs one (level, trial, method); `ticks` counts its ticks as they finish.
+pub fn run_job(plan: &StudyPlan, &(l, j, method): &Job, ticks: &AtomicU64) -> TrialResult {
+    let scenario = plan.scenario_of(l, j);
+    let n = scenario.ticks() as usize + 1;
+    let series = || Vec::with_capacity(n);
+    let k = crate::trace::Columns::of(&scenario).emitters.unwrap_or(0);
+    let mut errors = Errors {
+        r: TrialResult {
+            level_idx: l,
+            trial: j,
+            method,
+            target_err_m: series(),
+            agent_err_m: series(),
+            pcrb_target_m: series(),
+            pcrb_agent_m: series(),
+            emitters: Vec::new(),
+        },
+        ticks,
+        emitters: vec![EmitterSums::default(); k],
+        second_half_from: scenario.ticks() / 2 + 1,
+    };
+    trial::run_method_into(&scenario, method, &mut (), Bound::Computed, &mut errors);
+    errors.r.emitters = errors.emitters.iter().map(EmitterSums::result).collect();
+    errors.r
+}
+
 /// Runs every (level, trial, method) on the current rayon pool, in parallel. Stops
-/// starting new trials once `stop` is set; `done` counts finished ones. Results come
-/// back in (level, trial, method) order, whatever order they finished in.
-pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &AtomicUsize) -> Vec<TrialResult> {
+/// starting new trials once `stop` is set; `done` counts finished runs and the ticks
+/// of every run. Results come back in (level, trial, method) order, whatever order
+/// they finished in.
+pub fn run_study(plan: &StudyPlan, stop: &AtomicBool, done: &Done) -> Vec<TrialResult> {
     let trials: Vec<usize> = (0..plan.trials()).collect();
     run_jobs(plan, &jobs_of(plan, &trials), stop, done, &|_| {})
 }
@@ -290,7 +387,7 @@ pub fn run_jobs(
     plan: &StudyPlan,
     jobs: &[Job],
     stop: &AtomicBool,
-    done: &AtomicUsize,
+    done: &Done,
     finished: &(dyn Fn(&TrialResult) + Sync),
 ) -> Vec<TrialResult> {
     jobs.par_iter()
@@ -298,9 +395,9 @@ pub fn run_jobs(
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
-            let r = run_job(plan, job);
+            let r = run_job(plan, job, &done.ticks);
             finished(&r);
-            done.fetch_add(1, Ordering::Relaxed);
+            done.units.fetch_add(1, Ordering::Relaxed);
             Some(r)
         })
         .collect()

@@ -20,12 +20,55 @@ pub struct MethodRun {
     pub resamples: u32,
     /// The posterior Cramér–Rao bound along this run's true trajectory, per tick
     /// 0..=ticks: √trace of the target's position block (with several emitters, the
-    /// mean over emitters), and the mean over agents of √trace of each agent's
-    /// (`swarmloc_estimator::pcrb`).
+    /// mean over emitters; each emitter's is its rows' `pcrb_m`), and the mean over
+    /// agents of √trace of each agent's (`swarmloc_estimator::pcrb`).
     pub pcrb_target_m: Vec<f64>,
     pub pcrb_agent_m: Vec<f64>,
-    /// Per emitter, per tick: √trace of its position block.
-    pub pcrb_emitters_m: Vec<Vec<f64>>,
+}
+
+/// Where a trial's rows go, tick by tick from the prior (tick 0) on: kept whole
+/// ([`Kept`], a [`MethodRun`]'s) or handed on (`run` streams them to its files, a
+/// study keeps only its errors), so a trial of any length holds no row it does not
+/// need.
+pub trait Rows {
+    /// Takes the row of tick `record.tick` and the bound beside it (√trace of the
+    /// target's and the mean of the agents' PCRB). `false` ends the trial after this
+    /// tick.
+    fn row(&mut self, record: TickRecord, pcrb_target_m: f64, pcrb_agent_m: f64) -> bool;
+}
+
+/// Rows nobody keeps.
+impl Rows for () {
+    fn row(&mut self, _: TickRecord, _: f64, _: f64) -> bool {
+        true
+    }
+}
+
+/// Every row of a trial, kept; with `until`, the trial ends after that tick.
+#[derive(Debug, Default)]
+pub struct Kept {
+    pub until: Option<u32>,
+    pub records: Vec<TickRecord>,
+    pub pcrb_target_m: Vec<f64>,
+    pub pcrb_agent_m: Vec<f64>,
+}
+
+impl Rows for Kept {
+    fn row(&mut self, record: TickRecord, pcrb_target_m: f64, pcrb_agent_m: f64) -> bool {
+        let more = self.until.is_none_or(|t| record.tick < t);
+        self.records.push(record);
+        self.pcrb_target_m.push(pcrb_target_m);
+        self.pcrb_agent_m.push(pcrb_agent_m);
+        more
+    }
+}
+
+/// What a trial leaves beside its rows.
+#[derive(Debug, Clone)]
+pub struct Ended {
+    /// Each emitter's true start (tick 0).
+    pub targets: Vec<Vector2<f64>>,
+    pub resamples: u32,
 }
 
 /// Called after every tick with the tick, the filter's belief (after resampling) and
@@ -82,6 +125,27 @@ pub fn run_method_with(
     observer: &mut impl Observer,
     bound: Bound,
 ) -> MethodRun {
+    let mut kept = Kept::default();
+    let ended = run_method_into(scenario, method, observer, bound, &mut kept);
+    MethodRun {
+        method,
+        targets: ended.targets,
+        records: kept.records,
+        resamples: ended.resamples,
+        pcrb_target_m: kept.pcrb_target_m,
+        pcrb_agent_m: kept.pcrb_agent_m,
+    }
+}
+
+/// [`run_method_with`], each tick's row handed to `rows` (which may end the trial
+/// early) rather than kept.
+pub fn run_method_into(
+    scenario: &Scenario,
+    method: Method,
+    observer: &mut impl Observer,
+    bound: Bound,
+    rows: &mut impl Rows,
+) -> Ended {
     let seed = scenario.seed();
     let (n_v, n_e) = (scenario.n_agents(), scenario.n_emitters());
     let mut emitters = TrueEmitters::new(scenario, seed);
@@ -89,21 +153,23 @@ pub fn run_method_with(
     let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(scenario, i, seed)).collect();
     let (mut filter, mut est_rng) = Filter::prior(scenario, method);
     let mut planner = Planner::new(PlannerConfig::new(scenario, method));
-    let mut records = Vec::with_capacity(scenario.ticks() as usize + 1);
     let world = World {
         emitters: &emitters,
         agents: &agents,
     };
-    records.push(record(0, method, &filter, &world, &vec![0.0; n_v]));
-    observer.observe(0, &filter.belief(), &world);
+    let mut r = record(0, method, &filter, &world, &vec![0.0; n_v]);
     let mut resamples = 0;
     let mut samples = vec![None; n_v * n_e];
     // The bound along the truth: metrics, like the errors; the filter never sees it.
     let mut pcrb = Pcrb::prior(scenario);
     let models = TruthModels::of(scenario);
-    let mut pcrb_emitters_m: Vec<Vec<f64>> = (0..n_e).map(|e| vec![pcrb.target_bound_m(e)]).collect();
-    let mut pcrb_agent_m = vec![pcrb.agent_bound_m()];
+    let target_bound = with_bounds(&mut r, &pcrb);
+    let mut more = rows.row(r, target_bound, pcrb.agent_bound_m());
+    observer.observe(0, &filter.belief(), &world);
     for tick in 1..=scenario.ticks() {
+        if !more {
+            break;
+        }
         let plan = planner.plan(&filter.belief());
         let before: Vec<_> = agents.iter().map(|a| a.pose).collect();
         emitters.advance();
@@ -123,10 +189,6 @@ pub fn run_method_with(
             };
             pcrb.step_truth(&models, &truth);
         }
-        for (e, b) in pcrb_emitters_m.iter_mut().enumerate() {
-            b.push(pcrb.target_bound_m(e));
-        }
-        pcrb_agent_m.push(pcrb.agent_bound_m());
         // The planner's predictions of this belief spare the filter their part of the
         // EKF step (the same bits as without them).
         let rep = filter.update_with(&plan.controls, &samples, &mut est_rng, planner.predictions());
@@ -137,26 +199,21 @@ pub fn run_method_with(
         };
         let mut r = record(tick, method, &filter, &world, &plan.controls);
         r.samples.clone_from(&samples);
-        records.push(r);
+        let target_bound = with_bounds(&mut r, &pcrb);
+        more = rows.row(r, target_bound, pcrb.agent_bound_m());
         observer.observe(tick, &filter.belief(), &world);
     }
-    MethodRun {
-        method,
-        targets,
-        records,
-        resamples,
-        pcrb_target_m: mean_over_emitters(&pcrb_emitters_m),
-        pcrb_agent_m,
-        pcrb_emitters_m,
-    }
+    Ended { targets, resamples }
 }
 
-/// Per tick, the mean of the emitters' series (one emitter: its own, bit for bit).
-fn mean_over_emitters(per_emitter: &[Vec<f64>]) -> Vec<f64> {
-    match per_emitter {
-        [one] => one.clone(),
-        all => (0..all[0].len())
-            .map(|t| all.iter().map(|b| b[t]).sum::<f64>() / all.len() as f64)
-            .collect(),
+/// Puts each emitter's bound into its part of `r`; returns the target's bound of the
+/// row: the mean over emitters (one emitter: its own, bit for bit).
+fn with_bounds(r: &mut TickRecord, pcrb: &Pcrb) -> f64 {
+    for (e, row) in r.emitters.iter_mut().enumerate() {
+        row.pcrb_m = pcrb.target_bound_m(e);
+    }
+    match r.emitters.as_slice() {
+        [one] => one.pcrb_m,
+        all => all.iter().map(|e| e.pcrb_m).sum::<f64>() / all.len() as f64,
     }
 }
