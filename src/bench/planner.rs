@@ -25,7 +25,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 use swarmloc_agent::{SimAgent, TrueEmitters};
-use swarmloc_common::scenario::{MAX_EMITTERS, ScenarioDraft, TargetSpec};
+use swarmloc_common::scenario::{MAX_AGENTS, MAX_EMITTERS, ScenarioDraft, TargetSpec};
 use swarmloc_common::{BeliefView, Method, PlannerSearch, Scenario};
 use swarmloc_estimator::Filter;
 use swarmloc_planner::{Evaluator, FOLD_MARGIN, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax};
@@ -212,9 +212,9 @@ impl PlannerStudyConfig {
             let fits = (base.planner().actions as u64)
                 .checked_pow(n as u32)
                 .is_some_and(|j| j <= base.planner().max_joint_actions);
-            if n == 0 || n > swarmloc_common::scenario::MAX_AGENTS || !fits {
+            if n == 0 || n > MAX_AGENTS || !fits {
                 return bad(format!(
-                    "`--agents` must be in 1..=64 with actions^agents <= planner.max_joint_actions ({}), got {n}",
+                    "`--agents` must be in 1..={MAX_AGENTS} with actions^agents <= planner.max_joint_actions ({}), got {n}",
                     base.planner().max_joint_actions
                 ));
             }

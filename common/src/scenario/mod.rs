@@ -44,6 +44,14 @@ pub enum ScenarioError {
         requirement: &'static str,
         got: String,
     },
+    /// Occurs when a count is 0 or above its limit ([`MAX_AGENTS`], [`MAX_PARTICLES`],
+    /// [`MAX_ACTIONS`]).
+    #[error("scenario: `{field}` must be in 1..={max}, got {got}")]
+    Count {
+        field: &'static str,
+        max: usize,
+        got: usize,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -18,12 +18,51 @@ fn positive(field: &'static str, v: f64) -> Result<(), ScenarioError> {
     }
 }
 
+/// `v` is finite and ≥ 0.
+fn non_negative(field: &'static str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, "must be finite and >= 0", v))
+    }
+}
+
+/// `v` is finite and in [0, 1].
+fn fraction(field: &'static str, v: f64) -> Result<(), ScenarioError> {
+    if v.is_finite() && (0.0..=1.0).contains(&v) {
+        Ok(())
+    } else {
+        Err(invalid(field, "must be in [0, 1]", v))
+    }
+}
+
+/// A count in 1..=`max`.
+fn count(field: &'static str, got: usize, max: usize) -> Result<(), ScenarioError> {
+    if (1..=max).contains(&got) {
+        Ok(())
+    } else {
+        Err(ScenarioError::Count { field, max, got })
+    }
+}
+
 impl ScenarioFields {
     /// Checks every field's domain; the error names the first bad field.
     pub(super) fn validate(&self) -> Result<(), ScenarioError> {
         if self.ticks == 0 {
             return Err(invalid("ticks", "must be > 0", self.ticks));
         }
+        self.validate_region()?;
+        count("agents.count", self.agents.count, MAX_AGENTS)?;
+        self.validate_field_options()?;
+        if let Some(l) = &self.lookahead {
+            l.validate()?;
+        }
+        self.validate_models()?;
+        self.validate_filter_and_planner()
+    }
+
+    /// The region: finite bounds, a finite and positive width and height.
+    fn validate_region(&self) -> Result<(), ScenarioError> {
         let r = &self.region;
         for (f, v) in [
             ("region.x_min_m", r.x_min_m),
@@ -48,33 +87,11 @@ impl ScenarioFields {
         if r.y_max_m <= r.y_min_m {
             return Err(invalid("region.y_max_m", "must be > region.y_min_m", r.y_max_m));
         }
-        if self.agents.count == 0 || self.agents.count > MAX_AGENTS {
-            return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
-        }
-        self.validate_field_options()?;
-        if let Some(l) = &self.lookahead {
-            if !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below)) {
-                return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
-            }
-            let c = l.unscented_spread;
-            if !(c == 0.0 || (c.is_finite() && c >= 1.0)) {
-                return Err(invalid(
-                    "lookahead.unscented_spread",
-                    "must be 0 (off) or finite and ≥ 1",
-                    c,
-                ));
-            }
-            if !(l.unscented_above_deg.is_finite() && l.unscented_above_deg >= 0.0) {
-                return Err(invalid(
-                    "lookahead.unscented_above_deg",
-                    "must be finite and ≥ 0",
-                    l.unscented_above_deg,
-                ));
-            }
-            if !(l.split_keep.is_finite() && (0.0..=1.0).contains(&l.split_keep)) {
-                return Err(invalid("lookahead.split_keep", "must be in [0, 1]", l.split_keep));
-            }
-        }
+        Ok(())
+    }
+
+    /// The motion and sensor models and the motion noise.
+    fn validate_models(&self) -> Result<(), ScenarioError> {
         positive("motion.speed_mps", self.motion.speed_mps)?;
         positive("motion.gravity_mps2", self.motion.gravity_mps2)?;
         positive("motion.dt_s", self.motion.dt_s)?;
@@ -93,38 +110,16 @@ impl ScenarioFields {
             .into_iter()
             .zip(self.noise.p0_sigma)
         {
-            if !(v.is_finite() && v >= 0.0) {
-                return Err(invalid(f, "must be finite and >= 0", v));
-            }
+            non_negative(f, v)?;
         }
-        if !(self.noise.level.is_finite() && self.noise.level >= 0.0) {
-            return Err(invalid(
-                "noise.level",
-                "must be finite and >= 0",
-                self.noise.level,
-            ));
-        }
-        if self.filter.particles == 0 || self.filter.particles > MAX_PARTICLES {
-            return Err(invalid(
-                "filter.particles",
-                "must be in 1..=10000000",
-                self.filter.particles,
-            ));
-        }
-        if !(self.filter.resample_ratio.is_finite() && (0.0..=1.0).contains(&self.filter.resample_ratio)) {
-            return Err(invalid(
-                "filter.resample_ratio",
-                "must be in [0, 1]",
-                self.filter.resample_ratio,
-            ));
-        }
-        if self.planner.actions == 0 || self.planner.actions > MAX_ACTIONS {
-            return Err(invalid(
-                "planner.actions",
-                "must be in 1..=64",
-                self.planner.actions,
-            ));
-        }
+        non_negative("noise.level", self.noise.level)
+    }
+
+    /// The filter's particles and resampling, the planner's actions and search.
+    fn validate_filter_and_planner(&self) -> Result<(), ScenarioError> {
+        count("filter.particles", self.filter.particles, MAX_PARTICLES)?;
+        fraction("filter.resample_ratio", self.filter.resample_ratio)?;
+        count("planner.actions", self.planner.actions, MAX_ACTIONS)?;
         if self.planner.max_joint_actions == 0 {
             return Err(invalid(
                 "planner.max_joint_actions",
@@ -198,5 +193,28 @@ impl ScenarioFields {
             ));
         }
         Ok(())
+    }
+}
+
+impl Lookahead {
+    /// The `[lookahead]` table's fields.
+    fn validate(&self) -> Result<(), ScenarioError> {
+        fraction("lookahead.move_below", self.move_below)?;
+        let c = self.unscented_spread;
+        if !(c == 0.0 || (c.is_finite() && c >= 1.0)) {
+            return Err(invalid(
+                "lookahead.unscented_spread",
+                "must be 0 (off) or finite and ≥ 1",
+                c,
+            ));
+        }
+        if !(self.unscented_above_deg.is_finite() && self.unscented_above_deg >= 0.0) {
+            return Err(invalid(
+                "lookahead.unscented_above_deg",
+                "must be finite and ≥ 0",
+                self.unscented_above_deg,
+            ));
+        }
+        fraction("lookahead.split_keep", self.split_keep)
     }
 }

@@ -25,8 +25,19 @@ pub use services::*;
 /// Bumped on any change of a payload's layout or meaning.
 pub const PROTOCOL_VERSION: u32 = 2;
 
-/// The most agents a message can carry (the fixed array lengths).
-pub const MAX_AGENTS: usize = 64;
+/// The most agents a message can carry: the scenario's limit, the one definition;
+/// every per-agent array of a payload is this long, and every agent mask has a bit
+/// for each.
+pub use crate::scenario::MAX_AGENTS;
+
+/// A set of agents as one bit per agent index (`EstimateSummary::sampled`,
+/// `BeliefHeader::active`).
+pub type AgentMask = u64;
+
+const _: () = assert!(
+    MAX_AGENTS <= AgentMask::BITS as usize,
+    "an agent mask must have a bit for every agent"
+);
 
 /// Why a received message was rejected.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -332,7 +343,7 @@ pub struct EstimateSummary {
     pub resampled: u32,
     pub stamp_ns: u64,
     /// Bit i set: agent i's sample of this tick was used (tick 0: no bit).
-    pub sampled: u64,
+    pub sampled: AgentMask,
     /// The filter update's compute time (ns); 0 at tick 0.
     pub update_ns: u64,
     /// Samples rejected since the start, by reason ([`Rejection`] as index).
@@ -368,7 +379,7 @@ impl EstimateSummary {
                 got: self.resampled,
             });
         }
-        if n_agents < 64 && self.sampled >> n_agents != 0 {
+        if self.sampled & !all_agents(n_agents) != 0 {
             return Err(WireError::Agent {
                 what: "sampled mask",
                 got: self.sampled,
@@ -389,53 +400,66 @@ impl EstimateSummary {
     }
 }
 
-/// Why a sample was rejected before it could reach the filter. The discriminant is
-/// the index into [`EstimateSummary::rejected`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
-pub enum Rejection {
-    /// Another protocol version.
-    Version = 0,
-    /// An agent index out of range, or another agent's on this agent's service.
-    AgentIndex = 1,
-    /// A NaN or infinite SNR or bank angle.
-    NotFinite = 2,
-    /// A bank angle beyond ±u_max.
-    BankLimit = 3,
-    /// A tick already closed.
-    PastTick = 4,
-    /// A tick not yet open.
-    FutureTick = 5,
-    /// A second sample of a tick this agent already sent.
-    Duplicate = 6,
+/// Defines [`Rejection`], its [`Rejection::ALL`] and its names from one list, so the
+/// three cannot drift apart.
+macro_rules! rejections {
+    ($($(#[doc = $doc:literal])* $kind:ident = $index:literal, $name:literal;)+) => {
+        /// Why a sample was rejected before it could reach the filter. The discriminant
+        /// is the index into [`EstimateSummary::rejected`].
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+        pub enum Rejection {
+            $($(#[doc = $doc])* $kind = $index,)+
+        }
+
+        impl Rejection {
+            /// Every kind, in index order.
+            pub const ALL: [Rejection; [$($index),+].len()] = [$(Rejection::$kind),+];
+
+            /// The key in `summary.json`.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $(Rejection::$kind => $name,)+
+                }
+            }
+        }
+    };
 }
 
-/// The length of [`EstimateSummary::rejected`] (one spare slot).
+rejections! {
+    /// Another protocol version.
+    Version = 0, "version";
+    /// An agent index out of range, or another agent's on this agent's service.
+    AgentIndex = 1, "agent_index";
+    /// A NaN or infinite SNR or bank angle.
+    NotFinite = 2, "not_finite";
+    /// A bank angle beyond ±u_max.
+    BankLimit = 3, "bank_limit";
+    /// A tick already closed.
+    PastTick = 4, "past_tick";
+    /// A tick not yet open.
+    FutureTick = 5, "future_tick";
+    /// A second sample of a tick this agent already sent.
+    Duplicate = 6, "duplicate";
+}
+
+/// The length of [`EstimateSummary::rejected`]: every [`Rejection`] and one spare
+/// slot (the wire's layout; docs/wire.md).
 pub const REJECTION_KINDS: usize = 8;
 
-impl Rejection {
-    pub const ALL: [Rejection; 7] = [
-        Rejection::Version,
-        Rejection::AgentIndex,
-        Rejection::NotFinite,
-        Rejection::BankLimit,
-        Rejection::PastTick,
-        Rejection::FutureTick,
-        Rejection::Duplicate,
-    ];
-
-    /// The key in `summary.json`.
-    pub fn name(self) -> &'static str {
-        match self {
-            Rejection::Version => "version",
-            Rejection::AgentIndex => "agent_index",
-            Rejection::NotFinite => "not_finite",
-            Rejection::BankLimit => "bank_limit",
-            Rejection::PastTick => "past_tick",
-            Rejection::FutureTick => "future_tick",
-            Rejection::Duplicate => "duplicate",
-        }
+const _: () = {
+    assert!(
+        Rejection::ALL.len() <= REJECTION_KINDS,
+        "every rejection kind needs a slot in `EstimateSummary::rejected`"
+    );
+    let mut i = 0;
+    while i < Rejection::ALL.len() {
+        assert!(
+            Rejection::ALL[i] as usize == i,
+            "rejection kinds are numbered 0, 1, … in order"
+        );
+        i += 1;
     }
-}
+};
 
 /// Method codes on the wire.
 pub fn method_code(m: Method) -> u32 {
@@ -461,7 +485,7 @@ pub struct BeliefHeader {
     /// Bit i set: plan for agent i (the planner crate's `ActiveAgents` rule: all but
     /// the agents without a used sample for the last two ticks); the planner leaves
     /// the others out of the objective and commands them straight flight.
-    pub active: u64,
+    pub active: AgentMask,
 }
 
 impl BeliefHeader {
@@ -495,7 +519,7 @@ impl BeliefHeader {
                 layout.len()
             )));
         }
-        if layout.n_agents < 64 && self.active >> layout.n_agents != 0 {
+        if self.active & !all_agents(layout.n_agents) != 0 {
             return Err(WireError::Agent {
                 what: "active mask",
                 got: self.active,
@@ -512,8 +536,12 @@ impl BeliefHeader {
 }
 
 /// The mask with bits 0..n set.
-pub fn all_agents(n: usize) -> u64 {
-    if n >= 64 { u64::MAX } else { (1u64 << n) - 1 }
+pub fn all_agents(n: usize) -> AgentMask {
+    if n >= AgentMask::BITS as usize {
+        AgentMask::MAX
+    } else {
+        (1 << n) - 1
+    }
 }
 
 #[cfg(test)]
@@ -589,6 +617,11 @@ mod tests {
         assert_eq!(offset_of!(BeliefHeader, version), 0);
     }
 
+    /// An agent-index error for `got` against `n_agents`.
+    fn agent(what: &'static str, got: u64, n_agents: usize) -> WireError {
+        WireError::Agent { what, got, n_agents }
+    }
+
     #[test]
     fn validation_rejects_what_it_should() {
         let s = AgentSample::new(3, 1, 0.1, 2.0, 0);
@@ -621,6 +654,61 @@ mod tests {
             }
             .validate(8)
             .is_err()
+        );
+    }
+
+    #[test]
+    fn an_estimates_sampled_mask_may_name_only_its_agents() {
+        let e = EstimateSummary {
+            version: PROTOCOL_VERSION,
+            tick: 1,
+            n_agents: 3,
+            resampled: 0,
+            stamp_ns: 0,
+            sampled: 0b101,
+            update_ns: 0,
+            rejected: [0; REJECTION_KINDS],
+            n_eff: 1.0,
+            target_mean: [0.0; 2],
+            target_cov: [0.0; 4],
+            agent_mean: [0.0; 2 * MAX_AGENTS],
+            bank_rad: [0.0; MAX_AGENTS],
+            snr: [0.0; MAX_AGENTS],
+        };
+        assert!(e.validate(3).is_ok());
+        let stray = EstimateSummary { sampled: 0b1001, ..e };
+        assert_eq!(stray.validate(3), Err(agent("sampled mask", 0b1001, 3)));
+        assert_eq!(
+            stray.validate(3).unwrap_err().to_string(),
+            "sampled mask 9 does not fit 3 agents"
+        );
+        let full = EstimateSummary {
+            n_agents: MAX_AGENTS as u32,
+            sampled: all_agents(MAX_AGENTS),
+            ..e
+        };
+        assert!(
+            full.validate(MAX_AGENTS).is_ok(),
+            "every agent's bit is in the mask"
+        );
+        let flag = EstimateSummary { resampled: 2, ..e };
+        assert_eq!(
+            flag.validate(3),
+            Err(WireError::Flag {
+                field: "resampled",
+                got: 2
+            })
+        );
+    }
+
+    #[test]
+    fn every_rejection_kind_has_its_slot_and_its_own_name() {
+        let names: std::collections::BTreeSet<&str> = Rejection::ALL.iter().map(|r| r.name()).collect();
+        assert_eq!(names.len(), Rejection::ALL.len());
+        assert!(Rejection::ALL.iter().all(|&r| (r as usize) < REJECTION_KINDS));
+        assert_eq!(
+            Rejection::ALL.last().map(|&r| r as usize),
+            Some(Rejection::ALL.len() - 1)
         );
     }
 
