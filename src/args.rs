@@ -1,16 +1,49 @@
 //! What several commands take from the command line: the scenario options, the choice
-//! of methods, and the error type that turns bad input into exit code 2.
+//! of methods, and the error types that turn bad input into exit code 2.
 
 use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
-use swarmloc_common::scenario::ScenarioDraft;
+use swarmloc_common::scenario::{ScenarioDraft, ScenarioError};
 use swarmloc_common::{Method, Scenario};
 
-/// Bad input from the user: exit code 2.
+/// Bad input from the user: exit code 2, and its message is the one line printed.
 #[derive(Debug, thiserror::Error)]
 #[error("{0}")]
 pub struct InputError(pub String);
+
+/// A scenario the user gave that cannot be used: bad input, exit code 2, like
+/// [`InputError`]. Its message is the whole line printed (the scenario's error
+/// included), and the [`ScenarioError`] stays its source.
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioInputError {
+    /// Occurs when the `--scenario` file cannot be read.
+    #[error("cannot read scenario file {}: {source}", path.display())]
+    Unreadable {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// Occurs when the scenario does not parse or a field is outside its domain.
+    #[error("{0}")]
+    Invalid(#[from] ScenarioError),
+    /// Occurs when a command-line override (`--agents`, `--ticks`, …) put a field
+    /// outside its domain.
+    #[error("{0} (after command-line overrides)")]
+    InvalidAfterOverrides(#[source] ScenarioError),
+}
+
+/// The line a user sees for bad input, if `e` is bad input (exit code 2): the
+/// message of the first [`InputError`] or [`ScenarioInputError`] in its chain.
+pub fn input_line(e: &anyhow::Error) -> Option<String> {
+    e.chain().find_map(|c| {
+        if let Some(ie) = c.downcast_ref::<InputError>() {
+            Some(ie.to_string())
+        } else {
+            c.downcast_ref::<ScenarioInputError>().map(ToString::to_string)
+        }
+    })
+}
 
 /// The scenario options of every command: a file (or the embedded default) and the
 /// overrides of its fields. `montecarlo` sweeps the noise level itself and takes
@@ -51,10 +84,13 @@ impl ScenarioBaseArgs {
         let mut draft = match &self.scenario {
             None => ScenarioDraft::default_paper(),
             Some(path) => {
-                let text = std::fs::read_to_string(path)
-                    .map_err(|e| InputError(format!("cannot read scenario file {}: {e}", path.display())))?;
+                let text =
+                    std::fs::read_to_string(path).map_err(|source| ScenarioInputError::Unreadable {
+                        path: path.clone(),
+                        source,
+                    })?;
                 Scenario::parse_toml(&text, &path.display().to_string())
-                    .map_err(|e| InputError(e.to_string()))?
+                    .map_err(ScenarioInputError::Invalid)?
             }
         };
         let s = draft.fields();
@@ -80,9 +116,9 @@ impl ScenarioBaseArgs {
             || self.ticks.is_some();
         let scenario = draft.validate().map_err(|e| -> anyhow::Error {
             if overridden {
-                InputError(format!("{e} (after command-line overrides)")).into()
+                ScenarioInputError::InvalidAfterOverrides(e).into()
             } else {
-                InputError(e.to_string()).into()
+                ScenarioInputError::Invalid(e).into()
             }
         })?;
         Ok(scenario)
@@ -202,4 +238,92 @@ pub fn runtime_carries(scenario: &Scenario) -> Result<()> {
         .into());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use swarmloc_common::scenario::DEFAULT_SCENARIO_TOML;
+
+    fn with_file(path: &std::path::Path) -> ScenarioBaseArgs {
+        ScenarioBaseArgs {
+            scenario: Some(path.to_path_buf()),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_scenario_that_cannot_be_used_is_bad_input_with_its_error_kept_as_the_source() {
+        let dir = tempfile::tempdir().unwrap();
+        let missing = dir.path().join("missing.toml");
+        let e = with_file(&missing).load_with_noise(None).unwrap_err();
+        assert!(
+            matches!(e.downcast_ref(), Some(ScenarioInputError::Unreadable { path, .. }) if *path == missing),
+            "{e:#}"
+        );
+        assert_eq!(
+            input_line(&e),
+            Some(format!(
+                "cannot read scenario file {}: No such file or directory (os error 2)",
+                missing.display()
+            ))
+        );
+
+        let bad = dir.path().join("bad.toml");
+        std::fs::write(&bad, DEFAULT_SCENARIO_TOML.replace("count = 4", "count = 0")).unwrap();
+        let e = with_file(&bad).load_with_noise(None).unwrap_err();
+        assert!(
+            matches!(
+                e.downcast_ref(),
+                Some(ScenarioInputError::Invalid(ScenarioError::Count {
+                    field: "agents.count",
+                    got: 0,
+                    ..
+                }))
+            ),
+            "{e:#}"
+        );
+        assert_eq!(
+            input_line(&e).as_deref(),
+            Some("scenario: `agents.count` must be in 1..=64, got 0")
+        );
+
+        let unparsable = dir.path().join("unparsable.toml");
+        std::fs::write(&unparsable, "ticks = \"many\"").unwrap();
+        let e = with_file(&unparsable).load_with_noise(None).unwrap_err();
+        assert!(
+            matches!(
+                e.downcast_ref(),
+                Some(ScenarioInputError::Invalid(ScenarioError::Parse { .. }))
+            ),
+            "{e:#}"
+        );
+
+        let overridden = ScenarioBaseArgs {
+            ticks: Some(0),
+            ..Default::default()
+        };
+        let e = overridden.load_with_noise(None).unwrap_err();
+        assert!(
+            matches!(
+                e.downcast_ref(),
+                Some(ScenarioInputError::InvalidAfterOverrides(
+                    ScenarioError::Invalid { field: "ticks", .. }
+                ))
+            ),
+            "{e:#}"
+        );
+        assert_eq!(
+            input_line(&e).as_deref(),
+            Some("scenario: `ticks` must be > 0, got 0 (after command-line overrides)")
+        );
+    }
+
+    #[test]
+    fn an_error_without_bad_input_in_its_chain_has_no_input_line() {
+        let e = anyhow::anyhow!("the swarm failed").context("while launching");
+        assert_eq!(input_line(&e), None);
+        let e = anyhow::Error::new(InputError("`--x` must be > 0, got 0".into())).context("reading options");
+        assert_eq!(input_line(&e).as_deref(), Some("`--x` must be > 0, got 0"));
+    }
 }

@@ -4,7 +4,7 @@
 //! Exit codes: 0 success; 2 bad input (arguments, scenario or belief files), reported
 //! before any work starts; 1 any other failure.
 
-use crate::args::InputError;
+use crate::args::input_line;
 use crate::runtime::config::RoleConfig;
 use crate::{bench, record, runtime, sim};
 use anyhow::Result;
@@ -111,13 +111,15 @@ pub fn main() -> std::process::ExitCode {
     crate::log::init(cli.command.audience());
     match run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
-        Err(e) => {
-            let input = e.chain().any(|c| c.is::<InputError>());
-            match e.chain().find_map(|c| c.downcast_ref::<InputError>()) {
-                Some(ie) => eprintln!("swarmloc: error: {ie}"),
-                None => eprintln!("swarmloc: error: {e:#}"),
+        Err(e) => match input_line(&e) {
+            Some(line) => {
+                eprintln!("swarmloc: error: {line}");
+                std::process::ExitCode::from(2)
             }
-            std::process::ExitCode::from(if input { 2 } else { 1 })
-        }
+            None => {
+                eprintln!("swarmloc: error: {e:#}");
+                std::process::ExitCode::from(1)
+            }
+        },
     }
 }

@@ -14,7 +14,7 @@
 //! The trace does not record the true heading ψ: a true pose's heading is its
 //! direction of travel over the tick before (at tick 0 its scenario start heading).
 
-use crate::args::InputError;
+use crate::args::{InputError, ScenarioInputError};
 use crate::output::Csv;
 use crate::record::inputlog::{self, Record, TickInputs};
 use crate::record::mcapfile::{self, McapWriter};
@@ -137,7 +137,7 @@ pub fn write_run_mcap(dir: &Path) -> Result<Written> {
     let text = std::fs::read_to_string(&scenario_path)
         .map_err(|e| InputError(format!("cannot read {}: {e}", scenario_path.display())))?;
     let scenario = Scenario::from_toml(&text, &scenario_path.display().to_string())
-        .map_err(|e| InputError(e.to_string()))?;
+        .map_err(ScenarioInputError::Invalid)?;
     let records = inputlog::read(dir).map_err(bad)?;
     let trace = Csv::read(&dir.join("trace.csv")).map_err(bad)?;
     let methods = inputlog::methods(&records, dir).map_err(bad)?;

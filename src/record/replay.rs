@@ -2,7 +2,7 @@
 //! a run's recorded inputs and reports whether every control and every estimate
 //! matches the recording, or the first tick where one does not.
 
-use crate::args::InputError;
+use crate::args::{InputError, ScenarioInputError};
 use crate::output::Csv;
 use crate::record::inputlog::{self, Record, TickInputs};
 use anyhow::{Context, Result, anyhow, bail};
@@ -186,7 +186,7 @@ pub fn run(args: &ReplayArgs) -> Result<()> {
     let text = std::fs::read_to_string(&scenario_path)
         .map_err(|e| InputError(format!("cannot read {}: {e}", scenario_path.display())))?;
     let scenario = Scenario::from_toml(&text, &scenario_path.display().to_string())
-        .map_err(|e| InputError(e.to_string()))?;
+        .map_err(ScenarioInputError::Invalid)?;
     let mut records = inputlog::read(dir).map_err(|e| InputError(format!("{e:#}")))?;
     let trace = Csv::read(&dir.join("trace.csv")).map_err(|e| InputError(format!("{e:#}")))?;
     if let Some(v) = &args.from_shim {

@@ -377,7 +377,9 @@ fn check_cpu(cpu: usize) -> Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::args::ScenarioInputError;
     use clap::Parser;
+    use swarmloc_common::scenario::ScenarioError;
 
     #[derive(Parser)]
     struct Cli {
@@ -429,19 +431,42 @@ mod tests {
 
     #[test]
     fn bad_role_options_are_input_errors_naming_the_option() {
-        for (args, needle) in [
-            (&["--run-id", "a b"][..], "`--run-id`"),
-            (&["--run-id", "r", "--time-scale", "0"][..], "`--time-scale`"),
+        for (args, line) in [
+            (
+                &["--run-id", "a b"][..],
+                "`--run-id` must be 1 to 40 letters, digits or `-`, got \"a b\"",
+            ),
+            (
+                &["--run-id", "r", "--time-scale", "0"][..],
+                "`--time-scale` must be a finite number > 0, got 0",
+            ),
             (
                 &["--run-id", "r", "--sample-timeout-ms", "NaN"][..],
-                "`--sample-timeout-ms`",
+                "`--sample-timeout-ms` must be a finite number > 0, got NaN",
             ),
-            (&["--run-id", "r", "--agents", "65"][..], "`agents.count`"),
         ] {
             let e = config(args).unwrap_err();
             assert!(e.chain().any(|c| c.is::<InputError>()), "{args:?}: {e:#}");
-            assert!(e.to_string().contains(needle), "{args:?}: {e}");
+            assert_eq!(crate::args::input_line(&e).as_deref(), Some(line), "{args:?}");
         }
+        // An override that breaks the scenario: its error, kept as the source.
+        let e = config(&["--run-id", "r", "--agents", "65"]).unwrap_err();
+        let scenario = e.chain().find_map(|c| c.downcast_ref::<ScenarioInputError>());
+        assert!(
+            matches!(
+                scenario,
+                Some(ScenarioInputError::InvalidAfterOverrides(ScenarioError::Count {
+                    field: "agents.count",
+                    max: 64,
+                    got: 65
+                }))
+            ),
+            "{e:#}"
+        );
+        assert_eq!(
+            crate::args::input_line(&e).as_deref(),
+            Some("scenario: `agents.count` must be in 1..=64, got 65 (after command-line overrides)")
+        );
     }
 
     #[test]

@@ -586,24 +586,60 @@ mod tests {
         }
     }
 
+    /// Which error `text` is (`parse`, `invalid` or `count`), the field it names, and
+    /// its one line.
+    fn error_of(text: &str) -> (&'static str, Option<&'static str>, String) {
+        let e = Scenario::from_toml(text, "x.toml").unwrap_err();
+        let line = e.to_string();
+        assert!(!line.contains('\n'), "{line}");
+        match e {
+            ScenarioError::Parse { .. } => ("parse", None, line),
+            ScenarioError::Invalid { field, .. } => ("invalid", Some(field), line),
+            ScenarioError::Count { field, .. } => ("count", Some(field), line),
+        }
+    }
+
     #[test]
     fn unknown_key_is_named_in_a_one_line_error() {
         let text = DEFAULT_SCENARIO_TOML.replace("[filter]", "[filter]\nparticels = 3");
-        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
-        assert!(e.contains("particels") && !e.contains('\n'), "{e}");
+        let (kind, _, e) = error_of(&text);
+        assert!(kind == "parse" && e.contains("particels"), "{e}");
     }
 
     #[test]
     fn out_of_domain_values_name_their_field() {
-        for (from, to, field) in [
-            ("particles = 2000", "particles = 0", "filter.particles"),
-            ("dt_s = 1.0", "dt_s = -1.0", "motion.dt_s"),
-            ("r_min_m = 3.0", "r_min_m = 0.0", "motion.r_min_m"),
-            ("count = 4", "count = 65", "agents.count"),
+        for (from, to, kind, field, line) in [
+            (
+                "particles = 2000",
+                "particles = 0",
+                "count",
+                "filter.particles",
+                "scenario: `filter.particles` must be in 1..=10000000, got 0",
+            ),
+            (
+                "dt_s = 1.0",
+                "dt_s = -1.0",
+                "invalid",
+                "motion.dt_s",
+                "scenario: `motion.dt_s` must be finite and > 0, got -1",
+            ),
+            (
+                "r_min_m = 3.0",
+                "r_min_m = 0.0",
+                "invalid",
+                "motion.r_min_m",
+                "scenario: `motion.r_min_m` must be finite and > 0, got 0",
+            ),
+            (
+                "count = 4",
+                "count = 65",
+                "count",
+                "agents.count",
+                "scenario: `agents.count` must be in 1..=64, got 65",
+            ),
         ] {
             let text = DEFAULT_SCENARIO_TOML.replace(from, to);
-            let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
-            assert!(e.contains(field), "{e}");
+            assert_eq!(error_of(&text), (kind, Some(field), line.to_string()));
         }
     }
 
@@ -732,8 +768,8 @@ mod tests {
         assert_eq!(Scenario::from_toml(&t.to_toml(), "rt").unwrap(), t);
         // The removed horizon is refused by name, in one line.
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizon = 2\n");
-        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
-        assert!(e.contains("horizon") && !e.contains('\n'), "{e}");
+        let (kind, _, e) = error_of(&text);
+        assert!(kind == "parse" && e.contains("horizon"), "{e}");
         // The written table keeps only the unscented keys that are set.
         assert!(!t.to_toml().contains("unscented"));
         let text = format!(
@@ -754,14 +790,15 @@ mod tests {
             ("split_keep = nan", "split_keep"),
         ] {
             let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\n{bad}\n");
-            let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
-            assert!(
-                e.contains(&format!("lookahead.{key}")) && !e.contains('\n'),
+            let (kind, field, e) = error_of(&text);
+            assert_eq!(
+                (kind, field),
+                ("invalid", Some(&*format!("lookahead.{key}"))),
                 "{e}"
             );
         }
         let text = format!("{DEFAULT_SCENARIO_TOML}\n[lookahead]\nhorizn = 2\n");
-        assert!(Scenario::from_toml(&text, "x.toml").is_err());
+        assert_eq!(error_of(&text).0, "parse");
     }
 
     #[test]
@@ -822,18 +859,18 @@ mod tests {
     #[test]
     fn an_unknown_planner_search_is_a_one_line_error_naming_the_field() {
         let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"annealing\"");
-        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+        let (kind, _, e) = error_of(&text);
         assert!(
-            e.contains("`planner.search`")
+            kind == "parse"
+                && e.contains("`planner.search`")
                 && e.contains("annealing")
-                && e.contains("greedy")
-                && !e.contains('\n'),
+                && e.contains("greedy"),
             "{e}"
         );
         let text = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = 3");
-        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
+        let (kind, _, e) = error_of(&text);
         assert!(
-            e.contains("`planner.search`") && e.contains("got 3") && !e.contains('\n'),
+            kind == "parse" && e.contains("`planner.search`") && e.contains("got 3"),
             "{e}"
         );
     }
@@ -843,8 +880,16 @@ mod tests {
         let text = DEFAULT_SCENARIO_TOML
             .replace("[planner]", "[planner]\nsearch = \"exhaustive\"")
             .replace("count = 4", "count = 16");
-        let e = Scenario::from_toml(&text, "x.toml").unwrap_err().to_string();
-        assert!(e.contains("`planner.search`") && !e.contains('\n'), "{e}");
+        assert_eq!(
+            error_of(&text),
+            (
+                "invalid",
+                Some("planner.search"),
+                "scenario: `planner.search` can be \"exhaustive\" only while actions^agents.count <= \
+                 planner.max_joint_actions, got \"exhaustive\" with 5^16 joint actions"
+                    .to_string()
+            )
+        );
         let ok = DEFAULT_SCENARIO_TOML.replace("[planner]", "[planner]\nsearch = \"exhaustive\"");
         assert_eq!(
             Scenario::from_toml(&ok, "x.toml").unwrap().planner().search,

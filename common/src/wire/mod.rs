@@ -61,6 +61,10 @@ pub enum WireError {
     /// Occurs when a field that must be a finite number is not.
     #[error("`{field}` is not finite")]
     NotFinite { field: &'static str },
+    /// Occurs when a position is farther from the origin than a message may carry
+    /// ([`MAX_START_M`]).
+    #[error("`{field}` has |x| or |y| beyond {limit_m:e} m")]
+    OutOfRange { field: &'static str, limit_m: f64 },
     /// Occurs when a field that holds a flag is neither 0 nor 1.
     #[error("`{field}` must be 0 or 1, got {got}")]
     Flag { field: &'static str, got: u32 },
@@ -321,8 +325,9 @@ impl AgentStart {
         }
         check_finite("pose", &self.pose)?;
         if self.pose[..2].iter().any(|v| v.abs() > MAX_START_M) {
-            return Err(WireError::NotFinite {
-                field: "pose (beyond 1e7 m)",
+            return Err(WireError::OutOfRange {
+                field: "pose",
+                limit_m: MAX_START_M,
             });
         }
         Ok(())
@@ -566,7 +571,7 @@ mod tests {
     #[test]
     fn field_offsets_are_the_documented_layout() {
         // A failure here means a protocol change: bump PROTOCOL_VERSION and update
-        // ARCHITECTURE.md, do not just update the numbers.
+        // docs/wire.md (its tables of offsets), do not just update the numbers.
         use std::mem::offset_of;
         assert_eq!(
             [
@@ -627,33 +632,39 @@ mod tests {
         let s = AgentSample::new(3, 1, 0.1, 2.0, 0);
         assert!(s.validate(3, 1, 4).is_ok());
         assert_eq!(s.validate(4, 1, 4), Err(WireError::Tick { got: 3, expected: 4 }));
-        assert!(s.validate(3, 2, 4).is_err());
-        assert!(s.validate(3, 1, 1).is_err());
+        assert_eq!(
+            s.validate(3, 2, 4),
+            Err(agent("agent index (on another agent's service)", 1, 4))
+        );
+        assert_eq!(s.validate(3, 1, 1), Err(agent("agent index", 1, 1)));
         let bad = AgentSample { version: 9, ..s };
         assert_eq!(bad.validate(3, 1, 4), Err(WireError::Version { got: 9 }));
         let nan = AgentSample { snr: f64::NAN, ..s };
-        assert!(matches!(nan.validate(3, 1, 4), Err(WireError::NotFinite { .. })));
+        assert_eq!(nan.validate(3, 1, 4), Err(WireError::NotFinite { field: "snr" }));
         let c = Control::new(2, &[0.1, -0.1], 0).unwrap();
         assert_eq!(c.controls(), &[0.1, -0.1]);
         assert!(c.validate(2, 2).is_ok());
         assert!(c.validate(1, 2).is_ok());
         assert_eq!(c.validate(3, 2), Err(WireError::Stale { got: 2, min: 3 }));
-        assert!(c.validate(2, 3).is_err());
+        assert_eq!(c.validate(2, 3), Err(agent("agent count", 2, 3)));
         assert!(Control::new(0, &[0.0; MAX_AGENTS + 1], 0).is_none());
         let lying = Control { n_agents: 1000, ..c };
         assert_eq!(lying.controls().len(), MAX_AGENTS);
         let t = Truth::new(0, 5, [0.0, 1.0, f64::INFINITY], 0);
-        assert!(t.validate(8).is_err());
+        assert_eq!(t.validate(8), Err(WireError::NotFinite { field: "pose" }));
         assert!(Truth { pose: [0.0; 3], ..t }.validate(8).is_ok());
-        assert!(Truth { pose: [0.0; 3], ..t }.validate(5).is_err());
+        assert_eq!(
+            Truth { pose: [0.0; 3], ..t }.validate(5),
+            Err(agent("agent index", 5, 5))
+        );
         assert_eq!(Truth::unknown(0, 5, 0).validate(8), Ok(5));
-        assert!(
+        assert_eq!(
             Truth {
                 pose: [f64::NAN, 0.0, 0.0],
                 ..t
             }
-            .validate(8)
-            .is_err()
+            .validate(8),
+            Err(WireError::NotFinite { field: "pose" })
         );
     }
 
@@ -727,10 +738,26 @@ mod tests {
         assert!(h.validate(4, layout, Method::Proposed, layout.len()).is_ok());
         assert!((0..3).all(|i| h.is_active(i)) && !h.is_active(3) && !h.is_active(99));
         let stray = BeliefHeader { active: 0b1001, ..h };
-        assert!(stray.validate(4, layout, Method::Proposed, layout.len()).is_err());
-        assert!(h.validate(5, layout, Method::Proposed, layout.len()).is_err());
-        assert!(h.validate(4, layout, Method::PfOnly, layout.len()).is_err());
-        assert!(h.validate(4, layout, Method::Proposed, layout.len() - 1).is_err());
+        assert_eq!(
+            stray.validate(4, layout, Method::Proposed, layout.len()),
+            Err(agent("active mask", 0b1001, 3))
+        );
+        assert_eq!(
+            h.validate(5, layout, Method::Proposed, layout.len()),
+            Err(WireError::Stale { got: 4, min: 5 })
+        );
+        assert_eq!(
+            h.validate(4, layout, Method::PfOnly, layout.len()),
+            Err(WireError::Layout("method code 0, expected 1".into()))
+        );
+        assert_eq!(
+            h.validate(4, layout, Method::Proposed, layout.len() - 1),
+            Err(WireError::Layout(format!(
+                "slice of {} values, expected {}",
+                layout.len() - 1,
+                layout.len()
+            )))
+        );
         assert_eq!((all_agents(0), all_agents(64)), (0, u64::MAX));
     }
 
@@ -781,26 +808,41 @@ mod tests {
     fn a_start_is_checked_for_its_agent_tick_and_pose() {
         let s = AgentStart::new(1, [300.0, -1200.0, 1.2], 0);
         assert!(s.validate(1, 4).is_ok());
-        assert!(s.validate(2, 4).is_err());
-        assert!(s.validate(1, 1).is_err());
-        assert!(AgentStart { tick: 1, ..s }.validate(1, 4).is_err());
-        assert!(AgentStart { version: 1, ..s }.validate(1, 4).is_err());
-        assert!(
+        assert_eq!(
+            s.validate(2, 4),
+            Err(agent("agent index (on another agent's service)", 1, 4))
+        );
+        assert_eq!(s.validate(1, 1), Err(agent("agent index", 1, 1)));
+        assert_eq!(
+            AgentStart { tick: 1, ..s }.validate(1, 4),
+            Err(WireError::Tick { got: 1, expected: 0 })
+        );
+        assert_eq!(
+            AgentStart { version: 1, ..s }.validate(1, 4),
+            Err(WireError::Version { got: 1 })
+        );
+        assert_eq!(
             AgentStart {
                 pose: [f64::NAN, 0.0, 0.0],
                 ..s
             }
-            .validate(1, 4)
-            .is_err()
+            .validate(1, 4),
+            Err(WireError::NotFinite { field: "pose" })
         );
-        assert!(
-            AgentStart {
-                pose: [0.0, 2e7, 0.0],
-                ..s
+        let far = AgentStart {
+            pose: [0.0, 2e7, 0.0],
+            ..s
+        }
+        .validate(1, 4)
+        .unwrap_err();
+        assert_eq!(
+            far,
+            WireError::OutOfRange {
+                field: "pose",
+                limit_m: MAX_START_M
             }
-            .validate(1, 4)
-            .is_err()
         );
+        assert_eq!(far.to_string(), "`pose` has |x| or |y| beyond 1e7 m");
     }
 
     #[test]
