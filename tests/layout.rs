@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::process::Command;
 
 /// The workspace's packages by name, from `cargo metadata --no-deps`.
-fn workspace() -> BTreeMap<String, Value> {
+pub(crate) fn workspace() -> BTreeMap<String, Value> {
     let out = Command::new(env!("CARGO"))
         .args(["metadata", "--format-version", "1", "--no-deps", "--offline"])
         .current_dir(env!("CARGO_MANIFEST_DIR"))

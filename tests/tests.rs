@@ -7,6 +7,7 @@ mod bench;
 mod emitters;
 mod faults;
 mod field;
+mod function_size;
 mod launch;
 mod layout;
 #[cfg(feature = "foxglove")]

@@ -173,12 +173,10 @@ fn in_process(scenario: &Scenario, swarm: &LatencyReport) -> InProcess {
     InProcess::of(swarm, &clock.period)
 }
 
-fn draw_latency<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &LatencyReport) -> DrawResult
-where
-    DB::ErrorType: 'static,
-{
-    root.fill(&WHITE)?;
-    let series: Vec<(String, &Stats, RGBColor)> = [
+/// The curves of the latency figure: every hop and stage of `r` that has samples, with
+/// its label and colour.
+fn latency_series(r: &LatencyReport) -> Vec<(String, &Stats, RGBColor)> {
+    [
         (
             "hop sample (agent → estimator)",
             &r.hops,
@@ -219,7 +217,15 @@ where
     ]
     .into_iter()
     .filter_map(|(l, m, k, c)| m.get(k).filter(|s| s.count > 0).map(|s| (l.to_string(), s, c)))
-    .collect();
+    .collect()
+}
+
+fn draw_latency<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &LatencyReport) -> DrawResult
+where
+    DB::ErrorType: 'static,
+{
+    root.fill(&WHITE)?;
+    let series = latency_series(r);
     let ys = series.iter().flat_map(|(_, s, _)| s.curve().map(|p| p.1));
     let (y0, y1) = ys.fold((f64::INFINITY, 0.0f64), |(a, b), v| (a.min(v), b.max(v)));
     let (y0, y1) = if y0.is_finite() {

@@ -13,32 +13,25 @@ use crate::runtime::lifecycle::{self, AdaptiveWait, Ending, Lifecycle, WAKE_PERI
 use crate::runtime::role::Role;
 use anyhow::{Result, anyhow};
 use std::time::{Duration, Instant};
-use swarmloc_common::wire::{self, Control};
-use swarmloc_common::{BeliefLayout, BeliefView};
+use swarmloc_common::wire::{self, BeliefHeader, Control};
+use swarmloc_common::{BeliefLayout, BeliefView, Method};
 use swarmloc_planner::{Planner, PlannerConfig};
 
+/// The planner process (`swarmloc planner`), until STOP or a signal.
 pub fn run(cfg: &RoleConfig) -> Result<()> {
     let scenario = cfg.scenario();
     cfg.pin()?;
-    let method = cfg.swarm().method();
     let n_v = scenario.n_agents();
-    let layout = BeliefLayout::new(scenario.filter().particles, n_v);
     let mut ipc = Ipc::new(cfg.run_id().as_str(), n_v, &Role::Planner.to_string())?;
     let life = Lifecycle::new(&mut ipc)?;
     let (belief_sub, belief_listener) = ipc.belief_subscriber()?;
     let (control_pub, control_notifier) = ipc.control_publisher()?;
-    let mut planner = Planner::new(PlannerConfig::new(scenario, method));
+    let mut planning = Planning::new(cfg);
 
     let waitset = lifecycle::waitset()?;
     let _guards = lifecycle::attach_all(&waitset, &[&life.listener, &belief_listener])?;
     life.announce(Role::Planner.ready_id())?;
 
-    // The oldest tick of a belief still to plan on.
-    let mut tick = 0u32;
-    // The agents to plan for, from each belief's header.
-    let mut active = vec![true; n_v];
-    let (mut plan_time, mut planned) = (Duration::ZERO, 0u32);
-    let mut probe = Probe::new(cfg.latency_dir(), "planner");
     let mut waiter = AdaptiveWait::new(cfg.swarm().adaptive_wait(), cfg.swarm().spin());
     let mut watch = Watch::default();
     let ending = loop {
@@ -53,15 +46,14 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
             belief_sub.has_samples().ix("failed to look for beliefs")
         })?;
         while let Some(sample) = belief_sub.receive().ix("failed to receive a belief")? {
-            let data = sample.payload();
-            let header = sample.user_header();
+            let header = *sample.user_header();
             // The belief planned last may come again (sent again for a restarted
             // estimator or planner): it is planned again, to the same control.
-            if let Err(e) = header.validate(tick.saturating_sub(1), layout, method, data.len()) {
+            if let Err(e) = planning.check(&header, sample.payload().len()) {
                 tracing::warn!("planner: rejected a belief: {e}");
                 continue;
             }
-            probe.hop("belief", header.stamp_ns);
+            planning.probe.hop("belief", header.stamp_ns);
             watch.came(Instant::now());
             if belief_sub.has_samples().ix("failed to look for beliefs")? {
                 // Behind (only under `--pace realtime`): plan on the newest belief.
@@ -71,41 +63,98 @@ pub fn run(cfg: &RoleConfig) -> Result<()> {
                 );
                 continue;
             }
-            let view = BeliefView::new(layout, data).ok_or_else(|| anyhow!("belief length checked above"))?;
-            let t_plan = Instant::now();
-            for (i, a) in active.iter_mut().enumerate() {
-                *a = header.is_active(i);
-            }
-            // The finiteness check runs inside planning, in its first pass over the belief.
-            let plan = match planner.try_plan_for(&view, &active) {
-                Ok(plan) => plan,
-                Err(e) => {
-                    tracing::warn!("planner: rejected the belief of tick {}: {e}", header.tick);
-                    continue;
-                }
+            let Some(control) = planning.plan(&header, sample.payload())? else {
+                continue;
             };
-            tick = header.tick;
-            let d_plan = t_plan.elapsed();
-            plan_time += d_plan;
-            probe.compute("planning_step", d_plan);
-            planned += 1;
             drop(sample);
-            let mut control = Control::new(tick + 1, &plan.controls, mono_ns())
-                .ok_or_else(|| anyhow!("more controls than the wire carries"))?;
-            control.plan_us = u32::try_from(d_plan.as_micros()).unwrap_or(u32::MAX);
+            let control = planning.control(control)?;
             control_pub
                 .send_copy(control)
                 .ix("failed to publish the controls")?;
             control_notifier.notify().ix("failed to notify")?;
-            tick += 1;
         }
     };
-    lifecycle::finish(
-        "planner",
-        ending,
-        tick,
-        &probe,
-        ("plan", planned),
-        &[("planning (with the belief's check)", plan_time)],
-    )
+    planning.finish(ending)
+}
+
+/// The planner between its ports: the planning, whom it plans for, and its timing.
+struct Planning {
+    layout: BeliefLayout,
+    method: Method,
+    planner: Planner,
+    /// The oldest tick of a belief still to plan on.
+    tick: u32,
+    /// The agents to plan for, from each belief's header.
+    active: Vec<bool>,
+    plan_time: Duration,
+    planned: u32,
+    probe: Probe,
+}
+
+impl Planning {
+    fn new(cfg: &RoleConfig) -> Self {
+        let (scenario, method) = (cfg.scenario(), cfg.swarm().method());
+        let n_v = scenario.n_agents();
+        Self {
+            layout: BeliefLayout::new(scenario.filter().particles, n_v),
+            method,
+            planner: Planner::new(PlannerConfig::new(scenario, method)),
+            tick: 0,
+            active: vec![true; n_v],
+            plan_time: Duration::ZERO,
+            planned: 0,
+            probe: Probe::new(cfg.latency_dir(), "planner"),
+        }
+    }
+
+    /// Checks a belief's header and length: the last belief planned on, or a newer one.
+    fn check(&self, header: &BeliefHeader, len: usize) -> Result<(), wire::WireError> {
+        header.validate(self.tick.saturating_sub(1), self.layout, self.method, len)
+    }
+
+    /// Plans on the belief `data` of `header` (checked): the bank angles of the next
+    /// tick and how long planning took, or `None` when the belief was rejected (a
+    /// non-finite value).
+    fn plan(&mut self, header: &BeliefHeader, data: &[f64]) -> Result<Option<(Vec<f64>, Duration)>> {
+        let view =
+            BeliefView::new(self.layout, data).ok_or_else(|| anyhow!("belief length checked above"))?;
+        let t_plan = Instant::now();
+        for (agent_idx, a) in self.active.iter_mut().enumerate() {
+            *a = header.is_active(agent_idx);
+        }
+        // The finiteness check runs inside planning, in its first pass over the belief.
+        let plan = match self.planner.try_plan_for(&view, &self.active) {
+            Ok(plan) => plan,
+            Err(e) => {
+                tracing::warn!("planner: rejected the belief of tick {}: {e}", header.tick);
+                return Ok(None);
+            }
+        };
+        self.tick = header.tick;
+        let plan_time = t_plan.elapsed();
+        self.plan_time += plan_time;
+        self.probe.compute("planning_step", plan_time);
+        self.planned += 1;
+        Ok(Some((plan.controls, plan_time)))
+    }
+
+    /// The control of the next tick: `controls`, planned in `plan_time`, stamped now.
+    fn control(&mut self, (controls, plan_time): (Vec<f64>, Duration)) -> Result<Control> {
+        let mut control = Control::new(self.tick + 1, &controls, mono_ns())
+            .ok_or_else(|| anyhow!("more controls than the wire carries"))?;
+        control.plan_us = u32::try_from(plan_time.as_micros()).unwrap_or(u32::MAX);
+        self.tick += 1;
+        Ok(control)
+    }
+
+    fn finish(self, ending: Ending) -> Result<()> {
+        lifecycle::finish(
+            "planner",
+            ending,
+            self.tick,
+            &self.probe,
+            ("plan", self.planned),
+            &[("planning (with the belief's check)", self.plan_time)],
+        )
+    }
 }

@@ -1,6 +1,11 @@
 //! The figure of `bench ipc`: one-way latency against payload size, log-log.
 
-use super::*;
+use crate::bench::ipc::report::{IpcReport, SizeResult};
+use crate::figure::{AXIS_LABELS, DrawResult, FONT, Scale, TickFormat, both_formats, labelled_line, legend};
+use anyhow::Result;
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use std::path::Path;
 
 pub(super) fn draw_ipc<DB: DrawingBackend>(root: DrawingArea<DB, Shift>, r: &IpcReport) -> DrawResult
 where

@@ -1,7 +1,18 @@
 //! The iceoryx2 column of `bench ipc`: the ports both sides open, and one send and
 //! one receive of a ping.
 
-use super::*;
+use crate::runtime::ipc::{IxContext, prefix_config, quiet_iceoryx2};
+use anyhow::{Result, bail};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::time::{Duration, Instant};
+use swarmloc_common::bench_wire::PingHeader;
+
+/// How long the peer may take to answer before the benchmark gives up.
+pub(super) const PEER_TIMEOUT: Duration = Duration::from_secs(20);
 
 /// How long a wait blocks before it looks again (a dead peer is then noticed).
 pub(super) const WAKE: Duration = Duration::from_millis(100);

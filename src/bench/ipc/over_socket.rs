@@ -1,6 +1,10 @@
 //! The socket column of `bench ipc`: a ping as a bincode frame behind its length.
 
-use super::*;
+use crate::record::codec;
+use anyhow::{Result, anyhow, bail};
+use serde::{Deserialize, Serialize};
+use std::io::{Read, Write};
+use std::os::unix::net::UnixStream;
 
 /// The most bytes a socket frame may claim.
 pub(super) const MAX_FRAME: usize = 64 << 20;

@@ -8,7 +8,8 @@
 //! first 8 the sequence number. The session configuration is the remote link's
 //! (`runtime::remote::link::config`: peer, one endpoint, no scouting).
 
-use crate::bench::ipc::Latency;
+use crate::bench::ipc::command::{IpcConfig, iterations_for};
+use crate::bench::ipc::report::Latency;
 use crate::output;
 use crate::runtime::remote::link::{self, End};
 use anyhow::{Context, Result, anyhow, bail};
@@ -108,15 +109,9 @@ impl Drop for EchoChild {
     }
 }
 
-/// The Zenoh ping-pong at every size; writes `ipc-zenoh.json` into `out`.
-pub fn run(cfg: &super::IpcConfig, listen: &str, echo_netns: Option<&str>) -> Result<()> {
-    let (sizes, iterations, out, json) = (&cfg.sizes[..], cfg.iterations, cfg.out.as_deref(), cfg.json);
-    let s = session(End::Listen(listen))?;
-    let pings = publisher(&s, PING)?;
-    let pongs = s
-        .declare_subscriber(PONG)
-        .wait()
-        .map_err(|e| anyhow!("failed to subscribe: {e}"))?;
+/// The echo process, started over `listen`'s endpoint (inside network namespace
+/// `echo_netns`, if given).
+fn spawn_echo(listen: &str, echo_netns: Option<&str>) -> Result<EchoChild> {
     let exe = std::env::current_exe().context("cannot find the swarmloc executable")?;
     let mut cmd = match echo_netns {
         Some(ns) => {
@@ -136,15 +131,29 @@ pub fn run(cfg: &super::IpcConfig, listen: &str, echo_netns: Option<&str>) -> Re
         "--name",
         listen,
     ]);
-    let mut child = EchoChild(
+    Ok(EchoChild(
         cmd.stdin(Stdio::null())
             .spawn()
             .context("failed to start the echo process")?,
-    );
-    let mut receive = |want: Option<u64>| -> Result<Instant> {
+    ))
+}
+
+/// This side of the ping-pong: the pings out, the pongs back, the echo process.
+struct Pinger {
+    pings: zenoh::pubsub::Publisher<'static>,
+    pongs: zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+    child: EchoChild,
+    /// The last ping's sequence number.
+    seq: u64,
+}
+
+impl Pinger {
+    /// When the pong `want` came (`None`: any pong).
+    fn receive(&mut self, want: Option<u64>) -> Result<Instant> {
         let start = Instant::now();
         loop {
-            if let Some(p) = pongs
+            if let Some(p) = self
+                .pongs
                 .recv_timeout(Duration::from_millis(100))
                 .map_err(|e| anyhow!("the subscriber failed: {e}"))?
             {
@@ -155,79 +164,114 @@ pub fn run(cfg: &super::IpcConfig, listen: &str, echo_netns: Option<&str>) -> Re
                 }
                 continue;
             }
-            if let Some(st) = child.0.try_wait()? {
+            if let Some(st) = self.child.0.try_wait()? {
                 bail!("the echo process exited early ({st})");
             }
             if start.elapsed() > PEER_TIMEOUT {
                 bail!("the echo process did not answer within {PEER_TIMEOUT:?}");
             }
         }
-    };
-    receive(None)?;
-    let mut seq = 0u64;
-    let mut results = Vec::new();
-    for &bytes in sizes {
-        let n = if bytes > 1 << 20 {
-            (iterations / 10).max(20)
-        } else {
-            iterations
-        };
-        let warm = (n / 10).max(5);
-        let mut us = Vec::with_capacity(n);
-        for k in 0..warm + n {
-            seq += 1;
-            let msg = payload(seq, bytes);
+    }
+
+    /// `warm` then `timed` round trips of `bytes` bytes: the timed ones' one-way
+    /// latencies (µs).
+    fn round_trips(&mut self, bytes: usize, warm: usize, timed: usize) -> Result<Vec<f64>> {
+        let mut one_way_us = Vec::with_capacity(timed);
+        for k in 0..warm + timed {
+            self.seq += 1;
+            let msg = payload(self.seq, bytes);
             let t0 = Instant::now();
-            pings
+            self.pings
                 .put(msg)
                 .wait()
                 .map_err(|e| anyhow!("failed to ping: {e}"))?;
-            let t1 = receive(Some(seq))?;
+            let t1 = self.receive(Some(self.seq))?;
             if k >= warm {
-                us.push((t1 - t0).as_nanos() as f64 / 2.0 / 1e3);
+                one_way_us.push((t1 - t0).as_nanos() as f64 / 2.0 / 1e3);
             }
         }
+        Ok(one_way_us)
+    }
+
+    /// Tells the echo to stop and gives it 5 s to exit.
+    fn stop(&mut self) -> Result<()> {
+        self.pings
+            .put(payload(STOP, 8))
+            .wait()
+            .map_err(|e| anyhow!("failed to stop the echo: {e}"))?;
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while self.child.0.try_wait()?.is_none() && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(())
+    }
+}
+
+/// The Zenoh ping-pong at every size; writes `ipc-zenoh.json` into `out`.
+pub fn run(cfg: &IpcConfig, listen: &str, echo_netns: Option<&str>) -> Result<()> {
+    let s = session(End::Listen(listen))?;
+    let pings = publisher(&s, PING)?;
+    let pongs = s
+        .declare_subscriber(PONG)
+        .wait()
+        .map_err(|e| anyhow!("failed to subscribe: {e}"))?;
+    let child = spawn_echo(listen, echo_netns)?;
+    let mut pinger = Pinger {
+        pings,
+        pongs,
+        child,
+        seq: 0,
+    };
+    pinger.receive(None)?;
+    let mut results = Vec::new();
+    for &bytes in &cfg.sizes {
+        let (warm, timed) = iterations_for(bytes, cfg.iterations);
         results.push(ZenohSize {
             bytes: bytes.max(8),
-            zenoh: Latency::of(us),
+            zenoh: Latency::of(pinger.round_trips(bytes, warm, timed)?),
         });
     }
-    pings
-        .put(payload(STOP, 8))
-        .wait()
-        .map_err(|e| anyhow!("failed to stop the echo: {e}"))?;
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while child.0.try_wait()?.is_none() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    pinger.stop()?;
     let report = ZenohReport {
         endpoint: listen.to_string(),
         echo_netns: echo_netns.map(str::to_string),
-        iterations,
+        iterations: cfg.iterations,
         sizes: results,
     };
-    let out = out
-        .map(std::path::Path::to_path_buf)
+    let out = cfg
+        .out
+        .clone()
         .unwrap_or_else(|| output::fresh_run_dir(std::path::Path::new("runs"), "bench-ipc-"));
     let text = serde_json::to_string_pretty(&report)?;
     output::write_file(&out, "ipc-zenoh.json", &text)?;
-    if json {
+    if cfg.json {
         println!("{text}");
     } else {
-        let place = echo_netns.map_or("this host".to_string(), |ns| format!("network namespace {ns}"));
-        println!("one-way latency (round trip / 2) over Zenoh, {listen}, echo in {place}");
-        println!(
-            "{:>12} {:>14} {:>14} {:>14}",
-            "bytes", "zenoh min", "zenoh p50", "zenoh p99"
-        );
-        for r in &report.sizes {
-            println!(
-                "{:>12} {:>11.1} µs {:>11.1} µs {:>11.1} µs",
-                r.bytes, r.zenoh.min_us, r.zenoh.p50_us, r.zenoh.p99_us
-            );
-        }
+        print_table(&report);
         println!("output: {}", out.display());
     }
     let _ = s.close().wait();
     Ok(())
+}
+
+/// The report as a table on stdout.
+fn print_table(report: &ZenohReport) {
+    let place = report
+        .echo_netns
+        .as_ref()
+        .map_or("this host".to_string(), |ns| format!("network namespace {ns}"));
+    println!(
+        "one-way latency (round trip / 2) over Zenoh, {}, echo in {place}",
+        report.endpoint
+    );
+    println!(
+        "{:>12} {:>14} {:>14} {:>14}",
+        "bytes", "zenoh min", "zenoh p50", "zenoh p99"
+    );
+    for r in &report.sizes {
+        println!(
+            "{:>12} {:>11.1} µs {:>11.1} µs {:>11.1} µs",
+            r.bytes, r.zenoh.min_us, r.zenoh.p50_us, r.zenoh.p99_us
+        );
+    }
 }

@@ -399,116 +399,169 @@ pub fn fly(cfg: &AgentConfig, ports: AgentPorts, vehicle: &mut dyn Vehicle) -> R
 /// The agent's loop, the same for every vehicle and every link: per control of tick
 /// t, fly it and publish the true pose and the sample of t, then notify.
 pub fn fly_over(cfg: &AgentConfig, link: &mut dyn AgentLink, vehicle: &mut dyn Vehicle) -> Result<()> {
-    let scenario = cfg.scenario();
-    let name = &cfg.name();
     let spin = cfg.role().swarm().spin();
-    let i = cfg.id();
-    let n_v = scenario.n_agents();
-    let truth = |tick: u32, pose: Option<[f64; 3]>| match pose {
-        Some(p) => Truth::new(tick, i, p, mono_ns()),
-        None => Truth::unknown(tick, i, mono_ns()),
-    };
-
+    let name = cfg.name();
     link.announce()?;
-
-    let mut tick = 0u32;
-    // The bank angle commanded last (0 before the first control).
-    let mut held = 0.0;
-    // The sample of the last tick flown: sent again when a restarted estimator joins.
-    let mut last_sample: Option<AgentSample> = None;
-    // Whether the true pose of tick 0 is out.
-    let mut prior_sent = false;
-    let mut probe = Probe::new(cfg.role().latency_dir(), name);
+    let mut flight = Flight {
+        cfg,
+        probe: Probe::new(cfg.role().latency_dir(), &name),
+        name,
+        link,
+        vehicle,
+        tick: 0,
+        held: 0.0,
+        last_sample: None,
+        prior_sent: false,
+    };
     let ending = loop {
-        if link.wait(spin)? == Woke::Terminate {
+        if flight.link.wait(spin)? == Woke::Terminate {
             break Ending::Terminated;
         }
-        link.poll()?;
-        if link.stopped() {
+        flight.link.poll()?;
+        if flight.link.stopped() {
             break Ending::Stopped;
         }
-        if link.started() && !prior_sent {
-            let pose = vehicle.start()?;
-            if cfg.reports_start() {
-                // The last fix before the swarm goes GPS-denied: this agent's prior
-                // (the estimator waits for it before tick 0).
-                let Some(p) = pose else {
-                    bail!(
-                        "{name}: the vehicle gave no position fix at the start, so there is no start to report \
-                         (`--mavlink-start scenario` flies from the scenario's start)"
-                    );
-                };
-                link.publish_start(AgentStart::new(i, p, mono_ns()))?;
-            }
-            link.publish_truth(truth(0, pose))?;
-            link.notify()?;
-            prior_sent = true;
+        if flight.link.started() && !flight.prior_sent {
+            flight.start()?;
         }
-        if link.take_resend()
-            && let Some(s) = last_sample
+        if flight.link.take_resend()
+            && let Some(s) = flight.last_sample
         {
-            link.publish_sample(AgentSample {
+            flight.link.publish_sample(AgentSample {
                 stamp_ns: mono_ns(),
                 ..s
             })?;
-            link.notify()?;
+            flight.link.notify()?;
         }
-        while let Some(c) = link.receive_control()? {
-            probe.hop("control", c.stamp_ns);
-            if tick > 0 && c.tick == tick {
-                // The control just flown, again: a restarted planner replanned the
-                // belief it was given. Nothing to do.
-                continue;
-            }
-            if let Err(e) = c.validate(tick + 1, n_v) {
-                tracing::warn!("{name}: rejected a control: {e}");
-                continue;
-            }
-            if c.tick > scenario.ticks() {
-                tracing::warn!(
-                    "{name}: rejected a control for tick {} (the last is {})",
-                    c.tick,
-                    scenario.ticks()
-                );
-                continue;
-            }
-            if !prior_sent && !link.started() && c.tick > 1 && vehicle.joins_running_swarms() {
-                // No start seen and a control past tick 1: this process was
-                // (re)started into a running swarm. It joins at this tick; the ticks
-                // before are the estimator's missing samples, not this vehicle's.
-                tracing::info!("{name}: joining the running swarm at tick {}", c.tick);
-                tick = c.tick - 1;
-                held = c.bank_rad[i];
-                prior_sent = true;
-            }
-            if !prior_sent {
-                // The launcher notifies one process after another: the start can reach
-                // this agent after the first control, which implies it. (Not for an
-                // agent that reports its start: the estimator waits for that start
-                // before its prior, so no control comes before START.)
-                link.publish_truth(truth(0, vehicle.start()?))?;
-                prior_sent = true;
-            }
-            // Ticks the planner skipped (it fell behind under `--pace realtime`), or
-            // that this agent missed (a link that was down, a restart), are flown with
-            // the command held from before, one step per tick, each with its true
-            // pose. Only the control's own tick gets a sample: the control of t means
-            // the estimator closed t − 1, so a sample of an earlier tick could only be
-            // rejected (`past_tick`). The agent starts again at the current tick.
-            while tick < c.tick {
-                let bank = if tick + 1 == c.tick { c.bank_rad[i] } else { held };
-                let step = vehicle.step(tick + 1, bank)?;
-                tick += 1;
-                held = bank;
-                link.publish_truth(truth(tick, step.true_pose))?;
-                if tick == c.tick {
-                    let s = AgentSample::new(tick, i, step.applied_bank_rad, step.snr, mono_ns());
-                    link.publish_sample(s)?;
-                    last_sample = Some(s);
-                }
-            }
-            link.notify()?;
+        while let Some(c) = flight.link.receive_control()? {
+            flight.control(&c)?;
         }
     };
-    lifecycle::finish(name, ending, tick, &probe, ("tick", tick), &[])
+    let tick = flight.tick;
+    lifecycle::finish(&flight.name, ending, tick, &flight.probe, ("tick", tick), &[])
+}
+
+/// One agent's flight: the vehicle, the link it reports over, and where it is.
+struct Flight<'a> {
+    cfg: &'a AgentConfig,
+    /// `agent-<i>`, as its messages name it.
+    name: String,
+    link: &'a mut dyn AgentLink,
+    vehicle: &'a mut dyn Vehicle,
+    /// The last tick flown.
+    tick: u32,
+    /// The bank angle commanded last (0 before the first control).
+    held: f64,
+    /// The sample of the last tick flown: sent again when a restarted estimator joins.
+    last_sample: Option<AgentSample>,
+    /// Whether the true pose of tick 0 is out.
+    prior_sent: bool,
+    probe: Probe,
+}
+
+impl Flight<'_> {
+    /// The true pose of `tick`, if the vehicle knows it.
+    fn truth(&self, tick: u32, pose: Option<[f64; 3]>) -> Truth {
+        match pose {
+            Some(p) => Truth::new(tick, self.cfg.id(), p, mono_ns()),
+            None => Truth::unknown(tick, self.cfg.id(), mono_ns()),
+        }
+    }
+
+    /// At START: the start (for an agent that reports its own) and the true pose of
+    /// tick 0.
+    fn start(&mut self) -> Result<()> {
+        let pose = self.vehicle.start()?;
+        if self.cfg.reports_start() {
+            // The last fix before the swarm goes GPS-denied: this agent's prior (the
+            // estimator waits for it before tick 0).
+            let Some(p) = pose else {
+                bail!(
+                    "{}: the vehicle gave no position fix at the start, so there is no start to report \
+                     (`--mavlink-start scenario` flies from the scenario's start)",
+                    self.name
+                );
+            };
+            self.link
+                .publish_start(AgentStart::new(self.cfg.id(), p, mono_ns()))?;
+        }
+        let truth = self.truth(0, pose);
+        self.link.publish_truth(truth)?;
+        self.link.notify()?;
+        self.prior_sent = true;
+        Ok(())
+    }
+
+    /// A control came: checked, then flown.
+    fn control(&mut self, c: &Control) -> Result<()> {
+        let (name, scenario) = (&self.name, self.cfg.scenario());
+        self.probe.hop("control", c.stamp_ns);
+        if self.tick > 0 && c.tick == self.tick {
+            // The control just flown, again: a restarted planner replanned the belief
+            // it was given. Nothing to do.
+            return Ok(());
+        }
+        if let Err(e) = c.validate(self.tick + 1, scenario.n_agents()) {
+            tracing::warn!("{name}: rejected a control: {e}");
+            return Ok(());
+        }
+        if c.tick > scenario.ticks() {
+            tracing::warn!(
+                "{name}: rejected a control for tick {} (the last is {})",
+                c.tick,
+                scenario.ticks()
+            );
+            return Ok(());
+        }
+        let i = self.cfg.id();
+        if !self.prior_sent && !self.link.started() && c.tick > 1 && self.vehicle.joins_running_swarms() {
+            // No start seen and a control past tick 1: this process was (re)started
+            // into a running swarm. It joins at this tick; the ticks before are the
+            // estimator's missing samples, not this vehicle's.
+            tracing::info!("{name}: joining the running swarm at tick {}", c.tick);
+            self.tick = c.tick - 1;
+            self.held = c.bank_rad[i];
+            self.prior_sent = true;
+        }
+        if !self.prior_sent {
+            // The launcher notifies one process after another: the start can reach
+            // this agent after the first control, which implies it. (Not for an agent
+            // that reports its start: the estimator waits for that start before its
+            // prior, so no control comes before START.)
+            let pose = self.vehicle.start()?;
+            let truth = self.truth(0, pose);
+            self.link.publish_truth(truth)?;
+            self.prior_sent = true;
+        }
+        self.fly_to(c)?;
+        self.link.notify()
+    }
+
+    /// Flies up to the tick of control `c`. Ticks the planner skipped (it fell behind
+    /// under `--pace realtime`), or that this agent missed (a link that was down, a
+    /// restart), are flown with the command held from before, one step per tick, each
+    /// with its true pose. Only the control's own tick gets a sample: the control of t
+    /// means the estimator closed t − 1, so a sample of an earlier tick could only be
+    /// rejected (`past_tick`). The agent starts again at the current tick.
+    fn fly_to(&mut self, c: &Control) -> Result<()> {
+        let i = self.cfg.id();
+        while self.tick < c.tick {
+            let bank = if self.tick + 1 == c.tick {
+                c.bank_rad[i]
+            } else {
+                self.held
+            };
+            let step = self.vehicle.step(self.tick + 1, bank)?;
+            self.tick += 1;
+            self.held = bank;
+            let truth = self.truth(self.tick, step.true_pose);
+            self.link.publish_truth(truth)?;
+            if self.tick == c.tick {
+                let s = AgentSample::new(self.tick, i, step.applied_bank_rad, step.snr, mono_ns());
+                self.link.publish_sample(s)?;
+                self.last_sample = Some(s);
+            }
+        }
+        Ok(())
+    }
 }

@@ -341,60 +341,106 @@ fn newest_checkpoint(
         .max_by_key(|(cp, _)| cp.tick)
 }
 
+/// Where a rebuild's replay of the input log starts: the filter and its stream, the
+/// log's records to replay through them, and the assembly state they start from.
+struct ReplayFrom {
+    filter: Filter,
+    rng: StreamRng,
+    records: Vec<Record>,
+    replayed: Replayed,
+    /// With a checkpoint: its tick, and where the log was read from after it and how
+    /// many bytes.
+    checkpoint: Option<(u32, u64, usize)>,
+}
+
 /// The filter, its stream and the assembly state after the last tick of the input log
 /// in `dir` (written by the launcher's recorder for `scenario` and `method`).
 pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filter, StreamRng, Replayed)> {
-    let n_v = scenario.n_agents();
     // The prior's layout (and, with a checkpoint, nothing else: its belief replaces it).
-    let (mut filter, mut rng) = Filter::prior(scenario, method);
+    let (filter, rng) = Filter::prior(scenario, method);
     // Start from the newest checkpoint the log's index has reached, if there is one:
     // then only the log's header and its records after the checkpoint are read.
-    let checkpoint = newest_checkpoint(dir, scenario, method, filter.layout().len());
-    let (records, from, read) = match checkpoint {
-        Some((cp, at)) => {
-            let (mut tail, bytes) = inputlog::read_tail(dir, at)?;
-            if let Some(Record::Tick(t)) = tail.first()
-                && t.tick != cp.tick + 1
-            {
-                bail!(
-                    "the input log in {} has tick {} at byte {at}, where its index puts the record after tick {}",
-                    dir.display(),
-                    t.tick,
-                    cp.tick
-                );
-            }
-            tail.insert(0, inputlog::read_first(dir)?);
-            let layout = filter.layout();
-            filter = Filter::from_belief(
-                FilterConfig::new(scenario, method),
-                Belief {
-                    layout,
-                    data: cp.data,
-                },
-            );
-            if let Some(m) = cp.moves {
-                filter
-                    .restore_move_state(m)
-                    .map_err(|e| anyhow::anyhow!("the checkpoint of tick {} has {e}", cp.tick))?;
-            }
-            rng.set_word_pos(cp.word_pos);
-            (tail, Some((cp.tick, cp.replayed)), Some((at, bytes)))
-        }
+    let mut from = match newest_checkpoint(dir, scenario, method, filter.layout().len()) {
+        Some((cp, at)) => from_checkpoint(scenario, method, dir, (cp, at), (filter, rng))?,
         None => {
             // No checkpoint: the prior of the estimator that died, with the starts
             // agents reported (they are in the log), and every tick after it.
-            let all = inputlog::read(dir)?;
-            (filter, rng) = Filter::prior(&inputlog::effective_scenario(scenario, &all, method), method);
-            (all, None, None)
+            let records = inputlog::read(dir)?;
+            let (filter, rng) =
+                Filter::prior(&inputlog::effective_scenario(scenario, &records, method), method);
+            ReplayFrom {
+                filter,
+                rng,
+                records,
+                replayed: Replayed::start(scenario.n_agents()),
+                checkpoint: None,
+            }
         }
     };
-    let (mut r, first) = match from {
-        Some((tick, replayed)) => (replayed, tick),
-        None => (Replayed::start(n_v), 0),
-    };
+    replay_log(scenario, method, dir, &mut from)?;
+    if let Some((first, at, bytes)) = from.checkpoint {
+        tracing::info!(
+            "estimator: resumed from the checkpoint of tick {first}, replayed {} tick(s) of the input log \
+             (read from byte {at}: {bytes} bytes)",
+            from.replayed.tick.saturating_sub(first)
+        );
+    }
+    Ok((from.filter, from.rng, from.replayed))
+}
+
+/// The replay from checkpoint `cp`, whose next record is at byte `at` of the log:
+/// the checkpoint's belief, move state and stream position in `prior`'s filter and
+/// stream, and the log's header and its records after the checkpoint.
+fn from_checkpoint(
+    scenario: &Scenario,
+    method: Method,
+    dir: &Path,
+    (cp, at): (Checkpoint, u64),
+    prior: (Filter, StreamRng),
+) -> Result<ReplayFrom> {
+    let (mut records, bytes) = inputlog::read_tail(dir, at)?;
+    if let Some(Record::Tick(t)) = records.first()
+        && t.tick != cp.tick + 1
+    {
+        bail!(
+            "the input log in {} has tick {} at byte {at}, where its index puts the record after tick {}",
+            dir.display(),
+            t.tick,
+            cp.tick
+        );
+    }
+    records.insert(0, inputlog::read_first(dir)?);
+    let (filter, mut rng) = prior;
+    let layout = filter.layout();
+    let mut filter = Filter::from_belief(
+        FilterConfig::new(scenario, method),
+        Belief {
+            layout,
+            data: cp.data,
+        },
+    );
+    if let Some(m) = cp.moves {
+        filter
+            .restore_move_state(m)
+            .map_err(|e| anyhow::anyhow!("the checkpoint of tick {} has {e}", cp.tick))?;
+    }
+    rng.set_word_pos(cp.word_pos);
+    Ok(ReplayFrom {
+        filter,
+        rng,
+        records,
+        replayed: cp.replayed,
+        checkpoint: Some((cp.tick, at, bytes)),
+    })
+}
+
+/// Replays `from`'s records through its filter: the header must be this run's, the
+/// ticks in sequence.
+fn replay_log(scenario: &Scenario, method: Method, dir: &Path, from: &mut ReplayFrom) -> Result<()> {
+    let n_v = scenario.n_agents();
     let mut header = false;
-    for rec in &records {
-        match rec {
+    for record in &from.records {
+        match record {
             Record::Header {
                 method: m,
                 seed,
@@ -412,17 +458,17 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
                 header = true;
             }
             Record::Tick(t) => {
-                if !header || t.method != method || t.tick != r.tick + 1 {
+                if !header || t.method != method || t.tick != from.replayed.tick + 1 {
                     bail!(
                         "the input log in {} is out of sequence at tick {} (after tick {})",
                         dir.display(),
                         t.tick,
-                        r.tick
+                        from.replayed.tick
                     );
                 }
                 let (controls, samples) = t.filter_inputs(n_v);
-                filter.update(&controls, &samples, &mut rng);
-                r.advance(t.tick, &controls, &samples);
+                from.filter.update(&controls, &samples, &mut from.rng);
+                from.replayed.advance(t.tick, &controls, &samples);
             }
             // Taken into the prior above (a checkpoint's belief holds it already).
             Record::Start { .. } => {}
@@ -431,14 +477,7 @@ pub fn rebuild(scenario: &Scenario, method: Method, dir: &Path) -> Result<(Filte
     if !header {
         bail!("the input log in {} has no header", dir.display());
     }
-    if let Some((at, bytes)) = read {
-        tracing::info!(
-            "estimator: resumed from the checkpoint of tick {first}, replayed {} tick(s) of the input log \
-             (read from byte {at}: {bytes} bytes)",
-            r.tick.saturating_sub(first)
-        );
-    }
-    Ok((filter, rng, r))
+    Ok(())
 }
 
 #[cfg(test)]
