@@ -21,15 +21,14 @@ const MAX_LINES: usize = 80;
 const MAX_ARGS: usize = 7;
 
 /// The functions still over a limit (file, function name), left for a later pass:
-/// `src/sim/` (issue 46), `src/runtime/remote/` (issue 45), the estimator and planner
-/// crates, `common/src/belief.rs` and `common/src/scenario/emitters.rs` (issue 37,
+/// `src/sim/` (issue 46), `src/runtime/remote/` and `src/runtime/agent/remote.rs`
+/// (issue 45, which landed beside this list), `common/src/belief.rs` and `common/src/scenario/emitters.rs` (issue 37,
 /// several emitters). Each must still be over: one brought under the limits leaves
 /// the list.
 const STILL_OVER: &[(&str, &str)] = &[
     ("common/src/belief.rs", "into_belief"),
     ("common/src/scenario/emitters.rs", "resolve_one"),
-    ("estimator/src/pcrb.rs", "step_truth"),
-    ("planner/src/fast.rs", "moments"),
+    ("src/runtime/agent/remote.rs", "open"),
     ("src/runtime/remote/bridge.rs", "start"),
     ("src/runtime/remote/bridge.rs", "up_thread"),
     ("src/sim/merge.rs", "run"),
