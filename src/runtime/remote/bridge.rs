@@ -173,6 +173,8 @@ impl Bridge {
             .wait()
             .map_err(zerr("failed to declare the ground station's token"))?;
         let stop = Arc::new(AtomicBool::new(false));
+        // Set by the down thread as it relays STOP: from then on no claim is granted.
+        let stop_relayed = Arc::new(AtomicBool::new(false));
         let last_control: LastControl = Arc::new(Mutex::new((0, 0)));
         let (events_tx, events) = mpsc::channel();
 
@@ -183,7 +185,7 @@ impl Bridge {
             let (run, n, remote) = (run.clone(), spec.n_agents, spec.remote.to_vec());
             let (stop, last) = (Arc::clone(&stop), Arc::clone(&last_control));
             let (dir, grace, relayed) = (spec.latency_dir.clone(), spec.grace, Arc::clone(&spec.relayed));
-            let session = session.clone();
+            let (session, stop_relayed) = (session.clone(), Arc::clone(&stop_relayed));
             std::thread::Builder::new()
                 .name("bridge-up".into())
                 .spawn(move || {
@@ -194,6 +196,7 @@ impl Bridge {
                         latency_dir: dir,
                         relayed,
                         session,
+                        stop_relayed,
                     };
                     up_thread(&run, n, &remote, rx, ends, &stop, &last)
                 })
@@ -202,11 +205,11 @@ impl Bridge {
         let down = {
             let (run, n) = (run.clone(), spec.n_agents);
             let (stop, last) = (Arc::clone(&stop), Arc::clone(&last_control));
-            let session = session.clone();
+            let (session, stop_relayed) = (session.clone(), Arc::clone(&stop_relayed));
             let (ready_tx, ready_rx2) = mpsc::channel::<Result<()>>();
             let h = std::thread::Builder::new()
                 .name("bridge-down".into())
-                .spawn(move || down_thread(&run, n, &session, &stop, &last, ready_tx))
+                .spawn(move || down_thread(&run, n, &session, &stop, &stop_relayed, &last, ready_tx))
                 .context("failed to start the bridge")?;
             ready_rx2
                 .recv()
@@ -273,6 +276,8 @@ struct UpEnds {
     relayed: Arc<RelayedReadies>,
     /// For the links' addresses and the verdicts.
     session: zenoh::Session,
+    /// Whether STOP went out to the remote agents (the down thread sets it).
+    stop_relayed: Arc<AtomicBool>,
 }
 
 /// The address the link of session `zid` comes from, as Zenoh gives it, or a clause
@@ -320,6 +325,7 @@ fn up_thread(
         latency_dir,
         relayed,
         session,
+        stop_relayed,
     } = ends;
     let opened = (|| -> Result<_> {
         let mut ipc = Ipc::new(run, n, "bridge-up")?;
@@ -394,6 +400,11 @@ fn up_thread(
                 };
                 for a in actions {
                     match a {
+                        Action::Grant { .. } if stop_relayed.load(Ordering::SeqCst) => {
+                            // After STOP no claim is granted: one that waited while
+                            // another link held the index (its holder left at STOP)
+                            // ends refused; granted now, it took STOP as a normal end.
+                        }
                         Action::Grant { agent, zid, address } => {
                             tracing::info!(
                                 "swarmloc launch: remote agent {agent} linked from {address} (Zenoh session {zid}) \
@@ -482,6 +493,7 @@ fn down_thread(
     n: usize,
     session: &zenoh::Session,
     stop: &AtomicBool,
+    stop_relayed: &AtomicBool,
     last_control: &LastControl,
     ready: Sender<Result<()>>,
 ) -> Result<()> {
@@ -522,6 +534,10 @@ fn down_thread(
             put(&control_pub, bytemuck::bytes_of(c), "a control")?;
         }
         for id in drain(&life)? {
+            if id == wire::lifecycle::STOP {
+                // Before it goes: a holder can leave on STOP only after this.
+                stop_relayed.store(true, Ordering::SeqCst);
+            }
             put(&life_pub, &link::event_bytes(id), "a lifecycle event")?;
         }
         if last {
