@@ -9,11 +9,13 @@ use serde::{Deserialize, Serialize};
 
 mod emitters;
 mod geometry;
+mod origin;
 mod validate;
 
 pub use emitters::{
     Emitter, EmitterMotion, EmitterPrior, MAX_EMITTER_ID_LEN, MAX_EMITTERS, MotionKind, PriorSpec, TargetSpec,
 };
+pub use origin::GeoOrigin;
 
 /// The embedded default scenario, as TOML.
 pub const DEFAULT_SCENARIO_TOML: &str = include_str!("../../scenarios/default.toml");
@@ -274,6 +276,10 @@ pub struct ScenarioFields {
     /// methods ignore it.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lookahead: Option<Lookahead>,
+    /// Where (0, 0) is on the Earth, for GPS fixes; optional (left out of the written
+    /// TOML while absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origin: Option<GeoOrigin>,
 }
 
 /// `[lookahead]`: what the `lookahead` method adds to `proposed`. Every key is optional;
@@ -457,6 +463,10 @@ impl Scenario {
     /// The `[lookahead]` table, if the scenario has one.
     pub fn lookahead(&self) -> Option<&Lookahead> {
         self.fields.lookahead.as_ref()
+    }
+    /// The `[origin]` table (where (0, 0) is on the Earth), if the scenario has one.
+    pub fn origin(&self) -> Option<&GeoOrigin> {
+        self.fields.origin.as_ref()
     }
     /// The emitters, in index order (one for a scenario without `[[targets]]`).
     pub fn emitters(&self) -> &[Emitter] {

@@ -52,6 +52,9 @@ impl ScenarioFields {
             return Err(invalid("agents.count", "must be in 1..=64", self.agents.count));
         }
         self.validate_field_options()?;
+        if let Some(o) = &self.origin {
+            o.validate()?;
+        }
         if let Some(l) = &self.lookahead {
             if !(l.move_below.is_finite() && (0.0..=1.0).contains(&l.move_below)) {
                 return Err(invalid("lookahead.move_below", "must be in [0, 1]", l.move_below));
