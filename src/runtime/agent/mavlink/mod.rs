@@ -1,10 +1,13 @@
 //! `swarmloc agent --id I --shim mavlink --mavlink ADDR`: agent I flown by an
 //! autopilot that speaks MAVLink 2 as ArduPlane does in GUIDED (docs/mavlink.md).
 //! The options are parsed in every build ([`options`]); the link itself needs the
-//! `mavlink` feature ([`shim`]). The frame conversions ([`frames`]) are pure and
-//! always built.
+//! `mavlink` feature ([`shim`]). What differs between the autopilots ([`autopilot`]),
+//! the frame and GPS conversions ([`frames`]) and PX4's height and speed hold
+//! ([`hold`]) are pure and always built.
 
+pub mod autopilot;
 pub mod frames;
+pub mod hold;
 pub mod options;
 #[cfg(feature = "mavlink")]
 pub mod shim;
