@@ -31,17 +31,15 @@ pub fn run(cfg: &AgentConfig) -> Result<()> {
     flight::fly(cfg, flight::AgentPorts::open(cfg)?, vehicle.as_mut())
 }
 
-/// The vehicle behind `--mavlink`: connected, heard and in GUIDED before this process
+/// The vehicle behind `--mavlink`: connected, heard and in GUIDED or OFFBOARD before this process
 /// opens its ports.
 #[cfg(feature = "mavlink")]
 fn mavlink_vehicle(cfg: &AgentConfig) -> Result<Box<dyn Vehicle>> {
     let m = cfg.mavlink().expect("`--shim mavlink` has `--mavlink` (checked)");
-    let s = cfg.scenario();
     Ok(Box::new(mavlink::shim::MavlinkVehicle::connect(
         &cfg.name(),
         m,
-        s.motion().dt_s,
-        s.max_bank_rad(),
+        cfg.scenario(),
     )?))
 }
 

@@ -2,6 +2,7 @@
 //! every build: a binary without the `mavlink` feature still knows them and says
 //! which feature they need.
 
+use super::autopilot::Autopilot;
 use crate::args::InputError;
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -44,19 +45,41 @@ pub struct MavlinkArgs {
     /// `scenario` with `--mavlink-lockstep` (a lockstep vehicle starts there).
     #[arg(long, value_enum, value_name = "FROM", requires = "mavlink")]
     pub mavlink_start: Option<StartFrom>,
-    /// How the vehicle reads SET_ATTITUDE_TARGET's `type_mask`: `arduplane` (its
-    /// handler's own reading: the shim sends 198, which ArduPlane takes as "roll from
-    /// q, nothing else"), or `definition` (the MAVLink definition's: the shim sends 71,
-    /// "attitude from q, no rates, no thrust"; ArduPlane reads 71 as "roll, pitch and
-    /// yaw from q", forcing pitch 0). docs/mavlink.md, "A real Pixhawk".
+    /// How an ArduPilot vehicle reads SET_ATTITUDE_TARGET's `type_mask`: `arduplane`
+    /// (its handler's own reading, the default: the shim sends 198, which ArduPlane
+    /// takes as "roll from q, nothing else"), or `definition` (the MAVLink
+    /// definition's: the shim sends 71, "attitude from q, no rates, no thrust";
+    /// ArduPlane reads 71 as "roll, pitch and yaw from q", forcing pitch 0). PX4 reads
+    /// the definition and is always sent 7 (attitude and thrust). docs/mavlink.md, "A
+    /// real Pixhawk".
+    #[arg(long, value_enum, value_name = "READING", requires = "mavlink")]
+    pub mavlink_type_mask: Option<MaskReading>,
+    /// Which autopilot flies the vehicle: `auto` (the default: its HEARTBEAT's
+    /// `autopilot` says, ArduPilot 3 or PX4 12; any other is refused), `arduplane`
+    /// (GUIDED) or `px4` (OFFBOARD), whatever its HEARTBEAT says.
     #[arg(
         long,
         value_enum,
-        value_name = "READING",
-        default_value = "arduplane",
+        value_name = "AUTOPILOT",
+        default_value = "auto",
         requires = "mavlink"
     )]
-    pub mavlink_type_mask: MaskReading,
+    pub mavlink_autopilot: AutopilotChoice,
+    /// How long after its first MAV_CMD_DO_SET_MODE the vehicle has to report the
+    /// swarm's mode (GUIDED, OFFBOARD) in its HEARTBEAT before the agent fails (s).
+    #[arg(long, value_name = "S", default_value_t = 5.0, requires = "mavlink")]
+    pub mavlink_mode_timeout_s: f64,
+}
+
+/// `--mavlink-autopilot`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum AutopilotChoice {
+    /// From the vehicle's HEARTBEAT.
+    Auto,
+    /// ArduPilot's ArduPlane.
+    Arduplane,
+    /// PX4.
+    Px4,
 }
 
 /// Whose reading of `type_mask` the setpoints are written for (`--mavlink-type-mask`).
@@ -86,7 +109,9 @@ pub struct MavlinkConfig {
     timeout: Duration,
     tlog: Option<PathBuf>,
     reports_start: bool,
-    mask: MaskReading,
+    mask: Option<MaskReading>,
+    autopilot: Option<Autopilot>,
+    mode_timeout: Duration,
 }
 
 /// The address forms `--mavlink` takes.
@@ -105,17 +130,33 @@ impl MavlinkConfig {
                 "`--mavlink-snr-name` must be 1 to {MAX_NAME_LEN} ASCII characters (a NAMED_VALUE_FLOAT name), got {name:?}"
             )));
         }
-        let s = args.mavlink_timeout_s;
-        if !(s.is_finite() && s > 0.0 && s < 1e6) {
-            return Err(InputError(format!(
-                "`--mavlink-timeout-s` must be a finite number > 0, got {s}"
-            )));
+        for (option, s) in [
+            ("--mavlink-timeout-s", args.mavlink_timeout_s),
+            ("--mavlink-mode-timeout-s", args.mavlink_mode_timeout_s),
+        ] {
+            if !(s.is_finite() && s > 0.0 && s < 1e6) {
+                return Err(InputError(format!(
+                    "`{option}` must be a finite number > 0, got {s}"
+                )));
+            }
+        }
+        let autopilot = match args.mavlink_autopilot {
+            AutopilotChoice::Auto => None,
+            AutopilotChoice::Arduplane => Some(Autopilot::ArduPlane),
+            AutopilotChoice::Px4 => Some(Autopilot::Px4),
+        };
+        if let (Some(Autopilot::Px4), Some(_)) = (autopilot, args.mavlink_type_mask) {
+            return Err(InputError(
+                "`--mavlink-type-mask` chooses an ArduPilot vehicle's reading of the mask: PX4 reads the \
+                 MAVLink definition, and the shim sends it 7 (attitude and thrust)"
+                    .into(),
+            ));
         }
         Ok(Some(Self {
             address: address.clone(),
             lockstep: args.mavlink_lockstep,
             snr_name: name.clone(),
-            timeout: Duration::from_secs_f64(s),
+            timeout: Duration::from_secs_f64(args.mavlink_timeout_s),
             tlog: args.mavlink_tlog.clone(),
             reports_start: match args.mavlink_start {
                 Some(StartFrom::Fix) => true,
@@ -123,6 +164,8 @@ impl MavlinkConfig {
                 None => !args.mavlink_lockstep,
             },
             mask: args.mavlink_type_mask,
+            autopilot,
+            mode_timeout: Duration::from_secs_f64(args.mavlink_mode_timeout_s),
         }))
     }
 
@@ -144,9 +187,21 @@ impl MavlinkConfig {
     pub fn tlog(&self) -> Option<&Path> {
         self.tlog.as_deref()
     }
-    /// Whose reading of `type_mask` the setpoints are written for.
+    /// Whose reading of `type_mask` an ArduPilot vehicle's setpoints are written for.
     pub fn mask_reading(&self) -> MaskReading {
-        self.mask
+        self.mask.unwrap_or(MaskReading::Arduplane)
+    }
+    /// Whether `--mavlink-type-mask` was given.
+    pub fn mask_given(&self) -> bool {
+        self.mask.is_some()
+    }
+    /// The autopilot `--mavlink-autopilot` names; `None` for `auto` (its HEARTBEAT says).
+    pub fn autopilot(&self) -> Option<Autopilot> {
+        self.autopilot
+    }
+    /// How long the vehicle has to report the swarm's mode after the first request.
+    pub fn mode_timeout(&self) -> Duration {
+        self.mode_timeout
     }
     /// Whether the vehicle's fix at tick 0 goes to the estimator as the agent's start.
     pub fn reports_start(&self) -> bool {
@@ -193,7 +248,9 @@ mod tests {
             mavlink_timeout_s: 10.0,
             mavlink_tlog: None,
             mavlink_start: None,
-            mavlink_type_mask: MaskReading::Arduplane,
+            mavlink_type_mask: None,
+            mavlink_autopilot: AutopilotChoice::Auto,
+            mavlink_mode_timeout_s: 5.0,
         }
     }
 
@@ -247,6 +304,35 @@ mod tests {
             .unwrap()
             .is_none()
         );
+    }
+
+    #[test]
+    fn the_autopilot_is_auto_by_default_and_a_mask_is_arduplanes_alone() {
+        let cfg = MavlinkConfig::from_args(&args("udpin:0.0.0.0:1"))
+            .unwrap()
+            .unwrap();
+        assert_eq!((cfg.autopilot(), cfg.mask_given()), (None, false));
+        assert_eq!(cfg.mask_reading(), MaskReading::Arduplane);
+        let px4 = MavlinkArgs {
+            mavlink_autopilot: AutopilotChoice::Px4,
+            ..args("udpin:0.0.0.0:1")
+        };
+        let cfg = MavlinkConfig::from_args(&px4).unwrap().unwrap();
+        assert_eq!(cfg.autopilot(), Some(Autopilot::Px4));
+        let e = MavlinkConfig::from_args(&MavlinkArgs {
+            mavlink_type_mask: Some(MaskReading::Definition),
+            ..px4
+        })
+        .unwrap_err()
+        .0;
+        assert!(e.contains("PX4 reads the MAVLink definition"), "{e}");
+        let e = MavlinkConfig::from_args(&MavlinkArgs {
+            mavlink_mode_timeout_s: 0.0,
+            ..args("udpin:0.0.0.0:1")
+        })
+        .unwrap_err()
+        .0;
+        assert_eq!(e, "`--mavlink-mode-timeout-s` must be a finite number > 0, got 0");
     }
 
     #[test]

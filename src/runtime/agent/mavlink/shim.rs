@@ -2,50 +2,72 @@
 //! rates and frames are docs/mavlink.md's; in short:
 //!
 //! - at the start, wait for the vehicle's HEARTBEAT (at most `--mavlink-timeout-s`,
-//!   or a one-line error naming the address), then put it in GUIDED with
-//!   `MAV_CMD_DO_SET_MODE` (custom mode 15, ArduPlane's GUIDED) and check its
-//!   COMMAND_ACK (a refusal is an error). The shim's own HEARTBEAT (a ground station)
-//!   goes out at 1 Hz from a thread of its own;
-//! - per tick, the planner's bank angle goes out as `SET_ATTITUDE_TARGET` (roll in the
-//!   quaternion, wings otherwise level), repeated at 10 Hz by that thread until the
-//!   next tick so GUIDED's timeout never lapses;
+//!   or a one-line error naming the address); its `autopilot` says whether it is
+//!   ArduPlane or PX4 ([`Autopilot`]; `--mavlink-autopilot` overrides it, any other
+//!   is refused). `AUTOPILOT_VERSION` (asked for with `MAV_CMD_REQUEST_MESSAGE`) and
+//!   a few parameters (its roll limit; PX4's offboard-loss timeout and trims) are
+//!   read where the vehicle answers. Then the swarm's mode: ArduPlane's GUIDED with
+//!   `MAV_CMD_DO_SET_MODE` 15; PX4's OFFBOARD only once the setpoint stream runs, with
+//!   `DO_SET_MODE` main mode 6. The request's COMMAND_ACK is checked (a refusal is an
+//!   error), and so is the mode the HEARTBEAT then reports: a vehicle that does not
+//!   report it within `--mavlink-mode-timeout-s` fails the agent. The shim's own
+//!   HEARTBEAT (a ground station) goes out at 1 Hz from a thread of its own;
+//! - per tick, the planner's bank angle goes out as `SET_ATTITUDE_TARGET`: for
+//!   ArduPlane the roll alone (it holds height and speed itself); for PX4 the roll
+//!   with the pitch and thrust of the shim's own height and speed hold ([`Hold`]: PX4
+//!   runs no TECS in offboard attitude control). The sender thread repeats it (10 Hz)
+//!   so the autopilot's timeout never lapses; under lockstep PX4's tick is flown in
+//!   sub-steps of 100 ms of its time, so its stream is 10 Hz in the vehicle's time;
 //! - the tick's sample is the roll the vehicle reported in `ATTITUDE` during the tick,
 //!   as the one bank that turns it as much ([`frames::equivalent_bank`]), and the last
-//!   `NAMED_VALUE_FLOAT` named `SNR`; the truth (for scoring only) is its last
-//!   `LOCAL_POSITION_NED` and `ATTITUDE` yaw;
+//!   `NAMED_VALUE_FLOAT` named `SNR`, but only if the vehicle was in the swarm's mode
+//!   all the while (as far as its HEARTBEATs tell): a vehicle that is not flying the
+//!   swarm's commands never gives a sample. The truth (for scoring only) is its last
+//!   GPS fix on the scenario's `[origin]` or `LOCAL_POSITION_NED`, and `ATTITUDE` yaw;
 //! - no HEARTBEAT for [`LINK_LOST`]: the vehicle is lost; its samples go out as NaN
 //!   (the estimator's gate rejects them: a missing agent) until it is heard again,
-//!   when it rejoins at the current tick (put back in GUIDED if it left it).
+//!   when it rejoins at the current tick. An ArduPlane that left GUIDED is asked back;
+//!   a PX4 that left OFFBOARD (a failsafe, a pilot) is not: the agent ends with an
+//!   error naming the mode, and the swarm counts it lost.
 
+use super::autopilot::{self, Autopilot, CAPABILITY_SET_ATTITUDE_TARGET, Param, ParamUse, Version};
 use super::frames;
-use super::options::{LINK_LOST, MaskReading, MavlinkConfig};
+use super::hold::{Gains, Hold, Kinematics, PitchThrust};
+use super::options::{LINK_LOST, MavlinkConfig};
 use super::tlog::Tlog;
 use crate::runtime::agent::flight::{Step, Vehicle};
 use ::mavlink::dialects::common::{
     ATTITUDE_DATA, AttitudeTargetTypemask, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd,
-    MavMessage, MavModeFlag, MavResult, MavState, MavType, SET_ATTITUDE_TARGET_DATA,
+    MavMessage, MavModeFlag, MavResult, MavState, MavType, PARAM_REQUEST_READ_DATA, SET_ATTITUDE_TARGET_DATA,
 };
 use ::mavlink::error::MessageReadError;
 use ::mavlink::{Connectable, ConnectionAddress, MavConnection, MavHeader, MavlinkVersion};
-use anyhow::{Context, Result, bail};
-use std::collections::VecDeque;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
+use anyhow::{Context, Result, anyhow, bail};
+use std::collections::{BTreeMap, VecDeque};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use swarmloc_common::Scenario;
+use swarmloc_common::scenario::GeoOrigin;
 
-/// ArduPlane's GUIDED (`Mode::Number::GUIDED`).
-pub const ARDUPLANE_GUIDED: u32 = 15;
+pub use super::autopilot::{
+    ARDUPLANE_GUIDED, ARDUPLANE_ROLL_ONLY, DEFINITION_ATTITUDE_ONLY, PX4_ATTITUDE_AND_THRUST,
+};
+
 /// This shim's MAVLink identity: a ground station's system id and Mission Planner's
 /// component id.
 pub const SYSTEM_ID: u32 = 255;
 pub const COMPONENT_ID: u8 = 190;
 /// How long after its last send the setpoint is sent again (10 Hz): between ticks
-/// free-running, so that GUIDED's timeout never lapses; under lockstep only while a
-/// tick waits for its report (a lost datagram), never as a duplicate of a setpoint
-/// just sent or of a tick already reported.
+/// free-running, so that the autopilot's timeout never lapses; under lockstep only
+/// while a tick waits for its report (a lost datagram), never as a duplicate of a
+/// setpoint just sent or of a tick already reported. For a free-running PX4 it is
+/// 100 ms of the vehicle's time (a simulator sped up K times gets it K times as
+/// often), so the stream stays at 10 Hz where PX4's timeout counts.
 pub const SETPOINT_PERIOD: Duration = Duration::from_millis(100);
-/// How often the sender thread looks whether a repeat or a HEARTBEAT is due.
+/// How often the sender thread looks whether a repeat or a HEARTBEAT is due: also the
+/// shortest repeat period.
 const SENDER_POLL: Duration = Duration::from_millis(10);
 /// How often the shim's own HEARTBEAT goes out.
 pub const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
@@ -60,6 +82,23 @@ pub const ABSURD_BANK_RAD: f64 = std::f64::consts::FRAC_PI_3;
 /// at 3/4 of dt of the vehicle's time after the command (the SNR is then measured a
 /// quarter tick before the tick's end).
 pub const FREE_WINDOW: f64 = 0.75;
+/// How long PX4's setpoint stream runs before the shim asks for OFFBOARD: PX4 takes
+/// the switch only while its offboard signal is recent (`OffboardChecks`), and its
+/// documentation asks for the stream to run "for more than a second" first.
+pub const PX4_PRESTREAM: Duration = Duration::from_millis(1200);
+/// A lockstep PX4 flies each tick in steps of this much of its time, one setpoint
+/// each: one setpoint per tick is 1 Hz in the vehicle's time, and PX4's default
+/// offboard-loss timeout (`COM_OF_LOSS_T`) is 1 s.
+pub const PX4_SUBSTEP_MS: u32 = 100;
+/// How long the shim waits for `AUTOPILOT_VERSION` and the parameters it reads: a
+/// vehicle that does not answer (not every one does) flies with what the shim
+/// assumes (docs/mavlink.md).
+pub const IDENTIFY_WAIT: Duration = Duration::from_millis(1000);
+/// `AUTOPILOT_VERSION`'s message id, for `MAV_CMD_REQUEST_MESSAGE`.
+const AUTOPILOT_VERSION_ID: f32 = 148.0;
+/// PX4's defaults where the vehicle does not say: `FW_PSP_OFF` 0°, `FW_THR_TRIM` 0.6.
+const PX4_DEFAULT_PITCH_TRIM: f64 = 0.0;
+const PX4_DEFAULT_THRUST_TRIM: f64 = 0.6;
 /// The `ATTITUDE` reports kept for the tick windows.
 const KEEP_ATTITUDES: usize = 4096;
 
@@ -95,9 +134,9 @@ fn heartbeat() -> MavMessage {
     })
 }
 
-/// The setpoint of one tick: `roll` (rad) in the quaternion, the rest left to the
-/// autopilot (it holds speed and height itself), with the `type_mask` of `reading`.
-pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8), reading: MaskReading) -> MavMessage {
+/// ArduPlane's setpoint of one tick: `roll` (rad) in the quaternion, the rest left to
+/// the autopilot (it holds speed and height itself), with `type_mask`.
+pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8), type_mask: u8) -> MavMessage {
     let q = frames::quaternion_from_roll(f64::from(roll)).map(|c| c as f32);
     MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
         time_boot_ms,
@@ -108,60 +147,42 @@ pub fn attitude_target(time_boot_ms: u32, roll: f32, target: (u8, u8), reading: 
         thrust: 0.0,
         target_system: target.0,
         target_component: target.1,
-        type_mask: match reading {
-            MaskReading::Arduplane => ARDUPLANE_ROLL_ONLY,
-            MaskReading::Definition => DEFINITION_ATTITUDE_ONLY,
-        },
+        type_mask: AttitudeTargetTypemask::from_bits_retain(type_mask),
     })
 }
 
-/// 198 = 2 + 4 + 64 + 128: "roll from `q`, nothing else" as ArduPlane reads it.
-/// ArduPlane's handler (`GCS_MAVLINK_Plane::handle_set_attitude_target`, ArduPilot's
-/// sources in the search index, 4.x) inverts the mask, keeps `a = inverted & 0b1000_0111`
-/// and forces the roll if `a & 0b1000_0001 != 0`, the pitch if `a & 0b1000_0010 != 0`,
-/// the yaw if `a & 0b1000_0100 != 0` (or `a == 0b1000_0000`, "all angles"), and the
-/// throttle if `inverted & 0b0100_0000 != 0`. Each angle test includes bit 7 (the
-/// attitude used), so any mask with bit 7 clear forces all three angles; only with
-/// ATTITUDE_IGNORE set do the rate bits pick angles: bit 0 clear (roll) with bits 1, 2
-/// and 6 set (pitch, yaw, throttle left alone) forces the roll alone and leaves pitch
-/// (the height loop) and throttle (the speed loop) to TECS. `attitude_mask_forces`
-/// below transcribes that reading, and its test pins this value.
-pub const ARDUPLANE_ROLL_ONLY: AttitudeTargetTypemask =
-    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE
-        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)
-        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE);
-
-/// 71 = 1 + 2 + 4 + 64: by the MAVLink definition, the attitude in `q` with the body
-/// rates and the thrust ignored (a vehicle that reads the definition, such as PX4).
-/// ArduPlane reads it as "roll, pitch and yaw from `q`": pitch 0.
-pub const DEFINITION_ATTITUDE_ONLY: AttitudeTargetTypemask =
-    AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE
-        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_PITCH_RATE_IGNORE)
-        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_BODY_YAW_RATE_IGNORE)
-        .union(AttitudeTargetTypemask::ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE);
-
-/// What ArduPlane forces from a `SET_ATTITUDE_TARGET` with this `type_mask`: (roll,
-/// pitch, yaw, throttle), as its handler's bit tests read it ([`ARDUPLANE_ROLL_ONLY`]).
-#[cfg(test)]
-fn attitude_mask_forces(type_mask: u8) -> (bool, bool, bool, bool) {
-    let inverted = type_mask ^ 0xFF;
-    let a = inverted & 0b1000_0111;
-    let all = a == 0b1000_0000;
-    (
-        a & 0b1000_0001 != 0 || all,
-        a & 0b1000_0010 != 0 || all,
-        a & 0b1000_0100 != 0 || all,
-        inverted & 0b0100_0000 != 0,
-    )
+/// PX4's setpoint: the attitude (roll, the hold's pitch, and the yaw the aircraft
+/// has, which PX4's fixed-wing attitude control does not use) and the hold's thrust,
+/// with [`PX4_ATTITUDE_AND_THRUST`].
+pub fn px4_attitude_target(
+    time_boot_ms: u32,
+    roll: f64,
+    yaw: f64,
+    pt: PitchThrust,
+    target: (u8, u8),
+) -> MavMessage {
+    let q = frames::quaternion_from_euler(roll, pt.pitch_rad, yaw).map(|c| c as f32);
+    MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+        time_boot_ms,
+        q,
+        body_roll_rate: 0.0,
+        body_pitch_rate: 0.0,
+        body_yaw_rate: 0.0,
+        thrust: pt.thrust as f32,
+        target_system: target.0,
+        target_component: target.1,
+        type_mask: AttitudeTargetTypemask::from_bits_retain(PX4_ATTITUDE_AND_THRUST),
+    })
 }
 
-/// `MAV_CMD_DO_SET_MODE` to ArduPlane's GUIDED.
-fn set_guided(target: (u8, u8)) -> MavMessage {
+/// `MAV_CMD_DO_SET_MODE` to the swarm's mode of `autopilot`.
+fn set_mode(autopilot: Autopilot, target: (u8, u8)) -> MavMessage {
+    let (param1, param2, param3) = autopilot.set_mode_params();
     MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
         command: MavCmd::MAV_CMD_DO_SET_MODE,
-        param1: MavModeFlag::MAV_MODE_FLAG_CUSTOM_MODE_ENABLED.bits() as f32,
-        param2: ARDUPLANE_GUIDED as f32,
+        param1,
+        param2,
+        param3,
         target_system: target.0,
         target_component: target.1,
         ..Default::default()
@@ -186,13 +207,20 @@ fn open(address: &str) -> Result<Conn> {
     Ok(conn)
 }
 
+/// A position fix in the scenario's frame: (`time_boot_ms`, x, y).
+type Fix = (u32, f64, f64);
+
 /// What the vehicle last said, as the shim keeps it.
 #[derive(Debug, Default)]
 struct Telemetry {
     /// (`time_boot_ms`, roll, yaw) of recent `ATTITUDE` reports, oldest first.
     attitudes: VecDeque<(u32, f64, f64)>,
-    /// (`time_boot_ms`, north, east) of the last `LOCAL_POSITION_NED`.
-    position: Option<(u32, f64, f64)>,
+    /// The last `LOCAL_POSITION_NED`, in the scenario's frame, and what the hold needs.
+    local: Option<Fix>,
+    local_kin: Option<Kinematics>,
+    /// The last `GLOBAL_POSITION_INT` on the scenario's `[origin]`, likewise.
+    gps: Option<Fix>,
+    gps_kin: Option<Kinematics>,
     /// (`time_boot_ms`, value) of the last SNR, and when the reader thread received it.
     snr: Option<(u32, f64)>,
     snr_at: Option<Instant>,
@@ -200,13 +228,43 @@ struct Telemetry {
     clock_ms: Option<u32>,
     /// The custom mode of its last HEARTBEAT.
     mode: Option<u32>,
-    /// The last COMMAND_ACK of `MAV_CMD_DO_SET_MODE`.
+    /// Set by a HEARTBEAT outside the swarm's mode once the vehicle was in it (the
+    /// tick's sample is then not the swarm's command), and the first such mode.
+    off_mode: bool,
+    left_mode: Option<u32>,
+    /// The last COMMAND_ACK of `MAV_CMD_DO_SET_MODE`, and of `MAV_CMD_REQUEST_MESSAGE`.
     mode_ack: Option<MavResult>,
+    request_ack: Option<MavResult>,
+    /// `AUTOPILOT_VERSION`: (`flight_sw_version`, capabilities).
+    version: Option<(u32, u64)>,
+    /// The parameters read, by name.
+    params: BTreeMap<String, f32>,
     /// The sequence number of the vehicle's last message, the messages received
     /// from it and the ones its sequence numbers say were lost on the way.
     last_seq: Option<u8>,
     received: u64,
     lost_msgs: u64,
+}
+
+/// The vehicle's clock against the wall's, for a free-running PX4's repeats: its
+/// time rate (1 for a real aircraft, K for a simulator sped up K times).
+#[derive(Debug, Default)]
+struct ClockRate {
+    first: Option<(Instant, u32)>,
+}
+
+impl ClockRate {
+    /// The repeat period for a vehicle clock now at `clock_ms`.
+    fn period(&mut self, clock_ms: u32) -> Duration {
+        let now = Instant::now();
+        let (t0, c0) = *self.first.get_or_insert((now, clock_ms));
+        let wall = now.duration_since(t0).as_secs_f64();
+        if wall < 1.0 || clock_ms <= c0 {
+            return SETPOINT_PERIOD;
+        }
+        let rate = (f64::from(clock_ms - c0) / 1000.0 / wall).clamp(1.0, 100.0);
+        SETPOINT_PERIOD.div_f64(rate).max(SENDER_POLL)
+    }
 }
 
 /// A vehicle behind a MAVLink link.
@@ -220,15 +278,29 @@ pub struct MavlinkVehicle {
     tlog: Option<Arc<Tlog>>,
     stop: Arc<AtomicBool>,
     setpoint: Setpoint,
-    /// The vehicle's (system, component).
+    /// The sender's repeat period (ns).
+    repeat_ns: Arc<AtomicU64>,
+    /// The vehicle's (system, component), and the autopilot flying it.
     target: (u8, u8),
+    autopilot: Autopilot,
+    /// The `type_mask` of an ArduPlane's setpoints.
+    mask: u8,
+    /// PX4's height and speed hold.
+    hold: Option<Hold>,
+    /// Whether the vehicle has been in the swarm's mode (after the start).
+    entered: bool,
+    /// Whether the last tick's sample was left out for the mode (said once a stretch).
+    said_off_mode: bool,
     tm: Telemetry,
     last_heartbeat: Instant,
     lost: bool,
     last_mode_request: Instant,
-    /// Tick length (ms) and u_max of the scenario.
+    /// Tick length (ms), u_max and the scenario's origin.
     dt_ms: u32,
     u_max: f64,
+    origin: Option<GeoOrigin>,
+    said_no_origin: bool,
+    rate: ClockRate,
     started: Instant,
     /// The ticks flown and the wall time they took (setpoint to last report), and of
     /// that, the hand-off of the tick's last report from the reader thread to this one.
@@ -238,8 +310,9 @@ pub struct MavlinkVehicle {
 }
 
 impl MavlinkVehicle {
-    /// Opens the link, waits for the vehicle's HEARTBEAT and puts it in GUIDED.
-    pub fn connect(name: &str, cfg: &MavlinkConfig, dt_s: f64, u_max: f64) -> Result<Self> {
+    /// Opens the link, waits for the vehicle's HEARTBEAT, tells its autopilot and puts
+    /// it in the swarm's mode, for agent `name` of `scenario`.
+    pub fn connect(name: &str, cfg: &MavlinkConfig, scenario: &Scenario) -> Result<Self> {
         let address = cfg.address();
         let conn = Arc::new(open(address)?);
         let tlog = cfg.tlog().map(Tlog::create).transpose()?.map(Arc::new);
@@ -286,33 +359,45 @@ impl MavlinkVehicle {
             tlog,
             stop,
             setpoint: Arc::new(Mutex::new(None)),
+            repeat_ns: Arc::new(AtomicU64::new(SETPOINT_PERIOD.as_nanos() as u64)),
             target: (0, 0),
+            autopilot: Autopilot::ArduPlane,
+            mask: ARDUPLANE_ROLL_ONLY,
+            hold: None,
+            entered: false,
+            said_off_mode: false,
             tm: Telemetry::default(),
             last_heartbeat: now,
             lost: false,
             last_mode_request: now,
-            dt_ms: (dt_s * 1000.0).round() as u32,
-            u_max,
+            dt_ms: (scenario.motion().dt_s * 1000.0).round() as u32,
+            u_max: scenario.max_bank_rad(),
+            origin: scenario.origin().copied(),
+            said_no_origin: false,
+            rate: ClockRate::default(),
             started: now,
             ticks: 0,
             step_time: Duration::ZERO,
             handoff: Duration::ZERO,
         };
         v.spawn_sender()?;
-        v.wait_heartbeat()?;
-        v.enter_guided()?;
+        let hb = v.wait_heartbeat()?;
+        v.choose_autopilot(&hb)?;
+        v.identify(&hb, scenario.motion().speed_mps);
+        v.enter_mode()?;
         Ok(v)
     }
 
     /// The thread that sends the shim's HEARTBEAT at 1 Hz and repeats the setpoint
-    /// [`SETPOINT_PERIOD`] after it last went out (10 Hz).
+    /// its period after it last went out.
     fn spawn_sender(&self) -> Result<()> {
-        let (conn, stop, seq, tlog, setpoint) = (
+        let (conn, stop, seq, tlog, setpoint, period) = (
             self.conn.clone(),
             self.stop.clone(),
             self.seq.clone(),
             self.tlog.clone(),
             self.setpoint.clone(),
+            self.repeat_ns.clone(),
         );
         std::thread::Builder::new()
             .name("mavlink-tx".into())
@@ -324,8 +409,9 @@ impl MavlinkVehicle {
                         send(&conn, &seq, tlog.as_deref(), &heartbeat());
                         next_heartbeat = now + HEARTBEAT_PERIOD;
                     }
+                    let every = Duration::from_nanos(period.load(Ordering::Relaxed));
                     let due = match setpoint.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
-                        Some((m, at)) if now.duration_since(*at) >= SETPOINT_PERIOD => {
+                        Some((m, at)) if now.duration_since(*at) >= every => {
                             *at = now;
                             Some(m.clone())
                         }
@@ -343,6 +429,19 @@ impl MavlinkVehicle {
 
     fn send(&self, msg: &MavMessage) {
         send(&self.conn, &self.seq, self.tlog.as_deref(), msg);
+    }
+
+    /// Sends `msg` now and has the sender repeat it.
+    fn send_setpoint(&self, msg: MavMessage) {
+        self.send(&msg);
+        *self.setpoint.lock().unwrap_or_else(|p| p.into_inner()) = Some((msg, Instant::now()));
+    }
+
+    /// Replaces what the sender repeats, keeping when it last went out.
+    fn refresh_setpoint(&self, msg: MavMessage) {
+        if let Some((m, _)) = self.setpoint.lock().unwrap_or_else(|p| p.into_inner()).as_mut() {
+            *m = msg;
+        }
     }
 
     /// Takes in one message from the vehicle (the vehicle's system only, once known).
@@ -368,6 +467,10 @@ impl MavlinkVehicle {
                 }
                 self.last_heartbeat = Instant::now();
                 self.tm.mode = Some(hb.custom_mode);
+                if self.entered && !self.autopilot.in_mode(hb.custom_mode) {
+                    self.tm.off_mode = true;
+                    self.tm.left_mode.get_or_insert(hb.custom_mode);
+                }
                 if self.lost {
                     self.lost = false;
                     tracing::info!(
@@ -394,7 +497,41 @@ impl MavlinkVehicle {
             }
             MavMessage::LOCAL_POSITION_NED(p) => {
                 clock(p.time_boot_ms);
-                self.tm.position = Some((p.time_boot_ms, f64::from(p.x), f64::from(p.y)));
+                let (x, y) = frames::scenario_xy_from_ned(f64::from(p.x), f64::from(p.y));
+                self.tm.local = Some((p.time_boot_ms, x, y));
+                self.tm.local_kin = Some(Kinematics {
+                    time_ms: p.time_boot_ms,
+                    height_m: -f64::from(p.z),
+                    climb_mps: -f64::from(p.vz),
+                    speed_mps: f64::from(p.vx).hypot(f64::from(p.vy)),
+                });
+            }
+            MavMessage::GLOBAL_POSITION_INT(p) => {
+                clock(p.time_boot_ms);
+                // lat = lon = 0: no fix (what an autopilot without one sends).
+                if p.lat == 0 && p.lon == 0 {
+                    return;
+                }
+                let Some(o) = self.origin else {
+                    if !self.said_no_origin {
+                        self.said_no_origin = true;
+                        tracing::info!(
+                            "{}: GLOBAL_POSITION_INT is not used: the scenario has no [origin] to put it on \
+                             (LOCAL_POSITION_NED is the truth)",
+                            self.name
+                        );
+                    }
+                    return;
+                };
+                let (lat, lon) = (f64::from(p.lat) * 1e-7, f64::from(p.lon) * 1e-7);
+                let (x, y) = frames::scenario_xy_from_geodetic(o.lat_deg, o.lon_deg, lat, lon);
+                self.tm.gps = Some((p.time_boot_ms, x, y));
+                self.tm.gps_kin = Some(Kinematics {
+                    time_ms: p.time_boot_ms,
+                    height_m: f64::from(p.relative_alt) / 1000.0,
+                    climb_mps: -f64::from(p.vz) / 100.0,
+                    speed_mps: f64::from(p.vx).hypot(f64::from(p.vy)) / 100.0,
+                });
             }
             MavMessage::NAMED_VALUE_FLOAT(n) if n.name.to_str().is_ok_and(|s| s == self.cfg.snr_name()) => {
                 clock(n.time_boot_ms);
@@ -403,6 +540,17 @@ impl MavlinkVehicle {
             }
             MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_DO_SET_MODE => {
                 self.tm.mode_ack = Some(a.result);
+            }
+            MavMessage::COMMAND_ACK(a) if a.command == MavCmd::MAV_CMD_REQUEST_MESSAGE => {
+                self.tm.request_ack = Some(a.result);
+            }
+            MavMessage::AUTOPILOT_VERSION(v) => {
+                self.tm.version = Some((v.flight_sw_version, v.capabilities.bits()));
+            }
+            MavMessage::PARAM_VALUE(p) => {
+                if let Ok(id) = p.param_id.to_str() {
+                    self.tm.params.insert(id.to_string(), p.param_value);
+                }
             }
             _ => {}
         }
@@ -423,7 +571,7 @@ impl MavlinkVehicle {
     }
 
     /// Waits for the vehicle's first HEARTBEAT, and takes its system and component.
-    fn wait_heartbeat(&mut self) -> Result<()> {
+    fn wait_heartbeat(&mut self) -> Result<HEARTBEAT_DATA> {
         let deadline = Instant::now() + self.cfg.timeout();
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
@@ -441,17 +589,7 @@ impl MavlinkVehicle {
                     self.target = (h.system_id as u8, h.component_id);
                     self.tm.mode = Some(hb.custom_mode);
                     self.last_heartbeat = Instant::now();
-                    tracing::info!(
-                        "{}: vehicle {}/{} at {} ({:?}, {:?}, custom mode {})",
-                        self.name,
-                        self.target.0,
-                        self.target.1,
-                        self.cfg.address(),
-                        hb.mavtype,
-                        hb.autopilot,
-                        hb.custom_mode
-                    );
-                    return Ok(());
+                    return Ok(hb);
                 }
                 Ok((h, m, at)) => self.absorb(h, m, at),
                 Err(_) => {}
@@ -459,40 +597,317 @@ impl MavlinkVehicle {
         }
     }
 
-    /// `MAV_CMD_DO_SET_MODE` to GUIDED, resent every second until its COMMAND_ACK.
-    fn enter_guided(&mut self) -> Result<()> {
-        let deadline = Instant::now() + self.cfg.timeout();
+    /// The autopilot: `--mavlink-autopilot`'s, else the HEARTBEAT's (one the shim does
+    /// not know is refused).
+    fn choose_autopilot(&mut self, hb: &HEARTBEAT_DATA) -> Result<()> {
+        let (id, mavtype) = (hb.autopilot as u8, hb.mavtype as u8);
+        let said = Autopilot::from_heartbeat(id, mavtype);
+        self.autopilot = match self.cfg.autopilot() {
+            Some(a) => {
+                if said.as_ref() != Ok(&a) {
+                    tracing::warn!(
+                        "{}: flying the vehicle at {} as {} (`--mavlink-autopilot`), though its HEARTBEAT says {}",
+                        self.name,
+                        self.cfg.address(),
+                        a.name(),
+                        autopilot::autopilot_name(id)
+                    );
+                }
+                a
+            }
+            None => said.map_err(|why| {
+                anyhow!(
+                    "{}: the vehicle at {} is {why}: the shim flies ArduPlane (GUIDED) and PX4 (OFFBOARD); \
+                     `--mavlink-autopilot arduplane` or `px4` flies it as one of them",
+                    self.name,
+                    self.cfg.address()
+                )
+            })?,
+        };
+        self.mask = self.autopilot.type_mask(self.cfg.mask_reading());
+        if self.autopilot == Autopilot::Px4 && self.cfg.mask_given() {
+            tracing::warn!(
+                "{}: `--mavlink-type-mask` is for ArduPilot: PX4 reads the MAVLink definition and is sent \
+                 {PX4_ATTITUDE_AND_THRUST} (attitude and thrust)",
+                self.name
+            );
+        }
+        Ok(())
+    }
+
+    /// Asks for `AUTOPILOT_VERSION` and the autopilot's parameters, and takes what
+    /// comes within [`IDENTIFY_WAIT`]; says what it found; sets up PX4's hold.
+    fn identify(&mut self, hb: &HEARTBEAT_DATA, speed_mps: f64) {
+        let a = self.autopilot;
+        let request = MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+            command: MavCmd::MAV_CMD_REQUEST_MESSAGE,
+            param1: AUTOPILOT_VERSION_ID,
+            target_system: self.target.0,
+            target_component: self.target.1,
+            ..Default::default()
+        });
+        let read = |name: &str, target: (u8, u8)| {
+            MavMessage::PARAM_REQUEST_READ(PARAM_REQUEST_READ_DATA {
+                param_index: -1,
+                target_system: target.0,
+                target_component: target.1,
+                param_id: name.into(),
+            })
+        };
+        let params = a.parameters(None);
+        self.send(&request);
+        for p in &params {
+            self.send(&read(p.name, self.target));
+        }
+        let deadline = Instant::now() + IDENTIFY_WAIT;
+        let mut resent = false;
+        loop {
+            let version_done = self.tm.version.is_some()
+                || self.tm.request_ack.is_some_and(|r| {
+                    !matches!(
+                        r,
+                        MavResult::MAV_RESULT_ACCEPTED | MavResult::MAV_RESULT_IN_PROGRESS
+                    )
+                });
+            // ArduPlane answers one of its two roll-limit names.
+            let params_done = match a {
+                Autopilot::ArduPlane => params.iter().any(|p| self.tm.params.contains_key(p.name)),
+                Autopilot::Px4 => params.iter().all(|p| self.tm.params.contains_key(p.name)),
+            };
+            if (version_done && params_done) || Instant::now() >= deadline {
+                break;
+            }
+            if !resent && Instant::now() + IDENTIFY_WAIT / 2 >= deadline {
+                // Half the wait gone: ask again for what has not come (a lost datagram).
+                resent = true;
+                if !version_done {
+                    self.send(&request);
+                }
+                for p in params.iter().filter(|p| !self.tm.params.contains_key(p.name)) {
+                    self.send(&read(p.name, self.target));
+                }
+            }
+            self.pump(Duration::from_millis(20));
+        }
+        let version = self.tm.version.and_then(|(v, _)| Version::from_flight_sw(v));
+        let value = |what: ParamUse| -> Option<(Param, f64)> {
+            a.parameters(version)
+                .into_iter()
+                .chain(params.iter().copied())
+                .filter(|p| p.what == what)
+                .find_map(|p| self.tm.params.get(p.name).map(|v| (p, f64::from(*v) * p.scale)))
+        };
+        tracing::info!(
+            "{}: vehicle {}/{} at {}: {} ({}, {}{}, custom mode {}), flown in {}",
+            self.name,
+            self.target.0,
+            self.target.1,
+            self.cfg.address(),
+            a.name(),
+            autopilot::autopilot_name(hb.autopilot as u8),
+            version.map_or_else(|| "version not reported".into(), |v| format!("version {v}")),
+            match hb.mavtype {
+                MavType::MAV_TYPE_FIXED_WING => ", a fixed wing".to_string(),
+                t => format!(", {t:?}"),
+            },
+            hb.custom_mode,
+            a.mode_name()
+        );
+        if let Some((_, caps)) = self.tm.version
+            && caps & CAPABILITY_SET_ATTITUDE_TARGET == 0
+        {
+            tracing::warn!(
+                "{}: the vehicle's AUTOPILOT_VERSION does not list MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET: \
+                 it may ignore the setpoints (the mode and the samples will tell)",
+                self.name
+            );
+        }
+        if !hb.base_mode.contains(MavModeFlag::MAV_MODE_FLAG_SAFETY_ARMED) {
+            tracing::warn!(
+                "{}: the vehicle's HEARTBEAT says it is not armed: the shim does not arm an aircraft",
+                self.name
+            );
+        }
+        match value(ParamUse::RollLimit) {
+            Some((p, limit)) if limit + 1e-6 < self.u_max => tracing::warn!(
+                "{}: the vehicle's roll limit {} = {:.1}° is below the scenario's u_max {:.1}°: banks beyond it \
+                 are flown at the limit (the samples report the bank flown)",
+                self.name,
+                p.name,
+                limit.to_degrees(),
+                self.u_max.to_degrees()
+            ),
+            Some(_) => {}
+            None => tracing::info!(
+                "{}: the vehicle did not report its roll limit ({}): it must be at least the scenario's u_max {:.1}°",
+                self.name,
+                params
+                    .iter()
+                    .filter(|p| p.what == ParamUse::RollLimit)
+                    .map(|p| p.name)
+                    .collect::<Vec<_>>()
+                    .join(" or "),
+                self.u_max.to_degrees()
+            ),
+        }
+        if a == Autopilot::Px4 {
+            if let Some((_, t)) = value(ParamUse::OffboardLoss)
+                && t > 0.0
+                && t < 2.0 * SETPOINT_PERIOD.as_secs_f64()
+            {
+                tracing::warn!(
+                    "{}: PX4's COM_OF_LOSS_T {t} s is less than two setpoint periods ({} ms): a late setpoint \
+                     makes it leave OFFBOARD",
+                    self.name,
+                    SETPOINT_PERIOD.as_millis()
+                );
+            }
+            let pitch = value(ParamUse::PitchTrim).map_or(PX4_DEFAULT_PITCH_TRIM, |(_, v)| v);
+            let thrust = value(ParamUse::ThrottleTrim).map_or(PX4_DEFAULT_THRUST_TRIM, |(_, v)| v);
+            tracing::info!(
+                "{}: PX4 runs no height or speed loop in offboard attitude control: the shim holds {speed_mps} m/s \
+                 and the height at OFFBOARD, from pitch {:.2}° and thrust {thrust:.2} (FW_PSP_OFF, FW_THR_TRIM{})",
+                self.name,
+                pitch.to_degrees(),
+                if value(ParamUse::PitchTrim).is_some() && value(ParamUse::ThrottleTrim).is_some() {
+                    ""
+                } else {
+                    ", or PX4's defaults where not reported"
+                }
+            );
+            self.hold = Some(Hold::new(Gains::default(), speed_mps, pitch, thrust));
+        }
+    }
+
+    /// The kinematics the hold flies from: the fix the truth comes from.
+    fn kinematics(&self) -> Option<Kinematics> {
+        if self.tm.gps.is_some() {
+            self.tm.gps_kin
+        } else {
+            self.tm.local_kin
+        }
+    }
+
+    /// PX4's setpoint now for `roll`, stamped `stamp`: the hold's pitch and thrust from
+    /// the newest report.
+    fn px4_setpoint(&mut self, stamp: u32, roll: f64) -> MavMessage {
+        let yaw = self.tm.attitudes.back().map_or(0.0, |a| a.2);
+        let flown_roll = self.tm.attitudes.back().map_or(0.0, |a| a.1);
+        let k = self.kinematics();
+        let hold = self.hold.as_mut().expect("PX4 has a hold");
+        let pt = match k {
+            Some(k) => hold.update(k, flown_roll),
+            None => hold.trim(),
+        };
+        px4_attitude_target(stamp, roll, yaw, pt, self.target)
+    }
+
+    /// The swarm's mode: PX4's setpoint stream first; then `MAV_CMD_DO_SET_MODE`,
+    /// resent every second until its COMMAND_ACK; then the HEARTBEAT must report the
+    /// mode within `--mavlink-mode-timeout-s` of the first request.
+    fn enter_mode(&mut self) -> Result<()> {
+        let a = self.autopilot;
+        let mode = a.mode_name();
+        if a == Autopilot::Px4 {
+            // Wings level at the vehicle's clock: under lockstep a setpoint stamped at
+            // its clock does not advance it.
+            let stamp = if self.cfg.lockstep() {
+                self.tm.clock_ms.unwrap_or(0)
+            } else {
+                self.own_clock_ms()
+            };
+            let sp = self.px4_setpoint(stamp, 0.0);
+            self.send_setpoint(sp);
+            let until = Instant::now() + PX4_PRESTREAM;
+            while Instant::now() < until {
+                self.pump(Duration::from_millis(20));
+            }
+        }
+        let first = Instant::now();
+        let ack_deadline = first + self.cfg.timeout();
+        let mode_deadline = first + self.cfg.mode_timeout();
         self.tm.mode_ack = None;
-        let mut next_send = Instant::now();
+        let mut acked = false;
+        let mut rejected: Option<MavResult> = None;
+        let mut next_send = first;
+        let who = format!("the vehicle at {} ({})", self.cfg.address(), a.name());
         loop {
             let now = Instant::now();
-            if now >= deadline {
+            if acked && self.tm.mode.is_some_and(|m| a.in_mode(m)) {
+                self.entered = true;
+                self.tm.off_mode = false;
+                self.tm.left_mode = None;
+                tracing::info!("{}: {who} is in {mode}", self.name);
+                return Ok(());
+            }
+            if now >= mode_deadline {
+                let reports = self
+                    .tm
+                    .mode
+                    .map_or_else(|| "nothing".into(), |m| a.describe_mode(m));
+                match (acked, rejected) {
+                    (true, _) => bail!(
+                        "{}: {who} accepted MAV_CMD_DO_SET_MODE but did not enter {mode} within {} s: its HEARTBEAT \
+                         reports {reports}",
+                        self.name,
+                        self.cfg.mode_timeout().as_secs_f64()
+                    ),
+                    (false, Some(r)) => bail!(
+                        "{}: {who} refused {mode} (MAV_CMD_DO_SET_MODE) for {} s: {r:?}; its HEARTBEAT reports \
+                         {reports}",
+                        self.name,
+                        self.cfg.mode_timeout().as_secs_f64()
+                    ),
+                    (false, None) => bail!(
+                        "{}: {who} did not enter {mode} within {} s: no COMMAND_ACK to MAV_CMD_DO_SET_MODE; its \
+                         HEARTBEAT reports {reports}",
+                        self.name,
+                        self.cfg.mode_timeout().as_secs_f64()
+                    ),
+                }
+            }
+            if !acked && now >= ack_deadline {
                 bail!(
-                    "{}: the vehicle at {} did not acknowledge MAV_CMD_DO_SET_MODE (GUIDED, custom mode \
-                     {ARDUPLANE_GUIDED}) within {} s",
+                    "{}: {who} did not acknowledge MAV_CMD_DO_SET_MODE ({mode}) within {} s",
                     self.name,
-                    self.cfg.address(),
                     self.cfg.timeout().as_secs_f64()
                 );
             }
-            if now >= next_send {
-                self.send(&set_guided(self.target));
+            if !acked && now >= next_send {
+                self.send(&set_mode(a, self.target));
                 self.last_mode_request = now;
                 next_send = now + Duration::from_secs(1);
             }
-            self.pump(Duration::from_millis(50));
+            self.pump(Duration::from_millis(20));
             match self.tm.mode_ack.take() {
-                None => {}
-                Some(MavResult::MAV_RESULT_ACCEPTED) => return Ok(()),
-                Some(MavResult::MAV_RESULT_IN_PROGRESS) => {}
+                None | Some(MavResult::MAV_RESULT_IN_PROGRESS) => {}
+                Some(MavResult::MAV_RESULT_ACCEPTED) => acked = true,
+                // PX4's answer while its offboard signal is not there yet: asked again.
+                Some(r @ MavResult::MAV_RESULT_TEMPORARILY_REJECTED) => {
+                    if rejected.is_none() {
+                        tracing::warn!(
+                            "{}: {who} refused {mode} for now ({r:?}): asking again",
+                            self.name
+                        );
+                    }
+                    rejected = Some(r);
+                }
                 Some(r) => bail!(
-                    "{}: the vehicle at {} refused GUIDED (MAV_CMD_DO_SET_MODE, custom mode \
-                     {ARDUPLANE_GUIDED}): {r:?}",
+                    "{}: the vehicle at {} refused {mode} (MAV_CMD_DO_SET_MODE, {}): {r:?}",
                     self.name,
-                    self.cfg.address()
+                    self.cfg.address(),
+                    match a {
+                        Autopilot::ArduPlane => format!("custom mode {ARDUPLANE_GUIDED}"),
+                        Autopilot::Px4 => format!("main mode {}", autopilot::PX4_MAIN_OFFBOARD),
+                    }
                 ),
             }
         }
+    }
+
+    /// The shim's own clock (ms since it connected), for free-running stamps.
+    fn own_clock_ms(&self) -> u32 {
+        self.started.elapsed().as_millis().min(u128::from(u32::MAX)) as u32
     }
 
     /// Whether the link counts as lost now (no HEARTBEAT for [`LINK_LOST`]); says so
@@ -510,27 +925,54 @@ impl MavlinkVehicle {
         self.lost
     }
 
-    /// A vehicle that left GUIDED (a restart, a pilot's switch) is asked back, at most
-    /// once a second; its COMMAND_ACK is not waited for.
+    /// An ArduPlane that left GUIDED (a restart, a pilot's switch) is asked back, at
+    /// most once a second; its COMMAND_ACK is not waited for.
     fn keep_guided(&mut self) {
-        if self.tm.mode.is_some_and(|m| m != ARDUPLANE_GUIDED)
+        if self.tm.mode.is_some_and(|m| !self.autopilot.in_mode(m))
             && self.last_mode_request.elapsed() > Duration::from_secs(1)
         {
             tracing::warn!(
-                "{}: the vehicle left GUIDED (custom mode {:?}): asking it back",
+                "{}: the vehicle left GUIDED (it reports {}): asking it back",
                 self.name,
-                self.tm.mode
+                self.tm
+                    .mode
+                    .map_or_else(String::new, |m| self.autopilot.describe_mode(m))
             );
-            self.send(&set_guided(self.target));
+            self.send(&set_mode(self.autopilot, self.target));
             self.last_mode_request = Instant::now();
         }
     }
 
+    /// A PX4 that left OFFBOARD: the error that ends the agent (the swarm counts it
+    /// lost), naming the mode it reports.
+    fn check_left(&self, tick: u32) -> Result<()> {
+        if self.autopilot.asked_back() {
+            return Ok(());
+        }
+        if let Some(m) = self.tm.left_mode {
+            bail!(
+                "{}: the vehicle at {} ({}) left {} during tick {tick}: its HEARTBEAT reports {} (a failsafe, or a \
+                 pilot taking over); it no longer flies the swarm's commands and is not asked back: agent lost",
+                self.name,
+                self.cfg.address(),
+                self.autopilot.name(),
+                self.autopilot.mode_name(),
+                self.autopilot.describe_mode(m)
+            );
+        }
+        Ok(())
+    }
+
+    /// The fix the truth comes from: GPS on the scenario's `[origin]` once one came,
+    /// else `LOCAL_POSITION_NED`.
+    fn fix(&self) -> Option<Fix> {
+        self.tm.gps.or(self.tm.local)
+    }
+
     /// The true pose from the last fix and attitude, in the scenario's frame.
     fn true_pose(&self) -> Option<[f64; 3]> {
-        let (_, north, east) = self.tm.position?;
+        let (_, x, y) = self.fix()?;
         let &(_, _, yaw) = self.tm.attitudes.back()?;
-        let (x, y) = frames::scenario_xy_from_ned(north, east);
         Some([x, y, frames::heading_from_yaw(yaw)])
     }
 
@@ -577,18 +1019,26 @@ impl Vehicle for MavlinkVehicle {
         }
         // Under the lockstep convention, tick 0 is the vehicle's time 0.
         if self.cfg.lockstep() {
-            let at_zero = self.tm.position.is_some_and(|p| p.0 == 0);
+            let at_zero = self.fix().is_some_and(|p| p.0 == 0);
             if !at_zero {
                 tracing::warn!("{}: the vehicle's first fix is not at time_boot_ms 0", self.name);
             }
         }
         let pose = self.true_pose();
-        if pose.is_none() {
-            tracing::warn!(
-                "{}: no LOCAL_POSITION_NED and ATTITUDE from the vehicle within {} s: its true pose is unknown",
+        match (pose, self.tm.gps, self.origin) {
+            (None, ..) => tracing::warn!(
+                "{}: no position fix and ATTITUDE from the vehicle within {} s: its true pose is unknown",
                 self.name,
                 self.cfg.timeout().as_secs_f64()
-            );
+            ),
+            (Some(_), Some(_), Some(o)) => tracing::info!(
+                "{}: the vehicle's fixes are its GPS (GLOBAL_POSITION_INT) on the tangent plane at the scenario's \
+                 origin ({}, {})",
+                self.name,
+                o.lat_deg,
+                o.lon_deg
+            ),
+            (Some(_), ..) => tracing::info!("{}: the vehicle's fixes are its LOCAL_POSITION_NED", self.name),
         }
         Ok(pose)
     }
@@ -609,41 +1059,26 @@ impl Vehicle for MavlinkVehicle {
     }
 }
 
+/// How a wait for the vehicle's telemetry ended.
+enum Waited {
+    Done,
+    /// The link is lost, or the telemetry did not come: the tick is missing.
+    Missing,
+}
+
 impl MavlinkVehicle {
-    /// [`Vehicle::step`] without its bookkeeping.
-    fn fly_tick(&mut self, tick: u32, bank: f64) -> Result<Step> {
-        // Whatever came since the last tick first.
-        self.pump(Duration::ZERO);
-        let roll = frames::roll_from_bank(bank) as f32;
-        let (start_ms, end_ms, stamp) = if self.cfg.lockstep() {
-            let end = tick.saturating_mul(self.dt_ms);
-            (end.saturating_sub(self.dt_ms), end, end)
-        } else {
-            let now = self.tm.clock_ms.unwrap_or(0);
-            let own = self.started.elapsed().as_millis().min(u128::from(u32::MAX)) as u32;
-            let window = (f64::from(self.dt_ms) * FREE_WINDOW).round() as u32;
-            (now, now.saturating_add(window), own)
-        };
-        let setpoint = attitude_target(stamp, roll, self.target, self.cfg.mask_reading());
-        self.send(&setpoint);
-        *self.setpoint.lock().unwrap_or_else(|p| p.into_inner()) = Some((setpoint, Instant::now()));
-        if self.check_lost() {
-            return Ok(self.missing());
-        }
-        self.keep_guided();
-        // Silence from a vehicle that still beats: give up after LINK_LOST too.
+    /// Waits until `done` holds for the telemetry, for at most [`LINK_LOST`]; for a
+    /// free-running PX4 the repeated setpoint follows each new report meanwhile.
+    fn wait_for(&mut self, tick: u32, roll: f64, done: impl Fn(&Telemetry) -> bool) -> Result<Waited> {
         let deadline = Instant::now() + LINK_LOST;
+        let mut seen = self.kinematics().map(|k| k.time_ms);
         loop {
-            let done = if self.cfg.lockstep() {
-                self.tm.snr.is_some_and(|s| s.0 >= end_ms)
-            } else {
-                self.tm.attitudes.back().is_some_and(|a| a.0 >= end_ms)
-            };
-            if done {
-                break;
+            self.check_left(tick)?;
+            if done(&self.tm) {
+                return Ok(Waited::Done);
             }
             if self.check_lost() {
-                return Ok(self.missing());
+                return Ok(Waited::Missing);
             }
             if Instant::now() > deadline {
                 tracing::warn!(
@@ -651,16 +1086,116 @@ impl MavlinkVehicle {
                     self.name,
                     LINK_LOST.as_secs_f64()
                 );
-                return Ok(self.missing());
+                return Ok(Waited::Missing);
             }
             self.pump(Duration::from_millis(20));
+            if self.hold.is_some() && !self.cfg.lockstep() {
+                let now = self.kinematics().map(|k| k.time_ms);
+                if now != seen {
+                    seen = now;
+                    let sp = self.px4_setpoint(self.own_clock_ms(), roll);
+                    self.refresh_setpoint(sp);
+                }
+            }
         }
-        if self.cfg.lockstep() {
+    }
+
+    /// [`Vehicle::step`] without its bookkeeping.
+    fn fly_tick(&mut self, tick: u32, bank: f64) -> Result<Step> {
+        // Whatever came since the last tick first.
+        self.pump(Duration::ZERO);
+        self.check_left(tick)?;
+        let roll = frames::roll_from_bank(bank);
+        let lockstep = self.cfg.lockstep();
+        let (start_ms, end_ms, stamp) = if lockstep {
+            let end = tick.saturating_mul(self.dt_ms);
+            (end.saturating_sub(self.dt_ms), end, end)
+        } else {
+            let now = self.tm.clock_ms.unwrap_or(0);
+            let window = (f64::from(self.dt_ms) * FREE_WINDOW).round() as u32;
+            (now, now.saturating_add(window), self.own_clock_ms())
+        };
+        if self.autopilot.asked_back() {
+            self.keep_guided();
+        }
+        // The tick counts only if no HEARTBEAT outside the mode comes before its end.
+        self.tm.off_mode = self.tm.mode.is_some_and(|m| !self.autopilot.in_mode(m));
+        let px4_lockstep = lockstep && self.hold.is_some();
+        if px4_lockstep {
+            // Sub-steps of PX4_SUBSTEP_MS of the vehicle's time, each a setpoint from
+            // the last report; the tick ends with the last one's report.
+            let n = self.dt_ms.div_ceil(PX4_SUBSTEP_MS).max(1);
+            for k in 1..=n {
+                let sub = start_ms + (u64::from(self.dt_ms) * u64::from(k) / u64::from(n)) as u32;
+                let sp = self.px4_setpoint(sub, roll);
+                self.send_setpoint(sp);
+                if self.check_lost() {
+                    return Ok(self.missing());
+                }
+                if let Waited::Missing = self.wait_for(tick, roll, |tm| tm.snr.is_some_and(|s| s.0 >= sub))? {
+                    return Ok(self.missing());
+                }
+            }
+        } else {
+            let setpoint = match self.hold {
+                Some(_) => self.px4_setpoint(stamp, roll),
+                None => attitude_target(stamp, roll as f32, self.target, self.mask),
+            };
+            self.send_setpoint(setpoint);
+            if self.check_lost() {
+                return Ok(self.missing());
+            }
+            let waited = if lockstep {
+                self.wait_for(tick, roll, |tm| tm.snr.is_some_and(|s| s.0 >= end_ms))?
+            } else {
+                self.wait_for(tick, roll, |tm| {
+                    tm.attitudes.back().is_some_and(|a| a.0 >= end_ms)
+                })?
+            };
+            if let Waited::Missing = waited {
+                return Ok(self.missing());
+            }
+        }
+        if lockstep {
             // Reported: nothing to make good until the next tick's setpoint.
             *self.setpoint.lock().unwrap_or_else(|p| p.into_inner()) = None;
             if let Some(at) = self.tm.snr_at {
                 self.handoff += at.elapsed();
             }
+        } else if self.hold.is_some()
+            && let Some(c) = self.tm.clock_ms
+        {
+            let period = self.rate.period(c);
+            self.repeat_ns.store(period.as_nanos() as u64, Ordering::Relaxed);
+        }
+        let truth = self.true_pose();
+        if self.tm.off_mode {
+            // Not flown in the swarm's mode (as far as the HEARTBEATs say): not a
+            // sample of the swarm's command.
+            if !self.said_off_mode {
+                self.said_off_mode = true;
+                tracing::warn!(
+                    "{}: tick {tick}: the vehicle is not in {} (it reports {}): its sample is left out, it did not fly \
+                     the swarm's command",
+                    self.name,
+                    self.autopilot.mode_name(),
+                    self.tm
+                        .mode
+                        .map_or_else(String::new, |m| self.autopilot.describe_mode(m))
+                );
+            }
+            return Ok(Step {
+                true_pose: truth,
+                ..self.missing()
+            });
+        }
+        if self.said_off_mode {
+            self.said_off_mode = false;
+            tracing::info!(
+                "{}: tick {tick}: the vehicle is in {} again: its samples count again",
+                self.name,
+                self.autopilot.mode_name()
+            );
         }
         let snr = match self.tm.snr {
             Some((ms, z)) if ms > start_ms => z,
@@ -669,7 +1204,7 @@ impl MavlinkVehicle {
         let step = Step {
             applied_bank_rad: self.applied_bank(start_ms, end_ms),
             snr,
-            true_pose: self.true_pose(),
+            true_pose: truth,
         };
         tracing::debug!(
             "{}: tick {tick}: commanded {bank}, applied {}, SNR {snr}, pose {:?}",
@@ -721,28 +1256,45 @@ mod tests {
     use super::*;
 
     #[test]
-    fn arduplane_reads_the_shims_mask_as_roll_alone_and_the_definitions_as_every_angle() {
-        assert_eq!(ARDUPLANE_ROLL_ONLY.bits(), 198);
-        assert_eq!(
-            attitude_mask_forces(ARDUPLANE_ROLL_ONLY.bits()),
-            (true, false, false, false)
-        );
-        assert_eq!(DEFINITION_ATTITUDE_ONLY.bits(), 71);
-        assert_eq!(
-            attitude_mask_forces(DEFINITION_ATTITUDE_ONLY.bits()),
-            (true, true, true, false)
-        );
-        // Bit 0 alone (the shim's mask for a few hours of 2026-12-18): every angle, and
-        // the throttle forced to the message's thrust, 0.
-        assert_eq!(attitude_mask_forces(1), (true, true, true, true));
+    fn the_setpoint_carries_the_mask_of_the_chosen_reading() {
+        use super::super::options::MaskReading;
+        for (reading, bits) in [(MaskReading::Arduplane, 198), (MaskReading::Definition, 71)] {
+            match attitude_target(1000, 0.2, (1, 1), Autopilot::ArduPlane.type_mask(reading)) {
+                MavMessage::SET_ATTITUDE_TARGET(d) => assert_eq!(d.type_mask.bits(), bits),
+                m => panic!("not a SET_ATTITUDE_TARGET: {m:?}"),
+            }
+        }
     }
 
     #[test]
-    fn the_setpoint_carries_the_mask_of_the_chosen_reading() {
-        for (reading, bits) in [(MaskReading::Arduplane, 198), (MaskReading::Definition, 71)] {
-            match attitude_target(1000, 0.2, (1, 1), reading) {
-                MavMessage::SET_ATTITUDE_TARGET(d) => assert_eq!(d.type_mask.bits(), bits),
-                m => panic!("not a SET_ATTITUDE_TARGET: {m:?}"),
+    fn px4s_setpoint_carries_roll_pitch_and_thrust_as_its_handler_reads_them() {
+        let pt = PitchThrust {
+            pitch_rad: 0.05,
+            thrust: 0.63,
+        };
+        match px4_attitude_target(1000, -0.3, 1.1, pt, (1, 1)) {
+            MavMessage::SET_ATTITUDE_TARGET(d) => {
+                assert_eq!(d.type_mask.bits(), 7);
+                assert_eq!(autopilot::px4_reads(d.type_mask.bits()), (true, false, true));
+                let q = d.q.map(f64::from);
+                // matrix::Eulerf{q}: phi, theta as PX4's handler takes them.
+                assert!((frames::roll_from_quaternion(q) + 0.3).abs() < 1e-6);
+                assert!((frames::pitch_from_quaternion(q) - 0.05).abs() < 1e-6);
+                assert_eq!(d.thrust, 0.63);
+            }
+            m => panic!("not a SET_ATTITUDE_TARGET: {m:?}"),
+        }
+    }
+
+    #[test]
+    fn the_mode_requests_are_each_autopilots() {
+        for (a, p2) in [(Autopilot::ArduPlane, 15.0), (Autopilot::Px4, 6.0)] {
+            match set_mode(a, (1, 1)) {
+                MavMessage::COMMAND_LONG(c) => {
+                    assert_eq!(c.command, MavCmd::MAV_CMD_DO_SET_MODE);
+                    assert_eq!((c.param1, c.param2, c.param3), (1.0, p2, 0.0));
+                }
+                m => panic!("not a COMMAND_LONG: {m:?}"),
             }
         }
     }
