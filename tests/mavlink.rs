@@ -1,6 +1,8 @@
 //! Issue 25: `swarmloc agent --shim mavlink` flies a JSBSim vehicle
 //! (`scripts/vehicle/jsbsim_vehicle.py`, JSBSim + pymavlink from the test venv) as an
-//! agent of a launched swarm, over real MAVLink 2 on UDP.
+//! agent of a launched swarm, over real MAVLink 2 on UDP. Issue 41: the same command
+//! flies it as ArduPlane (GUIDED) or as PX4 (OFFBOARD, `--personality px4`), telling
+//! which from its HEARTBEAT.
 
 use crate::pyshim::python;
 use crate::util::*;
@@ -82,18 +84,30 @@ fn scratch_left(pid: u32) -> Vec<PathBuf> {
 
 /// The JSBSim vehicle of agent `agent` (`extra` has its `--mavlink`).
 fn vehicle(agent: usize, extra: &[&str]) -> Killed {
-    let child = Command::new(python())
-        .arg(root().join("scripts/vehicle/jsbsim_vehicle.py"))
-        .args(["--scenario", &scenario(), "--agent", &agent.to_string()])
-        .args(["--seed", "3"])
-        // Its own deadline: a vehicle left behind ends by itself.
-        .args(["--exit-after-s", "300"])
-        .args(extra)
+    vehicle_in(&scenario(), agent, extra)
+}
+
+/// [`vehicle`] flying scenario file `scen`.
+fn vehicle_in(scen: &str, agent: usize, extra: &[&str]) -> Killed {
+    let child = vehicle_command(scen, agent, extra)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .expect("the vehicle starts");
     Killed(Some(child))
+}
+
+/// The command line of the JSBSim vehicle of agent `agent` in scenario file `scen`
+/// (`extra` has its `--mavlink`), with its own deadline.
+pub(crate) fn vehicle_command(scen: &str, agent: usize, extra: &[&str]) -> Command {
+    let mut c = Command::new(python());
+    c.arg(root().join("scripts/vehicle/jsbsim_vehicle.py"))
+        .args(["--scenario", scen, "--agent", &agent.to_string()])
+        .args(["--seed", "3"])
+        // Its own deadline: a vehicle left behind ends by itself.
+        .args(["--exit-after-s", "300"])
+        .args(extra);
+    c
 }
 
 /// `swarmloc agent --id I --shim mavlink` in run `run_id` (`extra` has its
@@ -104,6 +118,11 @@ fn shim(run_id: &str, i: usize, extra: &[&str]) -> Child {
 
 /// [`shim`] in a trial given by `trial` (the scenario options after `--scenario`).
 fn shim_of(run_id: &str, i: usize, trial: &[&str], extra: &[&str]) -> Child {
+    shim_in(&scenario(), run_id, i, trial, extra)
+}
+
+/// [`shim_of`] in scenario file `scen`.
+fn shim_in(scen: &str, run_id: &str, i: usize, trial: &[&str], extra: &[&str]) -> Child {
     Command::new(env!("CARGO_BIN_EXE_swarmloc"))
         .args([
             "agent",
@@ -114,7 +133,7 @@ fn shim_of(run_id: &str, i: usize, trial: &[&str], extra: &[&str]) -> Child {
             "--run-id",
             run_id,
         ])
-        .args(["--scenario", &scenario()])
+        .args(["--scenario", scen])
         .args(trial)
         .args(extra)
         .stdout(Stdio::null())
@@ -226,11 +245,14 @@ struct Flight {
     relay: Vec<(u64, u64)>,
 }
 
-/// Options of a flight beyond its link: more arguments for the vehicles and the shims.
+/// Options of a flight beyond its link: more arguments for the vehicles and the shims,
+/// and the trial and scenario file instead of [`TRIAL`] and [`scenario`].
 #[derive(Default)]
 struct Tweaks<'a> {
     vehicle: &'a [&'a str],
     shim: &'a [&'a str],
+    trial: Option<&'a [&'a str]>,
+    scenario: Option<&'a str>,
 }
 
 /// What a flight's processes gave: the launcher's, the shims' and the vehicles' ends.
@@ -252,7 +274,20 @@ fn fly(
     link: Link,
     tlog: Option<&Path>,
 ) -> Flight {
-    let ends = fly_with(dir, tag, agents, free, link, tlog, &Tweaks::default());
+    fly_ok(dir, tag, agents, free, link, tlog, &Tweaks::default())
+}
+
+/// [`fly`] with `tweaks`.
+fn fly_ok(
+    dir: &Path,
+    tag: &str,
+    agents: &[usize],
+    free: Option<f64>,
+    link: Link,
+    tlog: Option<&Path>,
+    tweaks: &Tweaks,
+) -> Flight {
+    let ends = fly_with(dir, tag, agents, free, link, tlog, tweaks);
     let shim_errs: Vec<String> = ends.shims.iter().map(stderr).collect();
     assert!(
         ends.launched.status.success(),
@@ -284,13 +319,15 @@ fn fly_with(
 ) -> Ends {
     let run_id = format!("mav-{tag}-{}", std::process::id());
     let deadline = Instant::now() + Duration::from_secs(240);
+    let scen = tweaks.scenario.map_or_else(scenario, str::to_string);
+    let trial = tweaks.trial.unwrap_or(&TRIAL);
     let mut extra = vec![
         "--scenario".to_string(),
-        scenario(),
+        scen.clone(),
         "--join-timeout-s".into(),
         "60".into(),
     ];
-    extra.extend(TRIAL.iter().map(|a| a.to_string()));
+    extra.extend(trial.iter().map(|a| a.to_string()));
     if let Some(k) = free {
         extra.extend([
             "--pace".into(),
@@ -348,11 +385,11 @@ fn fly_with(
         vehicle_args.extend(["--mavlink".into(), vehicle_addr, "--baud".into(), "57600".into()]);
         vehicle_args.extend(tweaks.vehicle.iter().map(|a| a.to_string()));
         let vehicle_args: Vec<&str> = vehicle_args.iter().map(String::as_str).collect();
-        vehicles.push(vehicle(i, &vehicle_args));
+        vehicles.push(vehicle_in(&scen, i, &vehicle_args));
         shim_args.extend(["--mavlink".into(), shim_addr]);
         shim_args.extend(tweaks.shim.iter().map(|a| a.to_string()));
         let shim_args: Vec<&str> = shim_args.iter().map(String::as_str).collect();
-        shims.push(shim(&run_id, i, &shim_args));
+        shims.push(shim_in(&scen, &run_id, i, trial, &shim_args));
     }
     // Wait for the launcher (killed at the flight's deadline), then for each shim
     // (killed 30 s after the launcher).
@@ -534,12 +571,34 @@ fn the_mavlink_options_are_checked() {
                 "mavlink",
                 "--mavlink",
                 "udpin:0.0.0.0:1",
-                "--mavlink-start",
-                "fix",
-                "--connect",
-                "tcp/127.0.0.1:1",
+                "--mavlink-autopilot",
+                "px4",
+                "--mavlink-type-mask",
+                "definition",
             ],
-            "`--mavlink-start fix` is not carried over `--connect` (Zenoh) yet",
+            "`--mavlink-type-mask` chooses an ArduPilot vehicle's reading of the mask: PX4 reads the MAVLink definition",
+        ),
+        (
+            vec![
+                "--shim",
+                "mavlink",
+                "--mavlink",
+                "udpin:0.0.0.0:1",
+                "--mavlink-mode-timeout-s",
+                "-1",
+            ],
+            "`--mavlink-mode-timeout-s` must be a finite number > 0, got -1",
+        ),
+        (
+            vec![
+                "--shim",
+                "mavlink",
+                "--mavlink",
+                "udpin:0.0.0.0:1",
+                "--mavlink-autopilot",
+                "inav",
+            ],
+            "invalid value 'inav' for '--mavlink-autopilot <AUTOPILOT>'",
         ),
     ] {
         let mut a = vec!["agent", "--id", "2", "--run-id", "mav-bad"];
@@ -650,6 +709,7 @@ fn a_vehicle_away_from_its_scenario_start_reports_its_fix_as_its_start_and_is_tr
         &Tweaks {
             vehicle: &OFFSET,
             shim: &["--mavlink-start", "fix"],
+            ..Default::default()
         },
     );
     assert!(
@@ -699,6 +759,7 @@ fn a_vehicle_away_from_its_scenario_start_reports_its_fix_as_its_start_and_is_tr
         &Tweaks {
             vehicle: &OFFSET,
             shim: &["--mavlink-start", "scenario"],
+            ..Default::default()
         },
     );
     assert!(!ends.launched.status.success());
@@ -931,16 +992,28 @@ fn a_vehicle_written_from_the_docs_alone_flies_agent_2_in_a_realtime_launch_and_
         stderr(&launched),
         stderr(&shim_out)
     );
-    let trace = read(&d.path().join("trace.csv"));
+    assert_converges(d.path(), "the clean-room vehicle");
+}
+
+/// The acceptance criteria of issue 25's flight, for the whole 150-tick jsbsim-c172
+/// mission in run directory `dir` flown by `who` as agent 2: every tick recorded, a
+/// sample at ≥ 135 of 150 ticks, the sign of ≥ 80 % of its clear bank commands flown,
+/// the target error at tick 150 below half of tick 0's, and agent 2's estimate within
+/// 10 % of the distance it flew.
+fn assert_converges(dir: &Path, who: &str) {
+    let trace = read(&dir.join("trace.csv"));
     let rows = trace.lines().count() - 1;
-    assert_eq!(rows, 151, "ticks 0..=150");
+    assert_eq!(rows, 151, "{who}: ticks 0..=150");
     // Realtime on a shared machine may miss a few ticks' samples, not many.
-    let sampled = sample_ticks(d.path(), 2).len();
-    assert!(sampled >= 135, "agent 2 had a sample at {sampled} of 150 ticks");
+    let sampled = sample_ticks(dir, 2).len();
+    assert!(
+        sampled >= 135,
+        "{who}: agent 2 had a sample at {sampled} of 150 ticks"
+    );
     // The vehicle flies the commands: where agent 2 was commanded a clear bank, the
     // bank it reports flying has that sign (a vehicle that dropped the setpoints would
     // fly straight, and its track would still be estimated well).
-    let inputs = read(&d.path().join("inputs.csv"));
+    let inputs = read(&dir.join("inputs.csv"));
     let bank_of = |kind: &str| -> std::collections::BTreeMap<u32, f64> {
         inputs
             .lines()
@@ -963,14 +1036,14 @@ fn a_vehicle_written_from_the_docs_alone_flies_agent_2_in_a_realtime_launch_and_
         .count();
     assert!(
         turns.len() >= 20 && followed * 10 >= turns.len() * 8,
-        "agent 2 flew the sign of {followed} of {} clear bank commands",
+        "{who}: agent 2 flew the sign of {followed} of {} clear bank commands",
         turns.len()
     );
     let target_err = track(&trace, "tick", "target_err_m");
     let err = |i: usize| target_err[i].1;
     assert!(
         err(150) < 0.5 * err(0),
-        "the target estimate did not converge: {:.0} m at tick 0, {:.0} m at tick 150",
+        "{who}: the target estimate did not converge: {:.0} m at tick 0, {:.0} m at tick 150",
         err(0),
         err(150)
     );
@@ -990,9 +1063,513 @@ fn a_vehicle_written_from_the_docs_alone_flies_agent_2_in_a_realtime_launch_and_
         .map(|(e, t)| (e.0 - t.0).hypot(e.1 - t.1))
         .filter(|d| d.is_finite())
         .fold(0.0, f64::max);
-    assert!(path > 5000.0, "agent 2 flew only {path:.0} m");
+    assert!(path > 5000.0, "{who}: agent 2 flew only {path:.0} m");
     assert!(
         worst < 0.1 * path,
-        "agent 2's estimate was up to {worst:.0} m off over a {path:.0} m flight"
+        "{who}: agent 2's estimate was up to {worst:.0} m off over a {path:.0} m flight"
     );
+}
+
+/// The PX4-like vehicle (`jsbsim_vehicle.py --personality px4`).
+const PX4: [&str; 2] = ["--personality", "px4"];
+
+/// The whole jsbsim-c172 mission (150 ticks, the scenario's 2000 particles), seed 3.
+const MISSION: [&str; 2] = ["--seed", "3"];
+
+/// Decodes a telemetry log with pymavlink's `mavlogdump.py`: one line per message.
+fn mavlogdump(tlog: &Path) -> String {
+    let dump = Command::new(python())
+        .arg(python().parent().unwrap().join("mavlogdump.py"))
+        .arg(tlog)
+        .output()
+        .unwrap();
+    assert!(dump.status.success(), "{}", stderr(&dump));
+    String::from_utf8_lossy(&dump.stdout).into_owned()
+}
+
+/// The value of `field` in one line of [`mavlogdump`] (`… field : value, …`).
+fn dumped(line: &str, field: &str) -> f64 {
+    let line = line.replace('{', "{ ");
+    let at = line
+        .find(&format!(" {field} : "))
+        .unwrap_or_else(|| panic!("no {field} in {line}"));
+    let rest = &line[at + field.len() + 4..];
+    let end = rest.find([',', '}']).unwrap_or(rest.len());
+    rest[..end].trim().parse().unwrap()
+}
+
+#[test]
+fn a_px4_like_vehicle_flies_agent_2_in_offboard_in_lockstep_and_two_flights_give_the_same_trace() {
+    let (a, b) = (tempdir(), tempdir());
+    let tlog = a.path().join("agent2.tlog");
+    let px4 = Tweaks {
+        vehicle: &PX4,
+        ..Default::default()
+    };
+    let first = fly_ok(a.path(), "px4a", &[2], None, Link::Udp, Some(&tlog), &px4);
+    let second = fly_ok(b.path(), "px4b", &[2], None, Link::Udp, None, &px4);
+    assert!(
+        first.trace == second.trace,
+        "two lockstep flights of the PX4-like vehicle gave different traces"
+    );
+    // Told from its HEARTBEAT (the shim was not told), read, and in OFFBOARD.
+    let err = &first.shims[0];
+    assert!(
+        err.contains(
+            ": PX4 (MAV_AUTOPILOT_PX4, version 1.15.4, a fixed wing, custom mode 196608), flown in OFFBOARD"
+        ),
+        "{err}"
+    );
+    assert!(err.contains("(PX4) is in OFFBOARD"), "{err}");
+    assert_eq!(sample_ticks(a.path(), 2), (1..=20).collect::<Vec<_>>());
+    swarmloc_ok(&["replay", &s(a.path())]);
+    let track = agent2_track(&first.trace);
+    assert_eq!(track[0], (500.0, -1400.0));
+    let flown: f64 = track
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .sum();
+    assert!(
+        (20.0 * 40.0..20.0 * 50.0).contains(&flown),
+        "flew {flown} m in 20 s: {track:?}"
+    );
+    // The setpoints PX4 takes: the attitude and the thrust (type_mask 7), at 10 Hz of
+    // the vehicle's time (ten stamps a tick), with a thrust the hold moves; and the
+    // hold kept the height and the speed (PX4 itself holds neither in OFFBOARD).
+    let text = mavlogdump(&tlog);
+    let setpoints: Vec<&str> = text
+        .lines()
+        .filter(|l| l.contains("SET_ATTITUDE_TARGET {"))
+        .collect();
+    assert!(setpoints.iter().all(|l| dumped(l, "type_mask") == 7.0));
+    let mut stamps: Vec<u64> = setpoints
+        .iter()
+        .map(|l| dumped(l, "time_boot_ms") as u64)
+        .collect();
+    stamps.dedup();
+    assert_eq!(
+        stamps.iter().filter(|&&t| t > 0).copied().collect::<Vec<_>>(),
+        (1..=200).map(|k| 100 * k).collect::<Vec<_>>()
+    );
+    let thrusts: Vec<f64> = setpoints.iter().map(|l| dumped(l, "thrust")).collect();
+    assert!(thrusts.iter().all(|t| (0.0..=1.0).contains(t)) && thrusts.iter().any(|t| *t != thrusts[0]));
+    for l in text.lines().filter(|l| l.contains("LOCAL_POSITION_NED {")) {
+        let (z, v) = (dumped(l, "z"), dumped(l, "vx").hypot(dumped(l, "vy")));
+        assert!(
+            z.abs() < 30.0 && (38.0..52.0).contains(&v),
+            "height {z} m, speed {v} m/s: {l}"
+        );
+    }
+}
+
+/// One free-running flight of the whole mission, the JSBSim vehicle as agent 2 with
+/// `personality` at a speed-up of 5 under `--pace realtime --time-scale 5`, the shim
+/// with exactly `shim_args` (its address appended): it converges as the acceptance
+/// flight does.
+fn free_mission_converges(personality: &str, shim_args: &[&str]) {
+    let d = tempdir();
+    let vehicle = ["--personality", personality];
+    let f = fly_ok(
+        d.path(),
+        &format!("free-{personality}"),
+        &[2],
+        Some(5.0),
+        Link::Udp,
+        None,
+        &Tweaks {
+            vehicle: &vehicle,
+            shim: shim_args,
+            trial: Some(&MISSION),
+            scenario: None,
+        },
+    );
+    let err = &f.shims[0];
+    let (name, mode) = match personality {
+        "px4" => ("PX4", "OFFBOARD"),
+        _ => ("ArduPlane", "GUIDED"),
+    };
+    assert!(err.contains(&format!("({name}) is in {mode}")), "{err}");
+    assert_converges(d.path(), &format!("the {name}-like vehicle, free-running"));
+}
+
+#[test]
+fn one_shim_command_flies_the_arduplane_and_the_px4_like_vehicle_free_running_and_each_converges() {
+    // `swarmloc agent --shim mavlink --mavlink ADDR` and nothing that names the
+    // autopilot: the shim tells each vehicle from its HEARTBEAT, both ways round.
+    let same: [&str; 0] = [];
+    free_mission_converges("arduplane", &same);
+    free_mission_converges("px4", &same);
+}
+
+#[test]
+fn a_px4_like_vehicle_flies_the_whole_mission_in_lockstep_and_converges() {
+    let d = tempdir();
+    fly_ok(
+        d.path(),
+        "px4-mission",
+        &[2],
+        None,
+        Link::Udp,
+        None,
+        &Tweaks {
+            vehicle: &PX4,
+            trial: Some(&MISSION),
+            ..Default::default()
+        },
+    );
+    assert_eq!(sample_ticks(d.path(), 2), (1..=150).collect::<Vec<_>>());
+    assert_converges(d.path(), "the PX4-like vehicle, lockstep");
+}
+
+/// The one line a shim whose PX4 left OFFBOARD at 40 s ends with.
+const LEFT_OFFBOARD: &str = "(PX4) left OFFBOARD during tick 41: its HEARTBEAT reports AUTO.LOITER (custom mode \
+     0x03040000: main mode 4, sub-mode 3) (a failsafe, or a pilot taking over); it no longer flies the swarm's \
+     commands and is not asked back: agent lost";
+
+#[test]
+fn a_px4_like_vehicle_that_leaves_offboard_at_tick_40_is_a_lost_agent_and_the_run_finishes() {
+    // On this host (`--external-agent 2`): the shim ends with one line naming PX4 and
+    // its fallback mode (it does not ask PX4 back into OFFBOARD); the estimator stops
+    // waiting for agent 2 at tick 41 and the run finishes without it.
+    let d = tempdir();
+    let trial = ["--particles", "300", "--ticks", "60", "--seed", "3"];
+    let vehicle = ["--personality", "px4", "--leave-mode-at-s", "40"];
+    let ends = fly_with(
+        d.path(),
+        "px4-left",
+        &[2],
+        None,
+        Link::Udp,
+        None,
+        &Tweaks {
+            vehicle: &vehicle,
+            trial: Some(&trial),
+            ..Default::default()
+        },
+    );
+    let (launch_err, shim_err) = (stderr(&ends.launched), stderr(&ends.shims[0]));
+    assert!(
+        ends.launched.status.success(),
+        "launch: {launch_err}\nshim: {shim_err}\nvehicle: {:?}",
+        ends.vehicles
+    );
+    assert_eq!(ends.shims[0].status.code(), Some(1), "{shim_err}");
+    assert!(shim_err.contains(LEFT_OFFBOARD), "{shim_err}");
+    assert!(!shim_err.contains("asking it back"), "{shim_err}");
+    assert_eq!(
+        read(&d.path().join("trace.csv")).lines().count(),
+        62,
+        "ticks 0..=60"
+    );
+    assert_eq!(sample_ticks(d.path(), 2), (1..=40).collect::<Vec<_>>());
+    let estimator = read(&d.path().join("logs/estimator.log"));
+    assert!(
+        estimator.contains(
+            "tick 41: no sample from agent 2 by the deadline; not waiting for it until it sends one"
+        ),
+        "{estimator}"
+    );
+    let sum: serde_json::Value = serde_json::from_str(&read(&d.path().join("summary.json"))).unwrap();
+    assert_eq!(
+        sum["swarm"]["missing_samples"][2],
+        serde_json::json!({"count": 20, "ranges": [[41, 60]]})
+    );
+
+    // Over Zenoh (`--remote-agent 2`, loopback): the ending shim closes its link, and
+    // the ground station lists agent 2 among its lost agents.
+    let g = tempdir();
+    let run_id = format!("mav-left-z-{}", std::process::id());
+    let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let ep = format!("tcp/127.0.0.1:{}", tcp.local_addr().unwrap().port());
+    drop(tcp);
+    let launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["launch", "--out", &s(g.path()), "--run-id", &run_id])
+        .args(["--remote-agent", "2", "--listen", &ep, "--join-timeout-s", "60"])
+        .args(["--scenario", &scenario()])
+        .args(trial)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the ground station starts");
+    let port = free_port();
+    let to = format!("udpout:127.0.0.1:{port}");
+    let mut v_args = vec!["--clock", "lockstep", "--mavlink", &to];
+    v_args.extend(vehicle);
+    let v = vehicle_in(&scenario(), 2, &v_args);
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let agent = shim_of(
+        &run_id,
+        2,
+        &trial,
+        &["--mavlink", &addr, "--mavlink-lockstep", "--connect", &ep],
+    );
+    let (launched, in_time) = wait_until(launcher, Instant::now() + Duration::from_secs(240));
+    let (agent_out, _) = wait_until(agent, Instant::now() + Duration::from_secs(30));
+    v.finish();
+    let (launch_err, agent_err) = (stderr(&launched), stderr(&agent_out));
+    assert!(
+        in_time && launched.status.success(),
+        "launch: {launch_err}\nshim: {agent_err}"
+    );
+    assert!(agent_err.contains(LEFT_OFFBOARD), "{agent_err}");
+    assert!(
+        launch_err.contains("swarmloc launch: lost agent 2: its link closed after tick"),
+        "{launch_err}"
+    );
+    let sum: serde_json::Value = serde_json::from_str(&read(&g.path().join("summary.json"))).unwrap();
+    let lost = &sum["swarm"]["lost_agents"];
+    assert_eq!(lost.as_array().map(Vec::len), Some(1), "{lost}");
+    assert_eq!(lost[0]["agent"], 2, "{lost}");
+    // (noticed after the last row the recorder had written then, which may lag tick 40)
+    assert!(lost[0].get("rejoined_after_tick").is_none(), "{lost}");
+    assert_eq!(sample_ticks(g.path(), 2), (1..=40).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_vehicle_that_never_enters_the_mode_fails_the_agent_naming_its_autopilot_and_the_mode_it_reports() {
+    for (vehicle_args, shim_args, want) in [
+        (
+            vec!["--stuck-mode"],
+            vec![],
+            "(ArduPlane) accepted MAV_CMD_DO_SET_MODE but did not enter GUIDED within 2 s: its HEARTBEAT reports \
+             FBWA (custom mode 5)",
+        ),
+        (
+            vec!["--personality", "px4", "--stuck-mode"],
+            vec![],
+            "(PX4) accepted MAV_CMD_DO_SET_MODE but did not enter OFFBOARD within 2 s: its HEARTBEAT reports POSCTL \
+             (custom mode 0x00030000: main mode 3, sub-mode 0)",
+        ),
+        // The issue's reproduction: a PX4 spoken to as ArduPlane ACKs DO_SET_MODE 15
+        // (PX4's Commander accepts a main mode it does not know, changing nothing) and
+        // stays where it is; it once looked present at every tick.
+        (
+            vec!["--personality", "px4"],
+            vec!["--mavlink-autopilot", "arduplane"],
+            "(ArduPlane) accepted MAV_CMD_DO_SET_MODE but did not enter GUIDED within 2 s: its HEARTBEAT reports an \
+             unknown mode (custom mode 196608)",
+        ),
+    ] {
+        let port = free_port();
+        let run_id = format!("mav-stuck-{}", std::process::id());
+        let to = format!("udpout:127.0.0.1:{port}");
+        let mut v = vec!["--clock", "lockstep", "--mavlink", &to];
+        v.extend(&vehicle_args);
+        let _v = vehicle(2, &v);
+        let addr = format!("udpin:127.0.0.1:{port}");
+        let mut a = vec![
+            "--mavlink",
+            &addr,
+            "--mavlink-timeout-s",
+            "30",
+            "--mavlink-mode-timeout-s",
+            "2",
+        ];
+        a.extend(&shim_args);
+        let child = shim(&run_id, 2, &a);
+        // Far beyond the 2 s asked for: the shim must end by itself.
+        let (out, by_itself) = wait_until(child, Instant::now() + Duration::from_secs(120));
+        let err = stderr(&out);
+        assert!(by_itself, "the shim did not give up by itself: {err}");
+        assert_eq!(out.status.code(), Some(1), "{err}");
+        assert!(
+            err.contains(&format!("agent-2: the vehicle at udpin:127.0.0.1:{port} {want}")),
+            "{vehicle_args:?} {shim_args:?}: {err}"
+        );
+    }
+}
+
+#[test]
+fn an_autopilot_the_shim_does_not_know_is_refused_naming_it() {
+    let port = free_port();
+    let run_id = format!("mav-unknown-{}", std::process::id());
+    let to = format!("udpout:127.0.0.1:{port}");
+    let _v = vehicle(
+        2,
+        &["--clock", "lockstep", "--autopilot-id", "0", "--mavlink", &to],
+    );
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let (out, _) = wait_until(
+        shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "30"]),
+        Instant::now() + Duration::from_secs(120),
+    );
+    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains(&format!(
+            "agent-2: the vehicle at udpin:127.0.0.1:{port} is autopilot MAV_AUTOPILOT_GENERIC (0), neither \
+             ArduPilot (3) nor PX4 (12): the shim flies ArduPlane (GUIDED) and PX4 (OFFBOARD); \
+             `--mavlink-autopilot arduplane` or `px4` flies it as one of them"
+        )),
+        "{err}"
+    );
+    // It never asked for a mode.
+    assert!(!err.contains("DO_SET_MODE"), "{err}");
+}
+
+#[test]
+fn the_px4_like_vehicle_takes_offboard_only_behind_a_stream_and_leaves_it_when_the_stream_stops() {
+    // The vehicle's own rules, driven by a bare pymavlink ground station: OFFBOARD is
+    // refused for now without a setpoint stream and with one PX4 does not read as an
+    // attitude (ArduPlane's 198), taken with a stream of mask 7, and left for Hold
+    // (AUTO.LOITER) once no setpoint came for COM_OF_LOSS_T (1 s).
+    let port = free_port();
+    let to = format!("udpout:127.0.0.1:{port}");
+    let v = vehicle(
+        2,
+        &["--personality", "px4", "--clock", "lockstep", "--mavlink", &to],
+    );
+    let script = r#"
+import os, time
+os.environ["MAVLINK20"] = "1"
+from pymavlink import mavutil
+m = mavutil.mavlink_connection("udpin:127.0.0.1:PORT", source_system=255, source_component=190, dialect="common")
+m.wait_heartbeat(timeout=60)
+seen = {"mode": None}
+def pump(seconds, ack=False):
+    # Reads for that long (or, with ack, until DO_SET_MODE's COMMAND_ACK), keeping the
+    # newest HEARTBEAT's mode.
+    until = time.time() + seconds
+    while time.time() < until:
+        msg = m.recv_match(blocking=True, timeout=0.02)
+        if msg is None:
+            continue
+        if msg.get_type() == "HEARTBEAT":
+            seen["mode"] = msg.custom_mode
+        if ack and msg.get_type() == "COMMAND_ACK" and msg.command == 176:
+            return msg.result
+    return None
+def set_offboard():
+    m.mav.command_long_send(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
+    return pump(10, ack=True)
+def stream(mask, n):
+    for _ in range(n):
+        m.mav.set_attitude_target_send(0, 1, 1, mask, [1, 0, 0, 0], 0, 0, 0, 0.6)
+        pump(0.1)
+print("none", set_offboard())
+stream(198, 12)
+print("198", set_offboard())
+stream(7, 12)
+print("7", set_offboard(), seen["mode"])
+pump(1.5)
+print("stopped", seen["mode"])
+"#
+    .replace("PORT", &port.to_string());
+    let out = Command::new(python()).args(["-c", &script]).output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    let vehicle_err = stderr(&v.finish());
+    assert!(out.status.success(), "{}\nvehicle: {vehicle_err}", stderr(&out));
+    // MAV_RESULT_TEMPORARILY_REJECTED (1) twice, then ACCEPTED (0) and OFFBOARD
+    // (6 << 16), then AUTO.LOITER (4 << 16 | 3 << 24).
+    assert_eq!(
+        text.lines().collect::<Vec<_>>(),
+        ["none 1", "198 1", "7 0 393216", "stopped 50593792"],
+        "vehicle: {vehicle_err}"
+    );
+    assert!(vehicle_err.contains("offboard-loss failsafe"), "{vehicle_err}");
+}
+
+/// The jsbsim-c172 scenario placed on the Earth (PX4 SITL's default home, Zurich), in
+/// `dir`.
+fn scenario_on_the_earth(dir: &Path) -> String {
+    let text = read(&root().join("common/scenarios/jsbsim-c172.toml"));
+    let path = dir.join("jsbsim-c172-gps.toml");
+    std::fs::write(
+        &path,
+        format!("{text}\n[origin]\nlat_deg = 47.397742\nlon_deg = 8.545594\n"),
+    )
+    .unwrap();
+    s(&path)
+}
+
+#[test]
+fn a_gps_fix_on_the_scenarios_origin_gives_the_start_and_the_truth_when_the_local_frame_is_elsewhere() {
+    // The vehicle's LOCAL_POSITION_NED origin (its EKF's) 2.2 km from the scenario's
+    // origin, as a real aircraft's is wherever it booted: its GPS fix, put on the
+    // scenario's tangent plane, is the start and the truth, on either autopilot.
+    let work = tempdir();
+    let scen = scenario_on_the_earth(work.path());
+    for personality in ["arduplane", "px4"] {
+        let d = tempdir();
+        let tlog = d.path().join("agent2.tlog");
+        let vehicle = [
+            "--personality",
+            personality,
+            "--ekf-origin-offset-m",
+            "1000",
+            "-2000",
+        ];
+        let f = fly_ok(
+            d.path(),
+            &format!("gps-{personality}"),
+            &[2],
+            None,
+            Link::Udp,
+            Some(&tlog),
+            &Tweaks {
+                vehicle: &vehicle,
+                shim: &["--mavlink-start", "fix"],
+                scenario: Some(&scen),
+                ..Default::default()
+            },
+        );
+        assert!(
+            f.shims[0].contains(
+                "the vehicle's fixes are its GPS (GLOBAL_POSITION_INT) on the tangent plane at the scenario's origin \
+                 (47.397742, 8.545594)"
+            ),
+            "{}",
+            f.shims[0]
+        );
+        let rows = agent2_estimates(&f.trace);
+        // GLOBAL_POSITION_INT's 1e-7 degrees are about a centimetre.
+        let ((ex, ey), (tx, ty)) = rows[0];
+        assert!(
+            (tx - 500.0).abs() < 0.02 && (ty + 1400.0).abs() < 0.02,
+            "{personality}: {:?}",
+            rows[0]
+        );
+        assert!(
+            (ex - tx).abs() < 1e-6 && (ey - ty).abs() < 1e-6,
+            "{personality}: the prior is the fix"
+        );
+        assert_eq!(
+            sample_ticks(d.path(), 2),
+            (1..=20).collect::<Vec<_>>(),
+            "{personality}"
+        );
+        // Each tick's truth is where the vehicle's own LOCAL_POSITION_NED of that
+        // instant puts it once its EKF origin's offset is added (the two tangent planes,
+        // 2.2 km apart, differ by less than a metre here), never that position itself.
+        let text = mavlogdump(&tlog);
+        let mut local: std::collections::BTreeMap<u64, (f64, f64)> = Default::default();
+        for l in text.lines().filter(|l| l.contains("LOCAL_POSITION_NED {")) {
+            local.insert(dumped(l, "time_boot_ms") as u64, (dumped(l, "y"), dumped(l, "x")));
+        }
+        for (t, (_, (tx, ty))) in rows.iter().enumerate() {
+            let (e, n) = local[&(1000 * t as u64)];
+            let off = (tx - (e + 1000.0)).hypot(ty - (n - 2000.0));
+            assert!(
+                off < 1.0,
+                "{personality}: tick {t}: truth ({tx}, {ty}), local ({e}, {n})"
+            );
+        }
+        let track = agent2_track(&f.trace);
+        let flown: f64 = track
+            .windows(2)
+            .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+            .sum();
+        assert!(
+            (20.0 * 40.0..20.0 * 50.0).contains(&flown),
+            "{personality}: flew {flown} m"
+        );
+        // The filter follows it: the same trial without GPS (the local frame at the
+        // scenario's origin) ends 128 m off at tick 20; a frame 2.2 km off would not.
+        let ((ex, ey), (tx, ty)) = rows[20];
+        let err = (ex - tx).hypot(ey - ty);
+        assert!(
+            err < 250.0,
+            "{personality}: agent 2 ends {err} m from its estimate: {rows:?}"
+        );
+    }
 }
