@@ -1675,3 +1675,119 @@ fn the_python_zenoh_shim_claiming_a_linked_index_is_refused_with_the_line() {
     assert_eq!(claims.as_array().map(Vec::len), Some(1), "{claims}");
     assert_eq!(claims[0]["agent"], 2, "{claims}");
 }
+
+/// Issue 41: a free-running MAVLink aircraft flown from the remote host, 500 m from its
+/// scenario start when the swarm starts, reports its fix as its start over Zenoh: the
+/// ground station's estimator takes it as agent 2's prior, as it does for a local one.
+#[cfg(feature = "mavlink")]
+#[test]
+#[ignore = "needs root: network namespaces (`ip netns`), `unshare`, `openssl`"]
+fn a_free_running_remote_aircraft_takes_its_fix_as_its_prior_over_zenoh() {
+    use crate::mavlink::vehicle_args;
+    let hosts = Hosts::new();
+    let run = hosts.secured("zfix", 7447, "change-me");
+    let (l, cfg) = (&run.out, &run.cfg);
+    let (run_id, ep, ld, gc, rc) = run.args.clone();
+    let scen = s(&Path::new(env!("CARGO_MANIFEST_DIR")).join("common/scenarios/jsbsim-c172.toml"));
+    let trial = [
+        "--scenario",
+        &scen,
+        "--particles",
+        "300",
+        "--ticks",
+        "20",
+        "--seed",
+        "3",
+    ];
+    let pace = ["--pace", "realtime", "--time-scale", "2"];
+    let mut launch = hosts.launch(
+        &[
+            &["--out", &ld, "--run-id", &run_id, "--remote-agent", "2"][..],
+            &["--listen", &ep, "--zenoh-config", &gc, "--join-timeout-s", "60"],
+            &trial,
+            &pace,
+        ]
+        .concat(),
+    );
+    let mut ground = piped({
+        launch.stdin(Stdio::null());
+        launch
+    });
+    let ground_err = Collected::of(&mut ground);
+    // The vehicle on the remote host, 400 m east and 300 m north of agent 2's scenario
+    // start (500, -1400), flying on its own clock twice as fast as the wall's.
+    let port = 14_550;
+    let mut vehicle = Command::new("ip")
+        .args(["netns", "exec", &hosts.remote])
+        .arg(crate::pyshim::python())
+        .args(vehicle_args(
+            &scen,
+            2,
+            &[
+                "--clock",
+                "free",
+                "--speedup",
+                "2",
+                "--start-offset-m",
+                "400",
+                "300",
+                "--mavlink",
+                &format!("udpout:127.0.0.1:{port}"),
+            ],
+        ))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let vehicle_err = Collected::of(&mut vehicle);
+    let shm = cfg.path().join("remote-shm.txt");
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let mut agent = piped(
+        hosts.agent(
+            &shm,
+            &[
+                &["--id", "2", "--shim", "mavlink", "--mavlink", &addr][..],
+                &["--connect", &ep, "--zenoh-config", &rc, "--run-id", &run_id],
+                &trial,
+            ]
+            .concat(),
+        ),
+    );
+    let agent_err = Collected::of(&mut agent);
+    let st = ground.wait().unwrap();
+    assert!(
+        st.success(),
+        "launch: {}\nagent: {}\nvehicle: {}",
+        ground_err.all(),
+        agent_err.all(),
+        vehicle_err.text()
+    );
+    assert!(agent.wait().unwrap().success(), "agent: {}", agent_err.all());
+    // The start came over the link: it is agent 2's prior and in the input log.
+    let inputs = read(&l.path().join("inputs.csv"));
+    assert!(inputs.contains("proposed,0,start_x_m,2,900,"), "{inputs}");
+    assert!(inputs.contains("proposed,0,start_y_m,2,-1100,"), "{inputs}");
+    let trace = read(&l.path().join("trace.csv"));
+    let mut lines = trace.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
+    let rows: Vec<Vec<f64>> = lines
+        .map(|r| r.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect())
+        .collect();
+    let (ex, ey, tx, ty) = (col("est_x_2"), col("est_y_2"), col("true_x_2"), col("true_y_2"));
+    assert_eq!((rows[0][tx], rows[0][ty]), (900.0, -1100.0));
+    assert!(
+        (rows[0][ex] - 900.0).abs() < 1e-6 && (rows[0][ey] + 1100.0).abs() < 1e-6,
+        "{:?}",
+        rows[0]
+    );
+    // The filter follows the aircraft from there (free-running, so not the same bytes
+    // twice: 118 m in one run here); with the scenario's start, 500 m off, as
+    // its prior the lockstep flight from this fix ends 577 m off (docs/mavlink.md).
+    let err = (rows[20][ex] - rows[20][tx]).hypot(rows[20][ey] - rows[20][ty]);
+    assert!(err < 250.0, "agent 2 ends {err} m from its estimate");
+    let sum = summary(l.path());
+    assert_eq!(sum["swarm"]["remote_agents"], serde_json::json!([2]));
+    assert_eq!(sum["swarm"]["lost_agents"], serde_json::json!([]));
+    assert_eq!(read(&shm), "", "the remote host's /dev/shm");
+}

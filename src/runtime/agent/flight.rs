@@ -106,25 +106,9 @@ impl AgentConfig {
         if i >= n_v {
             return Err(InputError(format!("`--id` must be < {n_v} agents, got {i}")).into());
         }
-        let mut mavlink = MavlinkConfig::from_args(&args.mavlink)?;
-        if link.is_some()
-            && let Some(m) = &mut mavlink
-            && m.reports_start()
-        {
-            // The Zenoh link carries no start message yet (docs/mavlink.md).
-            if args.mavlink.mavlink_start.is_some() {
-                return Err(InputError(
-                    "`--mavlink-start fix` is not carried over `--connect` (Zenoh) yet: use \
-                     `--mavlink-start scenario` (the scenario's start is the prior)"
-                        .into(),
-                )
-                .into());
-            }
-            tracing::info!(
-                "agent: over `--connect` the prior is the scenario's start (the Zenoh link carries no start message)"
-            );
-            m.keep_scenario_start();
-        }
+        // Over `--connect` too, a vehicle's fix goes to the estimator as its start
+        // (the Zenoh link carries it, `runtime::agent::remote`).
+        let mavlink = MavlinkConfig::from_args(&args.mavlink)?;
         match (args.shim, &mavlink) {
             (Some(ShimKind::Mavlink), None) => {
                 return Err(InputError(

@@ -11,7 +11,10 @@
 //! another live link holds is refused: the agent says the ground station's one line at
 //! once, flies nothing (it ignores START and the controls), and ends with that line
 //! (exit 1) after `--link-timeout-s`, or at STOP, unless the holder's link closes
-//! first and the ground station grants the index to it. It waits for the ground
+//! first and the ground station grants the index to it. An agent that reports its own
+//! start (a MAVLink vehicle's fix) declares `agent/<i>/start-port/<zid>` before its
+//! link token and, granted, puts its start on `agent/<i>/start` with its link id
+//! attached. It waits for the ground
 //! station's token at most `--link-timeout-s`, at the start and after a lost link
 //! (Zenoh reconnects by itself and the agent claims again; the ground station then
 //! counts the agent as rejoined), and ends on STOP like every agent.
@@ -25,7 +28,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::{self, Receiver, RecvTimeoutError};
 use std::time::Instant;
-use swarmloc_common::wire::{AgentSample, Control, Truth, lifecycle, names};
+use swarmloc_common::wire::{AgentSample, AgentStart, Control, Truth, lifecycle, names};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
@@ -63,6 +66,9 @@ struct ZenohLink {
     link_id: Vec<u8>,
     token_key: String,
     token: Option<zenoh::liveliness::LivelinessToken>,
+    /// With a start to report: its token's key, the token, and the publisher.
+    start_port: Option<(String, zenoh::pubsub::Publisher<'static>)>,
+    start_token: Option<zenoh::liveliness::LivelinessToken>,
     rx: Receiver<Down>,
     controls: VecDeque<Control>,
     sample_pub: zenoh::pubsub::Publisher<'static>,
@@ -156,6 +162,14 @@ impl ZenohLink {
             .map_err(zerr("failed to watch the ground station"))?;
         let sample_pub = link::publisher(&session, names::sample(run, i))?;
         let truth_pub = link::publisher(&session, names::truth(run, i))?;
+        let start_port = if cfg.reports_start() {
+            Some((
+                link::start_port_token(run, i, &link_id),
+                link::publisher(&session, names::start(run, i))?,
+            ))
+        } else {
+            None
+        };
         let terminate = Arc::new(AtomicBool::new(false));
         let flag = Arc::clone(&terminate);
         // SIGINT (and SIGTERM where ctrlc handles it) end the loop cleanly.
@@ -168,6 +182,8 @@ impl ZenohLink {
             token_key: link::agent_token(run, i, &link_id),
             link_id: link::attachment(&link_id),
             token: None,
+            start_port,
+            start_token: None,
             rx,
             controls: VecDeque::new(),
             sample_pub,
@@ -268,6 +284,7 @@ impl ZenohLink {
 enum Pub {
     Sample,
     Truth,
+    Start,
 }
 
 impl ZenohLink {
@@ -281,6 +298,10 @@ impl ZenohLink {
         let (p, what) = match which {
             Pub::Sample => (&self.sample_pub, "the sample"),
             Pub::Truth => (&self.truth_pub, "the true pose"),
+            Pub::Start => match &self.start_port {
+                Some((_, p)) => (p, "the start"),
+                None => bail!("this agent declared no start port"),
+            },
         };
         p.put(bytes)
             .attachment(self.link_id.clone())
@@ -291,6 +312,21 @@ impl ZenohLink {
 
 impl AgentLink for ZenohLink {
     fn announce(&mut self) -> Result<()> {
+        if let Some((key, _)) = &self.start_port {
+            // First: the bridge looks for it when it grants this link the agent.
+            let token = self
+                .session
+                .liveliness()
+                .declare_token(key.clone())
+                .wait()
+                .map_err(|e| {
+                    anyhow!(
+                        "failed to declare the agent's start-port token: {}",
+                        link::user_message(&e.to_string())
+                    )
+                })?;
+            self.start_token = Some(token);
+        }
         let token = self
             .session
             .liveliness()
@@ -422,6 +458,10 @@ impl AgentLink for ZenohLink {
         self.put(Pub::Sample, bytemuck::bytes_of(&s))
     }
 
+    fn publish_start(&mut self, s: AgentStart) -> Result<()> {
+        self.put(Pub::Start, bytemuck::bytes_of(&s))
+    }
+
     /// The ground station's bridge notifies the estimator for each sample it relays.
     fn notify(&mut self) -> Result<()> {
         Ok(())
@@ -434,6 +474,7 @@ pub fn fly(cfg: &AgentConfig, lc: &LinkConfig, vehicle: &mut dyn Vehicle) -> Res
     let r = fly_over(cfg, &mut link, vehicle);
     // Withdraw the token first: the ground station sees the agent leave at once.
     drop(link.token.take());
+    drop(link.start_token.take());
     let _ = link.session.close().wait();
     r
 }

@@ -8,7 +8,10 @@
 //!   notifiers; relays every sample and true pose that comes over Zenoh, unchanged
 //!   but for a size check (the estimator's `SampleGate` judges the samples, the
 //!   recorder the true poses, as for local agents), and turns a remote agent's
-//!   liveliness token into its ready event, and the token's end into a lost link;
+//!   liveliness token into its ready event, and the token's end into a lost link; for
+//!   an agent that reports its own start (its link's `agent/<i>/start-port/<zid>`
+//!   token), it opens the agent's start publisher before that ready and relays its
+//!   start (from the holder's link only, like the rest);
 //! - **down** (ground → remote): relays the controls and the lifecycle events.
 //!
 //! Each remote agent index is bound to one live link at a time (`binding`): a token
@@ -36,7 +39,7 @@ use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
-use swarmloc_common::wire::{self, AgentSample, Truth, names};
+use swarmloc_common::wire::{self, AgentSample, AgentStart, Truth, names};
 use zenoh::Wait;
 use zenoh::sample::SampleKind;
 
@@ -119,7 +122,7 @@ impl Bridge {
             move |e: zenoh::Error| anyhow!("{what}: {}", link::user_message(&e.to_string()))
         };
         let mut subs = Vec::new();
-        for tail in ["sample", "truth"] {
+        for tail in ["sample", "truth", "start"] {
             let t = tx.clone();
             let r = run.clone();
             subs.push(
@@ -271,8 +274,30 @@ struct UpEnds {
     grace: Duration,
     latency_dir: Option<PathBuf>,
     relayed: Arc<RelayedReadies>,
-    /// For the links' addresses and the verdicts.
+    /// For the links' addresses, the verdicts and the agents' start-port tokens.
     session: zenoh::Session,
+}
+
+/// How long the bridge looks for a granted link's start-port token.
+const START_PORT_QUERY: Duration = Duration::from_secs(2);
+
+/// Whether the link `zid` that now holds remote agent `i` of `run` declared a
+/// start-port token (its agent reports its own start): asked of Zenoh when the link is
+/// granted the agent, so the answer does not depend on which of its two tokens reached
+/// the bridge first.
+fn reports_start(session: &zenoh::Session, run: &str, i: usize, zid: &str) -> Result<bool> {
+    let replies = session
+        .liveliness()
+        .get(link::start_port_token(run, i, zid))
+        .timeout(START_PORT_QUERY)
+        .wait()
+        .map_err(|e| {
+            anyhow!(
+                "failed to look for a remote agent's start port: {}",
+                link::user_message(&e.to_string())
+            )
+        })?;
+    Ok(replies.iter().any(|r| r.result().is_ok()))
 }
 
 /// The address the link of session `zid` comes from, as Zenoh gives it, or a clause
@@ -333,7 +358,7 @@ fn up_thread(
         let ready = ipc.ready_notifier()?;
         Ok((ipc, samples, truths, notifier, ready))
     })();
-    let (_ipc, samples, truths, notifier, ready_notifier) = match opened {
+    let (mut ipc, samples, truths, notifier, ready_notifier) = match opened {
         Ok(p) => {
             let _ = ready.send(Ok(()));
             p
@@ -347,6 +372,8 @@ fn up_thread(
     let mut dropped = Dropped::default();
     let mut bindings = Bindings::default();
     let mut unnamed_warned = false;
+    // The start publishers of the remote agents that report their start.
+    let mut starts: Vec<Option<Pub<AgentStart>>> = (0..n).map(|_| None).collect();
     let mut stopping_since: Option<Instant> = None;
     // The open tick: that of the last control relayed down (0 before the first).
     let open_tick = || last_control.lock().unwrap_or_else(|p| p.into_inner()).0;
@@ -399,6 +426,11 @@ fn up_thread(
                                 "swarmloc launch: remote agent {agent} linked from {address} (Zenoh session {zid}) \
                                  at tick {tick}"
                             );
+                            if starts[agent].is_none() && reports_start(&session, run, agent, &zid)? {
+                                // Before its ready: at START the estimator sees whose
+                                // start to wait for from the start services' publishers.
+                                starts[agent] = Some(ipc.start_publisher(agent)?);
+                            }
                             tell(&session, run, agent, &zid, &Verdict::Granted)?;
                             relayed.add(agent);
                             ready_notifier
@@ -465,6 +497,17 @@ fn up_thread(
                             truth_pub.send_copy(t).ix("failed to relay a true pose")?;
                         }
                         Err(e) => dropped.add("wrong size", &format!("{e} from agent {agent}")),
+                    },
+                    // The estimator and the recorder validate the start.
+                    "start" => match (&starts[agent], link::decode::<AgentStart>("a start", &bytes)) {
+                        (Some(p), Ok(s)) => {
+                            p.send_copy(s).ix("failed to relay a start")?;
+                        }
+                        (None, _) => dropped.add(
+                            "no start port",
+                            &format!("a start of agent {agent}, which declared no start-port token"),
+                        ),
+                        (_, Err(e)) => dropped.add("wrong size", &format!("{e} from agent {agent}")),
                     },
                     _ => {}
                 }

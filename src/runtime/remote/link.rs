@@ -324,6 +324,16 @@ pub fn link_id(session: &zenoh::Session) -> String {
     session.zid().to_string()
 }
 
+/// The liveliness token a remote agent that reports its own start (a MAVLink vehicle
+/// with `--mavlink-start fix`) declares, for its link `link` (its [`link_id`]), before
+/// its link token and for as long as it runs: when the bridge grants that link the
+/// agent, it looks for this token and then holds the agent's start port, as a local
+/// agent holds its own (docs/wire.md, "The start message"). Its start goes on
+/// `names::start` with the link attached, as its samples.
+pub fn start_port_token(run_id: &str, i: usize, link: &str) -> String {
+    format!("swarmloc/{run_id}/agent/{i}/start-port/{link}")
+}
+
 /// The liveliness token by which the link `link` (its [`link_id`]) claims remote agent
 /// `i` of `run_id`: its ready event once the ground station grants the claim.
 pub fn agent_token(run_id: &str, i: usize, link: &str) -> String {

@@ -207,10 +207,6 @@ impl MavlinkConfig {
     pub fn reports_start(&self) -> bool {
         self.reports_start
     }
-    /// Flies from the scenario's start instead (a link that carries no start).
-    pub fn keep_scenario_start(&mut self) {
-        self.reports_start = false;
-    }
 }
 
 /// `ADDR` is one of [`FORMS`], with a port or a baud rate that is a number.
