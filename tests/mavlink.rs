@@ -431,6 +431,15 @@ fn sample_ticks(dir: &Path, i: usize) -> Vec<u32> {
         .collect()
 }
 
+/// The length of a track (m), ticks without a position left out.
+fn path_length(track: &[(f64, f64)]) -> f64 {
+    track
+        .windows(2)
+        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
+        .filter(|d| d.is_finite())
+        .sum()
+}
+
 /// Per tick of `trace`, agent 2's true (x, y).
 fn agent2_track(trace: &str) -> Vec<(f64, f64)> {
     track(trace, "true_x_2", "true_y_2")
@@ -457,10 +466,7 @@ fn a_jsbsim_vehicle_flies_agent_2_in_lockstep_and_two_flights_give_the_same_trac
     let track = agent2_track(&first);
     assert_eq!(track.len(), 21);
     assert_eq!(track[0], (500.0, -1400.0));
-    let flown: f64 = track
-        .windows(2)
-        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-        .sum();
+    let flown = path_length(&track);
     assert!(
         (20.0 * 40.0..20.0 * 50.0).contains(&flown),
         "flew {flown} m in 20 s: {track:?}"
@@ -531,23 +537,44 @@ fn without_a_heartbeat_the_mavlink_shim_fails_naming_the_address() {
     );
 }
 
-#[test]
-fn a_vehicle_that_refuses_guided_is_a_clear_error() {
+/// A lockstep JSBSim vehicle of agent 2 with `vehicle_args`, and the shim alone (no
+/// swarm) with `shim_args`, which must end by itself (far within the test's own
+/// deadline) with exit 1: its stderr, and the address it was given.
+fn shim_alone_fails(vehicle_args: &[&str], shim_args: &[&str]) -> (String, String) {
     let port = free_port();
-    let run_id = format!("mav-refuse-{}", std::process::id());
+    let run_id = format!("mav-fails-{}", std::process::id());
     let to = format!("udpout:127.0.0.1:{port}");
-    let _v = vehicle(2, &["--clock", "lockstep", "--refuse-guided", "--mavlink", &to]);
+    let mut v = vec!["--clock", "lockstep", "--mavlink", &to];
+    v.extend(vehicle_args);
+    let _v = vehicle(2, &v);
     let addr = format!("udpin:127.0.0.1:{port}");
-    let child = shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "30"]);
-    let (out, _) = wait_until(child, Instant::now() + Duration::from_secs(120));
-    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
+    let mut a = vec!["--mavlink", &addr, "--mavlink-timeout-s", "30"];
+    a.extend(shim_args);
+    let (out, by_itself) = wait_until(shim(&run_id, 2, &a), Instant::now() + Duration::from_secs(120));
     let err = stderr(&out);
-    assert!(
-        err.contains(&format!(
-            "agent-2: the vehicle at udpin:127.0.0.1:{port} refused GUIDED (MAV_CMD_DO_SET_MODE, custom mode 15): MAV_RESULT_DENIED"
-        )),
-        "{err}"
-    );
+    assert!(by_itself, "the shim did not give up by itself: {err}");
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    (err, addr)
+}
+
+#[test]
+fn a_vehicle_that_refuses_the_mode_is_a_clear_error_on_either_autopilot() {
+    for (personality, want) in [
+        (
+            "arduplane",
+            "refused GUIDED (MAV_CMD_DO_SET_MODE, custom mode 15): MAV_RESULT_DENIED",
+        ),
+        (
+            "px4",
+            "refused OFFBOARD (MAV_CMD_DO_SET_MODE, main mode 6): MAV_RESULT_DENIED",
+        ),
+    ] {
+        let (err, addr) = shim_alone_fails(&["--personality", personality, "--refuse-guided"], &[]);
+        assert!(
+            err.contains(&format!("agent-2: the vehicle at {addr} {want}")),
+            "{err}"
+        );
+    }
 }
 
 #[test]
@@ -643,10 +670,7 @@ fn a_free_running_vehicle_at_a_speed_up_has_a_sample_every_tick_under_realtime_p
         f.shims
     );
     let track = agent2_track(&f.trace);
-    let flown: f64 = track
-        .windows(2)
-        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-        .sum();
+    let flown = path_length(&track);
     // About 45 m of the vehicle's time per tick, give or take the wall clock's jitter.
     assert!(
         (20.0 * 30.0..20.0 * 60.0).contains(&flown),
@@ -868,6 +892,48 @@ fn a_vehicle_killed_mid_run_is_a_lost_agent_and_restarted_it_rejoins() {
     assert!((60..=80).all(|t| ticks.contains(&t)), "{ticks:?}");
 }
 
+/// One lockstep flight of agent 2 with the shim as a remote agent (`--connect`) of a
+/// ground station (`launch --remote-agent 2 --listen`) over Zenoh on loopback, into
+/// `dir`: the ground station's output and the shim's, once both ended (the ground
+/// station within 240 s, the test fails otherwise).
+fn zenoh_flight(dir: &Path, tag: &str, trial: &[&str], vehicle_extra: &[&str]) -> (Output, Output) {
+    let run_id = format!("mav-{tag}-{}", std::process::id());
+    let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let ep = format!("tcp/127.0.0.1:{}", tcp.local_addr().unwrap().port());
+    drop(tcp);
+    let deadline = Instant::now() + Duration::from_secs(240);
+    let launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
+        .args(["launch", "--out", &s(dir), "--run-id", &run_id])
+        .args(["--remote-agent", "2", "--listen", &ep, "--join-timeout-s", "60"])
+        .args(["--scenario", &scenario()])
+        .args(trial)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("the ground station starts");
+    let port = free_port();
+    let to = format!("udpout:127.0.0.1:{port}");
+    let mut v_args = vec!["--clock", "lockstep", "--mavlink", &to];
+    v_args.extend(vehicle_extra);
+    let v = vehicle(2, &v_args);
+    let addr = format!("udpin:127.0.0.1:{port}");
+    let agent = shim_of(
+        &run_id,
+        2,
+        trial,
+        &["--mavlink", &addr, "--mavlink-lockstep", "--connect", &ep],
+    );
+    let (launched, in_time) = wait_until(launcher, deadline);
+    let (agent_out, _) = wait_until(agent, Instant::now() + Duration::from_secs(30));
+    v.finish();
+    assert!(
+        in_time,
+        "the flight over Zenoh took longer than 240 s: {}",
+        stderr(&launched)
+    );
+    (launched, agent_out)
+}
+
 #[test]
 fn a_jsbsim_vehicle_flies_agent_2_over_zenoh_and_gives_the_local_flights_trace() {
     // The same lockstep flight as agent 2 on this host, but with the shim as a remote
@@ -875,38 +941,7 @@ fn a_jsbsim_vehicle_flies_agent_2_over_zenoh_and_gives_the_local_flights_trace()
     // on loopback: the trace is byte for byte the local flight's.
     let (local, remote) = (tempdir(), tempdir());
     let want = fly(local.path(), "zlocal", &[2], None, Link::Udp, None).trace;
-    let run_id = format!("mav-zenoh-{}", std::process::id());
-    let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    let ep = format!("tcp/127.0.0.1:{}", tcp.local_addr().unwrap().port());
-    drop(tcp);
-    let deadline = Instant::now() + Duration::from_secs(240);
-    let launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["launch", "--out", &s(remote.path()), "--run-id", &run_id])
-        .args(["--remote-agent", "2", "--listen", &ep, "--join-timeout-s", "60"])
-        .args(["--scenario", &scenario()])
-        .args(TRIAL)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the ground station starts");
-    let port = free_port();
-    let to = format!("udpout:127.0.0.1:{port}");
-    let v = vehicle(2, &["--clock", "lockstep", "--mavlink", &to]);
-    let agent = shim(
-        &run_id,
-        2,
-        &[
-            "--mavlink",
-            &format!("udpin:127.0.0.1:{port}"),
-            "--mavlink-lockstep",
-            "--connect",
-            &ep,
-        ],
-    );
-    let (launched, in_time) = wait_until(launcher, deadline);
-    let (agent_out, _) = wait_until(agent, Instant::now() + Duration::from_secs(30));
-    v.finish();
-    assert!(in_time, "the flight took longer than 240 s");
+    let (launched, agent_out) = zenoh_flight(remote.path(), "zenoh", &TRIAL, &[]);
     assert!(
         launched.status.success(),
         "launch: {}\nshim: {}",
@@ -1060,11 +1095,7 @@ fn assert_converges(dir: &Path, who: &str) {
     let est = track(&trace, "est_x_2", "est_y_2");
     let flown = agent2_track(&trace);
     // A tick whose truth did not come in time (free-running, loaded machine) is NaN.
-    let path: f64 = flown
-        .windows(2)
-        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-        .filter(|d| d.is_finite())
-        .sum();
+    let path = path_length(&flown);
     let worst = est
         .iter()
         .zip(&flown)
@@ -1133,10 +1164,7 @@ fn a_px4_like_vehicle_flies_agent_2_in_offboard_in_lockstep_and_two_flights_give
     swarmloc_ok(&["replay", &s(a.path())]);
     let track = agent2_track(&first.trace);
     assert_eq!(track[0], (500.0, -1400.0));
-    let flown: f64 = track
-        .windows(2)
-        .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-        .sum();
+    let flown = path_length(&track);
     assert!(
         (20.0 * 40.0..20.0 * 50.0).contains(&flown),
         "flew {flown} m in 20 s: {track:?}"
@@ -1296,37 +1324,10 @@ fn a_px4_like_vehicle_that_leaves_offboard_at_tick_40_is_a_lost_agent_and_the_ru
     // Over Zenoh (`--remote-agent 2`, loopback): the ending shim closes its link, and
     // the ground station lists agent 2 among its lost agents.
     let g = tempdir();
-    let run_id = format!("mav-left-z-{}", std::process::id());
-    let tcp = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
-    let ep = format!("tcp/127.0.0.1:{}", tcp.local_addr().unwrap().port());
-    drop(tcp);
-    let launcher = Command::new(env!("CARGO_BIN_EXE_swarmloc"))
-        .args(["launch", "--out", &s(g.path()), "--run-id", &run_id])
-        .args(["--remote-agent", "2", "--listen", &ep, "--join-timeout-s", "60"])
-        .args(["--scenario", &scenario()])
-        .args(trial)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("the ground station starts");
-    let port = free_port();
-    let to = format!("udpout:127.0.0.1:{port}");
-    let mut v_args = vec!["--clock", "lockstep", "--mavlink", &to];
-    v_args.extend(vehicle);
-    let v = vehicle_in(&scenario(), 2, &v_args);
-    let addr = format!("udpin:127.0.0.1:{port}");
-    let agent = shim_of(
-        &run_id,
-        2,
-        &trial,
-        &["--mavlink", &addr, "--mavlink-lockstep", "--connect", &ep],
-    );
-    let (launched, in_time) = wait_until(launcher, Instant::now() + Duration::from_secs(240));
-    let (agent_out, _) = wait_until(agent, Instant::now() + Duration::from_secs(30));
-    v.finish();
+    let (launched, agent_out) = zenoh_flight(g.path(), "left-z", &trial, &vehicle);
     let (launch_err, agent_err) = (stderr(&launched), stderr(&agent_out));
     assert!(
-        in_time && launched.status.success(),
+        launched.status.success(),
         "launch: {launch_err}\nshim: {agent_err}"
     );
     assert!(agent_err.contains(LEFT_OFFBOARD), "{agent_err}");
@@ -1368,30 +1369,12 @@ fn a_vehicle_that_never_enters_the_mode_fails_the_agent_naming_its_autopilot_and
              unknown mode (custom mode 196608)",
         ),
     ] {
-        let port = free_port();
-        let run_id = format!("mav-stuck-{}", std::process::id());
-        let to = format!("udpout:127.0.0.1:{port}");
-        let mut v = vec!["--clock", "lockstep", "--mavlink", &to];
-        v.extend(&vehicle_args);
-        let _v = vehicle(2, &v);
-        let addr = format!("udpin:127.0.0.1:{port}");
-        let mut a = vec![
-            "--mavlink",
-            &addr,
-            "--mavlink-timeout-s",
-            "30",
-            "--mavlink-mode-timeout-s",
-            "2",
-        ];
-        a.extend(&shim_args);
-        let child = shim(&run_id, 2, &a);
         // Far beyond the 2 s asked for: the shim must end by itself.
-        let (out, by_itself) = wait_until(child, Instant::now() + Duration::from_secs(120));
-        let err = stderr(&out);
-        assert!(by_itself, "the shim did not give up by itself: {err}");
-        assert_eq!(out.status.code(), Some(1), "{err}");
+        let mut a = vec!["--mavlink-mode-timeout-s", "2"];
+        a.extend(&shim_args);
+        let (err, addr) = shim_alone_fails(&vehicle_args, &a);
         assert!(
-            err.contains(&format!("agent-2: the vehicle at udpin:127.0.0.1:{port} {want}")),
+            err.contains(&format!("agent-2: the vehicle at {addr} {want}")),
             "{vehicle_args:?} {shim_args:?}: {err}"
         );
     }
@@ -1399,25 +1382,12 @@ fn a_vehicle_that_never_enters_the_mode_fails_the_agent_naming_its_autopilot_and
 
 #[test]
 fn an_autopilot_the_shim_does_not_know_is_refused_naming_it() {
-    let port = free_port();
-    let run_id = format!("mav-unknown-{}", std::process::id());
-    let to = format!("udpout:127.0.0.1:{port}");
-    let _v = vehicle(
-        2,
-        &["--clock", "lockstep", "--autopilot-id", "0", "--mavlink", &to],
-    );
-    let addr = format!("udpin:127.0.0.1:{port}");
-    let (out, _) = wait_until(
-        shim(&run_id, 2, &["--mavlink", &addr, "--mavlink-timeout-s", "30"]),
-        Instant::now() + Duration::from_secs(120),
-    );
-    assert_eq!(out.status.code(), Some(1), "{}", stderr(&out));
-    let err = stderr(&out);
+    let (err, addr) = shim_alone_fails(&["--autopilot-id", "0"], &[]);
     assert!(
         err.contains(&format!(
-            "agent-2: the vehicle at udpin:127.0.0.1:{port} is autopilot MAV_AUTOPILOT_GENERIC (0), neither \
-             ArduPilot (3) nor PX4 (12): the shim flies ArduPlane (GUIDED) and PX4 (OFFBOARD); \
-             `--mavlink-autopilot arduplane` or `px4` flies it as one of them"
+            "agent-2: the vehicle at {addr} is autopilot MAV_AUTOPILOT_GENERIC (0), neither ArduPilot (3) nor PX4 \
+             (12): the shim flies ArduPlane (GUIDED) and PX4 (OFFBOARD); `--mavlink-autopilot arduplane` or `px4` \
+             flies it as one of them"
         )),
         "{err}"
     );
@@ -1573,10 +1543,7 @@ fn a_gps_fix_on_the_scenarios_origin_gives_the_start_and_the_truth_when_the_loca
             );
         }
         let track = agent2_track(&f.trace);
-        let flown: f64 = track
-            .windows(2)
-            .map(|w| (w[1].0 - w[0].0).hypot(w[1].1 - w[0].1))
-            .sum();
+        let flown = path_length(&track);
         assert!(
             (20.0 * 40.0..20.0 * 50.0).contains(&flown),
             "{personality}: flew {flown} m"
