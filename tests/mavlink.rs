@@ -1112,9 +1112,6 @@ fn assert_converges(dir: &Path, who: &str) {
 /// The PX4-like vehicle (`jsbsim_vehicle.py --personality px4`).
 const PX4: [&str; 2] = ["--personality", "px4"];
 
-/// The whole jsbsim-c172 mission (150 ticks, the scenario's 2000 particles), seed 3.
-const MISSION: [&str; 2] = ["--seed", "3"];
-
 /// Decodes a telemetry log with pymavlink's `mavlogdump.py`: one line per message.
 fn mavlogdump(tlog: &Path) -> String {
     let dump = Command::new(python())
@@ -1198,35 +1195,31 @@ fn a_px4_like_vehicle_flies_agent_2_in_offboard_in_lockstep_and_two_flights_give
     }
 }
 
-/// The whole mission, seed 4, for the free-running flights of the two personalities.
-/// The criteria have little margin on this airframe: agent 2's worst error against
-/// 10 % of its path was, free-running at a speed-up of 5 on the loaded shared
-/// machine, 3.9–6.1 % (ArduPlane, 3 runs) and 3.9–7.2 % (PX4, 3 runs) at seed 4, but
-/// 9.2, 10.7, 12.2 and 17.0 % for PX4 at seed 3 in four runs (a fifth passed; there
-/// the swarm's plans took another branch at tick 5; ArduPlane 3.5 and 4.6 %); in
-/// lockstep, where each flight is one fixed outcome, 6.1–10.6 % (PX4) and 6.3–9.2 %
-/// (ArduPlane) over seeds 3–5 (docs/mavlink.md, "Measured").
-const FREE_MISSION: [&str; 2] = ["--seed", "4"];
-
-/// One free-running flight of the whole mission, the JSBSim vehicle as agent 2 with
-/// `personality` at a speed-up of 5 under `--pace realtime --time-scale 5`, the shim
-/// with exactly `shim_args` (its address appended): it converges as the acceptance
-/// flight does.
-fn free_mission_converges(personality: &str, shim_args: &[&str]) {
+/// One flight of the whole mission (seed `seed`) with the JSBSim vehicle as agent 2
+/// speaking as `personality`, lockstep (`free` is `None`) or free-running at the
+/// speed-up `free` under `--pace realtime --time-scale` the same; the shim is given its
+/// address and nothing that names the autopilot (and `--mavlink-lockstep` under
+/// lockstep). It converges as the acceptance flight does; the run's directory.
+fn mission_converges(personality: &str, free: Option<f64>, seed: &str) -> tempfile::TempDir {
     let d = tempdir();
-    let vehicle = ["--personality", personality, "--seed", "4"];
+    let vehicle = ["--personality", personality, "--seed", seed];
+    let trial = ["--seed", seed];
+    let how = if free.is_some() {
+        "free-running"
+    } else {
+        "lockstep"
+    };
     let f = fly_ok(
         d.path(),
-        &format!("free-{personality}"),
+        &format!("mission-{personality}-{how}"),
         &[2],
-        Some(5.0),
+        free,
         Link::Udp,
         None,
         &Tweaks {
             vehicle: &vehicle,
-            shim: shim_args,
-            trial: Some(&FREE_MISSION),
-            scenario: None,
+            trial: Some(&trial),
+            ..Default::default()
         },
     );
     let err = &f.shims[0];
@@ -1235,36 +1228,39 @@ fn free_mission_converges(personality: &str, shim_args: &[&str]) {
         _ => ("ArduPlane", "GUIDED"),
     };
     assert!(err.contains(&format!("({name}) is in {mode}")), "{err}");
-    assert_converges(d.path(), &format!("the {name}-like vehicle, free-running"));
+    assert_converges(d.path(), &format!("the {name}-like vehicle, {how}"));
+    d
 }
 
 #[test]
-fn one_shim_command_flies_the_arduplane_and_the_px4_like_vehicle_free_running_and_each_converges() {
-    // `swarmloc agent --shim mavlink --mavlink ADDR` and nothing that names the
-    // autopilot: the shim tells each vehicle from its HEARTBEAT, both ways round.
-    let same: [&str; 0] = [];
-    free_mission_converges("arduplane", &same);
-    free_mission_converges("px4", &same);
+fn one_shim_command_flies_the_arduplane_and_the_px4_like_vehicle_and_each_converges() {
+    // `swarmloc agent --shim mavlink --mavlink ADDR --mavlink-lockstep`, nothing that
+    // names the autopilot: the shim tells each vehicle from its HEARTBEAT, both ways
+    // round, and each flies the whole mission to the acceptance criteria. Lockstep,
+    // so each flight is one fixed outcome: agent 2's worst error is 6.3 % (ArduPlane)
+    // and 6.1 % (PX4) of its path at seed 3 (6.7/10.6 % at seed 4, 9.2/8.1 % at seed
+    // 5: the 10 % bound has little margin on this airframe whichever autopilot flies it).
+    for personality in ["arduplane", "px4"] {
+        let d = mission_converges(personality, None, "3");
+        assert_eq!(
+            sample_ticks(d.path(), 2),
+            (1..=150).collect::<Vec<_>>(),
+            "{personality}"
+        );
+    }
 }
 
 #[test]
-fn a_px4_like_vehicle_flies_the_whole_mission_in_lockstep_and_converges() {
-    let d = tempdir();
-    fly_ok(
-        d.path(),
-        "px4-mission",
-        &[2],
-        None,
-        Link::Udp,
-        None,
-        &Tweaks {
-            vehicle: &PX4,
-            trial: Some(&MISSION),
-            ..Default::default()
-        },
-    );
-    assert_eq!(sample_ticks(d.path(), 2), (1..=150).collect::<Vec<_>>());
-    assert_converges(d.path(), "the PX4-like vehicle, lockstep");
+fn a_px4_like_vehicle_flies_the_whole_mission_free_running_and_converges() {
+    // At a speed-up of 5, as the acceptance flight. Free-running, an outcome depends on
+    // the machine's timing. Before the applied bank covered the whole interval since
+    // the last tick ("The sample of a tick"), agent 2's worst error against 10 % of
+    // its path was 3.9–7.2 % at seed 4 in three runs (release build, load average
+    // 9–12), 9.2–17.0 % in four runs at seed 3 (the swarm's plans branch at tick 5),
+    // and at load 11–18 the seed-4 flight failed in most test runs of either
+    // personality (the target estimate locked 270–400 m off). Since: 5.9–8.5 % in four
+    // runs at load 12–14 (debug build), and this test passed.
+    mission_converges("px4", Some(5.0), "4");
 }
 
 /// The one line a shim whose PX4 left OFFBOARD at 40 s ends with.

@@ -301,6 +301,9 @@ pub struct MavlinkVehicle {
     origin: Option<GeoOrigin>,
     said_no_origin: bool,
     rate: ClockRate,
+    /// Free-running: the vehicle's time the last tick's window ended (the fix's at
+    /// the start): the next tick's applied bank covers the motion from there.
+    bank_from_ms: Option<u32>,
     started: Instant,
     /// The ticks flown and the wall time they took (setpoint to last report), and of
     /// that, the hand-off of the tick's last report from the reader thread to this one.
@@ -375,6 +378,7 @@ impl MavlinkVehicle {
             origin: scenario.origin().copied(),
             said_no_origin: false,
             rate: ClockRate::default(),
+            bank_from_ms: None,
             started: now,
             ticks: 0,
             step_time: Duration::ZERO,
@@ -1025,6 +1029,7 @@ impl Vehicle for MavlinkVehicle {
             }
         }
         let pose = self.true_pose();
+        self.bank_from_ms = self.fix().map(|f| f.0);
         match (pose, self.tm.gps, self.origin) {
             (None, ..) => tracing::warn!(
                 "{}: no position fix and ATTITUDE from the vehicle within {} s: its true pose is unknown",
@@ -1115,6 +1120,18 @@ impl MavlinkVehicle {
             let window = (f64::from(self.dt_ms) * FREE_WINDOW).round() as u32;
             (now, now.saturating_add(window), self.own_clock_ms())
         };
+        // The bank of the tick's motion: lockstep, the tick itself; free-running, from
+        // the end of the last tick's window (what the filter propagates from: the
+        // truth and the estimate of tick t − 1 are of that instant) to this one's end,
+        // so that the part flown before the command came, on the bank before, is
+        // counted where it was flown.
+        let bank_from = if lockstep {
+            start_ms
+        } else {
+            self.bank_from_ms
+                .replace(end_ms)
+                .map_or(start_ms, |b| b.min(start_ms))
+        };
         if self.autopilot.asked_back() {
             self.keep_guided();
         }
@@ -1202,7 +1219,7 @@ impl MavlinkVehicle {
             _ => f64::NAN,
         };
         let step = Step {
-            applied_bank_rad: self.applied_bank(start_ms, end_ms),
+            applied_bank_rad: self.applied_bank(bank_from, end_ms),
             snr,
             true_pose: truth,
         };
