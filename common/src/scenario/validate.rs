@@ -54,6 +54,9 @@ impl ScenarioFields {
         self.validate_region()?;
         count("agents.count", self.agents.count, MAX_AGENTS)?;
         self.validate_field_options()?;
+        if let Some(o) = &self.origin {
+            o.validate()?;
+        }
         if let Some(l) = &self.lookahead {
             l.validate()?;
         }
