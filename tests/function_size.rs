@@ -22,12 +22,17 @@ const MAX_ARGS: usize = 7;
 
 /// The functions still over a limit (file, function name), left for a later pass:
 /// `src/sim/` (issue 46), `src/runtime/remote/` and `src/runtime/agent/remote.rs`
-/// (issue 45, which landed beside this list), `common/src/belief.rs` and `common/src/scenario/emitters.rs` (issue 37,
+/// (issue 45) and `src/runtime/agent/mavlink/shim.rs` (issue 41), which landed beside
+/// this list, `common/src/belief.rs` and `common/src/scenario/emitters.rs` (issue 37,
 /// several emitters). Each must still be over: one brought under the limits leaves
 /// the list.
 const STILL_OVER: &[(&str, &str)] = &[
     ("common/src/belief.rs", "into_belief"),
     ("common/src/scenario/emitters.rs", "resolve_one"),
+    ("src/runtime/agent/mavlink/shim.rs", "absorb"),
+    ("src/runtime/agent/mavlink/shim.rs", "enter_mode"),
+    ("src/runtime/agent/mavlink/shim.rs", "fly_tick"),
+    ("src/runtime/agent/mavlink/shim.rs", "identify"),
     ("src/runtime/agent/remote.rs", "open"),
     ("src/runtime/remote/bridge.rs", "start"),
     ("src/runtime/remote/bridge.rs", "up_thread"),

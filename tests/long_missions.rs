@@ -472,3 +472,32 @@ fn rss_bytes(pid: u32) -> u64 {
         .expect("RssAnon in /proc/PID/status");
     kb * 1024
 }
+
+/// `bench planner` keeps a case per tick and search of every trial: a mission too
+/// long for the machine is refused before any work (exit 2, one line, nothing
+/// written), and its need grows with the ticks.
+#[test]
+fn bench_planner_sizes_its_cases_and_refuses_what_does_not_fit() {
+    let d = tempdir();
+    let out = d.path().join("out");
+    let o = out.display().to_string();
+    let args = |ticks: &'static str| -> Vec<&str> {
+        vec![
+            "bench",
+            "planner",
+            "--agents",
+            "2",
+            "--trials",
+            "2",
+            "--ticks",
+            ticks,
+            "--out",
+            o.as_str(),
+        ]
+    };
+    let (status, err) = limited(&args("4000000000"), 1 << 34, None);
+    assert_refused(status, &err, &out, "bench planner --ticks 4000000000");
+    assert!(err.contains("the cases kept"), "{err}");
+    let (short, long) = (needs(&args("100"), &out), needs(&args("1000"), &out));
+    assert!(long > short, "{short} {long}");
+}

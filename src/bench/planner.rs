@@ -17,6 +17,7 @@
 
 use crate::args::{InputError, NoiseLevels};
 use crate::output;
+use crate::resources::{self, Need};
 use crate::sim::trial::{Observer, World, run_method};
 use anyhow::{Context, Result, anyhow};
 use clap::Args;
@@ -357,11 +358,35 @@ fn closed_loop(s: &Scenario, method: Method, observer: &mut impl Observer) {
     }
 }
 
+/// What the study holds at once: `threads` trials running, each with its filter and
+/// the default, exhaustive, folded and compared planners and its whole trace (a
+/// several-emitter trial's closed loop keeps none, `run_method`'s keeps every row),
+/// and every case of every job until the tables are written.
+fn need(args: &PlannerStudyConfig, jobs: &[Job]) -> Need {
+    let Some(widest) = jobs.iter().map(|j| &j.4).max_by_key(|s| s.n_agents()) else {
+        return Need::new("`bench planner`", &Scenario::default_paper());
+    };
+    let planners = 4 + SEARCHES.len() as u64;
+    let ticks = u64::from(args.ticks);
+    let cases = (jobs.len() as u64)
+        .saturating_mul(ticks)
+        .saturating_mul(SEARCHES.len() as u64)
+        .saturating_mul(std::mem::size_of::<Case>() as u64);
+    let rows = (args.threads as u64)
+        .saturating_mul(ticks + 1)
+        .saturating_mul(resources::row_bytes(widest.n_agents()));
+    Need::new("`bench planner`", widest)
+        .trials(widest, (args.threads as u64).saturating_mul(planners))
+        .part("the cases kept", cases)
+        .part("each running trial's rows", rows)
+}
+
 /// The study (see the module doc): runs, prints the summary table and writes the files.
 pub fn run(args: &PlannerStudyConfig) -> Result<()> {
     let out = &args.out;
     let jobs = jobs_of(args)?;
     let threads = args.threads;
+    need(args, &jobs).check()?;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
