@@ -12,8 +12,7 @@
 //!
 //! `--emitters K` (K > 1): the default scenario with K static emitters, each drawn
 //! over the region, and the objective about all of them (`planner.emitters =
-//! "joint"`). Until `run` carries several emitters the closed loop of those trials is
-//! this module's own (`closed_loop`: the same plan, move and measure, update).
+//! "joint"`), in `run`'s closed loop like every other trial.
 
 use crate::args::{InputError, NoiseLevels};
 use crate::output;
@@ -25,10 +24,8 @@ use rayon::prelude::*;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use swarmloc_agent::{SimAgent, TrueEmitters};
 use swarmloc_common::scenario::{MAX_AGENTS, MAX_EMITTERS, ScenarioDraft, TargetSpec};
 use swarmloc_common::{BeliefView, Method, PlannerSearch, Scenario};
-use swarmloc_estimator::Filter;
 use swarmloc_planner::{Evaluator, FOLD_MARGIN, Planner, PlannerConfig, TIE_TOLERANCE, select_argmax};
 
 /// The searches compared with exhaustive.
@@ -313,11 +310,7 @@ fn run_job(args: &PlannerStudyConfig, job: &Job) -> (Vec<Case>, Check) {
         key: (*n, *level, *method, *seed),
         cases: Vec::new(),
     };
-    if s.n_emitters() == 1 {
-        run_method(s, *method, &mut collector);
-    } else {
-        closed_loop(s, *method, &mut collector);
-    }
+    run_method(s, *method, &mut collector);
     let check = Check {
         beliefs: collector.cases.len() / SEARCHES.len(),
         rescored: collector.default.exact_rescores(),
@@ -325,37 +318,6 @@ fn run_job(args: &PlannerStudyConfig, job: &Job) -> (Vec<Case>, Check) {
         max_fold_move: collector.max_fold_move,
     };
     (collector.cases, check)
-}
-
-/// The closed loop of a trial with several emitters: per tick the default planner's
-/// plan (every emitter in the objective), every agent's move and samples of every
-/// emitter it hears, the filter's update with the planner's predictions; `observer`
-/// sees every belief.
-fn closed_loop(s: &Scenario, method: Method, observer: &mut impl Observer) {
-    let (seed, n_v, k) = (s.seed(), s.n_agents(), s.n_emitters());
-    let mut agents: Vec<SimAgent> = (0..n_v).map(|i| SimAgent::new(s, i, seed)).collect();
-    let mut truth = TrueEmitters::new(s, seed);
-    let (mut filter, mut rng) = Filter::prior(s, method);
-    let mut planner = Planner::new(PlannerConfig::new(s, method));
-    let mut samples = vec![None; n_v * k];
-    let world = World {
-        emitters: &truth,
-        agents: &agents,
-    };
-    observer.observe(0, &filter.belief(), &world);
-    for tick in 1..=s.ticks() {
-        let plan = planner.plan_at(&filter.belief(), tick);
-        truth.advance();
-        for (i, a) in agents.iter_mut().enumerate() {
-            a.step_all(plan.controls[i], &truth, &mut samples[i * k..(i + 1) * k]);
-        }
-        filter.update_with(&plan.controls, &samples, &mut rng, planner.predictions());
-        let world = World {
-            emitters: &truth,
-            agents: &agents,
-        };
-        observer.observe(tick, &filter.belief(), &world);
-    }
 }
 
 /// What the study holds at once: `threads` trials running, each with its filter and

@@ -170,7 +170,9 @@ pub fn run_method_into(
         if !more {
             break;
         }
-        let plan = planner.plan(&filter.belief());
+        // Only the emitters that transmit at this tick enter the objective (one
+        // emitter: the plain plan, bit for bit).
+        let plan = planner.plan_at(&filter.belief(), tick);
         let before: Vec<_> = agents.iter().map(|a| a.pose).collect();
         emitters.advance();
         for (i, agent) in agents.iter_mut().enumerate() {
