@@ -5,8 +5,6 @@
 //! without the `mavlink` feature. docs/mavlink.md, "What each autopilot reads", has
 //! the table and the source file each row comes from.
 
-use super::options::MaskReading;
-
 /// `MAV_AUTOPILOT_ARDUPILOTMEGA`.
 pub const MAV_AUTOPILOT_ARDUPILOTMEGA: u8 = 3;
 /// `MAV_AUTOPILOT_PX4`.
@@ -26,6 +24,15 @@ pub const PX4_SUB_AUTO_LOITER: u8 = 3;
 pub const CUSTOM_MODE_ENABLED: f32 = 1.0;
 /// `MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET` in `AUTOPILOT_VERSION.capabilities`.
 pub const CAPABILITY_SET_ATTITUDE_TARGET: u64 = 64;
+
+/// Whose reading of `type_mask` the setpoints are written for (`--mavlink-type-mask`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum MaskReading {
+    /// ArduPlane's `GCS_MAVLINK_Plane::handle_set_attitude_target`.
+    Arduplane,
+    /// The letter of the MAVLink definition (ATTITUDE_TARGET_TYPEMASK).
+    Definition,
+}
 
 /// Which autopilot flies the vehicle (`--mavlink-autopilot`, or its HEARTBEAT).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -2,7 +2,7 @@
 //! every build: a binary without the `mavlink` feature still knows them and says
 //! which feature they need.
 
-use super::autopilot::Autopilot;
+use super::autopilot::{Autopilot, MaskReading};
 use crate::args::InputError;
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -80,15 +80,6 @@ pub enum AutopilotChoice {
     Arduplane,
     /// PX4.
     Px4,
-}
-
-/// Whose reading of `type_mask` the setpoints are written for (`--mavlink-type-mask`).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum MaskReading {
-    /// ArduPlane's `GCS_MAVLINK_Plane::handle_set_attitude_target`.
-    Arduplane,
-    /// The letter of the MAVLink definition (ATTITUDE_TARGET_TYPEMASK).
-    Definition,
 }
 
 /// Where a MAVLink agent's prior comes from (`--mavlink-start`).

@@ -1274,7 +1274,7 @@ mod tests {
 
     #[test]
     fn the_setpoint_carries_the_mask_of_the_chosen_reading() {
-        use super::super::options::MaskReading;
+        use super::super::autopilot::MaskReading;
         for (reading, bits) in [(MaskReading::Arduplane, 198), (MaskReading::Definition, 71)] {
             match attitude_target(1000, 0.2, (1, 1), Autopilot::ArduPlane.type_mask(reading)) {
                 MavMessage::SET_ATTITUDE_TARGET(d) => assert_eq!(d.type_mask.bits(), bits),
