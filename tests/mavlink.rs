@@ -1259,8 +1259,11 @@ fn a_px4_like_vehicle_flies_the_whole_mission_free_running_and_converges() {
     // 9–12), 9.2–17.0 % in four runs at seed 3 (the swarm's plans branch at tick 5),
     // and at load 11–18 the seed-4 flight failed in most test runs of either
     // personality (the target estimate locked 270–400 m off). Since: 5.9–8.5 % in four
-    // runs at load 12–14 (debug build), and this test passed.
-    mission_converges("px4", Some(5.0), "4");
+    // runs at load 12–14 (debug build), and this test passed; but in the whole suite,
+    // beside the tests that run with it, one of three clean-clone CI runs left 10.1 %
+    // (681 m over 6 734 m) at ×5. At ×2 a tick's timing jitter is 2.5× smaller against
+    // the tick.
+    mission_converges("px4", Some(2.0), "4");
 }
 
 /// The one line a shim whose PX4 left OFFBOARD at 40 s ends with.
