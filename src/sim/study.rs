@@ -286,14 +286,7 @@ pub fn run_snapshots(plan: &StudyPlan) -> Vec<SnapshotRun> {
                 ..Kept::default()
             };
             let ended = trial::run_method_into(&scenario, method, &mut obs, Bound::Computed, &mut kept);
-            let run = MethodRun {
-                method,
-                targets: ended.targets,
-                records: kept.records,
-                resamples: ended.resamples,
-                pcrb_target_m: kept.pcrb_target_m,
-                pcrb_agent_m: kept.pcrb_agent_m,
-            };
+            let run = kept.into_run(method, ended);
             SnapshotRun {
                 noise: scenario.noise().level,
                 seed: scenario.seed(),

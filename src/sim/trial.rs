@@ -127,13 +127,20 @@ pub fn run_method_with(
 ) -> MethodRun {
     let mut kept = Kept::default();
     let ended = run_method_into(scenario, method, observer, bound, &mut kept);
-    MethodRun {
-        method,
-        targets: ended.targets,
-        records: kept.records,
-        resamples: ended.resamples,
-        pcrb_target_m: kept.pcrb_target_m,
-        pcrb_agent_m: kept.pcrb_agent_m,
+    kept.into_run(method, ended)
+}
+
+impl Kept {
+    /// The whole run these rows are of, with what its trial left.
+    pub fn into_run(self, method: Method, ended: Ended) -> MethodRun {
+        MethodRun {
+            method,
+            targets: ended.targets,
+            records: self.records,
+            resamples: ended.resamples,
+            pcrb_target_m: self.pcrb_target_m,
+            pcrb_agent_m: self.pcrb_agent_m,
+        }
     }
 }
 
